@@ -1,0 +1,296 @@
+"""The step: pair geometry, force evaluation and the integrator composed into one pure function.
+
+``make_step(scene)`` assembles the step from exactly the parts the scene names. Timing of the
+bridge decisions (a deliberate choice, see docs/design.md): the mask is updated from the
+*predicted* geometry of the step, immediately before the force of that same step is evaluated
+with it. A bridge therefore pulls from the first force evaluation at contact and stops pulling at
+the first evaluation beyond S_c -- no one-step lag. Because the bridge energy is
+``f_LB min(s, S_c)`` (continuous at contact and at S_c), a rupture removes exactly ``f_LB S_c``
+and the remaining energy error of switching the pull on and off is integration error.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import bridges as bridge_ops
+from . import forces as F
+from . import integrators, neighbors
+from .scene import Scene
+from .state import Books, SimState
+
+
+class PairGeometry(NamedTuple):
+    """Geometry of the Dense neighbour slots, all (N, K): partner index (clamped), whether the slot
+    is a real pair that can act (at least one disk mobile), the components of r_i - r_j, the
+    distance, the contact distance and the reduced radius."""
+
+    partner: jax.Array
+    active: jax.Array
+    dx: jax.Array
+    dy: jax.Array
+    r: jax.Array
+    contact: jax.Array
+    reduced_radius: jax.Array
+    radius_i: jax.Array
+    radius_j: jax.Array
+
+
+def pair_geometry(boundary, position, radius, mobile, idx) -> PairGeometry:
+    """Geometry of every neighbour slot. x and y are gathered as separate 1-D arrays: on XLA's CPU
+    backend that is several times faster than gathering rows of an (N, 2) array."""
+    n = position.shape[0]
+    valid = idx < n
+    j = jnp.where(valid, idx, 0)
+    x, y = position[:, 0], position[:, 1]
+    dx, dy = boundary.displacement_xy(x[:, None] - x[j], y[:, None] - y[j])
+    r2 = dx * dx + dy * dy
+    active = valid & (mobile[:, None] | mobile[j]) & (r2 > 0)
+    r = jnp.sqrt(jnp.where(active, r2, 1.0))
+    ri = radius[:, None]
+    rj = radius[j]
+    contact = ri + rj
+    return PairGeometry(j, active, dx, dy, r, contact, ri * rj / contact, ri, rj)
+
+
+class Evaluation(NamedTuple):
+    """Everything one force evaluation produces. Fields a caller does not use are removed by XLA.
+
+    force: (N, 2) total force (mobile disks; zero on immobile ones).
+    bridges: (N, K) updated mask (None in a dry scene).
+    formed, ruptured: numbers of bridges formed / ruptured in this evaluation.
+    rupture_loss: bridge energy removed by the ruptures (f_LB S_c each, minimal model).
+    body_force, damping_force: (N, 2) parts of the force (for the energy books; None if absent).
+    pair_magnitude: (N, K) total central pair force magnitude along e_ij (for the stress).
+    pair_energy: total pair + bridge + wall potential energy.
+    """
+
+    force: jax.Array
+    bridges: jax.Array | None
+    formed: jax.Array
+    ruptured: jax.Array
+    rupture_loss: jax.Array
+    body_force: jax.Array | None
+    damping_force: jax.Array | None
+    pair_magnitude: jax.Array
+    geometry: PairGeometry
+    potential_energy: jax.Array
+    ruptured_per_disk: jax.Array | None
+
+
+def evaluate(
+    scene: Scene,
+    params,
+    position,
+    velocity,
+    radius,
+    mass,
+    mobile,
+    idx,
+    old_bridges,
+    hysteresis: bool = True,
+) -> Evaluation:
+    """Forces on all disks at (position, velocity). With ``hysteresis`` the bridge mask is first
+    updated from this geometry (formation on contact, rupture beyond S_c); without, the given
+    mask is used as it is."""
+    g = pair_geometry(scene.boundary, position, radius, mobile, idx)
+    zero = jnp.zeros((), position.dtype)
+    f_rep, u_rep = scene.repulsion.pair(g.r, g.contact, g.reduced_radius, params)
+    magnitude = jnp.where(g.active, f_rep, 0.0)
+    energy = jnp.sum(jnp.where(g.active, u_rep, 0.0))
+
+    new_bridges, formed, ruptured, rupture_loss = None, 0, 0, zero
+    ruptured_per_disk = None
+    if scene.bridges is not None:
+        law = scene.bridges
+        s = g.r - g.contact
+        if hysteresis:
+            new_bridges = bridge_ops.update_mask(
+                old_bridges, s, g.active, law.rupture_limit(params)
+            )
+        else:
+            new_bridges = old_bridges & g.active
+        f_cap, u_cap = law.pair(s, g.radius_i, g.radius_j, params)
+        magnitude = magnitude - jnp.where(new_bridges, f_cap, 0.0)
+        energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
+        formed_mask = new_bridges & ~old_bridges
+        ruptured_mask = old_bridges & ~new_bridges
+        formed = jnp.sum(formed_mask) // 2
+        ruptured = jnp.sum(ruptured_mask) // 2
+        ruptured_per_disk = jnp.sum(ruptured_mask, axis=1, dtype=jnp.int32)
+        rupture_loss = 0.5 * jnp.sum(jnp.where(ruptured_mask, u_cap, 0.0))
+
+    damping_force = None
+    ex, ey = g.dx / g.r, g.dy / g.r
+    if scene.damping:
+        j = g.partner
+        dvx = velocity[:, 0][:, None] - velocity[:, 0][j]
+        dvy = velocity[:, 1][:, None] - velocity[:, 1][j]
+        touching = g.active & (g.r < g.contact)
+        damp = jnp.where(touching, F.normal_damping(dvx * ex + dvy * ey, g.contact, params), 0.0)
+        magnitude = magnitude + damp
+        damping_force = jnp.stack([jnp.sum(damp * ex, 1), jnp.sum(damp * ey, 1)], -1)
+
+    force = jnp.stack([jnp.sum(magnitude * ex, axis=1), jnp.sum(magnitude * ey, axis=1)], -1)
+    energy = 0.5 * energy
+
+    body = None
+    if scene.body_forces:
+        body = sum(b.force(position, mass, params, scene.boundary) for b in scene.body_forces)
+        force = force + body
+    if scene.drag:
+        force = force + F.background_drag(velocity, params)
+    if scene.boundary.has_walls:
+        wall_force, wall_energy = scene.boundary.wall_force(
+            position, radius, scene.repulsion, params
+        )
+        force = force + wall_force
+        energy = energy + jnp.sum(jnp.where(mobile, wall_energy, 0.0))
+
+    keep = mobile[:, None]
+    force = jnp.where(keep, force, 0.0)
+    if body is not None:
+        body = jnp.where(keep, body, 0.0)
+    if damping_force is not None:
+        damping_force = jnp.where(keep, damping_force, 0.0)
+    return Evaluation(
+        force,
+        new_bridges,
+        jnp.asarray(formed, jnp.int32),
+        jnp.asarray(ruptured, jnp.int32),
+        rupture_loss,
+        body,
+        damping_force,
+        magnitude,
+        g,
+        energy,
+        ruptured_per_disk,
+    )
+
+
+def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
+    """Evaluate the forces at the state's own (corrected) positions and velocities with its bridge
+    mask held fixed (no formation or rupture). Used by observables and initialisation."""
+    return evaluate(
+        scene,
+        params,
+        state.position,
+        state.velocity,
+        state.radius,
+        state.mass,
+        state.mobile,
+        state.neighbors.idx,
+        state.bridges,
+        hysteresis=False,
+    )
+
+
+def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
+    """Rebuild the neighbour list (and remap the bridges) if any disk moved more than skin/2.
+
+    Under vmap with ``axis_name`` the decision is shared by the batch (a psum), so the rebuild
+    stays a real branch instead of a select that would rebuild every step."""
+    boundary = scene.boundary
+    moved = neighbors.max_moved_squared(boundary, position, state.reference_position)
+    need = moved > (0.5 * state.skin) ** 2
+    if axis_name is not None:
+        need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+
+    def rebuild(_):
+        nbrs = neighbors.rebuild(boundary, state.cutoff, state.skin, position, state.neighbors)
+        if state.bridges is None:
+            return nbrs, None, position, jnp.int32(1), jnp.int32(0)
+        mask = bridge_ops.remap(state.neighbors.idx, state.bridges, nbrs.idx)
+        lost = jnp.sum(state.bridges) - jnp.sum(mask)
+        return nbrs, mask, position, jnp.int32(1), (lost // 2).astype(jnp.int32)
+
+    def keep(_):
+        return state.neighbors, state.bridges, state.reference_position, jnp.int32(0), jnp.int32(0)
+
+    return jax.lax.cond(need, rebuild, keep, None)
+
+
+def make_step(scene: Scene, axis_name: str | None = None):
+    """The compiled-once step ``step(state, params) -> state`` for this scene.
+
+    axis_name: the vmap axis name when the step runs batched, so the batch shares one
+    neighbour-rebuild decision.
+    """
+    gear = scene.integrator == "gear5"
+
+    def step(state: SimState, params) -> SimState:
+        dt = params.dt
+        if gear:
+            predicted = integrators.gear_predict(state.derivatives, dt)
+        else:
+            predicted = integrators.verlet_drift(state.derivatives, dt)
+        position, velocity = predicted[0], predicted[1]
+        nbrs, old_mask, reference, rebuilt, lost = _maybe_rebuild(scene, state, position, axis_name)
+        ev = evaluate(
+            scene,
+            params,
+            position,
+            velocity,
+            state.radius,
+            state.mass,
+            state.mobile,
+            nbrs.idx,
+            old_mask,
+        )
+        acceleration = ev.force / state.mass[:, None]
+        if gear:
+            derivatives = integrators.gear_correct(predicted, acceleration, dt)
+        else:
+            derivatives = integrators.verlet_kick(predicted, acceleration, dt)
+        v_new = derivatives[1]
+        books = _update_books(scene, state.books, ev, velocity, v_new, dt, params, rebuilt, lost)
+        new = state.replace(
+            derivatives=derivatives,
+            neighbors=nbrs,
+            reference_position=reference,
+            bridges=ev.bridges,
+            ruptures_per_disk=(
+                None if ev.bridges is None else state.ruptures_per_disk + ev.ruptured_per_disk
+            ),
+            time=state.time + dt,
+            step=state.step + 1,
+            books=books,
+        )
+        good = jnp.all(jnp.isfinite(derivatives)) & (state.failed_step < 0)
+        out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, state)
+        failed = jnp.where(
+            state.failed_step >= 0, state.failed_step, jnp.where(good, -1, state.step)
+        )
+        return out.replace(failed_step=failed.astype(state.failed_step.dtype))
+
+    return step
+
+
+def powers(scene: Scene, ev: Evaluation, v_predicted, v_new, params):
+    """(injected, drag, damping) powers at one step; zeros for absent parts."""
+    zero = jnp.zeros((), v_new.dtype)
+    injected = jnp.sum(ev.body_force * v_new) if ev.body_force is not None else zero
+    drag = params.drag * jnp.sum(v_predicted * v_new) if scene.drag else zero
+    damping = -jnp.sum(ev.damping_force * v_new) if ev.damping_force is not None else zero
+    return injected, drag, damping
+
+
+def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, lost) -> Books:
+    p_inj, p_drag, p_damp = powers(scene, ev, v_pred, v_new, params)
+    trap = lambda prev, now: 0.5 * dt * (prev + now)  # noqa: E731
+    return Books(
+        bridges_formed=books.bridges_formed + ev.formed,
+        bridges_ruptured=books.bridges_ruptured + ev.ruptured,
+        injected=books.injected + trap(books.power_injected, p_inj),
+        rupture=books.rupture + ev.rupture_loss,
+        drag=books.drag + trap(books.power_drag, p_drag),
+        damping=books.damping + trap(books.power_damping, p_damp),
+        power_injected=p_inj,
+        power_drag=p_drag,
+        power_damping=p_damp,
+        rebuilds=books.rebuilds + rebuilt,
+        lost_bridges=books.lost_bridges + lost,
+    )

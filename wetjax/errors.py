@@ -1,0 +1,52 @@
+"""Exceptions raised by wetjax.
+
+Every check on user input happens on the host, before anything is traced or compiled, and
+raises :class:`InvalidInputError` with the offending name and the reason.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class WetjaxError(Exception):
+    """Base class of all wetjax errors."""
+
+
+class InvalidInputError(WetjaxError, ValueError):
+    """A scene, a parameter set or a particle configuration is not acceptable."""
+
+
+class UnstableTimeStepError(InvalidInputError):
+    """The time step exceeds the stability estimate of the stiffest contact."""
+
+    def __init__(self, message: str, safe_dt: float):
+        super().__init__(message)
+        self.safe_dt = safe_dt
+
+
+class UnstableRunError(WetjaxError, RuntimeError):
+    """A run produced NaN or inf.
+
+    Attributes:
+      step: the first step (counted from the start of the simulation) whose result was not
+        finite.
+      time: the simulated time reached before that step.
+      last_good_state: the state just before the failing step.
+      records: observables recorded up to the failure (host numpy arrays).
+    """
+
+    def __init__(self, step: int, time: float, last_good_state: Any, records: Any = None):
+        super().__init__(
+            f"the run became unstable (NaN or inf) at step {step}, time {time:.6g}; "
+            "the last good state is attached as .last_good_state. Reduce the time step "
+            "(see wetjax.stability.max_stable_time_step) or check the forces."
+        )
+        self.step = step
+        self.time = time
+        self.last_good_state = last_good_state
+        self.records = records
+
+
+class LostBridgeError(WetjaxError, RuntimeError):
+    """A bridged pair left the neighbour list before its rupture (cutoff too small)."""

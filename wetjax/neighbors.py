@@ -1,0 +1,83 @@
+"""Neighbour lists from ``jax_md.partition`` (cell list, Dense format).
+
+wetjax decides rebuilds itself (any disk moved more than skin/2 since the last rebuild), so a
+batch of replicas can share one decision and the bridge mask can be remapped in the same branch.
+The jax-md list is therefore built with ``dr_threshold = 0`` (its update always rebuilds) and a
+cutoff of ``interaction range + skin`` passed as float64 arrays (jax-md down-casts Python floats).
+Overflow is never repaired inside jit: the runner checks ``overflowed`` after each chunk,
+reallocates on the host and re-runs the chunk.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition
+
+CAPACITY_MULTIPLIER = 1.25
+
+
+@functools.lru_cache(maxsize=64)
+def neighbor_fns(boundary, cutoff: float, skin: float):
+    """The jax-md ``NeighborListFns`` for a boundary, interaction cutoff and skin (cached)."""
+
+    def displacement(ra, rb, **unused_kwargs):
+        if ra.shape[-1] != 2:  # jax-md probes dimensions 1..3; wetjax is 2-D
+            raise TypeError("wetjax boundaries are two-dimensional")
+        return boundary.displacement(ra, rb)
+
+    return partition.neighbor_list(
+        displacement,
+        jnp.asarray(boundary.cell_box, dtype=jnp.float64),
+        r_cutoff=jnp.asarray(cutoff + skin, dtype=jnp.float64),
+        dr_threshold=0.0,
+        capacity_multiplier=CAPACITY_MULTIPLIER,
+        format=partition.NeighborListFormat.Dense,
+    )
+
+
+def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int = 0):
+    """Allocate a list on the host for one configuration."""
+    fns = neighbor_fns(boundary, cutoff, skin)
+    return fns.allocate(boundary.cell_positions(jnp.asarray(position)), extra_capacity=extra_capacity)
+
+
+def rebuild(boundary, cutoff: float, skin: float, position, neighbors):
+    """Rebuild at the list's fixed capacity (traceable)."""
+    fns = neighbor_fns(boundary, cutoff, skin)
+    return fns.update(boundary.cell_positions(position), neighbors)
+
+
+def overflowed(neighbors) -> jax.Array:
+    """True where the list (or its cell list) ran out of capacity; jax-md's error code is a sticky
+    uint8 bitmask, so this stays set until the list is reallocated."""
+    return neighbors.did_buffer_overflow != 0
+
+
+def allocate_common(boundary, cutoff: float, skin: float, positions, extra_capacity: int = 0):
+    """Allocate one list per configuration with one common capacity.
+
+    ``positions`` is (B, N, 2). A template is allocated on the host from the configuration with
+    the most neighbours, then every configuration is rebuilt at that capacity; the extra capacity
+    grows until none overflows. Returns (stacked lists, extra capacity used).
+    """
+    positions = jnp.asarray(positions)
+    extra = int(extra_capacity)
+    probe = [allocate(boundary, cutoff, skin, p) for p in positions]
+    densest = int(np.argmax([nb.max_occupancy for nb in probe]))
+    for _ in range(12):
+        template = allocate(boundary, cutoff, skin, positions[densest], extra_capacity=extra)
+        lists = jax.vmap(lambda p, t=template: rebuild(boundary, cutoff, skin, p, t))(positions)
+        if not bool(jnp.any(overflowed(lists))):
+            return lists, extra
+        extra = 2 * extra + 4
+    raise RuntimeError("could not allocate a common neighbour list capacity")
+
+
+def max_moved_squared(boundary, position, reference):
+    """Largest squared displacement of any disk since the reference positions."""
+    d = boundary.displacement(position, reference)
+    return jnp.max(jnp.sum(d * d, axis=-1))

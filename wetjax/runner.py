@@ -1,0 +1,424 @@
+"""Runner: initial states, compiled chunks of steps, the host loop, batches and gradients.
+
+``run`` compiles ``jit(lax.scan)`` over a chunk of steps, records the scene's observables every
+``record_every`` steps on the device, and loops over chunks on the host for progress, neighbour
+overflow repair (reallocate, re-run the chunk: no step is lost), instability stops and
+checkpoints. ``simulate`` is the same dynamics as one pure function (no host loop), for
+``jax.grad`` and ``jax.vmap``; its chunks are rematerialised (``jax.checkpoint``) so reverse mode
+stores one state per record instead of one per step.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time as _time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import bridges as bridge_ops
+from . import engine, integrators, neighbors, observables, stability
+from .errors import InvalidInputError, LostBridgeError, UnstableRunError
+from .forces import SMOOTH_CUTOFF_WIDTHS
+from .parameters import Params, max_value, validate_params
+from .particles import Particles, validate_particles
+from .scene import Scene
+from .state import Books, SimState
+
+DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate trade-off
+BATCH_AXIS = "batch"
+
+
+def _dtype(scene: Scene):
+    return jnp.float64 if scene.dtype == "float64" else jnp.float32
+
+
+def _check_x64(scene: Scene):
+    if scene.dtype == "float64" and not jax.config.read("jax_enable_x64"):
+        raise InvalidInputError(
+            "scene.dtype is float64 but jax_enable_x64 is off; "
+            "call jax.config.update('jax_enable_x64', True) before using JAX"
+        )
+
+
+def interaction_range(scene: Scene, max_radius: float, params: Params,
+                      max_rupture_separation: float | None = None) -> float:
+    """Largest centre distance at which two disks still interact (the neighbour cutoff before
+    the skin): the repulsion range, or contact + the largest rupture separation for bridges, so no
+    bridge can leave the list before it ruptures."""
+    contact = 2.0 * max_radius
+    cutoff = scene.repulsion.range_factor * contact
+    if scene.bridges is not None:
+        reach = max_value(params.rupture_separation)
+        if getattr(scene.bridges, "smooth", False):
+            reach += SMOOTH_CUTOFF_WIDTHS * max_value(params.rupture_width)
+        if max_rupture_separation is not None:
+            reach = max(reach, float(max_rupture_separation))
+        cutoff = max(cutoff, contact + reach)
+    return float(cutoff)
+
+
+def _validate(scene, particles_seq, params, skin, check_dt):
+    if not isinstance(scene, Scene):
+        raise InvalidInputError(f"scene must be a wetjax.Scene, got {type(scene).__name__}")
+    _check_x64(scene)
+    validate_params(params)
+    if not (isinstance(skin, int | float) and skin > 0 and np.isfinite(skin)):
+        raise InvalidInputError(f"skin must be a finite number > 0, got {skin!r}")
+    ns = {p.n for p in particles_seq}
+    for p in particles_seq:
+        validate_particles(p, scene.boundary)
+    if len(ns) != 1:
+        raise InvalidInputError(f"all replicas need the same number of disks, got {sorted(ns)}")
+    if check_dt:
+        for p in particles_seq:
+            stability.check_time_step(scene, p, params)
+    if scene.bridges is not None and getattr(scene.bridges, "smooth", False):
+        if np.any(np.asarray(params.rupture_width) <= 0):
+            raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
+
+
+def _assemble(scene: Scene, cutoff: float, skin: float, position, velocity, radius, species,
+              mobile, nbrs, params) -> SimState:
+    """Pure part of the initialisation (vmappable): initial bridges, derivatives, books."""
+    dtype = position.dtype
+    mass = jnp.pi * radius * radius
+    velocity = jnp.where(mobile[:, None], velocity, 0.0)
+    bridges = None
+    ruptures = None
+    if scene.bridges is not None:
+        g = engine.pair_geometry(scene.boundary, position, radius, mobile, nbrs.idx)
+        bridges = g.active & (g.r <= g.contact)  # disks in contact start bridged
+        ruptures = jnp.zeros(position.shape[0], jnp.int32)
+
+    def acceleration(r, v):
+        ev = engine.evaluate(scene, params, r, v, radius, mass, mobile, nbrs.idx, bridges,
+                             hysteresis=False)
+        return ev.force / mass[:, None]
+
+    if scene.integrator == "gear5":
+        derivatives = integrators.gear_initial_derivatives(acceleration, position, velocity)
+    else:
+        derivatives = jnp.stack([position, velocity, acceleration(position, velocity)])
+    state = SimState(
+        derivatives=derivatives.astype(dtype),
+        radius=radius,
+        mass=mass,
+        species=species,
+        mobile=mobile,
+        neighbors=nbrs,
+        reference_position=position,
+        bridges=bridges,
+        ruptures_per_disk=ruptures,
+        time=jnp.zeros((), dtype),
+        step=jnp.zeros((), jnp.int64 if dtype == jnp.float64 else jnp.int32),
+        books=Books.zeros(dtype),
+        failed_step=jnp.full((), -1, jnp.int64 if dtype == jnp.float64 else jnp.int32),
+        cutoff=cutoff,
+        skin=skin,
+    )
+    ev = engine.evaluate_state(scene, state, params)
+    p_inj, p_drag, p_damp = engine.powers(scene, ev, state.velocity, state.velocity, params)
+    books = state.books._replace(power_injected=p_inj, power_drag=p_drag, power_damping=p_damp)
+    return state.replace(books=books)
+
+
+def _param_axes(params: Params):
+    return Params(*(0 if np.ndim(v) == 1 else None for v in params))
+
+
+def _cast_params(scene, params: Params) -> Params:
+    return params.astype(_dtype(scene))
+
+
+def initial_state(
+    scene: Scene,
+    particles: Particles,
+    params: Params,
+    *,
+    skin: float = DEFAULT_SKIN,
+    max_rupture_separation: float | None = None,
+    extra_capacity: int = 0,
+    check_dt: bool = True,
+) -> SimState:
+    """Validate the input and build the state at t = 0.
+
+    Disks in contact start bridged (a wet scene). ``max_rupture_separation`` widens the neighbour
+    cutoff for later stages that raise S_c. ``check_dt=False`` skips the time-step guard (for
+    studies that probe instability on purpose).
+    """
+    return initial_states(
+        scene, [particles], params, skin=skin, max_rupture_separation=max_rupture_separation,
+        extra_capacity=extra_capacity, check_dt=check_dt, _single=True,
+    )
+
+
+def initial_states(
+    scene: Scene,
+    particles: Particles | Sequence[Particles],
+    params: Params,
+    *,
+    skin: float = DEFAULT_SKIN,
+    max_rupture_separation: float | None = None,
+    extra_capacity: int = 0,
+    check_dt: bool = True,
+    batch_size: int | None = None,
+    _single: bool = False,
+) -> SimState:
+    """A batch of initial states with one common neighbour capacity.
+
+    ``particles`` is a sequence of configurations (one per replica) or one configuration shared by
+    all replicas; ``params`` may hold 1-D arrays (one value per replica). The batch size is taken
+    from the sequence, the parameter arrays or ``batch_size``.
+    """
+    seq = [particles] if isinstance(particles, Particles) else list(particles)
+    _validate(scene, seq, params, skin, check_dt)
+    sizes = {len(seq)} if len(seq) > 1 else set()
+    if params.batch_size() is not None:
+        sizes.add(params.batch_size())
+    if batch_size is not None:
+        sizes.add(int(batch_size))
+    if len(sizes) > 1:
+        raise InvalidInputError(f"inconsistent batch sizes: {sorted(sizes)}")
+    b = sizes.pop() if sizes else 1
+    if _single and b != 1:
+        raise InvalidInputError("initial_state takes scalar params; use initial_states for batches")
+    if len(seq) == 1:
+        seq = seq * b
+    dtype = _dtype(scene)
+    r_max = max(float(np.max(p.radius)) for p in seq)
+    cutoff = interaction_range(scene, r_max, params, max_rupture_separation)
+    reach = cutoff + skin
+    if scene.boundary.shortest_periodic_length <= 2.0 * reach:
+        raise InvalidInputError(
+            f"the box ({scene.boundary.shortest_periodic_length:g}) is too small for the neighbour "
+            f"cutoff {cutoff:.4g} + skin {skin:g}: a periodic length must exceed {2 * reach:.4g}"
+        )
+    pos = jnp.asarray(np.stack([p.position for p in seq]), dtype)
+    vel = jnp.asarray(
+        np.stack([np.zeros_like(p.position) if p.velocity is None else p.velocity for p in seq]),
+        dtype,
+    )
+    rad = jnp.asarray(np.stack([p.radius for p in seq]), dtype)
+    spe = jnp.asarray(np.stack([p.species for p in seq]), jnp.int32)
+    mob = jnp.asarray(np.stack([p.mobile for p in seq]), bool)
+    nbrs, _ = neighbors.allocate_common(scene.boundary, cutoff, skin, pos, extra_capacity)
+    cparams = _cast_params(scene, params)
+    assemble = functools.partial(_assemble, scene, cutoff, float(skin))
+    axes = _param_axes(params)
+    state = jax.jit(jax.vmap(assemble, in_axes=(0, 0, 0, 0, 0, 0, axes)))(
+        pos, vel, rad, spe, mob, nbrs, cparams
+    )
+    if _single:
+        state = jax.tree_util.tree_map(lambda x: x[0], state)
+    return state
+
+
+def is_batched(state: SimState) -> bool:
+    return state.derivatives.ndim == 4
+
+
+def _observe(scene: Scene, state: SimState, params) -> dict:
+    out = {"time": state.time, "step": state.step}
+    for name in scene.record:
+        out[name] = observables.OBSERVABLES[name](scene, state, params)
+    return out
+
+
+def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool):
+    step = engine.make_step(scene, axis_name=axis_name)
+
+    def interval(state, params):
+        state, _ = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=every)
+        return state, _observe(scene, state, params)
+
+    if remat:
+        interval = jax.checkpoint(interval)
+
+    def chunk(state, params):
+        return jax.lax.scan(lambda s, _: interval(s, params), state, None, length=n_records)
+
+    return chunk
+
+
+@functools.lru_cache(maxsize=128)
+def _compiled_chunk(scene: Scene, n_records: int, every: int, param_axes):
+    if param_axes is None:
+        return jax.jit(_chunk_fn(scene, n_records, every, None, False))
+    chunk = _chunk_fn(scene, n_records, every, BATCH_AXIS, False)
+    return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
+
+
+def simulate(scene: Scene, state: SimState, params: Params, steps: int, record_every: int,
+             *, axis_name: str | None = None):
+    """Pure, differentiable run of ``steps`` steps recording every ``record_every`` steps.
+
+    Returns (final state, records with a leading time axis). No overflow repair is possible
+    here: allocate enough capacity up front and check ``check_run(state)`` afterwards. Each
+    record interval is rematerialised in reverse mode, bounding memory by one state per record.
+    Use ``axis_name`` when calling under ``jax.vmap(..., axis_name=...)`` to share rebuilds.
+    """
+    if steps % record_every:
+        raise InvalidInputError("steps must be a multiple of record_every")
+    chunk = _chunk_fn(scene, steps // record_every, record_every, axis_name, True)
+    return chunk(state, params)
+
+
+def check_run(state: SimState) -> None:
+    """Raise if a (pure) run overflowed its neighbour list, lost a bridge or went unstable."""
+    if bool(jnp.any(neighbors.overflowed(state.neighbors))):
+        raise RuntimeError("the neighbour list overflowed during the run: allocate more capacity "
+                           "(extra_capacity) or use wetjax.run, which repairs overflow")
+    if bool(jnp.any(state.books.lost_bridges > 0)):
+        raise LostBridgeError("a bridged pair left the neighbour list before it ruptured")
+    failed = np.asarray(state.failed_step)
+    if np.any(failed >= 0):
+        raise UnstableRunError(int(failed[failed >= 0].min()), float(np.max(state.time)), state)
+
+
+class RunResult(NamedTuple):
+    """Final state and host-side records (leading axes: [batch,] record)."""
+
+    state: SimState
+    records: dict
+
+    def __getitem__(self, key):  # result["kinetic_energy"]
+        if isinstance(key, str):
+            return self.records[key]
+        return tuple.__getitem__(self, key)
+
+
+def reallocate(scene: Scene, state: SimState, extra_capacity: int) -> tuple[SimState, int]:
+    """New neighbour list(s) at the state's positions with more capacity, bridges remapped."""
+    batched = is_batched(state)
+    pos = state.position if batched else state.position[None]
+    nbrs, extra = neighbors.allocate_common(
+        scene.boundary, state.cutoff, state.skin, pos, extra_capacity
+    )
+    if not batched:
+        nbrs = jax.tree_util.tree_map(lambda x: x[0], nbrs)
+    mask = state.bridges
+    if mask is not None:
+        remap = jax.vmap(bridge_ops.remap) if batched else bridge_ops.remap
+        mask = remap(state.neighbors.idx, mask, nbrs.idx)
+    return state.replace(neighbors=nbrs, bridges=mask, reference_position=state.position), extra
+
+
+def _check_cutoff(scene, state, params):
+    r_max = float(np.max(np.asarray(state.radius)))
+    needed = interaction_range(scene, r_max, params)
+    if needed > state.cutoff * (1 + 1e-12):
+        raise InvalidInputError(
+            f"these parameters need an interaction range {needed:.4g} beyond the state's neighbour "
+            f"cutoff {state.cutoff:.4g}: build the state with max_rupture_separation large enough"
+        )
+
+
+class _Progress:
+    """A one-line progress bar on interactive terminals (simulated time, disk-steps/s, ETA)."""
+
+    def __init__(self, enabled, total_steps, n_disks):
+        self.enabled = enabled and sys.stderr.isatty()
+        self.total, self.n, self.t0, self.done = total_steps, n_disks, _time.perf_counter(), 0
+
+    def update(self, steps, sim_time):
+        self.done += steps
+        if not self.enabled:
+            return
+        elapsed = _time.perf_counter() - self.t0
+        rate = self.done * self.n / max(elapsed, 1e-9)
+        left = (self.total - self.done) * elapsed / max(self.done, 1)
+        frac = self.done / self.total
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] t={sim_time:.4g} {rate:.3g} disk-steps/s ETA {left:.0f}s")
+        if self.done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run(
+    scene: Scene,
+    state: SimState,
+    params: Params,
+    steps: int,
+    *,
+    record_every: int | None = None,
+    chunk_steps: int = 10_000,
+    progress: bool = False,
+    on_chunk=None,
+) -> RunResult:
+    """Advance ``state`` by ``steps`` steps, recording ``scene.record`` every ``record_every``.
+
+    Batched states (from ``initial_states``) run as one vmapped program with one shared rebuild
+    decision; parameters may then be 1-D arrays (one value per replica). ``on_chunk(state)`` is
+    called after every completed chunk (checkpointing hooks in here).
+
+    Raises :class:`UnstableRunError` (with the step, the time and the last good state) when the
+    run produces NaN or inf, and :class:`LostBridgeError` if a bridge ever leaves the list.
+    """
+    validate_params(params)
+    if not isinstance(steps, int | np.integer) or steps < 0:
+        raise InvalidInputError(f"steps must be a non-negative integer, got {steps!r}")
+    every = int(record_every) if record_every else None
+    if every is not None and (every <= 0 or steps % every):
+        raise InvalidInputError("record_every must be > 0 and divide steps")
+    _check_cutoff(scene, state, params)
+    batched = is_batched(state)
+    if not batched and params.batch_size() is not None:
+        raise InvalidInputError("batched params need a batched state (initial_states)")
+    axes = _param_axes(params) if batched else None
+    cparams = _cast_params(scene, params)
+    unit = every or min(max(chunk_steps, 1), max(steps, 1))
+    chunk = max(unit, (chunk_steps // unit) * unit)
+    records: list[dict] = []
+    extra = 0
+    bar = _Progress(progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
+    done = 0
+    while done < steps:
+        n = min(chunk, steps - done)
+        if every is None:
+            n_rec, k = 1, n
+        else:
+            n_rec, k = n // every, every
+        fn = _compiled_chunk(scene, n_rec, k, axes)
+        new, recs = fn(state, cparams)
+        if bool(jnp.any(neighbors.overflowed(new.neighbors))):
+            state, extra = reallocate(scene, state, 2 * extra + 8)
+            continue  # re-run this chunk with the larger list: no step is lost
+        recs = jax.device_get(recs)
+        failed = np.asarray(new.failed_step)
+        if np.any(failed >= 0):
+            records.append(_trim(recs, failed, batched))
+            first = int(failed[failed >= 0].min())
+            raise UnstableRunError(first, float(np.max(np.asarray(new.time))), new,
+                                   _concat(records, batched))
+        if bool(jnp.any(new.books.lost_bridges > 0)):
+            raise LostBridgeError("a bridged pair left the neighbour list before it ruptured; "
+                                  "this is a bug in the cutoff logic -- please report it")
+        records.append(recs)
+        state = new
+        done += n
+        bar.update(n, float(np.max(np.asarray(state.time))))
+        if on_chunk is not None:
+            on_chunk(state)
+    return RunResult(state, _concat(records, batched))
+
+
+def _trim(recs, failed, batched):
+    steps = np.asarray(recs["step"])
+    limit = np.where(failed >= 0, failed, np.iinfo(np.int64).max)
+    keep = steps <= (limit[:, None] if batched else limit)
+    keep_all = keep.all(axis=0) if batched else keep
+    ax = 1 if batched else 0
+    return {k: np.compress(keep_all, v, axis=ax) for k, v in recs.items()}
+
+
+def _concat(records, batched):
+    if not records:
+        return {}
+    ax = 1 if batched else 0
+    return {k: np.concatenate([np.asarray(r[k]) for r in records], axis=ax) for k in records[0]}

@@ -1,0 +1,103 @@
+"""The simulation state: one pure-functional pytree.
+
+Every function of the engine takes a :class:`SimState` and returns a new one. The neighbour-list
+cutoff and skin are static fields (a state with another cutoff compiles another step).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax_md import dataclasses
+
+
+class Books(NamedTuple):
+    """Counters and energy accumulators since the start of the run (scalars).
+
+    Energies: ``injected`` is the work of the body forces; ``rupture`` the energy removed by
+    bridge ruptures (exactly f_LB S_c each for the minimal model); ``drag`` and ``damping`` the
+    work done against eq. 1.5 and eq. 4.3. Bridge formation books nothing: the bridge energy
+    ``f_LB s`` is continuous at contact, and the error of switching the pull on at the first step
+    with s <= 0 is integration error (unbiased, shrinking with dt; tests/test_energy_books.py). Powers hold the previous step's value
+    for the trapezoidal rule. ``lost_bridges`` must stay 0 (a bridged pair that left the
+    neighbour list before rupturing).
+    """
+
+    bridges_formed: jax.Array
+    bridges_ruptured: jax.Array
+    injected: jax.Array
+    rupture: jax.Array
+    drag: jax.Array
+    damping: jax.Array
+    power_injected: jax.Array
+    power_drag: jax.Array
+    power_damping: jax.Array
+    rebuilds: jax.Array
+    lost_bridges: jax.Array
+
+    @staticmethod
+    def zeros(dtype) -> Books:
+        i = jnp.zeros((), jnp.int32)
+        f = jnp.zeros((), dtype)
+        return Books(i, i, f, f, f, f, f, f, f, i, i)
+
+    @property
+    def dissipated(self):
+        return self.rupture + self.drag + self.damping
+
+
+@dataclasses.dataclass
+class SimState:
+    """State of a simulation.
+
+    Attributes:
+      derivatives: (k, N, 2) time derivatives r, v, a[, b, c] (k = 5 for Gear, 3 for Verlet);
+        positions are unwrapped (periodic images are applied in the displacement).
+      radius, mass, species, mobile: per-disk constants (mass = area).
+      neighbors: a ``jax_md.partition.NeighborList`` (Dense format).
+      reference_position: positions at the last neighbour rebuild.
+      bridges: (N, K) bool pair mask aligned with ``neighbors.idx`` (None in a dry scene).
+      ruptures_per_disk: (N,) bridges each disk has lost so far (None in a dry scene).
+      time, step: simulated time and step counter.
+      books: :class:`Books`.
+      failed_step: -1, or the first step whose result was not finite (the state is then frozen
+        at the last good step).
+      cutoff, skin: static neighbour-list cutoff (interaction range) and skin.
+    """
+
+    derivatives: jax.Array
+    radius: jax.Array
+    mass: jax.Array
+    species: jax.Array
+    mobile: jax.Array
+    neighbors: Any
+    reference_position: jax.Array
+    bridges: jax.Array | None
+    ruptures_per_disk: jax.Array | None
+    time: jax.Array
+    step: jax.Array
+    books: Books
+    failed_step: jax.Array
+    cutoff: float = dataclasses.static_field()
+    skin: float = dataclasses.static_field()
+
+    @property
+    def position(self) -> jax.Array:
+        return self.derivatives[0]
+
+    @property
+    def velocity(self) -> jax.Array:
+        return self.derivatives[1]
+
+    @property
+    def acceleration(self) -> jax.Array:
+        return self.derivatives[2]
+
+    @property
+    def n(self) -> int:
+        return self.derivatives.shape[-2]
+
+    def replace(self, **changes) -> SimState:
+        return dataclasses.replace(self, **changes)
