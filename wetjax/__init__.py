@@ -10,6 +10,8 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from . import (  # noqa: E402
+    scenes,
+    theory,
     bridges,
     engine,
     forces,

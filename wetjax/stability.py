@@ -18,9 +18,12 @@ import numpy as np
 from .errors import UnstableTimeStepError
 from .parameters import Params, max_value
 
-# Gear-5 on a harmonic oscillator loses stability near omega dt ~ 0.85 (measured,
-# tests/test_integrators.py); the guard keeps a factor ~2 below that.
-MAX_OMEGA_DT = 0.4
+# Gear-5 on a harmonic oscillator has no sharp stability edge: its amplitude grows by a factor
+# per step of 1 + 3.7e-8 at omega dt = 0.1, 1 + 2.3e-6 at 0.2, 1 + 1.2e-4 at 0.4 and 1 + 1e-3 at
+# 0.6 (measured, tests/test_integrators.py). Single impacts tolerate far more than enduring
+# contacts; the guard refuses omega dt > 0.2, where an enduring contact's oscillation e-folds
+# only after ~4e5 steps.
+MAX_OMEGA_DT = 0.2
 
 
 def _scalar_params(params: Params) -> Params:
