@@ -18,3 +18,12 @@ def pair_set(state):
     i, k = np.nonzero(mask)
     j = idx[i, k]
     return {(int(a), int(b)) for a, b in zip(i, j, strict=True) if a < b}
+
+
+def pytest_configure(config):
+    # identical programs built from fresh closures (a new neighbour cutoff, a new scene) hit this
+    # cache instead of recompiling; it only saves time, results are unchanged
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", "/tmp/wetjax-test-jax-cache")
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -259,7 +259,11 @@ def make_step(scene: Scene, axis_name: str | None = None):
             step=state.step + 1,
             books=books,
         )
-        good = jnp.all(jnp.isfinite(derivatives)) & (state.failed_step < 0)
+        # unstable: non-finite values, or a disk jumping more than its radius in one step (the
+        # blow-up of a too-large dt, caught long before it overflows to inf)
+        jump = jnp.sum((derivatives[0] - state.derivatives[0]) ** 2, axis=-1)
+        sane = jnp.all(jump < state.radius**2)
+        good = jnp.all(jnp.isfinite(derivatives)) & sane & (state.failed_step < 0)
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, state)
         failed = jnp.where(
             state.failed_step >= 0, state.failed_step, jnp.where(good, -1, state.step)

@@ -26,7 +26,7 @@ class UnstableTimeStepError(InvalidInputError):
 
 
 class UnstableRunError(WetjaxError, RuntimeError):
-    """A run produced NaN or inf.
+    """A run produced NaN or inf, or a disk jumped more than its radius in one step.
 
     Attributes:
       step: the first step (counted from the start of the simulation) whose result was not
@@ -38,7 +38,8 @@ class UnstableRunError(WetjaxError, RuntimeError):
 
     def __init__(self, step: int, time: float, last_good_state: Any, records: Any = None):
         super().__init__(
-            f"the run became unstable (NaN or inf) at step {step}, time {time:.6g}; "
+            f"the run became unstable at step {step}, time {time:.6g} (non-finite values or a "
+            "disk jumping more than its radius in one step); "
             "the last good state is attached as .last_good_state. Reduce the time step "
             "(see wetjax.stability.max_stable_time_step) or check the forces."
         )

@@ -57,20 +57,25 @@ def overflowed(neighbors) -> jax.Array:
     return neighbors.did_buffer_overflow != 0
 
 
+@functools.lru_cache(maxsize=64)
+def _batched_rebuild(boundary, cutoff: float, skin: float):
+    return jax.jit(jax.vmap(lambda p, t: rebuild(boundary, cutoff, skin, p, t), in_axes=(0, None)))
+
+
 def allocate_common(boundary, cutoff: float, skin: float, positions, extra_capacity: int = 0):
     """Allocate one list per configuration with one common capacity.
 
-    ``positions`` is (B, N, 2). A template is allocated on the host from the configuration with
-    the most neighbours, then every configuration is rebuilt at that capacity; the extra capacity
-    grows until none overflows. Returns (stacked lists, extra capacity used).
+    ``positions`` is (B, N, 2). A template is allocated on the host from the first configuration,
+    then every configuration is rebuilt at that capacity (one compiled, vmapped call); the extra
+    capacity grows until none overflows. Returns (stacked lists, extra capacity used).
     """
     positions = jnp.asarray(positions)
     extra = int(extra_capacity)
-    probe = [allocate(boundary, cutoff, skin, p) for p in positions]
-    densest = int(np.argmax([nb.max_occupancy for nb in probe]))
-    for _ in range(12):
-        template = allocate(boundary, cutoff, skin, positions[densest], extra_capacity=extra)
-        lists = jax.vmap(lambda p, t=template: rebuild(boundary, cutoff, skin, p, t))(positions)
+    for _ in range(16):
+        template = allocate(boundary, cutoff, skin, positions[0], extra_capacity=extra)
+        if positions.shape[0] == 1:  # one configuration: its own allocation cannot overflow
+            return jax.tree_util.tree_map(lambda x: x[None], template), extra
+        lists = _batched_rebuild(boundary, cutoff, skin)(positions, template)
         if not bool(jnp.any(overflowed(lists))):
             return lists, extra
         extra = 2 * extra + 4

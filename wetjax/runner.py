@@ -127,6 +127,12 @@ def _assemble(scene: Scene, cutoff: float, skin: float, position, velocity, radi
     return state.replace(books=books)
 
 
+@functools.lru_cache(maxsize=64)
+def _compiled_assemble(scene: Scene, cutoff: float, skin: float, param_axes):
+    assemble = functools.partial(_assemble, scene, cutoff, skin)
+    return jax.jit(jax.vmap(assemble, in_axes=(0, 0, 0, 0, 0, 0, param_axes)))
+
+
 def _param_axes(params: Params):
     return Params(*(0 if np.ndim(v) == 1 else None for v in params))
 
@@ -208,9 +214,7 @@ def initial_states(
     mob = jnp.asarray(np.stack([p.mobile for p in seq]), bool)
     nbrs, _ = neighbors.allocate_common(scene.boundary, cutoff, skin, pos, extra_capacity)
     cparams = _cast_params(scene, params)
-    assemble = functools.partial(_assemble, scene, cutoff, float(skin))
-    axes = _param_axes(params)
-    state = jax.jit(jax.vmap(assemble, in_axes=(0, 0, 0, 0, 0, 0, axes)))(
+    state = _compiled_assemble(scene, cutoff, float(skin), _param_axes(params))(
         pos, vel, rad, spe, mob, nbrs, cparams
     )
     if _single:

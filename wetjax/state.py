@@ -85,15 +85,15 @@ class SimState:
 
     @property
     def position(self) -> jax.Array:
-        return self.derivatives[0]
+        return self.derivatives[..., 0, :, :]
 
     @property
     def velocity(self) -> jax.Array:
-        return self.derivatives[1]
+        return self.derivatives[..., 1, :, :]
 
     @property
     def acceleration(self) -> jax.Array:
-        return self.derivatives[2]
+        return self.derivatives[..., 2, :, :]
 
     @property
     def n(self) -> int:

@@ -1,0 +1,204 @@
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wetjax as wj
+from wetjax import engine
+
+
+def gas_scene(box, **kw):
+    return wj.Scene(box, repulsion="hertz", **kw)
+
+
+def test_dry_nve_energy_conservation(gas):
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=1)
+    scene = gas_scene(box, record=("total_energy",))
+    drifts = []
+    for dt in (2e-3, 1e-3):
+        params = wj.Params(dt=dt)
+        s = wj.initial_state(scene, particles, params)
+        e = wj.run(scene, s, params, int(2.0 / dt), record_every=int(0.1 / dt))["total_energy"]
+        drifts.append(np.max(np.abs(e - e[0])) / e[0])
+    assert drifts[1] < 1e-4
+    assert drifts[1] < drifts[0]
+
+
+def test_momentum_conservation_periodic_wet(gas):
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=2)
+    scene = gas_scene(box, bridges="minimal", damping=True)
+    params = wj.Params(dt=1e-3)
+    s = wj.initial_state(scene, particles, params)
+    p0 = np.sum(np.asarray(s.mass)[:, None] * np.asarray(s.velocity), 0)
+    res = wj.run(scene, s, params, 2000)
+    p1 = np.sum(np.asarray(res.state.mass)[:, None] * np.asarray(res.state.velocity), 0)
+    np.testing.assert_allclose(p1, p0, atol=1e-11)
+    assert int(res.state.books.bridges_formed) > 0
+
+
+def test_determinism(gas):
+    particles, box = gas
+    scene = gas_scene(box, bridges="minimal")
+    params = wj.Params(dt=1e-3)
+    a = wj.run(scene, wj.initial_state(scene, particles, params), params, 500).state
+    b = wj.run(scene, wj.initial_state(scene, particles, params), params, 500).state
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+
+
+def small_pile():
+    particles, channel = wj.scenes.regular_pile(1, per_layer=4)
+    scene = wj.Scene(channel, bridges="minimal", body_forces=("gravity",),
+                     record=("center_of_mass", "bridges"))
+    return particles, scene
+
+
+def test_vmap_equals_sequential():
+    particles, scene = small_pile()
+    tilts = np.radians([40.0, 60.0, 80.0])
+    gravity = np.array([0.5, 2.0, 3.0])
+    batch = wj.Params(dt=5e-4, gravity=gravity, tilt=tilts, rupture_separation=0.01)
+    states = wj.initial_states(scene, particles, batch)
+    res = wj.run(scene, states, batch, 1500, record_every=500)
+    for b in range(3):
+        single = wj.Params(dt=5e-4, gravity=float(gravity[b]), tilt=float(tilts[b]),
+                           rupture_separation=0.01)
+        one = wj.run(scene, wj.initial_state(scene, particles, single), single, 1500,
+                     record_every=500)
+        np.testing.assert_allclose(res.state.position[b], one.state.position, rtol=0, atol=1e-10)
+        np.testing.assert_array_equal(res["bridges"][b], one["bridges"])
+    # the batch really differs: the steepest, heaviest pile has lost bridges
+    assert res["bridges"][2, -1] < res["bridges"][0, -1]
+
+
+def test_vmap_over_seeds():
+    configs = [wj.scenes.random_box(30, 0.4, seed=k)[0] for k in range(3)]
+    box = wj.scenes.random_box(30, 0.4, seed=0)[1]
+    configs = [wj.scenes.thermal_velocities(c, 0.2, seed=k) for k, c in enumerate(configs)]
+    scene = gas_scene(box, bridges="minimal", record=("kinetic_energy",))
+    params = wj.Params(dt=1e-3)
+    res = wj.run(scene, wj.initial_states(scene, configs, params), params, 400, record_every=200)
+    for k, c in enumerate(configs):
+        one = wj.run(scene, wj.initial_state(scene, c, params), params, 400, record_every=200)
+        np.testing.assert_allclose(res["kinetic_energy"][k], one["kinetic_energy"], rtol=1e-10)
+
+
+def test_neighbor_overflow_is_repaired(gas):
+    from jax_md import dataclasses
+
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=5)
+    scene = gas_scene(box, bridges="minimal")
+    params = wj.Params(dt=1e-3)
+    good = wj.initial_state(scene, particles, params)
+    # a list with room for 2 neighbours a disk, and a rebuild forced at the first step
+    tiny = dataclasses.replace(good.neighbors, idx=good.neighbors.idx[:, :2], max_occupancy=2)
+    starved = good.replace(
+        neighbors=tiny,
+        bridges=good.bridges[:, :2],
+        reference_position=good.position + 1.0,
+    )
+    repaired = wj.run(scene, starved, params, 300, chunk_steps=100)
+    assert repaired.state.neighbors.max_occupancy > 2
+    assert not bool(wj.neighbors.overflowed(repaired.state.neighbors))
+    assert int(repaired.state.step) == 300
+    reference = wj.run(scene, good, params, 300, chunk_steps=100)
+    np.testing.assert_allclose(repaired.state.position, reference.state.position, atol=1e-9)
+
+
+def test_instability_stops_with_step_time_and_last_good_state(gas):
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=6)
+    scene = gas_scene(box)
+    params = wj.Params(dt=0.5)  # far beyond the guard: refused ...
+    with pytest.raises(wj.UnstableTimeStepError) as err:
+        wj.initial_state(scene, particles, params)
+    assert err.value.safe_dt < 0.5
+    # ... and when forced, the run stops at the first non-finite step
+    s = wj.initial_state(scene, particles, params, check_dt=False)
+    with pytest.raises(wj.UnstableRunError) as err:
+        wj.run(scene, s, params, 2000, chunk_steps=500)
+    e = err.value
+    last = e.last_good_state
+    assert np.all(np.isfinite(np.asarray(last.derivatives)))
+    assert int(last.step) == e.step
+    assert e.time == pytest.approx(float(last.time))
+    assert 0 <= e.step < 2000
+
+
+def _trace_calls(monkeypatch, target, name):
+    calls = []
+    original = getattr(target, name)
+
+    def spy(*args, **kwargs):
+        calls.append(name)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(target, name, spy)
+    return calls
+
+
+def test_scene_compiles_only_what_it_needs(monkeypatch, gas):
+    particles, box = gas
+    params = wj.Params(dt=1e-3)
+    dry = gas_scene(box)
+    wet = gas_scene(box, bridges="minimal")
+    s_dry = wj.initial_state(dry, particles, params)
+    s_wet = wj.initial_state(wet, particles, params)
+    assert s_dry.bridges is None and s_dry.ruptures_per_disk is None
+    assert s_wet.bridges is not None
+    mask_calls = _trace_calls(monkeypatch, wj.bridges, "update_mask")
+    remap_calls = _trace_calls(monkeypatch, wj.bridges, "remap")
+    wall_calls = _trace_calls(monkeypatch, wj.Channel, "wall_force")
+    jaxpr_dry = str(jax.make_jaxpr(engine.make_step(dry))(s_dry, params))
+    assert mask_calls == [] and remap_calls == [] and wall_calls == []
+    jaxpr_wet = str(jax.make_jaxpr(engine.make_step(wet))(s_wet, params))
+    assert mask_calls and remap_calls and wall_calls == []
+    assert len(jaxpr_dry) < len(jaxpr_wet)
+    # a channel with a top wall does trace the wall
+    pile, channel = wj.scenes.regular_pile(1, per_layer=4, top_wall=5.0)
+    walled = wj.Scene(channel, body_forces="gravity")
+    s_wall = wj.initial_state(walled, pile, params.replace(gravity=1.0, dt=5e-4))
+    jax.make_jaxpr(engine.make_step(walled))(s_wall, params)
+    assert wall_calls
+    # no stress or energy evaluated in a step that records nothing
+    stress_calls = _trace_calls(monkeypatch, wj.observables, "_static_stress_per_disk")
+    wj.run(dry, s_dry, params, 10)
+    assert stress_calls == []
+
+
+def test_top_wall_reflects():
+    pile, channel = wj.scenes.regular_pile(1, per_layer=4, top_wall=3.0)
+    v = np.zeros_like(pile.position)
+    v[np.asarray(pile.mobile), 1] = 2.0
+    scene = wj.Scene(channel, repulsion="hertz", record=("total_energy", "position"))
+    params = wj.Params(dt=2e-4)
+    s = wj.initial_state(scene, pile._replace(velocity=v), params)
+    res = wj.run(scene, s, params, 5000, record_every=100)
+    y = res["position"][:, np.asarray(pile.mobile), 1]
+    assert y.max() < 3.0 and y.max() > 2.3  # touched the wall and came back
+    e = res["total_energy"]
+    assert np.max(np.abs(e - e[0])) / e[0] < 1e-4
+
+
+def test_energy_books_with_drag_gravity_and_bridges():
+    particles, scene = small_pile()
+    scene = scene.with_(drag=True, record=("total_energy",))
+    residuals = []
+    for dt in (2e-4, 1e-4):
+        params = wj.Params(dt=dt, gravity=3.0, tilt=math.radians(70), drag=0.1,
+                           rupture_separation=0.02)
+        s = wj.initial_state(scene, particles, params)
+        e0 = float(wj.observables.total_energy(scene, s, params))
+        res = wj.run(scene, s, params, int(3.0 / dt), record_every=int(0.5 / dt))
+        b = res.state.books
+        assert int(b.bridges_ruptured) > 0 and float(b.injected) > 0 and float(b.drag) > 0
+        assert float(b.rupture) == pytest.approx(0.02 * int(b.bridges_ruptured), rel=1e-12)
+        stored = float(res["total_energy"][-1]) - e0
+        residuals.append(abs(stored - (float(b.injected) - float(b.dissipated))))
+        assert residuals[-1] < 1e-2 * float(b.injected)
+    assert residuals[1] < residuals[0]
