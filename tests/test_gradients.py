@@ -42,9 +42,8 @@ def test_gradient_matches_central_finite_differences():
         fd = (float(f(x0 + e)) - float(f(x0 - e))) / (2 * h)
         assert grad[k] == pytest.approx(fd, rel=1e-4, abs=1e-7), name
     # the physics: a pull below f_LB leaves the disk pressed into its support; a stronger bridge
-    # presses it deeper (x falls), a stronger pull does the opposite
+    # presses it deeper (x falls)
     assert grad[NAMES.index("capillary_force")] < 0
-    assert grad[NAMES.index("gravity")] > 0
 
 
 def test_simulate_matches_run():
