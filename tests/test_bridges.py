@@ -14,8 +14,12 @@ F_LB, S_C = 1.0, 0.01
 def two_disk_run(dt=1e-5, speed=0.5, steps=40_000):
     """Two disks approach head-on, touch, bounce, are pulled by the bridge, and fly apart."""
     p = wj.make_particles([[4.0, 5.0], [5.05, 5.0]], 0.5, velocity=[[speed, 0.0], [-speed, 0.0]])
-    scene = wj.Scene(wj.PeriodicBox(10.0), repulsion="hertz", bridges="minimal",
-                     record=("position", "velocity", "bridges", "total_energy", "kinetic_energy"))
+    scene = wj.Scene(
+        wj.PeriodicBox(10.0),
+        repulsion="hertz",
+        bridges="minimal",
+        record=("position", "velocity", "bridges", "total_energy", "kinetic_energy"),
+    )
     params = wj.Params(dt=dt, capillary_force=F_LB, rupture_separation=S_C)
     state = wj.initial_state(scene, p, params)
     res = wj.run(scene, state, params, steps, record_every=10)
@@ -81,14 +85,20 @@ def test_no_reformation_until_contact():
 
 def test_remap_keeps_bridges_through_reordering():
     old_idx = jnp.asarray([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
-    old_mask = jnp.asarray([[True, False, True], [True, False, False],
-                            [False, False, False], [True, False, False]])
+    old_mask = jnp.asarray(
+        [[True, False, True], [True, False, False], [False, False, False], [True, False, False]]
+    )
     new_idx = jnp.asarray([[3, 1, 4, 4], [2, 0, 3, 4], [3, 1, 0, 4], [2, 0, 1, 4]])
     new = bridge_ops.remap(old_idx, old_mask, new_idx)
-    assert np.array_equal(np.asarray(new), [[True, True, False, False],
-                                            [False, True, False, False],
-                                            [False, False, False, False],
-                                            [False, True, False, False]])
+    assert np.array_equal(
+        np.asarray(new),
+        [
+            [True, True, False, False],
+            [False, True, False, False],
+            [False, False, False, False],
+            [False, True, False, False],
+        ],
+    )
 
 
 def test_bridge_set_matches_dense_reference_through_rebuilds():
@@ -110,7 +120,9 @@ def test_bridge_set_matches_dense_reference_through_rebuilds():
         changes += current != previous
         previous = current
     assert int(fast.books.rebuilds) >= 100 and int(dense.books.rebuilds) == 0
-    assert int(fast.books.bridges_ruptured) > 5 and changes > 10  # bridges formed and ruptured along the way
+    assert (
+        int(fast.books.bridges_ruptured) > 5 and changes > 10
+    )  # bridges formed and ruptured along the way
     assert int(fast.books.lost_bridges) == 0
     # both directions of every bridge agree
     idx, mask = np.asarray(fast.neighbors.idx), np.asarray(fast.bridges)

@@ -1,7 +1,6 @@
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -52,8 +51,9 @@ def test_determinism(gas):
 
 def small_pile():
     particles, channel = wj.scenes.regular_pile(1, per_layer=4)
-    scene = wj.Scene(channel, bridges="minimal", body_forces=("gravity",),
-                     record=("center_of_mass", "bridges"))
+    scene = wj.Scene(
+        channel, bridges="minimal", body_forces=("gravity",), record=("center_of_mass", "bridges")
+    )
     return particles, scene
 
 
@@ -65,10 +65,12 @@ def test_vmap_equals_sequential():
     states = wj.initial_states(scene, particles, batch)
     res = wj.run(scene, states, batch, 1500, record_every=500)
     for b in range(3):
-        single = wj.Params(dt=5e-4, gravity=float(gravity[b]), tilt=float(tilts[b]),
-                           rupture_separation=0.01)
-        one = wj.run(scene, wj.initial_state(scene, particles, single), single, 1500,
-                     record_every=500)
+        single = wj.Params(
+            dt=5e-4, gravity=float(gravity[b]), tilt=float(tilts[b]), rupture_separation=0.01
+        )
+        one = wj.run(
+            scene, wj.initial_state(scene, particles, single), single, 1500, record_every=500
+        )
         np.testing.assert_allclose(res.state.position[b], one.state.position, rtol=0, atol=1e-10)
         np.testing.assert_array_equal(res["bridges"][b], one["bridges"])
     # the batch really differs: the steepest, heaviest pile has lost bridges
@@ -190,8 +192,9 @@ def test_energy_books_with_drag_gravity_and_bridges():
     scene = scene.with_(drag=True, record=("total_energy",))
     residuals = []
     for dt in (2e-4, 1e-4):
-        params = wj.Params(dt=dt, gravity=3.0, tilt=math.radians(70), drag=0.1,
-                           rupture_separation=0.02)
+        params = wj.Params(
+            dt=dt, gravity=3.0, tilt=math.radians(70), drag=0.1, rupture_separation=0.02
+        )
         s = wj.initial_state(scene, particles, params)
         e0 = float(wj.observables.total_energy(scene, s, params))
         res = wj.run(scene, s, params, int(3.0 / dt), record_every=int(0.5 / dt))

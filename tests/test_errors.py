@@ -45,8 +45,7 @@ def test_unknown_parameter_name():
 def test_nan_positions_and_bad_shapes(pair):
     p, scene = pair
     with pytest.raises(wj.InvalidInputError, match="NaN"):
-        wj.initial_state(scene, p._replace(position=np.array([[1.0, np.nan], [2, 2]])),
-                         wj.Params())
+        wj.initial_state(scene, p._replace(position=np.array([[1.0, np.nan], [2, 2]])), wj.Params())
     with pytest.raises(wj.InvalidInputError, match="shape"):
         wj.make_particles(np.zeros((3, 3)), 0.5)
 
@@ -110,5 +109,6 @@ def test_guard_accepts_thesis_settings():
     """The guard must not refuse the thesis's own runs (dt = 1e-4, A = 1e3, alpha = 0.5)."""
     parts, channel = wj.scenes.regular_pile(3)
     scene = wj.Scene(channel, bridges="minimal", body_forces="gravity")
-    wj.stability.check_time_step(scene, parts, wj.Params(dt=1e-4, gravity=1.0,
-                                                         tilt=math.radians(80)))
+    wj.stability.check_time_step(
+        scene, parts, wj.Params(dt=1e-4, gravity=1.0, tilt=math.radians(80))
+    )

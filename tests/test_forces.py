@@ -26,8 +26,14 @@ def test_spring_hand_values(alpha):
 
 
 @pytest.mark.parametrize(
-    "law", [forces.Spring(0.5), forces.Spring(1.0), forces.Spring(1.5), forces.Schulz(),
-            forces.LennardJones()]
+    "law",
+    [
+        forces.Spring(0.5),
+        forces.Spring(1.0),
+        forces.Spring(1.5),
+        forces.Schulz(),
+        forces.LennardJones(),
+    ],
 )
 def test_force_is_minus_energy_gradient(law):
     contact, reduced = 1.2, 0.3
@@ -80,8 +86,9 @@ def test_minimal_bridge_energy_and_smooth_limit():
 
 
 def test_soulie_bridge_hand_value_and_energy():
-    p = P.replace(surface_tension=0.2, soulie_a=-30.0, soulie_b=0.1, soulie_c=0.05,
-                  rupture_separation=0.05)
+    p = P.replace(
+        surface_tension=0.2, soulie_a=-30.0, soulie_b=0.1, soulie_c=0.05, rupture_separation=0.05
+    )
     law = forces.SoulieBridge()
     s = jnp.asarray(0.02)
     f, u = law.pair(s, 0.4, 0.6, p)

@@ -18,8 +18,16 @@ SCENE = wj.Scene(
     record=("center_of_mass",),
 )
 PARTICLES = wj.make_particles([[2.0, 3.0], [3.0, 3.0]], 0.5, mobile=[False, True])
-BASE = wj.Params(dt=1e-3, gravity=1.1, tilt=float(np.radians(88.0)), rupture_separation=0.01,
-                 rupture_width=2e-3, drag=1.0, drive_amplitude=0.05, capillary_force=1.0)
+BASE = wj.Params(
+    dt=1e-3,
+    gravity=1.1,
+    tilt=float(np.radians(88.0)),
+    rupture_separation=0.01,
+    rupture_width=2e-3,
+    drag=1.0,
+    drive_amplitude=0.05,
+    capillary_force=1.0,
+)
 NAMES = ("gravity", "tilt", "rupture_separation", "drive_amplitude", "capillary_force")
 STATE = wj.initial_state(SCENE, PARTICLES, BASE, max_rupture_separation=0.05)
 

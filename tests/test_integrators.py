@@ -75,8 +75,9 @@ def test_gear_stability_limit_backs_the_guard():
 
 def test_verlet_second_order():
     def verlet_error(dt):
-        d = jnp.stack([jnp.asarray([[1.0, 0.0]]), jnp.asarray([[0.0, 1.0]]),
-                       jnp.asarray([[-1.0, 0.0]])])
+        d = jnp.stack(
+            [jnp.asarray([[1.0, 0.0]]), jnp.asarray([[0.0, 1.0]]), jnp.asarray([[-1.0, 0.0]])]
+        )
         for _ in range(int(round(10 / dt))):
             p = integrators.verlet_drift(d, dt)
             d = integrators.verlet_kick(p, oscillator(p[0], p[1]), dt)

@@ -10,15 +10,16 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from . import (  # noqa: E402
-    scenes,
-    theory,
     bridges,
     engine,
     forces,
     integrators,
     neighbors,
     observables,
+    render,
+    scenes,
     stability,
+    theory,
 )
 from .boundaries import Channel, PeriodicBox  # noqa: E402
 from .errors import (  # noqa: E402
@@ -81,6 +82,9 @@ __all__ = [
     "make_particles",
     "neighbors",
     "observables",
+    "render",
+    "scenes",
+    "theory",
     "run",
     "simulate",
     "stability",

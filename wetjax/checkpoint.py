@@ -39,7 +39,8 @@ def save(path: str, state: SimState, metadata: dict | None = None) -> None:
         "cutoff": state.cutoff,
         "skin": state.skin,
         "max_occupancy": int(nbrs.max_occupancy),
-        "cell_list_capacity": None if nbrs.cell_list_capacity is None
+        "cell_list_capacity": None
+        if nbrs.cell_list_capacity is None
         else int(nbrs.cell_list_capacity),
         "metadata": metadata or {},
     }
@@ -84,8 +85,9 @@ def load(path: str, scene) -> SimState:
     batched = derivs.ndim == 4
     pos = derivs[..., 0, :, :]
     # a list with the right static fields; its arrays are then replaced by the saved ones
-    lists, _ = neighbors.allocate_common(scene.boundary, cutoff, skin,
-                                         pos if batched else pos[None])
+    lists, _ = neighbors.allocate_common(
+        scene.boundary, cutoff, skin, pos if batched else pos[None]
+    )
     template = lists if batched else jax.tree_util.tree_map(lambda x: x[0], lists)
     template = dataclasses.replace(
         template,
@@ -93,19 +95,37 @@ def load(path: str, scene) -> SimState:
         cell_list_capacity=info["cell_list_capacity"],
     )
     skeleton = SimState(
-        derivatives=derivs, radius=None, mass=None, species=None, mobile=None,
-        neighbors=template, reference_position=None,
+        derivatives=derivs,
+        radius=None,
+        mass=None,
+        species=None,
+        mobile=None,
+        neighbors=template,
+        reference_position=None,
         bridges=None if ".bridges" not in arrays else arrays[".bridges"],
-        ruptures_per_disk=None if ".ruptures_per_disk" not in arrays
+        ruptures_per_disk=None
+        if ".ruptures_per_disk" not in arrays
         else arrays[".ruptures_per_disk"],
-        time=None, step=None, books=None, failed_step=None, cutoff=cutoff, skin=skin,
+        time=None,
+        step=None,
+        books=None,
+        failed_step=None,
+        cutoff=cutoff,
+        skin=skin,
     )
     # rebuild the full pytree structure, then fill every leaf from the file by its path
     from .state import Books
 
     skeleton = skeleton.replace(
-        radius=0, mass=0, species=0, mobile=0, reference_position=0, time=0, step=0,
-        failed_step=0, books=Books(*([0] * len(Books._fields))),
+        radius=0,
+        mass=0,
+        species=0,
+        mobile=0,
+        reference_position=0,
+        time=0,
+        step=0,
+        failed_step=0,
+        books=Books(*([0] * len(Books._fields))),
     )
     flat, treedef = jax.tree_util.tree_flatten_with_path(skeleton)
     missing = [jax.tree_util.keystr(p) for p, _ in flat if jax.tree_util.keystr(p) not in arrays]
@@ -116,7 +136,7 @@ def load(path: str, scene) -> SimState:
 
 
 def saver(path: str, every_chunks: int = 1, metadata: dict | None = None):
-    """An ``on_chunk`` hook for :func:`wetjax.run` that checkpoints every ``every_chunks`` chunks."""
+    """An ``on_chunk`` hook for :func:`wetjax.run`: a checkpoint every ``every_chunks`` chunks."""
     count = {"n": 0}
 
     def hook(state):

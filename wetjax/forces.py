@@ -251,13 +251,18 @@ class SoulieBridge:
         return force, energy
 
     def contact_force(self, params):
-        return math.pi * params.surface_tension * 0.5 * (math.exp(params.soulie_b) + params.soulie_c)
+        return (
+            math.pi * params.surface_tension * 0.5 * (math.exp(params.soulie_b) + params.soulie_c)
+        )
 
 
 BridgeLaw = MinimalBridge | SoulieBridge
 
-BRIDGE_LAWS = {"minimal": MinimalBridge, "minimal_smooth": lambda: MinimalBridge(True),
-               "soulie": SoulieBridge}
+BRIDGE_LAWS = {
+    "minimal": MinimalBridge,
+    "minimal_smooth": lambda: MinimalBridge(True),
+    "soulie": SoulieBridge,
+}
 
 
 def bridge_law(name_or_law) -> BridgeLaw | None:

@@ -14,7 +14,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax_md import partition
 
 CAPACITY_MULTIPLIER = 1.25
@@ -42,7 +41,9 @@ def neighbor_fns(boundary, cutoff: float, skin: float):
 def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int = 0):
     """Allocate a list on the host for one configuration."""
     fns = neighbor_fns(boundary, cutoff, skin)
-    return fns.allocate(boundary.cell_positions(jnp.asarray(position)), extra_capacity=extra_capacity)
+    return fns.allocate(
+        boundary.cell_positions(jnp.asarray(position)), extra_capacity=extra_capacity
+    )
 
 
 def rebuild(boundary, cutoff: float, skin: float, position, neighbors):

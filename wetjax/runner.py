@@ -45,8 +45,9 @@ def _check_x64(scene: Scene):
         )
 
 
-def interaction_range(scene: Scene, max_radius: float, params: Params,
-                      max_rupture_separation: float | None = None) -> float:
+def interaction_range(
+    scene: Scene, max_radius: float, params: Params, max_rupture_separation: float | None = None
+) -> float:
     """Largest centre distance at which two disks still interact (the neighbour cutoff before
     the skin): the repulsion range, or contact + the largest rupture separation for bridges, so no
     bridge can leave the list before it ruptures."""
@@ -82,8 +83,18 @@ def _validate(scene, particles_seq, params, skin, check_dt):
             raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
 
 
-def _assemble(scene: Scene, cutoff: float, skin: float, position, velocity, radius, species,
-              mobile, nbrs, params) -> SimState:
+def _assemble(
+    scene: Scene,
+    cutoff: float,
+    skin: float,
+    position,
+    velocity,
+    radius,
+    species,
+    mobile,
+    nbrs,
+    params,
+) -> SimState:
     """Pure part of the initialisation (vmappable): initial bridges, derivatives, books."""
     dtype = position.dtype
     mass = jnp.pi * radius * radius
@@ -96,8 +107,9 @@ def _assemble(scene: Scene, cutoff: float, skin: float, position, velocity, radi
         ruptures = jnp.zeros(position.shape[0], jnp.int32)
 
     def acceleration(r, v):
-        ev = engine.evaluate(scene, params, r, v, radius, mass, mobile, nbrs.idx, bridges,
-                             hysteresis=False)
+        ev = engine.evaluate(
+            scene, params, r, v, radius, mass, mobile, nbrs.idx, bridges, hysteresis=False
+        )
         return ev.force / mass[:, None]
 
     if scene.integrator == "gear5":
@@ -158,8 +170,14 @@ def initial_state(
     studies that probe instability on purpose).
     """
     return initial_states(
-        scene, [particles], params, skin=skin, max_rupture_separation=max_rupture_separation,
-        extra_capacity=extra_capacity, check_dt=check_dt, _single=True,
+        scene,
+        [particles],
+        params,
+        skin=skin,
+        max_rupture_separation=max_rupture_separation,
+        extra_capacity=extra_capacity,
+        check_dt=check_dt,
+        _single=True,
     )
 
 
@@ -257,8 +275,15 @@ def _compiled_chunk(scene: Scene, n_records: int, every: int, param_axes):
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
 
 
-def simulate(scene: Scene, state: SimState, params: Params, steps: int, record_every: int,
-             *, axis_name: str | None = None):
+def simulate(
+    scene: Scene,
+    state: SimState,
+    params: Params,
+    steps: int,
+    record_every: int,
+    *,
+    axis_name: str | None = None,
+):
     """Pure, differentiable run of ``steps`` steps recording every ``record_every`` steps.
 
     Returns (final state, records with a leading time axis). No overflow repair is possible
@@ -275,8 +300,10 @@ def simulate(scene: Scene, state: SimState, params: Params, steps: int, record_e
 def check_run(state: SimState) -> None:
     """Raise if a (pure) run overflowed its neighbour list, lost a bridge or went unstable."""
     if bool(jnp.any(neighbors.overflowed(state.neighbors))):
-        raise RuntimeError("the neighbour list overflowed during the run: allocate more capacity "
-                           "(extra_capacity) or use wetjax.run, which repairs overflow")
+        raise RuntimeError(
+            "the neighbour list overflowed during the run: allocate more capacity "
+            "(extra_capacity) or use wetjax.run, which repairs overflow"
+        )
     if bool(jnp.any(state.books.lost_bridges > 0)):
         raise LostBridgeError("a bridged pair left the neighbour list before it ruptured")
     failed = np.asarray(state.failed_step)
@@ -391,18 +418,21 @@ def run(
         fn = _compiled_chunk(scene, n_rec, k, axes)
         new, recs = fn(state, cparams)
         if bool(jnp.any(neighbors.overflowed(new.neighbors))):
-            state, extra = reallocate(scene, state, 2 * extra + 8)
+            state, extra = reallocate(scene, state, 2 * extra + 2)
             continue  # re-run this chunk with the larger list: no step is lost
         recs = jax.device_get(recs)
         failed = np.asarray(new.failed_step)
         if np.any(failed >= 0):
             records.append(_trim(recs, failed, batched))
             first = int(failed[failed >= 0].min())
-            raise UnstableRunError(first, float(np.max(np.asarray(new.time))), new,
-                                   _concat(records, batched))
+            raise UnstableRunError(
+                first, float(np.max(np.asarray(new.time))), new, _concat(records, batched)
+            )
         if bool(jnp.any(new.books.lost_bridges > 0)):
-            raise LostBridgeError("a bridged pair left the neighbour list before it ruptured; "
-                                  "this is a bug in the cutoff logic -- please report it")
+            raise LostBridgeError(
+                "a bridged pair left the neighbour list before it ruptured; "
+                "this is a bug in the cutoff logic -- please report it"
+            )
         records.append(recs)
         state = new
         done += n

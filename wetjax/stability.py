@@ -52,8 +52,10 @@ def contact_frequency(scene, particles, params: Params) -> tuple[float, str]:
         forces["weight of the column"] = 2.0 * layers * m_large * p.gravity
     if any(type(b).__name__ == "CosineDrive" for b in scene.body_forces):
         forces["drive"] = p.drive_amplitude * max(layers, 1.0)
-    velocity = 0.0 if particles.velocity is None else float(
-        np.max(np.linalg.norm(np.asarray(particles.velocity), axis=-1))
+    velocity = (
+        0.0
+        if particles.velocity is None
+        else float(np.max(np.linalg.norm(np.asarray(particles.velocity), axis=-1)))
     )
     force_name = max(forces, key=forces.get)
     overlap = law.overlap_for_force(forces[force_name], reduced, p)

@@ -20,9 +20,9 @@ class Books(NamedTuple):
     bridge ruptures (exactly f_LB S_c each for the minimal model); ``drag`` and ``damping`` the
     work done against eq. 1.5 and eq. 4.3. Bridge formation books nothing: the bridge energy
     ``f_LB s`` is continuous at contact, and the error of switching the pull on at the first step
-    with s <= 0 is integration error (unbiased, shrinking with dt; tests/test_energy_books.py). Powers hold the previous step's value
-    for the trapezoidal rule. ``lost_bridges`` must stay 0 (a bridged pair that left the
-    neighbour list before rupturing).
+    with s <= 0 is integration error (unbiased, shrinking with dt). Powers hold the previous
+    step's value for the trapezoidal rule. ``lost_bridges`` must stay 0 (a bridged pair that
+    left the neighbour list before rupturing).
     """
 
     bridges_formed: jax.Array

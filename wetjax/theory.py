@@ -16,15 +16,19 @@ def critical_angle(radius: float, gap: float) -> float:
 
 def dry_support_forces(mass: float, gravity: float, tilt: float, theta_c: float):
     """(F1, F2) of the dry force balance of section 2.2.2:
-    ``F1 = m g sin(theta_c + theta) / sin 2theta_c``, ``F2 = m g sin(theta_c - theta)/sin 2theta_c``.
+    ``F1 = m g sin(theta_c + theta) / sin 2theta_c``,
+    ``F2 = m g sin(theta_c - theta) / sin 2theta_c``.
     F2 < 0 (the support would have to pull) means the dry pile yields."""
     s = math.sin(2.0 * theta_c)
-    return (mass * gravity * math.sin(theta_c + tilt) / s,
-            mass * gravity * math.sin(theta_c - tilt) / s)
+    return (
+        mass * gravity * math.sin(theta_c + tilt) / s,
+        mass * gravity * math.sin(theta_c - tilt) / s,
+    )
 
 
-def critical_gravity(layers: int, tilt: float, theta_c: float, mass: float,
-                     capillary_force: float = 1.0) -> float:
+def critical_gravity(
+    layers: int, tilt: float, theta_c: float, mass: float, capillary_force: float = 1.0
+) -> float:
     """g_c of eq. 2.6: ``g_c = f / (l m) sin 2theta_c / sin(theta - theta_c)`` (inf for theta <=
     theta_c, where the pile holds for any g)."""
     if tilt <= theta_c:
