@@ -1,0 +1,315 @@
+"""Accuracy study (thesis section 1.3.2, Fig. 1.7, and beyond).
+
+    python experiments/accuracy.py            # quick setting (minutes on 2 cores)
+    python experiments/accuracy.py --full     # full setting (longer runs, more dt, A up to 1e6)
+
+Writes figures/accuracy_fig1_7.png, accuracy_work_precision.png, accuracy_stability.png, the
+JSON of every plotted number (figures/accuracy.json, with the setting that made it) and the
+time-step recommendation table, which it also writes into README.md between the dt-table markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import re
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wetjax as wj  # noqa: E402
+from wetjax import accuracy, scenes, stability  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIG = os.path.join(ROOT, "figures")
+LAWS = {
+    "schulz": "Schulz",
+    "lennard_jones": "LJ",
+    "nonlinear_spring": "non-linear spring",
+    "hertz": "Hertz",
+}
+FRACTIONS = (1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0)
+
+
+def gas(n: int, bidisperse: bool, seed: int = 0, temperature: float = 0.1):
+    particles, box = scenes.random_box(n, 0.3, bidisperse=bidisperse, seed=seed)
+    return scenes.thermal_velocities(particles, temperature, seed=seed + 1), box
+
+
+def guard_dt(scene, particles, params) -> float:
+    return stability.max_stable_time_step(scene, particles, params)
+
+
+def fig_1_7(cfg) -> dict:
+    """Standard deviation of the total energy (per disk) against dt."""
+    out = {}
+    for law in LAWS:
+        for bidisperse in (False, True):
+            particles, box = gas(cfg["n"], bidisperse)
+            scene = wj.Scene(box, repulsion=law)
+            params = wj.Params(stiffness=1e3)
+            safe = guard_dt(scene, particles, params.replace(dt=1e-4))
+            rows = []
+            for frac in cfg["fractions"]:
+                tr = accuracy.energy_trace(scene, particles, params.replace(dt=safe * frac),
+                                           cfg["t_end"])
+                std = float(np.std(tr.total_energy) / cfg["n"]) if tr.stable else math.nan
+                rows.append({"dt": tr.dt, "std_energy_per_disk": std, "stable": tr.stable})
+            gamma, pref = accuracy.power_law_fit([r["dt"] for r in rows],
+                                                 [r["std_energy_per_disk"] for r in rows])
+            key = f"{law}_{'B' if bidisperse else 'M'}"
+            out[key] = {"law": law, "bidisperse": bidisperse, "guard_dt": safe, "rows": rows,
+                        "gamma": gamma, "prefactor": pref}
+            print(f"fig 1.7 {key}: gamma = {gamma:.2f}", flush=True)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for key, series in out.items():
+        x = [r["dt"] for r in series["rows"]]
+        y = [r["std_energy_per_disk"] for r in series["rows"]]
+        ax.loglog(x, y, "o-" if series["bidisperse"] else "s--",
+                  label=f"{LAWS[series['law']]} {key[-1]}: $\\gamma$={series['gamma']:.2f}")
+    ax.set_xlabel("dt")
+    ax.set_ylabel("std of total energy per disk")
+    ax.set_title(f"Fig. 1.7: N = {cfg['n']} gas, Gear-5 ({cfg['setting']})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(FIG, "accuracy_fig1_7.png"), dpi=120)
+    plt.close(fig)
+    return out
+
+
+def rms_distance(box, a, b) -> float:
+    d = np.asarray(box.displacement(a, b))
+    return float(np.sqrt(np.mean(np.sum(d * d, -1))))
+
+
+def work_precision(cfg) -> dict:
+    """Trajectory error at a fixed time and energy error against wall time, Gear-5 vs Verlet."""
+    cases = [(law, None) for law in LAWS] + [("hertz", "minimal")]
+    out = {}
+    for law, bridges in cases:
+        particles, box = gas(cfg["n"], True, seed=5)
+        base = wj.Scene(box, repulsion=law, bridges=bridges)
+        params = wj.Params(stiffness=1e3, rupture_separation=0.01)
+        safe = guard_dt(base, particles, params.replace(dt=1e-4))
+        ref_dt = safe * cfg["fractions"][0] / cfg["reference_refinement"]
+        ref_pos, t_ref, _ = accuracy.final_positions(base, particles, params.replace(dt=ref_dt),
+                                                     cfg["t_traj"] * 1.0)
+        key = law + ("+bridges" if bridges else "")
+        out[key] = {"guard_dt": safe, "reference_dt": ref_dt, "t": t_ref, "integrators": {}}
+        for integrator in ("gear5", "verlet"):
+            scene = base.with_(integrator=integrator)
+            rows = []
+            for frac in cfg["fractions"]:
+                dt = safe * frac
+                # same end time as the reference: steps*dt must equal t_ref
+                steps = int(round(t_ref / dt))
+                if abs(steps * dt - t_ref) > 1e-9 * t_ref or steps % accuracy.CHUNK:
+                    dt = t_ref / max(accuracy.CHUNK, round(steps / accuracy.CHUNK)
+                                     * accuracy.CHUNK)
+                p = params.replace(dt=dt)
+                try:
+                    pos, _, wall = accuracy.final_positions(scene, particles, p, t_ref)
+                    err = rms_distance(box, pos, ref_pos)
+                except wj.UnstableRunError:
+                    err, wall = math.nan, math.nan
+                tr = accuracy.energy_trace(scene, particles, p, cfg["t_end"])
+                e_err = (float(np.max(np.abs(tr.total_energy - tr.total_energy[0]))
+                               / abs(tr.total_energy[0])) if tr.stable else math.nan)
+                rows.append({"dt": dt, "trajectory_error": err, "wall_seconds": wall,
+                             "relative_energy_error": e_err,
+                             "wall_seconds_energy_run": tr.wall_seconds,
+                             "energy_run_steps": tr.steps})
+            order, _ = accuracy.power_law_fit([r["dt"] for r in rows],
+                                              [r["trajectory_error"] for r in rows])
+            e_order, e_pref = accuracy.power_law_fit([r["dt"] for r in rows],
+                                                     [r["relative_energy_error"] for r in rows])
+            out[key]["integrators"][integrator] = {"rows": rows, "trajectory_order": order,
+                                                   "energy_order": e_order,
+                                                   "energy_prefactor": e_pref}
+            print(f"work-precision {key} {integrator}: trajectory order {order:.2f}, "
+                  f"energy order {e_order:.2f}", flush=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for key, case in out.items():
+        for integrator, data in case["integrators"].items():
+            w = [r["wall_seconds"] for r in data["rows"]]
+            style = "o-" if integrator == "gear5" else "x--"
+            axes[0].loglog(w, [r["trajectory_error"] for r in data["rows"]], style,
+                           label=f"{key} {integrator}")
+            axes[1].loglog([r["wall_seconds_energy_run"] for r in data["rows"]],
+                           [r["relative_energy_error"] for r in data["rows"]], style,
+                           label=f"{key} {integrator}")
+    axes[0].set_xlabel("wall time to t (s)")
+    axes[0].set_ylabel("RMS position error at t vs reference")
+    axes[1].set_xlabel("wall time (s)")
+    axes[1].set_ylabel("max relative energy error")
+    axes[0].legend(fontsize=6)
+    fig.suptitle(f"Work-precision, N = {cfg['n']} bidisperse gas ({cfg['setting']})")
+    fig.tight_layout()
+    fig.savefig(os.path.join(FIG, "accuracy_work_precision.png"), dpi=120)
+    plt.close(fig)
+    return out
+
+
+def two_disk_impact(speed: float):
+    return wj.make_particles([[3.0, 4.0], [4.2, 4.0]], 0.5,
+                             velocity=[[speed / 2, 0.0], [-speed / 2, 0.0]])
+
+
+def stability_cases(cfg) -> dict:
+    """Largest stable dt against the guard's dt for stiff and extreme cases."""
+    out = {"stiffness": [], "impacts": [], "small_rupture_length": []}
+    grid = cfg["stability_grid"]
+    for law in ("nonlinear_spring", "hertz"):
+        for stiffness in cfg["stiffnesses"]:
+            particles, box = gas(cfg["n"], True, seed=7)
+            scene = wj.Scene(box, repulsion=law)
+            params = wj.Params(stiffness=stiffness, dt=1e-4)
+            safe = guard_dt(scene, particles, params)
+            best, rows = accuracy.largest_stable_dt(scene, particles, params,
+                                                    cfg["t_stability"], [safe * g for g in grid])
+            out["stiffness"].append({"law": law, "stiffness": stiffness, "guard_dt": safe,
+                                     "largest_stable_dt": best, "rows": rows})
+            print(f"stability {law} A={stiffness:g}: guard {safe:.3g}, largest stable {best}",
+                  flush=True)
+    for law in ("nonlinear_spring", "hertz"):
+        for speed in cfg["impact_speeds"]:
+            particles = two_disk_impact(speed)
+            scene = wj.Scene(wj.PeriodicBox(8.0), repulsion=law)
+            params = wj.Params(dt=1e-4)
+            safe = guard_dt(scene, particles, params)
+            best, rows = accuracy.largest_stable_dt(scene, particles, params,
+                                                    3.0 / speed, [safe * g for g in grid])
+            out["impacts"].append({"law": law, "relative_speed": speed, "guard_dt": safe,
+                                   "largest_stable_dt": best, "rows": rows})
+            print(f"impact {law} v={speed:g}: guard {safe:.3g}, largest stable {best}",
+                  flush=True)
+    # S_c = 1e-4 next to the equilibrium overlap (f_LB/eps)^2 = 1.6e-5 of the non-linear spring:
+    # does the number of ruptures converge with dt?
+    particles, box = gas(cfg["n"], True, seed=9, temperature=0.02)
+    scene = wj.Scene(box, repulsion="nonlinear_spring", bridges="minimal")
+    params = wj.Params(dt=1e-4, rupture_separation=1e-4)
+    safe = guard_dt(scene, particles, params)
+    for frac in cfg["fractions"]:
+        s = wj.initial_state(scene, particles, params.replace(dt=safe * frac), check_dt=False)
+        steps = accuracy.steps_for(cfg["t_stability"], safe * frac)
+        res = wj.run(scene, s, params.replace(dt=safe * frac), steps,
+                     chunk_steps=accuracy.CHUNK)
+        out["small_rupture_length"].append({"dt": safe * frac, "steps": steps,
+                                            "ruptures": int(res.state.books.bridges_ruptured),
+                                            "formed": int(res.state.books.bridges_formed)})
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for law in ("nonlinear_spring", "hertz"):
+        rows = [r for r in out["stiffness"] if r["law"] == law]
+        axes[0].loglog([r["stiffness"] for r in rows], [r["guard_dt"] for r in rows], "--",
+                       label=f"{law} guard")
+        axes[0].loglog([r["stiffness"] for r in rows],
+                       [r["largest_stable_dt"] or np.nan for r in rows], "o-",
+                       label=f"{law} measured")
+        rows = [r for r in out["impacts"] if r["law"] == law]
+        axes[1].loglog([r["relative_speed"] for r in rows], [r["guard_dt"] for r in rows], "--",
+                       label=f"{law} guard")
+        axes[1].loglog([r["relative_speed"] for r in rows],
+                       [r["largest_stable_dt"] or np.nan for r in rows], "o-",
+                       label=f"{law} measured")
+    axes[0].set_xlabel("stiffness A")
+    axes[0].set_ylabel("dt")
+    axes[0].set_title("gas: largest stable dt")
+    axes[1].set_xlabel("head-on relative speed")
+    axes[1].set_title("two-disk impact: largest stable dt")
+    for ax in axes:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(FIG, "accuracy_stability.png"), dpi=120)
+    plt.close(fig)
+    return out
+
+
+def dt_table(cfg, work) -> list[dict]:
+    """dt for a relative energy error of 1e-4 and 1e-6 per law (A = 1e3), from the power-law
+    fit of the Gear-5 energy error, with the measured cost."""
+    rows = []
+    for key, case in work.items():
+        g = case["integrators"]["gear5"]
+        order, pref = g["energy_order"], g["energy_prefactor"]
+        fine = g["rows"][0]
+        us_per_kds = fine["wall_seconds_energy_run"] / fine["energy_run_steps"] / cfg["n"] * 1e9
+        row = {"case": key, "stiffness": 1e3, "energy_order": order,
+               "cost_us_per_1000_disk_steps": us_per_kds}
+        for target in (1e-4, 1e-6):
+            dt = (target / pref) ** (1.0 / order) if order > 0 else math.nan
+            row[f"dt_for_{target:g}"] = dt
+            row[f"cost_us_per_1000_disks_per_unit_time_{target:g}"] = us_per_kds / dt
+        rows.append(row)
+    return rows
+
+
+def write_readme_table(rows, setting) -> str:
+    lines = [
+        f"Generated by `python experiments/accuracy.py` ({setting} setting), Gear-5, float64, "
+        "N = 100 bidisperse gas at area fraction 0.3 and kinetic energy 0.1 per disk, A = 1e3:",
+        "",
+        "| law | energy error order | dt for rel. energy error 1e-4 | dt for 1e-6 "
+        "| cost (µs per 1000 disk-steps) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['energy_order']:.2f} | {r['dt_for_0.0001']:.2g} | "
+                     f"{r['dt_for_1e-06']:.2g} | {r['cost_us_per_1000_disk_steps']:.0f} |")
+    table = "\n".join(lines)
+    readme = os.path.join(ROOT, "README.md")
+    text = open(readme).read()
+    block = f"<!-- dt-table:start -->\n{table}\n<!-- dt-table:end -->"
+    if "<!-- dt-table:start -->" in text:
+        text = re.sub(r"<!-- dt-table:start -->.*?<!-- dt-table:end -->", block, text,
+                      flags=re.S)
+    else:
+        text += f"\n## Time-step recommendations\n\n{block}\n"
+    with open(readme, "w") as f:
+        f.write(text)
+    return table
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--full", action="store_true")
+    ap.add_argument("--only", choices=("fig", "work", "stability"), default=None)
+    args = ap.parse_args(argv)
+    if args.full:
+        cfg = {"setting": "full", "n": 100, "t_end": 20.0, "t_traj": 1.0,
+               "fractions": (1 / 32,) + FRACTIONS, "reference_refinement": 8,
+               "stiffnesses": (1e2, 1e3, 1e4, 1e5, 1e6), "impact_speeds": (1.0, 10.0, 100.0),
+               "stability_grid": (0.5, 1, 2, 4, 8, 16, 32), "t_stability": 5.0}
+    else:
+        cfg = {"setting": "quick", "n": 100, "t_end": 2.0, "t_traj": 0.25,
+               "fractions": FRACTIONS, "reference_refinement": 4,
+               "stiffnesses": (1e2, 1e3, 1e4, 1e6), "impact_speeds": (1.0, 10.0),
+               "stability_grid": (1, 2, 4, 8, 16), "t_stability": 1.0}
+    os.makedirs(FIG, exist_ok=True)
+    path = os.path.join(FIG, "accuracy.json")
+    result = json.load(open(path)) if os.path.exists(path) and args.only else {}
+    result.update({"setting": cfg["setting"], "config": {k: v for k, v in cfg.items()},
+                   "machine": f"{platform.machine()}, {os.cpu_count()} cores, JAX CPU",
+                   "command": "python experiments/accuracy.py" + (" --full" if args.full else ""),
+                   "guard_max_omega_dt": stability.MAX_OMEGA_DT})
+    if args.only in (None, "fig"):
+        result["fig_1_7"] = fig_1_7(cfg)
+    if args.only in (None, "work"):
+        result["work_precision"] = work_precision(cfg)
+        result["dt_table"] = dt_table(cfg, result["work_precision"])
+        print(write_readme_table(result["dt_table"], cfg["setting"]))
+    if args.only in (None, "stability"):
+        result["stability"] = stability_cases(cfg)
+    with open(path, "w") as f:
+        json.dump(result, f, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

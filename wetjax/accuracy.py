@@ -1,0 +1,105 @@
+"""Measurements behind the accuracy study (thesis section 1.3.2, Fig. 1.7, and beyond): energy
+fluctuation against dt, error against wall time, and the largest stable time step.
+
+Each function compiles its scene once: dt is a dynamic parameter and the chunk length is fixed,
+so sweeping dt re-uses one program. Wall times are measured on compiled, warmed-up code.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from . import observables
+from .errors import UnstableRunError
+from .parameters import Params
+from .particles import Particles
+from .runner import initial_state, run
+from .scene import Scene
+
+CHUNK = 500  # steps per compiled chunk (and the record interval)
+
+
+def steps_for(t_end: float, dt: float, unit: int = CHUNK) -> int:
+    """Number of steps, a multiple of ``unit``, closest to t_end / dt (at least one unit)."""
+    return max(unit, int(round(t_end / dt / unit)) * unit)
+
+
+class EnergyTrace(NamedTuple):
+    dt: float
+    steps: int
+    time: np.ndarray
+    total_energy: np.ndarray
+    wall_seconds: float
+    stable: bool
+    failed_step: int | None
+
+
+def energy_trace(scene: Scene, particles: Particles, params: Params, t_end: float,
+                 record_every: int = 100) -> EnergyTrace:
+    """Total energy every ``record_every`` steps up to ~t_end, and the wall time of the run
+    (compiled beforehand on a short run of the same chunk)."""
+    scene = scene.with_(record=("total_energy",))
+    state = initial_state(scene, particles, params, check_dt=False)
+    steps = steps_for(t_end, float(params.dt))
+    warm = run(scene, state, params, CHUNK, record_every=record_every, chunk_steps=CHUNK)
+    jax.block_until_ready(warm.state.derivatives)
+    t0 = time.perf_counter()
+    try:
+        res = run(scene, state, params, steps, record_every=record_every, chunk_steps=CHUNK)
+        wall = time.perf_counter() - t0
+        e0 = float(observables.total_energy(scene, state, params))
+        return EnergyTrace(float(params.dt), steps, np.concatenate([[0.0], res["time"]]),
+                           np.concatenate([[e0], res["total_energy"]]), wall, True, None)
+    except UnstableRunError as err:
+        return EnergyTrace(float(params.dt), steps, np.array([]), np.array([]),
+                           time.perf_counter() - t0, False, err.step)
+
+
+def power_law_fit(x, y) -> tuple[float, float]:
+    """(exponent, prefactor) of a least-squares fit y = prefactor x**exponent in log-log."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    keep = (x > 0) & (y > 0) & np.isfinite(y)
+    if keep.sum() < 2:
+        return math.nan, math.nan
+    slope, intercept = np.polyfit(np.log(x[keep]), np.log(y[keep]), 1)
+    return float(slope), float(math.exp(intercept))
+
+
+def final_positions(scene: Scene, particles: Particles, params: Params, t_end: float):
+    """Positions at ~t_end (steps a multiple of CHUNK), the exact end time and the wall time of
+    the warmed-up run."""
+    state = initial_state(scene.with_(record=()), particles, params, check_dt=False)
+    steps = steps_for(t_end, float(params.dt))
+    jax.block_until_ready(run(scene.with_(record=()), state, params, CHUNK,
+                              chunk_steps=CHUNK).state.derivatives)
+    t0 = time.perf_counter()
+    res = run(scene.with_(record=()), state, params, steps, chunk_steps=CHUNK)
+    jax.block_until_ready(res.state.derivatives)
+    return np.asarray(res.state.position), steps * float(params.dt), time.perf_counter() - t0
+
+
+def largest_stable_dt(scene: Scene, particles: Particles, params: Params, t_end: float,
+                      candidates, tolerance: float = 0.05) -> tuple[float | None, list[dict]]:
+    """Largest dt among ``candidates`` whose run to t_end neither fails (UnstableRunError) nor
+    drifts in total energy by more than ``tolerance`` relative to the initial kinetic+potential
+    energy scale. Returns (dt or None, per-candidate rows)."""
+    rows = []
+    best = None
+    for dt in sorted(candidates):
+        tr = energy_trace(scene, particles, params.replace(dt=dt), t_end)
+        if tr.stable:
+            scale = max(abs(tr.total_energy[0]), 1e-12)
+            drift = float(np.max(np.abs(tr.total_energy - tr.total_energy[0])) / scale)
+            ok = drift < tolerance
+        else:
+            drift, ok = math.inf, False
+        rows.append({"dt": dt, "stable": tr.stable, "failed_step": tr.failed_step,
+                     "relative_energy_drift": drift, "accepted": ok})
+        if ok:
+            best = dt
+    return best, rows
