@@ -98,21 +98,18 @@ def work_precision(cfg) -> dict:
         base = wj.Scene(box, repulsion=law, bridges=bridges)
         params = wj.Params(stiffness=1e3, rupture_separation=0.01)
         safe = guard_dt(base, particles, params.replace(dt=1e-4))
-        ref_dt = safe * cfg["fractions"][0] / cfg["reference_refinement"]
+        t_ref = cfg["t_traj"]
+        ref_dt = accuracy.dt_hitting(t_ref, safe * cfg["fractions"][0]
+                                     / cfg["reference_refinement"])
         ref_pos, t_ref, _ = accuracy.final_positions(base, particles, params.replace(dt=ref_dt),
-                                                     cfg["t_traj"] * 1.0)
+                                                     t_ref)
         key = law + ("+bridges" if bridges else "")
         out[key] = {"guard_dt": safe, "reference_dt": ref_dt, "t": t_ref, "integrators": {}}
         for integrator in ("gear5", "verlet"):
             scene = base.with_(integrator=integrator)
             rows = []
             for frac in cfg["fractions"]:
-                dt = safe * frac
-                # same end time as the reference: steps*dt must equal t_ref
-                steps = int(round(t_ref / dt))
-                if abs(steps * dt - t_ref) > 1e-9 * t_ref or steps % accuracy.CHUNK:
-                    dt = t_ref / max(accuracy.CHUNK, round(steps / accuracy.CHUNK)
-                                     * accuracy.CHUNK)
+                dt = accuracy.dt_hitting(t_ref, safe * frac)
                 p = params.replace(dt=dt)
                 try:
                     pos, _, wall = accuracy.final_positions(scene, particles, p, t_ref)
@@ -282,12 +279,12 @@ def main(argv=None) -> int:
     ap.add_argument("--only", choices=("fig", "work", "stability"), default=None)
     args = ap.parse_args(argv)
     if args.full:
-        cfg = {"setting": "full", "n": 100, "t_end": 20.0, "t_traj": 1.0,
+        cfg = {"setting": "full", "n": 100, "t_end": 20.0, "t_traj": 2.0,
                "fractions": (1 / 32,) + FRACTIONS, "reference_refinement": 8,
                "stiffnesses": (1e2, 1e3, 1e4, 1e5, 1e6), "impact_speeds": (1.0, 10.0, 100.0),
                "stability_grid": (0.5, 1, 2, 4, 8, 16, 32), "t_stability": 5.0}
     else:
-        cfg = {"setting": "quick", "n": 100, "t_end": 2.0, "t_traj": 0.25,
+        cfg = {"setting": "quick", "n": 100, "t_end": 2.0, "t_traj": 1.0,
                "fractions": FRACTIONS, "reference_refinement": 4,
                "stiffnesses": (1e2, 1e3, 1e4, 1e6), "impact_speeds": (1.0, 10.0),
                "stability_grid": (1, 2, 4, 8, 16), "t_stability": 1.0}

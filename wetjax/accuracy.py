@@ -70,17 +70,27 @@ def power_law_fit(x, y) -> tuple[float, float]:
     return float(slope), float(math.exp(intercept))
 
 
+TRAJECTORY_UNIT = 250  # step granularity of trajectory runs (dt is adjusted to hit t exactly)
+
+
 def final_positions(scene: Scene, particles: Particles, params: Params, t_end: float):
-    """Positions at ~t_end (steps a multiple of CHUNK), the exact end time and the wall time of
-    the warmed-up run."""
+    """Positions after exactly ``t_end / dt`` steps (dt must divide t_end into a multiple of
+    TRAJECTORY_UNIT steps), the end time and the wall time of the warmed-up run."""
     state = initial_state(scene.with_(record=()), particles, params, check_dt=False)
-    steps = steps_for(t_end, float(params.dt))
-    jax.block_until_ready(run(scene.with_(record=()), state, params, CHUNK,
-                              chunk_steps=CHUNK).state.derivatives)
+    steps = int(round(t_end / float(params.dt)))
+    unit = TRAJECTORY_UNIT
+    jax.block_until_ready(run(scene.with_(record=()), state, params, unit,
+                              chunk_steps=unit).state.derivatives)
     t0 = time.perf_counter()
-    res = run(scene.with_(record=()), state, params, steps, chunk_steps=CHUNK)
+    res = run(scene.with_(record=()), state, params, steps, chunk_steps=unit)
     jax.block_until_ready(res.state.derivatives)
     return np.asarray(res.state.position), steps * float(params.dt), time.perf_counter() - t0
+
+
+def dt_hitting(t_end: float, dt: float, unit: int = TRAJECTORY_UNIT) -> float:
+    """The dt closest to ``dt`` that reaches t_end in a whole multiple of ``unit`` steps."""
+    steps = max(unit, int(round(t_end / dt / unit)) * unit)
+    return t_end / steps
 
 
 def largest_stable_dt(scene: Scene, particles: Particles, params: Params, t_end: float,
