@@ -58,22 +58,34 @@ def fig_1_7(cfg) -> dict:
             safe = guard_dt(scene, particles, params.replace(dt=1e-4))
             rows = []
             for frac in cfg["fractions"]:
-                tr = accuracy.energy_trace(scene, particles, params.replace(dt=safe * frac),
-                                           cfg["t_end"])
+                tr = accuracy.energy_trace(
+                    scene, particles, params.replace(dt=safe * frac), cfg["t_end"]
+                )
                 std = float(np.std(tr.total_energy) / cfg["n"]) if tr.stable else math.nan
                 rows.append({"dt": tr.dt, "std_energy_per_disk": std, "stable": tr.stable})
-            gamma, pref = accuracy.power_law_fit([r["dt"] for r in rows],
-                                                 [r["std_energy_per_disk"] for r in rows])
+            gamma, pref = accuracy.power_law_fit(
+                [r["dt"] for r in rows], [r["std_energy_per_disk"] for r in rows]
+            )
             key = f"{law}_{'B' if bidisperse else 'M'}"
-            out[key] = {"law": law, "bidisperse": bidisperse, "guard_dt": safe, "rows": rows,
-                        "gamma": gamma, "prefactor": pref}
+            out[key] = {
+                "law": law,
+                "bidisperse": bidisperse,
+                "guard_dt": safe,
+                "rows": rows,
+                "gamma": gamma,
+                "prefactor": pref,
+            }
             print(f"fig 1.7 {key}: gamma = {gamma:.2f}", flush=True)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for key, series in out.items():
         x = [r["dt"] for r in series["rows"]]
         y = [r["std_energy_per_disk"] for r in series["rows"]]
-        ax.loglog(x, y, "o-" if series["bidisperse"] else "s--",
-                  label=f"{LAWS[series['law']]} {key[-1]}: $\\gamma$={series['gamma']:.2f}")
+        ax.loglog(
+            x,
+            y,
+            "o-" if series["bidisperse"] else "s--",
+            label=f"{LAWS[series['law']]} {key[-1]}: $\\gamma$={series['gamma']:.2f}",
+        )
     ax.set_xlabel("dt")
     ax.set_ylabel("std of total energy per disk")
     ax.set_title(f"Fig. 1.7: N = {cfg['n']} gas, Gear-5 ({cfg['setting']})")
@@ -99,10 +111,12 @@ def work_precision(cfg) -> dict:
         params = wj.Params(stiffness=1e3, rupture_separation=0.01)
         safe = guard_dt(base, particles, params.replace(dt=1e-4))
         t_ref = cfg["t_traj"]
-        ref_dt = accuracy.dt_hitting(t_ref, safe * cfg["fractions"][0]
-                                     / cfg["reference_refinement"])
-        ref_pos, t_ref, _ = accuracy.final_positions(base, particles, params.replace(dt=ref_dt),
-                                                     t_ref)
+        ref_dt = accuracy.dt_hitting(
+            t_ref, safe * cfg["fractions"][0] / cfg["reference_refinement"]
+        )
+        ref_pos, t_ref, _ = accuracy.final_positions(
+            base, particles, params.replace(dt=ref_dt), t_ref
+        )
         key = law + ("+bridges" if bridges else "")
         out[key] = {"guard_dt": safe, "reference_dt": ref_dt, "t": t_ref, "integrators": {}}
         for integrator in ("gear5", "verlet"):
@@ -117,31 +131,48 @@ def work_precision(cfg) -> dict:
                 except wj.UnstableRunError:
                     err, wall = math.nan, math.nan
                 tr = accuracy.energy_trace(scene, particles, p, cfg["t_end"])
-                e_err = (float(np.max(np.abs(tr.total_energy - tr.total_energy[0]))
-                               / abs(tr.total_energy[0])) if tr.stable else math.nan)
-                rows.append({"dt": dt, "trajectory_error": err, "wall_seconds": wall,
-                             "relative_energy_error": e_err,
-                             "wall_seconds_energy_run": tr.wall_seconds,
-                             "energy_run_steps": tr.steps})
-            order, _ = accuracy.power_law_fit([r["dt"] for r in rows],
-                                              [r["trajectory_error"] for r in rows])
-            e_order, e_pref = accuracy.power_law_fit([r["dt"] for r in rows],
-                                                     [r["relative_energy_error"] for r in rows])
-            out[key]["integrators"][integrator] = {"rows": rows, "trajectory_order": order,
-                                                   "energy_order": e_order,
-                                                   "energy_prefactor": e_pref}
-            print(f"work-precision {key} {integrator}: trajectory order {order:.2f}, "
-                  f"energy order {e_order:.2f}", flush=True)
+                e_err = tr.relative_error() if tr.stable else math.nan
+                rows.append(
+                    {
+                        "dt": dt,
+                        "trajectory_error": err,
+                        "wall_seconds": wall,
+                        "relative_energy_error": e_err,
+                        "wall_seconds_energy_run": tr.wall_seconds,
+                        "energy_run_steps": tr.steps,
+                    }
+                )
+            order, _ = accuracy.power_law_fit(
+                [r["dt"] for r in rows], [r["trajectory_error"] for r in rows]
+            )
+            e_order, e_pref = accuracy.power_law_fit(
+                [r["dt"] for r in rows], [r["relative_energy_error"] for r in rows]
+            )
+            out[key]["integrators"][integrator] = {
+                "rows": rows,
+                "trajectory_order": order,
+                "energy_order": e_order,
+                "energy_prefactor": e_pref,
+            }
+            print(
+                f"work-precision {key} {integrator}: trajectory order {order:.2f}, "
+                f"energy order {e_order:.2f}",
+                flush=True,
+            )
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for key, case in out.items():
         for integrator, data in case["integrators"].items():
             w = [r["wall_seconds"] for r in data["rows"]]
             style = "o-" if integrator == "gear5" else "x--"
-            axes[0].loglog(w, [r["trajectory_error"] for r in data["rows"]], style,
-                           label=f"{key} {integrator}")
-            axes[1].loglog([r["wall_seconds_energy_run"] for r in data["rows"]],
-                           [r["relative_energy_error"] for r in data["rows"]], style,
-                           label=f"{key} {integrator}")
+            axes[0].loglog(
+                w, [r["trajectory_error"] for r in data["rows"]], style, label=f"{key} {integrator}"
+            )
+            axes[1].loglog(
+                [r["wall_seconds_energy_run"] for r in data["rows"]],
+                [r["relative_energy_error"] for r in data["rows"]],
+                style,
+                label=f"{key} {integrator}",
+            )
     axes[0].set_xlabel("wall time to t (s)")
     axes[0].set_ylabel("RMS position error at t vs reference")
     axes[1].set_xlabel("wall time (s)")
@@ -155,13 +186,14 @@ def work_precision(cfg) -> dict:
 
 
 def two_disk_impact(speed: float):
-    return wj.make_particles([[3.0, 4.0], [4.2, 4.0]], 0.5,
-                             velocity=[[speed / 2, 0.0], [-speed / 2, 0.0]])
+    return wj.make_particles(
+        [[3.0, 4.0], [4.2, 4.0]], 0.5, velocity=[[speed / 2, 0.0], [-speed / 2, 0.0]]
+    )
 
 
 def stability_cases(cfg) -> dict:
     """Largest stable dt against the guard's dt for stiff and extreme cases."""
-    out = {"stiffness": [], "impacts": [], "small_rupture_length": []}
+    out = {"stiffness": [], "impacts": [], "small_rupture_length": [], "dense_packing": []}
     grid = cfg["stability_grid"]
     for law in ("nonlinear_spring", "hertz"):
         for stiffness in cfg["stiffnesses"]:
@@ -169,24 +201,61 @@ def stability_cases(cfg) -> dict:
             scene = wj.Scene(box, repulsion=law)
             params = wj.Params(stiffness=stiffness, dt=1e-4)
             safe = guard_dt(scene, particles, params)
-            best, rows = accuracy.largest_stable_dt(scene, particles, params,
-                                                    cfg["t_stability"], [safe * g for g in grid])
-            out["stiffness"].append({"law": law, "stiffness": stiffness, "guard_dt": safe,
-                                     "largest_stable_dt": best, "rows": rows})
-            print(f"stability {law} A={stiffness:g}: guard {safe:.3g}, largest stable {best}",
-                  flush=True)
+            best, rows = accuracy.largest_stable_dt(
+                scene, particles, params, cfg["t_stability"], [safe * g for g in grid]
+            )
+            out["stiffness"].append(
+                {
+                    "law": law,
+                    "stiffness": stiffness,
+                    "guard_dt": safe,
+                    "largest_stable_dt": best,
+                    "rows": rows,
+                }
+            )
+            print(
+                f"stability {law} A={stiffness:g}: guard {safe:.3g}, largest stable {best}",
+                flush=True,
+            )
     for law in ("nonlinear_spring", "hertz"):
         for speed in cfg["impact_speeds"]:
             particles = two_disk_impact(speed)
             scene = wj.Scene(wj.PeriodicBox(8.0), repulsion=law)
             params = wj.Params(dt=1e-4)
             safe = guard_dt(scene, particles, params)
-            best, rows = accuracy.largest_stable_dt(scene, particles, params,
-                                                    3.0 / speed, [safe * g for g in grid])
-            out["impacts"].append({"law": law, "relative_speed": speed, "guard_dt": safe,
-                                   "largest_stable_dt": best, "rows": rows})
-            print(f"impact {law} v={speed:g}: guard {safe:.3g}, largest stable {best}",
-                  flush=True)
+            best, rows = accuracy.largest_stable_dt(
+                scene, particles, params, 3.0 / speed, [safe * g for g in grid]
+            )
+            out["impacts"].append(
+                {
+                    "law": law,
+                    "relative_speed": speed,
+                    "guard_dt": safe,
+                    "largest_stable_dt": best,
+                    "rows": rows,
+                }
+            )
+            print(f"impact {law} v={speed:g}: guard {safe:.3g}, largest stable {best}", flush=True)
+    # a packing near random close packing (grown to 0.84), slightly agitated
+    dense, dbox = wj.protocols.dense_packing(cfg["n"], 0.84, seed=3)
+    dense = scenes.thermal_velocities(dense, 1e-3, seed=4)
+    for law in ("nonlinear_spring", "hertz"):
+        scene = wj.Scene(dbox, repulsion=law)
+        params = wj.Params(dt=1e-4)
+        safe = guard_dt(scene, dense, params)
+        best, rows = accuracy.largest_stable_dt(
+            scene, dense, params, cfg["t_stability"], [safe * g for g in grid]
+        )
+        out["dense_packing"].append(
+            {
+                "law": law,
+                "area_fraction": 0.84,
+                "guard_dt": safe,
+                "largest_stable_dt": best,
+                "rows": rows,
+            }
+        )
+        print(f"dense 0.84 {law}: guard {safe:.3g}, largest stable {best}", flush=True)
     # S_c = 1e-4 next to the equilibrium overlap (f_LB/eps)^2 = 1.6e-5 of the non-linear spring:
     # does the number of ruptures converge with dt?
     particles, box = gas(cfg["n"], True, seed=9, temperature=0.02)
@@ -196,25 +265,43 @@ def stability_cases(cfg) -> dict:
     for frac in cfg["fractions"]:
         s = wj.initial_state(scene, particles, params.replace(dt=safe * frac), check_dt=False)
         steps = accuracy.steps_for(cfg["t_stability"], safe * frac)
-        res = wj.run(scene, s, params.replace(dt=safe * frac), steps,
-                     chunk_steps=accuracy.CHUNK)
-        out["small_rupture_length"].append({"dt": safe * frac, "steps": steps,
-                                            "ruptures": int(res.state.books.bridges_ruptured),
-                                            "formed": int(res.state.books.bridges_formed)})
+        res = wj.run(scene, s, params.replace(dt=safe * frac), steps, chunk_steps=accuracy.CHUNK)
+        out["small_rupture_length"].append(
+            {
+                "dt": safe * frac,
+                "steps": steps,
+                "ruptures": int(res.state.books.bridges_ruptured),
+                "formed": int(res.state.books.bridges_formed),
+            }
+        )
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for law in ("nonlinear_spring", "hertz"):
         rows = [r for r in out["stiffness"] if r["law"] == law]
-        axes[0].loglog([r["stiffness"] for r in rows], [r["guard_dt"] for r in rows], "--",
-                       label=f"{law} guard")
-        axes[0].loglog([r["stiffness"] for r in rows],
-                       [r["largest_stable_dt"] or np.nan for r in rows], "o-",
-                       label=f"{law} measured")
+        axes[0].loglog(
+            [r["stiffness"] for r in rows],
+            [r["guard_dt"] for r in rows],
+            "--",
+            label=f"{law} guard",
+        )
+        axes[0].loglog(
+            [r["stiffness"] for r in rows],
+            [r["largest_stable_dt"] or np.nan for r in rows],
+            "o-",
+            label=f"{law} measured",
+        )
         rows = [r for r in out["impacts"] if r["law"] == law]
-        axes[1].loglog([r["relative_speed"] for r in rows], [r["guard_dt"] for r in rows], "--",
-                       label=f"{law} guard")
-        axes[1].loglog([r["relative_speed"] for r in rows],
-                       [r["largest_stable_dt"] or np.nan for r in rows], "o-",
-                       label=f"{law} measured")
+        axes[1].loglog(
+            [r["relative_speed"] for r in rows],
+            [r["guard_dt"] for r in rows],
+            "--",
+            label=f"{law} guard",
+        )
+        axes[1].loglog(
+            [r["relative_speed"] for r in rows],
+            [r["largest_stable_dt"] or np.nan for r in rows],
+            "o-",
+            label=f"{law} measured",
+        )
     axes[0].set_xlabel("stiffness A")
     axes[0].set_ylabel("dt")
     axes[0].set_title("gas: largest stable dt")
@@ -237,10 +324,14 @@ def dt_table(cfg, work) -> list[dict]:
         order, pref = g["energy_order"], g["energy_prefactor"]
         fine = g["rows"][0]
         us_per_kds = fine["wall_seconds_energy_run"] / fine["energy_run_steps"] / cfg["n"] * 1e9
-        row = {"case": key, "stiffness": 1e3, "energy_order": order,
-               "cost_us_per_1000_disk_steps": us_per_kds}
+        row = {
+            "case": key,
+            "stiffness": 1e3,
+            "energy_order": order,
+            "cost_us_per_1000_disk_steps": us_per_kds,
+        }
         for target in (1e-4, 1e-6):
-            dt = (target / pref) ** (1.0 / order) if order > 0 else math.nan
+            dt = (target / pref) ** (1.0 / order) if order > 0.2 else math.nan
             row[f"dt_for_{target:g}"] = dt
             row[f"cost_us_per_1000_disks_per_unit_time_{target:g}"] = us_per_kds / dt
         rows.append(row)
@@ -257,44 +348,162 @@ def write_readme_table(rows, setting) -> str:
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['case']} | {r['energy_order']:.2f} | {r['dt_for_0.0001']:.2g} | "
-                     f"{r['dt_for_1e-06']:.2g} | {r['cost_us_per_1000_disk_steps']:.0f} |")
+        lines.append(
+            f"| {r['case']} | {r['energy_order']:.2f} | {r['dt_for_0.0001']:.2g} | "
+            f"{r['dt_for_1e-06']:.2g} | {r['cost_us_per_1000_disk_steps']:.0f} |"
+        )
     table = "\n".join(lines)
+    _replace_block("dt-table", table)
+    return table
+
+
+def _replace_block(name: str, body: str) -> None:
     readme = os.path.join(ROOT, "README.md")
     text = open(readme).read()
-    block = f"<!-- dt-table:start -->\n{table}\n<!-- dt-table:end -->"
-    if "<!-- dt-table:start -->" in text:
-        text = re.sub(r"<!-- dt-table:start -->.*?<!-- dt-table:end -->", block, text,
-                      flags=re.S)
+    block = f"<!-- {name}:start -->\n{body}\n<!-- {name}:end -->"
+    pattern = f"<!-- {name}:start -->.*?<!-- {name}:end -->"
+    if re.search(pattern, text, flags=re.S):
+        text = re.sub(pattern, lambda _: block, text, flags=re.S)
     else:
-        text += f"\n## Time-step recommendations\n\n{block}\n"
+        text += f"\n{block}\n"
     with open(readme, "w") as f:
         f.write(text)
-    return table
+
+
+def wall_to_reach(rows, key: str, target: float) -> float:
+    """Wall time at which the error ``key`` first falls to ``target`` (log-log interpolation
+    between measured points; nan if never reached)."""
+    pts = sorted(
+        (r["wall_seconds"], r[key])
+        for r in rows
+        if np.isfinite(r.get(key, np.nan)) and np.isfinite(r["wall_seconds"])
+    )
+    for (w0, e0), (w1, e1) in zip(pts, pts[1:], strict=False):
+        if e1 <= target <= e0 and e0 > 0 and e1 > 0 and e0 != e1:
+            f = (math.log(e0) - math.log(target)) / (math.log(e0) - math.log(e1))
+            return math.exp(math.log(w0) + f * (math.log(w1) - math.log(w0)))
+    if pts and pts[0][1] <= target:
+        return pts[0][0]
+    return math.nan
+
+
+def write_readme_accuracy(result) -> None:
+    lines = [
+        f"Generated by `{result['command']}` ({result['setting']} setting); numbers in "
+        "`figures/accuracy.json`, plots `figures/accuracy_*.png`.",
+        "",
+    ]
+    if "fig_1_7" in result:
+        lines += [
+            "Fig. 1.7 (std of total energy ~ dt^gamma, N = 100 gas, Gear-5):",
+            "",
+            "| law | gamma monodisperse | gamma bidisperse |",
+            "|---|---|---|",
+        ]
+        for law, name in LAWS.items():
+            m, b = result["fig_1_7"][f"{law}_M"], result["fig_1_7"][f"{law}_B"]
+            lines.append(f"| {name} | {m['gamma']:.2f} | {b['gamma']:.2f} |")
+        lines.append("")
+    if "work_precision" in result:
+        lines += [
+            "Work-precision (RMS position error at fixed t against a Gear-5 reference at "
+            "dt/64 [full: dt/256]; wall time on compiled code, one process):",
+            "",
+            "| case | Gear-5 trajectory order | Verlet order | wall to error 1e-6: Gear-5 "
+            "| Verlet | winner |",
+            "|---|---|---|---|---|---|",
+        ]
+        for key, case in result["work_precision"].items():
+            g, v = case["integrators"]["gear5"], case["integrators"]["verlet"]
+            wg = wall_to_reach(g["rows"], "trajectory_error", 1e-6)
+            wv = wall_to_reach(v["rows"], "trajectory_error", 1e-6)
+            if np.isfinite(wg) and np.isfinite(wv):
+                win = f"{'Gear-5' if wg < wv else 'Verlet'} ({max(wg, wv) / min(wg, wv):.1f}x)"
+            else:
+                win = "Gear-5" if np.isfinite(wg) else ("Verlet" if np.isfinite(wv) else "-")
+            lines.append(
+                f"| {key} | {g['trajectory_order']:.2f} | {v['trajectory_order']:.2f} "
+                f"| {wg:.3g} s | {wv:.3g} s | {win} |"
+            )
+        lines.append("")
+    if "stability" in result:
+        lines += [
+            "Largest stable dt (runs to t without failing and with < 5% energy drift, on "
+            "a grid of multiples of the guard's dt) against the guard:",
+            "",
+            "| case | guard dt | largest stable dt | ratio |",
+            "|---|---|---|---|",
+        ]
+        st = result["stability"]
+        for r in st["stiffness"]:
+            lines.append(_stab_row(f"{r['law']} gas, A = {r['stiffness']:g}", r))
+        for r in st["impacts"]:
+            lines.append(_stab_row(f"{r['law']} head-on impact, v = {r['relative_speed']:g}", r))
+        for r in st.get("dense_packing", []):
+            lines.append(_stab_row(f"{r['law']} packing at 0.84", r))
+        lines.append("")
+        if st["small_rupture_length"]:
+            lines.append(
+                "S_c = 1e-4 (wet non-linear-spring gas): ruptures by dt: "
+                + ", ".join(
+                    f"dt {r['dt']:.2g}: {r['ruptures']}" for r in st["small_rupture_length"]
+                )
+            )
+    _replace_block("accuracy", "\n".join(lines))
+
+
+def _stab_row(name, r) -> str:
+    best = r["largest_stable_dt"]
+    ratio = f"{best / r['guard_dt']:.0f}" if best else "< 1"
+    return f"| {name} | {r['guard_dt']:.3g} | {best if best is None else f'{best:.3g}'} | {ratio} |"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true")
-    ap.add_argument("--only", choices=("fig", "work", "stability"), default=None)
+    ap.add_argument("--only", choices=("fig", "work", "stability", "readme"), default=None)
     args = ap.parse_args(argv)
     if args.full:
-        cfg = {"setting": "full", "n": 100, "t_end": 20.0, "t_traj": 2.0,
-               "fractions": (1 / 32,) + FRACTIONS, "reference_refinement": 8,
-               "stiffnesses": (1e2, 1e3, 1e4, 1e5, 1e6), "impact_speeds": (1.0, 10.0, 100.0),
-               "stability_grid": (0.5, 1, 2, 4, 8, 16, 32), "t_stability": 5.0}
+        cfg = {
+            "setting": "full",
+            "n": 100,
+            "t_end": 20.0,
+            "t_traj": 2.0,
+            "fractions": (1 / 32,) + FRACTIONS,
+            "reference_refinement": 8,
+            "stiffnesses": (1e2, 1e3, 1e4, 1e5, 1e6),
+            "impact_speeds": (1.0, 10.0, 100.0),
+            "stability_grid": (0.5, 1, 2, 4, 8, 16, 32),
+            "t_stability": 5.0,
+        }
     else:
-        cfg = {"setting": "quick", "n": 100, "t_end": 2.0, "t_traj": 1.0,
-               "fractions": FRACTIONS, "reference_refinement": 4,
-               "stiffnesses": (1e2, 1e3, 1e4, 1e6), "impact_speeds": (1.0, 10.0),
-               "stability_grid": (1, 2, 4, 8, 16), "t_stability": 1.0}
+        cfg = {
+            "setting": "quick",
+            "n": 100,
+            "t_end": 2.0,
+            "t_traj": 1.0,
+            "fractions": FRACTIONS,
+            "reference_refinement": 4,
+            "stiffnesses": (1e2, 1e3, 1e4, 1e6),
+            "impact_speeds": (1.0, 10.0),
+            "stability_grid": (1, 2, 4, 8, 16),
+            "t_stability": 1.0,
+        }
     os.makedirs(FIG, exist_ok=True)
     path = os.path.join(FIG, "accuracy.json")
     result = json.load(open(path)) if os.path.exists(path) and args.only else {}
-    result.update({"setting": cfg["setting"], "config": {k: v for k, v in cfg.items()},
-                   "machine": f"{platform.machine()}, {os.cpu_count()} cores, JAX CPU",
-                   "command": "python experiments/accuracy.py" + (" --full" if args.full else ""),
-                   "guard_max_omega_dt": stability.MAX_OMEGA_DT})
+    if args.only == "readme":
+        write_readme_accuracy(result)
+        return 0
+    result.update(
+        {
+            "setting": cfg["setting"],
+            "config": {k: v for k, v in cfg.items()},
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, JAX CPU",
+            "command": "python experiments/accuracy.py" + (" --full" if args.full else ""),
+            "guard_max_omega_dt": stability.MAX_OMEGA_DT,
+        }
+    )
     if args.only in (None, "fig"):
         result["fig_1_7"] = fig_1_7(cfg)
     if args.only in (None, "work"):
@@ -305,6 +514,7 @@ def main(argv=None) -> int:
         result["stability"] = stability_cases(cfg)
     with open(path, "w") as f:
         json.dump(result, f, indent=1, default=float)
+    write_readme_accuracy(result)
     return 0
 
 

@@ -30,34 +30,48 @@ def steps_for(t_end: float, dt: float, unit: int = CHUNK) -> int:
 
 
 class EnergyTrace(NamedTuple):
+    """Energy record of one run. ``balance`` is the energy-book residual
+    ``E_kin + U - E_0 - (injected - dissipated)``: the integration error, also with bridges
+    (ruptures remove f_LB S_c each) and drag."""
+
     dt: float
     steps: int
     time: np.ndarray
     total_energy: np.ndarray
+    balance: np.ndarray
     wall_seconds: float
     stable: bool
     failed_step: int | None
 
+    def relative_error(self) -> float:
+        """max |balance| / |E_0| (inf for a failed run)."""
+        if not self.stable:
+            return math.inf
+        return float(np.max(np.abs(self.balance)) / max(abs(self.total_energy[0]), 1e-300))
+
 
 def energy_trace(scene: Scene, particles: Particles, params: Params, t_end: float,
                  record_every: int = 100) -> EnergyTrace:
-    """Total energy every ``record_every`` steps up to ~t_end, and the wall time of the run
-    (compiled beforehand on a short run of the same chunk)."""
-    scene = scene.with_(record=("total_energy",))
+    """Total energy and energy-book residual every ``record_every`` steps up to ~t_end, and the
+    wall time of the run (compiled beforehand on a short run of the same chunk)."""
+    scene = scene.with_(record=("total_energy", "energy_injected", "energy_dissipated"))
     state = initial_state(scene, particles, params, check_dt=False)
     steps = steps_for(t_end, float(params.dt))
-    warm = run(scene, state, params, CHUNK, record_every=record_every, chunk_steps=CHUNK)
-    jax.block_until_ready(warm.state.derivatives)
     t0 = time.perf_counter()
     try:
+        warm = run(scene, state, params, CHUNK, record_every=record_every, chunk_steps=CHUNK)
+        jax.block_until_ready(warm.state.derivatives)
+        t0 = time.perf_counter()
         res = run(scene, state, params, steps, record_every=record_every, chunk_steps=CHUNK)
-        wall = time.perf_counter() - t0
-        e0 = float(observables.total_energy(scene, state, params))
-        return EnergyTrace(float(params.dt), steps, np.concatenate([[0.0], res["time"]]),
-                           np.concatenate([[e0], res["total_energy"]]), wall, True, None)
     except UnstableRunError as err:
-        return EnergyTrace(float(params.dt), steps, np.array([]), np.array([]),
+        return EnergyTrace(float(params.dt), steps, np.array([]), np.array([]), np.array([]),
                            time.perf_counter() - t0, False, err.step)
+    wall = time.perf_counter() - t0
+    e0 = float(observables.total_energy(scene, state, params))
+    total = np.concatenate([[e0], res["total_energy"]])
+    books = np.concatenate([[0.0], res["energy_injected"] - res["energy_dissipated"]])
+    return EnergyTrace(float(params.dt), steps, np.concatenate([[0.0], res["time"]]), total,
+                       total - e0 - books, wall, True, None)
 
 
 def power_law_fit(x, y) -> tuple[float, float]:
@@ -102,12 +116,8 @@ def largest_stable_dt(scene: Scene, particles: Particles, params: Params, t_end:
     best = None
     for dt in sorted(candidates):
         tr = energy_trace(scene, particles, params.replace(dt=dt), t_end)
-        if tr.stable:
-            scale = max(abs(tr.total_energy[0]), 1e-12)
-            drift = float(np.max(np.abs(tr.total_energy - tr.total_energy[0])) / scale)
-            ok = drift < tolerance
-        else:
-            drift, ok = math.inf, False
+        drift = tr.relative_error()
+        ok = drift < tolerance
         rows.append({"dt": dt, "stable": tr.stable, "failed_step": tr.failed_step,
                      "relative_energy_drift": drift, "accepted": ok})
         if ok:

@@ -162,12 +162,13 @@ def initial_state(
     max_rupture_separation: float | None = None,
     extra_capacity: int = 0,
     check_dt: bool = True,
+    max_radius: float | None = None,
 ) -> SimState:
     """Validate the input and build the state at t = 0.
 
     Disks in contact start bridged (a wet scene). ``max_rupture_separation`` widens the neighbour
-    cutoff for later stages that raise S_c. ``check_dt=False`` skips the time-step guard (for
-    studies that probe instability on purpose).
+    cutoff for later stages that raise S_c; ``max_radius`` for protocols that grow the disks.
+    ``check_dt=False`` skips the time-step guard (for studies that probe instability on purpose).
     """
     return initial_states(
         scene,
@@ -177,6 +178,7 @@ def initial_state(
         max_rupture_separation=max_rupture_separation,
         extra_capacity=extra_capacity,
         check_dt=check_dt,
+        max_radius=max_radius,
         _single=True,
     )
 
@@ -191,6 +193,7 @@ def initial_states(
     extra_capacity: int = 0,
     check_dt: bool = True,
     batch_size: int | None = None,
+    max_radius: float | None = None,
     _single: bool = False,
 ) -> SimState:
     """A batch of initial states with one common neighbour capacity.
@@ -215,6 +218,8 @@ def initial_states(
         seq = seq * b
     dtype = _dtype(scene)
     r_max = max(float(np.max(p.radius)) for p in seq)
+    if max_radius is not None:
+        r_max = max(r_max, float(max_radius))
     cutoff = interaction_range(scene, r_max, params, max_rupture_separation)
     reach = cutoff + skin
     if scene.boundary.shortest_periodic_length <= 2.0 * reach:
