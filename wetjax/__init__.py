@@ -21,6 +21,7 @@ from . import (  # noqa: E402
     scenes,
     stability,
     theory,
+    yielding,
 )
 from .boundaries import Channel, PeriodicBox  # noqa: E402
 from .errors import (  # noqa: E402
@@ -87,6 +88,7 @@ __all__ = [
     "render",
     "scenes",
     "theory",
+    "yielding",
     "run",
     "simulate",
     "stability",

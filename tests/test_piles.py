@@ -1,0 +1,84 @@
+import math
+
+import numpy as np
+import pytest
+
+import wetjax as wj
+from wetjax import scenes, theory, yielding
+
+
+def contact_numbers(particles, channel, tol=1e-9):
+    pos = np.asarray(particles.position)
+    d = np.asarray(channel.displacement(pos[:, None], pos[None]))
+    r = np.sqrt((d**2).sum(-1))
+    np.fill_diagonal(r, np.inf)
+    touching = r <= (particles.radius[:, None] + particles.radius[None]) + tol
+    return touching.sum(1)
+
+
+def test_theory_hand_values():
+    assert math.degrees(theory.critical_angle(0.5, 0.125)) == pytest.approx(34.2289, abs=1e-3)
+    assert math.degrees(theory.critical_angle(0.5, 0.0)) == pytest.approx(30.0)
+    tc = theory.critical_angle(0.5, 0.125)
+    m = math.pi / 4
+    g = theory.critical_gravity(2, math.radians(70), tc, m)
+    assert g == pytest.approx(math.sin(2 * tc) / (2 * m * math.sin(math.radians(70) - tc)))
+    assert theory.normalized_threshold(g, math.radians(70), tc, m) == pytest.approx(0.5)
+    assert theory.critical_gravity(1, tc - 0.01, tc, m) == math.inf
+    f1, f2 = theory.dry_support_forces(m, 1.0, tc, tc)
+    assert f2 == pytest.approx(0.0, abs=1e-12) and f1 == pytest.approx(m)
+
+
+def test_pile_builders_make_the_contacts_they_claim():
+    iso, ch = scenes.regular_pile(4)
+    z = contact_numbers(iso, ch)
+    y = np.asarray(iso.position)[:, 1]
+    levels = np.unique(np.round(y, 9))
+    bulk = np.isin(np.round(y, 9), levels[1:-1])
+    assert np.all(z[bulk] == 4)
+    assert ch.width == pytest.approx(18.0) and iso.n == 5 * 16
+    hyper, ch = scenes.regular_pile(4, gap=0.0)
+    z = contact_numbers(hyper, ch)
+    y = np.asarray(hyper.position)[:, 1]
+    levels = np.unique(np.round(y, 9))
+    bulk = np.isin(np.round(y, 9), levels[1:-1])
+    assert np.all(z[bulk] == 6)
+    # height disorder: 6 layers + 7th with two holes + 8th of one disk (Fig. 2.9)
+    dis, _ = scenes.regular_pile(7, holes=[(7, 3), (7, 11)], extra_disks=[5])
+    assert dis.n == 16 * 8 - 2 + 1 and int((~dis.mobile).sum()) == 16
+
+
+def one_layer():
+    particles, channel = scenes.regular_pile(1)
+    scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
+    return particles, scene
+
+
+def test_one_layer_pile_holds_below_and_yields_above_g_c():
+    particles, scene = one_layer()
+    tilt = math.radians(70.0)
+    tc = theory.critical_angle(0.5, 0.125)
+    g_c = theory.critical_gravity(1, tilt, tc, math.pi / 4)
+    params = wj.Params(dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=0.01,
+                       gravity=np.array([0.9 * g_c, 1.1 * g_c]))
+    res = yielding.yields(scene, particles, params, t_end=6.0)
+    assert res.yielded.tolist() == [False, True]
+    # the two criteria agree: the holding pile keeps its floor bridges, the failing one lost them
+    assert res.floor_bridges_end[0] == res.floor_bridges_start[0] == 32
+    assert res.floor_bridges_end[1] < res.floor_bridges_start[1] // 2
+
+
+def test_batched_threshold_search_equals_one_by_one():
+    particles, scene = one_layer()
+    tc = theory.critical_angle(0.5, 0.125)
+    tilts = np.radians([60.0, 80.0])
+    g_th = [theory.critical_gravity(1, t, tc, math.pi / 4) for t in tilts]
+    params = wj.Params(dt=1e-3, drag=0.5, tilt=tilts, rupture_separation=0.01)
+    kw = dict(t_end=4.0, tolerance=0.1, points=2)
+    both = yielding.bisect_thresholds(scene, particles, params, "gravity",
+                                      [0.7 * g for g in g_th], [1.3 * g for g in g_th], **kw)
+    for k in range(2):
+        one = yielding.bisect_threshold(scene, particles, params.replace(tilt=float(tilts[k])),
+                                        "gravity", 0.7 * g_th[k], 1.3 * g_th[k], **kw)
+        assert one.value == both[k].value and one.runs == both[k].runs
+        assert one.low < g_th[k] * 1.05 and one.high > g_th[k] * 0.95
