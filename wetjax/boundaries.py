@@ -69,12 +69,14 @@ class Channel:
     The floor is made of immobilized disks (``Particles.mobile == False``). ``top_wall`` is the
     height H of a reflective (purely repulsive, same law as the disks) wall, or None for a free top.
     ``cell_height`` bounds the region the cell list covers; disks above it are still found (their
-    cell index is clipped), just less efficiently.
+    cell index is clipped), just less efficiently. ``bottom_wall`` adds a flat repulsive wall at
+    y = 0 (used while a pile sediments, before its floor disks are immobilized).
     """
 
     width: float
     top_wall: float | None = None
     cell_height: float | None = None
+    bottom_wall: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.width, int | float) and 0 < self.width < float("inf")):
@@ -88,7 +90,7 @@ class Channel:
 
     @property
     def has_walls(self) -> bool:
-        return self.top_wall is not None
+        return self.top_wall is not None or self.bottom_wall
 
     @property
     def area(self) -> float:
@@ -120,13 +122,17 @@ class Channel:
         return float(self.width)
 
     def wall_force(self, position, radius, law, params):
-        """Force on each disk from the top wall (the disk-wall pair is a disk against a disk of
-        infinite radius: contact = R, reduced radius = R) and the wall energy."""
-        h = self.top_wall
-        distance = h - position[:, 1]
-        magnitude, energy = law.pair(distance, radius, radius, params)
-        force = jnp.stack([jnp.zeros_like(magnitude), -magnitude], axis=-1)
-        return force, energy
+        """Force on each disk from the walls (a disk-wall pair is a disk against a disk of
+        infinite radius: contact = R, reduced radius = R) and the wall energy per disk."""
+        fy = jnp.zeros_like(position[:, 1])
+        energy = jnp.zeros_like(fy)
+        if self.top_wall is not None:
+            magnitude, e = law.pair(self.top_wall - position[:, 1], radius, radius, params)
+            fy, energy = fy - magnitude, energy + e
+        if self.bottom_wall:
+            magnitude, e = law.pair(position[:, 1], radius, radius, params)
+            fy, energy = fy + magnitude, energy + e
+        return jnp.stack([jnp.zeros_like(fy), fy], axis=-1), energy
 
 
 Boundary = PeriodicBox | Channel

@@ -71,3 +71,53 @@ def dense_packing(n: int, area_fraction: float, *, seed: int = 0, ratio: float =
         params = Params(dt=2e-4, drag=0.5, damping=1.0)
         particles = grow(scene, particles, params, final_radius, stages=stages)
     return particles, box
+
+
+def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float = 1.4,
+                    gravity: float = 0.3, bridges: bool = True, dt: float = 1e-3,
+                    times: tuple[float, float, float] = (67.0, 133.0, 200.0),
+                    floor_tolerance: float = 0.02) -> tuple[Particles, object]:
+    """A bidisperse pile prepared as in section 2.4 / Table 2.1.
+
+    Random sequential addition of n disks (half small, half large, ratio 1.4) into a
+    ``width``-wide periodic channel at area fraction 0.3; then, on a flat bottom wall:
+    0 < t < t1 equilibration (g = 0, b = 0), t1 < t < t2 sedimentation (g, b = 0.5),
+    t2 < t < t3 sedimentation with bridges (f_LB = 1) if ``bridges``; finally the disks touching
+    the bottom wall are immobilized and the wall removed. Returns (particles at rest, channel).
+    """
+    from .boundaries import Channel
+
+    radius, species = scenes.bidisperse_radii(n, ratio)
+    area = float(np.sum(np.pi * radius**2)) / 0.3
+    height = area / width
+    rng = np.random.default_rng(seed)
+    pos = np.zeros((n, 2))
+    for k in range(n):
+        for _ in range(100_000):
+            trial = np.array([rng.random() * width,
+                              radius[k] + rng.random() * (height - 2 * radius[k])])
+            d = trial - pos[:k]
+            d[:, 0] -= width * np.round(d[:, 0] / width)
+            if not k or np.all(np.sum(d * d, 1) >= (radius[k] + radius[:k]) ** 2):
+                pos[k] = trial
+                break
+        else:
+            raise InvalidInputError("random sequential addition failed: lower n")
+    wall = Channel(width, cell_height=height + 2.0, bottom_wall=True)
+    particles = Particles(pos, radius, species, np.ones(n, bool), None)
+    scene = Scene(wall, repulsion="nonlinear_spring", bridges="minimal" if bridges else None,
+                  drag=True, body_forces="gravity")
+    params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
+    state = initial_state(scene, particles, params)
+    t1, t2, t3 = times
+    state = run(scene, state, params, int(round(t1 / dt))).state
+    params = params.replace(gravity=gravity, drag=0.5)
+    state = run(scene, state, params, int(round((t2 - t1) / dt))).state
+    params = params.replace(capillary_force=1.0 if bridges else 0.0)
+    state = run(scene, state, params, int(round((t3 - t2) / dt))).state
+    pos = np.asarray(state.position)
+    r = np.asarray(state.radius)
+    floor = pos[:, 1] - r < floor_tolerance
+    out = Particles(pos, r, np.asarray(state.species), ~floor, None)
+    top = float(np.max(pos[:, 1] + r))
+    return out, Channel(width, cell_height=top + 2.0)
