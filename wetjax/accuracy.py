@@ -24,6 +24,26 @@ from .scene import Scene
 CHUNK = 500  # steps per compiled chunk (and the record interval)
 
 
+class ChunkClock:
+    """``on_chunk`` hook timing each chunk. A neighbour-overflow repair inside a timed run
+    re-compiles once; the median chunk time excludes such spikes, so wall times are steady-state
+    costs (median chunk time x number of chunks)."""
+
+    def __init__(self):
+        self.stamps: list[float] = []
+
+    def start(self):
+        self.stamps = [time.perf_counter()]
+
+    def __call__(self, state):
+        jax.block_until_ready(state.derivatives)
+        self.stamps.append(time.perf_counter())
+
+    def steady_seconds(self, steps: int, chunk: int) -> float:
+        durations = np.diff(self.stamps)
+        return float(np.median(durations)) * steps / chunk
+
+
 def steps_for(t_end: float, dt: float, unit: int = CHUNK) -> int:
     """Number of steps, a multiple of ``unit``, closest to t_end / dt (at least one unit)."""
     return max(unit, int(round(t_end / dt / unit)) * unit)
@@ -58,15 +78,17 @@ def energy_trace(scene: Scene, particles: Particles, params: Params, t_end: floa
     state = initial_state(scene, particles, params, check_dt=False)
     steps = steps_for(t_end, float(params.dt))
     t0 = time.perf_counter()
+    clock = ChunkClock()
     try:
         warm = run(scene, state, params, CHUNK, record_every=record_every, chunk_steps=CHUNK)
         jax.block_until_ready(warm.state.derivatives)
-        t0 = time.perf_counter()
-        res = run(scene, state, params, steps, record_every=record_every, chunk_steps=CHUNK)
+        clock.start()
+        res = run(scene, state, params, steps, record_every=record_every, chunk_steps=CHUNK,
+                  on_chunk=clock)
     except UnstableRunError as err:
         return EnergyTrace(float(params.dt), steps, np.array([]), np.array([]), np.array([]),
                            time.perf_counter() - t0, False, err.step)
-    wall = time.perf_counter() - t0
+    wall = clock.steady_seconds(steps, CHUNK)
     e0 = float(observables.total_energy(scene, state, params))
     total = np.concatenate([[e0], res["total_energy"]])
     books = np.concatenate([[0.0], res["energy_injected"] - res["energy_dissipated"]])
@@ -95,10 +117,11 @@ def final_positions(scene: Scene, particles: Particles, params: Params, t_end: f
     unit = TRAJECTORY_UNIT
     jax.block_until_ready(run(scene.with_(record=()), state, params, unit,
                               chunk_steps=unit).state.derivatives)
-    t0 = time.perf_counter()
-    res = run(scene.with_(record=()), state, params, steps, chunk_steps=unit)
-    jax.block_until_ready(res.state.derivatives)
-    return np.asarray(res.state.position), steps * float(params.dt), time.perf_counter() - t0
+    clock = ChunkClock()
+    clock.start()
+    res = run(scene.with_(record=()), state, params, steps, chunk_steps=unit, on_chunk=clock)
+    return np.asarray(res.state.position), steps * float(params.dt), clock.steady_seconds(
+        steps, unit)
 
 
 def dt_hitting(t_end: float, dt: float, unit: int = TRAJECTORY_UNIT) -> float:
