@@ -82,3 +82,18 @@ def test_batched_threshold_search_equals_one_by_one():
                                         "gravity", 0.7 * g_th[k], 1.3 * g_th[k], **kw)
         assert one.value == both[k].value and one.runs == both[k].runs
         assert one.low < g_th[k] * 1.05 and one.high > g_th[k] * 0.95
+
+
+def test_sedimented_bidisperse_pile_protocol():
+    particles, channel = wj.protocols.sedimented_pile(
+        30, width=9.0, seed=1, times=(2.0, 12.0, 16.0), dt=5e-4
+    )
+    mobile = np.asarray(particles.mobile)
+    assert 3 <= int((~mobile).sum()) <= 12  # the disks that touch the floor are now the floor
+    y = np.asarray(particles.position)[:, 1]
+    assert y[~mobile].max() < y[mobile].max()
+    assert np.sum(particles.species == 0) == np.sum(particles.species == 1) == 15
+    # it is a valid pile: a dry scene accepts it and it rests under weak untilted gravity
+    scene = wj.Scene(channel, body_forces="gravity", drag=True)
+    res = yielding.yields(scene, particles, wj.Params(dt=5e-4, gravity=0.3, drag=0.5), t_end=1.0)
+    assert not res.yielded[0]

@@ -92,7 +92,9 @@ def validate_particles(particles: Particles, boundary) -> None:
         dist = np.sqrt(np.sum(np.asarray(d) ** 2, axis=-1))
         overlap = (r[:, None] + r[None, :]) - dist
         np.fill_diagonal(overlap, -np.inf)
-        tol = 1e-3 * float(np.max(r))  # equilibrium overlaps of a loaded floor are ~1e-4
+        # a floor immobilized after sedimentation keeps its load overlaps (~1e-3); more than 2% of
+        # a radius is a construction error
+        tol = 2e-2 * float(np.max(r))
         if np.any(overlap > tol):
             i, j = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
             raise InvalidInputError(

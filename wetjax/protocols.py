@@ -74,7 +74,7 @@ def dense_packing(n: int, area_fraction: float, *, seed: int = 0, ratio: float =
 
 
 def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float = 1.4,
-                    gravity: float = 0.3, bridges: bool = True, dt: float = 1e-3,
+                    gravity: float = 0.3, bridges: bool = True, dt: float = 5e-4,
                     times: tuple[float, float, float] = (67.0, 133.0, 200.0),
                     floor_tolerance: float = 0.02) -> tuple[Particles, object]:
     """A bidisperse pile prepared as in section 2.4 / Table 2.1.
