@@ -319,8 +319,11 @@ def dt_for_error(rows, target: float) -> tuple[float, str]:
     """dt at which the measured relative energy error reaches ``target``: log-log interpolation
     between measured points; "extrapolated" below the finest dt (slope of the two finest points);
     ">=" when even the largest measured dt (the guard's) is more accurate than the target."""
-    pts = sorted((r["dt"], r["relative_energy_error"]) for r in rows
-                 if np.isfinite(r["relative_energy_error"]) and r["relative_energy_error"] > 0)
+    pts = sorted(
+        (r["dt"], r["relative_energy_error"])
+        for r in rows
+        if np.isfinite(r["relative_energy_error"]) and r["relative_energy_error"] > 0
+    )
     if len(pts) < 2:
         return math.nan, "no data"
     if pts[-1][1] <= target:
@@ -344,8 +347,13 @@ def dt_table(cfg, work) -> list[dict]:
         g = case["integrators"]["gear5"]
         fine = g["rows"][0]
         us_per_kds = fine["wall_seconds_energy_run"] / fine["energy_run_steps"] / cfg["n"] * 1e9
-        row = {"case": key, "stiffness": 1e3, "energy_order": g["energy_order"],
-               "guard_dt": case["guard_dt"], "cost_us_per_1000_disk_steps": us_per_kds}
+        row = {
+            "case": key,
+            "stiffness": 1e3,
+            "energy_order": g["energy_order"],
+            "guard_dt": case["guard_dt"],
+            "cost_us_per_1000_disk_steps": us_per_kds,
+        }
         for target in (1e-4, 1e-6):
             dt, how = dt_for_error(g["rows"], target)
             row[f"dt_for_{target:g}"] = dt
@@ -375,8 +383,10 @@ def write_readme_table(rows, setting) -> str:
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['case']} | {r['guard_dt']:.2g} | {cell(r, 1e-4)} | "
-                     f"{cell(r, 1e-6)} | {r['cost_us_per_1000_disk_steps']:.0f} |")
+        lines.append(
+            f"| {r['case']} | {r['guard_dt']:.2g} | {cell(r, 1e-4)} | "
+            f"{cell(r, 1e-6)} | {r['cost_us_per_1000_disk_steps']:.0f} |"
+        )
     table = "\n".join(lines)
     _replace_block("dt-table", table)
     return table
@@ -443,8 +453,17 @@ def write_readme_accuracy(result) -> None:
         ]
         for key, case in result["work_precision"].items():
             g, v = case["integrators"]["gear5"], case["integrators"]["verlet"]
-            best = [min((r["trajectory_error"] for r in d["rows"]
-                         if np.isfinite(r["trajectory_error"])), default=np.nan) for d in (g, v)]
+            best = [
+                min(
+                    (
+                        r["trajectory_error"]
+                        for r in d["rows"]
+                        if np.isfinite(r["trajectory_error"])
+                    ),
+                    default=np.nan,
+                )
+                for d in (g, v)
+            ]
             target = 2.0 * max(best)  # an error level both integrators reach
             wg = wall_to_reach(g["rows"], "trajectory_error", target)
             wv = wall_to_reach(v["rows"], "trajectory_error", target)
@@ -452,8 +471,10 @@ def write_readme_accuracy(result) -> None:
                 win = f"{'Gear-5' if wg < wv else 'Verlet'} ({max(wg, wv) / min(wg, wv):.1f}x)"
             else:
                 win = "-"
-            lines.append(f"| {key} | {g['trajectory_order']:.2f} | {v['trajectory_order']:.2f} "
-                         f"| {target:.2g} | {wg:.3g} s | {wv:.3g} s | {win} |")
+            lines.append(
+                f"| {key} | {g['trajectory_order']:.2f} | {v['trajectory_order']:.2f} "
+                f"| {target:.2g} | {wg:.3g} s | {wv:.3g} s | {win} |"
+            )
         lines.append("")
     if "stability" in result:
         lines += [

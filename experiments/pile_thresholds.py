@@ -1,7 +1,12 @@
-"""Fig. 2.7: yield thresholds g_c of isostatic wet piles of 1, 2, 3 layers against eq. 2.6/2.7.
+"""Figs. 2.7-2.12: yield thresholds g_c of regular wet piles against eq. 2.6/2.7.
 
-    python experiments/pile_thresholds.py          # quick: 3 tilts, 3% brackets
-    python experiments/pile_thresholds.py --full   # 40..90 deg in 5 deg steps, 1% brackets
+    python experiments/pile_thresholds.py          # quick: 2-3 tilts a pile, 3% brackets
+    python experiments/pile_thresholds.py --full   # theta_c + 10 .. 90 deg, 1% brackets
+    python experiments/pile_thresholds.py --figures 2.7,2.8   # a subset
+
+Fig. 2.7 isostatic 1-3 layers; 2.8 three layers + one disk (expected on the 1/4 line); 2.9 six
+layers + a 7th with two holes + an 8th of one disk (1/8); 2.10 hyperstatic 1-3 layers (1/l,
+theta_c = 30 deg); 2.11 hyperstatic 3 layers + 1 disk (near the 1/3 line); 2.12 S_c = 0.1.
 
 Protocol: regular isostatic pile (16 disks a layer, gap 0.125, R = 0.5, L = 18), non-linear
 spring A = 1e3, minimal bridges f_LB = 1, S_c = 0.01, tilted gravity switched on at t = 0 at
@@ -32,63 +37,128 @@ from wetjax import scenes, theory, yielding  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+# (figure, label, builder arguments, gap, S_c, theory line 1/l_eff)
+CASES = [
+    ("2.7", "isostatic, 1 layer", dict(layers=1), 0.125, 0.01, 1),
+    ("2.7", "isostatic, 2 layers", dict(layers=2), 0.125, 0.01, 2),
+    ("2.7", "isostatic, 3 layers", dict(layers=3), 0.125, 0.01, 3),
+    ("2.8", "isostatic, 3 layers + 1 disk", dict(layers=3, extra_disks=[0]), 0.125, 0.01, 4),
+    (
+        "2.9",
+        "isostatic, 6 layers + 7th with 2 holes + 1 disk",
+        dict(layers=7, holes=[(7, 3), (7, 11)], extra_disks=[5]),
+        0.125,
+        0.01,
+        8,
+    ),
+    ("2.10", "hyperstatic, 1 layer", dict(layers=1), 0.0, 0.01, 1),
+    ("2.10", "hyperstatic, 2 layers", dict(layers=2), 0.0, 0.01, 2),
+    ("2.10", "hyperstatic, 3 layers", dict(layers=3), 0.0, 0.01, 3),
+    ("2.11", "hyperstatic, 3 layers + 1 disk", dict(layers=3, extra_disks=[0]), 0.0, 0.01, 3),
+    ("2.12", "isostatic, 1 layer, S_c = 0.1", dict(layers=1), 0.125, 0.1, 1),
+    ("2.12", "isostatic, 2 layers, S_c = 0.1", dict(layers=2), 0.125, 0.1, 2),
+    ("2.12", "isostatic, 3 layers, S_c = 0.1", dict(layers=3), 0.125, 0.1, 3),
+]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument(
+        "--figures",
+        default="2.7,2.8,2.9,2.10,2.11,2.12",
+        help="comma-separated thesis figures to reproduce",
+    )
     args = ap.parse_args(argv)
-    tilts = np.arange(40, 91, 5) if args.full else np.array([50.0, 70.0, 90.0])
+    wanted = set(args.figures.split(","))
     tol = 0.01 if args.full else 0.03
     t_end = 20.0 if args.full else 8.0
-    layers_list = (1, 2, 3)
     mass = math.pi * 0.25
-    theta_c = theory.critical_angle(0.5, 0.125)
-    out = {"setting": "full" if args.full else "quick", "t_end": t_end, "tolerance": tol,
-           "theta_c_deg": math.degrees(theta_c), "points": [],
-           "command": "python experiments/pile_thresholds.py" + (" --full" if args.full else "")}
-    for layers in layers_list:
-        particles, channel = scenes.regular_pile(layers)
+    out = {
+        "setting": "full" if args.full else "quick",
+        "t_end": t_end,
+        "tolerance": tol,
+        "points": [],
+        "command": "python experiments/pile_thresholds.py" + (" --full" if args.full else ""),
+    }
+    for fig_id, label, build, gap, sc, l_eff in CASES:
+        if fig_id not in wanted:
+            continue
+        theta_c = theory.critical_angle(0.5, gap)
+        if args.full:
+            tilts = np.arange(math.degrees(theta_c) + 10, 91, 5)
+        else:
+            tilts = np.array([50.0, 70.0, 90.0]) if fig_id == "2.7" else np.array([60.0, 90.0])
+        particles, channel = scenes.regular_pile(gap=gap, **build)
         scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
         tilt = np.radians(tilts.astype(float))
-        g_theory = np.array([theory.critical_gravity(layers, t, theta_c, mass) for t in tilt])
-        params = wj.Params(dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=0.01,
-                           gravity=2.0 * g_theory)
-        guard = wj.stability.max_stable_time_step(scene, particles, params)
-        dt = min(1e-3, 0.5 * guard)
+        g_theory = np.array([theory.critical_gravity(l_eff, t, theta_c, mass) for t in tilt])
+        params = wj.Params(
+            dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=sc, gravity=2.0 * g_theory
+        )
+        dt = min(1e-3, 0.5 * wj.stability.max_stable_time_step(scene, particles, params))
         params = params.replace(dt=dt)
         # all tilts of this pile as one batched search (tilts x bracket points per program)
-        found = yielding.bisect_thresholds(scene, particles, params, "gravity",
-                                           0.7 * g_theory, 1.3 * g_theory, t_end=t_end,
-                                           tolerance=tol, points=3)
+        found = yielding.bisect_thresholds(
+            scene,
+            particles,
+            params,
+            "gravity",
+            0.6 * g_theory,
+            1.4 * g_theory,
+            t_end=t_end,
+            tolerance=tol,
+            points=3,
+        )
         for k, th in enumerate(found):
             measured = yielding.normalized(th.value, mass, float(tilt[k]), theta_c)
-            row = {"layers": layers, "tilt_deg": float(tilts[k]), "g_c": th.value,
-                   "g_low": th.low, "g_high": th.high, "g_c_theory": float(g_theory[k]),
-                   "normalized": measured, "normalized_theory": 1.0 / layers,
-                   "deviation": measured * layers - 1.0, "runs": th.runs, "dt": dt}
+            row = {
+                "figure": fig_id,
+                "case": label,
+                "layers_line": l_eff,
+                "gap": gap,
+                "rupture_separation": sc,
+                "theta_c_deg": math.degrees(theta_c),
+                "tilt_deg": float(tilts[k]),
+                "g_c": th.value,
+                "g_low": th.low,
+                "g_high": th.high,
+                "g_c_theory": float(g_theory[k]),
+                "normalized": measured,
+                "normalized_theory": 1.0 / l_eff,
+                "deviation": measured * l_eff - 1.0,
+                "runs": th.runs,
+                "dt": dt,
+            }
             out["points"].append(row)
-            print(f"l={layers} theta={tilts[k]:.0f}: g_c = {th.value:.4f} (theory "
-                  f"{g_theory[k]:.4f}), normalized {measured:.4f} vs {1 / layers:.4f}, "
-                  f"{th.runs} runs", flush=True)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    fine = np.linspace(theta_c + 0.05, math.radians(92), 100)
-    for layers, color in zip(layers_list, ("red", "blue", "violet"), strict=True):
-        pts = [p for p in out["points"] if p["layers"] == layers]
-        axes[0].plot(np.degrees(fine), [theory.critical_gravity(layers, t, theta_c, mass)
-                                        for t in fine], color=color, label=f"theory l={layers}")
-        axes[0].errorbar([p["tilt_deg"] for p in pts], [p["g_c"] for p in pts],
-                         yerr=[0.5 * (p["g_high"] - p["g_low"]) for p in pts], fmt="o",
-                         color=color)
-        axes[1].axhline(1.0 / layers, color=color)
-        axes[1].plot([p["tilt_deg"] for p in pts], [p["normalized"] for p in pts], "o",
-                     color=color, label=f"l={layers}")
-    axes[0].set_ylim(0, 3)
-    axes[0].set_xlabel("tilt (deg)")
-    axes[0].set_ylabel("g_c")
-    axes[1].set_xlabel("tilt (deg)")
-    axes[1].set_ylabel("m g_c sin(theta - theta_c) / sin(2 theta_c)")
-    axes[0].legend(fontsize=7)
-    axes[1].legend(fontsize=7)
-    fig.suptitle(f"Fig. 2.7: isostatic wet piles, S_c = 0.01 ({out['setting']})")
+            print(
+                f"Fig {fig_id} {label}, theta={tilts[k]:.0f}: g_c = {th.value:.4f} (line "
+                f"1/{l_eff}: {g_theory[k]:.4f}), normalized {measured:.4f} vs "
+                f"{1 / l_eff:.4f}, {th.runs} runs",
+                flush=True,
+            )
+    figs = sorted({p["figure"] for p in out["points"]}, key=lambda f: float(f))
+    fig, axes = plt.subplots(1, len(figs), figsize=(3.6 * len(figs), 3.6), squeeze=False)
+    for ax, fig_id in zip(axes[0], figs, strict=True):
+        pts = [p for p in out["points"] if p["figure"] == fig_id]
+        for case in dict.fromkeys(p["case"] for p in pts):
+            sel = [p for p in pts if p["case"] == case]
+            line = ax.axhline(sel[0]["normalized_theory"], lw=0.8)
+            ax.errorbar(
+                [p["tilt_deg"] for p in sel],
+                [p["normalized"] for p in sel],
+                yerr=[0.5 * (p["g_high"] - p["g_low"]) / p["g_c"] * p["normalized"] for p in sel],
+                fmt="o",
+                color=line.get_color(),
+                label=case,
+            )
+        ax.set_title(f"Fig. {fig_id}", fontsize=9)
+        ax.set_xlabel("tilt (deg)")
+        ax.legend(fontsize=5)
+    axes[0][0].set_ylabel("m g_c sin(theta - theta_c) / sin 2theta_c")
+    fig.suptitle(
+        f"Yield thresholds of regular wet piles vs eq. 2.7 ({out['setting']})", fontsize=10
+    )
     fig.tight_layout()
     fig.savefig(os.path.join(ROOT, "figures", "pile_thresholds.png"), dpi=120)
     with open(os.path.join(ROOT, "figures", "pile_thresholds.json"), "w") as f:
@@ -101,14 +171,20 @@ def write_readme(out) -> None:
     """The Fig. 2.7 rows of the README results table (between the pile-results markers)."""
     import re
 
-    lines = [f"Generated by `{out['command']}` ({out['setting']} setting, bracket "
-             f"{100 * out['tolerance']:.0f}%, t_end = {out['t_end']:g}):", "",
-             "| claim (Fig. 2.7) | thesis | ours: m g_c sin(theta - theta_c)/sin 2theta_c "
-             "| deviation |", "|---|---|---|---|"]
+    lines = [
+        f"Generated by `{out['command']}` ({out['setting']} setting, bracket "
+        f"{100 * out['tolerance']:.0f}%, t_end = {out['t_end']:g}):",
+        "",
+        "| figure | pile | tilt | thesis line 1/l | ours: m g_c sin(theta - theta_c)/"
+        "sin 2theta_c | deviation | runs |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for p in out["points"]:
-        lines.append(f"| {p['layers']} layer(s), theta = {p['tilt_deg']:.0f} deg | "
-                     f"{p['normalized_theory']:.4f} | {p['normalized']:.4f} | "
-                     f"{100 * p['deviation']:+.1f}% |")
+        lines.append(
+            f"| {p['figure']} | {p['case']} | {p['tilt_deg']:.0f} | "
+            f"1/{p['layers_line']} = {p['normalized_theory']:.4f} | "
+            f"{p['normalized']:.4f} | {100 * p['deviation']:+.1f}% | {p['runs']} |"
+        )
     body = "\n".join(lines)
     readme = os.path.join(ROOT, "README.md")
     text = open(readme).read()
