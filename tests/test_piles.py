@@ -97,3 +97,24 @@ def test_sedimented_bidisperse_pile_protocol():
     scene = wj.Scene(channel, body_forces="gravity", drag=True)
     res = yielding.yields(scene, particles, wj.Params(dt=5e-4, gravity=0.3, drag=0.5), t_end=1.0)
     assert not res.yielded[0]
+
+
+def test_gradient_threshold_lands_on_the_bisection_threshold():
+    """Safeguarded Newton on the smooth criterion (jax.grad through the run) finds the same
+    threshold as bisection. Hertz contacts: the alpha = 0.5 spring's tangent dynamics blows up
+    at contact onset."""
+    particles, channel = scenes.regular_pile(1, per_layer=4)
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal_smooth", drag=True,
+                     body_forces="gravity")
+    tilt = math.radians(70.0)
+    g_th = theory.critical_gravity(1, tilt, theory.critical_angle(0.5, 0.125), math.pi / 4)
+    params = wj.Params(dt=5e-4, drag=0.5, tilt=tilt, rupture_separation=0.01,
+                       rupture_width=1e-3, gravity=g_th)
+    kw = dict(t_end=3.0)
+    bis = yielding.bisect_threshold(scene, particles, params, "gravity", 0.4 * g_th,
+                                    1.4 * g_th, tolerance=0.02, points=3, **kw)
+    grad = yielding.gradient_threshold(scene, particles, params, "gravity", g_th,
+                                       bracket=(0.4 * g_th, 1.4 * g_th), tolerance=0.02,
+                                       sensitivity_to=("rupture_separation",), **kw)
+    assert grad.value == pytest.approx(bis.value, rel=0.03)
+    assert np.isfinite(grad.sensitivities["rupture_separation"])

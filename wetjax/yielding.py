@@ -144,3 +144,85 @@ def bisect_threshold(scene: Scene, particles: Particles, params: Params, name: s
 def normalized(gravity_c: float, mass: float, tilt: float, theta_c: float) -> float:
     """m g_c sin(theta - theta_c) / sin(2 theta_c) (eq. 2.7)."""
     return mass * gravity_c * math.sin(tilt - theta_c) / math.sin(2.0 * theta_c)
+
+
+class GradientThreshold(NamedTuple):
+    value: float  # the parameter value where the runaway criterion is met
+    runs: int  # forward+reverse simulations used
+    history: list  # (value, displacement, derivative) per iteration
+    sensitivities: dict  # d(threshold)/d(other parameter) by implicit differentiation
+
+
+def gradient_threshold(scene: Scene, particles: Particles, params: Params, name: str,
+                       guess: float, *, t_end: float, runaway: float = 0.5,
+                       tolerance: float = 0.01, max_iterations: int = 12,
+                       sensitivity_to: tuple[str, ...] = (), record_every: int = 500,
+                       bracket: tuple[float, float] | None = None) -> GradientThreshold:
+    """Threshold of ``name`` by Newton's method on the smooth criterion
+    ``D(x) = downhill centre-of-mass displacement at t_end = runaway`` (the same criterion as the
+    bisection). ``scene`` should use the smoothed bridge (``bridges="minimal_smooth"``) so that D
+    is differentiable; derivatives come from ``jax.grad`` through :func:`wetjax.simulate`.
+    Safeguarded Newton: once values on both sides are known (or ``bracket`` is given) a Newton
+    step that leaves the bracket is replaced by bisection; before that, steps are limited to a
+    factor 2. Stops when a step (or the bracket) is below ``tolerance`` relative.
+
+    Caveat (measured): with the alpha = 0.5 spring the tangent dynamics blows up at contact
+    onset, where dF/d(delta) diverges, so gradients through runs that make new contacts are
+    useless; Hertz (alpha = 1.5) contacts give finite gradients.
+
+    ``sensitivity_to`` names further parameters p; their threshold derivatives follow from the
+    implicit function theorem on D(x*, p) = runaway: ``dx*/dp = -(dD/dp) / (dD/dx)``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from .runner import initial_state, simulate
+
+    dt = float(params.dt)
+    steps = max(record_every, int(round(t_end / dt / record_every)) * record_every)
+    probe = params.replace(**{name: 2.0 * guess})
+    state = initial_state(scene.with_(record=()), particles, probe,
+                          max_rupture_separation=float(params.rupture_separation) * 2.0)
+    pos0 = np.asarray(state.position)[:, 0]
+    w = np.asarray(state.mass) * np.asarray(state.mobile)
+    com0 = float(np.sum(w * pos0) / np.sum(w))
+    rec_scene = scene.with_(record=("center_of_mass",))
+    names = (name,) + tuple(sensitivity_to)
+
+    def displacement(values):
+        p = params.replace(**dict(zip(names, values, strict=True)))
+        _, records = simulate(rec_scene, state, p, steps, record_every)
+        return records["center_of_mass"][-1, 0] - com0
+
+    value_and_grad = jax.jit(jax.value_and_grad(displacement))
+    others = [float(getattr(params, n)) for n in sensitivity_to]
+    lo, hi = (-math.inf, math.inf) if bracket is None else bracket
+    x = float(guess)
+    history = []
+    for _ in range(max_iterations):
+        d, grad = value_and_grad(jnp.asarray([x] + others))
+        d, grad = float(d), np.asarray(grad)
+        history.append((x, d, float(grad[0])))
+        if d < runaway:
+            lo = max(lo, x)
+        else:
+            hi = min(hi, x)
+        slope = grad[0]
+        newton = x - (d - runaway) / slope if np.isfinite(slope) and slope > 0 else math.nan
+        if np.isfinite(lo) and np.isfinite(hi):
+            # safeguarded Newton: bisect whenever the Newton step leaves the bracket
+            nxt = newton if lo < newton < hi else 0.5 * (lo + hi)
+        elif np.isfinite(newton):
+            nxt = float(np.clip(newton, 0.5 * x, 2.0 * x))
+        else:
+            nxt = 2.0 * x if d < runaway else 0.5 * x
+        done = abs(nxt - x) < tolerance * abs(x) or (
+            np.isfinite(lo) and np.isfinite(hi) and hi - lo < tolerance * abs(x))
+        x = float(nxt)
+        if done:
+            break
+    d, grad = value_and_grad(jnp.asarray([x] + others))
+    history.append((x, float(d), float(np.asarray(grad)[0])))
+    grad = np.asarray(grad)
+    sens = {n: float(-grad[1 + k] / grad[0]) for k, n in enumerate(sensitivity_to)}
+    return GradientThreshold(x, len(history), history, sens)
