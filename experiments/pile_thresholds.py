@@ -69,7 +69,14 @@ def main(argv=None) -> int:
         default="2.7,2.8,2.9,2.10,2.11,2.12",
         help="comma-separated thesis figures to reproduce",
     )
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw the figure and README table from the existing JSON")
     args = ap.parse_args(argv)
+    if args.replot:
+        out = json.load(open(os.path.join(ROOT, "figures", "pile_thresholds.json")))
+        plot(out)
+        write_readme(out)
+        return 0
     wanted = set(args.figures.split(","))
     tol = 0.01 if args.full else 0.03
     t_end = 20.0 if args.full else 8.0
@@ -137,34 +144,39 @@ def main(argv=None) -> int:
                 f"{1 / l_eff:.4f}, {th.runs} runs",
                 flush=True,
             )
-    figs = sorted({p["figure"] for p in out["points"]}, key=lambda f: float(f))
-    fig, axes = plt.subplots(1, len(figs), figsize=(3.6 * len(figs), 3.6), squeeze=False)
-    for ax, fig_id in zip(axes[0], figs, strict=True):
-        pts = [p for p in out["points"] if p["figure"] == fig_id]
-        for case in dict.fromkeys(p["case"] for p in pts):
-            sel = [p for p in pts if p["case"] == case]
-            line = ax.axhline(sel[0]["normalized_theory"], lw=0.8)
-            ax.errorbar(
-                [p["tilt_deg"] for p in sel],
-                [p["normalized"] for p in sel],
-                yerr=[0.5 * (p["g_high"] - p["g_low"]) / p["g_c"] * p["normalized"] for p in sel],
-                fmt="o",
-                color=line.get_color(),
-                label=case,
-            )
-        ax.set_title(f"Fig. {fig_id}", fontsize=9)
-        ax.set_xlabel("tilt (deg)")
-        ax.legend(fontsize=5)
-    axes[0][0].set_ylabel("m g_c sin(theta - theta_c) / sin 2theta_c")
-    fig.suptitle(
-        f"Yield thresholds of regular wet piles vs eq. 2.7 ({out['setting']})", fontsize=10
-    )
-    fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", "pile_thresholds.png"), dpi=120)
+    plot(out)
     with open(os.path.join(ROOT, "figures", "pile_thresholds.json"), "w") as f:
         json.dump(out, f, indent=1)
     write_readme(out)
     return 0
+
+
+def plot(out) -> None:
+    """Normalized thresholds (eq. 2.7) per thesis figure, with the theory lines."""
+    figs = sorted({p["figure"] for p in out["points"]},
+                  key=lambda f: tuple(int(x) for x in f.split(".")))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(1, len(figs), figsize=(3.6 * len(figs), 3.6), squeeze=False)
+    for ax, fig_id in zip(axes[0], figs, strict=True):
+        pts = [p for p in out["points"] if p["figure"] == fig_id]
+        for c, case in enumerate(dict.fromkeys(p["case"] for p in pts)):
+            sel = [p for p in pts if p["case"] == case]
+            color = colors[c % len(colors)]
+            ax.axhline(sel[0]["normalized_theory"], lw=0.8, color=color)
+            ax.errorbar([p["tilt_deg"] for p in sel], [p["normalized"] for p in sel],
+                        yerr=[0.5 * (p["g_high"] - p["g_low"]) / p["g_c"] * p["normalized"]
+                              for p in sel], fmt="o", color=color, label=case)
+        if fig_id == "2.11":
+            ax.axhline(0.25, lw=0.8, ls="--", color="gray", label="1/4 line (not followed)")
+        ax.set_title(f"Fig. {fig_id}", fontsize=9)
+        ax.set_xlabel("tilt (deg)")
+        ax.legend(fontsize=5)
+    axes[0][0].set_ylabel("m g_c sin(theta - theta_c) / sin 2theta_c")
+    fig.suptitle(f"Yield thresholds of regular wet piles vs eq. 2.7 ({out['setting']})",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(os.path.join(ROOT, "figures", "pile_thresholds.png"), dpi=120)
+    plt.close(fig)
 
 
 def write_readme(out) -> None:

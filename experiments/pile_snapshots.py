@@ -1,0 +1,22 @@
+"""Figs. 2.1-2.2: snapshots of a dry pile moving as a whole and a wet pile failing at its floor.
+
+    python experiments/pile_snapshots.py          # quick: t = 4
+    python experiments/pile_snapshots.py --full   # t = 10
+
+Three isostatic layers (R = 0.5, gap 0.125), theta = 80 deg, g = 1, wet: f_LB = 1, S_c = 0.1.
+The protocol is the package's default scene (``wetjax demo``); this script only names it as the
+reproduction of Figs. 2.1-2.2. Writes figures/demo_pile.png and figures/demo_pile.json.
+"""
+
+import argparse
+import sys
+
+from wetjax.cli import demo
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--full", action="store_true")
+    args = ap.parse_args()
+    result = demo("figures", quick=not args.full)
+    print(result["cases"]["wet"]["bridges_between_layers_at_end"])
+    sys.exit(0)
