@@ -15,7 +15,6 @@ import json
 import math
 import os
 import platform
-import re
 import sys
 
 import matplotlib
@@ -25,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import accuracy, scenes, stability  # noqa: E402
+from wetjax import accuracy, reporting, scenes, stability  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIG = os.path.join(ROOT, "figures")
@@ -393,16 +392,7 @@ def write_readme_table(rows, setting) -> str:
 
 
 def _replace_block(name: str, body: str) -> None:
-    readme = os.path.join(ROOT, "README.md")
-    text = open(readme).read()
-    block = f"<!-- {name}:start -->\n{body}\n<!-- {name}:end -->"
-    pattern = f"<!-- {name}:start -->.*?<!-- {name}:end -->"
-    if re.search(pattern, text, flags=re.S):
-        text = re.sub(pattern, lambda _: block, text, flags=re.S)
-    else:
-        text += f"\n{block}\n"
-    with open(readme, "w") as f:
-        f.write(text)
+    reporting.replace_readme_block(name, body)
 
 
 def wall_to_reach(rows, key: str, target: float) -> float:

@@ -1,0 +1,25 @@
+"""Writing generated results into README.md: a block between ``<!-- name:start -->`` and
+``<!-- name:end -->`` markers is replaced (or appended under ``title``), so tables in the README
+are always regenerated from the JSON a script wrote, never typed by hand."""
+
+from __future__ import annotations
+
+import os
+import re
+
+README = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")
+
+
+def replace_readme_block(name: str, body: str, title: str | None = None,
+                         readme: str = README) -> None:
+    """Put ``body`` between the ``name`` markers of the README (appending them if absent)."""
+    with open(readme) as f:
+        text = f.read()
+    block = f"<!-- {name}:start -->\n{body}\n<!-- {name}:end -->"
+    pattern = f"<!-- {re.escape(name)}:start -->.*?<!-- {re.escape(name)}:end -->"
+    if re.search(pattern, text, flags=re.S):
+        text = re.sub(pattern, lambda _: block, text, flags=re.S)
+    else:
+        text += (f"\n## {title}\n\n" if title else "\n") + block + "\n"
+    with open(readme, "w") as f:
+        f.write(text)
