@@ -1,0 +1,89 @@
+"""Fig. 2.14: critical angles of dry bidisperse piles, an ensemble over seeds as one batched
+program per bisection step (seeds x bracket points).
+
+    python experiments/critical_angles.py          # quick: N = 200, 4 seeds, shortened protocol
+    python experiments/critical_angles.py --full   # N = 200 and 300, 20 seeds, Table 2.1 times
+
+Protocol (section 2.4, Table 2.1): RSA of N bidisperse disks (ratio 1.4) in an L = 18 channel,
+equilibration, sedimentation under g_sed = 0.3 with drag b = 0.5 on a flat bottom, disks touching
+the bottom immobilized; then g = 0.15 tilted by theta. Yield = centre of mass runs away by more
+than half a diameter by t_end. Deviations: drag b = 0.5 kept during the tilt (thesis: b = 0) and
+t_end much shorter than the thesis's t > 1000 in the quick setting, both of which can only raise
+the measured critical angle. Thesis: theta_c between 4.2 and 8.6 deg, median 5.8 deg.
+Writes figures/critical_angles.png and figures/critical_angles.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wetjax as wj  # noqa: E402
+from wetjax import protocols, yielding  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--full", action="store_true")
+    args = ap.parse_args(argv)
+    if args.full:
+        sizes, seeds, times, t_end, tol = (200, 300), 20, (67.0, 133.0, 200.0), 300.0, 0.03
+    else:
+        sizes, seeds, times, t_end, tol = (200,), 4, (5.0, 35.0, 50.0), 40.0, 0.06
+    out = {"setting": "full" if args.full else "quick", "t_end": t_end, "times": times,
+           "tolerance_relative": tol, "gravity": 0.15, "sedimentation_gravity": 0.3,
+           "command": "python experiments/critical_angles.py" + (" --full" if args.full else ""),
+           "ensembles": {}}
+    for n in sizes:
+        t0 = time.perf_counter()
+        piles = [protocols.sedimented_pile(n, seed=k, bridges=False, times=times)
+                 for k in range(seeds)]
+        prep = time.perf_counter() - t0
+        # one scene for the ensemble: the channel of the tallest pile
+        channel = max((c for _, c in piles), key=lambda c: c.cell_height)
+        scene = wj.Scene(channel, drag=True, body_forces="gravity")
+        params = wj.Params(dt=5e-4, gravity=0.15, drag=0.5, tilt=np.zeros(seeds))
+        t0 = time.perf_counter()
+        found = yielding.bisect_thresholds(
+            scene, [p for p, _ in piles], params, "tilt", math.radians(1.0),
+            math.radians(14.0), t_end=t_end, tolerance=tol, points=3)
+        angles = [math.degrees(f.value) for f in found]
+        out["ensembles"][str(n)] = {
+            "critical_angles_deg": angles,
+            "brackets_deg": [[math.degrees(f.low), math.degrees(f.high)] for f in found],
+            "median_deg": float(np.median(angles)), "min_deg": float(np.min(angles)),
+            "max_deg": float(np.max(angles)), "runs": int(sum(f.runs for f in found)),
+            "preparation_seconds": prep, "search_seconds": time.perf_counter() - t0}
+        print(f"N={n}: critical angles {np.round(angles, 2)} (median "
+              f"{np.median(angles):.2f} deg; thesis 4.2-8.6, median 5.8)", flush=True)
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for n, ens in out["ensembles"].items():
+        a = np.sort(ens["critical_angles_deg"])
+        ax.step(a, np.arange(1, len(a) + 1) / len(a), where="post", label=f"N = {n}")
+    ax.axvspan(4.2, 8.6, color="gray", alpha=0.2, label="thesis range")
+    ax.axvline(5.8, color="gray", ls="--", label="thesis median")
+    ax.set_xlabel("critical angle (deg)")
+    ax.set_ylabel("cumulative probability")
+    ax.set_title(f"Fig. 2.14, dry bidisperse piles ({out['setting']})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(ROOT, "figures", "critical_angles.png"), dpi=120)
+    with open(os.path.join(ROOT, "figures", "critical_angles.json"), "w") as f:
+        json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
