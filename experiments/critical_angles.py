@@ -6,10 +6,10 @@ program per bisection step (seeds x bracket points).
 
 Protocol (section 2.4, Table 2.1): RSA of N bidisperse disks (ratio 1.4) in an L = 18 channel,
 equilibration, sedimentation under g_sed = 0.3 with drag b = 0.5 on a flat bottom, disks touching
-the bottom immobilized; then g = 0.15 tilted by theta. Yield = centre of mass runs away by more
-than half a diameter by t_end. Deviations: drag b = 0.5 kept during the tilt (thesis: b = 0) and
-t_end much shorter than the thesis's t > 1000 in the quick setting, both of which can only raise
-the measured critical angle. Thesis: theta_c between 4.2 and 8.6 deg, median 5.8 deg.
+the bottom immobilized; then g = 0.15 tilted by theta with b = 0 as in the thesis (``--tilt-drag``
+to change it). Yield = centre of mass runs away by more than half a diameter by t_end.
+Deviation: t_end much shorter than the thesis's t > 1000 in the quick setting, and a shortened
+sedimentation. Thesis: theta_c between 4.2 and 8.6 deg, median 5.8 deg.
 Writes figures/critical_angles.png and figures/critical_angles.json.
 """
 
@@ -37,6 +37,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--tilt-drag", type=float, default=0.0,
+                    help="background drag during the tilt (thesis: 0)")
     args = ap.parse_args(argv)
     if args.full:
         sizes, seeds, times, t_end, tol = (200, 300), 20, (67.0, 133.0, 200.0), 300.0, 0.03
@@ -44,7 +46,9 @@ def main(argv=None) -> int:
         sizes, seeds, times, t_end, tol = (200,), 4, (5.0, 35.0, 50.0), 40.0, 0.06
     out = {"setting": "full" if args.full else "quick", "t_end": t_end, "times": times,
            "tolerance_relative": tol, "gravity": 0.15, "sedimentation_gravity": 0.3,
-           "command": "python experiments/critical_angles.py" + (" --full" if args.full else ""),
+           "command": "python experiments/critical_angles.py" + (" --full" if args.full else "")
+           + (f" --tilt-drag {args.tilt_drag:g}" if args.tilt_drag else ""),
+           "tilt_drag": args.tilt_drag,
            "ensembles": {}}
     for n in sizes:
         t0 = time.perf_counter()
@@ -54,7 +58,7 @@ def main(argv=None) -> int:
         # one scene for the ensemble: the channel of the tallest pile
         channel = max((c for _, c in piles), key=lambda c: c.cell_height)
         scene = wj.Scene(channel, drag=True, body_forces="gravity")
-        params = wj.Params(dt=5e-4, gravity=0.15, drag=0.5, tilt=np.zeros(seeds))
+        params = wj.Params(dt=5e-4, gravity=0.15, drag=args.tilt_drag, tilt=np.zeros(seeds))
         t0 = time.perf_counter()
         found = yielding.bisect_thresholds(
             scene, [p for p, _ in piles], params, "tilt", math.radians(1.0),
