@@ -69,6 +69,10 @@ def main(argv=None) -> int:
         default="2.7,2.8,2.9,2.10,2.11,2.12",
         help="comma-separated thesis figures to reproduce",
     )
+    ap.add_argument("--tilt-drag", type=float, default=0.5,
+                    help="background drag b during the tilt (thesis: 0)")
+    ap.add_argument("--tag", default="",
+                    help="suffix for the output files; a tagged run leaves the README alone")
     ap.add_argument("--replot", action="store_true",
                     help="redraw the figure and README table from the existing JSON")
     args = ap.parse_args(argv)
@@ -86,7 +90,12 @@ def main(argv=None) -> int:
         "t_end": t_end,
         "tolerance": tol,
         "points": [],
-        "command": "python experiments/pile_thresholds.py" + (" --full" if args.full else ""),
+        "tilt_drag": args.tilt_drag,
+        "command": "python experiments/pile_thresholds.py"
+        + (" --full" if args.full else "")
+        + (f" --tilt-drag {args.tilt_drag:g}" if args.tilt_drag != 0.5 else "")
+        + (f" --figures {args.figures}" if args.tag else "")
+        + (f" --tag {args.tag}" if args.tag else ""),
     }
     for fig_id, label, build, gap, sc, l_eff in CASES:
         if fig_id not in wanted:
@@ -101,7 +110,7 @@ def main(argv=None) -> int:
         tilt = np.radians(tilts.astype(float))
         g_theory = np.array([theory.critical_gravity(l_eff, t, theta_c, mass) for t in tilt])
         params = wj.Params(
-            dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=sc, gravity=2.0 * g_theory
+            dt=1e-3, drag=args.tilt_drag, tilt=tilt, rupture_separation=sc, gravity=2.0 * g_theory
         )
         dt = min(1e-3, 0.5 * wj.stability.max_stable_time_step(scene, particles, params))
         params = params.replace(dt=dt)
@@ -144,14 +153,15 @@ def main(argv=None) -> int:
                 f"{1 / l_eff:.4f}, {th.runs} runs",
                 flush=True,
             )
-    plot(out)
-    with open(os.path.join(ROOT, "figures", "pile_thresholds.json"), "w") as f:
+    plot(out, args.tag)
+    with open(os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.json"), "w") as f:
         json.dump(out, f, indent=1)
-    write_readme(out)
+    if not args.tag:
+        write_readme(out)
     return 0
 
 
-def plot(out) -> None:
+def plot(out, tag: str = "") -> None:
     """Normalized thresholds (eq. 2.7) per thesis figure, with the theory lines."""
     figs = sorted({p["figure"] for p in out["points"]},
                   key=lambda f: tuple(int(x) for x in f.split(".")))
@@ -175,7 +185,7 @@ def plot(out) -> None:
     fig.suptitle(f"Yield thresholds of regular wet piles vs eq. 2.7 ({out['setting']})",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", "pile_thresholds.png"), dpi=120)
+    fig.savefig(os.path.join(ROOT, "figures", f"pile_thresholds{tag}.png"), dpi=120)
     plt.close(fig)
 
 
