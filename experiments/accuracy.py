@@ -275,32 +275,13 @@ def stability_cases(cfg) -> dict:
         )
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for law in ("nonlinear_spring", "hertz"):
-        rows = [r for r in out["stiffness"] if r["law"] == law]
-        axes[0].loglog(
-            [r["stiffness"] for r in rows],
-            [r["guard_dt"] for r in rows],
-            "--",
-            label=f"{law} guard",
-        )
-        axes[0].loglog(
-            [r["stiffness"] for r in rows],
-            [r["largest_stable_dt"] or np.nan for r in rows],
-            "o-",
-            label=f"{law} measured",
-        )
-        rows = [r for r in out["impacts"] if r["law"] == law]
-        axes[1].loglog(
-            [r["relative_speed"] for r in rows],
-            [r["guard_dt"] for r in rows],
-            "--",
-            label=f"{law} guard",
-        )
-        axes[1].loglog(
-            [r["relative_speed"] for r in rows],
-            [r["largest_stable_dt"] or np.nan for r in rows],
-            "o-",
-            label=f"{law} measured",
-        )
+        for ax, group, x in ((axes[0], "stiffness", "stiffness"),
+                             (axes[1], "impacts", "relative_speed")):
+            rows = [r for r in out[group] if r["law"] == law]
+            xs = [r[x] for r in rows]
+            ax.loglog(xs, [r["guard_dt"] for r in rows], "--", label=f"{law} guard")
+            ax.loglog(xs, [r["largest_stable_dt"] or np.nan for r in rows], "o-",
+                      label=f"{law} measured")
     axes[0].set_xlabel("stiffness A")
     axes[0].set_ylabel("dt")
     axes[0].set_title("gas: largest stable dt")

@@ -20,7 +20,7 @@ import numpy as np
 from jax_md import dataclasses
 
 from . import neighbors
-from .state import SimState
+from .state import Books, SimState
 
 FORMAT_VERSION = 1
 
@@ -94,38 +94,12 @@ def load(path: str, scene) -> SimState:
         max_occupancy=info["max_occupancy"],
         cell_list_capacity=info["cell_list_capacity"],
     )
+    # the pytree structure of the saved state (placeholders), filled below leaf by leaf by path
+    optional = {k: (0 if f".{k}" in arrays else None) for k in ("bridges", "ruptures_per_disk")}
     skeleton = SimState(
-        derivatives=derivs,
-        radius=None,
-        mass=None,
-        species=None,
-        mobile=None,
-        neighbors=template,
-        reference_position=None,
-        bridges=None if ".bridges" not in arrays else arrays[".bridges"],
-        ruptures_per_disk=None
-        if ".ruptures_per_disk" not in arrays
-        else arrays[".ruptures_per_disk"],
-        time=None,
-        step=None,
-        books=None,
-        failed_step=None,
-        cutoff=cutoff,
-        skin=skin,
-    )
-    # rebuild the full pytree structure, then fill every leaf from the file by its path
-    from .state import Books
-
-    skeleton = skeleton.replace(
-        radius=0,
-        mass=0,
-        species=0,
-        mobile=0,
-        reference_position=0,
-        time=0,
-        step=0,
-        failed_step=0,
-        books=Books(*([0] * len(Books._fields))),
+        derivatives=0, radius=0, mass=0, species=0, mobile=0, neighbors=template,
+        reference_position=0, time=0, step=0, books=Books(*([0] * len(Books._fields))),
+        failed_step=0, cutoff=cutoff, skin=skin, **optional,
     )
     flat, treedef = jax.tree_util.tree_flatten_with_path(skeleton)
     missing = [jax.tree_util.keystr(p) for p, _ in flat if jax.tree_util.keystr(p) not in arrays]
