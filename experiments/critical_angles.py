@@ -28,7 +28,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-import wetjax as wj  # noqa: E402
 from wetjax import protocols, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -55,14 +54,8 @@ def main(argv=None) -> int:
         piles = [protocols.sedimented_pile(n, seed=k, bridges=False, times=times)
                  for k in range(seeds)]
         prep = time.perf_counter() - t0
-        # one scene for the ensemble: the channel of the tallest pile
-        channel = max((c for _, c in piles), key=lambda c: c.cell_height)
-        scene = wj.Scene(channel, drag=True, body_forces="gravity")
-        params = wj.Params(dt=5e-4, gravity=0.15, drag=args.tilt_drag, tilt=np.zeros(seeds))
         t0 = time.perf_counter()
-        found = yielding.bisect_thresholds(
-            scene, [p for p, _ in piles], params, "tilt", math.radians(1.0),
-            math.radians(14.0), t_end=t_end, tolerance=tol, points=3)
+        found = yielding.critical_angles(piles, drag=args.tilt_drag, t_end=t_end, tolerance=tol)
         angles = [math.degrees(f.value) for f in found]
         out["ensembles"][str(n)] = {
             "critical_angles_deg": angles,

@@ -118,3 +118,33 @@ def test_gradient_threshold_lands_on_the_bisection_threshold():
                                        sensitivity_to=("rupture_separation",), **kw)
     assert grad.value == pytest.approx(bis.value, rel=0.03)
     assert np.isfinite(grad.sensitivities["rupture_separation"])
+
+
+def test_loading_stages_settle_ramp_and_hold():
+    load = yielding.Loading(settle_time=1.0, ramp_time=0.4, ramp_stages=4, settle_drag=0.7)
+    params = wj.Params(dt=1e-2, drag=0.0, tilt=np.array([0.4, 0.8]))
+    stages = load.stages(params, 1e-2, hold_time=2.0)
+    steps = [n for n, _ in stages]
+    assert steps == [100, 10, 10, 10, 210]  # settle, 3 ramp steps, last ramp step + hold
+    np.testing.assert_allclose(np.asarray(stages[0][1].tilt), 0.0)
+    np.testing.assert_allclose(np.asarray(stages[0][1].drag), 0.7)
+    np.testing.assert_allclose(np.asarray(stages[2][1].tilt), [0.2, 0.4])
+    np.testing.assert_allclose(np.asarray(stages[-1][1].tilt), [0.4, 0.8])
+    assert [n for n, _ in yielding.SUDDEN.stages(params, 1e-2, 2.0)] == [200]
+
+
+def test_quasi_static_loading_removes_the_sudden_overshoot():
+    """Undamped 3-layer pile near theta_c (50 deg): gravity switched on tilted at t = 0
+    overshoots and yields at 0.93 g_c; settled untilted and tilted in steps, the pile holds
+    there and yields just above g_c (eq. 2.6)."""
+    particles, channel = scenes.regular_pile(3)
+    scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
+    tilt = math.radians(50.0)
+    g_c = theory.critical_gravity(3, tilt, theory.critical_angle(0.5, 0.125), math.pi / 4)
+    params = wj.Params(dt=1e-3, drag=0.0, tilt=np.full(2, tilt), rupture_separation=0.01,
+                       gravity=np.array([0.93, 1.03]) * g_c)
+    ramp = yielding.Loading(settle_time=4.0, ramp_time=2.0, ramp_stages=10)
+    quasi = yielding.yields(scene, particles, params, t_end=5.0, loading=ramp)
+    assert quasi.yielded.tolist() == [False, True]
+    sudden = yielding.yields(scene, particles, params, t_end=8.0)
+    assert sudden.yielded.tolist() == [True, True]

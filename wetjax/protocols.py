@@ -76,7 +76,8 @@ def dense_packing(n: int, area_fraction: float, *, seed: int = 0, ratio: float =
 def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float = 1.4,
                     gravity: float = 0.3, bridges: bool = True, dt: float = 5e-4,
                     times: tuple[float, float, float] = (67.0, 133.0, 200.0),
-                    floor_tolerance: float = 0.02) -> tuple[Particles, object]:
+                    floor_tolerance: float = 0.02,
+                    repulsion: str = "nonlinear_spring") -> tuple[Particles, object]:
     """A bidisperse pile prepared as in section 2.4 / Table 2.1.
 
     Random sequential addition of n disks (half small, half large, ratio 1.4) into a
@@ -84,6 +85,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     0 < t < t1 equilibration (g = 0, b = 0), t1 < t < t2 sedimentation (g, b = 0.5),
     t2 < t < t3 sedimentation with bridges (f_LB = 1) if ``bridges``; finally the disks touching
     the bottom wall are immobilized and the wall removed. Returns (particles at rest, channel).
+    ``repulsion`` names the contact law (A = 1e3) of the scenes the pile is meant for.
     """
     from .boundaries import Channel
 
@@ -105,7 +107,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
             raise InvalidInputError("random sequential addition failed: lower n")
     wall = Channel(width, cell_height=height + 2.0, bottom_wall=True)
     particles = Particles(pos, radius, species, np.ones(n, bool), None)
-    scene = Scene(wall, repulsion="nonlinear_spring", bridges="minimal" if bridges else None,
+    scene = Scene(wall, repulsion=repulsion, bridges="minimal" if bridges else None,
                   drag=True, body_forces="gravity")
     params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
     state = initial_state(scene, particles, params)

@@ -5,6 +5,11 @@ moved more than ``runaway`` (default half a diameter) along x by the end of the 
 piles a second criterion is checked alongside: the bridges between the floor and the deepest
 layer (a wet pile fails there, eq. 2.6). Thresholds are found by batched bisection: every
 iteration evaluates several interior points of the bracket as one vmapped program.
+
+How the load is applied matters: switching a tilted gravity on at t = 0 on an undamped pile is a
+sudden (dynamic) loading whose overshoot lowers wet thresholds by up to 13 % near theta_c
+(measured). :class:`Loading` describes the quasi-static alternative used for the regular piles:
+settle under untilted gravity with drag, then raise the tilt in small steps, then hold.
 """
 
 from __future__ import annotations
@@ -14,10 +19,54 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .errors import InvalidInputError
 from .parameters import Params
 from .particles import Particles
 from .runner import initial_states, run
 from .scene import Scene
+
+
+class Loading(NamedTuple):
+    """A loading protocol run before the yield criterion is read (times in simulation units).
+
+    1. ``settle_time``: gravity on, untilted (tilt = 0), background drag ``settle_drag``;
+    2. ``ramp_time``: the tilt rises from 0 to its final value in ``ramp_stages`` equal steps,
+       with the run's own drag (``params.drag``);
+    3. the hold of ``t_end`` (the argument of :func:`yields`) at the final tilt.
+
+    The centre-of-mass reference for the runaway criterion is taken after settling.
+    ``Loading()`` (all zero) is the sudden loading: tilted gravity from t = 0.
+    """
+
+    settle_time: float = 0.0
+    ramp_time: float = 0.0
+    ramp_stages: int = 10
+    settle_drag: float = 0.5
+
+    def stages(self, params: Params, dt: float, hold_time: float, quantum: int = 1):
+        """[(steps, params)] for settle, ramp and hold; step counts are multiples of
+        ``quantum`` (a record interval) and stages of zero length are left out."""
+        import jax.numpy as jnp
+
+        def steps(t):
+            return int(round(t / dt / quantum)) * quantum
+
+        out = []
+        if self.settle_time > 0:
+            out.append((steps(self.settle_time), params.replace(
+                tilt=0.0 * jnp.asarray(params.tilt), drag=self.settle_drag + 0.0 * jnp.asarray(
+                    params.drag))))
+        if self.ramp_time > 0:
+            n = max(1, int(self.ramp_stages))
+            for k in range(1, n):  # the last ramp stage is the first part of the hold
+                out.append((steps(self.ramp_time / n),
+                            params.replace(tilt=jnp.asarray(params.tilt) * (k / n))))
+        out.append((max(quantum, steps(hold_time + (self.ramp_time / max(1, self.ramp_stages)
+                                                     if self.ramp_time > 0 else 0.0))), params))
+        return [(n, p) for n, p in out if n > 0]
+
+
+SUDDEN = Loading()
 
 
 class YieldResult(NamedTuple):
@@ -43,22 +92,22 @@ def floor_bridge_count(state) -> np.ndarray:
 
 
 def yields(scene: Scene, particles, params: Params, t_end: float, *,
-           runaway: float = 0.5, record_every: int | None = None) -> YieldResult:
+           runaway: float = 0.5, loading: Loading = SUDDEN) -> YieldResult:
     """Run a batch (params may hold 1-D arrays; particles one configuration or one per replica)
-    for ~t_end and report which replicas yielded."""
-    scene = scene.with_(record=("center_of_mass",))
+    through ``loading`` and a hold of ~t_end and report which replicas yielded."""
     dt = float(np.max(np.asarray(params.dt)))
-    steps = max(1, int(round(t_end / dt)))
-    every = record_every or steps
-    steps = (steps // every) * every
     states = initial_states(scene, particles, params,
                             batch_size=params.batch_size() or 1)
+    stages = loading.stages(params, dt, t_end)
+    if loading.settle_time > 0:
+        steps, settle_params = stages.pop(0)
+        states = run(scene, states, settle_params, steps, chunk_steps=5000).state
     start_bridges = floor_bridge_count(states) if scene.wet else None
     com0 = _com(states)
-    res = run(scene, states, params, steps, record_every=every, chunk_steps=max(every, 5000))
-    com = res["center_of_mass"][:, -1, 0]
-    disp = com - com0
-    end_bridges = floor_bridge_count(res.state) if scene.wet else None
+    for steps, stage_params in stages:
+        states = run(scene, states, stage_params, steps, chunk_steps=5000).state
+    disp = _com(states) - com0
+    end_bridges = floor_bridge_count(states) if scene.wet else None
     zeros = np.zeros_like(disp, dtype=int)
     return YieldResult(disp > runaway, disp,
                        start_bridges if start_bridges is not None else zeros,
@@ -89,12 +138,17 @@ def _shrink(low, high, values, yielded):
 
 def bisect_thresholds(scene: Scene, particles, params: Params, name: str, low, high, *,
                       t_end: float, tolerance: float = 0.01, points: int = 3,
-                      runaway: float = 0.5) -> list[Threshold]:
+                      runaway: float = 0.5, loading: Loading = SUDDEN,
+                      spacing: str = "linear") -> list[Threshold]:
     """Several threshold searches at once (S searches: ``params`` fields may be 1-D arrays of
     length S, ``particles`` one configuration or S of them, ``low``/``high`` scalars or length S).
     Every iteration runs S x points simulations as one vmapped program; each search's bracket
     shrinks by a factor points + 1 per iteration until its relative width is below
-    ``tolerance``."""
+    ``tolerance``. ``spacing="geometric"`` places the points evenly in log (for brackets that
+    span decades, such as g_c of bidisperse piles)."""
+    if spacing not in ("linear", "geometric"):
+        raise InvalidInputError(f"spacing must be 'linear' or 'geometric', got {spacing!r}")
+    space = np.linspace if spacing == "linear" else np.geomspace
     size = params.batch_size() or 1
     seq = [particles] * size if isinstance(particles, Particles) else list(particles)
     if len(seq) != size:
@@ -113,13 +167,13 @@ def bisect_thresholds(scene: Scene, particles, params: Params, name: str, low, h
         todo = np.flatnonzero(active)
         if not todo.size:
             break
-        values = np.stack([np.linspace(low[k], high[k], points + 2)[1:-1] for k in todo])
+        values = np.stack([space(low[k], high[k], points + 2)[1:-1] for k in todo])
         fields = {f: np.repeat([field(getattr(params, f), k) for k in todo], points)
                   for f in params._fields}
         fields[name] = values.reshape(-1)
         batch = Params(**fields)
         configs = [seq[k] for k in todo for _ in range(points)]
-        res = yields(scene, configs, batch, t_end, runaway=runaway)
+        res = yields(scene, configs, batch, t_end, runaway=runaway, loading=loading)
         yielded = res.yielded.reshape(len(todo), points)
         for row, k in enumerate(todo):
             runs[k] += points
@@ -157,14 +211,16 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
                        guess: float, *, t_end: float, runaway: float = 0.5,
                        tolerance: float = 0.01, max_iterations: int = 12,
                        sensitivity_to: tuple[str, ...] = (), record_every: int = 500,
-                       bracket: tuple[float, float] | None = None) -> GradientThreshold:
+                       bracket: tuple[float, float] | None = None,
+                       loading: Loading = SUDDEN) -> GradientThreshold:
     """Threshold of ``name`` by Newton's method on the smooth criterion
     ``D(x) = downhill centre-of-mass displacement at t_end = runaway`` (the same criterion as the
     bisection). ``scene`` should use the smoothed bridge (``bridges="minimal_smooth"``) so that D
     is differentiable; derivatives come from ``jax.grad`` through :func:`wetjax.simulate`.
     Safeguarded Newton: once values on both sides are known (or ``bracket`` is given) a Newton
     step that leaves the bracket is replaced by bisection; before that, steps are limited to a
-    factor 2. Stops when a step (or the bracket) is below ``tolerance`` relative.
+    factor 2. Stops when a step (or the bracket) is below ``tolerance`` relative. ``loading`` is
+    applied as in :func:`yields` (inside the differentiated function).
 
     Caveat (measured): with the alpha = 0.5 spring the tangent dynamics blows up at contact
     onset, where dF/d(delta) diverges, so gradients through runs that make new contacts are
@@ -179,19 +235,23 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
     from .runner import initial_state, simulate
 
     dt = float(params.dt)
-    steps = max(record_every, int(round(t_end / dt / record_every)) * record_every)
     probe = params.replace(**{name: 2.0 * guess})
     state = initial_state(scene.with_(record=()), particles, probe,
                           max_rupture_separation=float(params.rupture_separation) * 2.0)
-    pos0 = np.asarray(state.position)[:, 0]
-    w = np.asarray(state.mass) * np.asarray(state.mobile)
-    com0 = float(np.sum(w * pos0) / np.sum(w))
     rec_scene = scene.with_(record=("center_of_mass",))
     names = (name,) + tuple(sensitivity_to)
 
     def displacement(values):
         p = params.replace(**dict(zip(names, values, strict=True)))
-        _, records = simulate(rec_scene, state, p, steps, record_every)
+        stages = loading.stages(p, dt, t_end, quantum=record_every)
+        s = state
+        if loading.settle_time > 0:
+            steps, settle = stages.pop(0)
+            s, _ = simulate(rec_scene, s, settle, steps, record_every)
+        w = s.mass * s.mobile
+        com0 = jnp.sum(w * s.position[:, 0]) / jnp.sum(w)
+        for steps, stage in stages:
+            s, records = simulate(rec_scene, s, stage, steps, record_every)
         return records["center_of_mass"][-1, 0] - com0
 
     value_and_grad = jax.jit(jax.value_and_grad(displacement))
@@ -226,3 +286,27 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
     grad = np.asarray(grad)
     sens = {n: float(-grad[1 + k] / grad[0]) for k, n in enumerate(sensitivity_to)}
     return GradientThreshold(x, len(history), history, sens)
+
+
+def common_channel(piles):
+    """One channel for an ensemble of prepared piles (``(particles, channel)`` pairs): the
+    tallest, so that every replica of one batched program fits."""
+    return max((c for _, c in piles), key=lambda c: c.cell_height)
+
+
+def critical_angles(piles, *, gravity: float = 0.15, drag: float = 0.0, dt: float = 5e-4,
+                    low: float = math.radians(1.0), high: float = math.radians(14.0),
+                    t_end: float = 40.0, tolerance: float = 0.06, points: int = 3,
+                    loading: Loading = SUDDEN,
+                    repulsion: str = "nonlinear_spring") -> list[Threshold]:
+    """Critical angles (radians) of dry piles, section 2.4.3: each pile of ``piles`` (from
+    :func:`wetjax.protocols.sedimented_pile`) gets gravity ``gravity`` tilted by theta with
+    background drag ``drag`` (thesis: g = 0.15, b = 0, the tilt applied at once); theta_c is
+    the smallest tilt at which the centre of mass runs away within ``t_end``. All piles are
+    searched as one batched program per bisection step (piles x ``points`` tilts)."""
+    from .scene import Scene
+
+    scene = Scene(common_channel(piles), repulsion=repulsion, drag=True, body_forces="gravity")
+    params = Params(dt=dt, gravity=gravity, drag=drag, tilt=np.zeros(len(piles)))
+    return bisect_thresholds(scene, [p for p, _ in piles], params, "tilt", low, high,
+                             t_end=t_end, tolerance=tolerance, points=points, loading=loading)
