@@ -1,8 +1,9 @@
 """Fig. 2.14: critical angles of dry bidisperse piles, an ensemble over seeds as one batched
 program per bisection step (seeds x bracket points).
 
-    python experiments/critical_angles.py          # quick: N = 200, 4 seeds, shortened protocol
+    python experiments/critical_angles.py          # quick: N = 200, 300, 20 seeds, short protocol
     python experiments/critical_angles.py --full   # N = 200 and 300, 20 seeds, Table 2.1 times
+    python experiments/critical_angles.py --seeds 4 --sizes 200   # a smoke run (~5 min)
 
 Protocol (section 2.4, Table 2.1): RSA of N bidisperse disks (ratio 1.4) in an L = 18 channel,
 equilibration, sedimentation under g_sed = 0.3 with drag b = 0.5 on a flat bottom, disks touching
@@ -38,15 +39,21 @@ def main(argv=None) -> int:
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--tilt-drag", type=float, default=0.0,
                     help="background drag during the tilt (thesis: 0)")
+    ap.add_argument("--seeds", type=int, default=20, help="configurations per size (thesis 20)")
+    ap.add_argument("--sizes", default="200,300", help="comma-separated numbers of disks")
     args = ap.parse_args(argv)
+    sizes, seeds = tuple(int(n) for n in args.sizes.split(",")), args.seeds
     if args.full:
-        sizes, seeds, times, t_end, tol = (200, 300), 20, (67.0, 133.0, 200.0), 300.0, 0.03
+        times, t_end, tol = (67.0, 133.0, 200.0), 300.0, 0.03
     else:
-        sizes, seeds, times, t_end, tol = (200,), 4, (5.0, 35.0, 50.0), 40.0, 0.06
+        times, t_end, tol = (5.0, 35.0, 50.0), 40.0, 0.06
     out = {"setting": "full" if args.full else "quick", "t_end": t_end, "times": times,
            "tolerance_relative": tol, "gravity": 0.15, "sedimentation_gravity": 0.3,
+           "seeds": seeds,
            "command": "python experiments/critical_angles.py" + (" --full" if args.full else "")
-           + (f" --tilt-drag {args.tilt_drag:g}" if args.tilt_drag else ""),
+           + (f" --tilt-drag {args.tilt_drag:g}" if args.tilt_drag else "")
+           + (f" --seeds {seeds}" if seeds != 20 else "")
+           + (f" --sizes {args.sizes}" if args.sizes != "200,300" else ""),
            "tilt_drag": args.tilt_drag,
            "ensembles": {}}
     for n in sizes:

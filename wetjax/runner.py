@@ -354,7 +354,7 @@ def _check_cutoff(scene, state, params):
         )
 
 
-class _Progress:
+class Progress:
     """A one-line progress bar on interactive terminals (simulated time, disk-steps/s, ETA)."""
 
     def __init__(self, enabled, total_steps, n_disks):
@@ -412,7 +412,7 @@ def run(
     chunk = max(unit, (chunk_steps // unit) * unit)
     records: list[dict] = []
     extra = 0
-    bar = _Progress(progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
+    bar = Progress(progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
     while done < steps:
         n = min(chunk, steps - done)

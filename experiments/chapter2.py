@@ -1,0 +1,43 @@
+"""Every chapter-2 figure from one command, then the README's claims table.
+
+    python experiments/chapter2.py          # quick settings (about 1.5 h on 2 CPU cores)
+    python experiments/chapter2.py --full   # full settings (for bigger machines)
+
+Runs, in order: Figs. 2.1-2.2 (``wetjax demo``), 2.7-2.12 (pile_thresholds.py), 2.14
+(critical_angles.py), 2.15 (wet_bidisperse.py), the S_c-gradients (threshold_gradients.py) and
+results_table.py. Each writes its PNG + JSON to figures/ with the setting that made it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import critical_angles  # noqa: E402
+import pile_thresholds  # noqa: E402
+import results_table  # noqa: E402
+import threshold_gradients  # noqa: E402
+import wet_bidisperse  # noqa: E402
+
+from wetjax.cli import demo  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--full", action="store_true")
+    args = ap.parse_args(argv)
+    flag = ["--full"] if args.full else []
+    demo(os.path.join(ROOT, "figures"), quick=not args.full)
+    for module in (pile_thresholds, critical_angles, wet_bidisperse, threshold_gradients):
+        print(f"== {module.__name__} {' '.join(flag)}", flush=True)
+        module.main(flag)
+    return results_table.main()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""The README's table of thesis claims (chapter 2): claim, thesis value, ours, deviation, command.
+
+    python experiments/results_table.py
+
+Reads the JSON files the chapter-2 experiments wrote into figures/ and regenerates the block
+between the ``thesis-claims`` markers in README.md. Nothing here is measured: every number comes
+from a figure's JSON, whose ``setting`` and ``command`` are quoted in the table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+from wetjax import reporting
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _load(name):
+    path = os.path.join(ROOT, "figures", name)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def _cmd(data) -> str:
+    return f"`{data['command']}` ({data['setting']})"
+
+
+def _pile_rows(data) -> list[str]:
+    rows = []
+    claims = {
+        "2.7": "isostatic piles of 1, 2, 3 layers yield on 1/l",
+        "2.8": "3 layers + 1 disk yield on the 4-layer line",
+        "2.9": "6 layers + 7th with 2 holes + 8th of one disk yield on 1/8",
+        "2.10": "hyperstatic piles of 1, 2, 3 layers yield on 1/l",
+        "2.11": "hyperstatic 3 layers + 1 disk: near, slightly below 1/3 (not 1/4)",
+        "2.12": "S_c = 0.1 gives the same thresholds as S_c = 0.01",
+    }
+    for fig, claim in claims.items():
+        pts = [p for p in data["points"] if p["figure"] == fig]
+        if not pts:
+            continue
+        dev = np.array([p["deviation"] for p in pts])
+        lines = sorted({f"1/{p['layers_line']}" for p in pts})
+        edge = any(p.get("bracket_edge") for p in pts)
+        ours = (f"{dev.min() * 100:+.1f} .. {dev.max() * 100:+.1f}% from {', '.join(lines)} "
+                f"({len(pts)} points)" + (", some at the bracket edge" if edge else ""))
+        if fig == "2.12":
+            ref = {(p["case"].split(",")[1].strip(), p["tilt_deg"]): p["g_c"]
+                   for p in data["points"] if p["figure"] == "2.7"}
+            ratios = [p["g_c"] / ref[(p["case"].split(",")[1].strip(), p["tilt_deg"])]
+                      for p in pts if (p["case"].split(",")[1].strip(), p["tilt_deg"]) in ref]
+            if ratios:
+                ours += (f"; g_c(0.1)/g_c(0.01) = {min(ratios):.3f} .. {max(ratios):.3f}")
+        worst = float(np.max(np.abs(dev)))
+        rows.append(f"| Fig. {fig}: {claim} | deviation 0 | {ours} | max {100 * worst:.1f}% | "
+                    f"{_cmd(data)} |")
+    return rows
+
+
+def rows() -> list[str]:
+    out = []
+    demo = _load("demo_pile.json")
+    if demo:
+        dry = demo["cases"]["dry"]["mean_displacement_per_layer"]
+        wet = demo["cases"]["wet"]
+        b0, b1 = wet["bridges_between_layers_at_start"], wet["bridges_between_layers_at_end"]
+        out.append(
+            "| Figs. 2.1-2.2: a dry pile moves as a whole; a wet pile fails at its floor bridges |"
+            " qualitative | dry: downhill displacement per layer "
+            + " / ".join(f"{v:.2f}" for v in dry.values())
+            + f" at t = {demo['t_end']:g}; wet: bridges floor-1 {b0['0-1']} -> {b1['0-1']}, "
+            f"1-2 {b0['1-2']} -> {b1['1-2']}, 2-3 {b0['2-3']} -> {b1['2-3']} | as claimed | "
+            f"`wetjax demo` ({demo['setting']}) |")
+    piles = _load("pile_thresholds.json")
+    if piles:
+        out += _pile_rows(piles)
+    crit = _load("critical_angles.json")
+    if crit:
+        for n, ens in crit["ensembles"].items():
+            a = np.asarray(ens["critical_angles_deg"])
+            inside = float(np.mean((a >= 4.2) & (a <= 8.6)))
+            out.append(
+                f"| Fig. 2.14: dry bidisperse critical angles, N = {n} | 4.2-8.6 deg, median 5.8 |"
+                f" {a.min():.2f}-{a.max():.2f} deg, median {np.median(a):.2f} ({a.size} seeds, "
+                f"{100 * inside:.0f}% inside 4.2-8.6) | median {np.median(a) - 5.8:+.2f} deg |"
+                f" {_cmd(crit)} |")
+    wet = _load("wet_bidisperse.json")
+    if wet:
+        worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
+                 for sc in ("0.01", "0.1")}
+        out.append(
+            f"| Fig. 2.15: wet bidisperse g_c ~ 1/sin(theta - theta_c) | scaling (eq. 2.8) | "
+            f"points within {100 * worst['0.01']:.0f}% (S_c = 0.01) and "
+            f"{100 * worst['0.1']:.0f}% (S_c = 0.1) of C/sin per configuration "
+            f"({wet['seeds']} seeds) | see points | {_cmd(wet)} |")
+        out.append(
+            f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
+            f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "
+            f"(median) over seeds | as claimed if > 1 | {_cmd(wet)} |")
+    grad = _load("threshold_gradients.json")
+    if grad:
+        for case in grad["cases"]:
+            expected = "~0" if "regular" in case["case"] else "> 0"
+            out.append(
+                f"| dg_c/dS_c, {case['case']} | {expected} (Figs. 2.12 / 2.15) | gradient "
+                f"{case['gradient']['dg_dSc']:.3f}, finite differences of bisection "
+                f"{case['finite_difference_dg_dSc']:.3f} +- "
+                f"{case['finite_difference_uncertainty']:.3f} (g_c = {case['gradient']['g_c']:.4f}"
+                f"; {case['gradient']['runs']} gradient runs vs "
+                f"{case['bisection']['runs'][1]} bisection runs) | "
+                f"{'agree' if case['agree'] else 'DISAGREE'} | {_cmd(grad)} |")
+    return out
+
+
+def main() -> int:
+    body = [
+        "Regenerated by `python experiments/results_table.py` from the figures' JSON files "
+        "(each row names the command and setting that produced it).",
+        "",
+        "| claim | thesis | ours | deviation | command |",
+        "|---|---|---|---|---|",
+        *rows(),
+    ]
+    reporting.replace_readme_block("thesis-claims", "\n".join(body),
+                                   title="Thesis claims, chapter 2")
+    print("\n".join(body))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
