@@ -58,7 +58,9 @@ def cases(full: bool):
 
     n, width = (200, 18.0) if full else (60, 9.0)
     times = (67.0, 133.0, 200.0) if full else (2.0, 12.0, 16.0)
-    pile = protocols.sedimented_pile(n, width=width, seed=0, times=times, repulsion="hertz")
+    # prepared with the stiff alpha = 0.5 spring (Hertz floors would overlap by ~5 %), then
+    # relaxed to Hertz contacts by the settle stage of the loading
+    pile = protocols.sedimented_pile(n, width=width, seed=0, times=times)
     theta_c = yielding.critical_angles([pile], repulsion="hertz", t_end=30.0,
                                        tolerance=0.05)[0]
     tilt = theta_c.value + math.radians(15.0)

@@ -1,4 +1,5 @@
-"""Command line: ``wetjax demo`` runs the built-in default scene end to end and writes a figure.
+"""Command line: ``wetjax demo`` (the built-in default scene, end to end, with a figure),
+``wetjax run|sweep FILE`` (scene files), ``wetjax examples``, ``wetjax render RUN``.
 
 The default scene is the pair of Figs. 2.1-2.2: a three-layer isostatic pile (16 disks a layer,
 gap 0.125, R = 0.5) tilted to 80 deg under g = 1, once dry and once wet (f_LB = 1, S_c = 0.1).
@@ -107,13 +108,176 @@ def demo(out_dir: str = "figures", quick: bool = True) -> dict:
     return results
 
 
+EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "examples")
+
+
+def examples() -> dict[str, str]:
+    """Built-in scene files: name -> path."""
+    return {f[:-5]: os.path.join(EXAMPLES, f) for f in sorted(os.listdir(EXAMPLES))
+            if f.endswith(".toml")}
+
+
+def _scene_path(name: str) -> str:
+    if os.path.exists(name):
+        return name
+    builtin = examples()
+    if name in builtin:
+        return builtin[name]
+    from .errors import InvalidInputError
+
+    raise InvalidInputError(f"no scene file {name!r} (and no built-in example of that name; "
+                            f"examples: {sorted(builtin)})")
+
+
+def _parse_sweep(items: list[str]) -> dict:
+    from .scenefile import SceneFileError
+
+    sweep = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        if not sep or not values:
+            raise SceneFileError(f"sweep.{key}", "write KEY=V1,V2,... on the command line")
+        try:
+            parsed = [int(v) if key == "seed" else float(v) for v in values.split(",")]
+        except ValueError:
+            raise SceneFileError(f"sweep.{key}",
+                                 f"values must be numbers, got {values!r}") from None
+        sweep[key] = parsed
+    return sweep
+
+
+def _run(args, sweep: dict | None = None) -> int:
+    from . import scenefile
+    from .job import run_job
+
+    path = _scene_path(args.scene)
+    spec = scenefile.load(path)
+    if sweep:
+        merged = dict(spec.sweep)
+        merged.update(sweep)
+        spec = scenefile.from_dict({**spec.to_dict(), "sweep": merged})
+    out = args.out or os.path.join("runs", spec.name)
+    t0 = time.perf_counter()
+    res = run_job(spec, out, resume=args.resume, progress=not args.quiet)
+    wall = time.perf_counter() - t0
+    if not args.quiet:
+        print(f"{spec.name}: {len(spec.sweep_points())} replica(s), t = "
+              f"{float(np.max(np.asarray(res.state.time))):.4g} in {wall:.1f} s; outputs in {out}/"
+              f" (run.h5, snapshots*.xyz, checkpoint.npz, scene.toml)")
+    return 0
+
+
+def _render(args) -> int:
+    import h5py
+
+    from . import render, scenefile
+
+    spec = scenefile.load(os.path.join(args.run, "scene.toml"))
+    points = spec.sweep_points()
+    from .job import _boundary_and_particles
+
+    boundary, _ = _boundary_and_particles(spec, points)
+    group = "all" if len(points) == 1 else f"replica_{args.replica}"
+    written = []
+    with h5py.File(os.path.join(args.run, "run.h5"), "r") as f:
+        parts = f["particles"][group]
+        n = parts["position/value"].shape[0]
+        frames = [{"position": parts["position/value"][k], "velocity": parts["velocity/value"][k],
+                   "bridges": parts["bridges/value"][k], "time": float(parts["position/time"][k]),
+                   "radius": parts["radius"][()], "mobile": parts["mobile"][()]}
+                  for k in range(n)]
+        records = {name: f["observables"][name]["value"][()] for name in f["observables"]}
+        if records:
+            first = next(iter(f["observables"].values()))
+            records["time"] = first["time"][()]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if frames:
+        height = getattr(boundary, "cell_height", None) or boundary.height
+        fig, ax = plt.subplots(figsize=(8, 8 * height / boundary.width + 0.6))
+        last = frames[-1]
+        render.draw_frame(ax, boundary, last["position"], last["radius"], last["mobile"],
+                          last["bridges"], velocity=last["velocity"] if args.velocities else None,
+                          title=f"{spec.name}, t = {last['time']:.3g}")
+        path = os.path.join(args.run, "snapshot.png")
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    if args.gif:
+        written.append(render.movie(os.path.join(args.run, "movie.gif"), boundary, frames,
+                                    velocities=args.velocities))
+    if args.mp4:
+        written.append(render.movie(os.path.join(args.run, "movie.mp4"), boundary, frames,
+                                    velocities=args.velocities))
+    if args.profiles:
+        if len(points) > 1:  # (frames, replicas, ...) -> (replicas, frames, ...)
+            records = {k: np.moveaxis(v, 0, 1) if k != "time" else np.tile(v, (len(points), 1))
+                       for k, v in records.items()}
+        written.append(render.profiles(os.path.join(args.run, "profiles.png"), records))
+    print("wrote " + ", ".join(written))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    from .errors import InvalidInputError
+
     parser = argparse.ArgumentParser(prog="wetjax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p_demo = sub.add_parser("demo", help="run the built-in default scene and write a figure")
     p_demo.add_argument("--out", default="figures", help="output folder (default figures/)")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
+    for name, text in (("run", "run a scene file (or a built-in example by name)"),
+                       ("sweep", "run a scene file over KEY=V1,V2 values as one batched program")):
+        p = sub.add_parser(name, help=text)
+        p.add_argument("scene", help="scene file (.toml) or built-in example name")
+        if name == "sweep":
+            p.add_argument("values", nargs="+", help="e.g. gravity=0.5,1.0 seed=0,1,2")
+        p.add_argument("--out", help="output folder (default runs/<scene name>)")
+        p.add_argument("--resume", action="store_true",
+                       help="continue from the output folder's last checkpoint")
+        p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    p_ex = sub.add_parser("examples", help="list the built-in scene files, or print one")
+    p_ex.add_argument("name", nargs="?")
+    p_ex.add_argument("--write", help="copy the example into this folder")
+    p_r = sub.add_parser("render", help="pictures of a finished run folder")
+    p_r.add_argument("run", help="the output folder of `wetjax run`")
+    p_r.add_argument("--gif", action="store_true", help="movie.gif of the snapshots")
+    p_r.add_argument("--mp4", action="store_true", help="movie.mp4 (needs ffmpeg)")
+    p_r.add_argument("--profiles", action="store_true", help="profiles.png of the records")
+    p_r.add_argument("--velocities", action="store_true", help="draw velocity arrows")
+    p_r.add_argument("--replica", type=int, default=0, help="which replica of a sweep")
     args = parser.parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args)
+        if args.command == "sweep":
+            return _run(args, _parse_sweep(args.values))
+        if args.command == "render":
+            return _render(args)
+        if args.command == "examples":
+            ex = examples()
+            if args.name is None:
+                for name, path in ex.items():
+                    from .scenefile import load
+
+                    print(f"{name:18s} {load(path).description}")
+                return 0
+            path = _scene_path(args.name)
+            if args.write:
+                import shutil
+
+                os.makedirs(args.write, exist_ok=True)
+                shutil.copy(path, args.write)
+                print(f"wrote {os.path.join(args.write, os.path.basename(path))}")
+            else:
+                print(open(path).read())
+            return 0
+    except InvalidInputError as err:
+        print(f"wetjax: error: {err}", file=sys.stderr)
+        return 2
     if args.command == "demo":
         res = demo(args.out, quick=not args.full)
         dry, wet = res["cases"]["dry"], res["cases"]["wet"]
