@@ -41,7 +41,8 @@ from wetjax import protocols, scenes, theory, yielding  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE = 0.05
 STEP = 0.025
-LOADING = yielding.Loading(settle_time=5.0, ramp_time=2.0, ramp_stages=10, settle_drag=0.5)
+LOADING = yielding.Loading(settle_time=5.0, ramp_time=2.0, ramp_stages=10, settle_drag=0.5,
+                           settle_ramp_stages=10)
 
 
 def cases(full: bool):

@@ -131,6 +131,13 @@ def test_loading_stages_settle_ramp_and_hold():
     np.testing.assert_allclose(np.asarray(stages[2][1].tilt), [0.2, 0.4])
     np.testing.assert_allclose(np.asarray(stages[-1][1].tilt), [0.4, 0.8])
     assert [n for n, _ in yielding.SUDDEN.stages(params, 1e-2, 2.0)] == [200]
+    # gravity raised in steps during the first half of the settling
+    soft = load._replace(settle_ramp_stages=5)
+    stages = soft.stages(params.replace(gravity=2.0), 1e-2, hold_time=2.0)
+    assert soft.settle_count() == 6 and [n for n, _ in stages[:6]] == [10] * 5 + [50]
+    np.testing.assert_allclose([float(p.gravity) for _, p in stages[:6]],
+                               [0.4, 0.8, 1.2, 1.6, 2.0, 2.0])
+    np.testing.assert_allclose(np.asarray(stages[0][1].tilt), 0.0)
 
 
 def test_quasi_static_loading_removes_the_sudden_overshoot():

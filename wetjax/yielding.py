@@ -29,7 +29,10 @@ from .scene import Scene
 class Loading(NamedTuple):
     """A loading protocol run before the yield criterion is read (times in simulation units).
 
-    1. ``settle_time``: gravity on, untilted (tilt = 0), background drag ``settle_drag``;
+    1. ``settle_time``: gravity on, untilted (tilt = 0), background drag ``settle_drag``; with
+       ``settle_ramp_stages`` = n > 0 gravity rises in n equal steps over the first half of it
+       (soft Hertz contacts bounce by ~ twice their static overlap when the full weight comes at
+       once, which breaks bridges of S_c = 0.01);
     2. ``ramp_time``: the tilt rises from 0 to its final value in ``ramp_stages`` equal steps,
        with the run's own drag (``params.drag``);
     3. the hold of ``t_end`` (the argument of :func:`yields`) at the final tilt.
@@ -42,10 +45,17 @@ class Loading(NamedTuple):
     ramp_time: float = 0.0
     ramp_stages: int = 10
     settle_drag: float = 0.5
+    settle_ramp_stages: int = 0
+
+    def settle_count(self) -> int:
+        """How many of :meth:`stages` belong to the settling."""
+        if self.settle_time <= 0:
+            return 0
+        return int(self.settle_ramp_stages) + 1 if self.settle_ramp_stages > 0 else 1
 
     def stages(self, params: Params, dt: float, hold_time: float, quantum: int = 1):
         """[(steps, params)] for settle, ramp and hold; step counts are multiples of
-        ``quantum`` (a record interval) and stages of zero length are left out."""
+        ``quantum`` (a record interval); stages of zero length are kept (they run no step)."""
         import jax.numpy as jnp
 
         def steps(t):
@@ -53,9 +63,16 @@ class Loading(NamedTuple):
 
         out = []
         if self.settle_time > 0:
-            out.append((steps(self.settle_time), params.replace(
-                tilt=0.0 * jnp.asarray(params.tilt), drag=self.settle_drag + 0.0 * jnp.asarray(
-                    params.drag))))
+            settle = params.replace(tilt=0.0 * jnp.asarray(params.tilt),
+                                    drag=self.settle_drag + 0.0 * jnp.asarray(params.drag))
+            n = int(self.settle_ramp_stages)
+            if n > 0:
+                for k in range(1, n + 1):
+                    out.append((steps(0.5 * self.settle_time / n), settle.replace(
+                        gravity=jnp.asarray(params.gravity) * (k / n))))
+                out.append((steps(0.5 * self.settle_time), settle))
+            else:
+                out.append((steps(self.settle_time), settle))
         if self.ramp_time > 0:
             n = max(1, int(self.ramp_stages))
             for k in range(1, n):  # the last ramp stage is the first part of the hold
@@ -63,7 +80,7 @@ class Loading(NamedTuple):
                             params.replace(tilt=jnp.asarray(params.tilt) * (k / n))))
         out.append((max(quantum, steps(hold_time + (self.ramp_time / max(1, self.ramp_stages)
                                                      if self.ramp_time > 0 else 0.0))), params))
-        return [(n, p) for n, p in out if n > 0]
+        return out
 
 
 SUDDEN = Loading()
@@ -99,9 +116,9 @@ def yields(scene: Scene, particles, params: Params, t_end: float, *,
     states = initial_states(scene, particles, params,
                             batch_size=params.batch_size() or 1)
     stages = loading.stages(params, dt, t_end)
-    if loading.settle_time > 0:
-        steps, settle_params = stages.pop(0)
+    for steps, settle_params in stages[:loading.settle_count()]:
         states = run(scene, states, settle_params, steps, chunk_steps=5000).state
+    stages = stages[loading.settle_count():]
     start_bridges = floor_bridge_count(states) if scene.wet else None
     com0 = _com(states)
     for steps, stage_params in stages:
@@ -217,9 +234,11 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
     ``D(x) = downhill centre-of-mass displacement at t_end = runaway`` (the same criterion as the
     bisection). ``scene`` should use the smoothed bridge (``bridges="minimal_smooth"``) so that D
     is differentiable; derivatives come from ``jax.grad`` through :func:`wetjax.simulate`.
-    Safeguarded Newton: once values on both sides are known (or ``bracket`` is given) a Newton
-    step that leaves the bracket is replaced by bisection; before that, steps are limited to a
-    factor 2. Stops when a step (or the bracket) is below ``tolerance`` relative. ``loading`` is
+    Safeguarded Newton: once values on both sides of the threshold have been evaluated, a Newton
+    step that leaves them (or a useless tangent) is replaced by regula falsi between them (or
+    bisection where regula falsi would land within 10 % of an end);
+    before that, steps are limited to a factor 2 and to ``bracket``. Stops when a step (or the
+    evaluated bracket) is below ``tolerance`` relative. ``loading`` is
     applied as in :func:`yields` (inside the differentiated function).
 
     Caveat (measured): with the alpha = 0.5 spring the tangent dynamics blows up at contact
@@ -243,42 +262,54 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
 
     def displacement(values):
         p = params.replace(**dict(zip(names, values, strict=True)))
-        stages = loading.stages(p, dt, t_end, quantum=record_every)
+        # exact stage lengths; each stage's record interval divides it (memory: one state
+        # per interval in reverse mode)
+        stages = loading.stages(p, dt, t_end)
         s = state
-        if loading.settle_time > 0:
-            steps, settle = stages.pop(0)
-            s, _ = simulate(rec_scene, s, settle, steps, record_every)
+        for steps, settle in stages[:loading.settle_count()]:
+            s, _ = simulate(rec_scene, s, settle, steps, math.gcd(steps, record_every) or 1)
+        stages = stages[loading.settle_count():]
         w = s.mass * s.mobile
         com0 = jnp.sum(w * s.position[:, 0]) / jnp.sum(w)
         for steps, stage in stages:
-            s, records = simulate(rec_scene, s, stage, steps, record_every)
+            s, records = simulate(rec_scene, s, stage, steps, math.gcd(steps, record_every) or 1)
         return records["center_of_mass"][-1, 0] - com0
 
     value_and_grad = jax.jit(jax.value_and_grad(displacement))
     others = [float(getattr(params, n)) for n in sensitivity_to]
-    lo, hi = (-math.inf, math.inf) if bracket is None else bracket
+    limit_lo, limit_hi = (0.0, math.inf) if bracket is None else bracket
+    held: tuple[float, float] | None = None  # (x, D) of the largest value that held
+    failed: tuple[float, float] | None = None  # (x, D) of the smallest value that yielded
     x = float(guess)
     history = []
     for _ in range(max_iterations):
         d, grad = value_and_grad(jnp.asarray([x] + others))
         d, grad = float(d), np.asarray(grad)
         history.append((x, d, float(grad[0])))
-        if d < runaway:
-            lo = max(lo, x)
-        else:
-            hi = min(hi, x)
+        if d < runaway and (held is None or x > held[0]):
+            held = (x, d)
+        if d >= runaway and (failed is None or x < failed[0]):
+            failed = (x, d)
         slope = grad[0]
         newton = x - (d - runaway) / slope if np.isfinite(slope) and slope > 0 else math.nan
-        if np.isfinite(lo) and np.isfinite(hi):
-            # safeguarded Newton: bisect whenever the Newton step leaves the bracket
-            nxt = newton if lo < newton < hi else 0.5 * (lo + hi)
+        if held is not None and failed is not None:
+            lo, hi = held[0], failed[0]
+            if not lo < newton < hi:
+                # the tangent is useless (a rough or chaotic run): regula falsi on the two
+                # evaluated sides
+                # (bisection when it would hug an end: a step-like D)
+                w = (runaway - held[1]) / max(failed[1] - held[1], 1e-300)
+                newton = lo + (w if 0.1 <= w <= 0.9 else 0.5) * (hi - lo)
+            nxt = newton
         elif np.isfinite(newton):
             nxt = float(np.clip(newton, 0.5 * x, 2.0 * x))
         else:
             nxt = 2.0 * x if d < runaway else 0.5 * x
+        nxt = float(np.clip(nxt, limit_lo, limit_hi))
         done = abs(nxt - x) < tolerance * abs(x) or (
-            np.isfinite(lo) and np.isfinite(hi) and hi - lo < tolerance * abs(x))
-        x = float(nxt)
+            held is not None and failed is not None
+            and failed[0] - held[0] < tolerance * abs(x))
+        x = nxt
         if done:
             break
     d, grad = value_and_grad(jnp.asarray([x] + others))
