@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import bridges as bridge_ops
-from . import engine, integrators, neighbors, observables, stability
+from . import engine, integrators, neighbors, observables, sharding, stability
 from .errors import InvalidInputError, LostBridgeError, UnstableRunError
 from .forces import SMOOTH_CUTOFF_WIDTHS
 from .parameters import Params, max_value, validate_params
@@ -423,7 +423,10 @@ def run(
         fn = _compiled_chunk(scene, n_rec, k, axes)
         new, recs = fn(state, cparams)
         if bool(jnp.any(neighbors.overflowed(new.neighbors))):
+            mesh = sharding.mesh_of(state)
             state, extra = reallocate(scene, state, 2 * extra + 2)
+            if mesh is not None:  # keep a split batch split
+                state = sharding.shard_batch(state, mesh)
             continue  # re-run this chunk with the larger list: no step is lost
         recs = jax.device_get(recs)
         failed = np.asarray(new.failed_step)
