@@ -12,11 +12,14 @@ For each pile the threshold g_c(S_c) is found twice at S_c = 0.05:
   the reference; its uncertainty follows from the final bracket widths.
 Expected (thesis): ~0 for a regular pile (Fig. 2.12, force balance only), > 0 for a wet
 bidisperse pile (Fig. 2.15, larger S_c more stable).
-Setting: Hertz contacts (A = 1e3) and the smoothed minimal bridge (w = 1e-3), because gradients
-through the alpha = 0.5 spring diverge at contact onset (dF/d delta -> inf); quasi-static
-loading (settle 5 untilted with b = 0.5, tilt ramped over 2) and b = 0.5 during the hold, so
-that the run below threshold is contracting and its tangent dynamics stays bounded (an undamped
-disordered pile jiggles chaotically and its gradients are noise).
+Setting: the smoothed minimal bridge (w = 1e-3) and contacts whose stiffness stays finite at
+onset, because gradients through the plain alpha = 0.5 spring diverge there (dF/d delta -> inf):
+Hertz for the regular pile, the alpha = 0.5 spring with a linear start below delta = 1e-6
+(``nonlinear_spring_smooth``) for the bidisperse pile; quasi-static loading (settle 5 untilted
+with b = 0.5 and gravity raised in 10 steps, tilt ramped over 2) and b = 0.5 during the hold, so
+that the run is contracting and its tangent dynamics stays bounded (an undamped disordered pile
+jiggles chaotically and its gradients are noise). The bidisperse pile (Table 2.1 preparation,
+seed 0) creeps under load instead of failing at once, so its criterion is D(t_end) = 0.2.
 Writes figures/threshold_gradients.json and figures/threshold_gradients.png.
 """
 
@@ -55,30 +58,25 @@ def cases(full: bool):
     theta_c = theory.critical_angle(0.5, 0.125)
     g = theory.critical_gravity(layers, tilt, theta_c, math.pi / 4)
     yield (f"isostatic regular pile, {layers} layers, theta = 70 deg", particles, scene, tilt,
-           (0.7 * g, 1.3 * g), "linear", {"g_c_theory": g})
+           (0.7 * g, 1.3 * g), "linear", {"g_c_theory": g, "runaway": 0.5})
 
-    n, width = (200, 18.0) if full else (60, 9.0)
-    times = (67.0, 133.0, 200.0) if full else (2.0, 12.0, 16.0)
-    # prepared with the stiff alpha = 0.5 spring (Hertz floors would overlap by ~5 %), then
-    # relaxed to Hertz contacts by the settle stage of the loading
-    pile = protocols.sedimented_pile(n, width=width, seed=0, times=times)
-    theta_c = yielding.critical_angles([pile], repulsion="hertz", t_end=30.0,
-                                       tolerance=0.05)[0]
-    tilt = theta_c.value + math.radians(15.0)
-    scene = wj.Scene(pile[1], repulsion="hertz", bridges="minimal_smooth", drag=True,
-                     body_forces="gravity")
-    s = math.sin(tilt - theta_c.value)
-    yield (f"wet bidisperse pile, N = {n}, L = {width:g}, theta = theta_c + 15 deg", pile[0],
-           scene, tilt, (0.01 / s, 1.0 / s), "geometric",
-           {"theta_c_deg": math.degrees(theta_c.value),
-            "theta_c_bracket_deg": [math.degrees(theta_c.low), math.degrees(theta_c.high)]})
+    n = 300 if full else 200
+    times = (67.0, 133.0, 200.0) if full else (5.0, 35.0, 50.0)
+    pile = protocols.sedimented_pile(n, seed=0, times=times)
+    tilt = math.radians(20.0)
+    scene = wj.Scene(pile[1], repulsion="nonlinear_spring_smooth", bridges="minimal_smooth",
+                     drag=True, body_forces="gravity")
+    # a damped disordered pile creeps rather than failing at once: its downhill displacement
+    # grows smoothly with g and falls with S_c, so the criterion is D(t_end) = 0.2
+    yield (f"wet bidisperse pile, N = {n}, L = 18, theta = 20 deg", pile[0], scene, tilt,
+           (0.1, 1.0), "geometric", {"runaway": 0.2})
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
     args = ap.parse_args(argv)
-    t_end = 8.0 if args.full else 4.0
+    t_end = 8.0 if args.full else 5.0
     out = {"setting": "full" if args.full else "quick", "t_end": t_end,
            "rupture_separation": RUPTURE, "finite_difference_step": STEP,
            "loading": LOADING._asdict(), "hold_drag": 0.5, "rupture_width": 1e-3,
@@ -93,7 +91,7 @@ def main(argv=None) -> int:
             scene, particles, params.replace(rupture_separation=scs, tilt=np.full(3, tilt),
                                              gravity=np.zeros(3)),
             "gravity", bracket[0], bracket[1], t_end=t_end, tolerance=0.01, points=3,
-            loading=LOADING, spacing=spacing)
+            loading=LOADING, spacing=spacing, runaway=extra["runaway"])
         bis_seconds = time.perf_counter() - t0
         g_minus, g_mid, g_plus = (b.value for b in bis)
         fd = (g_plus - g_minus) / (2 * STEP)
@@ -103,7 +101,7 @@ def main(argv=None) -> int:
         guess = 0.5 * sum(bracket) if spacing == "linear" else math.sqrt(bracket[0] * bracket[1])
         grad = yielding.gradient_threshold(
             scene, particles, params, "gravity", guess, t_end=t_end, tolerance=0.01,
-            bracket=bracket,
+            bracket=bracket, runaway=extra["runaway"],
             sensitivity_to=("rupture_separation",), loading=LOADING)
         grad_seconds = time.perf_counter() - t0
         derivative = grad.sensitivities["rupture_separation"]

@@ -120,3 +120,32 @@ def test_unknown_law_names():
         wj.Scene(wj.PeriodicBox(10.0), body_forces=("magnetism",))
     with pytest.raises(wj.InvalidInputError, match="alpha"):
         wj.Scene(wj.PeriodicBox(10.0), repulsion=wj.Spring(float("nan")))
+
+
+def test_regularised_onset_spring_is_continuous_with_finite_stiffness():
+    import jax
+    import jax.numpy as jnp
+
+    law = wj.forces.repulsion_law("nonlinear_spring_smooth")
+    plain = wj.forces.Spring(0.5)
+    p = wj.Params(stiffness=1e3)
+    d0 = law.onset
+
+    def f(delta, which=law):
+        return which.pair(1.0 - delta, jnp.asarray(1.0), jnp.asarray(0.25), p)
+
+    for d in (0.5 * d0, d0, 2 * d0, 1e-3):
+        force, energy = f(jnp.asarray(d))
+        if d >= d0:  # identical to the power law above the onset (force), energy shifted
+            np.testing.assert_allclose(force, f(jnp.asarray(d), plain)[0], rtol=1e-12)
+    below, above = f(jnp.asarray(d0 * (1 - 1e-9))), f(jnp.asarray(d0 * (1 + 1e-9)))
+    np.testing.assert_allclose(below[0], above[0], rtol=1e-8)
+    np.testing.assert_allclose(below[1], above[1], rtol=1e-7)
+    # energy is the integral of the force
+    grad_u = jax.grad(lambda d: f(d)[1])
+    for d in (0.3 * d0, 3 * d0):
+        np.testing.assert_allclose(grad_u(jnp.asarray(d)), f(jnp.asarray(d))[0], rtol=1e-9)
+    # finite stiffness at contact, where the plain alpha = 0.5 law's diverges
+    k = jax.grad(lambda d: f(d)[0])(jnp.asarray(1e-12))
+    assert np.isfinite(k) and k == pytest.approx(250.0 * d0 ** -0.5)
+    assert jax.grad(lambda d: f(d, plain)[0])(jnp.asarray(1e-16)) > 1e3 * k

@@ -49,9 +49,16 @@ class Spring:
 
     alpha = 0.5: non-linear spring, 1: linear spring, 1.5: Hertz; any positive float works.
     Energy ``U = eps delta**(alpha+1) / (alpha+1)``. ``A`` is ``Params.stiffness``.
+
+    ``onset`` > 0 (a length) regularises the start of the contact for gradients: below
+    ``delta = onset`` the force rises linearly, ``F = eps onset**(alpha-1) delta``, continuous
+    with the power law above (energy continuous too). For alpha < 1 the unregularised stiffness
+    dF/d(delta) diverges at contact, and so do derivatives through runs that make contacts;
+    ``onset = 1e-6`` changes forces only at overlaps below 1e-6 (``"nonlinear_spring_smooth"``).
     """
 
     alpha: float = 1.5
+    onset: float = 0.0
 
     @property
     def range_factor(self) -> float:
@@ -62,6 +69,17 @@ class Spring:
         """(repulsive force magnitude, energy) of a pair at centre distance r."""
         positive, delta = _safe_positive(contact - r)
         eps = params.stiffness * reduced_radius
+        if self.onset > 0:
+            d0 = self.onset
+            linear = delta < d0
+            power_delta = jnp.where(linear, d0, delta)
+            power = eps * static_power(power_delta, self.alpha)
+            slope = eps * d0 ** (self.alpha - 1.0)
+            force = jnp.where(linear, slope * delta, power)
+            offset = eps * d0 ** (self.alpha + 1.0) * (0.5 - 1.0 / (self.alpha + 1.0))
+            energy = jnp.where(linear, 0.5 * slope * delta * delta,
+                               power * power_delta / (self.alpha + 1.0) + offset)
+            return jnp.where(positive, force, 0.0), jnp.where(positive, energy, 0.0)
         force = eps * static_power(delta, self.alpha)
         energy = force * delta / (self.alpha + 1.0)
         return jnp.where(positive, force, 0.0), jnp.where(positive, energy, 0.0)
@@ -69,6 +87,8 @@ class Spring:
     def stiffness_at(self, overlap, reduced_radius, params):
         """dF/d(delta) at a given overlap (for the time-step guard)."""
         eps = params.stiffness * reduced_radius
+        if self.onset > 0:  # the linear start caps the alpha < 1 stiffness
+            overlap = max(overlap, self.onset) if self.alpha < 1 else overlap
         return self.alpha * eps * overlap ** (self.alpha - 1.0)
 
     def overlap_for_force(self, force, reduced_radius, params):
@@ -162,6 +182,7 @@ class LennardJones:
 
 REPULSION_LAWS = {
     "nonlinear_spring": lambda: Spring(0.5),
+    "nonlinear_spring_smooth": lambda: Spring(0.5, onset=1e-6),
     "linear_spring": lambda: Spring(1.0),
     "hertz": lambda: Spring(1.5),
     "schulz": Schulz,
@@ -178,6 +199,9 @@ def repulsion_law(name_or_law) -> RepulsionLaw:
             alpha = name_or_law.alpha
             if not (isinstance(alpha, int | float) and math.isfinite(alpha) and alpha > 0):
                 raise InvalidInputError(f"Spring alpha must be a finite number > 0, got {alpha!r}")
+            onset = name_or_law.onset
+            if not (isinstance(onset, int | float) and math.isfinite(onset) and onset >= 0):
+                raise InvalidInputError(f"Spring onset must be a finite length >= 0, got {onset!r}")
         return name_or_law
     if isinstance(name_or_law, str) and name_or_law in REPULSION_LAWS:
         return REPULSION_LAWS[name_or_law]()

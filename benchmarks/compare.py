@@ -1,0 +1,355 @@
+"""Side-by-side speed: wetjax (dry, wet, float64/32, one system and a 32-replica ensemble on all
+cores), jax-md used the plain way, and LAMMPS, on the same 2D soft-disk system.
+
+    python benchmarks/compare.py                 # N = 506, all peers, writes compare.json + README
+    python benchmarks/compare.py --sizes 506,5060,50600,202400 --only wetjax_dry   # cost growth
+    python benchmarks/compare.py --case wetjax --n 506 ...   # one case (used internally)
+
+System (the LAMMPS peer in ../shared/peers/lammps): N bidisperse disks (radii 1/2.4, 1.4/2.4,
+mass = area), area fraction 0.70, periodic square box, F = A RiRj/(Ri+Rj) delta**0.5 with A = 1e3,
+NVE (no drag, no damping), dt = 1e-4, Gaussian velocities at T = 1. The configuration is the
+peer's own ``in.prep`` packing (data.disks.N*), read by every code, so all run the same disks.
+Every case runs in its own process (peak memory = that process's max RSS); times exclude
+compilation (reported separately) and are the median of several timed chunks.
+LAMMPS is optional (``pip install "lammps[mpi]"``, the ``bench`` extra); without ``lmp`` next
+to this Python its rows are skipped with a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import resource
+import shutil
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+PEER = os.path.join(os.path.dirname(ROOT), "shared", "peers", "lammps")
+WORK = os.path.join(HERE, ".lammps")  # writable copy of the peer (git-ignored)
+BIN = os.path.dirname(sys.executable)
+
+
+def lammps_bin(name: str) -> str | None:
+    path = os.path.join(BIN, name)
+    return path if os.path.exists(path) else shutil.which(name)
+
+
+def prepare_data(n: int) -> str:
+    """The peer's packing of n disks at phi = 0.70 (made with its in.prep if missing)."""
+    if not os.path.isdir(WORK):
+        if not os.path.isdir(PEER):
+            raise SystemExit(f"the LAMMPS peer folder {PEER} is missing")
+        shutil.copytree(PEER, WORK)
+    data = os.path.join(WORK, f"data.disks.N{n}")
+    if not os.path.exists(data):
+        lmp = lammps_bin("lmp")
+        if lmp is None:
+            raise SystemExit("no LAMMPS (lmp) to prepare the packing: pip install 'lammps[mpi]'")
+        if not os.path.exists(os.path.join(WORK, "table.disks")):
+            subprocess.run([sys.executable, "make_table.py", "-o", "table.disks"], cwd=WORK,
+                           check=True, capture_output=True)
+        subprocess.run([lmp, "-in", "in.prep", "-log", "none", "-screen", "none", "-var", "N",
+                        str(n)], cwd=WORK, check=True, capture_output=True)
+    return data
+
+
+def read_data(path: str):
+    """(positions (N, 2), radii (N,), species (N,), box length) from a LAMMPS data file."""
+    import numpy as np
+
+    with open(path) as f:
+        lines = f.read().splitlines()
+    box = next(float(line.split()[1]) for line in lines if line.endswith("xlo xhi"))
+    start = next(k for k, line in enumerate(lines) if line.startswith("Atoms")) + 2
+    rows = []
+    for line in lines[start:]:
+        if not line.strip():
+            break
+        rows.append(line.split())
+    rows.sort(key=lambda r: int(r[0]))
+    kind = np.array([int(r[1]) for r in rows])
+    radius = np.array([0.5 * float(r[2]) for r in rows])
+    pos = np.array([[float(r[4]), float(r[5])] for r in rows]) % box
+    return pos, radius, kind - 1, box
+
+
+def gaussian_velocities(radius, temperature: float, seed: int):
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    mass = np.pi * radius**2
+    v = rng.normal(size=(radius.size, 2)) * np.sqrt(temperature / mass)[:, None]
+    v -= (mass[:, None] * v).sum(0) / mass.sum()
+    return v
+
+
+def peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def timed_chunks(advance, chunks: int):
+    """Run ``advance()`` (one chunk, blocking) ``chunks`` times; (median seconds, all)."""
+    times = []
+    for _ in range(chunks):
+        t0 = time.perf_counter()
+        advance()
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return times[len(times) // 2], times
+
+
+def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas: int,
+                skin: float | None) -> dict:
+    import jax
+    import numpy as np
+
+    import wetjax as wj
+
+    pos, radius, species, box = read_data(prepare_data(n))
+    vel = gaussian_velocities(radius, 1.0, seed=0)
+    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(n, bool), vel)
+    scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring",
+                     bridges="minimal" if wet else None, dtype=dtype)
+    params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
+    kw = {} if skin is None else {"skin": skin}
+    t0 = time.perf_counter()
+    if replicas > 1:
+        state = wj.initial_states(scene, particles, params, batch_size=replicas, **kw)
+        if len(jax.devices()) > 1:
+            state = wj.sharding.shard_batch(state)
+    else:
+        state = wj.initial_state(scene, particles, params, **kw)
+    holder = {"state": state}
+
+    def advance():
+        res = wj.run(scene, holder["state"], params, steps, chunk_steps=steps)
+        jax.block_until_ready(res.state.derivatives)
+        holder["state"] = res.state
+
+    advance()  # compile + first chunk
+    first = time.perf_counter() - t0
+    advance()  # absorbs an overflow repair (new capacity: one more compile)
+    median, times = timed_chunks(advance, chunks)
+    disks = n * replicas
+    state = holder["state"]
+    rebuilds = int(np.max(np.asarray(state.books.rebuilds)))
+    return {"code": "wetjax", "scene": ("wet" if wet else "dry"), "dtype": dtype, "n": n,
+            "replicas": replicas, "devices": len(jax.devices()), "steps_per_chunk": steps,
+            "ns_per_disk_step": median / steps / disks * 1e9,
+            "disk_steps_per_s": steps * disks / median,
+            "compile_s": max(first - median, 0.0), "peak_mib": peak_mib(),
+            "neighbour_capacity": int(state.neighbors.max_occupancy),
+            "rebuilds_per_1000_steps": 1000.0 * rebuilds / float(np.max(np.asarray(state.step))),
+            "chunk_seconds": times}
+
+
+def case_jaxmd(n: int, dtype: str, steps: int, chunks: int) -> dict:
+    import jax
+
+    if dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+    from jax_md import energy, partition, simulate, space
+
+    pos, radius, species, box = read_data(prepare_data(n))
+    ftype = jnp.float64 if dtype == "float64" else jnp.float32
+    r = np.array([1 / 2.4, 1.4 / 2.4])
+    sigma = r[:, None] + r[None, :]
+    eps_force = 1e3 * r[:, None] * r[None, :] / sigma  # F = eps_force delta**0.5
+    # jax-md soft sphere: E = eps/alpha (1 - d/sigma)**alpha, F = eps/sigma (delta/sigma)**0.5
+    epsilon = eps_force * sigma**1.5
+    displacement, shift = space.periodic(box)
+    neighbor_fn, energy_fn = energy.soft_sphere_neighbor_list(
+        displacement, box, species=jnp.asarray(species), sigma=jnp.asarray(sigma, ftype),
+        epsilon=jnp.asarray(epsilon, ftype), alpha=1.5, dr_threshold=0.3,
+        format=partition.Dense)
+    init, apply = simulate.nve(energy_fn, shift, 1e-4)
+    R = jnp.asarray(pos, ftype)
+    nbrs = neighbor_fn.allocate(R)
+    mass = jnp.asarray(np.pi * radius**2, ftype)
+    state = init(jax.random.PRNGKey(0), R, kT=1.0, mass=mass, neighbor=nbrs)
+
+    @jax.jit
+    def chunk(state, nbrs):
+        def body(_, carry):
+            s, nb = carry
+            nb = nb.update(s.position)
+            return apply(s, neighbor=nb), nb
+        return jax.lax.fori_loop(0, steps, body, (state, nbrs))
+
+    holder = {"s": (state, nbrs)}
+
+    def advance():
+        out = chunk(*holder["s"])
+        jax.block_until_ready(out[0].position)
+        if out[1].did_buffer_overflow:
+            holder["s"] = (holder["s"][0], neighbor_fn.allocate(holder["s"][0].position))
+            return advance()
+        holder["s"] = out
+
+    t0 = time.perf_counter()
+    advance()
+    first = time.perf_counter() - t0
+    median, times = timed_chunks(advance, chunks)
+    return {"code": "jax-md", "scene": "dry", "dtype": dtype, "n": n, "replicas": 1,
+            "devices": 1, "steps_per_chunk": steps,
+            "ns_per_disk_step": median / steps / n * 1e9, "disk_steps_per_s": steps * n / median,
+            "compile_s": max(first - median, 0.0), "peak_mib": peak_mib(),
+            "chunk_seconds": times}
+
+
+LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
+
+
+def case_lammps(n: int, steps: int, processes: int) -> dict | None:
+    lmp = lammps_bin("lmp")
+    if lmp is None:
+        return None
+    prepare_data(n)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    procs = []
+    t0 = time.perf_counter()
+    for k in range(processes):
+        log = os.path.join(WORK, f"bench.N{n}.p{k}.log")
+        procs.append((subprocess.Popen(
+            [lmp, "-in", "in.bench", "-log", log, "-screen", "none", "-var", "N", str(n),
+             "-var", "pstyle", "table", "-var", "steps", str(steps)],
+            cwd=WORK, env=env), log))
+    loops = []
+    for p, log in procs:
+        if p.wait() != 0:
+            raise SystemExit(f"LAMMPS failed, see {log}")
+        m = LOOP.search(open(log).read())
+        loops.append(float(m.group(1)))
+    wall = time.perf_counter() - t0
+    slowest = max(loops)
+    return {"code": "LAMMPS", "scene": "dry", "dtype": "float64", "n": n,
+            "replicas": processes, "devices": processes, "steps_per_chunk": steps,
+            "ns_per_disk_step": slowest / steps / n * 1e9,
+            "disk_steps_per_s": processes * steps * n / slowest,
+            "compile_s": 0.0, "peak_mib": None, "wall_s": wall, "loop_seconds": loops}
+
+
+def run_case(args_list: list[str], env_extra: dict | None = None) -> dict | None:
+    env = dict(os.environ, **(env_extra or {}))
+    out = subprocess.run([sys.executable, __file__, "--case", *args_list], capture_output=True,
+                         text=True, env=env)
+    if out.returncode != 0:
+        sys.stderr.write(out.stderr[-4000:])
+        raise SystemExit(f"case {args_list} failed")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", choices=("wetjax", "jaxmd", "lammps"))
+    ap.add_argument("--n", type=int, default=506)
+    ap.add_argument("--wet", type=int, default=0)
+    ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--chunks", type=int, default=5)
+    ap.add_argument("--replicas", type=int, default=1)
+    ap.add_argument("--processes", type=int, default=1)
+    ap.add_argument("--skin", type=float)
+    ap.add_argument("--sizes", default="506")
+    ap.add_argument("--only", default="", help="comma-separated row names to run")
+    ap.add_argument("--out", default=os.path.join(HERE, "compare.json"))
+    args = ap.parse_args(argv)
+    if args.case == "wetjax":
+        print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
+                                     args.chunks, args.replicas, args.skin)))
+        return 0
+    if args.case == "jaxmd":
+        print(json.dumps(case_jaxmd(args.n, args.dtype, args.steps, args.chunks)))
+        return 0
+    if args.case == "lammps":
+        print(json.dumps(case_lammps(args.n, args.steps, args.processes)))
+        return 0
+
+    rows = []
+    have_lammps = lammps_bin("lmp") is not None
+    if not have_lammps:
+        print("LAMMPS rows skipped: no `lmp` next to this Python (pip install 'lammps[mpi]')")
+    only = set(filter(None, args.only.split(",")))
+    two = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    for n in (int(s) for s in args.sizes.split(",")):
+        steps = max(200, min(args.steps, int(2e6 / n)))
+        plan = [
+            ("wetjax_dry", ["--n", str(n), "--steps", str(steps)], None),
+            ("wetjax_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32"],
+             None),
+            ("wetjax_wet", ["--n", str(n), "--steps", str(steps), "--wet", "1"], None),
+            ("wetjax_wet_f32", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",
+                                "float32"], None),
+            ("jaxmd_dry", ["--n", str(n), "--steps", str(steps)], "jaxmd"),
+            ("jaxmd_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32"],
+             "jaxmd"),
+            ("wetjax_dry_32_replicas_2_devices", ["--n", str(n), "--steps", str(max(200,
+                                                  steps // 16)), "--replicas", "32"], two),
+            ("lammps_1_process", ["--n", str(n), "--steps", str(20 * steps)], "lammps"),
+            ("lammps_2_processes", ["--n", str(n), "--steps", str(20 * steps), "--processes",
+                                    "2"], "lammps"),
+        ]
+        for name, extra, kind in plan:
+            if only and name not in only:
+                continue
+            if kind == "lammps" and not have_lammps:
+                continue
+            if n > 6000 and ("f32" in name or "replicas" in name):
+                continue
+            case = kind if kind in ("jaxmd", "lammps") else "wetjax"
+            env = kind if isinstance(kind, dict) else None
+            row = run_case([case, *extra], env)
+            if row is None:
+                continue
+            row["name"] = name
+            rows.append(row)
+            print(f"{name:34s} N={n:6d}: {row['ns_per_disk_step']:8.1f} ns/disk-step, "
+                  f"{row['disk_steps_per_s']:.3g} disk-steps/s, compile {row['compile_s']:.1f} s,"
+                  f" peak {row['peak_mib'] or 0:.0f} MiB", flush=True)
+    import jax
+
+    out = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} CPU",
+           "command": "python benchmarks/compare.py" + (f" --sizes {args.sizes}"
+                                                        if args.sizes != "506" else ""),
+           "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    with open(args.out, "w") as f:
+        json.dump(out, f, indent=1)
+    if args.sizes == "506" and not only:
+        write_readme(out)
+    return 0
+
+
+def write_readme(out) -> None:
+    sys.path.insert(0, ROOT)
+    from wetjax import reporting
+
+    ref = {r["name"]: r for r in out["rows"]}
+    lam = ref.get("lammps_1_process")
+    jmd = ref.get("jaxmd_dry")
+    lines = [f"Generated by `{out['command']}` on {out['machine']}, {out['date']} (N = 506 "
+             "bidisperse disks at phi = 0.70, F = eps delta^0.5, A = 1e3, NVE, dt = 1e-4; "
+             "compile excluded; every row its own process):", "",
+             "| run | ns per disk-step | disk-steps/s | vs LAMMPS (1 process) | vs jax-md "
+             "(float64) | compile s | peak MiB |", "|---|---|---|---|---|---|---|"]
+    for r in out["rows"]:
+        vs_l = f"{r['ns_per_disk_step'] / lam['ns_per_disk_step']:.1f}x" if lam else "n/a"
+        vs_j = f"{r['ns_per_disk_step'] / jmd['ns_per_disk_step']:.2f}x" if jmd else "n/a"
+        peak = f"{r['peak_mib']:.0f}" if r.get("peak_mib") else "-"
+        lines.append(f"| {r['name']} | {r['ns_per_disk_step']:.1f} | {r['disk_steps_per_s']:.3g}"
+                     f" | {vs_l} | {vs_j} | {r['compile_s']:.1f} | {peak} |")
+    lines.append("")
+    lines.append("Ratios are time per disk-step relative to the peer (lower is faster); the "
+                 "ensemble and two-process rows are aggregate throughput.")
+    reporting.replace_readme_block("compare", "\n".join(lines), title="Speed against peers")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Time and peak memory of a reverse-mode gradient through a long wet run, against the forward run.
+
+    python benchmarks/gradient_cost.py                    # 1e5 steps, N = 506 (peer packing)
+    python benchmarks/gradient_cost.py --steps 20000      # shorter
+
+System: the peer's 506-disk packing at phi = 0.70 (benchmarks/compare.py), minimal bridges
+(f_LB = 1, S_c = 0.1), drag b = 0.5, Gaussian start at T = 1, dt = 1e-4. The scalar is the final
+kinetic energy; the gradient is with respect to (S_c, f_LB, b). ``wetjax.simulate`` rematerialises
+every record interval (``--every``), so reverse mode stores one state per interval plus one
+interval's tape. Forward and gradient run in separate processes (peak RSS each) and are timed
+after compilation. Writes benchmarks/gradient_cost.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+
+def case(mode: str, steps: int, every: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from compare import gaussian_velocities, peak_mib, prepare_data, read_data
+
+    import wetjax as wj
+
+    pos, radius, species, box = read_data(prepare_data(506))
+    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(pos.shape[0], bool),
+                             gaussian_velocities(radius, 1.0, seed=0))
+    scene = wj.Scene(wj.PeriodicBox(box), bridges="minimal", drag=True,
+                     record=("kinetic_energy",))
+    base = wj.Params(dt=1e-4, rupture_separation=0.1, drag=0.5)
+    state = wj.initial_state(scene, particles, base, extra_capacity=4)
+
+    def final_energy(x):
+        p = base.replace(rupture_separation=x[0], capillary_force=x[1], drag=x[2])
+        _, rec = wj.simulate(scene, state, p, steps, every)
+        return rec["kinetic_energy"][-1]
+
+    x0 = jnp.asarray([0.1, 1.0, 0.5])
+    fn = jax.jit(final_energy if mode == "forward" else jax.value_and_grad(final_energy))
+    t0 = time.perf_counter()
+    compiled = fn.lower(x0).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(x0))
+    seconds = time.perf_counter() - t0
+    value = out if mode == "forward" else out[0]
+    grad = None if mode == "forward" else np.asarray(out[1]).tolist()
+    return {"mode": mode, "steps": steps, "record_every": every, "seconds": seconds,
+            "compile_s": compile_s, "peak_mib": peak_mib(), "value": float(value),
+            "gradient": grad}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", choices=("forward", "gradient"))
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--every", type=int, default=250)
+    args = ap.parse_args(argv)
+    if args.case:
+        print(json.dumps(case(args.case, args.steps, args.every)))
+        return 0
+    rows = {}
+    for mode in ("forward", "gradient"):
+        out = subprocess.run([sys.executable, __file__, "--case", mode, "--steps",
+                              str(args.steps), "--every", str(args.every)],
+                             capture_output=True, text=True)
+        if out.returncode:
+            sys.stderr.write(out.stderr[-4000:])
+            return 1
+        rows[mode] = json.loads(out.stdout.strip().splitlines()[-1])
+        r = rows[mode]
+        print(f"{mode:8s}: {r['seconds']:.1f} s, compile {r['compile_s']:.1f} s, peak "
+              f"{r['peak_mib']:.0f} MiB", flush=True)
+    ratio = rows["gradient"]["seconds"] / rows["forward"]["seconds"]
+    print(f"gradient / forward time = {ratio:.2f}")
+    import jax
+
+    result = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}",
+              "command": "python benchmarks/gradient_cost.py"
+              + (f" --steps {args.steps}" if args.steps != 100_000 else ""),
+              "time_ratio": ratio, **rows}
+    with open(os.path.join(HERE, "gradient_cost.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
