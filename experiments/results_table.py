@@ -95,11 +95,14 @@ def rows() -> list[str]:
     if wet:
         worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
                  for sc in ("0.01", "0.1")}
+        k01, k1 = wet.get("exponent_range_0.01"), wet.get("exponent_range_0.1")
         out.append(
-            f"| Fig. 2.15: wet bidisperse g_c ~ 1/sin(theta - theta_c) | scaling (eq. 2.8) | "
-            f"points within {100 * worst['0.01']:.0f}% (S_c = 0.01) and "
-            f"{100 * worst['0.1']:.0f}% (S_c = 0.1) of C/sin per configuration "
-            f"({wet['seeds']} seeds) | see points | {_cmd(wet)} |")
+            f"| Fig. 2.15: wet bidisperse g_c ~ 1/sin(theta - theta_c) | exponent 1 (eq. 2.8) | "
+            f"fitted exponents {k01[0]:.2f}-{k01[1]:.2f} (S_c = 0.01), {k1[0]:.2f}-{k1[1]:.2f} "
+            f"(S_c = 0.1); points within {100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}%"
+            f" of C/sin per configuration ({wet['seeds']} seeds; scatter largest near theta_c, "
+            f"as in the thesis) | exponent {min(k01[0], k1[0]) - 1:+.2f} .. "
+            f"{max(k01[1], k1[1]) - 1:+.2f} | {_cmd(wet)} |")
         out.append(
             f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
             f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "

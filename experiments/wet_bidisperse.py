@@ -43,7 +43,17 @@ RUPTURE_SEPARATIONS = (0.01, 0.1)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--replot", action="store_true",
+                    help="recompute the fits and redraw from figures/wet_bidisperse.json")
     args = ap.parse_args(argv)
+    if args.replot:
+        path = os.path.join(ROOT, "figures", "wet_bidisperse.json")
+        out = json.load(open(path))
+        summarize(out)
+        plot(out)
+        with open(path, "w") as f:
+            json.dump(out, f, indent=1)
+        return 0
     if args.full:
         n, seeds, times, offsets_deg = 200, 9, (67.0, 133.0, 200.0), (2, 4, 8, 16, 32, 60)
         t_tilt, t_end, tol_angle, tol_g = 300.0, 100.0, 0.03, 0.02
@@ -124,12 +134,20 @@ def summarize(out) -> None:
             row[f"C_{sc:g}"] = float(np.exp(np.mean(np.log(c))))
             row[f"max_deviation_from_line_{sc:g}"] = float(np.max(np.abs(c / row[f"C_{sc:g}"]
                                                                          - 1)))
+            # free power law g_c ~ sin(theta - theta_c)**-k (eq. 2.8: k = 1)
+            x = np.log([p["sin_reduced"] for p in pts])
+            y = np.log([p["g_c"] for p in pts])
+            row[f"exponent_{sc:g}"] = float(-np.polyfit(x, y, 1)[0])
         row["stability_ratio"] = row["C_0.1"] / row["C_0.01"]
         fits.append(row)
     out["fits"] = fits
     ratios = [f["stability_ratio"] for f in fits]
     out["stability_ratio_min"] = float(np.min(ratios))
     out["stability_ratio_median"] = float(np.median(ratios))
+    for sc in RUPTURE_SEPARATIONS:
+        k = [f[f"exponent_{sc:g}"] for f in fits]
+        out[f"exponent_range_{sc:g}"] = [float(np.min(k)), float(np.max(k))]
+        print(f"S_c = {sc:g}: fitted exponents k of g_c ~ sin^-k: {np.round(k, 2)}")
     print("C(S_c=0.1)/C(S_c=0.01) per seed:", np.round(ratios, 2), flush=True)
 
 

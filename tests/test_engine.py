@@ -130,6 +130,13 @@ def test_instability_stops_with_step_time_and_last_good_state(gas):
     assert int(last.step) == e.step
     assert e.time == pytest.approx(float(last.time))
     assert 0 <= e.step < 2000
+    # the runner's blocks of unchecked steps find the same bad step as checking every step
+    step = jax.jit(wj.engine.make_step(scene))
+    t = s
+    for _ in range(e.step + 2):
+        t = step(t, params)
+    assert int(t.failed_step) == e.step
+    np.testing.assert_array_equal(np.asarray(t.derivatives), np.asarray(last.derivatives))
 
 
 def _trace_calls(monkeypatch, target, name):

@@ -213,11 +213,15 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     return jax.lax.cond(need, rebuild, keep, None)
 
 
-def make_step(scene: Scene, axis_name: str | None = None):
+def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
     """The compiled-once step ``step(state, params) -> state`` for this scene.
 
     axis_name: the vmap axis name when the step runs batched, so the batch shares one
     neighbour-rebuild decision.
+    checked: freeze the state at the last good step when this step goes bad (non-finite, or a
+    disk jumping more than its radius). The runner advances blocks of unchecked steps and
+    re-runs a block with checked steps only when the block looks bad (see ``advance``): the
+    per-step check costs ~10 % of a step.
     """
     gear = scene.integrator == "gear5"
 
@@ -261,6 +265,8 @@ def make_step(scene: Scene, axis_name: str | None = None):
         )
         # unstable: non-finite values, or a disk jumping more than its radius in one step (the
         # blow-up of a too-large dt, caught long before it overflows to inf)
+        if not checked:
+            return new
         jump = jnp.sum((derivatives[0] - state.derivatives[0]) ** 2, axis=-1)
         sane = jnp.all(jump < state.radius**2)
         good = jnp.all(jnp.isfinite(derivatives)) & sane & (state.failed_step < 0)
@@ -298,3 +304,42 @@ def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, l
         rebuilds=books.rebuilds + rebuilt,
         lost_bridges=books.lost_bridges + lost,
     )
+
+
+def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) -> jax.Array:
+    """True when a block of unchecked steps from ``start`` to ``end`` is certainly good: finite,
+    no disk moved more than its radius over the whole block, no earlier failure. Under vmap with
+    ``axis_name`` the answer is shared by the batch (one replica's doubt re-runs the block for
+    all), so the caller's ``lax.cond`` stays a real branch."""
+    moved = jnp.sum((end.derivatives[0] - start.derivatives[0]) ** 2, axis=-1)
+    ok = (jnp.all(jnp.isfinite(end.derivatives)) & jnp.all(moved < start.radius**2)
+          & (start.failed_step < 0))
+    if axis_name is not None:
+        ok = jax.lax.psum((~ok).astype(jnp.int32), axis_name) == 0
+    return ok
+
+
+def make_advance(scene: Scene, axis_name: str | None = None):
+    """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
+    that fails :func:`block_is_sane` is re-run from its start with checked steps, which stop
+    at the exact bad step and keep the last good state."""
+    fast = make_step(scene, axis_name, checked=False)
+    safe = make_step(scene, axis_name, checked=True)
+
+    def scan(step, state, params, n):
+        return jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+
+    def advance(state, params, steps: int):
+        block = max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+
+        def one_block(s, _):
+            trial = scan(fast, s, params, block)
+            good = block_is_sane(s, trial, axis_name)
+            return jax.lax.cond(good, lambda: trial, lambda: scan(safe, s, params, block)), None
+
+        return jax.lax.scan(one_block, state, None, length=steps // block)[0]
+
+    return advance
+
+
+BLOCK_STEPS = 32

@@ -257,10 +257,10 @@ def _observe(scene: Scene, state: SimState, params) -> dict:
 
 
 def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool):
-    step = engine.make_step(scene, axis_name=axis_name)
+    advance = engine.make_advance(scene, axis_name=axis_name)
 
     def interval(state, params):
-        state, _ = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=every)
+        state = advance(state, params, every)
         return state, _observe(scene, state, params)
 
     if remat:
