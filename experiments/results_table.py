@@ -118,7 +118,12 @@ def rows() -> list[str]:
                 f"{case['finite_difference_uncertainty']:.3f} (g_c = {case['gradient']['g_c']:.4f}"
                 f"; {case['gradient']['runs']} gradient runs vs "
                 f"{case['bisection']['runs'][1]} bisection runs) | "
-                f"{'agree' if case['agree'] else 'DISAGREE'} | {_cmd(grad)} |")
+                + ("agree" if case["agree"] else "DISAGREE")
+                + ("" if case.get("gradient_valid", True) else
+                   f": the tangent dynamics diverged (max dD/dg = {case['tangent_max']:.0e}), "
+                   "so the implicit gradient is noise; the threshold itself was found by the "
+                   "derivative-free safeguard")
+                + f" | {_cmd(grad)} |")
     return out
 
 

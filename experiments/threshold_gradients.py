@@ -115,6 +115,10 @@ def main(argv=None) -> int:
                             "history": grad.history, "seconds": grad_seconds},
                "relative_dg_dSc_gradient": derivative / grad.value,
                "relative_dg_dSc_fd": fd / g_mid,
+               # the tangent dynamics of a plastic, creeping pile can diverge (chaos): then
+               # dD/dg and dD/dS_c are overflow-sized noise and their ratio means nothing
+               "tangent_max": max(abs(h[2]) for h in grad.history),
+               "gradient_valid": bool(max(abs(h[2]) for h in grad.history) < 1e8),
                "agree": bool(abs(derivative - fd) <= 2 * fd_err + 0.1 * abs(fd))}
         out["cases"].append(row)
         print(f"{label}: bisection g_c(S_c) = {np.round([b.value for b in bis], 4)} "

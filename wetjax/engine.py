@@ -39,6 +39,18 @@ class PairGeometry(NamedTuple):
     radius_j: jax.Array
 
 
+def row_sum(a: jax.Array) -> jax.Array:
+    """Sum over the neighbour slots (axis 1) as unrolled column adds: one elementwise loop
+    fusion. XLA's CPU backend otherwise hands some (N, K) reductions to a library kernel that
+    measured 5-10x slower for these shapes (K ~ 10)."""
+    if a.shape[1] > 32:
+        return jnp.sum(a, axis=1)
+    out = a[:, 0]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k]
+    return out
+
+
 def pair_geometry(boundary, position, radius, mobile, idx) -> PairGeometry:
     """Geometry of every neighbour slot. x and y are gathered as separate 1-D arrays: on XLA's CPU
     backend that is several times faster than gathering rows of an (N, 2) array."""
@@ -118,10 +130,11 @@ def evaluate(
         energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
         formed_mask = new_bridges & ~old_bridges
         ruptured_mask = old_bridges & ~new_bridges
-        formed = jnp.sum(formed_mask) // 2
-        ruptured = jnp.sum(ruptured_mask) // 2
-        ruptured_per_disk = jnp.sum(ruptured_mask, axis=1, dtype=jnp.int32)
-        rupture_loss = 0.5 * jnp.sum(jnp.where(ruptured_mask, u_cap, 0.0))
+        # per-disk row sums first (one elementwise fusion each), then one short reduction
+        formed = jnp.sum(row_sum(formed_mask.astype(jnp.int32))) // 2
+        ruptured_per_disk = row_sum(ruptured_mask.astype(jnp.int32))
+        ruptured = jnp.sum(ruptured_per_disk) // 2
+        rupture_loss = 0.5 * jnp.sum(row_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
 
     damping_force = None
     ex, ey = g.dx / g.r, g.dy / g.r
@@ -134,7 +147,10 @@ def evaluate(
         magnitude = magnitude + damp
         damping_force = jnp.stack([jnp.sum(damp * ex, 1), jnp.sum(damp * ey, 1)], -1)
 
-    force = jnp.stack([jnp.sum(magnitude * ex, axis=1), jnp.sum(magnitude * ey, axis=1)], -1)
+    # materialise the per-slot coefficient once: otherwise XLA's loop fusion recomputes the
+    # whole pair chain (gathers, sqrt, force law) separately for the x and the y sum
+    coef, dx, dy = jax.lax.optimization_barrier((magnitude / g.r, g.dx, g.dy))
+    force = jnp.stack([row_sum(coef * dx), row_sum(coef * dy)], -1)
     energy = 0.5 * energy
 
     body = None
