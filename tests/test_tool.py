@@ -204,6 +204,17 @@ def test_extended_xyz_parses_back_with_the_counts_written(tmp_path):
     assert last["info"]["Properties"].startswith("species:S:1:pos:R:3:radius:R:1")
 
 
+def test_ase_reads_the_extended_xyz(tmp_path):
+    ase_io = pytest.importorskip("ase.io")
+    res = job.run_job(tiny(), str(tmp_path), progress=False)
+    frames = ase_io.read(str(tmp_path / "snapshots.xyz"), index=":")
+    assert len(frames) == 6 and len(frames[-1]) == 8
+    last = frames[-1]
+    np.testing.assert_array_equal(last.arrays["bridges"], np.asarray(res.state.bridges).sum(1))
+    np.testing.assert_allclose(last.arrays["radius"], np.asarray(res.state.radius))
+    assert last.pbc.tolist() == [True, False, False]
+
+
 def test_sweep_runs_as_one_batch(tmp_path):
     spec = scenefile.loads(TINY + "\n[sweep]\ngravity = [0.5, 6.0]\n")
     res = job.run_job(spec, str(tmp_path), progress=False)
