@@ -232,7 +232,8 @@ def case_lammps(n: int, steps: int, processes: int) -> dict | None:
     slowest = max(loops)
     return {"code": "LAMMPS", "scene": "dry", "dtype": "float64", "n": n,
             "replicas": processes, "devices": processes, "steps_per_chunk": steps,
-            "ns_per_disk_step": slowest / steps / n * 1e9,
+            # aggregate over the processes, like the ensemble rows
+            "ns_per_disk_step": slowest / steps / n / processes * 1e9,
             "disk_steps_per_s": processes * steps * n / slowest,
             "compile_s": 0.0, "peak_mib": None, "wall_s": wall, "loop_seconds": loops}
 
