@@ -41,6 +41,7 @@ def main(argv=None) -> int:
                     help="background drag during the tilt (thesis: 0)")
     ap.add_argument("--seeds", type=int, default=20, help="configurations per size (thesis 20)")
     ap.add_argument("--sizes", default="200,300", help="comma-separated numbers of disks")
+    ap.add_argument("--tag", default="", help="suffix of the output files")
     args = ap.parse_args(argv)
     sizes, seeds = tuple(int(n) for n in args.sizes.split(",")), args.seeds
     if args.full:
@@ -53,7 +54,8 @@ def main(argv=None) -> int:
            "command": "python experiments/critical_angles.py" + (" --full" if args.full else "")
            + (f" --tilt-drag {args.tilt_drag:g}" if args.tilt_drag else "")
            + (f" --seeds {seeds}" if seeds != 20 else "")
-           + (f" --sizes {args.sizes}" if args.sizes != "200,300" else ""),
+           + (f" --sizes {args.sizes}" if args.sizes != "200,300" else "")
+           + (f" --tag {args.tag}" if args.tag else ""),
            "tilt_drag": args.tilt_drag,
            "ensembles": {}}
     for n in sizes:
@@ -83,8 +85,8 @@ def main(argv=None) -> int:
     ax.set_title(f"Fig. 2.14, dry bidisperse piles ({out['setting']})")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", "critical_angles.png"), dpi=120)
-    with open(os.path.join(ROOT, "figures", "critical_angles.json"), "w") as f:
+    fig.savefig(os.path.join(ROOT, "figures", f"critical_angles{args.tag}.png"), dpi=120)
+    with open(os.path.join(ROOT, "figures", f"critical_angles{args.tag}.json"), "w") as f:
         json.dump(out, f, indent=1)
     return 0
 

@@ -81,8 +81,10 @@ def rows() -> list[str]:
     piles = _load("pile_thresholds.json")
     if piles:
         out += _pile_rows(piles)
-    crit = _load("critical_angles.json")
-    if crit:
+    for name in ("critical_angles.json", "critical_angles_n300.json"):
+        crit = _load(name)
+        if not crit:
+            continue
         for n, ens in crit["ensembles"].items():
             a = np.asarray(ens["critical_angles_deg"])
             inside = float(np.mean((a >= 4.2) & (a <= 8.6)))

@@ -73,11 +73,17 @@ def dense_packing(n: int, area_fraction: float, *, seed: int = 0, ratio: float =
     return particles, box
 
 
+def _max_speed(state) -> float:
+    v = np.asarray(state.velocity)[np.asarray(state.mobile)]
+    return float(np.sqrt(np.max(np.sum(v * v, axis=-1)))) if v.size else 0.0
+
+
 def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float = 1.4,
                     gravity: float = 0.3, bridges: bool = True, dt: float = 5e-4,
                     times: tuple[float, float, float] = (67.0, 133.0, 200.0),
                     floor_tolerance: float = 0.02,
-                    repulsion: str = "nonlinear_spring") -> tuple[Particles, object]:
+                    repulsion: str = "nonlinear_spring", rest_speed: float = 1e-3,
+                    max_extra_time: float = 400.0) -> tuple[Particles, object]:
     """A bidisperse pile prepared as in section 2.4 / Table 2.1.
 
     Random sequential addition of n disks (half small, half large, ratio 1.4) into a
@@ -86,6 +92,10 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     t2 < t < t3 sedimentation with bridges (f_LB = 1) if ``bridges``; finally the disks touching
     the bottom wall are immobilized and the wall removed. Returns (particles at rest, channel).
     ``repulsion`` names the contact law (A = 1e3) of the scenes the pile is meant for.
+    The last stage is extended in steps of t = 5 until no disk moves faster than
+    ``rest_speed`` (at most ``max_extra_time``, then InvalidInputError): immobilizing the floor
+    of a pile that is still falling leaves it settling during the tilt (measured: shortened
+    protocols gave N = 300 piles that ran away at 1 deg).
     """
     from .boundaries import Channel
 
@@ -117,6 +127,16 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     state = run(scene, state, params, int(round((t2 - t1) / dt))).state
     params = params.replace(capillary_force=1.0 if bridges else 0.0)
     state = run(scene, state, params, int(round((t3 - t2) / dt))).state
+    # the pile must be at rest before its floor is fixed: a tall RSA column falls at the drag's
+    # terminal speed (~g/b), so short protocols are extended (same conditions) until it is
+    extra, step = 0.0, 5.0
+    while _max_speed(state) > rest_speed:
+        if extra >= max_extra_time:
+            raise InvalidInputError(
+                f"the pile is still moving (max speed {_max_speed(state):.3g} > {rest_speed:g}) "
+                f"after t = {t3 + extra:g}: lengthen the sedimentation times")
+        state = run(scene, state, params, int(round(step / dt))).state
+        extra += step
     pos = np.asarray(state.position)
     r = np.asarray(state.radius)
     floor = pos[:, 1] - r < floor_tolerance
