@@ -81,11 +81,15 @@ def rows() -> list[str]:
     piles = _load("pile_thresholds.json")
     if piles:
         out += _pile_rows(piles)
+    seen = set()
     for name in ("critical_angles.json", "critical_angles_n300.json"):
         crit = _load(name)
         if not crit:
             continue
         for n, ens in crit["ensembles"].items():
+            if n in seen:  # a tagged file only fills sizes the main run lacks
+                continue
+            seen.add(n)
             a = np.asarray(ens["critical_angles_deg"])
             inside = float(np.mean((a >= 4.2) & (a <= 8.6)))
             out.append(
