@@ -75,7 +75,12 @@ def cases(full: bool):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--replot", action="store_true", help="redraw from the existing JSON")
     args = ap.parse_args(argv)
+    if args.replot:
+        with open(os.path.join(ROOT, "figures", "threshold_gradients.json")) as f:
+            plot(json.load(f))
+        return 0
     t_end = 8.0 if args.full else 5.0
     out = {"setting": "full" if args.full else "quick", "t_end": t_end,
            "rupture_separation": RUPTURE, "finite_difference_step": STEP,
@@ -144,8 +149,13 @@ def plot(out) -> None:
         g0 = case["gradient"]["g_c"]
         slope = case["gradient"]["dg_dSc"]
         xs = np.linspace(sc.min(), sc.max(), 3)
-        ax.plot(xs, g0 + slope * (xs - out["rupture_separation"]), "-",
-                label=f"Newton threshold + gradient ({slope:.2f})")
+        valid = case.get("gradient_valid", True)
+        ax.plot(xs, g0 + slope * (xs - out["rupture_separation"]), "-" if valid else ":",
+                label=f"Newton threshold + gradient ({slope:.2f})"
+                + ("" if valid else f"; tangent diverged ({case['tangent_max']:.0e}): invalid"))
+        fd = case["finite_difference_dg_dSc"]
+        ax.plot(xs, g0 + fd * (xs - out["rupture_separation"]), "--", color="gray",
+                label=f"finite differences of bisection ({fd:.2f})")
         ax.set_xlabel("S_c")
         ax.set_ylabel("g_c")
         ax.set_title(case["case"], fontsize=8)
