@@ -53,13 +53,13 @@ class Loading(NamedTuple):
             return 0
         return int(self.settle_ramp_stages) + 1 if self.settle_ramp_stages > 0 else 1
 
-    def stages(self, params: Params, dt: float, hold_time: float, quantum: int = 1):
-        """[(steps, params)] for settle, ramp and hold; step counts are multiples of
-        ``quantum`` (a record interval); stages of zero length are kept (they run no step)."""
+    def stages(self, params: Params, dt: float, hold_time: float):
+        """[(steps, params)] for settle, ramp and hold; stages of zero length are kept (they run
+        no step) so that the first :meth:`settle_count` entries are always the settling."""
         import jax.numpy as jnp
 
         def steps(t):
-            return int(round(t / dt / quantum)) * quantum
+            return int(round(t / dt))
 
         out = []
         if self.settle_time > 0:
@@ -78,8 +78,8 @@ class Loading(NamedTuple):
             for k in range(1, n):  # the last ramp stage is the first part of the hold
                 out.append((steps(self.ramp_time / n),
                             params.replace(tilt=jnp.asarray(params.tilt) * (k / n))))
-        out.append((max(quantum, steps(hold_time + (self.ramp_time / max(1, self.ramp_stages)
-                                                     if self.ramp_time > 0 else 0.0))), params))
+        last_ramp = self.ramp_time / max(1, self.ramp_stages) if self.ramp_time > 0 else 0.0
+        out.append((max(1, steps(hold_time + last_ramp)), params))
         return out
 
 
