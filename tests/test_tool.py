@@ -275,3 +275,21 @@ def test_cli_reports_bad_files_and_quiet_progress(tmp_path, capsys):
         cli._scene_path("no_such_example")
     # progress bars only on interactive terminals (pytest captures stderr: not a tty)
     assert not Progress(True, 10, 5).enabled and not Progress(False, 10, 5).enabled
+
+
+def test_resume_cuts_outputs_written_after_the_last_checkpoint(tmp_path):
+    spec = scenefile.loads(TINY.replace("checkpoint_every = 200", "checkpoint_every = 400"))
+    whole = tmp_path / "whole"
+    part = tmp_path / "part"
+    job.run_job(spec, str(whole), progress=False)
+    job.run_job(spec, str(part), progress=False, max_chunks=3)  # 600 steps, checkpoint at 400
+    job.run_job(spec, str(part), resume=True, progress=False)
+    with h5py.File(whole / "run.h5") as f, h5py.File(part / "run.h5") as g:
+        for name in ("center_of_mass", "bridges", "kinetic_energy"):
+            np.testing.assert_array_equal(f["observables"][name]["step"][()],
+                                          g["observables"][name]["step"][()])
+            np.testing.assert_array_equal(f["observables"][name]["value"][()],
+                                          g["observables"][name]["value"][()])
+        np.testing.assert_array_equal(f["particles/all/position/value"][()],
+                                      g["particles/all/position/value"][()])
+    assert (whole / "snapshots.xyz").read_text() == (part / "snapshots.xyz").read_text()

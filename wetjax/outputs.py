@@ -153,8 +153,6 @@ class H5MDWriter:
 
     def _series(self, group, name: str, value: np.ndarray, step: int, time: float,
                 unit: str | None = None):
-        import h5py  # noqa: F401
-
         if name not in group:
             g = group.create_group(name)
             g.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8")
@@ -216,13 +214,7 @@ class H5MDWriter:
 
     def counts(self) -> dict:
         """Number of stored frames and observable rows (saved in checkpoints for resume)."""
-        out = {}
-        for top in ("particles", "observables"):
-            for name, grp in self.file[top].items():
-                for sub, item in grp.items():
-                    if hasattr(item, "keys") and "step" in item:
-                        out[f"{top}/{name}/{sub}"] = int(item["step"].shape[0])
-        return out
+        return {path: int(grp["step"].shape[0]) for path, grp in self._all_series()}
 
     def truncate(self, counts: dict) -> None:
         """Cut every series back to the lengths in ``counts`` (resume after a crash); series
@@ -236,11 +228,14 @@ class H5MDWriter:
                 grp[key].resize(n, axis=0)
 
     def _all_series(self):
-        for top in ("particles", "observables"):
-            for name, grp in self.file[top].items():
-                for sub, item in grp.items():
-                    if hasattr(item, "keys") and "step" in item:
-                        yield f"{top}/{name}/{sub}", item
+        """(path, group) of every step/time/value series: /observables/<name> and
+        /particles/<group>/<name>."""
+        for name, grp in self.file["observables"].items():
+            yield f"observables/{name}", grp
+        for name, grp in self.file["particles"].items():
+            for sub, item in grp.items():
+                if hasattr(item, "keys") and "step" in item:
+                    yield f"particles/{name}/{sub}", item
 
     def flush(self) -> None:
         self.file.flush()
