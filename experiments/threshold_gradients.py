@@ -1,25 +1,24 @@
 """Gradients of yield thresholds with respect to the rupture separation S_c (Figs. 2.12, 2.15),
-by implicit differentiation through the run, validated against finite differences of bisection
-thresholds.
+validated against finite differences of bisection thresholds.
 
-    python experiments/threshold_gradients.py          # quick: 2-layer regular pile, N=60 pile
-    python experiments/threshold_gradients.py --full   # 3-layer regular pile, N=200 pile
+    python experiments/threshold_gradients.py          # quick: 2-layer regular pile, N=200 pile
+    python experiments/threshold_gradients.py --full   # 3-layer regular pile, N=300 piles x 3
 
-For each pile the threshold g_c(S_c) is found twice at S_c = 0.05:
-- by safeguarded Newton on the smooth runaway criterion D(g, S_c) = 0.5 (``gradient_threshold``:
-  ``jax.grad`` through the whole run), which also returns dg_c/dS_c = -(dD/dS_c)/(dD/dg);
-- by batched bisection at S_c = 0.025, 0.05, 0.075 (one program), whose central difference is
-  the reference; its uncertainty follows from the final bracket widths.
-Expected (thesis): ~0 for a regular pile (Fig. 2.12, force balance only), > 0 for a wet
-bidisperse pile (Fig. 2.15, larger S_c more stable).
-Setting: the smoothed minimal bridge (w = 1e-3) and contacts whose stiffness stays finite at
-onset, because gradients through the plain alpha = 0.5 spring diverge there (dF/d delta -> inf):
-Hertz for the regular pile, the alpha = 0.5 spring with a linear start below delta = 1e-6
-(``nonlinear_spring_smooth``) for the bidisperse pile; quasi-static loading (settle 5 untilted
-with b = 0.5 and gravity raised in 10 steps, tilt ramped over 2) and b = 0.5 during the hold, so
-that the run is contracting and its tangent dynamics stays bounded (an undamped disordered pile
-jiggles chaotically and its gradients are noise). The bidisperse pile (Table 2.1 preparation,
-seed 0) creeps under load instead of failing at once, so its criterion is D(t_end) = 0.2.
+Regular pile (dynamic, smooth relaxation): g_c(S_c) at S_c = 0.05 by safeguarded Newton on the
+smooth runaway criterion D(g, S_c) = 0.5 (``yielding.gradient_threshold``: ``jax.grad`` through
+the whole run, Hertz contacts, smoothed bridge w = 1e-3, quasi-static loading, b = 0.5 hold),
+which also returns dg_c/dS_c = -(dD/dS_c)/(dD/dg); reference: batched bisection at S_c = 0.025,
+0.05, 0.075 and its central difference. Thesis: ~0 (Fig. 2.12).
+
+Wet bidisperse pile (quasi-static, ``wetjax.statics``): reverse mode through the dynamics of a
+creeping disordered pile is chaotic (its tangent diverged to ~1e118 in session 2), so here the
+threshold is the end of the athermal quasi-static equilibrium branch under slowly raised g at
+theta = 20 deg (exact minimal bridge, alpha = 0.5 spring with a linear start below 1e-6).
+Each S_c of a grid gets its threshold (bisection to 1 %, then Newton on s_k(x*(g)) = S_c for
+the critical bridge k) and the implicit derivative dg_c/dS_c = 1/(ds_k/dg) (0 where the branch
+ends in a fold). Validation: central differences (h = 5e-4) of thresholds at the rupture-type
+points, and the count of minimisations against a bisection to 1e-6. Thesis: larger S_c more
+stable (Fig. 2.15); the grid's least-squares slope is the macroscopic dg_c/dS_c.
 Writes figures/threshold_gradients.json and figures/threshold_gradients.png.
 """
 
@@ -39,17 +38,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import protocols, scenes, theory, yielding  # noqa: E402
+from wetjax import protocols, scenes, statics, theory, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE = 0.05
 STEP = 0.025
+QS_STEP = 5e-4  # finite-difference step of the quasi-static thresholds
 LOADING = yielding.Loading(settle_time=5.0, ramp_time=2.0, ramp_stages=10, settle_drag=0.5,
                            settle_ramp_stages=10)
 
 
-def cases(full: bool):
-    """(label, particles, scene, tilt, bracket, spacing, regular?) per pile."""
+def regular_case(full: bool):
+    """(label, particles, scene, tilt, bracket, theory g_c) of the regular pile."""
     layers = 3 if full else 2
     particles, channel = scenes.regular_pile(layers)
     scene = wj.Scene(channel, repulsion="hertz", bridges="minimal_smooth", drag=True,
@@ -57,19 +57,108 @@ def cases(full: bool):
     tilt = math.radians(70.0)
     theta_c = theory.critical_angle(0.5, 0.125)
     g = theory.critical_gravity(layers, tilt, theta_c, math.pi / 4)
-    yield (f"isostatic regular pile, {layers} layers, theta = 70 deg", particles, scene, tilt,
-           (0.7 * g, 1.3 * g), "linear", {"g_c_theory": g, "runaway": 0.5})
+    return (f"isostatic regular pile, {layers} layers, theta = 70 deg", particles, scene, tilt,
+            (0.7 * g, 1.3 * g), g)
 
+
+def dynamic_regular(full: bool, t_end: float) -> dict:
+    label, particles, scene, tilt, bracket, g_theory = regular_case(full)
+    params = wj.Params(dt=5e-4, drag=0.5, tilt=tilt, rupture_separation=RUPTURE,
+                       rupture_width=1e-3, gravity=bracket[0])
+    scs = np.array([RUPTURE - STEP, RUPTURE, RUPTURE + STEP])
+    t0 = time.perf_counter()
+    bis = yielding.bisect_thresholds(
+        scene, particles, params.replace(rupture_separation=scs, tilt=np.full(3, tilt),
+                                         gravity=np.zeros(3)),
+        "gravity", bracket[0], bracket[1], t_end=t_end, tolerance=0.01, points=3,
+        loading=LOADING, runaway=0.5)
+    bis_seconds = time.perf_counter() - t0
+    g_minus, g_mid, g_plus = (b.value for b in bis)
+    fd = (g_plus - g_minus) / (2 * STEP)
+    fd_err = 0.5 * ((bis[2].high - bis[2].low) + (bis[0].high - bis[0].low)) / (2 * STEP)
+    t0 = time.perf_counter()
+    grad = yielding.gradient_threshold(
+        scene, particles, params, "gravity", 0.5 * sum(bracket), t_end=t_end, tolerance=0.01,
+        bracket=bracket, runaway=0.5, sensitivity_to=("rupture_separation",), loading=LOADING)
+    derivative = grad.sensitivities["rupture_separation"]
+    row = {"case": label, "method": "dynamic", "tilt_deg": math.degrees(tilt),
+           "g_c_theory": g_theory, "runaway": 0.5,
+           "bisection": {"rupture_separations": scs.tolist(), "g_c": [b.value for b in bis],
+                         "brackets": [[b.low, b.high] for b in bis],
+                         "runs": [b.runs for b in bis], "seconds": bis_seconds},
+           "finite_difference_dg_dSc": fd, "finite_difference_uncertainty": fd_err,
+           "gradient": {"g_c": grad.value, "dg_dSc": derivative, "runs": grad.runs,
+                        "history": grad.history, "seconds": time.perf_counter() - t0},
+           "tangent_max": max(abs(h[2]) for h in grad.history),
+           "agree": bool(abs(derivative - fd) <= 2 * fd_err + 0.1 * abs(fd))}
+    print(f"{label}: bisection g_c(S_c) = {np.round([b.value for b in bis], 4)} "
+          f"({sum(b.runs for b in bis)} runs), FD dg/dS_c = {fd:.3f} +- {fd_err:.3f}; "
+          f"Newton g_c = {grad.value:.4f} ({grad.runs} forward+reverse runs), "
+          f"dg/dS_c = {derivative:.3f}", flush=True)
+    return row
+
+
+def quasistatic_bidisperse(full: bool) -> dict:
     n = 300 if full else 200
+    seeds = (0, 1, 2) if full else (0,)
+    grid = np.round(np.linspace(0.01, 0.1, 19 if full else 10), 4)
     times = (67.0, 133.0, 200.0) if full else (5.0, 35.0, 50.0)
-    pile = protocols.sedimented_pile(n, seed=0, times=times)
     tilt = math.radians(20.0)
-    scene = wj.Scene(pile[1], repulsion="nonlinear_spring_smooth", bridges="minimal_smooth",
-                     drag=True, body_forces="gravity")
-    # a damped disordered pile creeps rather than failing at once: its downhill displacement
-    # grows smoothly with g and falls with S_c, so the criterion is D(t_end) = 0.2
-    yield (f"wet bidisperse pile, N = {n}, L = 18, theta = 20 deg", pile[0], scene, tilt,
-           (0.1, 1.0), "geometric", {"runaway": 0.2})
+    row = {"case": f"wet bidisperse pile, N = {n}, L = 18, theta = 20 deg", "method":
+           "quasi-static", "tilt_deg": 20.0, "n": n, "seeds": list(seeds),
+           "preparation_times": times, "bracket_tolerance": 0.01, "fd_step": QS_STEP,
+           "piles": []}
+    for seed in seeds:
+        particles, channel = protocols.sedimented_pile(n, seed=seed, times=times)
+        scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
+                         body_forces="gravity")
+
+        def threshold(sc, tolerance=0.01, scene=scene, particles=particles):
+            return statics.quasistatic_threshold(
+                scene, particles, wj.Params(tilt=tilt, rupture_separation=float(sc)),
+                start=0.05, growth=1.1, tolerance=tolerance)
+
+        t0 = time.perf_counter()
+        points = []
+        for sc in grid:
+            r = threshold(sc)
+            point = {"S_c": float(sc), "g_c": r.value, "mechanism": r.mechanism,
+                     "critical_pair": r.critical_pair, "dg_dSc": r.dload_dSc,
+                     "bracket": [r.low, r.high],
+                     "minimisations": r.minimisations + r.newton_minimisations}
+            points.append(point)
+            print(f"  seed {seed} S_c = {sc:.4f}: g_c = {r.value:.6f} ({r.mechanism}), "
+                  f"dg/dS_c = {r.dload_dSc:.4g}", flush=True)
+        checks = []
+        ruptures = [p for p in points if p["mechanism"] == "rupture"]
+        for p in ruptures[:: max(1, len(ruptures) // 3)][:3]:
+            lo, hi = threshold(p["S_c"] - QS_STEP), threshold(p["S_c"] + QS_STEP)
+            fd = (hi.value - lo.value) / (2 * QS_STEP)
+            checks.append({"S_c": p["S_c"], "implicit": p["dg_dSc"], "finite_difference": fd,
+                           "same_critical_bridge": bool(lo.critical_pair == hi.critical_pair
+                                                        == tuple(p["critical_pair"])),
+                           "relative_difference": abs(fd - p["dg_dSc"]) / abs(fd)})
+            print(f"  check S_c = {p['S_c']:.4f}: implicit {p['dg_dSc']:.5g}, "
+                  f"FD {fd:.5g}", flush=True)
+        # run count: the same threshold by bisection alone, to 1e-6
+        mid = points[len(points) // 2]
+        tight = threshold(mid["S_c"], tolerance=1e-6)
+        scs = np.array([p["S_c"] for p in points])
+        gcs = np.array([p["g_c"] for p in points])
+        slope = float(np.polyfit(scs, gcs, 1)[0])
+        row["piles"].append({
+            "seed": seed, "points": points, "fd_checks": checks,
+            "bisection_only": {"S_c": mid["S_c"], "g_c": tight.bisection_value,
+                               "minimisations": tight.minimisations,
+                               "newton_value": tight.value},
+            "newton": {"S_c": mid["S_c"], "g_c": mid["g_c"],
+                       "minimisations": mid["minimisations"]},
+            "least_squares_slope": slope,
+            "mean_local_derivative": float(np.mean([p["dg_dSc"] for p in points])),
+            "seconds": time.perf_counter() - t0})
+        print(f"  seed {seed}: slope of g_c(S_c) {slope:.3f}; Newton {mid['minimisations']} "
+              f"vs bisection-only {tight.minimisations} minimisations", flush=True)
+    return row
 
 
 def main(argv=None) -> int:
@@ -86,50 +175,8 @@ def main(argv=None) -> int:
            "rupture_separation": RUPTURE, "finite_difference_step": STEP,
            "loading": LOADING._asdict(), "hold_drag": 0.5, "rupture_width": 1e-3,
            "command": "python experiments/threshold_gradients.py"
-           + (" --full" if args.full else ""), "cases": []}
-    for label, particles, scene, tilt, bracket, spacing, extra in cases(args.full):
-        params = wj.Params(dt=5e-4, drag=0.5, tilt=tilt, rupture_separation=RUPTURE,
-                           rupture_width=1e-3, gravity=bracket[0])
-        scs = np.array([RUPTURE - STEP, RUPTURE, RUPTURE + STEP])
-        t0 = time.perf_counter()
-        bis = yielding.bisect_thresholds(
-            scene, particles, params.replace(rupture_separation=scs, tilt=np.full(3, tilt),
-                                             gravity=np.zeros(3)),
-            "gravity", bracket[0], bracket[1], t_end=t_end, tolerance=0.01, points=3,
-            loading=LOADING, spacing=spacing, runaway=extra["runaway"])
-        bis_seconds = time.perf_counter() - t0
-        g_minus, g_mid, g_plus = (b.value for b in bis)
-        fd = (g_plus - g_minus) / (2 * STEP)
-        fd_err = 0.5 * ((bis[2].high - bis[2].low) + (bis[0].high - bis[0].low)) / (2 * STEP)
-        t0 = time.perf_counter()
-        # the same information as the bisection: the initial bracket, its (geometric) centre
-        guess = 0.5 * sum(bracket) if spacing == "linear" else math.sqrt(bracket[0] * bracket[1])
-        grad = yielding.gradient_threshold(
-            scene, particles, params, "gravity", guess, t_end=t_end, tolerance=0.01,
-            bracket=bracket, runaway=extra["runaway"],
-            sensitivity_to=("rupture_separation",), loading=LOADING)
-        grad_seconds = time.perf_counter() - t0
-        derivative = grad.sensitivities["rupture_separation"]
-        row = {"case": label, "tilt_deg": math.degrees(tilt), **extra,
-               "bisection": {"rupture_separations": scs.tolist(),
-                             "g_c": [b.value for b in bis],
-                             "brackets": [[b.low, b.high] for b in bis],
-                             "runs": [b.runs for b in bis], "seconds": bis_seconds},
-               "finite_difference_dg_dSc": fd, "finite_difference_uncertainty": fd_err,
-               "gradient": {"g_c": grad.value, "dg_dSc": derivative, "runs": grad.runs,
-                            "history": grad.history, "seconds": grad_seconds},
-               "relative_dg_dSc_gradient": derivative / grad.value,
-               "relative_dg_dSc_fd": fd / g_mid,
-               # the tangent dynamics of a plastic, creeping pile can diverge (chaos): then
-               # dD/dg and dD/dS_c are overflow-sized noise and their ratio means nothing
-               "tangent_max": max(abs(h[2]) for h in grad.history),
-               "gradient_valid": bool(max(abs(h[2]) for h in grad.history) < 1e8),
-               "agree": bool(abs(derivative - fd) <= 2 * fd_err + 0.1 * abs(fd))}
-        out["cases"].append(row)
-        print(f"{label}: bisection g_c(S_c) = {np.round([b.value for b in bis], 4)} "
-              f"({sum(b.runs for b in bis)} runs), FD dg/dS_c = {fd:.3f} +- {fd_err:.3f}; "
-              f"Newton g_c = {grad.value:.4f} ({grad.runs} forward+reverse runs), "
-              f"dg/dS_c = {derivative:.3f}", flush=True)
+           + (" --full" if args.full else ""),
+           "cases": [dynamic_regular(args.full, t_end), quasistatic_bidisperse(args.full)]}
     plot(out)
     with open(os.path.join(ROOT, "figures", "threshold_gradients.json"), "w") as f:
         json.dump(out, f, indent=1)
@@ -137,30 +184,50 @@ def main(argv=None) -> int:
 
 
 def plot(out) -> None:
-    fig, axes = plt.subplots(1, len(out["cases"]), figsize=(4.2 * len(out["cases"]), 3.6),
+    fig, axes = plt.subplots(1, len(out["cases"]), figsize=(4.6 * len(out["cases"]), 3.8),
                              squeeze=False)
     for ax, case in zip(axes[0], out["cases"], strict=True):
-        b = case["bisection"]
-        sc = np.array(b["rupture_separations"])
-        g = np.array(b["g_c"])
-        br = np.array(b["brackets"])
-        ax.errorbar(sc, g, yerr=[g - br[:, 0], br[:, 1] - g], fmt="o",
-                    label="bisection thresholds")
-        g0 = case["gradient"]["g_c"]
-        slope = case["gradient"]["dg_dSc"]
-        xs = np.linspace(sc.min(), sc.max(), 3)
-        valid = case.get("gradient_valid", True)
-        ax.plot(xs, g0 + slope * (xs - out["rupture_separation"]), "-" if valid else ":",
-                label=f"Newton threshold + gradient ({slope:.2f})"
-                + ("" if valid else f"; tangent diverged ({case['tangent_max']:.0e}): invalid"))
-        fd = case["finite_difference_dg_dSc"]
-        ax.plot(xs, g0 + fd * (xs - out["rupture_separation"]), "--", color="gray",
-                label=f"finite differences of bisection ({fd:.2f})")
+        if case.get("method") == "quasi-static":
+            for pile in case["piles"]:
+                sc = np.array([p["S_c"] for p in pile["points"]])
+                g = np.array([p["g_c"] for p in pile["points"]])
+                line, = ax.plot(sc, g, "o", ms=4, label=f"seed {pile['seed']}: quasi-static g_c")
+                half = 0.25 * (sc[1] - sc[0])
+                for p in pile["points"]:
+                    ls = "-" if p["mechanism"] == "rupture" else ":"
+                    ax.plot([p["S_c"] - half, p["S_c"] + half],
+                            [p["g_c"] - half * p["dg_dSc"], p["g_c"] + half * p["dg_dSc"]],
+                            ls, color="k", lw=1)
+                for c in pile["fd_checks"]:
+                    ax.annotate(f"FD {c['finite_difference']:.3g}\nimpl. {c['implicit']:.3g}",
+                                (c["S_c"], np.interp(c["S_c"], sc, g)), fontsize=5,
+                                xytext=(3, -14), textcoords="offset points")
+                xs = np.array([sc.min(), sc.max()])
+                ax.plot(xs, np.polyval(np.polyfit(sc, g, 1), xs), "--", color=line.get_color(),
+                        lw=0.8, label=f"slope {pile['least_squares_slope']:.2f}")
+            ax.plot([], [], "-", color="k", label="implicit dg_c/dS_c (rupture)")
+            ax.plot([], [], ":", color="k", label="fold: dg_c/dS_c = 0")
+        else:
+            b = case["bisection"]
+            sc = np.array(b["rupture_separations"])
+            g = np.array(b["g_c"])
+            br = np.array(b["brackets"])
+            ax.errorbar(sc, g, yerr=[g - br[:, 0], br[:, 1] - g], fmt="o",
+                        label="bisection thresholds")
+            g0 = case["gradient"]["g_c"]
+            slope = case["gradient"]["dg_dSc"]
+            xs = np.linspace(sc.min(), sc.max(), 3)
+            ax.plot(xs, g0 + slope * (xs - out["rupture_separation"]), "-",
+                    label=f"Newton threshold + gradient ({slope:.2f})")
+            fd = case["finite_difference_dg_dSc"]
+            ax.plot(xs, g0 + fd * (xs - out["rupture_separation"]), "--", color="gray",
+                    label=f"finite differences of bisection ({fd:.2f})")
         ax.set_xlabel("S_c")
         ax.set_ylabel("g_c")
-        ax.set_title(case["case"], fontsize=8)
+        ax.set_title(case["case"] + f" ({case.get('method', 'dynamic')})", fontsize=8)
         ax.legend(fontsize=6)
-    fig.suptitle(f"dg_c/dS_c: implicit gradient vs bisection ({out['setting']})", fontsize=10)
+    fig.suptitle(f"dg_c/dS_c: implicit gradients vs finite differences ({out['setting']})",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(os.path.join(ROOT, "figures", "threshold_gradients.png"), dpi=120)
     plt.close(fig)

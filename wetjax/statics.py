@@ -291,6 +291,21 @@ class _Model:
         return dx, s, ds
 
 
+_MODELS: dict = {}
+
+
+def _model(scene: Scene, particles: Particles, load: str) -> _Model:
+    """One compiled model per pile, so that thresholds at many S_c share the compilation."""
+    key = (scene, load, np.asarray(particles.position, float).tobytes(),
+           np.asarray(particles.radius, float).tobytes(),
+           np.asarray(particles.mobile, bool).tobytes())
+    if key not in _MODELS:
+        if len(_MODELS) >= 8:
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[key] = _Model(scene, particles, load)
+    return _MODELS[key]
+
+
 # --------------------------------------------------------------------------- equilibria
 
 
@@ -409,7 +424,7 @@ def quasistatic_threshold(
     if maximum is None:
         maximum = start * growth**60
     params = params.replace(**{load: float(start)}).astype(jnp.float64)
-    model = _Model(scene, particles, load)
+    model = _model(scene, particles, load)
     search = _Search(model, params, force_tolerance, max_iterations, runaway, skin,
                      fire_time_step(scene, particles, params))
     history = []
@@ -417,7 +432,7 @@ def quasistatic_threshold(
     history.append((float(start), eq is not None))
     if eq is None:
         raise InvalidInputError(f"the pile has no equilibrium at the starting load {start:g}")
-    low, high, high_eq = start, None, None
+    low, high = start, None
     while high is None:
         trial = low * growth
         if trial > maximum:

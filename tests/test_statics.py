@@ -1,0 +1,77 @@
+"""Quasi-static thresholds (wetjax.statics): regular piles against eq. 2.6, and the implicit
+S_c-derivative of a wet bidisperse pile against finite differences of its thresholds."""
+
+import math
+
+import pytest
+
+import wetjax as wj
+from wetjax import protocols, scenes, statics, theory
+
+
+def test_bad_input_is_refused_before_compiling():
+    particles, channel = scenes.regular_pile(1)
+    params = wj.Params(tilt=math.radians(70))
+    cases = [
+        (wj.Scene(channel, repulsion="hertz", bridges="minimal_smooth"), {}, "exact minimal"),
+        (wj.Scene(channel, repulsion="nonlinear_spring", bridges="minimal"), {}, "onset"),
+        (wj.Scene(channel, repulsion="hertz", bridges="minimal"), {"load": "drag"}, "load"),
+        (wj.Scene(channel, repulsion="hertz", bridges="minimal"), {"growth": 1.0}, "growth"),
+        (wj.Scene(channel, repulsion="hertz", bridges="minimal"), {"tolerance": float("nan")},
+         "tolerance"),
+    ]
+    for scene, extra, words in cases:
+        kwargs = {"start": 1.0, **extra}
+        with pytest.raises(wj.InvalidInputError, match=words):
+            statics.quasistatic_threshold(scene, particles, params, **kwargs)
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal")
+    with pytest.raises(wj.InvalidInputError, match="start"):
+        statics.quasistatic_threshold(scene, particles, params, start=-1.0)
+
+
+def test_regular_pile_threshold_is_a_fold_on_the_force_balance_line():
+    particles, channel = scenes.regular_pile(1)
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal", body_forces="gravity")
+    tilt = math.radians(70)
+    g_theory = theory.critical_gravity(1, tilt, theory.critical_angle(0.5, 0.125), math.pi / 4)
+    found = statics.quasistatic_threshold(
+        scene, particles, wj.Params(tilt=tilt, rupture_separation=0.05), start=0.5 * g_theory,
+        tolerance=1e-3)
+    assert found.low < found.value < found.high
+    assert abs(found.value / g_theory - 1) < 0.03
+    # the branch ends by loss of stability, where S_c does not enter: dg_c/dS_c = 0 (Fig. 2.12)
+    assert found.mechanism == "fold" and found.dload_dSc == 0.0
+    stable = [load for load, holds in found.history if holds]
+    failed = [load for load, holds in found.history if not holds]
+    assert max(stable) == found.low and min(failed) == found.high
+
+
+def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differences():
+    particles, channel = protocols.sedimented_pile(60, seed=1, width=9.0, times=(2.0, 12.0, 20.0))
+    scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
+                     body_forces="gravity")
+
+    def threshold(sc, tolerance=1e-2):
+        return statics.quasistatic_threshold(
+            scene, particles, wj.Params(tilt=math.radians(20), rupture_separation=sc),
+            start=0.05, tolerance=tolerance)
+
+    # g_c(S_c) of a disordered pile has rupture-type pieces and fold-type plateaus: find a
+    # rupture-type point
+    for sc in (0.04, 0.03, 0.05, 0.02, 0.06, 0.07):
+        found = threshold(sc)
+        if found.mechanism == "rupture":
+            break
+    else:
+        pytest.fail("no rupture-triggered threshold among the S_c tried")
+    assert found.dload_dSc > 0  # larger S_c, more stable (Fig. 2.15)
+    step = 2e-4
+    below, above = threshold(sc - step), threshold(sc + step)
+    assert below.critical_pair == above.critical_pair == found.critical_pair
+    fd = (above.value - below.value) / (2 * step)
+    assert fd == pytest.approx(found.dload_dSc, rel=0.02)
+    # Newton from a 1 % bracket lands on the threshold a bisection to 1e-6 finds, in fewer
+    # minimisations
+    tight = threshold(sc, tolerance=1e-6)
+    assert tight.bisection_value == pytest.approx(found.value, rel=2e-6)
+    assert found.minimisations + found.newton_minimisations < tight.minimisations
