@@ -116,21 +116,52 @@ def rows() -> list[str]:
     grad = _load("threshold_gradients.json")
     if grad:
         for case in grad["cases"]:
-            expected = "~0" if "regular" in case["case"] else "> 0"
+            if case.get("method") == "quasi-static":
+                out.extend(_quasistatic_rows(case, grad))
+                continue
             out.append(
-                f"| dg_c/dS_c, {case['case']} | {expected} (Figs. 2.12 / 2.15) | gradient "
+                f"| dg_c/dS_c, {case['case']} | ~0 (Fig. 2.12) | gradient "
                 f"{case['gradient']['dg_dSc']:.3f}, finite differences of bisection "
                 f"{case['finite_difference_dg_dSc']:.3f} +- "
                 f"{case['finite_difference_uncertainty']:.3f} (g_c = {case['gradient']['g_c']:.4f}"
                 f"; {case['gradient']['runs']} gradient runs vs "
                 f"{case['bisection']['runs'][1]} bisection runs) | "
-                + ("agree" if case["agree"] else "DISAGREE")
-                + ("" if case.get("gradient_valid", True) else
-                   f": the tangent dynamics diverged (max dD/dg = {case['tangent_max']:.0e}), "
-                   "so the implicit gradient is noise; the threshold itself was found by the "
-                   "derivative-free safeguard")
-                + f" | {_cmd(grad)} |")
+                + ("agree" if case["agree"] else "DISAGREE") + f" | {_cmd(grad)} |")
     return out
+
+
+def _quasistatic_rows(case, grad) -> list[str]:
+    rows = []
+    for pile in case["piles"]:
+        pts = pile["points"]
+        kinds = [p["mechanism"] for p in pts]
+        checks = pile["fd_checks"]
+        inside = [c for c in checks if c.get("same_critical_bridge", True)]
+        worst = max((c["relative_difference"] for c in inside), default=float("nan"))
+        check_text = "; ".join(f"S_c = {c['S_c']:g}: {c['implicit']:.4g} vs FD "
+                               f"{c['finite_difference']:.4g} (h = {c.get('step', 5e-4):g}"
+                               + ("" if c.get("same_critical_bridge", True) else
+                                  ", across a jump")
+                               + ")" for c in checks)
+        rows.append(
+            f"| dg_c/dS_c, {case['case']}, seed {pile['seed']} (quasi-static) | > 0 (Fig. 2.15) "
+            f"| g_c {pts[0]['g_c']:.4f} -> {pts[-1]['g_c']:.4f} over S_c {pts[0]['S_c']:g} -> "
+            f"{pts[-1]['S_c']:g}, slope {pile['least_squares_slope']:.3f}; "
+            f"{kinds.count('rupture')} of {len(pts)} thresholds rupture-triggered (local "
+            f"derivative > 0), {kinds.count('fold')} folds (local derivative 0); implicit vs "
+            f"central differences: {check_text} | "
+            + ("positive as claimed" if pile["least_squares_slope"] > 0 else "NOT positive")
+            + f"; implicit = FD within {100 * worst:.2g}% | {_cmd(grad)} |")
+        b, n = pile["bisection_only"], pile["newton"]
+        rows.append(
+            f"| gradient threshold finding, {case['case']}, seed {pile['seed']} | fewer runs "
+            f"than bisection, same threshold | Newton on s_k(x*(g)) = S_c from a 1% bracket: "
+            f"g_c = {n['g_c']:.7f} in {n['minimisations']} minimisations; bisection to 1e-6: "
+            f"{b['g_c']:.7f} in {b['minimisations']} | "
+            f"{abs(n['g_c'] / b['g_c'] - 1):.1e} relative; "
+            + ("fewer" if n["minimisations"] < b["minimisations"] else "NOT fewer")
+            + f" minimisations | {_cmd(grad)} |")
+    return rows
 
 
 def main() -> int:

@@ -132,14 +132,20 @@ def quasistatic_bidisperse(full: bool) -> dict:
         checks = []
         ruptures = [p for p in points if p["mechanism"] == "rupture"]
         for p in ruptures[:: max(1, len(ruptures) // 3)][:3]:
-            lo, hi = threshold(p["S_c"] - QS_STEP), threshold(p["S_c"] + QS_STEP)
-            fd = (hi.value - lo.value) / (2 * QS_STEP)
-            checks.append({"S_c": p["S_c"], "implicit": p["dg_dSc"], "finite_difference": fd,
-                           "same_critical_bridge": bool(lo.critical_pair == hi.critical_pair
-                                                        == tuple(p["critical_pair"])),
+            # g_c(S_c) is piecewise: the difference is taken inside the piece (same critical
+            # bridge on both sides), shrinking the step until it is
+            for h in (QS_STEP, QS_STEP / 5, QS_STEP / 25):
+                lo, hi = threshold(p["S_c"] - h), threshold(p["S_c"] + h)
+                same = (lo.mechanism == hi.mechanism == "rupture"
+                        and lo.critical_pair == hi.critical_pair == tuple(p["critical_pair"]))
+                if same:
+                    break
+            fd = (hi.value - lo.value) / (2 * h)
+            checks.append({"S_c": p["S_c"], "step": h, "implicit": p["dg_dSc"],
+                           "finite_difference": fd, "same_critical_bridge": bool(same),
                            "relative_difference": abs(fd - p["dg_dSc"]) / abs(fd)})
-            print(f"  check S_c = {p['S_c']:.4f}: implicit {p['dg_dSc']:.5g}, "
-                  f"FD {fd:.5g}", flush=True)
+            print(f"  check S_c = {p['S_c']:.4f} (h = {h:g}, same piece: {same}): implicit "
+                  f"{p['dg_dSc']:.5g}, FD {fd:.5g}", flush=True)
         # run count: the same threshold by bisection alone, to 1e-6
         mid = points[len(points) // 2]
         tight = threshold(mid["S_c"], tolerance=1e-6)

@@ -335,15 +335,23 @@ def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) 
     return ok
 
 
-def make_advance(scene: Scene, axis_name: str | None = None):
+def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
     that fails :func:`block_is_sane` is re-run from its start with checked steps, which stop
-    at the exact bad step and keep the last good state."""
+    at the exact bad step and keep the last good state.
+
+    ``differentiated=True`` (the path reverse mode goes through): checked steps only, no
+    ``lax.cond``. Linearising a cond keeps the residuals of both branches (zero-filled for the
+    branch not taken), which doubled the tape of every block."""
     fast = make_step(scene, axis_name, checked=False)
     safe = make_step(scene, axis_name, checked=True)
 
     def scan(step, state, params, n):
         return jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+
+    if differentiated:
+        step = jax.checkpoint(safe)
+        return lambda state, params, steps: scan(step, state, params, steps)
 
     def advance(state, params, steps: int):
         block = max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)

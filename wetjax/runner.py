@@ -257,7 +257,7 @@ def _observe(scene: Scene, state: SimState, params) -> dict:
 
 
 def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool):
-    advance = engine.make_advance(scene, axis_name=axis_name)
+    advance = engine.make_advance(scene, axis_name=axis_name, differentiated=remat)
 
     def interval(state, params):
         state = advance(state, params, every)

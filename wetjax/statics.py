@@ -78,6 +78,7 @@ class QuasiStaticThreshold:
       newton_minimisations: minimisations of the Newton refinement on phi(g) = s_k - S_c.
       bisection_value: the bracket midpoint, before the Newton refinement.
       history: (load, stable) per bracketing/bisection probe.
+      ruptures: bridges broken on the way (each at the load where it reached S_c).
     """
 
     value: float
@@ -90,6 +91,7 @@ class QuasiStaticThreshold:
     newton_minimisations: int
     bisection_value: float
     history: list = field(default_factory=list)
+    ruptures: int = 0
 
 
 # --------------------------------------------------------------------------- energy
@@ -406,11 +408,13 @@ def quasistatic_threshold(
 
     The load (``"gravity"`` at ``params.tilt``, or ``"tilt"`` in radians at ``params.gravity``)
     starts at ``start`` and is multiplied by ``growth`` while the pile finds an equilibrium
-    (bridge rule applied); the last step is bisected to relative ``tolerance``. Then the branch
-    of the last equilibrium is followed with its bridge set frozen: if one of its bridges reaches
-    S_c inside the bracket, the threshold is refined by Newton on s_k(x*(g)) = S_c and
-    dg_c/dS_c = 1/(ds_k/dg) (mechanism "rupture"); otherwise the branch ends in a fold and the
-    derivative is 0. ``runaway``: downhill centre-of-mass displacement (diameters) that counts
+    (bridge rule applied). Before each step the first bridge to reach S_c on the current branch
+    is located by Newton on s_k(x*(g)) = S_c and broken exactly there, so the path does not
+    depend on the steps. If the pile then slides, that load is g_c (mechanism "rupture",
+    dg_c/dS_c = 1/(ds_k/dg)). If a step fails with no rupture predicted, it is bisected to
+    relative ``tolerance`` and the end of the branch inside the bracket is classified: a bridge
+    reaching S_c there (Newton-refined and confirmed by probes just below and above) or a fold
+    (derivative 0). ``runaway``: downhill centre-of-mass displacement (diameters) that counts
     as sliding. Raises InvalidInputError for bad input, before anything compiles.
     """
     _check_scene(scene, load)
@@ -433,16 +437,37 @@ def quasistatic_threshold(
     if eq is None:
         raise InvalidInputError(f"the pile has no equilibrium at the starting load {start:g}")
     low, high = start, None
+    ruptures = 0
     while high is None:
-        trial = low * growth
-        if trial > maximum:
+        target = low * growth
+        if target > maximum:
             raise InvalidInputError(f"the pile still holds at the maximum load {maximum:g}")
-        new = search.equilibrate(eq, trial, reference)
-        history.append((trial, new is not None))
+        event = _next_rupture(search, eq, target, reference, newton_steps)
+        if event is not None:
+            # process the rupture exactly where it happens: the quasi-static path does not
+            # depend on the load steps
+            branch, k, slope = event
+            after = _rupture(search, branch, k)
+            past = branch.load * (1 + EVENT_MARGIN)
+            new = search.equilibrate(after, past, reference)
+            history.append((past, new is not None))
+            ruptures += 1
+            if new is None:
+                pair = (int(branch.pairs[k, 0]), int(branch.pairs[k, 1]))
+                return QuasiStaticThreshold(
+                    value=branch.load, low=branch.load, high=past, mechanism="rupture",
+                    critical_pair=pair, dload_dSc=1.0 / slope,
+                    minimisations=search.minimisations, newton_minimisations=0,
+                    bisection_value=branch.load, history=history, ruptures=ruptures)
+            eq, low = new, past
+            continue
+        new = search.equilibrate(eq, target, reference)
+        history.append((target, new is not None))
         if new is None:
-            high = trial
+            high = target
         else:
-            eq, low = new, trial
+            eq, low = new, target
+
     def bisect(eq, low, high, tolerance):
         while (high - low) > tolerance * low:
             mid = 0.5 * (low + high)
@@ -454,12 +479,20 @@ def quasistatic_threshold(
                 eq, low = new, mid
         return eq, low, high
 
+    # no rupture was predicted before the load step that failed: the branch ends in a fold (or a
+    # rupture the linear prediction missed) inside (low, high)
     eq, low, high = bisect(eq, low, high, tolerance)
     bisection_minimisations = search.minimisations
     for _ in range(4):
-        value, mechanism, pair, derivative = _critical_event(search, eq, low, high, reference,
-                                                             newton_steps)
-        if mechanism == "fold" or _confirmed(search, eq, value, reference):
+        event = _next_rupture(search, eq, high + (high - low), reference, newton_steps,
+                              floor=low - (high - low))
+        if event is None:
+            value, mechanism, pair, derivative = 0.5 * (low + high), "fold", None, 0.0
+            break
+        branch, k, slope = event
+        value, mechanism, derivative = branch.load, "rupture", 1.0 / slope
+        pair = (int(branch.pairs[k, 0]), int(branch.pairs[k, 1]))
+        if _confirmed(search, eq, value, reference):
             break
         # the first rupture on the branch was not the one that fails the pile: tighten
         tolerance = max(tolerance / 100, 1e-12)
@@ -470,7 +503,11 @@ def quasistatic_threshold(
         value=value, low=low, high=high, mechanism=mechanism, critical_pair=pair,
         dload_dSc=derivative, minimisations=bisection_minimisations,
         newton_minimisations=search.minimisations - bisection_minimisations,
-        bisection_value=0.5 * (low + high), history=history)
+        bisection_value=0.5 * (low + high), history=history, ruptures=ruptures)
+
+
+# a rupture at load g* is applied at g* (1 + EVENT_MARGIN)
+EVENT_MARGIN = 1e-9
 
 
 def _confirmed(search: _Search, eq: Equilibrium, value: float, reference: float,
@@ -481,41 +518,46 @@ def _confirmed(search: _Search, eq: Equilibrium, value: float, reference: float,
                                                     reference) is None
 
 
-def _critical_event(search: _Search, eq: Equilibrium, low: float, high: float, reference: float,
-                    newton_steps: int):
-    """Which event ends the branch of ``eq`` inside (low, high): the first bridge to reach S_c
-    (Newton-refined, with its implicit derivative), or a fold."""
+def _rupture(search: _Search, eq: Equilibrium, k: int) -> Equilibrium:
+    bridged = eq.bridged.copy()
+    bridged[k] = False
+    return Equilibrium(eq.mobile_position, eq.pairs, eq.active, bridged, eq.load, math.inf)
+
+
+def _next_rupture(search: _Search, eq: Equilibrium, limit: float, reference: float,
+                  newton_steps: int, floor: float | None = None):
+    """The first bridge to reach S_c on the branch of ``eq`` (bridge set frozen) at a load
+    below ``limit``: Newton on phi(g) = s_k(x*(g)) - S_c with phi' = ds_k/dg from the linear
+    response. Returns (equilibrium at g*, k, ds_k/dg at g*) or None (no such rupture; or the
+    frozen branch ends first)."""
     model, params = search.model, search.params
-    sc = float(params.rupture_separation)
     if not model.wet:
-        return 0.5 * (low + high), "fold", None, 0.0
-    args = (jnp.asarray(eq.pairs), jnp.asarray(eq.active), jnp.asarray(eq.bridged))
-    x, g = eq.mobile_position, low
-    _, s, ds = model.response(jnp.asarray(x), *args, g, params)
-    s, ds = np.asarray(s), np.asarray(ds)
+        return None
+    sc = float(params.rupture_separation)
+    args = tuple(jnp.asarray(a) for a in (eq.pairs, eq.active, eq.bridged))
+    x, g = np.asarray(eq.mobile_position), eq.load
+    dx, s, ds = (np.asarray(a) for a in model.response(jnp.asarray(x), *args, g, params))
     live = eq.active & eq.bridged & (ds > 0)
     if not np.any(live):
-        return 0.5 * (low + high), "fold", None, 0.0
-    # linearised load at which each stretching bridge reaches S_c; the first one is the candidate
+        return None
     reach = np.where(live, g + (sc - s) / np.where(live, ds, 1.0), np.inf)
     k = int(np.argmin(reach))
-    if reach[k] > high + (high - low):
-        return 0.5 * (low + high), "fold", None, 0.0
+    span = limit - g
+    if reach[k] > limit + 0.5 * span:  # margin: the branch is not linear
+        return None
+    lowest = g if floor is None else floor
+    fmax = eq.max_force
     for _ in range(newton_steps):
-        phi, slope = s[k] - sc, ds[k]
-        step = -phi / slope
-        g_new = float(np.clip(g + step, low - (high - low), high + (high - low)))
-        dx, _, _ = model.response(jnp.asarray(x), *args, g, params)
-        guess = np.asarray(x) + np.asarray(dx) * (g_new - g)
-        x_new, fmax, slid = search.minimise(guess, *map(np.asarray, args), g_new, reference)
+        g_new = float(np.clip(g - (s[k] - sc) / ds[k], lowest, limit + span))
+        guess = x + dx * (g_new - g)
+        x_new, fmax, slid = search.minimise(guess, eq.pairs, eq.active, eq.bridged, g_new,
+                                            reference)
         if slid:  # the frozen branch ended (fold) before the bridge reached S_c
-            return 0.5 * (low + high), "fold", None, 0.0
+            return None
         x, g = x_new, g_new
-        _, s, ds = model.response(jnp.asarray(x), *args, g, params)
-        s, ds = np.asarray(s), np.asarray(ds)
-        if abs(s[k] - sc) < 1e-10 * max(1.0, sc):
+        dx, s, ds = (np.asarray(a) for a in model.response(jnp.asarray(x), *args, g, params))
+        if abs(s[k] - sc) < 1e-10 * max(1.0, sc) or ds[k] <= 0:
             break
-    if not (low - (high - low) <= g <= high + (high - low)) or ds[k] <= 0:
-        return 0.5 * (low + high), "fold", None, 0.0
-    pair = (int(eq.pairs[k, 0]), int(eq.pairs[k, 1]))
-    return float(g), "rupture", pair, float(1.0 / ds[k])
+    if abs(s[k] - sc) > 1e-8 or ds[k] <= 0 or g > limit:
+        return None
+    return Equilibrium(x, eq.pairs, eq.active, eq.bridged, float(g), fmax), k, float(ds[k])
