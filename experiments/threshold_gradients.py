@@ -113,10 +113,11 @@ def quasistatic_bidisperse(full: bool) -> dict:
         scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
                          body_forces="gravity")
 
-        def threshold(sc, tolerance=0.01, scene=scene, particles=particles):
+        def threshold(sc, tolerance=0.01, locate_ruptures=True, scene=scene,
+                      particles=particles):
             return statics.quasistatic_threshold(
                 scene, particles, wj.Params(tilt=tilt, rupture_separation=float(sc)),
-                start=0.05, growth=1.1, tolerance=tolerance)
+                start=0.05, growth=1.1, tolerance=tolerance, locate_ruptures=locate_ruptures)
 
         t0 = time.perf_counter()
         points = []
@@ -146,9 +147,9 @@ def quasistatic_bidisperse(full: bool) -> dict:
                            "relative_difference": abs(fd - p["dg_dSc"]) / abs(fd)})
             print(f"  check S_c = {p['S_c']:.4f} (h = {h:g}, same piece: {same}): implicit "
                   f"{p['dg_dSc']:.5g}, FD {fd:.5g}", flush=True)
-        # run count: the same threshold by bisection alone, to 1e-6
-        mid = points[len(points) // 2]
-        tight = threshold(mid["S_c"], tolerance=1e-6)
+        # run count: the same threshold by bisection alone (no rupture location), to 1e-6
+        mid = (ruptures or points)[0]
+        tight = threshold(mid["S_c"], tolerance=1e-6, locate_ruptures=False)
         scs = np.array([p["S_c"] for p in points])
         gcs = np.array([p["g_c"] for p in points])
         slope = float(np.polyfit(scs, gcs, 1)[0])

@@ -51,10 +51,10 @@ def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differ
     scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
                      body_forces="gravity")
 
-    def threshold(sc, tolerance=1e-2):
+    def threshold(sc, tolerance=1e-2, locate_ruptures=True):
         return statics.quasistatic_threshold(
             scene, particles, wj.Params(tilt=math.radians(20), rupture_separation=sc),
-            start=0.05, tolerance=tolerance)
+            start=0.05, tolerance=tolerance, locate_ruptures=locate_ruptures)
 
     # g_c(S_c) of a disordered pile has rupture-type pieces and fold-type plateaus: find a
     # rupture-type point
@@ -70,8 +70,8 @@ def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differ
     assert below.critical_pair == above.critical_pair == found.critical_pair
     fd = (above.value - below.value) / (2 * step)
     assert fd == pytest.approx(found.dload_dSc, rel=0.02)
-    # Newton from a 1 % bracket lands on the threshold a bisection to 1e-6 finds, in fewer
-    # minimisations
-    tight = threshold(sc, tolerance=1e-6)
+    # locating the rupture by Newton lands on the threshold that bisection alone finds to 1e-6,
+    # in fewer minimisations
+    tight = threshold(sc, tolerance=1e-6, locate_ruptures=False)
     assert tight.bisection_value == pytest.approx(found.value, rel=2e-6)
     assert found.minimisations + found.newton_minimisations < tight.minimisations

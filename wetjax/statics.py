@@ -403,6 +403,7 @@ def quasistatic_threshold(
     max_iterations: int = 200_000,
     skin: float = 0.3,
     newton_steps: int = 8,
+    locate_ruptures: bool = True,
 ) -> QuasiStaticThreshold:
     """The quasi-static yield threshold of a pile and its implicit S_c-derivative.
 
@@ -415,7 +416,10 @@ def quasistatic_threshold(
     relative ``tolerance`` and the end of the branch inside the bracket is classified: a bridge
     reaching S_c there (Newton-refined and confirmed by probes just below and above) or a fold
     (derivative 0). ``runaway``: downhill centre-of-mass displacement (diameters) that counts
-    as sliding. Raises InvalidInputError for bad input, before anything compiles.
+    as sliding. ``locate_ruptures=False`` turns the rupture prediction off (ruptures then happen
+    at the load steps, and the threshold comes from bisection alone: the reference that counts
+    what the Newton location saves). Raises InvalidInputError for bad input, before anything
+    compiles.
     """
     _check_scene(scene, load)
     validate_particles(particles, scene.boundary)
@@ -442,7 +446,8 @@ def quasistatic_threshold(
         target = low * growth
         if target > maximum:
             raise InvalidInputError(f"the pile still holds at the maximum load {maximum:g}")
-        event = _next_rupture(search, eq, target, reference, newton_steps)
+        event = (_next_rupture(search, eq, target, reference, newton_steps)
+                 if locate_ruptures else None)
         if event is not None:
             # process the rupture exactly where it happens: the quasi-static path does not
             # depend on the load steps
