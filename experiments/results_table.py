@@ -155,7 +155,7 @@ def _quasistatic_rows(case, grad) -> list[str]:
         b, n = pile["bisection_only"], pile["newton"]
         rows.append(
             f"| gradient threshold finding, {case['case']}, seed {pile['seed']} | fewer runs "
-            f"than bisection, same threshold | Newton on s_k(x*(g)) = S_c from a 1% bracket: "
+            f"than bisection, same threshold | ruptures located by Newton on s_k(x*(g)) = S_c: "
             f"g_c = {n['g_c']:.7f} in {n['minimisations']} minimisations; bisection to 1e-6: "
             f"{b['g_c']:.7f} in {b['minimisations']} | "
             f"{abs(n['g_c'] / b['g_c'] - 1):.1e} relative; "
