@@ -39,16 +39,27 @@ class PairGeometry(NamedTuple):
     radius_j: jax.Array
 
 
+@jax.custom_jvp
 def row_sum(a: jax.Array) -> jax.Array:
     """Sum over the neighbour slots (axis 1) as unrolled column adds: one elementwise loop
     fusion. XLA's CPU backend otherwise hands some (N, K) reductions to a library kernel that
-    measured 5-10x slower for these shapes (K ~ 10)."""
+    measured 5-10x slower for these shapes (K ~ 10).
+
+    Its tangent is a plain ``jnp.sum``, whose transpose (reverse mode) is one broadcast: the
+    transpose of the unrolled adds was K column pads per call, 32 small fusions per step that
+    took ~20 % of a gradient's time."""
     if a.shape[1] > 32:
         return jnp.sum(a, axis=1)
     out = a[:, 0]
     for k in range(1, a.shape[1]):
         out = out + a[:, k]
     return out
+
+
+@row_sum.defjvp
+def _row_sum_jvp(primals, tangents):
+    (a,), (da,) = primals, tangents
+    return row_sum(a), jnp.sum(da, axis=1)
 
 
 def pair_geometry(boundary, position, radius, mobile, idx) -> PairGeometry:
