@@ -25,6 +25,7 @@ from . import (  # noqa: E402
     scenes,
     sharding,
     stability,
+    statics,
     theory,
     yielding,
 )
@@ -102,4 +103,5 @@ __all__ = [
     "run",
     "simulate",
     "stability",
+    "statics",
 ]

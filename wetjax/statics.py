@@ -10,7 +10,8 @@ fixed tilt) the mobile disks sit in a minimum of the potential energy
 found with jax-md's FIRE and polished by Newton steps on the dense Hessian. Between minimisations
 the hysteretic bridge rule of section 1.2.3 is applied (a bridge forms on contact, breaks once
 s > S_c); a minimisation whose centre of mass slides downhill by more than ``runaway`` has no
-equilibrium: the pile yields. The threshold g_c is bracketed by raising g in steps and bisecting.
+equilibrium: the pile yields. g is raised in steps; the ruptures on the way are located by Newton
+and applied where they happen; a step that fails without one is bisected (a fold).
 
 Why this module exists: reverse mode through the dynamics of a creeping disordered pile is chaotic
 (its tangent diverges, section notes in yielding.py), so dg_c/dS_c cannot come from it. In the
@@ -133,7 +134,8 @@ def fire_time_step(scene: Scene, particles: Particles, params: Params) -> float:
     return 0.5 / omega
 
 
-def pair_list(position, radius, mobile, boundary, skin: float = 0.3, quantum: int = 256):
+def pair_list(position, radius, mobile, boundary, skin: float = 0.3,
+              quantum: int = 256) -> tuple[np.ndarray, np.ndarray]:
     """All pairs i < j with at least one mobile disk and a surface gap below ``skin``, padded to a
     multiple of ``quantum`` (so that rebuilds rarely recompile). Returns (pairs, active)."""
     pos = np.asarray(position, float)
@@ -372,7 +374,7 @@ class _Search:
         return Equilibrium(x, pairs, active, bridged, float(load_value), fmax)
 
 
-def initial_equilibrium(model: _Model, particles: Particles, search: _Search, load_value):
+def _initial_equilibrium(model: _Model, particles: Particles, search: _Search, load_value):
     """The pile as given, bridged on its contacts (as a dynamic run starts), relaxed at
     ``load_value``; None if it has no equilibrium there."""
     x = np.asarray(particles.position, float)[model.mobile]
@@ -436,7 +438,7 @@ def quasistatic_threshold(
     search = _Search(model, params, force_tolerance, max_iterations, runaway, skin,
                      fire_time_step(scene, particles, params))
     history = []
-    eq, reference = initial_equilibrium(model, particles, search, start)
+    eq, reference = _initial_equilibrium(model, particles, search, start)
     history.append((float(start), eq is not None))
     if eq is None:
         raise InvalidInputError(f"the pile has no equilibrium at the starting load {start:g}")
