@@ -139,6 +139,28 @@ def test_instability_stops_with_step_time_and_last_good_state(gas):
     np.testing.assert_array_equal(np.asarray(t.derivatives), np.asarray(last.derivatives))
 
 
+def test_pure_run_locates_an_instability_to_its_block(gas):
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=6)
+    scene = gas_scene(box)
+    params = wj.Params(dt=0.5)
+    s = wj.initial_state(scene, particles, params, check_dt=False)
+    with pytest.raises(wj.UnstableRunError) as err:
+        wj.run(scene, s, params, 2000, chunk_steps=500)
+    exact = err.value.step
+    final, _ = jax.jit(lambda st: wj.simulate(scene, st, params, 2000, 500))(s)
+    with pytest.raises(wj.UnstableRunError):
+        wj.check_run(final)
+    block = int(final.failed_step)
+    assert block <= exact < block + wj.engine.BLOCK_STEPS
+    # frozen at the start of that block: finite, and the state the exact run had there
+    assert int(final.step) == block
+    assert np.all(np.isfinite(np.asarray(final.derivatives)))
+    before = wj.run(scene, s, params, block, chunk_steps=block).state if block else s
+    np.testing.assert_allclose(np.asarray(final.derivatives), np.asarray(before.derivatives),
+                               rtol=1e-9, atol=1e-12)
+
+
 def _trace_calls(monkeypatch, target, name):
     calls = []
     original = getattr(target, name)

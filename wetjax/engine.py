@@ -351,9 +351,12 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     that fails :func:`block_is_sane` is re-run from its start with checked steps, which stop
     at the exact bad step and keep the last good state.
 
-    ``differentiated=True`` (the path reverse mode goes through): checked steps only, no
-    ``lax.cond``. Linearising a cond keeps the residuals of both branches (zero-filled for the
-    branch not taken), which doubled the tape of every block."""
+    ``differentiated=True`` (the path reverse mode goes through): no ``lax.cond`` (linearising a
+    cond keeps the residuals of both branches, zero-filled for the branch not taken). Blocks of
+    unchecked, individually rematerialised steps; a doubtful block is not re-run but rejected
+    with a select: the state stays at the block's start (the last good state known) and
+    ``failed_step`` is the block's first step, so a pure run locates a failure to within
+    ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step)."""
     fast = make_step(scene, axis_name, checked=False)
     safe = make_step(scene, axis_name, checked=True)
 
@@ -361,8 +364,22 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
         return jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
 
     if differentiated:
-        step = jax.checkpoint(safe)
-        return lambda state, params, steps: scan(step, state, params, steps)
+        step = jax.checkpoint(fast)
+
+        def select_advance(state, params, steps):
+            block = max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+
+            def one_block(s, _):
+                trial = scan(step, s, params, block)
+                good = block_is_sane(s, trial, axis_name)
+                out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), trial, s)
+                failed = jnp.where(s.failed_step >= 0, s.failed_step,
+                                   jnp.where(good, -1, s.step))
+                return out.replace(failed_step=failed.astype(s.failed_step.dtype)), None
+
+            return jax.lax.scan(one_block, state, None, length=steps // block)[0]
+
+        return select_advance
 
     def advance(state, params, steps: int):
         block = max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)

@@ -292,8 +292,11 @@ def simulate(
     """Pure, differentiable run of ``steps`` steps recording every ``record_every`` steps.
 
     Returns (final state, records with a leading time axis). No overflow repair is possible
-    here: allocate enough capacity up front and check ``check_run(state)`` afterwards. Each
-    record interval is rematerialised in reverse mode, bounding memory by one state per record.
+    here: allocate enough capacity up front and check ``check_run(state)`` afterwards; a run that
+    went unstable keeps the state at the start of the block of steps (at most
+    ``engine.BLOCK_STEPS``) in which it did, and reports that block's first step. Each record
+    interval and each step is rematerialised in reverse mode, bounding memory by one state per
+    record.
     Use ``axis_name`` when calling under ``jax.vmap(..., axis_name=...)`` to share rebuilds.
     """
     if steps % record_every:
