@@ -346,6 +346,11 @@ def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) 
     return ok
 
 
+def _block_length(steps: int) -> int:
+    """The longest block of at most BLOCK_STEPS steps that divides ``steps``."""
+    return max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+
+
 def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
     that fails :func:`block_is_sane` is re-run from its start with checked steps, which stop
@@ -367,7 +372,7 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
         step = jax.checkpoint(fast)
 
         def select_advance(state, params, steps):
-            block = max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+            block = _block_length(steps)
 
             def one_block(s, _):
                 trial = scan(step, s, params, block)
@@ -382,7 +387,7 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
         return select_advance
 
     def advance(state, params, steps: int):
-        block = max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+        block = _block_length(steps)
 
         def one_block(s, _):
             trial = scan(fast, s, params, block)

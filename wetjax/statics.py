@@ -41,9 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import minimize
 
+from . import bridges as bridge_rule
 from .errors import InvalidInputError
 from .forces import MinimalBridge, Spring
-from .parameters import Params
+from .parameters import Params, max_value
 from .particles import Particles, validate_particles
 from .scene import Scene
 from .stability import contact_frequency
@@ -128,8 +129,7 @@ def fire_time_step(scene: Scene, particles: Particles, params: Params) -> float:
         radius = np.asarray(particles.radius, float)[np.asarray(particles.mobile, bool)]
         r_small = float(radius.min())
         m_eff = 0.5 * math.pi * r_small**2
-        k = law.stiffness_at(law.onset, 0.5 * r_small, Params(*(float(np.max(v)) for v in
-                                                                params)))
+        k = law.stiffness_at(law.onset, 0.5 * r_small, Params(*(max_value(v) for v in params)))
         omega = max(omega, math.sqrt(k / m_eff))
     return 0.5 / omega
 
@@ -178,6 +178,11 @@ class _Model:
 
     def positions(self, x):
         return self.all_position.at[self.mobile_index].set(x)
+
+    def centre_x(self, x) -> float:
+        """Mass-weighted mean x of the mobile disks (host side; the runaway is measured on it)."""
+        mass = np.asarray(self.mass)
+        return float(np.sum(mass * np.asarray(x)[:, 0]) / np.sum(mass))
 
     def separations(self, x, pairs):
         pos = self.positions(x)
@@ -329,8 +334,7 @@ class _Search:
         the runaway is measured from. Returns (x, max_force, slid)."""
         self.minimisations += 1
         # the runaway counts from the reference configuration, not from this start
-        mass = np.asarray(self.model.mass)
-        done = float(np.sum(mass * np.asarray(x)[:, 0]) / np.sum(mass) - reference)
+        done = self.model.centre_x(x) - reference
         x, fmax, k, slid = self.model.relax(
             jnp.asarray(x), jnp.asarray(pairs), jnp.asarray(active), jnp.asarray(bridged),
             float(load_value), self.params, self.force_tolerance, self.max_iterations,
@@ -365,7 +369,7 @@ class _Search:
             if not (self.model.wet and rule):
                 break
             s = np.asarray(self.model.separations(jnp.asarray(x), jnp.asarray(pairs)))
-            updated = active & (bridged | (s <= 0.0)) & (s <= sc)
+            updated = bridge_rule.update_mask(bridged, s, active, sc)
             if np.array_equal(updated, bridged):
                 break
             bridged = updated
@@ -381,9 +385,10 @@ def _initial_equilibrium(model: _Model, particles: Particles, search: _Search, l
     pairs, active = pair_list(particles.position, particles.radius, particles.mobile,
                               model.boundary, search.skin)
     s = np.asarray(model.separations(jnp.asarray(x), jnp.asarray(pairs)))
-    bridged = active & (s <= 0.0) & model.wet
+    bridged = bridge_rule.update_mask(np.zeros_like(active), s, active,
+                                      float(search.params.rupture_separation)) & model.wet
     start = Equilibrium(x, pairs, active, bridged, float(load_value), math.inf)
-    reference = float(np.sum(np.asarray(model.mass) * x[:, 0]) / np.sum(np.asarray(model.mass)))
+    reference = model.centre_x(x)
     return search.equilibrate(start, load_value, reference), reference
 
 
@@ -442,6 +447,12 @@ def quasistatic_threshold(
     history.append((float(start), eq is not None))
     if eq is None:
         raise InvalidInputError(f"the pile has no equilibrium at the starting load {start:g}")
+    def probe(eq, load):
+        """Equilibrium at ``load`` from eq (None: the pile slides), recorded in history."""
+        new = search.equilibrate(eq, load, reference)
+        history.append((load, new is not None))
+        return new
+
     low, high = start, None
     ruptures = 0
     while high is None:
@@ -454,10 +465,9 @@ def quasistatic_threshold(
             # process the rupture exactly where it happens: the quasi-static path does not
             # depend on the load steps
             branch, k, slope = event
-            after = _rupture(search, branch, k)
+            after = _rupture(branch, k)
             past = branch.load * (1 + EVENT_MARGIN)
-            new = search.equilibrate(after, past, reference)
-            history.append((past, new is not None))
+            new = probe(after, past)
             ruptures += 1
             if new is None:
                 pair = (int(branch.pairs[k, 0]), int(branch.pairs[k, 1]))
@@ -468,8 +478,7 @@ def quasistatic_threshold(
                     bisection_value=branch.load, history=history, ruptures=ruptures)
             eq, low = new, past
             continue
-        new = search.equilibrate(eq, target, reference)
-        history.append((target, new is not None))
+        new = probe(eq, target)
         if new is None:
             high = target
         else:
@@ -478,8 +487,7 @@ def quasistatic_threshold(
     def bisect(eq, low, high, tolerance):
         while (high - low) > tolerance * low:
             mid = 0.5 * (low + high)
-            new = search.equilibrate(eq, mid, reference)
-            history.append((mid, new is not None))
+            new = probe(eq, mid)
             if new is None:
                 high = mid
             else:
@@ -525,7 +533,8 @@ def _confirmed(search: _Search, eq: Equilibrium, value: float, reference: float,
                                                     reference) is None
 
 
-def _rupture(search: _Search, eq: Equilibrium, k: int) -> Equilibrium:
+def _rupture(eq: Equilibrium, k: int) -> Equilibrium:
+    """``eq`` with bridge k broken (no longer an equilibrium: max_force unknown)."""
     bridged = eq.bridged.copy()
     bridged[k] = False
     return Equilibrium(eq.mobile_position, eq.pairs, eq.active, bridged, eq.load, math.inf)
