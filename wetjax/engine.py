@@ -62,21 +62,31 @@ def _row_sum_jvp(primals, tangents):
     return row_sum(a), jnp.sum(da, axis=1)
 
 
+def gather(values: jax.Array, index: jax.Array) -> jax.Array:
+    """``values[index]`` for indices known to be in range: no negative-index wrap, no clamp."""
+    return values.at[index].get(mode="promise_in_bounds")
+
+
 def pair_geometry(boundary, position, radius, mobile, idx) -> PairGeometry:
     """Geometry of every neighbour slot. x and y are gathered as separate 1-D arrays: on XLA's CPU
-    backend that is several times faster than gathering rows of an (N, 2) array."""
+    backend that is several times faster than gathering rows of an (N, 2) array. Pass positions
+    that are already materialised (the step passes the columns its rebuild ``cond`` returns):
+    otherwise XLA fuses their producer (the Gear predictor) into every gather and recomputes it
+    per slot."""
     n = position.shape[0]
     valid = idx < n
-    j = jnp.where(valid, idx, 0)
     x, y = position[:, 0], position[:, 1]
-    dx, dy = boundary.displacement_xy(x[:, None] - x[j], y[:, None] - y[j])
+    # unsigned indices: jnp indexing then skips the negative-index wrap (two selects per slot in
+    # every gather fusion)
+    j = jnp.where(valid, idx, 0).astype(jnp.uint32)
+    dx, dy = boundary.displacement_xy(x[:, None] - gather(x, j), y[:, None] - gather(y, j))
     r2 = dx * dx + dy * dy
-    active = valid & (mobile[:, None] | mobile[j]) & (r2 > 0)
+    active = valid & (mobile[:, None] | gather(mobile, j)) & (r2 > 0)
     r = jnp.sqrt(jnp.where(active, r2, 1.0))
     ri = radius[:, None]
-    rj = radius[j]
+    rj = gather(radius, j)
     contact = ri + rj
-    return PairGeometry(j, active, dx, dy, r, contact, ri * rj / contact, ri, rj)
+    return PairGeometry(j.astype(idx.dtype), active, dx, dy, r, contact, ri * rj / contact, ri, rj)
 
 
 class Evaluation(NamedTuple):
@@ -218,6 +228,11 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
 def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     """Rebuild the neighbour list (and remap the bridges) if any disk moved more than skin/2.
 
+    Returns (list, bridge mask, reference positions, rebuilt, lost bridges, positions). The
+    positions come out of the ``cond`` as a materialised buffer (copied inside each branch), so
+    the force evaluation gathers from them instead of recomputing the predictor per slot:
+    ~10 % of a step.
+
     Under vmap with ``axis_name`` the decision is shared by the batch (a psum), so the rebuild
     stays a real branch instead of a select that would rebuild every step."""
     boundary = scene.boundary
@@ -226,16 +241,22 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     if axis_name is not None:
         need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
 
+    def materialised():
+        return jnp.stack([position[:, 0] + 0.0, position[:, 1] + 0.0], -1)
+
     def rebuild(_):
+        columns = materialised()
         nbrs = neighbors.rebuild(boundary, state.cutoff, state.skin, position, state.neighbors)
         if state.bridges is None:
-            return nbrs, None, position, jnp.int32(1), jnp.int32(0)
+            return nbrs, None, position, jnp.int32(1), jnp.int32(0), columns
         mask = bridge_ops.remap(state.neighbors.idx, state.bridges, nbrs.idx)
         lost = jnp.sum(state.bridges) - jnp.sum(mask)
-        return nbrs, mask, position, jnp.int32(1), (lost // 2).astype(jnp.int32)
+        return nbrs, mask, position, jnp.int32(1), (lost // 2).astype(jnp.int32), columns
 
     def keep(_):
-        return state.neighbors, state.bridges, state.reference_position, jnp.int32(0), jnp.int32(0)
+        columns = materialised()
+        return (state.neighbors, state.bridges, state.reference_position, jnp.int32(0),
+                jnp.int32(0), columns)
 
     return jax.lax.cond(need, rebuild, keep, None)
 
@@ -259,7 +280,8 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
         else:
             predicted = integrators.verlet_drift(state.derivatives, dt)
         position, velocity = predicted[0], predicted[1]
-        nbrs, old_mask, reference, rebuilt, lost = _maybe_rebuild(scene, state, position, axis_name)
+        nbrs, old_mask, reference, rebuilt, lost, position = _maybe_rebuild(
+            scene, state, position, axis_name)
         ev = evaluate(
             scene,
             params,
