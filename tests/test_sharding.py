@@ -37,3 +37,47 @@ def test_two_host_devices_match_one():
                          text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "OK" in out.stdout
+
+
+def test_replicas_over_processes_match_single_runs():
+    """run_replicas: every replica, run in a worker process confined to one core, equals the
+    same replica run alone in this process, bit for bit (so the split cannot matter)."""
+    import jax
+    import numpy as np
+
+    import wetjax as wj
+
+    particles, box = wj.scenes.random_box(30, 0.5, seed=3)
+    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=1)
+    scene = wj.Scene(box, bridges="minimal", drag=True, record=("kinetic_energy",))
+    params = wj.Params(dt=5e-4, drag=np.array([0.0, 0.2, 0.4]), rupture_separation=0.05)
+    results = wj.cores.run_replicas(scene, particles, params, 600, record_every=200,
+                                    processes=2)
+    assert len(results) == 3
+    for i, res in enumerate(results):
+        p = params.replace(drag=float(params.drag[i]))
+        alone = wj.run(scene, wj.initial_state(scene, particles, p), p, 600, record_every=200)
+        for x, y in zip(jax.tree_util.tree_leaves(res.state),
+                        jax.tree_util.tree_leaves(alone.state), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_array_equal(res["kinetic_energy"], alone["kinetic_energy"])
+    # more drag, less kinetic energy: the replicas really got their own parameters
+    assert results[0]["kinetic_energy"][-1] > results[2]["kinetic_energy"][-1]
+
+
+def test_replicas_bad_input_is_refused_before_any_process_starts():
+    import numpy as np
+    import pytest
+
+    import wetjax as wj
+
+    particles, box = wj.scenes.random_box(30, 0.5, seed=3)
+    scene = wj.Scene(box)
+    with pytest.raises(wj.InvalidInputError, match="replicas"):
+        wj.cores.run_replicas(scene, [particles] * 2, wj.Params(dt=5e-4, drag=np.zeros(3)), 10)
+    with pytest.raises(wj.InvalidInputError, match="cores"):
+        wj.cores.run_replicas(scene, particles, wj.Params(dt=5e-4), 10, cores=[10_000])
+    with pytest.raises(wj.InvalidInputError):
+        wj.cores.run_replicas(scene, particles, wj.Params(dt=10.0), 10)  # beyond stable dt
+    with pytest.raises(wj.InvalidInputError, match="cores"):
+        wj.cores.use_cores([])

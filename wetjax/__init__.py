@@ -12,6 +12,7 @@ jax.config.update("jax_enable_x64", True)
 from . import (  # noqa: E402
     bridges,
     checkpoint,
+    cores,
     engine,
     forces,
     integrators,
@@ -83,6 +84,7 @@ __all__ = [
     "bridges",
     "check_run",
     "checkpoint",
+    "cores",
     "job",
     "outputs",
     "scenefile",

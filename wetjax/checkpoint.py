@@ -30,8 +30,10 @@ def _leaves_with_paths(state):
     return [(jax.tree_util.keystr(path), leaf) for path, leaf in flat], treedef
 
 
-def save(path: str, state: SimState, metadata: dict | None = None) -> None:
-    """Write ``state`` to ``path`` atomically (temp file + fsync + rename)."""
+def pack(state: SimState) -> dict:
+    """The state as a flat dict of numpy arrays (every leaf by its pytree path, plus the static
+    neighbour-list sizes as JSON): what a checkpoint file holds, and what worker processes send
+    back (a jax-md list itself does not pickle)."""
     leaves, _ = _leaves_with_paths(state)
     nbrs = state.neighbors
     info = {
@@ -42,10 +44,19 @@ def save(path: str, state: SimState, metadata: dict | None = None) -> None:
         "cell_list_capacity": None
         if nbrs.cell_list_capacity is None
         else int(nbrs.cell_list_capacity),
-        "metadata": metadata or {},
+        "metadata": {},
     }
     arrays = {f"leaf{i}": np.asarray(leaf) for i, (_, leaf) in enumerate(leaves)}
     arrays["paths"] = np.asarray([p for p, _ in leaves])
+    arrays["info"] = np.asarray(json.dumps(info))
+    return arrays
+
+
+def save(path: str, state: SimState, metadata: dict | None = None) -> None:
+    """Write ``state`` to ``path`` atomically (temp file + fsync + rename)."""
+    arrays = pack(state)
+    info = json.loads(str(arrays["info"]))
+    info["metadata"] = metadata or {}
     arrays["info"] = np.asarray(json.dumps(info))
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
@@ -75,9 +86,14 @@ def metadata(path: str) -> dict:
 def load(path: str, scene) -> SimState:
     """Read a checkpoint written by :func:`save` for this scene."""
     with np.load(path) as data:
-        info = json.loads(str(data["info"]))
-        paths = [str(p) for p in data["paths"]]
-        arrays = {p: data[f"leaf{i}"] for i, p in enumerate(paths)}
+        return unpack({k: data[k] for k in data.files}, scene, path)
+
+
+def unpack(data: dict, scene, source: str = "the packed state") -> SimState:
+    """The state from :func:`pack`'s arrays (for this scene)."""
+    info = json.loads(str(data["info"]))
+    paths = [str(p) for p in data["paths"]]
+    arrays = {p: data[f"leaf{i}"] for i, p in enumerate(paths)}
     if info["version"] != FORMAT_VERSION:
         raise ValueError(f"checkpoint format {info['version']} is not {FORMAT_VERSION}")
     cutoff, skin = float(info["cutoff"]), float(info["skin"])
@@ -104,7 +120,7 @@ def load(path: str, scene) -> SimState:
     flat, treedef = jax.tree_util.tree_flatten_with_path(skeleton)
     missing = [jax.tree_util.keystr(p) for p, _ in flat if jax.tree_util.keystr(p) not in arrays]
     if missing:
-        raise ValueError(f"checkpoint {path} lacks {missing}")
+        raise ValueError(f"{source} lacks {missing}")
     leaves = [jnp.asarray(arrays[jax.tree_util.keystr(p)]) for p, _ in flat]
     return jax.tree_util.tree_unflatten(treedef, leaves)
 

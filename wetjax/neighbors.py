@@ -14,7 +14,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jax_md import partition
+from jax_md import dataclasses, partition
 
 CAPACITY_MULTIPLIER = 1.25
 
@@ -38,12 +38,25 @@ def neighbor_fns(boundary, cutoff: float, skin: float):
     )
 
 
+_CELL_LIST_FNS: dict = {}
+
+
 def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int = 0):
-    """Allocate a list on the host for one configuration."""
+    """Allocate a list on the host for one configuration.
+
+    jax-md builds new cell-list closures at every allocation, and they are part of the list's
+    static pytree data, so every new state would recompile every compiled chunk (seconds per
+    replica of a sweep). They only depend on the box, the cell size and the capacity
+    multiplier, all fixed by (boundary, cutoff, skin): the first allocation's are reused."""
     fns = neighbor_fns(boundary, cutoff, skin)
-    return fns.allocate(
+    nbrs = fns.allocate(
         boundary.cell_positions(jnp.asarray(position)), extra_capacity=extra_capacity
     )
+    if nbrs.cell_list_fn is None:
+        return nbrs
+    cell_fn, cell_size = _CELL_LIST_FNS.setdefault(
+        (boundary, float(cutoff), float(skin)), (nbrs.cell_list_fn, nbrs.cell_size))
+    return dataclasses.replace(nbrs, cell_list_fn=cell_fn, cell_size=cell_size)
 
 
 def rebuild(boundary, cutoff: float, skin: float, position, neighbors):

@@ -1,0 +1,138 @@
+"""Work placement on CPU cores: one XLA execution stream per core, and ensembles as one worker
+process per core.
+
+Why: XLA's CPU runtime splits each small fusion of a step over its thread pool. For the step's
+few-microsecond kernels the hand-offs between cores cost more than they save: on the 2-core
+development machine a 506-disk step ran 1.6-2x faster with the process confined to one core
+(benchmarks/compare.py, both ways in the same session), and still 1.3x faster at N = 50600.
+So a single system should run on one core, and an ensemble uses the other cores by running
+replicas in other processes, each confined to its own core (:func:`run_replicas`), rather than
+by vmapping them into one program that all cores share (``jax.vmap`` batching measured no
+faster per disk on the CPU than one replica at a time).
+
+On a GPU none of this applies: use :mod:`wetjax.sharding` (every GPU a device).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+
+def available_cores() -> list[int]:
+    """The CPU cores this process may run on."""
+    return sorted(os.sched_getaffinity(0))
+
+
+def use_cores(cores: Iterable[int]) -> None:
+    """Confine this process -- every thread it has now, XLA's thread pool included, and every
+    thread it starts later -- to ``cores`` (e.g. ``{0}``). Safe to call after jax is imported."""
+    cores = {int(c) for c in cores}
+    allowed = set(available_cores())
+    if not cores or not cores <= allowed:
+        raise InvalidInputError(f"cores {sorted(cores)} are not a non-empty subset of the "
+                                f"available cores {sorted(allowed)}")
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except OSError:  # a thread that ended meanwhile
+            pass
+    os.sched_setaffinity(0, cores)
+
+
+def _take(params, i: int, batch: int):
+    return type(params)(*(np.asarray(v)[i] if np.ndim(v) == 1 and np.size(v) == batch else v
+                          for v in params))
+
+
+def _worker(task):
+    """One process: confine itself to its core, then run its replicas one after the other."""
+    core, x64, scene, jobs, steps, state_kw, run_kw = task
+    use_cores({core})
+    import jax
+
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+    from . import checkpoint, runner
+
+    out = []
+    for index, particles, params in jobs:
+        state = runner.initial_state(scene, particles, params, **state_kw)
+        res = runner.run(scene, state, params, steps, **run_kw)
+        records = {k: np.asarray(v) for k, v in res.records.items()}
+        out.append((index, checkpoint.pack(res.state), records))
+    return out
+
+
+def run_replicas(
+    scene,
+    particles,
+    params,
+    steps: int,
+    *,
+    processes: int | None = None,
+    cores: Sequence[int] | None = None,
+    record_every: int | None = None,
+    chunk_steps: int = 10_000,
+    skin: float | None = None,
+    check_dt: bool = True,
+) -> list:
+    """Run independent replicas, spread over worker processes, one per core.
+
+    particles: one ``Particles`` for all replicas, or a sequence (one per replica).
+    params: a ``Params`` whose leaves may be 1-D arrays with one value per replica (as for
+    ``initial_states``). Returns one :class:`wetjax.runner.RunResult` per replica, in order.
+
+    Every replica is run as a single system, with its own neighbour-rebuild decisions, by the
+    same compiled program on one core, so its result does not depend on how many processes
+    share the work (bit-identical for any ``processes``; tested). Replicas are dealt to the
+    processes in turn; each process pays its own start-up and compilation (a few seconds), so
+    this pays off for runs of more than a few seconds per replica.
+    """
+    from . import checkpoint
+    from .parameters import Params
+    from .particles import Particles
+    from .runner import DEFAULT_SKIN, RunResult, _validate
+
+    seq = [particles] if isinstance(particles, Particles) else list(particles)
+    if not isinstance(params, Params):
+        raise InvalidInputError("params must be a wetjax.Params")
+    sizes = {len(seq)} if len(seq) > 1 else set()
+    if params.batch_size() is not None:
+        sizes.add(params.batch_size())
+    if len(sizes) > 1:
+        raise InvalidInputError(f"inconsistent numbers of replicas: {sorted(sizes)}")
+    batch = sizes.pop() if sizes else 1
+    if len(seq) == 1:
+        seq = seq * batch
+    skin = DEFAULT_SKIN if skin is None else skin
+    jobs = [(i, seq[i], _take(params, i, batch)) for i in range(batch)]
+    _validate(scene, seq, jobs[0][2], skin, False)  # everything but dt, before any process starts
+    for _, _, p in jobs:
+        _validate(scene, seq[:1], p, skin, check_dt)
+    cores = list(available_cores() if cores is None else cores)
+    if not set(cores) <= set(available_cores()) or not cores:
+        raise InvalidInputError(f"cores {cores} are not among the available cores "
+                                f"{available_cores()}")
+    processes = min(len(cores) if processes is None else int(processes), batch)
+    if processes < 1:
+        raise InvalidInputError(f"processes must be >= 1, got {processes}")
+    state_kw = {"skin": skin, "check_dt": check_dt}
+    run_kw = {"record_every": record_every, "chunk_steps": chunk_steps}
+    x64 = scene.dtype == "float64"
+    tasks = [(cores[k % len(cores)], x64, scene, jobs[k::processes], steps, state_kw, run_kw)
+             for k in range(processes)]
+    # spawn, not fork: a forked child would inherit this process's already-started XLA runtime
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(processes) as pool:
+        parts = pool.map(_worker, tasks)
+    results = [None] * batch
+    for part in parts:
+        for index, packed, records in part:
+            results[index] = RunResult(checkpoint.unpack(packed, scene), records)
+    return results
