@@ -105,11 +105,14 @@ def timed_chunks(advance, chunks: int):
 
 
 def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas: int,
-                skin: float | None) -> dict:
+                skin: float | None, cores: str | None = None, sequential: bool = False) -> dict:
     import jax
     import numpy as np
 
     import wetjax as wj
+
+    if cores:
+        wj.cores.use_cores(int(c) for c in cores.split(","))
 
     pos, radius, species, box = read_data(prepare_data(n))
     vel = gaussian_velocities(radius, 1.0, seed=0)
@@ -119,28 +122,34 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
     kw = {} if skin is None else {"skin": skin}
     t0 = time.perf_counter()
-    if replicas > 1:
-        state = wj.initial_states(scene, particles, params, batch_size=replicas, **kw)
+    if sequential:  # independent replicas one after another (what each run_replicas worker does)
+        states = [wj.initial_state(scene, particles, params, **kw) for _ in range(replicas)]
+    elif replicas > 1:
+        states = [wj.initial_states(scene, particles, params, batch_size=replicas, **kw)]
         if len(jax.devices()) > 1:
-            state = wj.sharding.shard_batch(state)
+            states = [wj.sharding.shard_batch(states[0])]
     else:
-        state = wj.initial_state(scene, particles, params, **kw)
-    holder = {"state": state}
+        states = [wj.initial_state(scene, particles, params, **kw)]
+    holder = {"states": states}
 
     def advance():
-        res = wj.run(scene, holder["state"], params, steps, chunk_steps=steps)
-        jax.block_until_ready(res.state.derivatives)
-        holder["state"] = res.state
+        out = []
+        for state in holder["states"]:
+            res = wj.run(scene, state, params, steps, chunk_steps=steps)
+            jax.block_until_ready(res.state.derivatives)
+            out.append(res.state)
+        holder["states"] = out
 
     advance()  # compile + first chunk
     first = time.perf_counter() - t0
     advance()  # absorbs an overflow repair (new capacity: one more compile)
     median, times = timed_chunks(advance, chunks)
     disks = n * replicas
-    state = holder["state"]
+    state = holder["states"][0]
     rebuilds = int(np.max(np.asarray(state.books.rebuilds)))
     return {"code": "wetjax", "scene": ("wet" if wet else "dry"), "dtype": dtype, "n": n,
             "replicas": replicas, "devices": len(jax.devices()), "steps_per_chunk": steps,
+            "cores": cores or "all", "sequential_replicas": sequential,
             "ns_per_disk_step": median / steps / disks * 1e9,
             "disk_steps_per_s": steps * disks / median,
             "compile_s": max(first - median, 0.0), "peak_mib": peak_mib(),
@@ -248,6 +257,28 @@ def run_case(args_list: list[str], env_extra: dict | None = None) -> dict | None
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def run_processes(args_list: list[str], processes: int) -> dict:
+    """``processes`` concurrent wetjax cases, process k confined to core k, each running its
+    share of the replicas one after the other; the row is their aggregate throughput."""
+    procs = [subprocess.Popen([sys.executable, __file__, "--case", "wetjax", *args_list,
+                               "--cores", str(k), "--sequential", "1"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in range(processes)]
+    rows = []
+    for p in procs:
+        out, err = p.communicate()
+        if p.returncode != 0:
+            sys.stderr.write(err[-4000:])
+            raise SystemExit(f"case {args_list} failed")
+        rows.append(json.loads(out.strip().splitlines()[-1]))
+    total = sum(r["disk_steps_per_s"] for r in rows)
+    row = dict(rows[0])
+    row.update(replicas=sum(r["replicas"] for r in rows), devices=processes,
+               cores=",".join(r["cores"] for r in rows), disk_steps_per_s=total,
+               ns_per_disk_step=1e9 / total, compile_s=max(r["compile_s"] for r in rows),
+               per_process_ns_per_disk_step=[r["ns_per_disk_step"] for r in rows])
+    return row
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", choices=("wetjax", "jaxmd", "lammps"))
@@ -259,13 +290,17 @@ def main(argv=None) -> int:
     ap.add_argument("--replicas", type=int, default=1)
     ap.add_argument("--processes", type=int, default=1)
     ap.add_argument("--skin", type=float)
+    ap.add_argument("--cores", help="confine the case to these cores (comma-separated)")
+    ap.add_argument("--sequential", type=int, default=0,
+                    help="run the replicas one after another instead of vmapped")
     ap.add_argument("--sizes", default="506")
     ap.add_argument("--only", default="", help="comma-separated row names to run")
     ap.add_argument("--out", default=os.path.join(HERE, "compare.json"))
     args = ap.parse_args(argv)
     if args.case == "wetjax":
         print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
-                                     args.chunks, args.replicas, args.skin)))
+                                     args.chunks, args.replicas, args.skin, args.cores,
+                                     bool(args.sequential))))
         return 0
     if args.case == "jaxmd":
         print(json.dumps(case_jaxmd(args.n, args.dtype, args.steps, args.chunks)))
@@ -282,16 +317,21 @@ def main(argv=None) -> int:
     two = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     for n in (int(s) for s in args.sizes.split(",")):
         steps = max(200, min(args.steps, int(2e6 / n)))
+        one = ["--cores", "0"]  # a single system runs on one core (see wetjax.cores)
         plan = [
-            ("wetjax_dry", ["--n", str(n), "--steps", str(steps)], None),
-            ("wetjax_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32"],
-             None),
-            ("wetjax_wet", ["--n", str(n), "--steps", str(steps), "--wet", "1"], None),
+            ("wetjax_dry", ["--n", str(n), "--steps", str(steps), *one], None),
+            ("wetjax_dry_all_threads", ["--n", str(n), "--steps", str(steps)], None),
+            ("wetjax_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32",
+                                *one], None),
+            ("wetjax_wet", ["--n", str(n), "--steps", str(steps), "--wet", "1", *one], None),
             ("wetjax_wet_f32", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",
-                                "float32"], None),
+                                "float32", *one], None),
             ("jaxmd_dry", ["--n", str(n), "--steps", str(steps)], "jaxmd"),
             ("jaxmd_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32"],
              "jaxmd"),
+            ("wetjax_dry_32_replicas_2_processes", ["--n", str(n), "--steps", str(steps),
+                                                    "--replicas", "16", "--chunks", "3"],
+             "processes"),
             ("wetjax_dry_32_replicas_2_devices", ["--n", str(n), "--steps", str(max(200,
                                                   steps // 16)), "--replicas", "32"], two),
             ("lammps_1_process", ["--n", str(n), "--steps", str(20 * steps)], "lammps"),
@@ -303,11 +343,14 @@ def main(argv=None) -> int:
                 continue
             if kind == "lammps" and not have_lammps:
                 continue
-            if n > 6000 and ("f32" in name or "replicas" in name):
+            if n > 6000 and ("f32" in name or "replicas" in name or "threads" in name):
                 continue
             case = kind if kind in ("jaxmd", "lammps") else "wetjax"
             env = kind if isinstance(kind, dict) else None
-            row = run_case([case, *extra], env)
+            if kind == "processes":
+                row = run_processes(extra, 2)
+            else:
+                row = run_case([case, *extra], env)
             if row is None:
                 continue
             row["name"] = name

@@ -221,6 +221,23 @@ def _render(args) -> int:
     return 0
 
 
+def _use_cores(choice: str) -> None:
+    from . import cores
+    from .errors import InvalidInputError
+
+    if choice == "all":
+        return
+    if choice == "one":
+        cores.use_cores(cores.available_cores()[:1])
+        return
+    try:
+        chosen = [int(c) for c in choice.split(",")]
+    except ValueError:
+        raise InvalidInputError(
+            f"--cores takes 'one', 'all' or a list like 0,1; got {choice!r}") from None
+    cores.use_cores(chosen)
+
+
 def main(argv: list[str] | None = None) -> int:
     from .errors import InvalidInputError
 
@@ -229,6 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     p_demo = sub.add_parser("demo", help="run the built-in default scene and write a figure")
     p_demo.add_argument("--out", default="figures", help="output folder (default figures/)")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
+    cores_help = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
+                  "runtime measured 1.6-2x faster on one core than spread over two, see "
+                  "wetjax.cores), a comma-separated list, or 'all' (XLA's default threading)")
+    p_demo.add_argument("--cores", default="one", help=cores_help)
     for name, text in (("run", "run a scene file (or a built-in example by name)"),
                        ("sweep", "run a scene file over KEY=V1,V2 values as one batched program")):
         p = sub.add_parser(name, help=text)
@@ -239,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--resume", action="store_true",
                        help="continue from the output folder's last checkpoint")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+        p.add_argument("--cores", default="one", help=cores_help)
     p_ex = sub.add_parser("examples", help="list the built-in scene files, or print one")
     p_ex.add_argument("name", nargs="?")
     p_ex.add_argument("--write", help="copy the example into this folder")
@@ -251,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     p_r.add_argument("--replica", type=int, default=0, help="which replica of a sweep")
     args = parser.parse_args(argv)
     try:
+        _use_cores(getattr(args, "cores", "all"))
         if args.command == "run":
             return _run(args)
         if args.command == "sweep":
