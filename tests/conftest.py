@@ -21,6 +21,15 @@ def pair_set(state):
 
 
 def pytest_configure(config):
+    # under pytest-xdist (the README's `-n 2`) each worker runs on its own core: XLA's CPU
+    # runtime is faster on one core than spread over two (wetjax.cores), and the two workers
+    # then do not compete for both
+    import os
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if worker.startswith("gw"):
+        cores = wj.cores.available_cores()
+        wj.cores.use_cores({cores[int(worker[2:]) % len(cores)]})
     # identical programs built from fresh closures (a new neighbour cutoff, a new scene) hit this
     # cache instead of recompiling; it only saves time, results are unchanged
     import jax

@@ -47,7 +47,7 @@ def test_regular_pile_threshold_is_a_fold_on_the_force_balance_line():
 
 
 def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differences():
-    particles, channel = protocols.sedimented_pile(60, seed=1, width=9.0, times=(2.0, 12.0, 20.0))
+    particles, channel = protocols.sedimented_pile(60, seed=3, width=9.0, times=(2.0, 12.0, 20.0))
     scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
                      body_forces="gravity")
 
@@ -57,17 +57,21 @@ def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differ
             start=0.05, tolerance=tolerance, locate_ruptures=locate_ruptures)
 
     # g_c(S_c) of a disordered pile has rupture-type pieces and fold-type plateaus: find a
-    # rupture-type point
-    for sc in (0.04, 0.03, 0.05, 0.02, 0.06, 0.07):
+    # rupture-type point. The pile comes from a chaotic sedimentation, so which S_c end in a
+    # rupture changes with any floating-point change of the dynamics; the list starts at the
+    # one measured for the current code (seed 3, S_c = 0.03) and falls back over a wide range.
+    step = 1e-4
+    for sc in (0.03, 0.035, 0.04, 0.025, 0.045, 0.05, 0.02, 0.055, 0.06, 0.07):
         found = threshold(sc)
-        if found.mechanism == "rupture":
+        if found.mechanism != "rupture":
+            continue
+        # the rupture piece must be wider than the finite-difference stencil
+        below, above = threshold(sc - step), threshold(sc + step)
+        if below.critical_pair == above.critical_pair == found.critical_pair:
             break
     else:
-        pytest.fail("no rupture-triggered threshold among the S_c tried")
+        pytest.fail("no rupture-triggered piece of g_c(S_c) among the S_c tried")
     assert found.dload_dSc > 0  # larger S_c, more stable (Fig. 2.15)
-    step = 2e-4
-    below, above = threshold(sc - step), threshold(sc + step)
-    assert below.critical_pair == above.critical_pair == found.critical_pair
     fd = (above.value - below.value) / (2 * step)
     assert fd == pytest.approx(found.dload_dSc, rel=0.02)
     # locating the rupture by Newton lands on the threshold that bisection alone finds to 1e-6,

@@ -155,7 +155,11 @@ def evaluate(
         formed = jnp.sum(row_sum(formed_mask.astype(jnp.int32))) // 2
         ruptured_per_disk = row_sum(ruptured_mask.astype(jnp.int32))
         ruptured = jnp.sum(ruptured_per_disk) // 2
-        rupture_loss = 0.5 * jnp.sum(row_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
+        each = law.rupture_energy(params)
+        if each is not None:  # one product instead of a second pass over the slots
+            rupture_loss = each * ruptured.astype(position.dtype)
+        else:
+            rupture_loss = 0.5 * jnp.sum(row_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
 
     damping_force = None
     ex, ey = g.dx / g.r, g.dy / g.r

@@ -252,6 +252,13 @@ class MinimalBridge:
     def contact_force(self, params):
         return params.capillary_force
 
+    def rupture_energy(self, params):
+        """The energy a rupture removes when it is the same for every bridge (exact model:
+        ``f_LB S_c``), else None (the step then sums each ruptured bridge's energy)."""
+        if self.smooth:
+            return None
+        return params.capillary_force * params.rupture_separation
+
 
 @dataclass(frozen=True)
 class SoulieBridge:
@@ -278,6 +285,10 @@ class SoulieBridge:
         return (
             math.pi * params.surface_tension * 0.5 * (math.exp(params.soulie_b) + params.soulie_c)
         )
+
+    def rupture_energy(self, params):
+        """None: U(S_c) depends on the radii of the pair, so the step sums it per bridge."""
+        return None
 
 
 BridgeLaw = MinimalBridge | SoulieBridge
