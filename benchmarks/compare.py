@@ -247,8 +247,17 @@ def case_lammps(n: int, steps: int, processes: int) -> dict | None:
             "compile_s": 0.0, "peak_mib": None, "wall_s": wall, "loop_seconds": loops}
 
 
+def _cores_env(args_list: list[str]) -> dict:
+    """WETJAX_CORES for a case confined with --cores: set before the case's jax starts, so XLA
+    sizes its thread pool for one core (confining it afterwards keeps two threads on one core,
+    measured slower)."""
+    if "--cores" in args_list:
+        return {"WETJAX_CORES": args_list[args_list.index("--cores") + 1]}
+    return {}
+
+
 def run_case(args_list: list[str], env_extra: dict | None = None) -> dict | None:
-    env = dict(os.environ, **(env_extra or {}))
+    env = dict(os.environ, **(env_extra or {}), **_cores_env(args_list))
     out = subprocess.run([sys.executable, __file__, "--case", *args_list], capture_output=True,
                          text=True, env=env)
     if out.returncode != 0:
@@ -262,7 +271,9 @@ def run_processes(args_list: list[str], processes: int) -> dict:
     share of the replicas one after the other; the row is their aggregate throughput."""
     procs = [subprocess.Popen([sys.executable, __file__, "--case", "wetjax", *args_list,
                                "--cores", str(k), "--sequential", "1"], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for k in range(processes)]
+                              stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, WETJAX_CORES=str(k)))
+             for k in range(processes)]
     rows = []
     for p in procs:
         out, err = p.communicate()

@@ -80,7 +80,9 @@ def main(argv=None) -> int:
         out = subprocess.run([sys.executable, __file__, "--case", mode, "--steps",
                               str(args.steps), "--every", str(args.every), "--cores",
                               args.cores],
-                             capture_output=True, text=True)
+                             capture_output=True, text=True,
+                             env=dict(os.environ, **({} if args.cores == "all"
+                                                     else {"WETJAX_CORES": args.cores})))
         if out.returncode:
             sys.stderr.write(out.stderr[-4000:])
             return 1

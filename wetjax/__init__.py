@@ -5,14 +5,17 @@ bridges (thesis chapter 1). Importing wetjax turns on ``jax_enable_x64`` so that
 work; float32 scenes (``Scene(dtype="float32")``) run in single precision regardless.
 """
 
-import jax
+from . import cores  # first: WETJAX_CORES must confine the process before XLA starts
+
+cores.apply_environment()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 from . import (  # noqa: E402
     bridges,
     checkpoint,
-    cores,
     engine,
     forces,
     integrators,

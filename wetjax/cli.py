@@ -221,20 +221,19 @@ def _render(args) -> int:
     return 0
 
 
-def _use_cores(choice: str) -> None:
+def _use_cores(choice: str, argv: list[str] | None) -> None:
+    """Confine the command to its cores. XLA sizes its thread pool when jax starts (already
+    done: importing wetjax started it), so a command started from the shell re-executes itself
+    once with ``WETJAX_CORES`` set; a call from Python (``main([...])``) only pins its threads."""
     from . import cores
-    from .errors import InvalidInputError
 
-    if choice == "all":
+    if choice == "all" or os.environ.get(cores.ENVIRONMENT):
         return
-    if choice == "one":
-        cores.use_cores(cores.available_cores()[:1])
-        return
-    try:
-        chosen = [int(c) for c in choice.split(",")]
-    except ValueError:
-        raise InvalidInputError(
-            f"--cores takes 'one', 'all' or a list like 0,1; got {choice!r}") from None
+    chosen = cores.parse(choice)
+    if argv is None:
+        env = dict(os.environ, **{cores.ENVIRONMENT: ",".join(map(str, chosen))})
+        sys.stdout.flush()
+        os.execve(sys.executable, [sys.executable, "-m", "wetjax", *sys.argv[1:]], env)
     cores.use_cores(chosen)
 
 
@@ -273,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     p_r.add_argument("--replica", type=int, default=0, help="which replica of a sweep")
     args = parser.parse_args(argv)
     try:
-        _use_cores(getattr(args, "cores", "all"))
+        _use_cores(getattr(args, "cores", "all"), argv)
         if args.command == "run":
             return _run(args)
         if args.command == "sweep":

@@ -23,6 +23,29 @@ import numpy as np
 
 from .errors import InvalidInputError
 
+ENVIRONMENT = "WETJAX_CORES"
+
+
+def apply_environment() -> None:
+    """Honour ``WETJAX_CORES`` (``one``, ``all`` or a list like ``0`` / ``0,1``). Called by
+    ``import wetjax`` before jax starts its CPU runtime: XLA sizes its thread pool from the cores
+    the process may use at that moment, and one thread on one core measured faster than two
+    threads confined to one core afterwards (float32 dry step: 55 vs 100 ns per disk-step)."""
+    choice = os.environ.get(ENVIRONMENT, "").strip()
+    if choice and choice != "all":
+        use_cores(parse(choice))
+
+
+def parse(choice: str) -> list[int]:
+    """``one`` (the first available core) or a comma-separated list of core numbers."""
+    if choice == "one":
+        return available_cores()[:1]
+    try:
+        return [int(c) for c in choice.split(",")]
+    except ValueError:
+        raise InvalidInputError(
+            f"cores must be 'one', 'all' or a list like 0,1; got {choice!r}") from None
+
 
 def available_cores() -> list[int]:
     """The CPU cores this process may run on."""
@@ -31,7 +54,11 @@ def available_cores() -> list[int]:
 
 def use_cores(cores: Iterable[int]) -> None:
     """Confine this process -- every thread it has now, XLA's thread pool included, and every
-    thread it starts later -- to ``cores`` (e.g. ``{0}``). Safe to call after jax is imported."""
+    thread it starts later -- to ``cores`` (e.g. ``{0}``).
+
+    Works at any time, but XLA keeps the thread pool it sized at start-up: for the full effect
+    set ``WETJAX_CORES`` (e.g. ``WETJAX_CORES=0``) before ``import wetjax``, or start Python
+    under ``taskset -c 0``."""
     cores = {int(c) for c in cores}
     allowed = set(available_cores())
     if not cores or not cores <= allowed:
@@ -67,6 +94,17 @@ def _worker(task):
         records = {k: np.asarray(v) for k, v in res.records.items()}
         out.append((index, checkpoint.pack(res.state), records))
     return out
+
+
+def _serve(task, send) -> None:
+    try:
+        send.send((True, _worker(task)))
+    except BaseException as err:  # noqa: BLE001 -- reported to the parent, which raises
+        import traceback
+
+        send.send((False, f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
+    finally:
+        send.close()
 
 
 def run_replicas(
@@ -127,10 +165,34 @@ def run_replicas(
     x64 = scene.dtype == "float64"
     tasks = [(cores[k % len(cores)], x64, scene, jobs[k::processes], steps, state_kw, run_kw)
              for k in range(processes)]
-    # spawn, not fork: a forked child would inherit this process's already-started XLA runtime
+    # spawn, not fork: a forked child would inherit this process's already-started XLA runtime.
+    # Each child gets WETJAX_CORES so that it is confined before its jax starts.
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(processes) as pool:
-        parts = pool.map(_worker, tasks)
+    workers = []
+    saved = os.environ.get(ENVIRONMENT)
+    try:
+        for task in tasks:
+            receive, send = ctx.Pipe(duplex=False)
+            os.environ[ENVIRONMENT] = str(task[0])
+            proc = ctx.Process(target=_serve, args=(task, send), daemon=True)
+            proc.start()
+            send.close()
+            workers.append((proc, receive))
+    finally:
+        if saved is None:
+            os.environ.pop(ENVIRONMENT, None)
+        else:
+            os.environ[ENVIRONMENT] = saved
+    parts = []
+    for proc, receive in workers:
+        try:
+            ok, payload = receive.recv()
+        except EOFError:
+            ok, payload = False, "the worker process died"
+        proc.join()
+        if not ok:
+            raise RuntimeError(f"a run_replicas worker failed: {payload}")
+        parts.append(payload)
     results = [None] * batch
     for part in parts:
         for index, packed, records in part:
