@@ -150,9 +150,8 @@ def run_replicas(
         seq = seq * batch
     skin = DEFAULT_SKIN if skin is None else skin
     jobs = [(i, seq[i], _take(params, i, batch)) for i in range(batch)]
-    _validate(scene, seq, jobs[0][2], skin, False)  # everything but dt, before any process starts
-    for _, _, p in jobs:
-        _validate(scene, seq[:1], p, skin, check_dt)
+    for _, configuration, p in jobs:  # every replica's input, before any process starts
+        _validate(scene, [configuration], p, skin, check_dt)
     cores = list(available_cores() if cores is None else cores)
     if not set(cores) <= set(available_cores()) or not cores:
         raise InvalidInputError(f"cores {cores} are not among the available cores "
