@@ -100,23 +100,29 @@ def rms_distance(box, a, b) -> float:
     return float(np.sqrt(np.mean(np.sum(d * d, -1))))
 
 
-def work_precision(cfg) -> dict:
-    """Trajectory error at a fixed time and energy error against wall time, Gear-5 vs Verlet."""
-    cases = [(law, None) for law in LAWS] + [("hertz", "minimal")]
-    out = {}
-    for law, bridges in cases:
+def reference_cases(cfg):
+    """The work-precision cases (each law, and Hertz with bridges) with their float64 Gear-5
+    reference positions at t_traj: yields (key, scene, particles, box, params, guard dt,
+    reference dt, reference positions, t)."""
+    for law, bridges in [(law, None) for law in LAWS] + [("hertz", "minimal")]:
         particles, box = gas(cfg["n"], True, seed=5)
         base = wj.Scene(box, repulsion=law, bridges=bridges)
         params = wj.Params(stiffness=1e3, rupture_separation=0.01)
         safe = guard_dt(base, particles, params.replace(dt=1e-4))
-        t_ref = cfg["t_traj"]
         ref_dt = accuracy.dt_hitting(
-            t_ref, safe * cfg["fractions"][0] / cfg["reference_refinement"]
+            cfg["t_traj"], safe * cfg["fractions"][0] / cfg["reference_refinement"]
         )
         ref_pos, t_ref, _ = accuracy.final_positions(
-            base, particles, params.replace(dt=ref_dt), t_ref
+            base, particles, params.replace(dt=ref_dt), cfg["t_traj"]
         )
         key = law + ("+bridges" if bridges else "")
+        yield key, base, particles, box, params, safe, ref_dt, ref_pos, t_ref
+
+
+def work_precision(cfg) -> dict:
+    """Trajectory error at a fixed time and energy error against wall time, Gear-5 vs Verlet."""
+    out = {}
+    for key, base, particles, box, params, safe, ref_dt, ref_pos, t_ref in reference_cases(cfg):
         out[key] = {"guard_dt": safe, "reference_dt": ref_dt, "t": t_ref, "integrators": {}}
         for integrator in ("gear5", "verlet"):
             scene = base.with_(integrator=integrator)
@@ -526,20 +532,8 @@ def float32_study(cfg) -> dict:
     """What float32 costs in accuracy: Gear-5 trajectory error (against the float64 reference
     of the work-precision study) and relative energy error, float32 against float64 at the same
     dt, for the guard's dt and a quarter of it."""
-    cases = [(law, None) for law in LAWS] + [("hertz", "minimal")]
     out = {}
-    for law, bridges in cases:
-        particles, box = gas(cfg["n"], True, seed=5)
-        base = wj.Scene(box, repulsion=law, bridges=bridges)
-        params = wj.Params(stiffness=1e3, rupture_separation=0.01)
-        safe = guard_dt(base, particles, params.replace(dt=1e-4))
-        t_ref = cfg["t_traj"]
-        ref_dt = accuracy.dt_hitting(
-            t_ref, safe * cfg["fractions"][0] / cfg["reference_refinement"]
-        )
-        ref_pos, t_ref, _ = accuracy.final_positions(
-            base, particles, params.replace(dt=ref_dt), t_ref
-        )
+    for key, base, particles, box, params, safe, ref_dt, ref_pos, t_ref in reference_cases(cfg):
         rows = []
         for frac in (0.25, 1.0):
             dt = accuracy.dt_hitting(t_ref, safe * frac)
@@ -555,9 +549,8 @@ def float32_study(cfg) -> dict:
                     "wall_seconds": wall,
                 }
             rows.append(row)
-            print(law, bridges, frac, row, flush=True)
-        out[law + ("+bridges" if bridges else "")] = {"reference_dt": ref_dt, "t": t_ref,
-                                                      "rows": rows}
+            print(key, frac, row, flush=True)
+        out[key] = {"reference_dt": ref_dt, "t": t_ref, "rows": rows}
     return out
 
 

@@ -30,7 +30,7 @@ def _leaves_with_paths(state):
     return [(jax.tree_util.keystr(path), leaf) for path, leaf in flat], treedef
 
 
-def pack(state: SimState) -> dict:
+def pack(state: SimState, metadata: dict | None = None) -> dict:
     """The state as a flat dict of numpy arrays (every leaf by its pytree path, plus the static
     neighbour-list sizes as JSON): what a checkpoint file holds, and what worker processes send
     back (a jax-md list itself does not pickle)."""
@@ -44,7 +44,7 @@ def pack(state: SimState) -> dict:
         "cell_list_capacity": None
         if nbrs.cell_list_capacity is None
         else int(nbrs.cell_list_capacity),
-        "metadata": {},
+        "metadata": metadata or {},
     }
     arrays = {f"leaf{i}": np.asarray(leaf) for i, (_, leaf) in enumerate(leaves)}
     arrays["paths"] = np.asarray([p for p, _ in leaves])
@@ -54,10 +54,7 @@ def pack(state: SimState) -> dict:
 
 def save(path: str, state: SimState, metadata: dict | None = None) -> None:
     """Write ``state`` to ``path`` atomically (temp file + fsync + rename)."""
-    arrays = pack(state)
-    info = json.loads(str(arrays["info"]))
-    info["metadata"] = metadata or {}
-    arrays["info"] = np.asarray(json.dumps(info))
+    arrays = pack(state, metadata)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=folder)

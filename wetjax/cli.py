@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--out", default="figures", help="output folder (default figures/)")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
     cores_help = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
-                  "runtime measured 1.6-2x faster on one core than spread over two, see "
+                  "runtime measured faster on one core than spread over two, see "
                   "wetjax.cores), a comma-separated list, or 'all' (XLA's default threading)")
     p_demo.add_argument("--cores", default="one", help=cores_help)
     for name, text in (("run", "run a scene file (or a built-in example by name)"),

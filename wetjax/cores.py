@@ -3,8 +3,9 @@ process per core.
 
 Why: XLA's CPU runtime splits each small fusion of a step over its thread pool. For the step's
 few-microsecond kernels the hand-offs between cores cost more than they save: on the 2-core
-development machine a 506-disk step ran 1.6-2x faster with the process confined to one core
-(benchmarks/compare.py, both ways in the same session), and still 1.3x faster at N = 50600.
+development machine a 506-disk dry step takes 88 ns per disk-step confined to one core against
+124 with default threading (benchmarks/compare.py, rows wetjax_dry and wetjax_dry_all_threads;
+one-off A/B runs while developing this gave 1.6-2x at N = 506 and 1.3x at N = 50600).
 So a single system should run on one core, and an ensemble uses the other cores by running
 replicas in other processes, each confined to its own core (:func:`run_replicas`), rather than
 by vmapping them into one program that all cores share (``jax.vmap`` batching measured no
@@ -30,7 +31,8 @@ def apply_environment() -> None:
     """Honour ``WETJAX_CORES`` (``one``, ``all`` or a list like ``0`` / ``0,1``). Called by
     ``import wetjax`` before jax starts its CPU runtime: XLA sizes its thread pool from the cores
     the process may use at that moment, and one thread on one core measured faster than two
-    threads confined to one core afterwards (float32 dry step: 55 vs 100 ns per disk-step)."""
+    threads confined to one core afterwards (float32 dry step: 55 vs 100 ns per disk-step, a
+    one-off A/B run)."""
     choice = os.environ.get(ENVIRONMENT, "").strip()
     if choice and choice != "all":
         use_cores(parse(choice))
@@ -78,13 +80,9 @@ def _take(params, i: int, batch: int):
 
 
 def _worker(task):
-    """One process: confine itself to its core, then run its replicas one after the other."""
-    core, x64, scene, jobs, steps, state_kw, run_kw = task
-    use_cores({core})
-    import jax
-
-    if x64:
-        jax.config.update("jax_enable_x64", True)
+    """One process (already confined to its core by WETJAX_CORES at ``import wetjax``): run its
+    replicas one after the other."""
+    _core, scene, jobs, steps, state_kw, run_kw = task
     from . import checkpoint, runner
 
     out = []
@@ -161,8 +159,7 @@ def run_replicas(
         raise InvalidInputError(f"processes must be >= 1, got {processes}")
     state_kw = {"skin": skin, "check_dt": check_dt}
     run_kw = {"record_every": record_every, "chunk_steps": chunk_steps}
-    x64 = scene.dtype == "float64"
-    tasks = [(cores[k % len(cores)], x64, scene, jobs[k::processes], steps, state_kw, run_kw)
+    tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw)
              for k in range(processes)]
     # spawn, not fork: a forked child would inherit this process's already-started XLA runtime.
     # Each child gets WETJAX_CORES so that it is confined before its jax starts.
