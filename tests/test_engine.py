@@ -112,6 +112,33 @@ def test_neighbor_overflow_is_repaired(gas):
     np.testing.assert_allclose(repaired.state.position, reference.state.position, atol=1e-9)
 
 
+def _assert_slots_match(state):
+    fresh = wj.neighbors.slots(state.radius, state.mobile, state.neighbors.idx)
+    for name, a, b in zip(fresh._fields, state.slots, fresh, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+
+
+def test_slot_constants_follow_the_list_radii_and_mobility(gas, tmp_path):
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=6)
+    scene = gas_scene(box, bridges="minimal")
+    params = wj.Params(dt=1e-3)
+    s = wj.initial_state(scene, particles, params)
+    res = wj.run(scene, s, params, 400)
+    assert int(res.state.books.rebuilds) > 0  # slots were rebuilt inside the compiled step
+    _assert_slots_match(res.state)
+    # changing radii or mobility by replace refreshes them
+    frozen = res.state.replace(mobile=np.zeros_like(res.state.mobile))
+    _assert_slots_match(frozen)
+    assert np.any(np.asarray(res.state.slots.pairable))
+    assert not np.any(np.asarray(frozen.slots.pairable))  # two immobile disks never interact
+    grown = res.state.replace(radius=res.state.radius * 1.01)
+    _assert_slots_match(grown)
+    # a checkpoint recomputes them
+    wj.checkpoint.save(str(tmp_path / "c.npz"), res.state)
+    _assert_slots_match(wj.checkpoint.load(str(tmp_path / "c.npz"), scene))
+
+
 def test_instability_stops_with_step_time_and_last_good_state(gas):
     particles, box = gas
     particles = wj.scenes.thermal_velocities(particles, 1.0, seed=6)

@@ -112,14 +112,15 @@ def unpack(data: dict, scene, source: str = "the packed state") -> SimState:
     skeleton = SimState(
         derivatives=0, radius=0, mass=0, species=0, mobile=0, neighbors=template,
         reference_position=0, time=0, step=0, books=Books(*([0] * len(Books._fields))),
-        failed_step=0, cutoff=cutoff, skin=skin, **optional,
+        failed_step=0, slots=None, cutoff=cutoff, skin=skin, **optional,
     )
     flat, treedef = jax.tree_util.tree_flatten_with_path(skeleton)
     missing = [jax.tree_util.keystr(p) for p, _ in flat if jax.tree_util.keystr(p) not in arrays]
     if missing:
         raise ValueError(f"{source} lacks {missing}")
     leaves = [jnp.asarray(arrays[jax.tree_util.keystr(p)]) for p, _ in flat]
-    return jax.tree_util.tree_unflatten(treedef, leaves)
+    # the slot constants are derived data: recomputed, so checkpoints of any version agree
+    return jax.tree_util.tree_unflatten(treedef, leaves).with_slots()
 
 
 def saver(path: str, every_chunks: int = 1, metadata: dict | None = None):

@@ -67,26 +67,22 @@ def gather(values: jax.Array, index: jax.Array) -> jax.Array:
     return values.at[index].get(mode="promise_in_bounds")
 
 
-def pair_geometry(boundary, position, radius, mobile, idx) -> PairGeometry:
-    """Geometry of every neighbour slot. x and y are gathered as separate 1-D arrays: on XLA's CPU
-    backend that is several times faster than gathering rows of an (N, 2) array. Pass positions
-    that are already materialised (the step passes the columns its rebuild ``cond`` returns):
-    otherwise XLA fuses their producer (the Gear predictor) into every gather and recomputes it
-    per slot."""
-    n = position.shape[0]
-    valid = idx < n
+def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeometry:
+    """Geometry of every neighbour slot. Per step only the partner's x and y are gathered (the
+    contact distance, reduced radius and pairability are the list's :class:`~wetjax.neighbors.
+    Slots`), as separate 1-D arrays: on XLA's CPU backend that is several times faster than
+    gathering rows of an (N, 2) array. Pass positions that are already materialised (the step
+    passes the columns its rebuild ``cond`` returns): otherwise XLA fuses their producer (the
+    Gear predictor) into every gather and recomputes it per slot."""
     x, y = position[:, 0], position[:, 1]
-    # unsigned indices: jnp indexing then skips the negative-index wrap (two selects per slot in
-    # every gather fusion)
-    j = jnp.where(valid, idx, 0).astype(jnp.uint32)
+    j = slots.partner
     dx, dy = boundary.displacement_xy(x[:, None] - gather(x, j), y[:, None] - gather(y, j))
     r2 = dx * dx + dy * dy
-    active = valid & (mobile[:, None] | gather(mobile, j)) & (r2 > 0)
+    active = slots.pairable & (r2 > 0)
     r = jnp.sqrt(jnp.where(active, r2, 1.0))
-    ri = radius[:, None]
-    rj = gather(radius, j)
-    contact = ri + rj
-    return PairGeometry(j.astype(idx.dtype), active, dx, dy, r, contact, ri * rj / contact, ri, rj)
+    # radius_j is a gather XLA removes unless a bridge law uses it (Soulie)
+    return PairGeometry(j, active, dx, dy, r, slots.contact, slots.reduced_radius,
+                        radius[:, None], gather(radius, j))
 
 
 class Evaluation(NamedTuple):
@@ -122,14 +118,14 @@ def evaluate(
     radius,
     mass,
     mobile,
-    idx,
+    slots: neighbors.Slots,
     old_bridges,
     hysteresis: bool = True,
 ) -> Evaluation:
     """Forces on all disks at (position, velocity). With ``hysteresis`` the bridge mask is first
     updated from this geometry (formation on contact, rupture beyond S_c); without, the given
     mask is used as it is."""
-    g = pair_geometry(scene.boundary, position, radius, mobile, idx)
+    g = pair_geometry(scene.boundary, position, radius, slots)
     zero = jnp.zeros((), position.dtype)
     f_rep, u_rep = scene.repulsion.pair(g.r, g.contact, g.reduced_radius, params)
     magnitude = jnp.where(g.active, f_rep, 0.0)
@@ -165,8 +161,8 @@ def evaluate(
     ex, ey = g.dx / g.r, g.dy / g.r
     if scene.damping:
         j = g.partner
-        dvx = velocity[:, 0][:, None] - velocity[:, 0][j]
-        dvy = velocity[:, 1][:, None] - velocity[:, 1][j]
+        dvx = velocity[:, 0][:, None] - gather(velocity[:, 0], j)
+        dvy = velocity[:, 1][:, None] - gather(velocity[:, 1], j)
         touching = g.active & (g.r < g.contact)
         damp = jnp.where(touching, F.normal_damping(dvx * ex + dvy * ey, g.contact, params), 0.0)
         magnitude = magnitude + damp
@@ -223,7 +219,7 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
         state.radius,
         state.mass,
         state.mobile,
-        state.neighbors.idx,
+        state.slots,
         state.bridges,
         hysteresis=False,
     )
@@ -232,10 +228,10 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
 def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     """Rebuild the neighbour list (and remap the bridges) if any disk moved more than skin/2.
 
-    Returns (list, bridge mask, reference positions, rebuilt, lost bridges, positions). The
-    positions come out of the ``cond`` as a materialised buffer (copied inside each branch), so
-    the force evaluation gathers from them instead of recomputing the predictor per slot:
-    ~10 % of a step.
+    Returns (list, slot constants, bridge mask, reference positions, rebuilt, lost bridges,
+    positions). The positions come out of the ``cond`` as a materialised buffer (copied inside
+    each branch), so the force evaluation gathers from them instead of recomputing the predictor
+    per slot: ~10 % of a step.
 
     Under vmap with ``axis_name`` the decision is shared by the batch (a psum), so the rebuild
     stays a real branch instead of a select that would rebuild every step."""
@@ -251,16 +247,17 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     def rebuild(_):
         columns = materialised()
         nbrs = neighbors.rebuild(boundary, state.cutoff, state.skin, position, state.neighbors)
+        slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
         if state.bridges is None:
-            return nbrs, None, position, jnp.int32(1), jnp.int32(0), columns
+            return nbrs, slots, None, position, jnp.int32(1), jnp.int32(0), columns
         mask = bridge_ops.remap(state.neighbors.idx, state.bridges, nbrs.idx)
         lost = jnp.sum(state.bridges) - jnp.sum(mask)
-        return nbrs, mask, position, jnp.int32(1), (lost // 2).astype(jnp.int32), columns
+        return nbrs, slots, mask, position, jnp.int32(1), (lost // 2).astype(jnp.int32), columns
 
     def keep(_):
         columns = materialised()
-        return (state.neighbors, state.bridges, state.reference_position, jnp.int32(0),
-                jnp.int32(0), columns)
+        return (state.neighbors, state.slots, state.bridges, state.reference_position,
+                jnp.int32(0), jnp.int32(0), columns)
 
     return jax.lax.cond(need, rebuild, keep, None)
 
@@ -284,7 +281,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
         else:
             predicted = integrators.verlet_drift(state.derivatives, dt)
         position, velocity = predicted[0], predicted[1]
-        nbrs, old_mask, reference, rebuilt, lost, position = _maybe_rebuild(
+        nbrs, slots, old_mask, reference, rebuilt, lost, position = _maybe_rebuild(
             scene, state, position, axis_name)
         ev = evaluate(
             scene,
@@ -294,7 +291,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
             state.radius,
             state.mass,
             state.mobile,
-            nbrs.idx,
+            slots,
             old_mask,
         )
         acceleration = ev.force / state.mass[:, None]
@@ -307,6 +304,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
         new = state.replace(
             derivatives=derivatives,
             neighbors=nbrs,
+            slots=slots,
             reference_position=reference,
             bridges=ev.bridges,
             ruptures_per_disk=(
@@ -342,21 +340,28 @@ def powers(scene: Scene, ev: Evaluation, v_predicted, v_new, params):
 
 
 def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, lost) -> Books:
+    """The books after one step. Only what the scene can change is touched: a scene without
+    body forces, drag, damping or bridges carries those fields through unchanged (they stay 0),
+    so it pays for none of their scalar updates (each a kernel of its own in the step)."""
     p_inj, p_drag, p_damp = powers(scene, ev, v_pred, v_new, params)
     trap = lambda prev, now: 0.5 * dt * (prev + now)  # noqa: E731
-    return Books(
-        bridges_formed=books.bridges_formed + ev.formed,
-        bridges_ruptured=books.bridges_ruptured + ev.ruptured,
-        injected=books.injected + trap(books.power_injected, p_inj),
-        rupture=books.rupture + ev.rupture_loss,
-        drag=books.drag + trap(books.power_drag, p_drag),
-        damping=books.damping + trap(books.power_damping, p_damp),
-        power_injected=p_inj,
-        power_drag=p_drag,
-        power_damping=p_damp,
-        rebuilds=books.rebuilds + rebuilt,
-        lost_bridges=books.lost_bridges + lost,
-    )
+    changes = {"rebuilds": books.rebuilds + rebuilt}
+    if scene.bridges is not None:
+        changes.update(
+            bridges_formed=books.bridges_formed + ev.formed,
+            bridges_ruptured=books.bridges_ruptured + ev.ruptured,
+            rupture=books.rupture + ev.rupture_loss,
+            lost_bridges=books.lost_bridges + lost,
+        )
+    if ev.body_force is not None:
+        changes.update(injected=books.injected + trap(books.power_injected, p_inj),
+                       power_injected=p_inj)
+    if scene.drag:
+        changes.update(drag=books.drag + trap(books.power_drag, p_drag), power_drag=p_drag)
+    if ev.damping_force is not None:
+        changes.update(damping=books.damping + trap(books.power_damping, p_damp),
+                       power_damping=p_damp)
+    return books._replace(**changes)
 
 
 def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) -> jax.Array:

@@ -11,6 +11,7 @@ reallocates on the host and re-runs the chunk.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -100,3 +101,34 @@ def max_moved_squared(boundary, position, reference):
     """Largest squared displacement of any disk since the reference positions."""
     d = boundary.displacement(position, reference)
     return jnp.max(jnp.sum(d * d, axis=-1))
+
+
+class Slots(NamedTuple):
+    """Per-slot constants of a Dense neighbour list, (N, K) each, fixed between rebuilds.
+
+    partner: the partner's index (uint32, 0 in empty slots: gathers need no clamp and no
+    negative-index wrap); pairable: a real slot whose pair can act (at least one disk mobile);
+    contact: Ri + Rj; reduced_radius: Ri Rj / (Ri + Rj) (the stiffness prefactor of section 1.2.2).
+
+    Computing these once per rebuild instead of once per step leaves two gathers per slot and
+    step (x and y of the partner) where there were five."""
+
+    partner: jax.Array
+    pairable: jax.Array
+    contact: jax.Array
+    reduced_radius: jax.Array
+
+
+def slots(radius, mobile, idx) -> Slots:
+    """The :class:`Slots` of list ``idx`` for these radii and mobility (any leading batch axes)."""
+    radius, mobile, idx = jnp.asarray(radius), jnp.asarray(mobile), jnp.asarray(idx)
+    if idx.ndim > 2:
+        return jax.vmap(slots)(radius, mobile, idx)
+    n = radius.shape[0]
+    valid = idx < n
+    j = jnp.where(valid, idx, 0).astype(jnp.uint32)
+    ri = radius[:, None]
+    rj = radius.at[j].get(mode="promise_in_bounds")
+    contact = ri + rj
+    pairable = valid & (mobile[:, None] | mobile.at[j].get(mode="promise_in_bounds"))
+    return Slots(j, pairable, contact, ri * rj / contact)

@@ -101,14 +101,15 @@ def _assemble(
     velocity = jnp.where(mobile[:, None], velocity, 0.0)
     bridges = None
     ruptures = None
+    slots = neighbors.slots(radius, mobile, nbrs.idx)
     if scene.bridges is not None:
-        g = engine.pair_geometry(scene.boundary, position, radius, mobile, nbrs.idx)
+        g = engine.pair_geometry(scene.boundary, position, radius, slots)
         bridges = g.active & (g.r <= g.contact)  # disks in contact start bridged
         ruptures = jnp.zeros(position.shape[0], jnp.int32)
 
     def acceleration(r, v):
         ev = engine.evaluate(
-            scene, params, r, v, radius, mass, mobile, nbrs.idx, bridges, hysteresis=False
+            scene, params, r, v, radius, mass, mobile, slots, bridges, hysteresis=False
         )
         return ev.force / mass[:, None]
 
@@ -123,6 +124,7 @@ def _assemble(
         species=species,
         mobile=mobile,
         neighbors=nbrs,
+        slots=slots,
         reference_position=position,
         bridges=bridges,
         ruptures_per_disk=ruptures,

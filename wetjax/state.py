@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 from jax_md import dataclasses
 
+from .neighbors import slots as slot_constants
+
 
 class Books(NamedTuple):
     """Counters and energy accumulators since the start of the run (scalars).
@@ -57,6 +59,9 @@ class SimState:
         positions are unwrapped (periodic images are applied in the displacement).
       radius, mass, species, mobile: per-disk constants (mass = area).
       neighbors: a ``jax_md.partition.NeighborList`` (Dense format).
+      slots: :class:`wetjax.neighbors.Slots`, per-slot constants of that list (partner, contact
+        distance, reduced radius); :meth:`replace` refreshes them whenever the list, the radii or
+        the mobility change, so they never go stale.
       reference_position: positions at the last neighbour rebuild.
       bridges: (N, K) bool pair mask aligned with ``neighbors.idx`` (None in a dry scene).
       ruptures_per_disk: (N,) bridges each disk has lost so far (None in a dry scene).
@@ -80,6 +85,7 @@ class SimState:
     step: jax.Array
     books: Books
     failed_step: jax.Array
+    slots: Any
     cutoff: float = dataclasses.static_field()
     skin: float = dataclasses.static_field()
 
@@ -100,4 +106,13 @@ class SimState:
         return self.derivatives.shape[-2]
 
     def replace(self, **changes) -> SimState:
-        return dataclasses.replace(self, **changes)
+        """A copy with ``changes``; the slot constants follow a new list, radius or mobility."""
+        new = dataclasses.replace(self, **changes)
+        if "slots" not in changes and {"neighbors", "radius", "mobile"} & changes.keys():
+            new = new.with_slots()
+        return new
+
+    def with_slots(self) -> SimState:
+        """This state with its slot constants recomputed from its list, radii and mobility."""
+        return dataclasses.replace(
+            self, slots=slot_constants(self.radius, self.mobile, self.neighbors.idx))
