@@ -139,6 +139,26 @@ def test_slot_constants_follow_the_list_radii_and_mobility(gas, tmp_path):
     _assert_slots_match(wj.checkpoint.load(str(tmp_path / "c.npz"), scene))
 
 
+def test_fast_loops_equal_the_per_step_rebuild_decision(gas):
+    """The runner's fast path (rebuilds between while-loop segments, slot-major bridges carried)
+    against a scan of the plain step with its per-step rebuild ``cond``: the same steps."""
+    particles, box = gas
+    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=7)
+    scene = gas_scene(box, bridges="minimal", damping=True)
+    params = wj.Params(dt=1e-3)
+    s = wj.initial_state(scene, particles, params)
+    n = 600
+    fast = jax.jit(lambda st: engine.make_unchecked_steps(scene)(st, params, n))(s)
+    step = engine.make_step(scene, checked=False)
+    plain = jax.jit(lambda st: jax.lax.scan(lambda c, _: (step(c, params), None), st, None,
+                                            length=n)[0])(s)
+    assert int(fast.books.rebuilds) == int(plain.books.rebuilds) > 1
+    assert int(fast.books.bridges_formed) == int(plain.books.bridges_formed) > 0
+    np.testing.assert_array_equal(np.asarray(fast.bridges), np.asarray(plain.bridges))
+    np.testing.assert_array_equal(np.asarray(fast.derivatives), np.asarray(plain.derivatives))
+    assert float(fast.time) == float(plain.time) and int(fast.step) == int(plain.step) == n
+
+
 def test_instability_stops_with_step_time_and_last_good_state(gas):
     particles, box = gas
     particles = wj.scenes.thermal_velocities(particles, 1.0, seed=6)

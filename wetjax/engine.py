@@ -24,9 +24,10 @@ from .state import Books, SimState
 
 
 class PairGeometry(NamedTuple):
-    """Geometry of the Dense neighbour slots, all (N, K): partner index (clamped), whether the slot
-    is a real pair that can act (at least one disk mobile), the components of r_i - r_j, the
-    distance, the contact distance and the reduced radius."""
+    """Geometry of the Dense neighbour slots, all slot-major (K, N) like
+    :class:`~wetjax.neighbors.Slots`: partner index, whether the slot is a real pair that can
+    act (at least one disk mobile), the components of r_i - r_j, the distance, the contact
+    distance, the reduced radius and both radii."""
 
     partner: jax.Array
     active: jax.Array
@@ -40,26 +41,31 @@ class PairGeometry(NamedTuple):
 
 
 @jax.custom_jvp
-def row_sum(a: jax.Array) -> jax.Array:
-    """Sum over the neighbour slots (axis 1) as unrolled column adds: one elementwise loop
-    fusion. XLA's CPU backend otherwise hands some (N, K) reductions to a library kernel that
-    measured 5-10x slower for these shapes (K ~ 10).
+def slot_sum(a: jax.Array) -> jax.Array:
+    """Sum over a disk's slots (axis 0 of a slot-major (K, N) array) as K - 1 adds of contiguous
+    rows: one elementwise fusion, vectorised over the disks.
 
     Its tangent is a plain ``jnp.sum``, whose transpose (reverse mode) is one broadcast: the
-    transpose of the unrolled adds was K column pads per call, 32 small fusions per step that
-    took ~20 % of a gradient's time."""
-    if a.shape[1] > 32:
-        return jnp.sum(a, axis=1)
-    out = a[:, 0]
-    for k in range(1, a.shape[1]):
-        out = out + a[:, k]
+    transpose of the unrolled adds was K pads per call, small fusions that took ~20 % of a
+    gradient's time."""
+    if a.shape[0] > 32:
+        return jnp.sum(a, axis=0)
+    out = a[0]
+    for k in range(1, a.shape[0]):
+        out = out + a[k]
     return out
 
 
-@row_sum.defjvp
-def _row_sum_jvp(primals, tangents):
+@slot_sum.defjvp
+def _slot_sum_jvp(primals, tangents):
     (a,), (da,) = primals, tangents
-    return row_sum(a), jnp.sum(da, axis=1)
+    return slot_sum(a), jnp.sum(da, axis=0)
+
+
+def slot_major(mask):
+    """A bridge mask in the state's (N, K) layout as the step's slot-major (K, N) (and back: the
+    transpose is its own inverse). None stays None."""
+    return None if mask is None else mask.T
 
 
 def gather(values: jax.Array, index: jax.Array) -> jax.Array:
@@ -68,32 +74,37 @@ def gather(values: jax.Array, index: jax.Array) -> jax.Array:
 
 
 def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeometry:
-    """Geometry of every neighbour slot. Per step only the partner's x and y are gathered (the
-    contact distance, reduced radius and pairability are the list's :class:`~wetjax.neighbors.
-    Slots`), as separate 1-D arrays: on XLA's CPU backend that is several times faster than
-    gathering rows of an (N, 2) array. Pass positions that are already materialised (the step
-    passes the columns its rebuild ``cond`` returns): otherwise XLA fuses their producer (the
-    Gear predictor) into every gather and recomputes it per slot."""
-    x, y = position[:, 0], position[:, 1]
+    """Geometry of every neighbour slot. ``position`` is (N, 2) or a pair of columns (x, y).
+
+    Per step only the partner's x and y are gathered (the contact distance, reduced radius and
+    pairability are the list's :class:`~wetjax.neighbors.Slots`), as separate 1-D arrays: on
+    XLA's CPU backend that is several times faster than gathering rows of an (N, 2) array. The
+    step passes materialised, contiguous columns (a loop carry): otherwise XLA fuses their
+    producer (the Gear predictor) into every gather and recomputes it per slot, and gathers from
+    a stride-2 column of an (N, 2) array cost ~20 % more (one-off kernel measurement)."""
+    x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
     j = slots.partner
-    dx, dy = boundary.displacement_xy(x[:, None] - gather(x, j), y[:, None] - gather(y, j))
-    r2 = dx * dx + dy * dy
-    active = slots.pairable & (r2 > 0)
-    r = jnp.sqrt(jnp.where(active, r2, 1.0))
+    dx, dy = boundary.displacement_xy(x[None, :] - gather(x, j), y[None, :] - gather(y, j))
+    # the smallest normal number keeps r > 0 (and every 1/r finite) in empty slots, whose
+    # partner is disk 0 (and so disk 0 itself in its own); it changes no real distance. The
+    # force then needs no per-step mask beyond the precomputed pairability: an intermediate
+    # used by several consumers is a buffer of its own (one more pass over the slots).
+    r = jnp.sqrt(dx * dx + dy * dy + jnp.finfo(dx.dtype).tiny)
+    active = slots.pairable
     # radius_j is a gather XLA removes unless a bridge law uses it (Soulie)
     return PairGeometry(j, active, dx, dy, r, slots.contact, slots.reduced_radius,
-                        radius[:, None], gather(radius, j))
+                        radius[None, :], gather(radius, j))
 
 
 class Evaluation(NamedTuple):
     """Everything one force evaluation produces. Fields a caller does not use are removed by XLA.
 
     force: (N, 2) total force (mobile disks; zero on immobile ones).
-    bridges: (N, K) updated mask (None in a dry scene).
+    bridges: (K, N) updated mask, slot-major (None in a dry scene).
     formed, ruptured: numbers of bridges formed / ruptured in this evaluation.
     rupture_loss: bridge energy removed by the ruptures (f_LB S_c each, minimal model).
     body_force, damping_force: (N, 2) parts of the force (for the energy books; None if absent).
-    pair_magnitude: (N, K) total central pair force magnitude along e_ij (for the stress).
+    pair_magnitude: (K, N) total central pair force magnitude along e_ij (for the stress).
     pair_energy: total pair + bridge + wall potential energy.
     """
 
@@ -121,11 +132,13 @@ def evaluate(
     slots: neighbors.Slots,
     old_bridges,
     hysteresis: bool = True,
+    columns: tuple[jax.Array, jax.Array] | None = None,
 ) -> Evaluation:
-    """Forces on all disks at (position, velocity). With ``hysteresis`` the bridge mask is first
-    updated from this geometry (formation on contact, rupture beyond S_c); without, the given
-    mask is used as it is."""
-    g = pair_geometry(scene.boundary, position, radius, slots)
+    """Forces on all disks at (position, velocity). ``old_bridges`` is slot-major (K, N), like
+    ``slots``. With ``hysteresis`` the bridge mask is first updated from this geometry
+    (formation on contact, rupture beyond S_c); without, the given mask is used as it is.
+    ``columns``: the same positions as materialised (x, y) columns, for the pair geometry."""
+    g = pair_geometry(scene.boundary, position if columns is None else columns, radius, slots)
     zero = jnp.zeros((), position.dtype)
     f_rep, u_rep = scene.repulsion.pair(g.r, g.contact, g.reduced_radius, params)
     magnitude = jnp.where(g.active, f_rep, 0.0)
@@ -148,30 +161,30 @@ def evaluate(
         formed_mask = new_bridges & ~old_bridges
         ruptured_mask = old_bridges & ~new_bridges
         # per-disk row sums first (one elementwise fusion each), then one short reduction
-        formed = jnp.sum(row_sum(formed_mask.astype(jnp.int32))) // 2
-        ruptured_per_disk = row_sum(ruptured_mask.astype(jnp.int32))
+        formed = jnp.sum(slot_sum(formed_mask.astype(jnp.int32))) // 2
+        ruptured_per_disk = slot_sum(ruptured_mask.astype(jnp.int32))
         ruptured = jnp.sum(ruptured_per_disk) // 2
         each = law.rupture_energy(params)
         if each is not None:  # one product instead of a second pass over the slots
             rupture_loss = each * ruptured.astype(position.dtype)
         else:
-            rupture_loss = 0.5 * jnp.sum(row_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
+            rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
 
     damping_force = None
     ex, ey = g.dx / g.r, g.dy / g.r
     if scene.damping:
         j = g.partner
-        dvx = velocity[:, 0][:, None] - gather(velocity[:, 0], j)
-        dvy = velocity[:, 1][:, None] - gather(velocity[:, 1], j)
+        dvx = velocity[:, 0][None, :] - gather(velocity[:, 0], j)
+        dvy = velocity[:, 1][None, :] - gather(velocity[:, 1], j)
         touching = g.active & (g.r < g.contact)
         damp = jnp.where(touching, F.normal_damping(dvx * ex + dvy * ey, g.contact, params), 0.0)
         magnitude = magnitude + damp
-        damping_force = jnp.stack([jnp.sum(damp * ex, 1), jnp.sum(damp * ey, 1)], -1)
+        damping_force = jnp.stack([jnp.sum(damp * ex, 0), jnp.sum(damp * ey, 0)], -1)
 
     # materialise the per-slot coefficient once: otherwise XLA's loop fusion recomputes the
     # whole pair chain (gathers, sqrt, force law) separately for the x and the y sum
     coef, dx, dy = jax.lax.optimization_barrier((magnitude / g.r, g.dx, g.dy))
-    force = jnp.stack([row_sum(coef * dx), row_sum(coef * dy)], -1)
+    force = jnp.stack([slot_sum(coef * dx), slot_sum(coef * dy)], -1)
     energy = 0.5 * energy
 
     body = None
@@ -220,7 +233,7 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
         state.mass,
         state.mobile,
         state.slots,
-        state.bridges,
+        slot_major(state.bridges),
         hysteresis=False,
     )
 
@@ -242,7 +255,7 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
         need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
 
     def materialised():
-        return jnp.stack([position[:, 0] + 0.0, position[:, 1] + 0.0], -1)
+        return position[:, 0] + 0.0, position[:, 1] + 0.0
 
     def rebuild(_):
         columns = materialised()
@@ -262,8 +275,40 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     return jax.lax.cond(need, rebuild, keep, None)
 
 
+def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, slots, old_mask,
+              reference, rebuilt, lost) -> SimState:
+    """The state one step on: forces at the predicted positions (``columns``: the same, as
+    materialised (x, y) columns) with the given list and bridge mask, then the corrector.
+    ``old_mask`` and the returned state's bridges are slot-major (K, N). ``rebuilt``/``lost``
+    (None: no rebuild in this step's books) count a rebuild made for this step."""
+    dt = params.dt
+    velocity = predicted[1]
+    ev = evaluate(scene, params, predicted[0], velocity, state.radius, state.mass, state.mobile,
+                  slots, old_mask, columns=columns)
+    acceleration = ev.force / state.mass[:, None]
+    derivatives = integrators.correct(scene.integrator, predicted, acceleration, dt)
+    books = _update_books(scene, state.books, ev, velocity, derivatives[1], dt, params, rebuilt,
+                          lost)
+    return state.replace(
+        derivatives=derivatives,
+        neighbors=nbrs,
+        slots=slots,
+        reference_position=reference,
+        bridges=ev.bridges,
+        ruptures_per_disk=(
+            None if ev.bridges is None else state.ruptures_per_disk + ev.ruptured_per_disk
+        ),
+        time=state.time + dt,
+        step=state.step + 1,
+        books=books,
+    )
+
+
 def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
-    """The compiled-once step ``step(state, params) -> state`` for this scene.
+    """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
+    rebuild decision (a ``lax.cond`` per step). The forward runner's fast path is
+    :func:`make_unchecked_steps`; this step is what reverse mode and the checked re-run of a
+    doubtful block use.
 
     axis_name: the vmap axis name when the step runs batched, so the batch shares one
     neighbour-rebuild decision.
@@ -272,52 +317,19 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
     re-runs a block with checked steps only when the block looks bad (see ``advance``): the
     per-step check costs ~10 % of a step.
     """
-    gear = scene.integrator == "gear5"
 
     def step(state: SimState, params) -> SimState:
-        dt = params.dt
-        if gear:
-            predicted = integrators.gear_predict(state.derivatives, dt)
-        else:
-            predicted = integrators.verlet_drift(state.derivatives, dt)
-        position, velocity = predicted[0], predicted[1]
-        nbrs, slots, old_mask, reference, rebuilt, lost, position = _maybe_rebuild(
-            scene, state, position, axis_name)
-        ev = evaluate(
-            scene,
-            params,
-            position,
-            velocity,
-            state.radius,
-            state.mass,
-            state.mobile,
-            slots,
-            old_mask,
-        )
-        acceleration = ev.force / state.mass[:, None]
-        if gear:
-            derivatives = integrators.gear_correct(predicted, acceleration, dt)
-        else:
-            derivatives = integrators.verlet_kick(predicted, acceleration, dt)
-        v_new = derivatives[1]
-        books = _update_books(scene, state.books, ev, velocity, v_new, dt, params, rebuilt, lost)
-        new = state.replace(
-            derivatives=derivatives,
-            neighbors=nbrs,
-            slots=slots,
-            reference_position=reference,
-            bridges=ev.bridges,
-            ruptures_per_disk=(
-                None if ev.bridges is None else state.ruptures_per_disk + ev.ruptured_per_disk
-            ),
-            time=state.time + dt,
-            step=state.step + 1,
-            books=books,
-        )
+        predicted = integrators.predict(scene.integrator, state.derivatives, params.dt)
+        nbrs, slots, old_mask, reference, rebuilt, lost, columns = _maybe_rebuild(
+            scene, state, predicted[0], axis_name)
+        new = _advanced(scene, state, params, predicted, columns, nbrs, slots,
+                        slot_major(old_mask), reference, rebuilt, lost)
+        new = new.replace(bridges=slot_major(new.bridges))
         # unstable: non-finite values, or a disk jumping more than its radius in one step (the
         # blow-up of a too-large dt, caught long before it overflows to inf)
         if not checked:
             return new
+        derivatives = new.derivatives
         jump = jnp.sum((derivatives[0] - state.derivatives[0]) ** 2, axis=-1)
         sane = jnp.all(jump < state.radius**2)
         good = jnp.all(jnp.isfinite(derivatives)) & sane & (state.failed_step < 0)
@@ -328,6 +340,75 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
         return out.replace(failed_step=failed.astype(state.failed_step.dtype))
 
     return step
+
+
+def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
+    """``steps(state, params, n)``: n unchecked steps, the forward runner's fast path.
+
+    Same steps as :func:`make_step` (``checked=False``), arranged so that no step carries a
+    ``lax.cond``: an inner ``while_loop`` steps while no disk's next predicted position is more
+    than skin/2 from the last rebuild, and an outer loop rebuilds (at those predicted positions,
+    as the per-step ``cond`` would) and resumes. The next step's predicted positions are a loop
+    carry, so the force evaluation gathers from a buffer instead of recomputing the predictor per
+    slot. A per-step ``cond`` cost ~5 us per step for 506 dry disks and ~10 us wet (one-off
+    measurement): more than its force kernel's gathers gained from it.
+
+    Not reverse-differentiable (``while_loop``); reverse mode uses :func:`make_step`. Under vmap
+    with ``axis_name`` the batch shares every rebuild decision, so the loops stay unbatched.
+    """
+    integrator = scene.integrator
+
+    def need_rebuild(state, position):
+        moved = neighbors.max_moved_squared(scene.boundary, position, state.reference_position)
+        need = moved > (0.5 * state.skin) ** 2
+        if axis_name is not None:
+            need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+        return need
+
+    def rebuilt(state, columns):
+        position = jnp.stack(columns, -1)
+        nbrs = neighbors.rebuild(scene.boundary, state.cutoff, state.skin, position,
+                                 state.neighbors)
+        slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
+        books = state.books._replace(rebuilds=state.books.rebuilds + 1)
+        mask = None
+        if state.bridges is not None:  # slot-major in these loops
+            mask = bridge_ops.remap(state.neighbors.idx, slot_major(state.bridges), nbrs.idx)
+            lost = (jnp.sum(state.bridges) - jnp.sum(mask)) // 2
+            books = books._replace(lost_bridges=books.lost_bridges + lost.astype(jnp.int32))
+        return state.replace(neighbors=nbrs, slots=slots, bridges=slot_major(mask),
+                             reference_position=position, books=books)
+
+    def steps(state: SimState, params, n: int) -> SimState:
+        dt = params.dt
+
+        def next_columns(state):
+            position = integrators.predicted_position(integrator, state.derivatives, dt)
+            return (position[:, 0], position[:, 1]), need_rebuild(state, position)
+
+        def one_step(carry):
+            state, columns, k, _ = carry
+            predicted = integrators.predict(integrator, state.derivatives, dt)
+            new = _advanced(scene, state, params, predicted, columns, state.neighbors,
+                            state.slots, state.bridges, state.reference_position, None, None)
+            columns, need = next_columns(new)
+            return new, columns, k + 1, need
+
+        def segment(carry):
+            state, columns, k, need = carry
+            state = jax.lax.cond(need, rebuilt, lambda s, c: s, state, columns)
+            return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
+                                      (state, columns, k, jnp.asarray(False)))
+
+        # the loops carry the bridge mask slot-major, like the slots: two transposes per call
+        # instead of two per step
+        state = state.replace(bridges=slot_major(state.bridges))
+        columns, need = next_columns(state)
+        carry = (state, columns, jnp.int32(0), need)
+        state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
+        return state.replace(bridges=slot_major(state.bridges))
+
+    return steps
 
 
 def powers(scene: Scene, ev: Evaluation, v_predicted, v_new, params):
@@ -345,14 +426,15 @@ def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, l
     so it pays for none of their scalar updates (each a kernel of its own in the step)."""
     p_inj, p_drag, p_damp = powers(scene, ev, v_pred, v_new, params)
     trap = lambda prev, now: 0.5 * dt * (prev + now)  # noqa: E731
-    changes = {"rebuilds": books.rebuilds + rebuilt}
+    changes = {} if rebuilt is None else {"rebuilds": books.rebuilds + rebuilt}
     if scene.bridges is not None:
         changes.update(
             bridges_formed=books.bridges_formed + ev.formed,
             bridges_ruptured=books.bridges_ruptured + ev.ruptured,
             rupture=books.rupture + ev.rupture_loss,
-            lost_bridges=books.lost_bridges + lost,
         )
+        if lost is not None:
+            changes["lost_bridges"] = books.lost_bridges + lost
     if ev.body_force is not None:
         changes.update(injected=books.injected + trap(books.power_injected, p_inj),
                        power_injected=p_inj)
@@ -417,11 +499,13 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
 
         return select_advance
 
+    unchecked = make_unchecked_steps(scene, axis_name)
+
     def advance(state, params, steps: int):
         block = _block_length(steps)
 
         def one_block(s, _):
-            trial = scan(fast, s, params, block)
+            trial = unchecked(s, params, block)
             good = block_is_sane(s, trial, axis_name)
             return jax.lax.cond(good, lambda: trial, lambda: scan(safe, s, params, block)), None
 

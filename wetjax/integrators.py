@@ -23,13 +23,20 @@ def taylor_coefficient(i: int, dt):
     return dt**i / math.factorial(i)
 
 
+def gear_predict_position(derivatives: jax.Array, dt) -> jax.Array:
+    """The predicted position alone (eq. 1.6), the same expression as in :func:`gear_predict`."""
+    r, v, a, b, c = derivatives
+    c1, c2, c3, c4 = (taylor_coefficient(i, dt) for i in (1, 2, 3, 4))
+    return r + v * c1 + a * c2 + b * c3 + c * c4
+
+
 def gear_predict(derivatives: jax.Array, dt) -> jax.Array:
     """Taylor predictor of eqs. 1.6-1.10 on the stack ``(5, N, 2)`` of r, v, a, b, c."""
     r, v, a, b, c = derivatives
     c1, c2, c3, c4 = (taylor_coefficient(i, dt) for i in (1, 2, 3, 4))
     return jnp.stack(
         [
-            r + v * c1 + a * c2 + b * c3 + c * c4,
+            gear_predict_position(derivatives, dt),
             v + a * c1 + b * c2 + c * c3,
             a + b * c1 + c * c2,
             b + c * c1,
@@ -79,6 +86,33 @@ def verlet_drift(derivatives: jax.Array, dt) -> jax.Array:
     r, v, a = derivatives
     v_half = v + 0.5 * dt * a
     return jnp.stack([r + dt * v_half, v_half, a])
+
+
+def verlet_drift_position(derivatives: jax.Array, dt) -> jax.Array:
+    """r(t+dt) of :func:`verlet_drift` alone (the same expression)."""
+    r, v, a = derivatives
+    return r + dt * (v + 0.5 * dt * a)
+
+
+def predicted_position(integrator: str, derivatives: jax.Array, dt) -> jax.Array:
+    """The position at which the next step evaluates its forces."""
+    if integrator == "gear5":
+        return gear_predict_position(derivatives, dt)
+    return verlet_drift_position(derivatives, dt)
+
+
+def predict(integrator: str, derivatives: jax.Array, dt) -> jax.Array:
+    """The predicted (Gear) or drifted (Verlet) derivative stack."""
+    if integrator == "gear5":
+        return gear_predict(derivatives, dt)
+    return verlet_drift(derivatives, dt)
+
+
+def correct(integrator: str, predicted: jax.Array, acceleration: jax.Array, dt) -> jax.Array:
+    """The corrected (Gear) or kicked (Verlet) derivative stack."""
+    if integrator == "gear5":
+        return gear_correct(predicted, acceleration, dt)
+    return verlet_kick(predicted, acceleration, dt)
 
 
 def verlet_kick(drifted: jax.Array, acceleration: jax.Array, dt) -> jax.Array:

@@ -104,14 +104,18 @@ def max_moved_squared(boundary, position, reference):
 
 
 class Slots(NamedTuple):
-    """Per-slot constants of a Dense neighbour list, (N, K) each, fixed between rebuilds.
+    """Per-slot constants of a Dense neighbour list, fixed between rebuilds, in *slot-major*
+    layout: (K, N), row k holding every disk's k-th slot (the transpose of ``idx``).
 
     partner: the partner's index (uint32, 0 in empty slots: gathers need no clamp and no
     negative-index wrap); pairable: a real slot whose pair can act (at least one disk mobile);
     contact: Ri + Rj; reduced_radius: Ri Rj / (Ri + Rj) (the stiffness prefactor of section 1.2.2).
 
-    Computing these once per rebuild instead of once per step leaves two gathers per slot and
-    step (x and y of the partner) where there were five."""
+    Why: computing these once per rebuild leaves two gathers per slot and step (x and y of the
+    partner) where there were five; and in slot-major layout the sum over a disk's slots adds
+    K contiguous rows, which XLA's CPU backend vectorises over disks, where the (N, K) layout
+    made it a strided walk over 8-10 slots (force kernel alone, N = 506 dry: 24.5 -> 16.0 us,
+    one-off measurement)."""
 
     partner: jax.Array
     pairable: jax.Array
@@ -120,15 +124,17 @@ class Slots(NamedTuple):
 
 
 def slots(radius, mobile, idx) -> Slots:
-    """The :class:`Slots` of list ``idx`` for these radii and mobility (any leading batch axes)."""
+    """The :class:`Slots` of list ``idx`` (N, K) for these radii and mobility (any leading batch
+    axes; the result is (..., K, N))."""
     radius, mobile, idx = jnp.asarray(radius), jnp.asarray(mobile), jnp.asarray(idx)
     if idx.ndim > 2:
         return jax.vmap(slots)(radius, mobile, idx)
     n = radius.shape[0]
+    idx = idx.T
     valid = idx < n
     j = jnp.where(valid, idx, 0).astype(jnp.uint32)
-    ri = radius[:, None]
+    ri = radius[None, :]
     rj = radius.at[j].get(mode="promise_in_bounds")
     contact = ri + rj
-    pairable = valid & (mobile[:, None] | mobile.at[j].get(mode="promise_in_bounds"))
+    pairable = valid & (mobile[None, :] | mobile.at[j].get(mode="promise_in_bounds"))
     return Slots(j, pairable, contact, ri * rj / contact)

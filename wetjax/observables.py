@@ -79,7 +79,7 @@ def _static_stress_per_disk(scene, state, params):
     g = ev.geometry
     f = jnp.where(g.active, ev.pair_magnitude / g.r, 0.0)  # F_ij = f d, d = r_i - r_j
     d = (g.dx, g.dy)
-    comp = [[0.5 * jnp.sum(f * d[a] * d[b], axis=1) for b in range(2)] for a in range(2)]
+    comp = [[0.5 * jnp.sum(f * d[a] * d[b], axis=0) for b in range(2)] for a in range(2)]
     return jnp.stack([jnp.stack(row, -1) for row in comp], -2)
 
 

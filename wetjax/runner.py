@@ -104,12 +104,13 @@ def _assemble(
     slots = neighbors.slots(radius, mobile, nbrs.idx)
     if scene.bridges is not None:
         g = engine.pair_geometry(scene.boundary, position, radius, slots)
-        bridges = g.active & (g.r <= g.contact)  # disks in contact start bridged
+        bridges = (g.active & (g.r <= g.contact)).T  # disks in contact start bridged
         ruptures = jnp.zeros(position.shape[0], jnp.int32)
 
     def acceleration(r, v):
         ev = engine.evaluate(
-            scene, params, r, v, radius, mass, mobile, slots, bridges, hysteresis=False
+            scene, params, r, v, radius, mass, mobile, slots, engine.slot_major(bridges),
+            hysteresis=False
         )
         return ev.force / mass[:, None]
 
