@@ -238,8 +238,9 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
     )
 
 
-def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
+def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name, slot_major_mask=False):
     """Rebuild the neighbour list (and remap the bridges) if any disk moved more than skin/2.
+    ``slot_major_mask``: the state's bridge mask is slot-major (K, N) and stays so.
 
     Returns (list, slot constants, bridge mask, reference positions, rebuilt, lost bridges,
     positions). The positions come out of the ``cond`` as a materialised buffer (copied inside
@@ -263,9 +264,11 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
         slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
         if state.bridges is None:
             return nbrs, slots, None, position, jnp.int32(1), jnp.int32(0), columns
-        mask = bridge_ops.remap(state.neighbors.idx, state.bridges, nbrs.idx)
+        layout = slot_major if slot_major_mask else (lambda m: m)
+        mask = bridge_ops.remap(state.neighbors.idx, layout(state.bridges), nbrs.idx)
         lost = jnp.sum(state.bridges) - jnp.sum(mask)
-        return nbrs, slots, mask, position, jnp.int32(1), (lost // 2).astype(jnp.int32), columns
+        return (nbrs, slots, layout(mask), position, jnp.int32(1),
+                (lost // 2).astype(jnp.int32), columns)
 
     def keep(_):
         columns = materialised()
@@ -304,7 +307,8 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
     )
 
 
-def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
+def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
+              slot_major_state: bool = False):
     """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
     rebuild decision (a ``lax.cond`` per step). The forward runner's fast path is
     :func:`make_unchecked_steps`; this step is what reverse mode and the checked re-run of a
@@ -316,15 +320,19 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True):
     disk jumping more than its radius). The runner advances blocks of unchecked steps and
     re-runs a block with checked steps only when the block looks bad (see ``advance``): the
     per-step check costs ~10 % of a step.
+    slot_major_state: the state's bridge mask is slot-major (K, N) in and out, as inside the
+    runner's loops (see :func:`make_advance`); otherwise it is the state's (N, K), transposed
+    twice per step.
     """
+    layout = (lambda m: m) if slot_major_state else slot_major
 
     def step(state: SimState, params) -> SimState:
         predicted = integrators.predict(scene.integrator, state.derivatives, params.dt)
         nbrs, slots, old_mask, reference, rebuilt, lost, columns = _maybe_rebuild(
-            scene, state, predicted[0], axis_name)
+            scene, state, predicted[0], axis_name, slot_major_state)
         new = _advanced(scene, state, params, predicted, columns, nbrs, slots,
-                        slot_major(old_mask), reference, rebuilt, lost)
-        new = new.replace(bridges=slot_major(new.bridges))
+                        layout(old_mask), reference, rebuilt, lost)
+        new = new.replace(bridges=layout(new.bridges))
         # unstable: non-finite values, or a disk jumping more than its radius in one step (the
         # blow-up of a too-large dt, caught long before it overflows to inf)
         if not checked:
@@ -475,11 +483,14 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     with a select: the state stays at the block's start (the last good state known) and
     ``failed_step`` is the block's first step, so a pure run locates a failure to within
     ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step)."""
-    fast = make_step(scene, axis_name, checked=False)
-    safe = make_step(scene, axis_name, checked=True)
+    fast = make_step(scene, axis_name, checked=False, slot_major_state=True)
+    safe = make_step(scene, axis_name, checked=True, slot_major_state=True)
 
     def scan(step, state, params, n):
-        return jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+        """n steps of a slot-major ``step`` on a state in the usual layout."""
+        state = state.replace(bridges=slot_major(state.bridges))
+        state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+        return state.replace(bridges=slot_major(state.bridges))
 
     if differentiated:
         step = jax.checkpoint(fast)
