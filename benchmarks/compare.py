@@ -306,7 +306,8 @@ def main(argv=None) -> int:
                     help="run the replicas one after another instead of vmapped")
     ap.add_argument("--sizes", default="506")
     ap.add_argument("--only", default="", help="comma-separated row names to run")
-    ap.add_argument("--out", default=os.path.join(HERE, "compare.json"))
+    ap.add_argument("--out", help="JSON file (default: compare.json for N = 506 alone, "
+                    "cost_growth.json for --sizes)")
     args = ap.parse_args(argv)
     if args.case == "wetjax":
         print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
@@ -375,6 +376,9 @@ def main(argv=None) -> int:
            "command": "python benchmarks/compare.py" + (f" --sizes {args.sizes}"
                                                         if args.sizes != "506" else ""),
            "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    if args.out is None:
+        args.out = os.path.join(HERE, "compare.json" if args.sizes == "506" else
+                                "cost_growth.json")
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
     if args.sizes == "506" and not only:
