@@ -1,6 +1,9 @@
 """The step: pair geometry, force evaluation and the integrator composed into one pure function.
 
-``make_step(scene)`` assembles the step from exactly the parts the scene names. Timing of the
+``make_step(scene)`` assembles the step from exactly the parts the scene names;
+``make_unchecked_steps`` arranges the same steps for the forward runner (rebuilds between
+``while_loop`` segments instead of a ``cond`` in every step) and ``make_advance`` adds the
+block-wise stability check. Per-slot arrays are slot-major, (K, N). Timing of the
 bridge decisions (a deliberate choice, see docs/design.md): the mask is updated from the
 *predicted* geometry of the step, immediately before the force of that same step is evaluated
 with it. A bridge therefore pulls from the first force evaluation at contact and stops pulling at
