@@ -3,7 +3,8 @@
 The mask has the shape of the Dense neighbour list, ``(N, K)``: ``mask[i, k]`` says whether disk i
 is bridged to disk ``idx[i, k]``. Both directions of a pair are stored and updated from the same
 (symmetric) geometry, so they always agree. A neighbour rebuild reorders the slots; ``remap``
-carries each bridge to its new slot.
+carries each bridge to its new slot. Inside the step the mask is used transposed, slot-major
+(K, N), like the other per-slot arrays (``engine.slot_major``).
 """
 
 from __future__ import annotations

@@ -360,9 +360,10 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
     ``lax.cond``: an inner ``while_loop`` steps while no disk's next predicted position is more
     than skin/2 from the last rebuild, and an outer loop rebuilds (at those predicted positions,
     as the per-step ``cond`` would) and resumes. The next step's predicted positions are a loop
-    carry, so the force evaluation gathers from a buffer instead of recomputing the predictor per
-    slot. A per-step ``cond`` cost ~5 us per step for 506 dry disks and ~10 us wet (one-off
-    measurement): more than its force kernel's gathers gained from it.
+    carry (two contiguous columns), so the force evaluation gathers from buffers instead of
+    recomputing the predictor per slot. In one-off A/B runs this loop alone bought nothing
+    measurable against the per-step ``cond`` (506 dry disks, 37 against 36-38 us per step); with
+    the slot-major arrays and the carried columns the wet step went 87 -> 47 us.
 
     Not reverse-differentiable (``while_loop``); reverse mode uses :func:`make_step`. Under vmap
     with ``axis_name`` the batch shares every rebuild decision, so the loops stay unbatched.
