@@ -81,3 +81,35 @@ def test_replicas_bad_input_is_refused_before_any_process_starts():
         wj.cores.run_replicas(scene, particles, wj.Params(dt=10.0), 10)  # beyond stable dt
     with pytest.raises(wj.InvalidInputError, match="cores"):
         wj.cores.use_cores([])
+
+
+def test_replicas_checkpoint_and_resume_bit_identically(tmp_path):
+    """run_replicas with a checkpoint folder: an ensemble stopped half-way and called again
+    continues each replica where it stopped and ends exactly where an uninterrupted run ends;
+    a checkpoint made for other parameters is refused."""
+    import jax
+    import numpy as np
+    import pytest
+
+    import wetjax as wj
+
+    particles, box = wj.scenes.random_box(30, 0.5, seed=4)
+    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=2)
+    scene = wj.Scene(box, bridges="minimal", drag=True, record=("kinetic_energy",))
+    params = wj.Params(dt=5e-4, drag=np.array([0.1, 0.3]), rupture_separation=0.05)
+    kw = {"record_every": 100, "chunk_steps": 200, "processes": 2}
+    whole = wj.cores.run_replicas(scene, particles, params, 600, **kw)
+    folder = tmp_path / "ensemble"
+    half = wj.cores.run_replicas(scene, particles, params, 200, checkpoint_dir=folder, **kw)
+    assert sorted(p.name for p in folder.iterdir()) == ["replica-0.npz", "replica-1.npz"]
+    assert all(int(r.state.step) == 200 for r in half)
+    resumed = wj.cores.run_replicas(scene, particles, params, 600, checkpoint_dir=folder, **kw)
+    for a, b in zip(resumed, whole, strict=True):
+        for x, y in zip(jax.tree_util.tree_leaves(a.state), jax.tree_util.tree_leaves(b.state),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_array_equal(a["kinetic_energy"], b["kinetic_energy"])
+        assert a["kinetic_energy"].shape == (6,)
+    with pytest.raises(wj.InvalidInputError, match="other parameters"):
+        wj.cores.run_replicas(scene, particles, params.replace(drag=np.array([0.1, 0.4])), 600,
+                              checkpoint_dir=folder, **kw)

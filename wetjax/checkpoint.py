@@ -52,9 +52,13 @@ def pack(state: SimState, metadata: dict | None = None) -> dict:
     return arrays
 
 
-def save(path: str, state: SimState, metadata: dict | None = None) -> None:
-    """Write ``state`` to ``path`` atomically (temp file + fsync + rename)."""
+def save(path: str, state: SimState, metadata: dict | None = None,
+         extra: dict | None = None) -> None:
+    """Write ``state`` to ``path`` atomically (temp file + fsync + rename). ``extra``: more named
+    arrays to keep with it (records so far, say), read back by :func:`load_extra`."""
     arrays = pack(state, metadata)
+    for name, value in (extra or {}).items():
+        arrays[f"extra:{name}"] = np.asarray(value)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=folder)
@@ -73,6 +77,12 @@ def save(path: str, state: SimState, metadata: dict | None = None) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def load_extra(path: str) -> dict:
+    """The ``extra`` arrays :func:`save` kept with the state."""
+    with np.load(path) as data:
+        return {k[len("extra:"):]: data[k] for k in data.files if k.startswith("extra:")}
 
 
 def metadata(path: str) -> dict:

@@ -81,17 +81,61 @@ def _take(params, i: int, batch: int):
 
 def _worker(task):
     """One process (already confined to its core by WETJAX_CORES at ``import wetjax``): run its
-    replicas one after the other."""
-    _core, scene, jobs, steps, state_kw, run_kw = task
+    replicas one after the other, chunk by chunk, checkpointing each replica after every chunk
+    when a folder is given (and resuming from a checkpoint found there)."""
+    _core, scene, jobs, steps, state_kw, run_kw, folder = task
     from . import checkpoint, runner
 
     out = []
     for index, particles, params in jobs:
-        state = runner.initial_state(scene, particles, params, **state_kw)
-        res = runner.run(scene, state, params, steps, **run_kw)
-        records = {k: np.asarray(v) for k, v in res.records.items()}
-        out.append((index, checkpoint.pack(res.state), records))
+        path = None if folder is None else _replica_path(folder, index)
+        identity = _check_identity(path, index, params)
+        records: list[dict] = []
+        if path is not None and os.path.exists(path):
+            state = checkpoint.load(path, scene)
+            kept = checkpoint.load_extra(path)
+            if kept:
+                records.append(kept)
+        else:
+            state = runner.initial_state(scene, particles, params, **state_kw)
+        every, chunk = run_kw["record_every"], run_kw["chunk_steps"]
+        if every:  # whole record intervals per chunk, as wetjax.run makes them
+            chunk = max(every, (chunk // every) * every)
+        while int(state.step) < steps:
+            n = min(chunk, steps - int(state.step))
+            res = runner.run(scene, state, params, n, record_every=every, chunk_steps=chunk)
+            state = res.state
+            records.append({k: np.asarray(v) for k, v in res.records.items()})
+            if path is not None:
+                checkpoint.save(path, state, identity, extra=_joined(records))
+        out.append((index, checkpoint.pack(state), _joined(records)))
     return out
+
+
+def _replica_path(folder: str, index: int) -> str:
+    return os.path.join(folder, f"replica-{index}.npz")
+
+
+def _check_identity(path: str | None, index: int, params) -> dict:
+    """The metadata a replica's checkpoint carries (its index and parameters); raises if the
+    checkpoint at ``path`` was written for another replica or other parameters."""
+    from . import checkpoint
+
+    identity = {"replica": index,
+                "params": {k: float(np.asarray(v)) for k, v in params._asdict().items()}}
+    if path is not None and os.path.exists(path):
+        found = checkpoint.metadata(path)
+        if found != identity:
+            raise InvalidInputError(
+                f"{path} was written for another replica or other parameters "
+                f"({found} against {identity}); use another checkpoint folder")
+    return identity
+
+
+def _joined(records: list[dict]) -> dict:
+    if not records:
+        return {}
+    return {k: np.concatenate([r[k] for r in records]) for k in records[0]}
 
 
 def _serve(task, send) -> None:
@@ -117,6 +161,7 @@ def run_replicas(
     chunk_steps: int = 10_000,
     skin: float | None = None,
     check_dt: bool = True,
+    checkpoint_dir: str | None = None,
 ) -> list:
     """Run independent replicas, spread over worker processes, one per core.
 
@@ -129,6 +174,12 @@ def run_replicas(
     share the work (bit-identical for any ``processes``; tested). Replicas are dealt to the
     processes in turn; each process pays its own start-up and compilation (a few seconds), so
     this pays off for runs of more than a few seconds per replica.
+
+    checkpoint_dir: a folder where every replica's state and records are checkpointed after each
+    chunk (``replica-<i>.npz``). Calling again with the same folder resumes each replica where
+    it stopped (an interrupted ensemble loses at most a chunk per replica) and continues to
+    ``steps``: the result equals an uninterrupted run bit for bit (tested). A checkpoint written
+    for another replica or other parameters is refused.
     """
     from . import checkpoint
     from .parameters import Params
@@ -159,8 +210,13 @@ def run_replicas(
         raise InvalidInputError(f"processes must be >= 1, got {processes}")
     state_kw = {"skin": skin, "check_dt": check_dt}
     run_kw = {"record_every": record_every, "chunk_steps": chunk_steps}
-    tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw)
-             for k in range(processes)]
+    if checkpoint_dir is not None:
+        checkpoint_dir = os.path.abspath(os.fspath(checkpoint_dir))
+        os.makedirs(checkpoint_dir, exist_ok=True)
+        for index, _, p in jobs:  # refuse a foreign checkpoint before any process starts
+            _check_identity(_replica_path(checkpoint_dir, index), index, p)
+    tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw,
+              checkpoint_dir) for k in range(processes)]
     # spawn, not fork: a forked child would inherit this process's already-started XLA runtime.
     # Each child gets WETJAX_CORES so that it is confined before its jax starts.
     ctx = multiprocessing.get_context("spawn")
