@@ -476,57 +476,56 @@ def _block_length(steps: int) -> int:
     return max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
 
 
-def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False):
+def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
+                 checked: bool = False):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
-    that fails :func:`block_is_sane` is re-run from its start with checked steps, which stop
-    at the exact bad step and keep the last good state.
+    that fails :func:`block_is_sane` is rejected with a select: the state stays at the block's
+    start (the last good state known) and ``failed_step`` is the block's first step. The host
+    runner then re-runs its chunk with ``checked=True`` (every step checked, compiled only when
+    needed), which stops at the exact bad step and keeps the last good state.
 
-    ``differentiated=True`` (the path reverse mode goes through): no ``lax.cond`` (linearising a
-    cond keeps the residuals of both branches, zero-filled for the branch not taken). Blocks of
-    unchecked, individually rematerialised steps; a doubtful block is not re-run but rejected
-    with a select: the state stays at the block's start (the last good state known) and
-    ``failed_step`` is the block's first step, so a pure run locates a failure to within
-    ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step)."""
-    fast = make_step(scene, axis_name, checked=False, slot_major_state=True)
-    safe = make_step(scene, axis_name, checked=True, slot_major_state=True)
+    ``differentiated=True`` (the path reverse mode goes through): the blocks are scans of
+    individually rematerialised steps with a per-step rebuild ``cond`` (reverse mode cannot go
+    through the fast path's ``while_loop``), so a pure run locates a failure to within
+    ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step). No block-level ``lax.cond``
+    either way: linearising one keeps the residuals of both branches, and compiling the checked
+    re-run into every chunk cost ~2 s of compilation per scene."""
+    if checked:
+        safe = make_step(scene, axis_name, checked=True, slot_major_state=True)
 
-    def scan(step, state, params, n):
-        """n steps of a slot-major ``step`` on a state in the usual layout."""
-        state = state.replace(bridges=slot_major(state.bridges))
-        state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
-        return state.replace(bridges=slot_major(state.bridges))
+        def checked_advance(state, params, steps):
+            return _scan_steps(safe, state, params, steps)
+
+        return checked_advance
 
     if differentiated:
-        step = jax.checkpoint(fast)
+        step = jax.checkpoint(make_step(scene, axis_name, checked=False, slot_major_state=True))
 
-        def select_advance(state, params, steps):
-            block = _block_length(steps)
+        def trial_steps(state, params, n):
+            return _scan_steps(step, state, params, n)
+    else:
+        trial_steps = make_unchecked_steps(scene, axis_name)
 
-            def one_block(s, _):
-                trial = scan(step, s, params, block)
-                good = block_is_sane(s, trial, axis_name)
-                out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), trial, s)
-                failed = jnp.where(s.failed_step >= 0, s.failed_step,
-                                   jnp.where(good, -1, s.step))
-                return out.replace(failed_step=failed.astype(s.failed_step.dtype)), None
-
-            return jax.lax.scan(one_block, state, None, length=steps // block)[0]
-
-        return select_advance
-
-    unchecked = make_unchecked_steps(scene, axis_name)
-
-    def advance(state, params, steps: int):
+    def select_advance(state, params, steps):
         block = _block_length(steps)
 
         def one_block(s, _):
-            trial = unchecked(s, params, block)
+            trial = trial_steps(s, params, block)
             good = block_is_sane(s, trial, axis_name)
-            return jax.lax.cond(good, lambda: trial, lambda: scan(safe, s, params, block)), None
+            out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), trial, s)
+            failed = jnp.where(s.failed_step >= 0, s.failed_step, jnp.where(good, -1, s.step))
+            return out.replace(failed_step=failed.astype(s.failed_step.dtype)), None
 
         return jax.lax.scan(one_block, state, None, length=steps // block)[0]
 
-    return advance
+    return select_advance
+
+
+def _scan_steps(step, state, params, n):
+    """n steps of a slot-major ``step`` on a state in the usual layout."""
+    state = state.replace(bridges=slot_major(state.bridges))
+    state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+    return state.replace(bridges=slot_major(state.bridges))
 
 
 BLOCK_STEPS = 32

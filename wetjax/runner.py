@@ -259,8 +259,10 @@ def _observe(scene: Scene, state: SimState, params) -> dict:
     return out
 
 
-def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool):
-    advance = engine.make_advance(scene, axis_name=axis_name, differentiated=remat)
+def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool,
+              checked: bool = False):
+    advance = engine.make_advance(scene, axis_name=axis_name, differentiated=remat,
+                                  checked=checked)
 
     def interval(state, params):
         state = advance(state, params, every)
@@ -276,10 +278,12 @@ def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool):
 
 
 @functools.lru_cache(maxsize=128)
-def _compiled_chunk(scene: Scene, n_records: int, every: int, param_axes):
+def _compiled_chunk(scene: Scene, n_records: int, every: int, param_axes, checked: bool = False):
+    """The jitted chunk; ``checked``: every step checked (the re-run of a chunk in which a block
+    failed its sanity check, compiled only then)."""
     if param_axes is None:
-        return jax.jit(_chunk_fn(scene, n_records, every, None, False))
-    chunk = _chunk_fn(scene, n_records, every, BATCH_AXIS, False)
+        return jax.jit(_chunk_fn(scene, n_records, every, None, False, checked))
+    chunk = _chunk_fn(scene, n_records, every, BATCH_AXIS, False, checked)
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
 
 
@@ -428,7 +432,13 @@ def run(
             n_rec, k = n // every, every
         fn = _compiled_chunk(scene, n_rec, k, axes)
         new, recs = fn(state, cparams)
-        if bool(jnp.any(neighbors.overflowed(new.neighbors))):
+        overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
+        if not overflow and np.any(np.asarray(new.failed_step) >= 0):
+            # a block looked bad: re-run the chunk with every step checked (compiled only now),
+            # which finds the exact step, or shows that the block was fine after all
+            new, recs = _compiled_chunk(scene, n_rec, k, axes, True)(state, cparams)
+            overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
+        if overflow:
             mesh = sharding.mesh_of(state)
             state, extra = reallocate(scene, state, 2 * extra + 2)
             if mesh is not None:  # keep a split batch split
