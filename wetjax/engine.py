@@ -315,14 +315,14 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
     """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
     rebuild decision (a ``lax.cond`` per step). The forward runner's fast path is
     :func:`make_unchecked_steps`; this step is what reverse mode and the checked re-run of a
-    doubtful block use.
+    doubtful chunk use.
 
     axis_name: the vmap axis name when the step runs batched, so the batch shares one
     neighbour-rebuild decision.
     checked: freeze the state at the last good step when this step goes bad (non-finite, or a
     disk jumping more than its radius). The runner advances blocks of unchecked steps and
-    re-runs a block with checked steps only when the block looks bad (see ``advance``): the
-    per-step check costs ~10 % of a step.
+    re-runs a chunk with checked steps only when one of its blocks looks bad (see
+    :func:`make_advance`): the per-step check costs ~10 % of a step.
     slot_major_state: the state's bridge mask is slot-major (K, N) in and out, as inside the
     runner's loops (see :func:`make_advance`); otherwise it is the state's (N, K), transposed
     twice per step.
@@ -461,8 +461,8 @@ def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, l
 def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) -> jax.Array:
     """True when a block of unchecked steps from ``start`` to ``end`` is certainly good: finite,
     no disk moved more than its radius over the whole block, no earlier failure. Under vmap with
-    ``axis_name`` the answer is shared by the batch (one replica's doubt re-runs the block for
-    all), so the caller's ``lax.cond`` stays a real branch."""
+    ``axis_name`` the answer is shared by the batch (one replica's doubt rejects the block for
+    all, and the host re-runs the chunk for all)."""
     moved = jnp.sum((end.derivatives[0] - start.derivatives[0]) ** 2, axis=-1)
     ok = (jnp.all(jnp.isfinite(end.derivatives)) & jnp.all(moved < start.radius**2)
           & (start.failed_step < 0))
@@ -489,7 +489,8 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     through the fast path's ``while_loop``), so a pure run locates a failure to within
     ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step). No block-level ``lax.cond``
     either way: linearising one keeps the residuals of both branches, and compiling the checked
-    re-run into every chunk cost ~2 s of compilation per scene."""
+    re-run into every chunk cost ~1.5 s of compilation per scene (demo pile, dry: 7.6 against
+    6.1 s, one-off measurement)."""
     if checked:
         safe = make_step(scene, axis_name, checked=True, slot_major_state=True)
 
