@@ -33,8 +33,9 @@ def _leaves_with_paths(state):
 def pack(state: SimState, metadata: dict | None = None) -> dict:
     """The state as a flat dict of numpy arrays (every leaf by its pytree path, plus the static
     neighbour-list sizes as JSON): what a checkpoint file holds, and what worker processes send
-    back (a jax-md list itself does not pickle)."""
-    leaves, _ = _leaves_with_paths(state)
+    back (a jax-md list itself does not pickle). The slot constants are left out: they derive
+    from the list, radii and mobility, and :func:`unpack` recomputes them."""
+    leaves, _ = _leaves_with_paths(state.replace(slots=None))
     nbrs = state.neighbors
     info = {
         "version": FORMAT_VERSION,

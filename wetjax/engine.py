@@ -241,6 +241,29 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
     )
 
 
+def _needs_rebuild(scene: Scene, state: SimState, position, axis_name) -> jax.Array:
+    """Whether any disk at ``position`` is more than skin/2 from the last rebuild (shared by the
+    batch under vmap with ``axis_name``, so branches and loops stay unbatched)."""
+    moved = neighbors.max_moved_squared(scene.boundary, position, state.reference_position)
+    need = moved > (0.5 * state.skin) ** 2
+    if axis_name is not None:
+        need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+    return need
+
+
+def _rebuilt_list(scene: Scene, state: SimState, position, slot_major_mask: bool):
+    """(list, slot constants, remapped bridge mask, lost bridges) of a rebuild at ``position``;
+    the mask keeps the state's layout (slot-major if ``slot_major_mask``)."""
+    nbrs = neighbors.rebuild(scene.boundary, state.cutoff, state.skin, position, state.neighbors)
+    slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
+    if state.bridges is None:
+        return nbrs, slots, None, jnp.int32(0)
+    layout = slot_major if slot_major_mask else (lambda m: m)
+    mask = bridge_ops.remap(state.neighbors.idx, layout(state.bridges), nbrs.idx)
+    lost = ((jnp.sum(state.bridges) - jnp.sum(mask)) // 2).astype(jnp.int32)
+    return nbrs, slots, layout(mask), lost
+
+
 def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name, slot_major_mask=False):
     """Rebuild the neighbour list (and remap the bridges) if any disk moved more than skin/2.
     ``slot_major_mask``: the state's bridge mask is slot-major (K, N) and stays so.
@@ -252,26 +275,14 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name, slot_majo
 
     Under vmap with ``axis_name`` the decision is shared by the batch (a psum), so the rebuild
     stays a real branch instead of a select that would rebuild every step."""
-    boundary = scene.boundary
-    moved = neighbors.max_moved_squared(boundary, position, state.reference_position)
-    need = moved > (0.5 * state.skin) ** 2
-    if axis_name is not None:
-        need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+    need = _needs_rebuild(scene, state, position, axis_name)
 
     def materialised():
         return position[:, 0] + 0.0, position[:, 1] + 0.0
 
     def rebuild(_):
-        columns = materialised()
-        nbrs = neighbors.rebuild(boundary, state.cutoff, state.skin, position, state.neighbors)
-        slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
-        if state.bridges is None:
-            return nbrs, slots, None, position, jnp.int32(1), jnp.int32(0), columns
-        layout = slot_major if slot_major_mask else (lambda m: m)
-        mask = bridge_ops.remap(state.neighbors.idx, layout(state.bridges), nbrs.idx)
-        lost = jnp.sum(state.bridges) - jnp.sum(mask)
-        return (nbrs, slots, layout(mask), position, jnp.int32(1),
-                (lost // 2).astype(jnp.int32), columns)
+        nbrs, slots, mask, lost = _rebuilt_list(scene, state, position, slot_major_mask)
+        return nbrs, slots, mask, position, jnp.int32(1), lost, materialised()
 
     def keep(_):
         columns = materialised()
@@ -371,24 +382,16 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
     integrator = scene.integrator
 
     def need_rebuild(state, position):
-        moved = neighbors.max_moved_squared(scene.boundary, position, state.reference_position)
-        need = moved > (0.5 * state.skin) ** 2
-        if axis_name is not None:
-            need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
-        return need
+        return _needs_rebuild(scene, state, position, axis_name)
 
     def rebuilt(state, columns):
         position = jnp.stack(columns, -1)
-        nbrs = neighbors.rebuild(scene.boundary, state.cutoff, state.skin, position,
-                                 state.neighbors)
-        slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
+        # the mask is slot-major in these loops
+        nbrs, slots, mask, lost = _rebuilt_list(scene, state, position, True)
         books = state.books._replace(rebuilds=state.books.rebuilds + 1)
-        mask = None
-        if state.bridges is not None:  # slot-major in these loops
-            mask = bridge_ops.remap(state.neighbors.idx, slot_major(state.bridges), nbrs.idx)
-            lost = (jnp.sum(state.bridges) - jnp.sum(mask)) // 2
-            books = books._replace(lost_bridges=books.lost_bridges + lost.astype(jnp.int32))
-        return state.replace(neighbors=nbrs, slots=slots, bridges=slot_major(mask),
+        if mask is not None:
+            books = books._replace(lost_bridges=books.lost_bridges + lost)
+        return state.replace(neighbors=nbrs, slots=slots, bridges=mask,
                              reference_position=position, books=books)
 
     def steps(state: SimState, params, n: int) -> SimState:
