@@ -14,6 +14,7 @@ and the remaining energy error of switching the pull on and off is integration e
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 
 from . import bridges as bridge_ops
 from . import forces as F
-from . import integrators, neighbors
+from . import integrators, neighbors, pair_adjoint
 from .scene import Scene
 from .state import Books, SimState
 
@@ -124,6 +125,66 @@ class Evaluation(NamedTuple):
     ruptured_per_disk: jax.Array | None
 
 
+
+class PairMagnitudes(NamedTuple):
+    """Per-slot (K, N) magnitudes along e_ij of one force evaluation: the total central force,
+    its damping part (None without damping), the repulsion energy and the bridge energy (None in
+    a dry scene); energies unmasked."""
+
+    magnitude: jax.Array
+    damping: jax.Array | None
+    repulsion_energy: jax.Array
+    bridge_energy: jax.Array | None
+
+
+def _pair_magnitudes(scene: Scene, params, r, normal_velocity, contact, reduced_radius,
+                     radius_i, radius_j, active, bridges) -> PairMagnitudes:
+    """The force laws of the scene on every slot (repulsion on pairable slots, the bridge pull
+    on bridged ones, normal damping on overlapping ones): thesis eqs. 1.1, 4.3, section 1.2.
+    ``normal_velocity``: (v_i - v_j) . e_ij (None without damping)."""
+    f_rep, u_rep = scene.repulsion.pair(r, contact, reduced_radius, params)
+    magnitude = jnp.where(active, f_rep, 0.0)
+    u_cap = None
+    if scene.bridges is not None:
+        f_cap, u_cap = scene.bridges.pair(r - contact, radius_i, radius_j, params)
+        magnitude = magnitude - jnp.where(bridges, f_cap, 0.0)
+    damp = None
+    if scene.damping:
+        touching = active & (r < contact)
+        damp = jnp.where(touching, F.normal_damping(normal_velocity, contact, params), 0.0)
+        magnitude = magnitude + damp
+    return PairMagnitudes(magnitude, damp, u_rep, u_cap)
+
+
+def _uses_radii(scene: Scene) -> bool:
+    """Whether the scene's bridge law reads the two radii of a pair (not only their sum)."""
+    return scene.bridges is not None and scene.bridges.uses_radii
+
+
+def slot_coefficients(scene: Scene, r, w, constants, masks, params):
+    """Per-slot coefficients ``c = magnitude / r`` (force on i = sum_k c (r_i - r_j)) as
+    functions of the pair alone, for :func:`wetjax.pair_adjoint.slot_force_sums`: the total, and
+    the damping part when the scene damps. ``w = (v_i - v_j) . (r_i - r_j)``; constants:
+    :func:`slot_constants`; masks: (pairable, bridges)."""
+    contact, reduced_radius, radius_i, radius_j = constants
+    active, bridges = masks
+    pair = _pair_magnitudes(scene, params, r, None if w is None else w / r, contact,
+                            reduced_radius, radius_i, radius_j, active, bridges)
+    if pair.damping is None:
+        return (pair.magnitude / r,)
+    return pair.magnitude / r, pair.damping / r
+
+
+def slot_constants(scene: Scene, radius, partner):
+    """The float per-slot constants :func:`slot_coefficients` reads: (contact distance, reduced
+    radius, radius_i, radius_j), the two radii only where the bridge law uses them (else None).
+    Recomputed by the reverse pass of the pair forces instead of being stored per step."""
+    contact, reduced_radius = neighbors.pair_constants(radius, partner)
+    if not _uses_radii(scene):
+        return contact, reduced_radius, None, None
+    return contact, reduced_radius, radius[None, :], gather(radius, partner)
+
+
 def evaluate(
     scene: Scene,
     params,
@@ -136,16 +197,16 @@ def evaluate(
     old_bridges,
     hysteresis: bool = True,
     columns: tuple[jax.Array, jax.Array] | None = None,
+    adjoint: bool = False,
 ) -> Evaluation:
     """Forces on all disks at (position, velocity). ``old_bridges`` is slot-major (K, N), like
     ``slots``. With ``hysteresis`` the bridge mask is first updated from this geometry
     (formation on contact, rupture beyond S_c); without, the given mask is used as it is.
-    ``columns``: the same positions as materialised (x, y) columns, for the pair geometry."""
+    ``columns``: the same positions as materialised (x, y) columns, for the pair geometry.
+    ``adjoint``: the pair-force sums carry the hand-written reverse mode of
+    :mod:`wetjax.pair_adjoint` (same values; reverse mode only, no forward mode)."""
     g = pair_geometry(scene.boundary, position if columns is None else columns, radius, slots)
     zero = jnp.zeros((), position.dtype)
-    f_rep, u_rep = scene.repulsion.pair(g.r, g.contact, g.reduced_radius, params)
-    magnitude = jnp.where(g.active, f_rep, 0.0)
-    energy = jnp.sum(jnp.where(g.active, u_rep, 0.0))
 
     new_bridges, formed, ruptured, rupture_loss = None, 0, 0, zero
     ruptured_per_disk = None
@@ -158,8 +219,20 @@ def evaluate(
             )
         else:
             new_bridges = old_bridges & g.active
-        f_cap, u_cap = law.pair(s, g.radius_i, g.radius_j, params)
-        magnitude = magnitude - jnp.where(new_bridges, f_cap, 0.0)
+
+    j = g.partner
+    normal_velocity = None
+    if scene.damping:
+        dvx = velocity[:, 0][None, :] - gather(velocity[:, 0], j)
+        dvy = velocity[:, 1][None, :] - gather(velocity[:, 1], j)
+        # (v_i - v_j) . e_ij as slot_coefficients computes it, so both paths agree bit for bit
+        normal_velocity = (dvx * g.dx + dvy * g.dy) / g.r
+    pair = _pair_magnitudes(scene, params, g.r, normal_velocity, g.contact, g.reduced_radius,
+                            g.radius_i, g.radius_j, g.active, new_bridges)
+    magnitude = pair.magnitude
+    energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0))
+    if scene.bridges is not None:
+        u_cap = pair.bridge_energy
         energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
         formed_mask = new_bridges & ~old_bridges
         ruptured_mask = old_bridges & ~new_bridges
@@ -174,20 +247,26 @@ def evaluate(
             rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
 
     damping_force = None
-    ex, ey = g.dx / g.r, g.dy / g.r
-    if scene.damping:
-        j = g.partner
-        dvx = velocity[:, 0][None, :] - gather(velocity[:, 0], j)
-        dvy = velocity[:, 1][None, :] - gather(velocity[:, 1], j)
-        touching = g.active & (g.r < g.contact)
-        damp = jnp.where(touching, F.normal_damping(dvx * ex + dvy * ey, g.contact, params), 0.0)
-        magnitude = magnitude + damp
-        damping_force = jnp.stack([jnp.sum(damp * ex, 0), jnp.sum(damp * ey, 0)], -1)
-
-    # materialise the per-slot coefficient once: otherwise XLA's loop fusion recomputes the
-    # whole pair chain (gathers, sqrt, force law) separately for the x and the y sum
-    coef, dx, dy = jax.lax.optimization_barrier((magnitude / g.r, g.dx, g.dy))
-    force = jnp.stack([slot_sum(coef * dx), slot_sum(coef * dy)], -1)
+    if adjoint:
+        # the same sums with the hand-written reverse mode of pair_adjoint (no scatter)
+        x, y = columns if columns is not None else (position[:, 0], position[:, 1])
+        vx, vy = (velocity[:, 0], velocity[:, 1]) if scene.damping else (None, None)
+        constants = (g.contact, g.reduced_radius,
+                     *((g.radius_i, g.radius_j) if _uses_radii(scene) else (None, None)))
+        sums = pair_adjoint.slot_force_sums(
+            functools.partial(slot_coefficients, scene), functools.partial(slot_constants, scene),
+            scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
+        force = jnp.stack(sums[:2], -1)
+        if scene.damping:
+            damping_force = jnp.stack(sums[2:], -1)
+    else:
+        if scene.damping:
+            damp = pair.damping / g.r
+            damping_force = jnp.stack([slot_sum(damp * g.dx), slot_sum(damp * g.dy)], -1)
+        # materialise the per-slot coefficient once: otherwise XLA's loop fusion recomputes
+        # the whole pair chain (gathers, sqrt, force law) separately for the x and the y sum
+        coef, dx, dy = jax.lax.optimization_barrier((magnitude / g.r, g.dx, g.dy))
+        force = jnp.stack([slot_sum(coef * dx), slot_sum(coef * dy)], -1)
     energy = 0.5 * energy
 
     body = None
@@ -293,7 +372,7 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name, slot_majo
 
 
 def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, slots, old_mask,
-              reference, rebuilt, lost) -> SimState:
+              reference, rebuilt, lost, adjoint: bool = False) -> SimState:
     """The state one step on: forces at the predicted positions (``columns``: the same, as
     materialised (x, y) columns) with the given list and bridge mask, then the corrector.
     ``old_mask`` and the returned state's bridges are slot-major (K, N). ``rebuilt``/``lost``
@@ -301,7 +380,7 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
     dt = params.dt
     velocity = predicted[1]
     ev = evaluate(scene, params, predicted[0], velocity, state.radius, state.mass, state.mobile,
-                  slots, old_mask, columns=columns)
+                  slots, old_mask, columns=columns, adjoint=adjoint)
     acceleration = ev.force / state.mass[:, None]
     derivatives = integrators.correct(scene.integrator, predicted, acceleration, dt)
     books = _update_books(scene, state.books, ev, velocity, derivatives[1], dt, params, rebuilt,
@@ -322,7 +401,7 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
 
 
 def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
-              slot_major_state: bool = False):
+              slot_major_state: bool = False, adjoint: bool = False):
     """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
     rebuild decision (a ``lax.cond`` per step). The forward runner's fast path is
     :func:`make_unchecked_steps`; this step is what reverse mode and the checked re-run of a
@@ -337,6 +416,8 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
     slot_major_state: the state's bridge mask is slot-major (K, N) in and out, as inside the
     runner's loops (see :func:`make_advance`); otherwise it is the state's (N, K), transposed
     twice per step.
+    adjoint: the pair forces carry the reverse-mode rule of :mod:`wetjax.pair_adjoint` (the
+    path reverse mode goes through; it has no forward mode).
     """
     layout = (lambda m: m) if slot_major_state else slot_major
 
@@ -345,7 +426,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
         nbrs, slots, old_mask, reference, rebuilt, lost, columns = _maybe_rebuild(
             scene, state, predicted[0], axis_name, slot_major_state)
         new = _advanced(scene, state, params, predicted, columns, nbrs, slots,
-                        layout(old_mask), reference, rebuilt, lost)
+                        layout(old_mask), reference, rebuilt, lost, adjoint)
         new = new.replace(bridges=layout(new.bridges))
         # unstable: non-finite values, or a disk jumping more than its radius in one step (the
         # blow-up of a too-large dt, caught long before it overflows to inf)
@@ -480,16 +561,18 @@ def _block_length(steps: int) -> int:
 
 
 def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
-                 checked: bool = False):
+                 checked: bool = False, reverse_rules: bool = True):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
     that fails :func:`block_is_sane` is rejected with a select: the state stays at the block's
     start (the last good state known) and ``failed_step`` is the block's first step. The host
     runner then re-runs its chunk with ``checked=True`` (every step checked, compiled only when
     needed), which stops at the exact bad step and keeps the last good state.
 
-    ``differentiated=True`` (the path reverse mode goes through): the blocks are scans of
-    individually rematerialised steps with a per-step rebuild ``cond`` (reverse mode cannot go
-    through the fast path's ``while_loop``), so a pure run locates a failure to within
+    ``differentiated=True`` (the path reverse mode goes through): the blocks are scans of steps
+    with a per-step rebuild ``cond`` (reverse mode cannot go through the fast path's
+    ``while_loop``); with ``reverse_rules`` the steps carry the pair rule of
+    :mod:`wetjax.pair_adjoint` and the Gear stack as five arrays, without them every step is
+    rematerialised (plain autodiff, forward mode possible). A pure run locates a failure to within
     ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step). No block-level ``lax.cond``
     either way: linearising one keeps the residuals of both branches, and compiling the checked
     re-run into every chunk cost ~1.5 s of compilation per scene (demo pile, dry: 7.6 against
@@ -503,10 +586,16 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
         return checked_advance
 
     if differentiated:
-        step = jax.checkpoint(make_step(scene, axis_name, checked=False, slot_major_state=True))
+        step = make_step(scene, axis_name, checked=False, slot_major_state=True,
+                         adjoint=reverse_rules)
+        if not reverse_rules:
+            # plain autodiff keeps a dozen (K, N) intermediates per step: rematerialise each
+            # step. With the pair rule a step's tape is a few (N,) arrays and the list's
+            # partner slots, smaller than the step's input state that remat would store.
+            step = jax.checkpoint(step)
 
         def trial_steps(state, params, n):
-            return _scan_steps(step, state, params, n)
+            return _scan_steps(step, state, params, n, split_stack=reverse_rules)
     else:
         trial_steps = make_unchecked_steps(scene, axis_name)
 
@@ -525,10 +614,15 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     return select_advance
 
 
-def _scan_steps(step, state, params, n):
-    """n steps of a slot-major ``step`` on a state in the usual layout."""
+def _scan_steps(step, state, params, n, split_stack: bool = False):
+    """n steps of a slot-major ``step`` on a state in the usual layout. ``split_stack``: the
+    scan carries the derivative stack as a tuple of its arrays (see ``integrators._like``)."""
     state = state.replace(bridges=slot_major(state.bridges))
+    if split_stack:
+        state = state.replace(derivatives=tuple(state.derivatives))
     state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+    if split_stack:
+        state = state.replace(derivatives=jnp.stack(state.derivatives))
     return state.replace(bridges=slot_major(state.bridges))
 
 

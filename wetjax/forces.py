@@ -233,6 +233,11 @@ class MinimalBridge:
 
     smooth: bool = False
 
+    @property
+    def uses_radii(self) -> bool:
+        """Whether the pull depends on the two radii (not only on s)."""
+        return False
+
     def rupture_limit(self, params):
         """Largest surface separation a bridge survives."""
         if self.smooth:
@@ -267,6 +272,10 @@ class SoulieBridge:
     while overlapping), same formation and rupture rules as the minimal bridge. The energy is the
     integral of F from contact, clipped at S_c, so a rupture removes exactly ``U(S_c)``.
     """
+
+    @property
+    def uses_radii(self) -> bool:
+        return True
 
     def rupture_limit(self, params):
         return params.rupture_separation

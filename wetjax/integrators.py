@@ -30,11 +30,25 @@ def gear_predict_position(derivatives: jax.Array, dt) -> jax.Array:
     return r + v * c1 + a * c2 + b * c3 + c * c4
 
 
+def _like(derivatives, parts):
+    """The parts as the caller's layout: a tuple stays a tuple, a stack stays a stack.
+
+    Why a tuple at all: reverse mode through a scan that carries the stack transposes every
+    ``r, v, a, b, c = derivatives`` into five pads of the whole stack and every ``jnp.stack``
+    into five slices (~9 of ~30 kernels of a step's backward pass); the differentiated loops
+    carry the five arrays separately (``engine.make_advance``)."""
+    if isinstance(derivatives, tuple):
+        return tuple(parts)
+    return jnp.stack(parts)
+
+
 def gear_predict(derivatives: jax.Array, dt) -> jax.Array:
-    """Taylor predictor of eqs. 1.6-1.10 on the stack ``(5, N, 2)`` of r, v, a, b, c."""
+    """Taylor predictor of eqs. 1.6-1.10 on the stack ``(5, N, 2)`` of r, v, a, b, c (or the
+    tuple of the five)."""
     r, v, a, b, c = derivatives
     c1, c2, c3, c4 = (taylor_coefficient(i, dt) for i in (1, 2, 3, 4))
-    return jnp.stack(
+    return _like(
+        derivatives,
         [
             gear_predict_position(derivatives, dt),
             v + a * c1 + b * c2 + c * c3,
@@ -53,7 +67,8 @@ def gear_correct(predicted: jax.Array, acceleration: jax.Array, dt) -> jax.Array
     r, v, a, b, c = predicted
     delta = acceleration - a
     c2 = taylor_coefficient(2, dt)
-    return jnp.stack(
+    return _like(
+        predicted,
         [
             r + g0 * c2 * delta,
             v + g1 * c2 / taylor_coefficient(1, dt) * delta,
@@ -85,7 +100,7 @@ def verlet_drift(derivatives: jax.Array, dt) -> jax.Array:
     Returns (r(t+dt), v(t+dt/2), a(t)); forces are then evaluated at r(t+dt), v(t+dt/2)."""
     r, v, a = derivatives
     v_half = v + 0.5 * dt * a
-    return jnp.stack([r + dt * v_half, v_half, a])
+    return _like(derivatives, [r + dt * v_half, v_half, a])
 
 
 def verlet_drift_position(derivatives: jax.Array, dt) -> jax.Array:
@@ -118,7 +133,7 @@ def correct(integrator: str, predicted: jax.Array, acceleration: jax.Array, dt) 
 def verlet_kick(drifted: jax.Array, acceleration: jax.Array, dt) -> jax.Array:
     """Second half kick of velocity Verlet."""
     r, v_half, _ = drifted
-    return jnp.stack([r, v_half + 0.5 * dt * acceleration, acceleration])
+    return _like(drifted, [r, v_half + 0.5 * dt * acceleration, acceleration])
 
 
 INTEGRATORS = ("gear5", "verlet")

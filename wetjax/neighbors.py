@@ -133,8 +133,15 @@ def slots(radius, mobile, idx) -> Slots:
     idx = idx.T
     valid = idx < n
     j = jnp.where(valid, idx, 0).astype(jnp.uint32)
-    ri = radius[None, :]
-    rj = radius.at[j].get(mode="promise_in_bounds")
-    contact = ri + rj
+    contact, reduced_radius = pair_constants(radius, j)
     pairable = valid & (mobile[None, :] | mobile.at[j].get(mode="promise_in_bounds"))
-    return Slots(j, pairable, contact, ri * rj / contact)
+    return Slots(j, pairable, contact, reduced_radius)
+
+
+def pair_constants(radius, partner):
+    """(contact distance Ri + Rj, reduced radius Ri Rj / (Ri + Rj)) of every slot of the
+    slot-major ``partner`` (K, N): the float fields of :class:`Slots`, bit for bit."""
+    ri = radius[None, :]
+    rj = radius.at[partner].get(mode="promise_in_bounds")
+    contact = ri + rj
+    return contact, ri * rj / contact

@@ -260,9 +260,9 @@ def _observe(scene: Scene, state: SimState, params) -> dict:
 
 
 def _chunk_fn(scene: Scene, n_records: int, every: int, axis_name, remat: bool,
-              checked: bool = False):
+              checked: bool = False, reverse_rules: bool = True):
     advance = engine.make_advance(scene, axis_name=axis_name, differentiated=remat,
-                                  checked=checked)
+                                  checked=checked, reverse_rules=reverse_rules)
 
     def interval(state, params):
         state = advance(state, params, every)
@@ -295,6 +295,7 @@ def simulate(
     record_every: int,
     *,
     axis_name: str | None = None,
+    reverse_rules: bool = True,
 ):
     """Pure, differentiable run of ``steps`` steps recording every ``record_every`` steps.
 
@@ -305,10 +306,17 @@ def simulate(
     interval and each step is rematerialised in reverse mode, bounding memory by one state per
     record.
     Use ``axis_name`` when calling under ``jax.vmap(..., axis_name=...)`` to share rebuilds.
+
+    ``reverse_rules`` (default): reverse mode uses the hand-written rule of the pair forces
+    (:mod:`wetjax.pair_adjoint`: Newton's third law turns the transposed gathers into gathers,
+    nothing per slot is stored) and carries the Gear stack as five arrays; same values, about
+    2.5x faster gradients. That rule has no forward mode: pass ``reverse_rules=False`` for
+    ``jax.jvp``/``jax.jacfwd`` through a run (plain autodiff everywhere).
     """
     if steps % record_every:
         raise InvalidInputError("steps must be a multiple of record_every")
-    chunk = _chunk_fn(scene, steps // record_every, record_every, axis_name, True)
+    chunk = _chunk_fn(scene, steps // record_every, record_every, axis_name, True,
+                      reverse_rules=reverse_rules)
     return chunk(state, params)
 
 
