@@ -263,10 +263,9 @@ def evaluate(
         if scene.damping:
             damp = pair.damping / g.r
             damping_force = jnp.stack([slot_sum(damp * g.dx), slot_sum(damp * g.dy)], -1)
-        # materialise the per-slot coefficient once: otherwise XLA's loop fusion recomputes
-        # the whole pair chain (gathers, sqrt, force law) separately for the x and the y sum
-        coef, dx, dy = jax.lax.optimization_barrier((magnitude / g.r, g.dx, g.dy))
-        force = jnp.stack([slot_sum(coef * dx), slot_sum(coef * dy)], -1)
+        # XLA materialises the per-slot coefficient (it holds a division) once for both sums
+        coef = magnitude / g.r
+        force = jnp.stack([slot_sum(coef * g.dx), slot_sum(coef * g.dy)], -1)
     energy = 0.5 * energy
 
     body = None
