@@ -2,11 +2,13 @@
 S_c-derivative of a wet bidisperse pile against finite differences of its thresholds."""
 
 import math
+import os
 
+import numpy as np
 import pytest
 
 import wetjax as wj
-from wetjax import protocols, scenes, statics, theory
+from wetjax import scenes, statics, theory
 
 
 def test_bad_input_is_refused_before_compiling():
@@ -46,8 +48,23 @@ def test_regular_pile_threshold_is_a_fold_on_the_force_balance_line():
     assert max(stable) == found.low and min(failed) == found.high
 
 
+# A 60-disk bidisperse pile of protocols.sedimented_pile(60, seed=4, width=9.0,
+# times=(2.0, 12.0, 20.0)), stored: the sedimentation is chaotic, so any floating-point change of
+# the dynamics (a different fusion of the integrator) gives another pile, on which the S_c with a
+# rupture-type threshold and the agreement with plain bisection below differ. The statics are
+# tested on this fixed pile; the protocol itself in tests/test_piles.py.
+PILE = os.path.join(os.path.dirname(__file__), "data", "sedimented_pile_60_seed4.npz")
+
+
+def stored_pile():
+    data = np.load(PILE)
+    particles = wj.Particles(data["position"], data["radius"], data["species"], data["mobile"],
+                             None)
+    return particles, wj.Channel(float(data["width"]), cell_height=float(data["cell_height"]))
+
+
 def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differences():
-    particles, channel = protocols.sedimented_pile(60, seed=4, width=9.0, times=(2.0, 12.0, 20.0))
+    particles, channel = stored_pile()
     scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
                      body_forces="gravity")
 
@@ -57,9 +74,8 @@ def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differ
             start=0.05, tolerance=tolerance, locate_ruptures=locate_ruptures)
 
     # g_c(S_c) of a disordered pile has rupture-type pieces and fold-type plateaus: find a
-    # rupture-type point. The pile comes from a chaotic sedimentation, so which S_c end in a
-    # rupture changes with any floating-point change of the dynamics; the list falls back over a
-    # wide range (for the current code, seed 4: S_c = 0.03 is the first).
+    # rupture-type point (for the stored pile S_c = 0.03 is one; the list falls back over a wide
+    # range should the statics change).
     step = 1e-4
     for sc in (0.03, 0.035, 0.04, 0.025, 0.045, 0.05, 0.02, 0.055, 0.06, 0.07):
         found = threshold(sc)
@@ -76,8 +92,9 @@ def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differ
     assert fd == pytest.approx(found.dload_dSc, rel=0.02)
     # locating the rupture by Newton lands on the threshold that bisection alone finds to 1e-6,
     # in fewer minimisations. This holds where both follow the same quasi-static path; on other
-    # piles they part (seed 3, S_c = 0.05: located 1.1825, bisection 1.1930), because plain
-    # bisection applies earlier ruptures at its load steps, not where they happen.
+    # piles they part (seed 3, S_c = 0.05: located 1.1825, bisection 1.1930; the seed-4 pile of
+    # the session-6 engine, S_c = 0.055: 0.7634 against 0.7444), because plain bisection applies
+    # earlier ruptures at its load steps, not where they happen.
     tight = threshold(sc, tolerance=1e-6, locate_ruptures=False)
     assert tight.bisection_value == pytest.approx(found.value, rel=2e-6)
     assert found.minimisations + found.newton_minimisations < tight.minimisations

@@ -322,8 +322,8 @@ def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
 def _needs_rebuild(scene: Scene, state: SimState, position, axis_name) -> jax.Array:
     """Whether any disk at ``position`` is more than skin/2 from the last rebuild (shared by the
     batch under vmap with ``axis_name``, so branches and loops stay unbatched)."""
-    moved = neighbors.max_moved_squared(scene.boundary, position, state.reference_position)
-    need = moved > (0.5 * state.skin) ** 2
+    need = neighbors.moved_beyond(scene.boundary, position, state.reference_position,
+                                  0.5 * state.skin)
     if axis_name is not None:
         need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
     return need
@@ -495,13 +495,17 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
             return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
                                       (state, columns, k, jnp.asarray(False)))
 
-        # the loops carry the bridge mask slot-major, like the slots: two transposes per call
-        # instead of two per step
-        state = state.replace(bridges=slot_major(state.bridges))
+        # the loops carry the bridge mask slot-major, like the slots (two transposes per call
+        # instead of two per step), and the derivative stack as its five arrays: the corrector
+        # then writes five elementwise outputs instead of one concatenate fusion that picks a
+        # row per element (wet 35.8 -> 34.7 us per step, one-off A/B)
+        state = state.replace(bridges=slot_major(state.bridges),
+                              derivatives=tuple(state.derivatives))
         columns, need = next_columns(state)
         carry = (state, columns, jnp.int32(0), need)
         state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
-        return state.replace(bridges=slot_major(state.bridges))
+        return state.replace(bridges=slot_major(state.bridges),
+                             derivatives=jnp.stack(state.derivatives))
 
     return steps
 

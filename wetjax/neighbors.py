@@ -97,10 +97,16 @@ def allocate_common(boundary, cutoff: float, skin: float, positions, extra_capac
     raise RuntimeError("could not allocate a common neighbour list capacity")
 
 
-def max_moved_squared(boundary, position, reference):
-    """Largest squared displacement of any disk since the reference positions."""
-    d = boundary.displacement(position, reference)
-    return jnp.max(jnp.sum(d * d, axis=-1))
+def moved_beyond(boundary, position, reference, distance) -> jax.Array:
+    """Whether any disk moved more than ``distance`` from its reference position.
+
+    Written as a boolean ``any`` over x and y columns rather than ``max(sum(d^2, -1))``: XLA's
+    CPU backend hands float max and sum reductions to a library (YNN) kernel that took ~5 ns per
+    disk for each (~0.5 ms per step at N = 50600, profiled), while the boolean reduction is an
+    ordinary loop."""
+    dx, dy = boundary.displacement_xy(position[:, 0] - reference[:, 0],
+                                      position[:, 1] - reference[:, 1])
+    return jnp.any(dx * dx + dy * dy > distance * distance)
 
 
 class Slots(NamedTuple):
