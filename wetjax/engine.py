@@ -478,8 +478,12 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
         dt = params.dt
 
         def next_columns(state):
-            position = integrators.predicted_position(integrator, state.derivatives, dt)
-            return (position[:, 0], position[:, 1]), need_rebuild(state, position)
+            # x and y straight from the derivative columns: no (N, 2) array to slice
+            columns = tuple(
+                integrators.predicted_position(integrator, tuple(d[:, c] for d in
+                                                                 state.derivatives), dt)
+                for c in (0, 1))
+            return columns, need_rebuild(state, columns)
 
         def one_step(carry):
             state, columns, k, _ = carry

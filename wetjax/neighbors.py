@@ -99,13 +99,14 @@ def allocate_common(boundary, cutoff: float, skin: float, positions, extra_capac
 
 def moved_beyond(boundary, position, reference, distance) -> jax.Array:
     """Whether any disk moved more than ``distance`` from its reference position.
+    ``position``: (N, 2) or a pair of columns (x, y).
 
     Written as a boolean ``any`` over x and y columns rather than ``max(sum(d^2, -1))``: XLA's
     CPU backend hands float max and sum reductions to a library (YNN) kernel that took ~5 ns per
     disk for each (~0.5 ms per step at N = 50600, profiled), while the boolean reduction is an
     ordinary loop."""
-    dx, dy = boundary.displacement_xy(position[:, 0] - reference[:, 0],
-                                      position[:, 1] - reference[:, 1])
+    x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
+    dx, dy = boundary.displacement_xy(x - reference[:, 0], y - reference[:, 1])
     return jnp.any(dx * dx + dy * dy > distance * distance)
 
 
