@@ -3,8 +3,8 @@ process per core.
 
 Why: XLA's CPU runtime splits each small fusion of a step over its thread pool. For the step's
 few-microsecond kernels the hand-offs between cores cost more than they save: on the 2-core
-development machine a 506-disk dry step takes 52 ns per disk-step confined to one core against
-72 with default threading (benchmarks/compare.py, rows wetjax_dry and wetjax_dry_all_threads;
+development machine a 506-disk dry step takes 53 ns per disk-step confined to one core against
+66 with default threading (benchmarks/compare.py, rows wetjax_dry and wetjax_dry_all_threads;
 one-off A/B runs while developing this gave 1.6-2x at N = 506 and 1.3x at N = 50600).
 So a single system should run on one core, and an ensemble uses the other cores by running
 replicas in other processes, each confined to its own core (:func:`run_replicas`), rather than
