@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from . import bridges as bridge_ops
 from . import forces as F
 from . import integrators, neighbors, pair_adjoint
+from .neighbors import gather, slot_differences, slot_distance, slot_sum
 from .scene import Scene
 from .state import Books, SimState
 
@@ -44,37 +45,10 @@ class PairGeometry(NamedTuple):
     radius_j: jax.Array
 
 
-@jax.custom_jvp
-def slot_sum(a: jax.Array) -> jax.Array:
-    """Sum over a disk's slots (axis 0 of a slot-major (K, N) array) as K - 1 adds of contiguous
-    rows: one elementwise fusion, vectorised over the disks.
-
-    Its tangent is a plain ``jnp.sum``, whose transpose (reverse mode) is one broadcast: the
-    transpose of the unrolled adds was K pads per call, small fusions that took ~20 % of a
-    gradient's time."""
-    if a.shape[0] > 32:
-        return jnp.sum(a, axis=0)
-    out = a[0]
-    for k in range(1, a.shape[0]):
-        out = out + a[k]
-    return out
-
-
-@slot_sum.defjvp
-def _slot_sum_jvp(primals, tangents):
-    (a,), (da,) = primals, tangents
-    return slot_sum(a), jnp.sum(da, axis=0)
-
-
 def slot_major(mask):
     """A bridge mask in the state's (N, K) layout as the step's slot-major (K, N) (and back: the
     transpose is its own inverse). None stays None."""
     return None if mask is None else mask.T
-
-
-def gather(values: jax.Array, index: jax.Array) -> jax.Array:
-    """``values[index]`` for indices known to be in range: no negative-index wrap, no clamp."""
-    return values.at[index].get(mode="promise_in_bounds")
 
 
 def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeometry:
@@ -88,12 +62,8 @@ def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeo
     a stride-2 column of an (N, 2) array cost ~20 % more (one-off kernel measurement)."""
     x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
     j = slots.partner
-    dx, dy = boundary.displacement_xy(x[None, :] - gather(x, j), y[None, :] - gather(y, j))
-    # the smallest normal number keeps r > 0 (and every 1/r finite) in empty slots, whose
-    # partner is disk 0 (and so disk 0 itself in its own); it changes no real distance. The
-    # force then needs no per-step mask beyond the precomputed pairability: an intermediate
-    # used by several consumers is a buffer of its own (one more pass over the slots).
-    r = jnp.sqrt(dx * dx + dy * dy + jnp.finfo(dx.dtype).tiny)
+    dx, dy = slot_differences(boundary, x, y, j)
+    r = slot_distance(dx, dy)
     active = slots.pairable
     # radius_j is a gather XLA removes unless a bridge law uses it (Soulie)
     return PairGeometry(j, active, dx, dy, r, slots.contact, slots.reduced_radius,
@@ -123,7 +93,6 @@ class Evaluation(NamedTuple):
     geometry: PairGeometry
     potential_energy: jax.Array
     ruptured_per_disk: jax.Array | None
-
 
 
 class PairMagnitudes(NamedTuple):
@@ -170,6 +139,11 @@ def slot_coefficients(scene: Scene, r, w, constants, masks, params):
     active, bridges = masks
     pair = _pair_magnitudes(scene, params, r, None if w is None else w / r, contact,
                             reduced_radius, radius_i, radius_j, active, bridges)
+    return _coefficients(pair, r)
+
+
+def _coefficients(pair: PairMagnitudes, r):
+    """(total,) or (total, damping) magnitudes divided by the distance."""
     if pair.damping is None:
         return (pair.magnitude / r,)
     return pair.magnitude / r, pair.damping / r
@@ -246,7 +220,6 @@ def evaluate(
         else:
             rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
 
-    damping_force = None
     if adjoint:
         # the same sums with the hand-written reverse mode of pair_adjoint (no scatter)
         x, y = columns if columns is not None else (position[:, 0], position[:, 1])
@@ -256,16 +229,11 @@ def evaluate(
         sums = pair_adjoint.slot_force_sums(
             functools.partial(slot_coefficients, scene), functools.partial(slot_constants, scene),
             scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
-        force = jnp.stack(sums[:2], -1)
-        if scene.damping:
-            damping_force = jnp.stack(sums[2:], -1)
     else:
-        if scene.damping:
-            damp = pair.damping / g.r
-            damping_force = jnp.stack([slot_sum(damp * g.dx), slot_sum(damp * g.dy)], -1)
-        # XLA materialises the per-slot coefficient (it holds a division) once for both sums
-        coef = magnitude / g.r
-        force = jnp.stack([slot_sum(coef * g.dx), slot_sum(coef * g.dy)], -1)
+        # XLA materialises each per-slot coefficient (it holds a division) once for both sums
+        sums = pair_adjoint.coefficient_sums(_coefficients(pair, g.r), g.dx, g.dy)
+    force = jnp.stack(sums[:2], -1)
+    damping_force = jnp.stack(sums[2:], -1) if scene.damping else None
     energy = 0.5 * energy
 
     body = None
@@ -499,17 +467,11 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
             return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
                                       (state, columns, k, jnp.asarray(False)))
 
-        # the loops carry the bridge mask slot-major, like the slots (two transposes per call
-        # instead of two per step), and the derivative stack as its five arrays: the corrector
-        # then writes five elementwise outputs instead of one concatenate fusion that picks a
-        # row per element (wet 35.8 -> 34.7 us per step, one-off A/B)
-        state = state.replace(bridges=slot_major(state.bridges),
-                              derivatives=tuple(state.derivatives))
+        state = _loop_layout(state)
         columns, need = next_columns(state)
         carry = (state, columns, jnp.int32(0), need)
         state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
-        return state.replace(bridges=slot_major(state.bridges),
-                             derivatives=jnp.stack(state.derivatives))
+        return _state_layout(state)
 
     return steps
 
@@ -621,16 +583,31 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     return select_advance
 
 
-def _scan_steps(step, state, params, n, split_stack: bool = False):
-    """n steps of a slot-major ``step`` on a state in the usual layout. ``split_stack``: the
-    scan carries the derivative stack as a tuple of its arrays (see ``integrators._like``)."""
+def _loop_layout(state: SimState, split_stack: bool = True) -> SimState:
+    """The state as the loops carry it: the bridge mask slot-major, like the slots (two
+    transposes per loop instead of two per step), and with ``split_stack`` the derivative stack
+    as its five arrays. The corrector then writes five elementwise outputs instead of one
+    concatenate fusion that picks a row per element (forward: wet 35.8 -> 34.7 us per step,
+    one-off A/B), and reverse mode has no pads and slices of the stack to transpose."""
     state = state.replace(bridges=slot_major(state.bridges))
     if split_stack:
         state = state.replace(derivatives=tuple(state.derivatives))
-    state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
-    if split_stack:
+    return state
+
+
+def _state_layout(state: SimState) -> SimState:
+    """The inverse of :func:`_loop_layout`."""
+    if isinstance(state.derivatives, tuple):
         state = state.replace(derivatives=jnp.stack(state.derivatives))
     return state.replace(bridges=slot_major(state.bridges))
+
+
+def _scan_steps(step, state, params, n, split_stack: bool = False):
+    """n steps of a slot-major ``step`` on a state in the usual layout (see
+    :func:`_loop_layout`; the checked step needs the stacked derivatives)."""
+    state = _loop_layout(state, split_stack)
+    state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+    return _state_layout(state)
 
 
 BLOCK_STEPS = 32

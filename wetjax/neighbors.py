@@ -110,6 +110,49 @@ def moved_beyond(boundary, position, reference, distance) -> jax.Array:
     return jnp.any(dx * dx + dy * dy > distance * distance)
 
 
+def gather(values: jax.Array, index: jax.Array) -> jax.Array:
+    """``values[index]`` for indices known to be in range: no negative-index wrap, no clamp."""
+    return values.at[index].get(mode="promise_in_bounds")
+
+
+@jax.custom_jvp
+def slot_sum(a: jax.Array) -> jax.Array:
+    """Sum over a disk's slots (axis 0 of a slot-major (K, N) array) as K - 1 adds of contiguous
+    rows: one elementwise fusion, vectorised over the disks.
+
+    Its tangent is a plain ``jnp.sum``, whose transpose (reverse mode) is one broadcast: the
+    transpose of the unrolled adds was K pads per call, small fusions that took ~20 % of a
+    gradient's time."""
+    if a.shape[0] > 32:
+        return jnp.sum(a, axis=0)
+    out = a[0]
+    for k in range(1, a.shape[0]):
+        out = out + a[k]
+    return out
+
+
+@slot_sum.defjvp
+def _slot_sum_jvp(primals, tangents):
+    (a,), (da,) = primals, tangents
+    return slot_sum(a), jnp.sum(da, axis=0)
+
+
+def slot_differences(boundary, x, y, partner):
+    """Minimum-image components of r_i - r_j for every slot of the slot-major ``partner``
+    (K, N), from the (N,) columns x and y."""
+    return boundary.displacement_xy(x[None, :] - gather(x, partner),
+                                    y[None, :] - gather(y, partner))
+
+
+def slot_distance(dx, dy):
+    """Centre distance of every slot. The smallest normal number keeps r > 0 (and every 1/r
+    finite) in empty slots, whose partner is disk 0 (and so disk 0 itself in its own); it
+    changes no real distance. The force then needs no per-step mask beyond the precomputed
+    pairability: an intermediate used by several consumers is a buffer of its own (one more
+    pass over the slots)."""
+    return jnp.sqrt(dx * dx + dy * dy + jnp.finfo(dx.dtype).tiny)
+
+
 class Slots(NamedTuple):
     """Per-slot constants of a Dense neighbour list, fixed between rebuilds, in *slot-major*
     layout: (K, N), row k holding every disk's k-th slot (the transpose of ``idx``).
@@ -141,7 +184,7 @@ def slots(radius, mobile, idx) -> Slots:
     valid = idx < n
     j = jnp.where(valid, idx, 0).astype(jnp.uint32)
     contact, reduced_radius = pair_constants(radius, j)
-    pairable = valid & (mobile[None, :] | mobile.at[j].get(mode="promise_in_bounds"))
+    pairable = valid & (mobile[None, :] | gather(mobile, j))
     return Slots(j, pairable, contact, reduced_radius)
 
 
@@ -149,6 +192,6 @@ def pair_constants(radius, partner):
     """(contact distance Ri + Rj, reduced radius Ri Rj / (Ri + Rj)) of every slot of the
     slot-major ``partner`` (K, N): the float fields of :class:`Slots`, bit for bit."""
     ri = radius[None, :]
-    rj = radius.at[partner].get(mode="promise_in_bounds")
+    rj = gather(radius, partner)
     contact = ri + rj
     return contact, ri * rj / contact

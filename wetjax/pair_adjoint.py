@@ -39,26 +39,25 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-
-def _gather(values, index):
-    return values.at[index].get(mode="promise_in_bounds")
-
-
-def _slot_sum(a):
-    """Sum over axis 0 (slots) as K - 1 adds of contiguous rows (see ``engine.slot_sum``)."""
-    out = a[0]
-    for k in range(1, a.shape[0]):
-        out = out + a[k]
-    return out
+from .neighbors import gather, slot_differences, slot_distance, slot_sum
 
 
 def _differences(boundary, x, y, vx, vy, partner):
     """Minimum-image position differences and velocity differences of every slot (K, N)."""
-    dx, dy = boundary.displacement_xy(x[None, :] - _gather(x, partner),
-                                      y[None, :] - _gather(y, partner))
+    dx, dy = slot_differences(boundary, x, y, partner)
     if vx is None:
         return dx, dy, None, None
-    return dx, dy, vx[None, :] - _gather(vx, partner), vy[None, :] - _gather(vy, partner)
+    return dx, dy, vx[None, :] - gather(vx, partner), vy[None, :] - gather(vy, partner)
+
+
+def coefficient_sums(coefs, dx, dy) -> tuple:
+    """Per-disk sums ``(sum_k c dx, sum_k c dy)`` of every per-slot coefficient array in
+    ``coefs``, flattened: (x of the first, y of the first, x of the second, ...). The forward
+    of :func:`slot_force_sums`, and the force sums of the plain path."""
+    out = []
+    for c in coefs:
+        out += [slot_sum(c * dx), slot_sum(c * dy)]
+    return tuple(out)
 
 
 def _materialised(tree):
@@ -78,11 +77,6 @@ def _materialised(tree):
             lambda a: a + 0 if jnp.issubdtype(a.dtype, jnp.inexact) else a, t)
 
     return jax.lax.cond(always, lambda t: t, same, tree)
-
-
-def _distance(dx, dy):
-    # the smallest normal number keeps r > 0 in empty slots (see engine.pair_geometry)
-    return jnp.sqrt(dx * dx + dy * dy + jnp.finfo(dx.dtype).tiny)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))
@@ -106,11 +100,8 @@ def slot_force_sums(coefficients: Callable, pair_constants: Callable, boundary, 
 def _primal(coefficients, boundary, x, y, vx, vy, partner, constants, masks, params):
     dx, dy, dvx, dvy = _differences(boundary, x, y, vx, vy, partner)
     w = None if dvx is None else dvx * dx + dvy * dy
-    coefs = coefficients(_distance(dx, dy), w, constants, masks, params)
-    out = []
-    for c in coefs:
-        out += [_slot_sum(c * dx), _slot_sum(c * dy)]
-    return tuple(out)
+    return coefficient_sums(coefficients(slot_distance(dx, dy), w, constants, masks, params),
+                            dx, dy)
 
 
 def _forward(coefficients, pair_constants, boundary, x, y, vx, vy, partner, constants, masks,
@@ -129,10 +120,10 @@ def _backward(coefficients, pair_constants, boundary, residuals, cotangents):
     x, y, vx, vy, cotangents = _materialised((x, y, vx, vy, cotangents))
     constants = pair_constants(radius, partner)
     dx, dy, dvx, dvy = _differences(boundary, x, y, vx, vy, partner)
-    r = _distance(dx, dy)
+    r = slot_distance(dx, dy)
     w = None if dvx is None else dvx * dx + dvy * dy
     # the cotangent of slot (i, k) is g_i - g_j: Newton's third law replaces the scatter
-    u = [g[None, :] - _gather(g, partner) for g in cotangents]
+    u = [g[None, :] - gather(g, partner) for g in cotangents]
     ux, uy = u[0::2], u[1::2]
     ud = tuple(a * dx + b * dy for a, b in zip(ux, uy, strict=True))
     coefs, pull = jax.vjp(lambda r, w, k, p: coefficients(r, w, k, masks, p), r, w, constants,
@@ -151,12 +142,12 @@ def _backward(coefficients, pair_constants, boundary, residuals, cotangents):
     # one pass computes both slot cotangents (else each row sum recomputes the whole chain)
     ct_dx, ct_dy, ct_w, dx, dy = _materialised((ct_dx, ct_dy, ct_w, dx, dy))
     if w is not None:
-        ct_vx, ct_vy = _slot_sum(ct_w * dx), _slot_sum(ct_w * dy)
+        ct_vx, ct_vy = slot_sum(ct_w * dx), slot_sum(ct_w * dy)
 
     def half(tree):  # the symmetrised cotangent
         return jax.tree_util.tree_map(lambda a: 0.5 * a, tree)
 
-    return (_slot_sum(ct_dx), _slot_sum(ct_dy), ct_vx, ct_vy, None, half(ct_constants), None,
+    return (slot_sum(ct_dx), slot_sum(ct_dy), ct_vx, ct_vy, None, half(ct_constants), None,
             None, half(ct_params))
 
 

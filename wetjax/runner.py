@@ -309,9 +309,10 @@ def simulate(
 
     ``reverse_rules`` (default): reverse mode uses the hand-written rule of the pair forces
     (:mod:`wetjax.pair_adjoint`: Newton's third law turns the transposed gathers into gathers,
-    nothing per slot is stored) and carries the Gear stack as five arrays; same values, about
-    2.5x faster gradients. That rule has no forward mode: pass ``reverse_rules=False`` for
-    ``jax.jvp``/``jax.jacfwd`` through a run (plain autodiff everywhere).
+    nothing per slot is stored) and carries the Gear stack as five arrays; same values, faster
+    gradients (1e5 wet steps of benchmarks/gradient_cost.py: 58.8 -> 19.9 s). That rule has no
+    forward mode: pass ``reverse_rules=False`` for ``jax.jvp``/``jax.jacfwd`` through a run
+    (plain autodiff everywhere).
     """
     if steps % record_every:
         raise InvalidInputError("steps must be a multiple of record_every")
