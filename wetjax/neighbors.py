@@ -24,13 +24,18 @@ CAPACITY_MULTIPLIER = 1.25
 def neighbor_fns(boundary, cutoff: float, skin: float):
     """The jax-md ``NeighborListFns`` for a boundary, interaction cutoff and skin (cached)."""
 
-    def displacement(ra, rb, **unused_kwargs):
+    def distance(ra, rb, **unused_kwargs):
+        # A metric, not a displacement: jax-md then squares it instead of summing the squared
+        # components with ``jnp.sum(dR**2, -1)``, which XLA's CPU backend hands to a library
+        # (YNN) reduction over the size-2 axis at ~40 ns per candidate pair: ~220 of ~385 ms
+        # of a rebuild at N = 50600 (profiled).
         if ra.shape[-1] != 2:  # jax-md probes dimensions 1..3; wetjax is 2-D
             raise TypeError("wetjax boundaries are two-dimensional")
-        return boundary.displacement(ra, rb)
+        dx, dy = boundary.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
+        return jnp.sqrt(dx * dx + dy * dy)
 
     return partition.neighbor_list(
-        displacement,
+        distance,
         jnp.asarray(boundary.cell_box, dtype=jnp.float64),
         r_cutoff=jnp.asarray(cutoff + skin, dtype=jnp.float64),
         dr_threshold=0.0,
