@@ -345,12 +345,23 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
     ``old_mask`` and the returned state's bridges are slot-major (K, N). ``rebuilt``/``lost``
     (None: no rebuild in this step's books) count a rebuild made for this step."""
     dt = params.dt
-    velocity = predicted[1]
-    ev = evaluate(scene, params, predicted[0], velocity, state.radius, state.mass, state.mobile,
+    by_column = _is_by_column(state.derivatives)
+    if by_column:  # (x parts, y parts): the stacks below are fused into their consumers
+        position = jnp.stack([predicted[0][0], predicted[1][0]], -1)
+        velocity = jnp.stack([predicted[0][1], predicted[1][1]], -1)
+    else:
+        position, velocity = predicted[0], predicted[1]
+    ev = evaluate(scene, params, position, velocity, state.radius, state.mass, state.mobile,
                   slots, old_mask, columns=columns, adjoint=adjoint)
     acceleration = ev.force / state.mass[:, None]
-    derivatives = integrators.correct(scene.integrator, predicted, acceleration, dt)
-    books = _update_books(scene, state.books, ev, velocity, derivatives[1], dt, params, rebuilt,
+    if by_column:
+        derivatives = tuple(integrators.correct(scene.integrator, predicted[c],
+                                                acceleration[:, c], dt) for c in (0, 1))
+        new_velocity = jnp.stack([derivatives[0][1], derivatives[1][1]], -1)
+    else:
+        derivatives = integrators.correct(scene.integrator, predicted, acceleration, dt)
+        new_velocity = derivatives[1]
+    books = _update_books(scene, state.books, ev, velocity, new_velocity, dt, params, rebuilt,
                           lost)
     return state.replace(
         derivatives=derivatives,
@@ -447,15 +458,13 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
 
         def next_columns(state):
             # x and y straight from the derivative columns: no (N, 2) array to slice
-            columns = tuple(
-                integrators.predicted_position(integrator, tuple(d[:, c] for d in
-                                                                 state.derivatives), dt)
-                for c in (0, 1))
+            columns = tuple(integrators.predicted_position(integrator, d, dt)
+                            for d in state.derivatives)
             return columns, need_rebuild(state, columns)
 
         def one_step(carry):
             state, columns, k, _ = carry
-            predicted = integrators.predict(integrator, state.derivatives, dt)
+            predicted = tuple(integrators.predict(integrator, d, dt) for d in state.derivatives)
             new = _advanced(scene, state, params, predicted, columns, state.neighbors,
                             state.slots, state.bridges, state.reference_position, None, None)
             columns, need = next_columns(new)
@@ -467,7 +476,7 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
             return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
                                       (state, columns, k, jnp.asarray(False)))
 
-        state = _loop_layout(state)
+        state = _loop_layout(state, by_column=True)
         columns, need = next_columns(state)
         carry = (state, columns, jnp.int32(0), need)
         state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
@@ -583,23 +592,39 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     return select_advance
 
 
-def _loop_layout(state: SimState, split_stack: bool = True) -> SimState:
+def _loop_layout(state: SimState, split_stack: bool = True, by_column: bool = False
+                 ) -> SimState:
     """The state as the loops carry it: the bridge mask slot-major, like the slots (two
     transposes per loop instead of two per step), and with ``split_stack`` the derivative stack
     as its five arrays. The corrector then writes five elementwise outputs instead of one
     concatenate fusion that picks a row per element (forward: wet 35.8 -> 34.7 us per step,
-    one-off A/B), and reverse mode has no pads and slices of the stack to transpose."""
+    one-off A/B), and reverse mode has no pads and slices of the stack to transpose.
+
+    ``by_column`` (the forward fast path): the derivatives as (x parts, y parts), each a tuple
+    of (N,) arrays. Each corrected column then reads contiguous (N,) columns instead of
+    interleaved (N, 2) arrays, and the next predicted x and y read half as many bytes. The Gear
+    update alone at N = 50600: 1.41 -> 1.05 ms per step (one-off kernel measurement)."""
     state = state.replace(bridges=slot_major(state.bridges))
+    if by_column:
+        return state.replace(derivatives=tuple(tuple(d[:, c] for d in state.derivatives)
+                                               for c in (0, 1)))
     if split_stack:
         state = state.replace(derivatives=tuple(state.derivatives))
     return state
 
 
+def _is_by_column(derivatives) -> bool:
+    return isinstance(derivatives, tuple) and isinstance(derivatives[0], tuple)
+
+
 def _state_layout(state: SimState) -> SimState:
     """The inverse of :func:`_loop_layout`."""
-    if isinstance(state.derivatives, tuple):
-        state = state.replace(derivatives=jnp.stack(state.derivatives))
-    return state.replace(bridges=slot_major(state.bridges))
+    derivatives = state.derivatives
+    if _is_by_column(derivatives):
+        derivatives = tuple(jnp.stack(parts, -1) for parts in zip(*derivatives, strict=True))
+    if isinstance(derivatives, tuple):
+        derivatives = jnp.stack(derivatives)
+    return state.replace(derivatives=derivatives, bridges=slot_major(state.bridges))
 
 
 def _scan_steps(step, state, params, n, split_stack: bool = False):
