@@ -80,6 +80,7 @@ class Evaluation(NamedTuple):
     body_force, damping_force: (N, 2) parts of the force (for the energy books; None if absent).
     pair_magnitude: (K, N) total central pair force magnitude along e_ij (for the stress).
     pair_energy: total pair + bridge + wall potential energy.
+    force_columns: the x and y columns of ``force``.
     """
 
     force: jax.Array
@@ -93,6 +94,7 @@ class Evaluation(NamedTuple):
     geometry: PairGeometry
     potential_energy: jax.Array
     ruptured_per_disk: jax.Array | None
+    force_columns: tuple[jax.Array, jax.Array]
 
 
 class PairMagnitudes(NamedTuple):
@@ -159,6 +161,27 @@ def slot_constants(scene: Scene, radius, partner):
     return contact, reduced_radius, radius[None, :], gather(radius, partner)
 
 
+def _bridge_events(old_bridges, new_bridges):
+    """(bridges formed, ruptures per disk, bridges ruptured) between two slot-major masks.
+
+    Per-disk row sums first (elementwise fusions), then one short reduction: with 64-bit
+    integers both counts travel packed in one int64 per disk (formed + ruptured << 32; a disk
+    has fewer than 2**31 slots), one reduction instead of two, and int32 per-disk sums instead
+    of the int64 that ``jnp.sum`` promotes to."""
+    formed_mask = new_bridges & ~old_bridges
+    ruptured_mask = old_bridges & ~new_bridges
+    ruptured_per_disk = slot_sum(ruptured_mask.astype(jnp.int32))
+    if not jax.config.read("jax_enable_x64"):
+        formed = jnp.sum(slot_sum(formed_mask.astype(jnp.int32)), dtype=jnp.int32)
+        return formed // 2, ruptured_per_disk, jnp.sum(ruptured_per_disk, dtype=jnp.int32) // 2
+    wide = jnp.int64
+    packed = slot_sum(formed_mask.astype(wide) + (ruptured_mask.astype(wide) << 32))
+    total = jnp.sum(packed, dtype=wide)
+    formed = (total & 0xFFFFFFFF) // 2
+    ruptured = (total >> 32) // 2
+    return formed, ruptured_per_disk, ruptured
+
+
 def evaluate(
     scene: Scene,
     params,
@@ -208,16 +231,12 @@ def evaluate(
     if scene.bridges is not None:
         u_cap = pair.bridge_energy
         energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
-        formed_mask = new_bridges & ~old_bridges
-        ruptured_mask = old_bridges & ~new_bridges
-        # per-disk row sums first (one elementwise fusion each), then one short reduction
-        formed = jnp.sum(slot_sum(formed_mask.astype(jnp.int32))) // 2
-        ruptured_per_disk = slot_sum(ruptured_mask.astype(jnp.int32))
-        ruptured = jnp.sum(ruptured_per_disk) // 2
+        formed, ruptured_per_disk, ruptured = _bridge_events(old_bridges, new_bridges)
         each = law.rupture_energy(params)
         if each is not None:  # one product instead of a second pass over the slots
             rupture_loss = each * ruptured.astype(position.dtype)
         else:
+            ruptured_mask = old_bridges & ~new_bridges
             rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
 
     if adjoint:
@@ -232,25 +251,31 @@ def evaluate(
     else:
         # XLA materialises each per-slot coefficient (it holds a division) once for both sums
         sums = pair_adjoint.coefficient_sums(_coefficients(pair, g.r), g.dx, g.dy)
-    force = jnp.stack(sums[:2], -1)
+    # the total force is summed as x and y columns (what the fast path's corrector reads; an
+    # (N, 2) stack sliced back into columns was two more passes per step)
+    force_x, force_y = sums[:2]
     damping_force = jnp.stack(sums[2:], -1) if scene.damping else None
     energy = 0.5 * energy
+
+    def add(columns, extra):
+        return columns[0] + extra[:, 0], columns[1] + extra[:, 1]
 
     body = None
     if scene.body_forces:
         body = sum(b.force(position, mass, params, scene.boundary) for b in scene.body_forces)
-        force = force + body
+        force_x, force_y = add((force_x, force_y), body)
     if scene.drag:
-        force = force + F.background_drag(velocity, params)
+        force_x, force_y = add((force_x, force_y), F.background_drag(velocity, params))
     if scene.boundary.has_walls:
         wall_force, wall_energy = scene.boundary.wall_force(
             position, radius, scene.repulsion, params
         )
-        force = force + wall_force
+        force_x, force_y = add((force_x, force_y), wall_force)
         energy = energy + jnp.sum(jnp.where(mobile, wall_energy, 0.0))
 
     keep = mobile[:, None]
-    force = jnp.where(keep, force, 0.0)
+    force_columns = (jnp.where(mobile, force_x, 0.0), jnp.where(mobile, force_y, 0.0))
+    force = jnp.stack(force_columns, -1)
     if body is not None:
         body = jnp.where(keep, body, 0.0)
     if damping_force is not None:
@@ -267,6 +292,7 @@ def evaluate(
         g,
         energy,
         ruptured_per_disk,
+        force_columns,
     )
 
 
@@ -353,12 +379,14 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
         position, velocity = predicted[0], predicted[1]
     ev = evaluate(scene, params, position, velocity, state.radius, state.mass, state.mobile,
                   slots, old_mask, columns=columns, adjoint=adjoint)
-    acceleration = ev.force / state.mass[:, None]
     if by_column:
         derivatives = tuple(integrators.correct(scene.integrator, predicted[c],
-                                                acceleration[:, c], dt) for c in (0, 1))
+                                                ev.force_columns[c] / state.mass, dt)
+                            for c in (0, 1))
         new_velocity = jnp.stack([derivatives[0][1], derivatives[1][1]], -1)
     else:
+        # the same expression per column as the fast path (bit-identical steps)
+        acceleration = jnp.stack([f / state.mass for f in ev.force_columns], -1)
         derivatives = integrators.correct(scene.integrator, predicted, acceleration, dt)
         new_velocity = derivatives[1]
     books = _update_books(scene, state.books, ev, velocity, new_velocity, dt, params, rebuilt,
