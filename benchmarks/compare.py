@@ -344,6 +344,10 @@ def main(argv=None) -> int:
             ("wetjax_dry_32_replicas_2_processes", ["--n", str(n), "--steps", str(steps),
                                                     "--replicas", "16", "--chunks", "3"],
              "processes"),
+            # float32 keeps the accuracy study's error bounds for this law (README, accuracy)
+            ("wetjax_dry_f32_32_replicas_2_processes", ["--n", str(n), "--steps", str(steps),
+                                                        "--replicas", "16", "--chunks", "3",
+                                                        "--dtype", "float32"], "processes"),
             ("wetjax_dry_32_replicas_2_devices", ["--n", str(n), "--steps", str(max(200,
                                                   steps // 16)), "--replicas", "32"], two),
             ("lammps_1_process", ["--n", str(n), "--steps", str(20 * steps)], "lammps"),

@@ -365,11 +365,13 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name, slot_majo
 
 
 def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, slots, old_mask,
-              reference, rebuilt, lost, adjoint: bool = False) -> SimState:
+              reference, rebuilt, lost, adjoint: bool = False, count: bool = True) -> SimState:
     """The state one step on: forces at the predicted positions (``columns``: the same, as
     materialised (x, y) columns) with the given list and bridge mask, then the corrector.
     ``old_mask`` and the returned state's bridges are slot-major (K, N). ``rebuilt``/``lost``
-    (None: no rebuild in this step's books) count a rebuild made for this step."""
+    (None: no rebuild in this step's books) count a rebuild made for this step. Without
+    ``count`` the step counter is left to the caller (the fast loops add their n steps at the
+    end: one scalar kernel less per step)."""
     dt = params.dt
     by_column = _is_by_column(state.derivatives)
     if by_column:  # (x parts, y parts): the stacks below are fused into their consumers
@@ -401,7 +403,7 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
             None if ev.bridges is None else state.ruptures_per_disk + ev.ruptured_per_disk
         ),
         time=state.time + dt,
-        step=state.step + 1,
+        step=state.step + 1 if count else state.step,
         books=books,
     )
 
@@ -494,7 +496,8 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
             state, columns, k, _ = carry
             predicted = tuple(integrators.predict(integrator, d, dt) for d in state.derivatives)
             new = _advanced(scene, state, params, predicted, columns, state.neighbors,
-                            state.slots, state.bridges, state.reference_position, None, None)
+                            state.slots, state.bridges, state.reference_position, None, None,
+                            count=False)
             columns, need = next_columns(new)
             return new, columns, k + 1, need
 
@@ -508,6 +511,7 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
         columns, need = next_columns(state)
         carry = (state, columns, jnp.int32(0), need)
         state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
+        state = state.replace(step=state.step + n)
         return _state_layout(state)
 
     return steps
