@@ -331,6 +331,11 @@ def main(argv=None) -> int:
         steps = max(200, min(args.steps, int(2e6 / n)))
         one = ["--cores", "0"]  # a single system runs on one core (see wetjax.cores)
         plan = [
+            # the peer first, on a rested machine: after minutes of load this VM runs slower
+            # (LAMMPS on one process: 19.7-28.4 ns alone, 31.2-32.5 at the end of a table run)
+            ("lammps_1_process", ["--n", str(n), "--steps", str(20 * steps)], "lammps"),
+            ("lammps_2_processes", ["--n", str(n), "--steps", str(20 * steps), "--processes",
+                                    "2"], "lammps"),
             ("wetjax_dry", ["--n", str(n), "--steps", str(steps), *one], None),
             ("wetjax_dry_all_threads", ["--n", str(n), "--steps", str(steps)], None),
             ("wetjax_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32",
@@ -350,9 +355,6 @@ def main(argv=None) -> int:
                                                         "--dtype", "float32"], "processes"),
             ("wetjax_dry_32_replicas_2_devices", ["--n", str(n), "--steps", str(max(200,
                                                   steps // 16)), "--replicas", "32"], two),
-            ("lammps_1_process", ["--n", str(n), "--steps", str(20 * steps)], "lammps"),
-            ("lammps_2_processes", ["--n", str(n), "--steps", str(20 * steps), "--processes",
-                                    "2"], "lammps"),
         ]
         for name, extra, kind in plan:
             if only and name not in only:
