@@ -634,8 +634,9 @@ def _loop_layout(state: SimState, split_stack: bool = True, by_column: bool = Fa
 
     ``by_column`` (the forward fast path): the derivatives as (x parts, y parts), each a tuple
     of (N,) arrays. Each corrected column then reads contiguous (N,) columns instead of
-    interleaved (N, 2) arrays, and the next predicted x and y read half as many bytes. The Gear
-    update alone at N = 50600: 1.41 -> 1.05 ms per step (one-off kernel measurement)."""
+    interleaved (N, 2) arrays, and the next predicted x and y read half as many bytes. Whole
+    steps, A/B on one core: dry N = 506 56-61 -> 46-53 ns per disk-step, wet 73.5-76 -> 60.6-62;
+    no change at 5060 and 50600, where the update is bound by memory bandwidth (one-off runs)."""
     state = state.replace(bridges=slot_major(state.bridges))
     if by_column:
         return state.replace(derivatives=tuple(tuple(d[:, c] for d in state.derivatives)
