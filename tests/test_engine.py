@@ -281,3 +281,28 @@ def test_energy_books_with_drag_gravity_and_bridges():
         residuals.append(abs(stored - (float(b.injected) - float(b.dissipated))))
         assert residuals[-1] < 1e-2 * float(b.injected)
     assert residuals[1] < residuals[0]
+
+
+@pytest.mark.parametrize("bridges", [None, "minimal"])
+def test_initial_derivatives_do_not_depend_on_the_disk_order(bridges):
+    # Disk 0's empty neighbour slots once paired it with itself (r = 0): the distance's second
+    # derivative is infinite there, 0 * inf = NaN in the nested forward-mode derivatives, and the
+    # NaN was cleaned to zero, so disk 0 alone started with b = c = 0.
+    particles, box = wj.scenes.random_box(40, 0.45, seed=1)
+    squeeze = 0.9  # overlaps: nonzero b and c at t = 0
+    particles = wj.scenes.thermal_velocities(
+        particles._replace(position=particles.position * squeeze), 0.2, seed=2)
+    scene = gas_scene(wj.PeriodicBox(box.width * squeeze, box.height * squeeze), bridges=bridges)
+    params = wj.Params(dt=1e-4)
+    first = wj.initial_state(scene, particles, params)
+    snap = np.asarray(first.derivatives)[4]
+    busiest = int(np.argmax(np.sum(snap * snap, -1)))
+    assert np.sum(snap[busiest] ** 2) > 0
+    # put that disk first (and reverse the others)
+    order = np.r_[busiest, np.delete(np.arange(40), busiest)[::-1]]
+    permuted = particles._replace(**{f: np.asarray(getattr(particles, f))[order]
+                                     for f in ("position", "radius", "species", "mobile",
+                                               "velocity")})
+    second = wj.initial_state(scene, permuted, params)
+    np.testing.assert_allclose(np.asarray(second.derivatives),
+                               np.asarray(first.derivatives)[:, order], rtol=1e-9, atol=1e-9)

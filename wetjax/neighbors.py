@@ -151,8 +151,8 @@ def slot_differences(boundary, x, y, partner):
 
 def slot_distance(dx, dy):
     """Centre distance of every slot. The smallest normal number keeps r > 0 (and every 1/r
-    finite) in empty slots, whose partner is disk 0 (and so disk 0 itself in its own); it
-    changes no real distance. The force then needs no per-step mask beyond the precomputed
+    finite) even in an empty slot whose partner sits on the disk itself; it changes no real
+    distance. The force then needs no per-step mask beyond the precomputed
     pairability: an intermediate used by several consumers is a buffer of its own (one more
     pass over the slots)."""
     return jnp.sqrt(dx * dx + dy * dy + jnp.finfo(dx.dtype).tiny)
@@ -162,8 +162,9 @@ class Slots(NamedTuple):
     """Per-slot constants of a Dense neighbour list, fixed between rebuilds, in *slot-major*
     layout: (K, N), row k holding every disk's k-th slot (the transpose of ``idx``).
 
-    partner: the partner's index (uint32, 0 in empty slots: gathers need no clamp and no
-    negative-index wrap); pairable: a real slot whose pair can act (at least one disk mobile);
+    partner: the partner's index (uint32; in empty slots disk 0, or disk 1 in disk 0's own, so
+    that no slot pairs a disk with itself; gathers need no clamp and no negative-index wrap);
+    pairable: a real slot whose pair can act (at least one disk mobile);
     contact: Ri + Rj; reduced_radius: Ri Rj / (Ri + Rj) (the stiffness prefactor of section 1.2.2).
 
     Why: computing these once per rebuild leaves two gathers per slot and step (x and y of the
@@ -187,7 +188,12 @@ def slots(radius, mobile, idx) -> Slots:
     n = radius.shape[0]
     idx = idx.T
     valid = idx < n
-    j = jnp.where(valid, idx, 0).astype(jnp.uint32)
+    # empty slots point at disk 0, and disk 0's own at disk 1: a slot whose partner is its own
+    # disk has r = 0, where the second derivative of the distance is inf and 0 * inf = NaN in
+    # the initial Gear derivatives (forward mode of second order), which zeroed disk 0's third
+    # and fourth derivatives at t = 0
+    empty = jnp.where(jnp.arange(n) == 0, min(1, n - 1), 0)
+    j = jnp.where(valid, idx, empty[None, :]).astype(jnp.uint32)
     contact, reduced_radius = pair_constants(radius, j)
     pairable = valid & (mobile[None, :] | gather(mobile, j))
     return Slots(j, pairable, contact, reduced_radius)
