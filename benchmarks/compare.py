@@ -111,6 +111,8 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
 
     import wetjax as wj
 
+    wj.enable_float64()  # as the benchmarks always ran (float32 scenes run in float32 anyway)
+
     if cores:
         wj.cores.use_cores(int(c) for c in cores.split(","))
 
@@ -396,8 +398,8 @@ def main(argv=None) -> int:
 
 
 def write_cost_growth(out) -> None:
-    sys.path.insert(0, ROOT)
-    from wetjax import reporting
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    import reporting
 
     rows = out["rows"]
     base = {r["name"]: r["ns_per_disk_step"] for r in rows if r["n"] == min(x["n"] for x in rows)}
@@ -417,8 +419,8 @@ def write_cost_growth(out) -> None:
 
 
 def write_readme(out) -> None:
-    sys.path.insert(0, ROOT)
-    from wetjax import reporting
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    import reporting
 
     ref = {r["name"]: r for r in out["rows"]}
     lam = ref.get("lammps_1_process")

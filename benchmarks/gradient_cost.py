@@ -33,29 +33,31 @@ def case(mode: str, steps: int, every: int, cores: str) -> dict:
 
     import wetjax as wj
 
+    wj.enable_float64()  # as the benchmarks always ran (float32 scenes run in float32 anyway)
+
     if cores != "all":
         wj.cores.use_cores(int(c) for c in cores.split(","))
 
     pos, radius, species, box = read_data(prepare_data(506))
     particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(pos.shape[0], bool),
                              gaussian_velocities(radius, 1.0, seed=0))
-    scene = wj.Scene(wj.PeriodicBox(box), bridges="minimal", drag=True,
-                     record=("kinetic_energy",))
+    scene = wj.Scene(wj.PeriodicBox(box), bridges="minimal", drag=True)
+    record = wj.Record(("kinetic_energy",), every=every)
     base = wj.Params(dt=1e-4, rupture_separation=0.1, drag=0.5)
     state = wj.initial_state(scene, particles, base, extra_capacity=4)
 
     def final_energy(x):
         p = base.replace(rupture_separation=x[0], capillary_force=x[1], drag=x[2])
-        _, rec = wj.simulate(scene, state, p, steps, every)
+        _, rec = wj.simulate(scene, state, p, steps, record)
         return rec["kinetic_energy"][-1]
 
     x0 = jnp.asarray([0.1, 1.0, 0.5])
     if mode == "run":  # the forward runner (no tape, no rematerialisation), for reference
         p = base.replace(rupture_separation=0.1, capillary_force=1.0, drag=0.5)
         chunk = steps // 4
-        res = wj.run(scene, state, p, chunk, record_every=every, chunk_steps=chunk)  # compile
+        res = wj.run(scene, state, p, chunk, record, chunk_steps=chunk)  # compile
         t0 = time.perf_counter()
-        res = wj.run(scene, state, p, steps, record_every=every, chunk_steps=chunk)
+        res = wj.run(scene, state, p, steps, record, chunk_steps=chunk)
         seconds = time.perf_counter() - t0
         return {"mode": mode, "steps": steps, "record_every": every, "seconds": seconds,
                 "compile_s": float("nan"), "peak_mib": peak_mib(),
@@ -114,7 +116,7 @@ def main(argv=None) -> int:
     with open(os.path.join(HERE, "gradient_cost.json"), "w") as f:
         json.dump(result, f, indent=1)
     sys.path.insert(0, os.path.dirname(HERE))
-    from wetjax import reporting
+    import reporting
 
     f, g, r = rows["forward"], rows["gradient"], rows["run"]
     reporting.replace_readme_block("gradient-cost", "\n".join([

@@ -24,7 +24,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import accuracy, reporting, scenes, stability  # noqa: E402
+
+wj.enable_float64()
+import reporting  # noqa: E402
+
+from wetjax import configurations as scenes  # noqa: E402
+from wetjax import stability  # noqa: E402
+from wetjax.studies import accuracy  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIG = os.path.join(ROOT, "figures")

@@ -22,7 +22,10 @@ import results_table  # noqa: E402
 import threshold_gradients  # noqa: E402
 import wet_bidisperse  # noqa: E402
 
+import wetjax  # noqa: E402
 from wetjax.cli import demo  # noqa: E402
+
+wetjax.enable_float64()
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

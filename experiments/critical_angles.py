@@ -29,7 +29,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+import wetjax  # noqa: E402
 from wetjax import protocols, yielding  # noqa: E402
+
+wetjax.enable_float64()
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -21,7 +21,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 from IPython.display import Image, display  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import render, scenes, theory, yielding  # noqa: E402
+from wetjax import configurations as scenes  # noqa: E402
+from wetjax import render, theory, yielding  # noqa: E402
+
+wj.enable_float64()  # float64 scenes (the default) need JAX's 64-bit mode
 
 LAYERS, PER_LAYER, T_HOLD = 1, 6, 3.0"""),
 md("## 1. A wet isostatic pile (chapter 2)\nOne layer of disks in the valleys of an immobilized floor, gap 0.125, minimal capillary bridges."),

@@ -11,7 +11,10 @@ reproduction of Figs. 2.1-2.2. Writes figures/demo_pile.png and figures/demo_pil
 import argparse
 import sys
 
+import wetjax  # noqa: E402
 from wetjax.cli import demo
+
+wetjax.enable_float64()
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()

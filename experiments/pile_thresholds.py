@@ -34,7 +34,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import reporting, scenes, theory, yielding  # noqa: E402
+
+wj.enable_float64()
+import reporting  # noqa: E402
+
+from wetjax import configurations as scenes  # noqa: E402
+from wetjax import theory, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -136,7 +141,7 @@ def main(argv=None) -> int:
             loading=loading,
         )
         for k, th in enumerate(found):
-            measured = yielding.normalized(th.value, mass, float(tilt[k]), theta_c)
+            measured = theory.normalized_threshold(th.value, float(tilt[k]), theta_c, mass)
             row = {
                 "figure": fig_id,
                 "case": label,

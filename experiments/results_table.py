@@ -14,8 +14,7 @@ import os
 import sys
 
 import numpy as np
-
-from wetjax import reporting
+import reporting
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

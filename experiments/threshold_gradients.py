@@ -38,7 +38,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import protocols, scenes, statics, theory, yielding  # noqa: E402
+
+wj.enable_float64()
+from wetjax import configurations as scenes  # noqa: E402
+from wetjax import protocols, statics, theory, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE = 0.05

@@ -34,7 +34,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wetjax as wj  # noqa: E402
-from wetjax import protocols, yielding  # noqa: E402
+
+wj.enable_float64()
+from wetjax import protocols, theory, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE_SEPARATIONS = (0.01, 0.1)
@@ -100,7 +102,7 @@ def main(argv=None) -> int:
         for j, th in enumerate(found):
             k, o = divmod(j, offsets.size)
             tc = float(theta_c[k])
-            normalized = yielding.normalized(th.value, mass, float(tilt[j]), tc)
+            normalized = theory.normalized_threshold(th.value, float(tilt[j]), tc, mass)
             out["points"].append({
                 "seed": k, "rupture_separation": sc, "theta_c_deg": math.degrees(tc),
                 "tilt_deg": math.degrees(float(tilt[j])), "sin_reduced": float(sin_off[j]),

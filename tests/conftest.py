@@ -3,12 +3,15 @@ import pytest
 
 import wetjax as wj
 
+# the tests run float64 scenes (the default); float32 ones run in single precision regardless
+wj.enable_float64()
+
 
 @pytest.fixture
 def gas():
     """40 bidisperse disks at area fraction 0.4 with thermal velocities (small, fast)."""
-    particles, box = wj.scenes.random_box(40, 0.4, seed=3)
-    return wj.scenes.thermal_velocities(particles, 0.05, seed=4), box
+    particles, box = wj.configurations.random_box(40, 0.4, seed=3)
+    return wj.configurations.thermal_velocities(particles, 0.05, seed=4), box
 
 
 def pair_set(state):

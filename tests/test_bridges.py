@@ -5,8 +5,9 @@ import pytest
 from conftest import pair_set
 
 import wetjax as wj
-from wetjax import bridges as bridge_ops
-from wetjax import engine
+from wetjax.model import bridges as bridge_ops
+from wetjax.sim import advance as engine
+from wetjax.sim import evaluate
 
 F_LB, S_C = 1.0, 0.01
 
@@ -18,11 +19,12 @@ def two_disk_run(dt=1e-5, speed=0.5, steps=40_000):
         wj.PeriodicBox(10.0),
         repulsion="hertz",
         bridges="minimal",
-        record=("position", "velocity", "bridges", "total_energy", "kinetic_energy"),
     )
+    record = wj.Record(("position", "velocity", "bridges", "total_energy", "kinetic_energy"),
+                       every=10)
     params = wj.Params(dt=dt, capillary_force=F_LB, rupture_separation=S_C)
     state = wj.initial_state(scene, p, params)
-    res = wj.run(scene, state, params, steps, record_every=10)
+    res = wj.run(scene, state, params, steps, record)
     return scene, params, state, res
 
 
@@ -102,8 +104,8 @@ def test_remap_keeps_bridges_through_reordering():
 
 
 def test_bridge_set_matches_dense_reference_through_rebuilds():
-    particles, box = wj.scenes.random_box(40, 0.5, seed=3)
-    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=4)
+    particles, box = wj.configurations.random_box(40, 0.5, seed=3)
+    particles = wj.configurations.thermal_velocities(particles, 1.0, seed=4)
     scene = wj.Scene(box, repulsion="hertz", bridges="minimal")
     params = wj.Params(dt=5e-4, rupture_separation=0.02)
     # tiny skin: rebuilds every few steps
@@ -140,7 +142,7 @@ def test_bridge_event_counts_match_the_masks(x64):
     old = rng.random((9, 40)) < 0.3
     new = rng.random((9, 40)) < 0.3
     with jax.enable_x64(x64):
-        formed, per_disk, ruptured = jax.jit(engine._bridge_events)(jnp.asarray(old),
+        formed, per_disk, ruptured = jax.jit(evaluate._bridge_events)(jnp.asarray(old),
                                                                     jnp.asarray(new))
     assert int(formed) == int(np.sum(new & ~old)) // 2
     assert int(ruptured) == int(np.sum(old & ~new)) // 2

@@ -12,9 +12,9 @@ from wetjax import checkpoint
 
 
 def wet_gas():
-    particles, box = wj.scenes.random_box(30, 0.45, seed=11)
-    particles = wj.scenes.thermal_velocities(particles, 0.3, seed=12)
-    scene = wj.Scene(box, repulsion="hertz", bridges="minimal", record=("kinetic_energy",))
+    particles, box = wj.configurations.random_box(30, 0.45, seed=11)
+    particles = wj.configurations.thermal_velocities(particles, 0.3, seed=12)
+    scene = wj.Scene(box, repulsion="hertz", bridges="minimal")
     return particles, scene, wj.Params(dt=1e-3)
 
 
@@ -48,11 +48,12 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
         jax.config.update("jax_compilation_cache_dir", "/tmp/wetjax-test-jax-cache")
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
         import wetjax as wj
+        wj.enable_float64()
         from wetjax import checkpoint
         from test_checkpoint import wet_gas
         particles, scene, params = wet_gas()
         s0 = wj.initial_state(scene, particles, params)
-        def hook(state):
+        def hook(state, records):
             checkpoint.save({str(path)!r}, state, {{"step": int(state.step)}})
             print("saved", int(state.step), flush=True)
         wj.run(scene, s0, params, 10_000_000, chunk_steps=100, on_chunk=hook)

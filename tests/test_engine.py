@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import wetjax as wj
-from wetjax import engine
+from wetjax.sim import advance as engine
+from wetjax.sim import neighbors
 
 
 def gas_scene(box, **kw):
@@ -14,13 +15,14 @@ def gas_scene(box, **kw):
 
 def test_dry_nve_energy_conservation(gas):
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=1)
-    scene = gas_scene(box, record=("total_energy",))
+    particles = wj.configurations.thermal_velocities(particles, 0.5, seed=1)
+    scene = gas_scene(box)
     drifts = []
     for dt in (2e-3, 1e-3):
         params = wj.Params(dt=dt)
         s = wj.initial_state(scene, particles, params)
-        e = wj.run(scene, s, params, int(2.0 / dt), record_every=int(0.1 / dt))["total_energy"]
+        record = wj.Record(("total_energy",), every=int(0.1 / dt))
+        e = wj.run(scene, s, params, int(2.0 / dt), record)["total_energy"]
         drifts.append(np.max(np.abs(e - e[0])) / e[0])
     assert drifts[1] < 1e-4
     assert drifts[1] < drifts[0]
@@ -28,7 +30,7 @@ def test_dry_nve_energy_conservation(gas):
 
 def test_momentum_conservation_periodic_wet(gas):
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=2)
+    particles = wj.configurations.thermal_velocities(particles, 0.5, seed=2)
     scene = gas_scene(box, bridges="minimal", damping=True)
     params = wj.Params(dt=1e-3)
     s = wj.initial_state(scene, particles, params)
@@ -50,11 +52,12 @@ def test_determinism(gas):
 
 
 def small_pile():
-    particles, channel = wj.scenes.regular_pile(1, per_layer=4)
-    scene = wj.Scene(
-        channel, bridges="minimal", body_forces=("gravity",), record=("center_of_mass", "bridges")
-    )
+    particles, channel = wj.configurations.regular_pile(1, per_layer=4)
+    scene = wj.Scene(channel, bridges="minimal", body_forces=("gravity",))
     return particles, scene
+
+
+PILE_RECORD = wj.Record(("center_of_mass", "bridges"), every=500)
 
 
 def test_vmap_equals_sequential():
@@ -63,13 +66,13 @@ def test_vmap_equals_sequential():
     gravity = np.array([0.5, 2.0, 3.0])
     batch = wj.Params(dt=5e-4, gravity=gravity, tilt=tilts, rupture_separation=0.01)
     states = wj.initial_states(scene, particles, batch)
-    res = wj.run(scene, states, batch, 1500, record_every=500)
+    res = wj.run(scene, states, batch, 1500, PILE_RECORD)
     for b in range(3):
         single = wj.Params(
             dt=5e-4, gravity=float(gravity[b]), tilt=float(tilts[b]), rupture_separation=0.01
         )
         one = wj.run(
-            scene, wj.initial_state(scene, particles, single), single, 1500, record_every=500
+            scene, wj.initial_state(scene, particles, single), single, 1500, PILE_RECORD
         )
         np.testing.assert_allclose(res.state.position[b], one.state.position, rtol=0, atol=1e-10)
         np.testing.assert_array_equal(res["bridges"][b], one["bridges"])
@@ -78,14 +81,15 @@ def test_vmap_equals_sequential():
 
 
 def test_vmap_over_seeds():
-    configs = [wj.scenes.random_box(30, 0.4, seed=k)[0] for k in range(3)]
-    box = wj.scenes.random_box(30, 0.4, seed=0)[1]
-    configs = [wj.scenes.thermal_velocities(c, 0.2, seed=k) for k, c in enumerate(configs)]
-    scene = gas_scene(box, bridges="minimal", record=("kinetic_energy",))
+    configs = [wj.configurations.random_box(30, 0.4, seed=k)[0] for k in range(3)]
+    box = wj.configurations.random_box(30, 0.4, seed=0)[1]
+    configs = [wj.configurations.thermal_velocities(c, 0.2, seed=k) for k, c in enumerate(configs)]
+    scene = gas_scene(box, bridges="minimal")
     params = wj.Params(dt=1e-3)
-    res = wj.run(scene, wj.initial_states(scene, configs, params), params, 400, record_every=200)
+    record = wj.Record(("kinetic_energy",), every=200)
+    res = wj.run(scene, wj.initial_states(scene, configs, params), params, 400, record)
     for k, c in enumerate(configs):
-        one = wj.run(scene, wj.initial_state(scene, c, params), params, 400, record_every=200)
+        one = wj.run(scene, wj.initial_state(scene, c, params), params, 400, record)
         np.testing.assert_allclose(res["kinetic_energy"][k], one["kinetic_energy"], rtol=1e-10)
 
 
@@ -93,7 +97,7 @@ def test_neighbor_overflow_is_repaired(gas):
     from jax_md import dataclasses
 
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=5)
+    particles = wj.configurations.thermal_velocities(particles, 0.5, seed=5)
     scene = gas_scene(box, bridges="minimal")
     params = wj.Params(dt=1e-3)
     good = wj.initial_state(scene, particles, params)
@@ -106,21 +110,21 @@ def test_neighbor_overflow_is_repaired(gas):
     )
     repaired = wj.run(scene, starved, params, 300, chunk_steps=100)
     assert repaired.state.neighbors.max_occupancy > 2
-    assert not bool(wj.neighbors.overflowed(repaired.state.neighbors))
+    assert not bool(neighbors.overflowed(repaired.state.neighbors))
     assert int(repaired.state.step) == 300
     reference = wj.run(scene, good, params, 300, chunk_steps=100)
     np.testing.assert_allclose(repaired.state.position, reference.state.position, atol=1e-9)
 
 
 def _assert_slots_match(state):
-    fresh = wj.neighbors.slots(state.radius, state.mobile, state.neighbors.idx)
+    fresh = neighbors.slots(state.radius, state.mobile, state.neighbors.idx)
     for name, a, b in zip(fresh._fields, state.slots, fresh, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
 
 
 def test_slot_constants_follow_the_list_radii_and_mobility(gas, tmp_path):
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=6)
+    particles = wj.configurations.thermal_velocities(particles, 0.5, seed=6)
     scene = gas_scene(box, bridges="minimal")
     params = wj.Params(dt=1e-3)
     s = wj.initial_state(scene, particles, params)
@@ -143,7 +147,7 @@ def test_fast_loops_equal_the_per_step_rebuild_decision(gas):
     """The runner's fast path (rebuilds between while-loop segments, slot-major bridges carried)
     against a scan of the plain step with its per-step rebuild ``cond``: the same steps."""
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=7)
+    particles = wj.configurations.thermal_velocities(particles, 1.0, seed=7)
     scene = gas_scene(box, bridges="minimal", damping=True)
     params = wj.Params(dt=1e-3)
     s = wj.initial_state(scene, particles, params)
@@ -161,7 +165,7 @@ def test_fast_loops_equal_the_per_step_rebuild_decision(gas):
 
 def test_instability_stops_with_step_time_and_last_good_state(gas):
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=6)
+    particles = wj.configurations.thermal_velocities(particles, 1.0, seed=6)
     scene = gas_scene(box)
     params = wj.Params(dt=0.5)  # far beyond the guard: refused ...
     with pytest.raises(wj.UnstableTimeStepError) as err:
@@ -178,7 +182,7 @@ def test_instability_stops_with_step_time_and_last_good_state(gas):
     assert e.time == pytest.approx(float(last.time))
     assert 0 <= e.step < 2000
     # the runner's blocks of unchecked steps find the same bad step as checking every step
-    step = jax.jit(wj.engine.make_step(scene))
+    step = jax.jit(engine.make_step(scene))
     t = s
     for _ in range(e.step + 2):
         t = step(t, params)
@@ -188,18 +192,18 @@ def test_instability_stops_with_step_time_and_last_good_state(gas):
 
 def test_pure_run_locates_an_instability_to_its_block(gas):
     particles, box = gas
-    particles = wj.scenes.thermal_velocities(particles, 1.0, seed=6)
+    particles = wj.configurations.thermal_velocities(particles, 1.0, seed=6)
     scene = gas_scene(box)
     params = wj.Params(dt=0.5)
     s = wj.initial_state(scene, particles, params, check_dt=False)
     with pytest.raises(wj.UnstableRunError) as err:
         wj.run(scene, s, params, 2000, chunk_steps=500)
     exact = err.value.step
-    final, _ = jax.jit(lambda st: wj.simulate(scene, st, params, 2000, 500))(s)
+    final, _ = jax.jit(lambda st: wj.simulate(scene, st, params, 2000, wj.Record(every=500)))(s)
     with pytest.raises(wj.UnstableRunError):
         wj.check_run(final)
     block = int(final.failed_step)
-    assert block <= exact < block + wj.engine.BLOCK_STEPS
+    assert block <= exact < block + engine.BLOCK_STEPS
     # frozen at the start of that block: finite, and the state the exact run had there
     assert int(final.step) == block
     assert np.all(np.isfinite(np.asarray(final.derivatives)))
@@ -238,7 +242,7 @@ def test_scene_compiles_only_what_it_needs(monkeypatch, gas):
     assert mask_calls and remap_calls and wall_calls == []
     assert len(jaxpr_dry) < len(jaxpr_wet)
     # a channel with a top wall does trace the wall
-    pile, channel = wj.scenes.regular_pile(1, per_layer=4, top_wall=5.0)
+    pile, channel = wj.configurations.regular_pile(1, per_layer=4, top_wall=5.0)
     walled = wj.Scene(channel, body_forces="gravity")
     s_wall = wj.initial_state(walled, pile, params.replace(gravity=1.0, dt=5e-4))
     jax.make_jaxpr(engine.make_step(walled))(s_wall, params)
@@ -250,13 +254,13 @@ def test_scene_compiles_only_what_it_needs(monkeypatch, gas):
 
 
 def test_top_wall_reflects():
-    pile, channel = wj.scenes.regular_pile(1, per_layer=4, top_wall=3.0)
+    pile, channel = wj.configurations.regular_pile(1, per_layer=4, top_wall=3.0)
     v = np.zeros_like(pile.position)
     v[np.asarray(pile.mobile), 1] = 2.0
-    scene = wj.Scene(channel, repulsion="hertz", record=("total_energy", "position"))
+    scene = wj.Scene(channel, repulsion="hertz")
     params = wj.Params(dt=2e-4)
     s = wj.initial_state(scene, pile._replace(velocity=v), params)
-    res = wj.run(scene, s, params, 5000, record_every=100)
+    res = wj.run(scene, s, params, 5000, wj.Record(("total_energy", "position"), every=100))
     y = res["position"][:, np.asarray(pile.mobile), 1]
     assert y.max() < 3.0 and y.max() > 2.3  # touched the wall and came back
     e = res["total_energy"]
@@ -265,7 +269,7 @@ def test_top_wall_reflects():
 
 def test_energy_books_with_drag_gravity_and_bridges():
     particles, scene = small_pile()
-    scene = scene.with_(drag=True, record=("total_energy",))
+    scene = scene.with_(drag=True)
     residuals = []
     for dt in (2e-4, 1e-4):
         params = wj.Params(
@@ -273,7 +277,8 @@ def test_energy_books_with_drag_gravity_and_bridges():
         )
         s = wj.initial_state(scene, particles, params)
         e0 = float(wj.observables.total_energy(scene, s, params))
-        res = wj.run(scene, s, params, int(3.0 / dt), record_every=int(0.5 / dt))
+        res = wj.run(scene, s, params, int(3.0 / dt),
+                     wj.Record(("total_energy",), every=int(0.5 / dt)))
         b = res.state.books
         assert int(b.bridges_ruptured) > 0 and float(b.injected) > 0 and float(b.drag) > 0
         assert float(b.rupture) == pytest.approx(0.02 * int(b.bridges_ruptured), rel=1e-12)
@@ -288,9 +293,9 @@ def test_initial_derivatives_do_not_depend_on_the_disk_order(bridges):
     # Disk 0's empty neighbour slots once paired it with itself (r = 0): the distance's second
     # derivative is infinite there, 0 * inf = NaN in the nested forward-mode derivatives, and the
     # NaN was cleaned to zero, so disk 0 alone started with b = c = 0.
-    particles, box = wj.scenes.random_box(40, 0.45, seed=1)
+    particles, box = wj.configurations.random_box(40, 0.45, seed=1)
     squeeze = 0.9  # overlaps: nonzero b and c at t = 0
-    particles = wj.scenes.thermal_velocities(
+    particles = wj.configurations.thermal_velocities(
         particles._replace(position=particles.position * squeeze), 0.2, seed=2)
     scene = gas_scene(wj.PeriodicBox(box.width * squeeze, box.height * squeeze), bridges=bridges)
     params = wj.Params(dt=1e-4)

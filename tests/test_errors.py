@@ -72,18 +72,20 @@ def test_box_too_small_for_cutoff():
 
 def test_unpackable_area_fraction():
     with pytest.raises(wj.InvalidInputError, match="cannot be packed"):
-        wj.scenes.random_box(50, 0.95)
+        wj.configurations.random_box(50, 0.95)
     with pytest.raises(wj.InvalidInputError, match="beyond random sequential addition"):
-        wj.scenes.random_box(50, 0.7)
+        wj.configurations.random_box(50, 0.7)
 
 
 def test_scene_errors():
     with pytest.raises(wj.InvalidInputError, match="unknown integrator"):
         wj.Scene(wj.PeriodicBox(6.0), integrator="rk4")
     with pytest.raises(wj.InvalidInputError, match="unknown observable"):
-        wj.Scene(wj.PeriodicBox(6.0), record=("entropy",))
+        wj.Record(("entropy",))
     with pytest.raises(wj.InvalidInputError, match="need a wet scene"):
-        wj.Scene(wj.PeriodicBox(6.0), record=("bridges",))
+        wj.Record(("bridges",)).check(wj.Scene(wj.PeriodicBox(6.0)))
+    with pytest.raises(wj.InvalidInputError, match="Record.every"):
+        wj.Record(("kinetic_energy",), every=0)
     with pytest.raises(wj.InvalidInputError, match="PeriodicBox.width"):
         wj.PeriodicBox(-1.0)
 
@@ -107,7 +109,7 @@ def test_smooth_bridge_needs_width(pair):
 
 def test_guard_accepts_thesis_settings():
     """The guard must not refuse the thesis's own runs (dt = 1e-4, A = 1e3, alpha = 0.5)."""
-    parts, channel = wj.scenes.regular_pile(3)
+    parts, channel = wj.configurations.regular_pile(3)
     scene = wj.Scene(channel, bridges="minimal", body_forces="gravity")
     wj.stability.check_time_step(
         scene, parts, wj.Params(dt=1e-4, gravity=1.0, tilt=math.radians(80))

@@ -15,8 +15,8 @@ SCENE = wj.Scene(
     bridges="minimal_smooth",
     drag=True,
     body_forces=("gravity", "cosine_drive"),
-    record=("center_of_mass",),
 )
+COM = ("center_of_mass",)
 PARTICLES = wj.make_particles([[2.0, 3.0], [3.0, 3.0]], 0.5, mobile=[False, True])
 BASE = wj.Params(
     dt=1e-3,
@@ -34,7 +34,7 @@ STATE = wj.initial_state(SCENE, PARTICLES, BASE, max_rupture_separation=0.05)
 
 def outcome(values):
     params = BASE.replace(**dict(zip(NAMES, values, strict=True)))
-    final, records = wj.simulate(SCENE, STATE, params, 2000, record_every=100)
+    final, records = wj.simulate(SCENE, STATE, params, 2000, wj.Record(COM, every=100))
     com = records["center_of_mass"]
     return com[-1, 0] + 3.0 * com[-1, 1]
 
@@ -56,7 +56,7 @@ def test_gradient_matches_central_finite_differences():
 
 def test_simulate_matches_run():
     state = wj.initial_state(SCENE, PARTICLES, BASE)
-    final, records = wj.simulate(SCENE, state, BASE, 600, record_every=200)
-    res = wj.run(SCENE, state, BASE, 600, record_every=200)
+    final, records = wj.simulate(SCENE, state, BASE, 600, wj.Record(COM, every=200))
+    res = wj.run(SCENE, state, BASE, 600, wj.Record(COM, every=200))
     np.testing.assert_allclose(records["center_of_mass"], res["center_of_mass"], rtol=1e-12)
     wj.check_run(final)

@@ -65,7 +65,7 @@ def amplitude_after(omega_dt, steps):
 
 
 def test_gear_stability_limit_backs_the_guard():
-    from wetjax.stability import MAX_OMEGA_DT
+    from wetjax.model.stability import MAX_OMEGA_DT
 
     # at the guard's limit an enduring contact's oscillation grows < 1% in 2000 steps ...
     assert amplitude_after(MAX_OMEGA_DT, 2000) < 1.01

@@ -52,8 +52,8 @@ def test_potential_energy_of_bridged_overlapping_pair():
 
 
 def test_profiles_add_up():
-    particles, box = wj.scenes.random_box(60, 0.45, seed=7)
-    particles = wj.scenes.thermal_velocities(particles, 0.2, seed=8)
+    particles, box = wj.configurations.random_box(60, 0.45, seed=7)
+    particles = wj.configurations.thermal_velocities(particles, 0.2, seed=8)
     scene = wj.Scene(box, repulsion="hertz", bridges="minimal")
     params = wj.Params(dt=1e-3)
     s = wj.run(scene, wj.initial_state(scene, particles, params), params, 300).state
@@ -84,12 +84,13 @@ def test_energy_balance_helper_and_records(gas):
         repulsion="hertz",
         bridges="minimal",
         drag=True,
-        record=("total_energy", "energy_injected", "energy_dissipated", "bridges"),
     )
+    record = wj.Record(("total_energy", "energy_injected", "energy_dissipated", "bridges"),
+                       every=500)
     params = wj.Params(dt=5e-4, drag=0.1)
     s0 = wj.initial_state(scene, particles, params)
     e0 = float(obs.total_energy(scene, s0, params))
-    res = wj.run(scene, s0, params, 2000, record_every=500)
+    res = wj.run(scene, s0, params, 2000, record)
     stored, injected, dissipated, residual = obs.energy_balance(scene, res.state, params, e0)
     assert float(dissipated) > 0
     assert abs(float(residual)) < 1e-3 * float(dissipated)

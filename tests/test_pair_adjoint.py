@@ -1,4 +1,4 @@
-"""The hand-written reverse mode of the pair forces (wetjax.pair_adjoint) against plain autodiff.
+"""The hand-written reverse mode of the pair forces (wetjax.sim.pair_adjoint) against autodiff.
 
 Both run the same steps (``simulate(..., reverse_rules=False)`` differentiates the same code with
 JAX's own transposes), so the gradients agree to rounding. The systems are small and short but
@@ -10,14 +10,18 @@ import numpy as np
 import pytest
 
 import wetjax as wj
-from wetjax import engine, neighbors, scenes
+from wetjax import configurations as scenes
+from wetjax.sim import evaluate, neighbors
+
+KINETIC = ("kinetic_energy",)
+COM = ("center_of_mass",)
 
 
-def _gradients(scene, state, base, names, steps, every, loss):
+def _gradients(scene, state, base, names, steps, record, loss):
     def outcome(values, derivatives, reverse_rules):
         params = base.replace(**dict(zip(names, values, strict=True)))
         start = state.replace(derivatives=derivatives)
-        final, records = wj.simulate(scene, start, params, steps, every,
+        final, records = wj.simulate(scene, start, params, steps, record,
                                      reverse_rules=reverse_rules)
         return loss(final, records)
 
@@ -42,16 +46,15 @@ def _assert_same(out):
 def test_periodic_soulie_bridges_damping_and_drag():
     particles, box = scenes.random_box(24, 0.45, seed=3)
     particles = scenes.thermal_velocities(particles, 2.0, seed=1)
-    scene = wj.Scene(box, repulsion="hertz", bridges="soulie", damping=True, drag=True,
-                     record=("kinetic_energy",))
+    scene = wj.Scene(box, repulsion="hertz", bridges="soulie", damping=True, drag=True)
     base = wj.Params(dt=5e-4, rupture_separation=0.1, drag=0.2, damping=0.5,
                      surface_tension=0.3)
     state = wj.initial_state(scene, particles, base, extra_capacity=4)
     names = ("stiffness", "damping", "surface_tension", "rupture_separation", "drag", "soulie_a")
-    out = _gradients(scene, state, base, names, 800, 200,
+    out = _gradients(scene, state, base, names, 800, wj.Record(KINETIC, every=200),
                      lambda final, rec: rec["kinetic_energy"][-1]
                      + jnp.sum(jnp.sin(final.position[:, 0])))
-    final, _ = wj.simulate(scene, state, base, 800, 200)
+    final, _ = wj.simulate(scene, state, base, 800, wj.Record(KINETIC, every=200))
     assert int(final.books.bridges_formed) > 0 and int(final.books.bridges_ruptured) > 0
     _assert_same(out)
 
@@ -59,12 +62,12 @@ def test_periodic_soulie_bridges_damping_and_drag():
 def test_channel_with_walls_floor_gravity_and_smooth_bridges():
     particles, channel = scenes.regular_pile(2, per_layer=6, top_wall=4.0)
     scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal_smooth",
-                     body_forces=("gravity",), drag=True, record=("center_of_mass",))
+                     body_forces=("gravity",), drag=True)
     base = wj.Params(dt=2e-4, gravity=0.6, tilt=0.4, rupture_separation=0.02,
                      rupture_width=4e-3, drag=0.5)
     state = wj.initial_state(scene, particles, base, max_rupture_separation=0.1)
     names = ("gravity", "tilt", "capillary_force", "rupture_separation", "stiffness")
-    out = _gradients(scene, state, base, names, 1000, 250,
+    out = _gradients(scene, state, base, names, 1000, wj.Record(COM, every=250),
                      lambda final, rec: rec["center_of_mass"][-1, 0]
                      + 2.0 * rec["center_of_mass"][-1, 1])
     _assert_same(out)
@@ -73,11 +76,10 @@ def test_channel_with_walls_floor_gravity_and_smooth_bridges():
 def test_verlet_dry_box():
     particles, box = scenes.random_box(20, 0.45, seed=5, bidisperse=False)
     particles = scenes.thermal_velocities(particles, 1.0, seed=2)
-    scene = wj.Scene(box, repulsion="linear_spring", integrator="verlet",
-                     record=("kinetic_energy",))
+    scene = wj.Scene(box, repulsion="linear_spring", integrator="verlet")
     base = wj.Params(dt=5e-4)
     state = wj.initial_state(scene, particles, base)
-    out = _gradients(scene, state, base, ("stiffness",), 600, 200,
+    out = _gradients(scene, state, base, ("stiffness",), 600, wj.Record(KINETIC, every=200),
                      lambda final, rec: jnp.sum(final.position[:, 0] * final.velocity[:, 1]))
     _assert_same(out)
 
@@ -95,19 +97,20 @@ def test_the_lists_are_symmetric_and_the_constants_recomputable():
     contact, reduced = neighbors.pair_constants(state.radius, state.slots.partner)
     assert np.array_equal(np.asarray(contact), np.asarray(state.slots.contact))
     assert np.array_equal(np.asarray(reduced), np.asarray(state.slots.reduced_radius))
-    constants = engine.slot_constants(scene, state.radius, state.slots.partner)
+    constants = evaluate.slot_constants(scene, state.radius, state.slots.partner)
     assert constants[2] is None and constants[3] is None  # the minimal bridge needs no radii
 
 
 def test_forward_mode_needs_plain_autodiff():
     particles, box = scenes.random_box(12, 0.4, seed=1)
     particles = scenes.thermal_velocities(particles, 1.0)
-    scene = wj.Scene(box, bridges="minimal", record=("kinetic_energy",))
+    scene = wj.Scene(box, bridges="minimal")
     base = wj.Params(dt=5e-4)
     state = wj.initial_state(scene, particles, base)
 
     def energy(stiffness, reverse_rules):
-        _, rec = wj.simulate(scene, state, base.replace(stiffness=stiffness), 200, 100,
+        _, rec = wj.simulate(scene, state, base.replace(stiffness=stiffness), 200,
+                             wj.Record(KINETIC, every=100),
                              reverse_rules=reverse_rules)
         return rec["kinetic_energy"][-1]
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import wetjax as wj
-from wetjax import scenes, theory, yielding
+from wetjax import configurations as scenes
+from wetjax import theory, yielding
 
 
 def contact_numbers(particles, channel, tol=1e-9):

@@ -7,16 +7,18 @@ import sys
 SCRIPT = r"""
 import numpy as np, jax
 import wetjax as wj
+wj.enable_float64()
 assert len(jax.devices()) == 2, jax.devices()
-particles, box = wj.scenes.random_box(40, 0.5, seed=3)
-scene = wj.Scene(box, bridges="minimal", drag=True, record=("kinetic_energy", "bridges"))
-particles = wj.scenes.thermal_velocities(particles, 0.5, seed=1)
+particles, box = wj.configurations.random_box(40, 0.5, seed=3)
+scene = wj.Scene(box, bridges="minimal", drag=True)
+record = wj.Record(("kinetic_energy", "bridges"), every=500)
+particles = wj.configurations.thermal_velocities(particles, 0.5, seed=1)
 params = wj.Params(dt=5e-4, drag=np.array([0.0, 0.1, 0.2, 0.3]), rupture_separation=0.05)
 one = wj.initial_states(scene, particles, params)
 split = wj.sharding.shard_batch(one)
 assert len(split.derivatives.sharding.device_set) == 2
-a = wj.run(scene, one, params, 2000, record_every=500)
-b = wj.run(scene, split, params, 2000, record_every=500)
+a = wj.run(scene, one, params, 2000, record)
+b = wj.run(scene, split, params, 2000, record)
 assert len(b.state.derivatives.sharding.device_set) == 2
 for x, y in zip(jax.tree_util.tree_leaves(a.state), jax.tree_util.tree_leaves(b.state)):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -47,16 +49,16 @@ def test_replicas_over_processes_match_single_runs():
 
     import wetjax as wj
 
-    particles, box = wj.scenes.random_box(30, 0.5, seed=3)
-    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=1)
-    scene = wj.Scene(box, bridges="minimal", drag=True, record=("kinetic_energy",))
+    particles, box = wj.configurations.random_box(30, 0.5, seed=3)
+    particles = wj.configurations.thermal_velocities(particles, 0.5, seed=1)
+    scene = wj.Scene(box, bridges="minimal", drag=True)
+    record = wj.Record(("kinetic_energy",), every=200)
     params = wj.Params(dt=5e-4, drag=np.array([0.0, 0.2, 0.4]), rupture_separation=0.05)
-    results = wj.cores.run_replicas(scene, particles, params, 600, record_every=200,
-                                    processes=2)
+    results = wj.run_replicas(scene, particles, params, 600, record=record, processes=2)
     assert len(results) == 3
     for i, res in enumerate(results):
         p = params.replace(drag=float(params.drag[i]))
-        alone = wj.run(scene, wj.initial_state(scene, particles, p), p, 600, record_every=200)
+        alone = wj.run(scene, wj.initial_state(scene, particles, p), p, 600, record)
         for x, y in zip(jax.tree_util.tree_leaves(res.state),
                         jax.tree_util.tree_leaves(alone.state), strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -71,14 +73,14 @@ def test_replicas_bad_input_is_refused_before_any_process_starts():
 
     import wetjax as wj
 
-    particles, box = wj.scenes.random_box(30, 0.5, seed=3)
+    particles, box = wj.configurations.random_box(30, 0.5, seed=3)
     scene = wj.Scene(box)
     with pytest.raises(wj.InvalidInputError, match="replicas"):
-        wj.cores.run_replicas(scene, [particles] * 2, wj.Params(dt=5e-4, drag=np.zeros(3)), 10)
+        wj.run_replicas(scene, [particles] * 2, wj.Params(dt=5e-4, drag=np.zeros(3)), 10)
     with pytest.raises(wj.InvalidInputError, match="cores"):
-        wj.cores.run_replicas(scene, particles, wj.Params(dt=5e-4), 10, cores=[10_000])
+        wj.run_replicas(scene, particles, wj.Params(dt=5e-4), 10, cores=[10_000])
     with pytest.raises(wj.InvalidInputError):
-        wj.cores.run_replicas(scene, particles, wj.Params(dt=10.0), 10)  # beyond stable dt
+        wj.run_replicas(scene, particles, wj.Params(dt=10.0), 10)  # beyond stable dt
     with pytest.raises(wj.InvalidInputError, match="cores"):
         wj.cores.use_cores([])
 
@@ -93,17 +95,18 @@ def test_replicas_checkpoint_and_resume_bit_identically(tmp_path):
 
     import wetjax as wj
 
-    particles, box = wj.scenes.random_box(30, 0.5, seed=4)
-    particles = wj.scenes.thermal_velocities(particles, 0.5, seed=2)
-    scene = wj.Scene(box, bridges="minimal", drag=True, record=("kinetic_energy",))
+    particles, box = wj.configurations.random_box(30, 0.5, seed=4)
+    particles = wj.configurations.thermal_velocities(particles, 0.5, seed=2)
+    scene = wj.Scene(box, bridges="minimal", drag=True)
     params = wj.Params(dt=5e-4, drag=np.array([0.1, 0.3]), rupture_separation=0.05)
-    kw = {"record_every": 100, "chunk_steps": 200, "processes": 2}
-    whole = wj.cores.run_replicas(scene, particles, params, 600, **kw)
+    kw = {"record": wj.Record(("kinetic_energy",), every=100), "chunk_steps": 200,
+          "processes": 2}
+    whole = wj.run_replicas(scene, particles, params, 600, **kw)
     folder = tmp_path / "ensemble"
-    half = wj.cores.run_replicas(scene, particles, params, 200, checkpoint_dir=folder, **kw)
+    half = wj.run_replicas(scene, particles, params, 200, checkpoint_dir=folder, **kw)
     assert sorted(p.name for p in folder.iterdir()) == ["replica-0.npz", "replica-1.npz"]
     assert all(int(r.state.step) == 200 for r in half)
-    resumed = wj.cores.run_replicas(scene, particles, params, 600, checkpoint_dir=folder, **kw)
+    resumed = wj.run_replicas(scene, particles, params, 600, checkpoint_dir=folder, **kw)
     for a, b in zip(resumed, whole, strict=True):
         for x, y in zip(jax.tree_util.tree_leaves(a.state), jax.tree_util.tree_leaves(b.state),
                         strict=True):
@@ -111,5 +114,5 @@ def test_replicas_checkpoint_and_resume_bit_identically(tmp_path):
         np.testing.assert_array_equal(a["kinetic_energy"], b["kinetic_energy"])
         assert a["kinetic_energy"].shape == (6,)
     with pytest.raises(wj.InvalidInputError, match="other parameters"):
-        wj.cores.run_replicas(scene, particles, params.replace(drag=np.array([0.1, 0.4])), 600,
+        wj.run_replicas(scene, particles, params.replace(drag=np.array([0.1, 0.4])), 600,
                               checkpoint_dir=folder, **kw)

@@ -10,9 +10,9 @@ from wetjax import stability
 
 @pytest.fixture(scope="module")
 def hertz_gas():
-    particles, box = wj.scenes.random_box(40, 0.4, seed=21)
-    particles = wj.scenes.thermal_velocities(particles, 0.1, seed=22)
-    return particles, wj.Scene(box, repulsion="hertz", record=("total_energy",))
+    particles, box = wj.configurations.random_box(40, 0.4, seed=21)
+    particles = wj.configurations.thermal_velocities(particles, 0.1, seed=22)
+    return particles, wj.Scene(box, repulsion="hertz")
 
 
 def drift(scene, particles, dt, t_end=1.0):
@@ -20,8 +20,8 @@ def drift(scene, particles, dt, t_end=1.0):
     s = wj.initial_state(scene, particles, params, check_dt=False)
     steps = int(round(t_end / dt))
     try:
-        e = wj.run(scene, s, params, steps, record_every=max(steps // 20, 1) if steps % 20 == 0
-                   else steps)["total_energy"]
+        every = max(steps // 20, 1) if steps % 20 == 0 else steps
+        e = wj.run(scene, s, params, steps, wj.Record(("total_energy",), every))["total_energy"]
     except wj.UnstableRunError:
         return np.inf
     e0 = float(wj.observables.total_energy(scene, s, params))

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import wetjax as wj
-from wetjax import scenes, statics, theory
+from wetjax import configurations as scenes
+from wetjax import statics, theory
 
 
 def test_bad_input_is_refused_before_compiling():

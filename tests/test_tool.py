@@ -14,7 +14,7 @@ import pytest
 import wetjax as wj
 from wetjax import cli, job, outputs, render, scenefile
 from wetjax.errors import InvalidInputError
-from wetjax.runner import Progress
+from wetjax.sim.runner import Progress
 
 TINY = """
 [scene]
@@ -72,8 +72,10 @@ def test_scene_file_builds_the_python_objects():
     spec = tiny()
     particles, boundary = spec.build()
     scene = spec.scene(boundary)
-    assert scene.wet and scene.drag and scene.record == ("center_of_mass", "bridges",
-                                                         "kinetic_energy")
+    assert scene.wet and scene.drag
+    record = spec.recording()
+    assert record.observables == ("center_of_mass", "bridges", "kinetic_energy")
+    assert record.every == 100
     stages = spec.stage_params()
     assert float(stages[0].tilt) == 0.0 and float(stages[0].drag) == 0.5
     assert float(stages[1].tilt) == pytest.approx(np.radians(75.0))
@@ -100,6 +102,9 @@ INVALID = [
     (("dt = 1e-3", "dt = 0.0"), "parameters.dt"),
     (("gravity = 1.5", "gravity = nan"), "parameters.gravity"),
     (("gravity = 1.5", "gravitation = 1.5"), "parameters.gravitation"),
+    # validated by Params itself (the scene file had its own list, which lacked these two)
+    (("gravity = 1.5", "gravity = 1.5\nenergy_scale = -1.0"), "parameters.energy_scale"),
+    (("gravity = 1.5", "gravity = 1.5\nsurface_tension = -0.1"), "parameters.surface_tension"),
     (("duration = 0.4", "duration = -1.0"), "stages[0].duration"),
     (("duration = 0.8", "length = 0.8"), "stages[1].length"),
     (("{ tilt_deg = 75.0", "{ tilt_deg = 75.0, tilt = 1.0"), "stages[1].parameters.tilt_deg"),
@@ -120,6 +125,24 @@ def test_invalid_scene_files_name_the_key(edit, key):
         scenefile.loads(text)
     assert err.value.key == key, str(err.value)
     assert str(err.value).startswith(key)
+
+
+def test_scene_file_errors_are_the_api_validators_words():
+    """One validation path: the message under the key is what Params / Record / the law
+    constructors say for the same value."""
+    cases = [
+        (("gravity = 1.5", "gravity = -1.5"), lambda: wj.Params(gravity=-1.5)),
+        (('"kinetic_energy"]', '"happiness"]'), lambda: wj.Record(("happiness",))),
+        (('bridges = "minimal"', 'bridges = "glue"'), lambda: wj.forces.bridge_law("glue")),
+    ]
+    for edit, direct in cases:
+        with pytest.raises(scenefile.SceneFileError) as from_file:
+            scenefile.loads(_mutate(TINY, *edit))
+        with pytest.raises(InvalidInputError) as from_api:
+            obj = direct()
+            if isinstance(obj, wj.Params):
+                wj.model.parameters.validate_params(obj)
+        assert str(from_file.value) == f"{from_file.value.key}: {from_api.value}"
 
 
 def test_invalid_sweep_and_stage_structure():
@@ -230,7 +253,7 @@ def test_snapshot_colours_count_the_disks():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    particles, channel = wj.scenes.regular_pile(2, per_layer=4)
+    particles, channel = wj.configurations.regular_pile(2, per_layer=4)
     # two disks lifted off: no bridge, red; the other mobile ones touch and are bridged
     pos = np.asarray(particles.position).copy()
     pos[-2:, 1] += 3.0

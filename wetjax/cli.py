@@ -1,114 +1,54 @@
-"""Command line: ``wetjax demo`` (the built-in default scene, end to end, with a figure),
-``wetjax run|sweep FILE`` (scene files), ``wetjax examples``, ``wetjax render RUN``.
-
-The default scene is the pair of Figs. 2.1-2.2: a three-layer isostatic pile (16 disks a layer,
-gap 0.125, R = 0.5) tilted to 80 deg under g = 1, once dry and once wet (f_LB = 1, S_c = 0.1).
-The dry pile moves as a whole; the wet pile holds its layers together and fails at the bridges
-to the floor, its deepest layer (theory: g_c = 0.55 for three layers at 80 deg, eq. 2.6).
+"""Command line: ``wetjax demo`` (the built-in default scene of :mod:`wetjax.studies.demo`, end
+to end, with a figure), ``wetjax run|sweep FILE`` (scene files), ``wetjax examples``,
+``wetjax render RUN``. The command line is an application: it confines itself to its cores
+(``--cores``) and switches JAX to 64-bit mode for float64 scenes, which ``import wetjax`` does
+not do.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import platform
+import shutil
 import sys
 import time
 
+import jax
 import numpy as np
 
-
-def _layer_of(particles) -> np.ndarray:
-    y = np.asarray(particles.position)[:, 1]
-    levels = np.unique(np.round(y, 6))
-    return np.searchsorted(levels, np.round(y, 6))
+from .errors import InvalidInputError
+from .io import job, outputs, render, scenefile
+from .parallel import cores
+from .studies.demo import SNAPSHOTS, run_demo
 
 
 def demo(out_dir: str = "figures", quick: bool = True) -> dict:
+    """Run the built-in default scene (:mod:`wetjax.studies.demo`), draw its snapshots into
+    ``out_dir/demo_pile.png`` and write what it measured to ``out_dir/demo_pile.json``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    import wetjax as wj
-    from wetjax import scenes, theory
-
-    particles, channel = scenes.regular_pile(3)
-    layer = _layer_of(particles)
-    tilt = math.radians(80.0)
-    t_end = 4.0 if quick else 10.0
-    dt = 2e-4
-    steps = int(round(t_end / dt))
-    snaps = 4
-    theta_c = theory.critical_angle(0.5, 0.125)
-    g_c = theory.critical_gravity(3, tilt, theta_c, math.pi * 0.25)
-    results = {
-        "setting": "quick" if quick else "full",
-        "dt": dt,
-        "t_end": t_end,
-        "tilt_deg": 80.0,
-        "gravity": 1.0,
-        "rupture_separation": 0.1,
-        "theory_critical_gravity_3_layers": g_c,
-        "cases": {},
-    }
-    fig, axes = plt.subplots(2, snaps, figsize=(3.2 * snaps, 5.0))
-    for row, wet in enumerate((False, True)):
-        scene = wj.Scene(
-            channel,
-            bridges="minimal" if wet else None,
-            body_forces=("gravity",),
-            record=("position",) + (("bridges",) if wet else ()),
-        )
-        params = wj.Params(dt=dt, gravity=1.0, tilt=tilt, rupture_separation=0.1)
-        state = wj.initial_state(scene, particles, params)
-        every = steps // (snaps - 1)
-        t0 = time.perf_counter()
-        states = [state]
-        for _ in range(snaps - 1):
-            state = wj.run(scene, state, params, every).state
-            states.append(state)
-        wall = time.perf_counter() - t0
-        x0 = np.asarray(particles.position)[:, 0]
-        dx = np.asarray(state.position)[:, 0] - x0
-        per_layer = {int(k): float(dx[layer == k].mean()) for k in range(1, 4)}
-        case = {"mean_displacement_per_layer": per_layer, "wall_seconds": wall, "steps": steps}
-        if wet:
-            idx = np.asarray(state.neighbors.idx)
-            i, k = np.nonzero(np.asarray(state.bridges))
-            j = idx[i, k]
-            between = {}
-            for lo in range(3):
-                sel = (np.minimum(layer[i], layer[j]) == lo) & (
-                    np.maximum(layer[i], layer[j]) == lo + 1
-                )
-                between[f"{lo}-{lo + 1}"] = int(sel.sum() // 2)
-            case["bridges_between_layers_at_end"] = between
-            case["bridges_between_layers_at_start"] = {"0-1": 32, "1-2": 32, "2-3": 32}
-            case["ruptures"] = int(state.books.bridges_ruptured)
-        results["cases"]["wet" if wet else "dry"] = case
-        for c, s in enumerate(states):
-            wj.render.draw(
-                axes[row, c], scene, s, title=f"{'wet' if wet else 'dry'}  t = {float(s.time):.2f}"
-            )
-    fig.suptitle(
-        "Three-layer isostatic pile at 80 deg, g = 1: dry (top) moves as a whole, "
-        "wet (bottom) fails at the floor bridges"
-    )
+    results, cases = run_demo(quick)
+    fig, axes = plt.subplots(2, SNAPSHOTS, figsize=(3.2 * SNAPSHOTS, 5.0))
+    for row, name in enumerate(("dry", "wet")):
+        case = cases[name]
+        for c, s in enumerate(case.states):
+            render.draw(axes[row, c], case.scene, s, title=f"{name}  t = {float(s.time):.2f}")
+    fig.suptitle("Three-layer isostatic pile at 80 deg, g = 1: dry (top) moves as a whole, "
+                 "wet (bottom) fails at the floor bridges")
     fig.tight_layout()
     os.makedirs(out_dir, exist_ok=True)
     fig.savefig(os.path.join(out_dir, "demo_pile.png"), dpi=110)
     plt.close(fig)
-    results["machine"] = f"{platform.machine()} {os.cpu_count()} cores, jax CPU"
-    results["command"] = "wetjax demo" + ("" if quick else " --full")
     with open(os.path.join(out_dir, "demo_pile.json"), "w") as f:
         json.dump(results, f, indent=2)
     return results
 
 
-EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "examples")
+EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "io", "examples")
 
 
 def examples() -> dict[str, str]:
@@ -123,33 +63,27 @@ def _scene_path(name: str) -> str:
     builtin = examples()
     if name in builtin:
         return builtin[name]
-    from .errors import InvalidInputError
-
     raise InvalidInputError(f"no scene file {name!r} (and no built-in example of that name; "
                             f"examples: {sorted(builtin)})")
 
 
 def _parse_sweep(items: list[str]) -> dict:
-    from .scenefile import SceneFileError
-
     sweep = {}
     for item in items:
         key, sep, values = item.partition("=")
         if not sep or not values:
-            raise SceneFileError(f"sweep.{key}", "write KEY=V1,V2,... on the command line")
+            raise scenefile.SceneFileError(f"sweep.{key}",
+                                           "write KEY=V1,V2,... on the command line")
         try:
             parsed = [int(v) if key == "seed" else float(v) for v in values.split(",")]
         except ValueError:
-            raise SceneFileError(f"sweep.{key}",
+            raise scenefile.SceneFileError(f"sweep.{key}",
                                  f"values must be numbers, got {values!r}") from None
         sweep[key] = parsed
     return sweep
 
 
 def _run(args, sweep: dict | None = None) -> int:
-    from . import scenefile
-    from .job import run_job
-
     path = _scene_path(args.scene)
     spec = scenefile.load(path)
     if sweep:
@@ -158,7 +92,7 @@ def _run(args, sweep: dict | None = None) -> int:
         spec = scenefile.from_dict({**spec.to_dict(), "sweep": merged})
     out = args.out or os.path.join("runs", spec.name)
     t0 = time.perf_counter()
-    res = run_job(spec, out, resume=args.resume, progress=not args.quiet)
+    res = job.run_job(spec, out, resume=args.resume, progress=not args.quiet)
     wall = time.perf_counter() - t0
     if not args.quiet:
         print(f"{spec.name}: {len(spec.sweep_points())} replica(s), t = "
@@ -168,35 +102,19 @@ def _run(args, sweep: dict | None = None) -> int:
 
 
 def _render(args) -> int:
-    import h5py
-
-    from . import render, scenefile
-
     spec = scenefile.load(os.path.join(args.run, "scene.toml"))
     points = spec.sweep_points()
-    from .job import _boundary_and_particles
-
-    boundary, _ = _boundary_and_particles(spec, points)
-    group = "all" if len(points) == 1 else f"replica_{args.replica}"
-    written = []
-    with h5py.File(os.path.join(args.run, "run.h5"), "r") as f:
-        parts = f["particles"][group]
-        n = parts["position/value"].shape[0]
-        frames = [{"position": parts["position/value"][k], "velocity": parts["velocity/value"][k],
-                   "bridges": parts["bridges/value"][k], "time": float(parts["position/time"][k]),
-                   "radius": parts["radius"][()], "mobile": parts["mobile"][()]}
-                  for k in range(n)]
-        records = {name: f["observables"][name]["value"][()] for name in f["observables"]}
-        if records:
-            first = next(iter(f["observables"].values()))
-            records["time"] = first["time"][()]
+    boundary, _ = job.boundary_and_particles(spec, points)
+    frames, records = outputs.read_h5md(os.path.join(args.run, "run.h5"),
+                                        None if len(points) == 1 else args.replica)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    written = []
     if frames:
-        height = getattr(boundary, "cell_height", None) or boundary.height
+        height = render.frame_height(boundary)
         fig, ax = plt.subplots(figsize=(8, 8 * height / boundary.width + 0.6))
         last = frames[-1]
         render.draw_frame(ax, boundary, last["position"], last["radius"], last["mobile"],
@@ -222,11 +140,10 @@ def _render(args) -> int:
 
 
 def _use_cores(choice: str, argv: list[str] | None) -> None:
-    """Confine the command to its cores. XLA sizes its thread pool when jax starts (already
-    done: importing wetjax started it), so a command started from the shell re-executes itself
-    once with ``WETJAX_CORES`` set; a call from Python (``main([...])``) only pins its threads."""
-    from . import cores
-
+    """Confine the command to its cores. XLA sizes its thread pool when its CPU runtime starts,
+    which importing jax-md (so wetjax) already did; so a command started from the shell
+    re-executes itself once with ``WETJAX_CORES`` set, which ``import wetjax`` honours before
+    anything else. A call from Python (``main([...])``) only pins its threads."""
     if choice == "all" or os.environ.get(cores.ENVIRONMENT):
         return
     chosen = cores.parse(choice)
@@ -238,7 +155,9 @@ def _use_cores(choice: str, argv: list[str] | None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .errors import InvalidInputError
+    # an application, unlike the library, may set JAX's global mode: scene files default to
+    # float64 (float32 scenes run in single precision regardless)
+    jax.config.update("jax_enable_x64", True)
 
     parser = argparse.ArgumentParser(prog="wetjax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -246,8 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--out", default="figures", help="output folder (default figures/)")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
     cores_help = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
-                  "runtime measured faster on one core than spread over two, see "
-                  "wetjax.cores), a comma-separated list, or 'all' (XLA's default threading)")
+                  "runtime is faster on one core than spread over two, see "
+                  "wetjax.parallel.cores), a comma-separated list, or 'all' (XLA's default "
+                  "threading)")
     p_demo.add_argument("--cores", default="one", help=cores_help)
     for name, text in (("run", "run a scene file (or a built-in example by name)"),
                        ("sweep", "run a scene file over KEY=V1,V2 values as one batched program")):
@@ -283,14 +203,10 @@ def main(argv: list[str] | None = None) -> int:
             ex = examples()
             if args.name is None:
                 for name, path in ex.items():
-                    from .scenefile import load
-
-                    print(f"{name:18s} {load(path).description}")
+                    print(f"{name:18s} {scenefile.load(path).description}")
                 return 0
             path = _scene_path(args.name)
             if args.write:
-                import shutil
-
                 os.makedirs(args.write, exist_ok=True)
                 shutil.copy(path, args.write)
                 print(f"wrote {os.path.join(args.write, os.path.basename(path))}")

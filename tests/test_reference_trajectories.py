@@ -1,0 +1,176 @@
+"""Trajectories, records and gradients stay bit-identical to states stored by the engine at
+commit 4ea5030 (before the layered restructure): the benchmark system (dry and wet, float64 and
+float32), the demo piles, the stored sedimented pile (wet Hertz with drag, damping and profiles,
+batched tilts, Verlet between walls), a driven Soulie gas with x profiles, and a gradient and a
+tangent through the dynamics. ``tests/data/reference_trajectories.npz`` holds them (written by
+``python tests/test_reference_trajectories.py OUT.npz``, then with the old API)."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import wetjax as wj
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REFERENCE = os.path.join(HERE, "data", "reference_trajectories.npz")
+PILE = os.path.join(HERE, "data", "sedimented_pile_60_seed4.npz")
+
+
+def _store(out, name, state, records=None):
+    out[f"{name}/position"] = np.asarray(state.position)
+    out[f"{name}/velocity"] = np.asarray(state.velocity)
+    out[f"{name}/derivatives"] = np.asarray(state.derivatives)
+    if state.bridges is not None:
+        out[f"{name}/bridges"] = np.asarray(state.bridges)
+        out[f"{name}/ruptures_per_disk"] = np.asarray(state.ruptures_per_disk)
+    out[f"{name}/idx"] = np.asarray(state.neighbors.idx)
+    for k, v in state.books._asdict().items():
+        out[f"{name}/books/{k}"] = np.asarray(v)
+    out[f"{name}/step"] = np.asarray(state.step)
+    out[f"{name}/time"] = np.asarray(state.time)
+    for k, v in (records or {}).items():
+        out[f"{name}/records/{k}"] = np.asarray(v)
+
+
+def benchmark_system(out, reference):
+    radius = reference["bench/packing_radius"]
+    n = radius.size
+    packing = wj.Particles(reference["bench/packing_position"], radius,
+                           (np.arange(n) % 2).astype(np.int32), np.ones(n, bool), None)
+    box = wj.PeriodicBox(*map(float, reference["bench/box"]))
+    particles = wj.configurations.thermal_velocities(packing, 1.0, seed=0)
+    for wet in (False, True):
+        for dtype in ("float64", "float32"):
+            scene = wj.Scene(box, repulsion="nonlinear_spring",
+                             bridges="minimal" if wet else None, dtype=dtype)
+            record = wj.Record(("kinetic_energy", "potential_energy")
+                               + (("bridges",) if wet else ()), every=500)
+            params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
+            s = wj.initial_state(scene, particles, params)
+            res = wj.run(scene, s, params, 2000, record)
+            _store(out, f"bench_{'wet' if wet else 'dry'}_{dtype}", res.state, res.records)
+
+
+def demo_piles(out):
+    particles, channel = wj.configurations.regular_pile(3)
+    for wet in (False, True):
+        scene = wj.Scene(channel, bridges="minimal" if wet else None, body_forces=("gravity",))
+        record = wj.Record(("center_of_mass",) + (("bridges",) if wet else ()), every=500)
+        params = wj.Params(dt=2e-4, gravity=1.0, tilt=math.radians(80.0),
+                           rupture_separation=0.1)
+        s = wj.initial_state(scene, particles, params)
+        res = wj.run(scene, s, params, 2000, record)
+        _store(out, f"demo_{'wet' if wet else 'dry'}", res.state, res.records)
+
+
+def stored_pile(out):
+    data = np.load(PILE)
+    pile = wj.Particles(data["position"], data["radius"], data["species"], data["mobile"], None)
+    channel = wj.Channel(float(data["width"]), cell_height=float(data["cell_height"]))
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal", body_forces=("gravity",),
+                     drag=True, damping=True)
+    names = ("center_of_mass", "bridges", "kinetic_energy", "energy_injected",
+             "energy_dissipated", "profile_velocity", "profile_stress")
+    params = wj.Params(dt=2e-4, gravity=1.0, tilt=math.radians(25.0), rupture_separation=0.05,
+                       drag=0.1)
+    s = wj.initial_state(scene, pile, params)
+    res = wj.run(scene, s, params, 3000, wj.Record(names, every=1000))
+    _store(out, "pile_wet_hertz", res.state, res.records)
+    tilts = params.replace(tilt=np.radians([10.0, 40.0]))
+    res = wj.run(scene, wj.initial_states(scene, pile, tilts), tilts, 2000,
+                 wj.Record(names, every=1000))
+    _store(out, "pile_batched", res.state, res.records)
+    walled = wj.Channel(float(data["width"]), top_wall=float(data["cell_height"]),
+                        bottom_wall=True)
+    scene = wj.Scene(walled, repulsion="nonlinear_spring", bridges="minimal",
+                     integrator="verlet", body_forces=("gravity",))
+    s = wj.initial_state(scene, pile, params)
+    res = wj.run(scene, s, params, 2000, wj.Record(("total_energy",), every=1000))
+    _store(out, "pile_verlet_walls", res.state, res.records)
+
+
+def driven_gas(out):
+    gas, box = wj.configurations.random_box(60, 0.4, seed=3)
+    gas = wj.configurations.thermal_velocities(gas, 0.05, seed=4)
+    scene = wj.Scene(box, repulsion="nonlinear_spring", bridges="soulie",
+                     body_forces=("cosine_drive",))
+    params = wj.Params(dt=1e-4, drive_amplitude=0.05, rupture_separation=0.05)
+    s = wj.initial_state(scene, gas, params)
+    record = wj.Record(("granular_temperature", "profile_velocity"), every=500, profile_axis=0)
+    res = wj.run(scene, s, params, 2000, record)
+    _store(out, "gas_soulie_drive", res.state, res.records)
+
+
+def gradient(out):
+    particles, channel = wj.configurations.regular_pile(1, per_layer=4)
+    smooth = wj.Scene(channel, repulsion="hertz", bridges="minimal_smooth",
+                      body_forces=("gravity",))
+    p0 = wj.Params(dt=2e-4, gravity=3.0, tilt=math.radians(60), rupture_separation=0.01,
+                   rupture_width=1e-3)
+    s0 = wj.initial_state(smooth, particles, p0)
+    record = wj.Record(("center_of_mass",), every=500)
+
+    def downhill(g, reverse_rules=True):
+        _, records = wj.simulate(smooth, s0, p0.replace(gravity=g), 1000, record,
+                                 reverse_rules=reverse_rules)
+        return records["center_of_mass"][-1, 0]
+
+    value, grad = jax.value_and_grad(downhill)(3.0)
+    out["gradient/value"] = np.asarray(value)
+    out["gradient/grad"] = np.asarray(grad)
+    out["gradient/jvp"] = np.asarray(jax.jvp(lambda g: downhill(g, False), (3.0,), (1.0,))[1])
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return dict(np.load(REFERENCE))
+
+
+def _compare(out, reference, prefix):
+    keys = [k for k in reference if k.startswith(prefix)]
+    assert keys and sorted(k for k in out if k.startswith(prefix)) == sorted(keys)
+    for k in keys:
+        np.testing.assert_array_equal(out[k], reference[k], err_msg=k)
+        assert out[k].dtype == reference[k].dtype, k
+
+
+def test_benchmark_system_is_bit_identical(reference):
+    out = {}
+    benchmark_system(out, reference)
+    _compare(out, reference, "bench_")
+
+
+def test_demo_piles_are_bit_identical(reference):
+    out = {}
+    demo_piles(out)
+    _compare(out, reference, "demo_")
+
+
+def test_stored_pile_and_driven_gas_are_bit_identical(reference):
+    out = {}
+    stored_pile(out)
+    driven_gas(out)
+    for prefix in ("pile_", "gas_"):
+        _compare(out, reference, prefix)
+
+
+def test_gradient_and_tangent_are_bit_identical(reference):
+    out = {}
+    gradient(out)
+    _compare(out, reference, "gradient/")
+
+
+if __name__ == "__main__":  # write a new reference file (for a deliberate behaviour change)
+    wj.enable_float64()
+    ref = dict(np.load(REFERENCE))
+    result = {k: v for k, v in ref.items() if k.startswith("bench/")}
+    for fn in (lambda o: benchmark_system(o, ref), demo_piles, stored_pile, driven_gas,
+               gradient):
+        fn(result)
+    np.savez_compressed(sys.argv[1], **result)

@@ -1,0 +1,273 @@
+"""Files other tools read: extended XYZ snapshots (OVITO, ASE) and H5MD trajectories (HDF5).
+
+Units are the thesis's rescaled units (section 1.2.4): length = mean disk diameter, mass = the
+mass of a disk of unit area, time = sqrt(length mass / f_LB), force = f_LB. Positions are written
+unwrapped in x (periodic images are applied by readers through the box/lattice).
+
+Extended XYZ: one frame per snapshot, ``Properties=species:S:1:pos:R:3:radius:R:1:mobile:I:1:
+bridges:I:1:velo:R:3`` with z = 0, ``Lattice`` = the periodic cell (x width, y height, unit z),
+``pbc`` ("T F F" for a channel, "T T F" for a periodic box) and ``Time=``.
+
+H5MD (version 1.1 layout): ``/h5md`` (creator, author), ``/particles/<group>/{box, position,
+velocity, radius, species, mobile, bridges}`` as time-dependent step/time/value groups, one
+particle group per replica (``all`` for one system, ``replica_<k>`` for a batch),
+``/observables/<name>/{step, time, value}`` (value shape (frames, replicas, ...)) and
+``/parameters/wetjax`` with the scene file as TOML text and the units. Datasets are resizable so
+that a resumed run truncates them to its last checkpoint and appends.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.metadata import version
+from typing import Any
+
+import h5py
+import numpy as np
+
+from ..model.boundaries import PeriodicBox
+
+LENGTH_UNIT = "mean disk diameter"
+TIME_UNIT = "sqrt(diameter * mass / f_LB)"
+
+
+def _replicas(state) -> int:
+    return state.radius.shape[0] if state.batched else 0
+
+
+def snapshot(state, replica: int | None = None) -> dict:
+    """Host arrays of one system: position, velocity, radius, species, mobile, bridges per disk
+    (0 for a dry state), time."""
+    def pick(x):
+        x = np.asarray(x)
+        return x[replica] if replica is not None else x
+
+    pos = pick(state.position)
+    out = {"position": pos, "velocity": pick(state.velocity), "radius": pick(state.radius),
+           "species": pick(state.species), "mobile": pick(state.mobile),
+           "time": float(pick(state.time))}
+    if state.bridges is not None:
+        out["bridges"] = pick(state.bridges).sum(axis=1).astype(int)
+    else:
+        out["bridges"] = np.zeros(pos.shape[0], int)
+    return out
+
+
+def _lattice(boundary) -> tuple[str, str]:
+    if isinstance(boundary, PeriodicBox):
+        lx, ly = boundary.width, boundary.height
+        return f"{lx:.10g} 0 0 0 {ly:.10g} 0 0 0 1", "T T F"
+    return f"{boundary.width:.10g} 0 0 0 {boundary.cell_height:.10g} 0 0 0 1", "T F F"
+
+
+def xyz_frame(boundary, snap: dict) -> str:
+    """One extended-XYZ frame of a snapshot (see the module docstring)."""
+    lattice, pbc = _lattice(boundary)
+    n = snap["position"].shape[0]
+    head = (f'{n}\nLattice="{lattice}" Properties=species:S:1:pos:R:3:radius:R:1:mobile:I:1:'
+            f'bridges:I:1:velo:R:3 Time={snap["time"]:.10g} pbc="{pbc}" '
+            f'units="length={LENGTH_UNIT}"\n')
+    lines = []
+    names = np.where(np.asarray(snap["species"]) == 0, "S", "L")  # small / large disks
+    for k in range(n):
+        x, y = snap["position"][k]
+        vx, vy = snap["velocity"][k]
+        lines.append(f"{names[k]} {x:.12g} {y:.12g} 0 {snap['radius'][k]:.12g} "
+                     f"{int(snap['mobile'][k])} {int(snap['bridges'][k])} "
+                     f"{vx:.12g} {vy:.12g} 0")
+    return head + "\n".join(lines) + "\n"
+
+
+def write_xyz(path: str, boundary, state, *, append: bool = False,
+              replica: int | None = None) -> None:
+    """Append (or write) one frame of ``state`` (one replica of a batch) to ``path``."""
+    with open(path, "a" if append else "w") as f:
+        f.write(xyz_frame(boundary, snapshot(state, replica)))
+
+
+def read_xyz(path: str) -> list[dict]:
+    """Parse the frames written by :func:`write_xyz` back (for checks and round trips)."""
+    frames = []
+    with open(path) as f:
+        lines = f.read().splitlines()
+    k = 0
+    while k < len(lines):
+        if not lines[k].strip():
+            k += 1
+            continue
+        n = int(lines[k])
+        comment = lines[k + 1]
+        rows = [line.split() for line in lines[k + 2:k + 2 + n]]
+        info = {}
+        for token in _split_comment(comment):
+            key, _, value = token.partition("=")
+            info[key] = value.strip('"')
+        frames.append({
+            "info": info,
+            "species": [r[0] for r in rows],
+            "position": np.array([[float(r[1]), float(r[2])] for r in rows]),
+            "radius": np.array([float(r[4]) for r in rows]),
+            "mobile": np.array([int(r[5]) for r in rows], bool),
+            "bridges": np.array([int(r[6]) for r in rows]),
+            "velocity": np.array([[float(r[7]), float(r[8])] for r in rows]),
+        })
+        k += 2 + n
+    return frames
+
+
+def _split_comment(comment: str) -> list[str]:
+    out, cur, quoted = [], "", False
+    for ch in comment:
+        if ch == '"':
+            quoted = not quoted
+        if ch == " " and not quoted:
+            if cur:
+                out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    if cur:
+        out.append(cur)
+    return out
+
+
+class H5MDWriter:
+    """Appends frames and observables to an H5MD file (see the module docstring)."""
+
+    def __init__(self, path: str, boundary, scene_toml: str = "", *, mode: str = "w"):
+        self.path = path
+        self.file = h5py.File(path, mode)
+        self.boundary = boundary
+        f = self.file
+        if "h5md" not in f:
+            h5 = f.create_group("h5md")
+            h5.attrs["version"] = np.array([1, 1])
+            h5.create_group("creator").attrs.update({"name": "wetjax", "version": _version()})
+            h5.create_group("author").attrs["name"] = os.environ.get("USER", "unknown")
+            par = f.create_group("parameters/wetjax")
+            par.attrs["scene_toml"] = scene_toml
+            par.attrs["length_unit"] = LENGTH_UNIT
+            par.attrs["time_unit"] = TIME_UNIT
+            f.create_group("particles")
+            f.create_group("observables")
+
+    def _series(self, group, name: str, value: np.ndarray, step: int, time: float,
+                unit: str | None = None):
+        if name not in group:
+            g = group.create_group(name)
+            g.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8")
+            g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8")
+            v = g.create_dataset("value", shape=(0,) + value.shape,
+                                 maxshape=(None,) + value.shape, dtype=value.dtype,
+                                 chunks=(1,) + value.shape if value.size else None)
+            if unit:
+                v.attrs["unit"] = unit
+        g = group[name]
+        n = g["step"].shape[0]
+        for key, item in (("step", step), ("time", time), ("value", value)):
+            g[key].resize(n + 1, axis=0)
+            g[key][n] = item
+
+    def frame(self, state) -> None:
+        """The particles of every replica at the state's current step."""
+        batch = _replicas(state)
+        step = int(np.max(np.asarray(state.step)))
+        for r in range(batch or 1):
+            snap = snapshot(state, r if batch else None)
+            name = f"replica_{r}" if batch else "all"
+            grp = self.file["particles"].require_group(name)
+            if "box" not in grp:
+                box = grp.create_group("box")
+                box.attrs["dimension"] = 2
+                periodic = isinstance(self.boundary, PeriodicBox)
+                box.attrs["boundary"] = np.array(
+                    [b.encode() for b in ("periodic", "periodic" if periodic else "none")])
+                box.create_dataset("edges", data=np.asarray(
+                    (self.boundary.width, self.boundary.height if periodic else
+                     self.boundary.cell_height), float))
+            self._series(grp, "position", snap["position"], step, snap["time"], LENGTH_UNIT)
+            self._series(grp, "velocity", snap["velocity"], step, snap["time"],
+                         f"{LENGTH_UNIT} / time")
+            self._series(grp, "bridges", snap["bridges"], step, snap["time"])
+            for key in ("radius", "species", "mobile"):
+                if key not in grp:
+                    grp.create_dataset(key, data=np.asarray(snap[key]))
+                    if key == "radius":
+                        grp[key].attrs["unit"] = LENGTH_UNIT
+
+    def observables(self, records: dict[str, Any]) -> None:
+        """Append recorded observables (the records of a run: arrays with a time axis, and a
+        leading replica axis for batches)."""
+        time = np.asarray(records["time"])
+        steps = np.asarray(records["step"])
+        batched = time.ndim == 2
+        for name, value in records.items():
+            if name in ("time", "step"):
+                continue
+            value = np.asarray(value)
+            for t in range(time.shape[-1]):
+                v = value[:, t] if batched else value[t]
+                self._series(self.file["observables"], name, np.asarray(v),
+                             int(np.max(steps[..., t])), float(np.max(time[..., t])))
+
+    def counts(self) -> dict:
+        """Number of stored frames and observable rows (saved in checkpoints for resume)."""
+        return {path: int(grp["step"].shape[0]) for path, grp in self._all_series()}
+
+    def truncate(self, counts: dict) -> None:
+        """Cut every series back to the lengths in ``counts`` (resume after a crash); series
+        that did not exist at the checkpoint are removed."""
+        for path, grp in list(self._all_series()):
+            n = counts.get(path)
+            if n is None:
+                del self.file[path]
+                continue
+            for key in ("step", "time", "value"):
+                grp[key].resize(n, axis=0)
+
+    def _all_series(self):
+        """(path, group) of every step/time/value series: /observables/<name> and
+        /particles/<group>/<name>."""
+        for name, grp in self.file["observables"].items():
+            yield f"observables/{name}", grp
+        for name, grp in self.file["particles"].items():
+            for sub, item in grp.items():
+                if hasattr(item, "keys") and "step" in item:
+                    yield f"particles/{name}/{sub}", item
+
+    def flush(self) -> None:
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def read_h5md(path: str, replica: int | None = None) -> tuple[list[dict], dict]:
+    """(frames, observables) of an H5MD file written by :class:`H5MDWriter`.
+
+    frames: one dict per stored frame of particle group ``all`` (``replica`` None) or
+    ``replica_<k>``, with position, velocity, bridges (per disk), time, radius and mobile.
+    observables: name -> value array (frames first, then replicas for a batch), plus ``time``.
+    """
+    group = "all" if replica is None else f"replica_{replica}"
+    with h5py.File(path, "r") as f:
+        frames = []
+        if group in f["particles"]:
+            parts = f["particles"][group]
+            for k in range(parts["position/value"].shape[0]):
+                frames.append({"position": parts["position/value"][k],
+                               "velocity": parts["velocity/value"][k],
+                               "bridges": parts["bridges/value"][k],
+                               "time": float(parts["position/time"][k]),
+                               "radius": parts["radius"][()], "mobile": parts["mobile"][()]})
+        records = {name: f["observables"][name]["value"][()] for name in f["observables"]}
+        if records:
+            records["time"] = next(iter(f["observables"].values()))["time"][()]
+    return frames, records
+
+
+def _version() -> str:
+    try:
+        return version("wetjax")
+    except Exception:  # noqa: BLE001 - not installed as a distribution
+        return "unknown"

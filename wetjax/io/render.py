@@ -1,0 +1,207 @@
+"""Pictures: snapshots drawn to scale in the thesis's colours (blue: has a bridge, red: no
+bridge, maroon: immobilized), bridges as segments, optional velocity arrows."""
+
+from __future__ import annotations
+
+import numpy as np
+
+BRIDGED = "#1f4fd8"
+UNBRIDGED = "#d62728"
+IMMOBILE = "#800000"
+
+
+def _colors(mobile, bridged) -> list[str]:
+    return [IMMOBILE if not m else (BRIDGED if h else UNBRIDGED)
+            for m, h in zip(np.asarray(mobile, bool), np.asarray(bridged, bool), strict=True)]
+
+
+def disk_colors(state) -> list[str]:
+    """One colour per disk, by the thesis's convention."""
+    mobile = np.asarray(state.mobile)
+    has = np.zeros(mobile.shape, bool) if state.bridges is None else np.asarray(
+        state.bridges).any(axis=1)
+    return _colors(mobile, has)
+
+
+def frame_height(boundary) -> float:
+    """The height a picture of ``boundary`` shows: the box, the top wall, or the channel's cell."""
+    if not hasattr(boundary, "top_wall"):
+        return boundary.height
+    return boundary.top_wall or boundary.cell_height
+
+
+def bridge_segments(scene, state) -> np.ndarray:
+    """(M, 2, 2) segments between bridged centres (minimum image, drawn from disk i)."""
+    if state.bridges is None:
+        return np.zeros((0, 2, 2))
+    pos = np.asarray(state.position)
+    idx = np.asarray(state.neighbors.idx)
+    i, k = np.nonzero(np.asarray(state.bridges))
+    j = idx[i, k]
+    keep = i < j
+    i, j = i[keep], j[keep]
+    d = np.asarray(scene.boundary.displacement(pos[j], pos[i]))
+    return np.stack([pos[i], pos[i] + d], axis=1)
+
+
+def draw(ax, scene, state, *, velocities: bool = False, title: str | None = None):
+    """Draw one (unbatched) state on a matplotlib axis, to scale; positions are folded into the
+    periodic box."""
+    from matplotlib.collections import LineCollection, PatchCollection
+    from matplotlib.patches import Circle
+
+    pos = np.array(state.position, dtype=float)
+    width = scene.boundary.width
+    pos[:, 0] = np.mod(pos[:, 0], width)
+    if not hasattr(scene.boundary, "top_wall"):
+        pos[:, 1] = np.mod(pos[:, 1], scene.boundary.height)
+    radius = np.asarray(state.radius)
+    circles = [Circle((x, y), r) for (x, y), r in zip(pos, radius, strict=True)]
+    ax.add_collection(
+        PatchCollection(circles, facecolors=disk_colors(state), edgecolors="black", linewidths=0.3)
+    )
+    segs = bridge_segments(
+        scene, state.replace(derivatives=state.derivatives.at[..., 0, :, :].set(pos))
+    )
+    if len(segs):
+        ax.add_collection(LineCollection(segs, colors="#00bfff", linewidths=1.2))
+    if velocities:
+        v = np.asarray(state.velocity)
+        ax.quiver(
+            pos[:, 0],
+            pos[:, 1],
+            v[:, 0],
+            v[:, 1],
+            angles="xy",
+            scale_units="xy",
+            scale=2.0,
+            width=0.003,
+        )
+    top = (
+        scene.boundary.height
+        if not hasattr(scene.boundary, "top_wall")
+        else (scene.boundary.top_wall or float(pos[:, 1].max() + radius.max() + 0.5))
+    )
+    ax.set_xlim(0, width)
+    ax.set_ylim(0, top)
+    ax.set_aspect("equal")
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def draw_frame(ax, boundary, position, radius, mobile, bridges_per_disk, *, velocity=None,
+               title: str | None = None):
+    """Draw a snapshot given as arrays (e.g. read back from H5MD or extended XYZ), with the
+    thesis's colours; no bridge segments (the pair list is not stored)."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle
+
+    pos = np.array(position, dtype=float)
+    pos[:, 0] = np.mod(pos[:, 0], boundary.width)
+    periodic_y = not hasattr(boundary, "top_wall")
+    if periodic_y:
+        pos[:, 1] = np.mod(pos[:, 1], boundary.height)
+    colors = _colors(mobile, np.asarray(bridges_per_disk) > 0)
+    ax.add_collection(PatchCollection(
+        [Circle((x, y), r) for (x, y), r in zip(pos, radius, strict=True)],
+        facecolors=colors, edgecolors="black", linewidths=0.3))
+    if velocity is not None:
+        v = np.asarray(velocity)
+        ax.quiver(pos[:, 0], pos[:, 1], v[:, 0], v[:, 1], angles="xy", scale_units="xy",
+                  scale=2.0, width=0.003)
+    ax.set_xlim(0, boundary.width)
+    ax.set_ylim(0, frame_height(boundary))
+    ax.set_aspect("equal")
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def movie(path: str, boundary, frames: list[dict], *, fps: int = 10,
+          velocities: bool = False) -> str:
+    """Write a movie of ``frames`` (dicts with position, radius, mobile, bridges, time and
+    optionally velocity, as :func:`wetjax.outputs.snapshot` makes them). ``.gif`` always works
+    (Pillow); ``.mp4`` needs ffmpeg on the PATH and raises a clear error otherwise. Returns the
+    path written."""
+    import shutil
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    if not frames:
+        raise ValueError("a movie needs at least one frame")
+    if path.endswith(".mp4"):
+        if shutil.which("ffmpeg") is None:
+            raise RuntimeError("MP4 movies need ffmpeg on the PATH; write a .gif instead")
+        writer = animation.FFMpegWriter(fps=fps)
+    elif path.endswith(".gif"):
+        writer = animation.PillowWriter(fps=fps)
+    else:
+        raise ValueError(f"movie format of {path!r} not supported: use .gif or .mp4")
+    height = frame_height(boundary)
+    fig, ax = plt.subplots(figsize=(6, 6 * height / boundary.width + 0.5))
+
+    def show(k):
+        ax.clear()
+        f = frames[k]
+        draw_frame(ax, boundary, f["position"], f["radius"], f["mobile"], f["bridges"],
+                   velocity=f.get("velocity") if velocities else None,
+                   title=f"t = {f['time']:.3g}")
+
+    anim = animation.FuncAnimation(fig, show, frames=len(frames))
+    anim.save(path, writer=writer)
+    plt.close(fig)
+    return path
+
+
+PROFILES = ("profile_velocity", "profile_area_fraction", "profile_temperature",
+            "profile_bridges", "profile_stress")
+
+
+def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str = "y",
+             skip: int = 0) -> str:
+    """One figure with every recorded profile (velocity, area fraction, temperature, bridges,
+    stress), averaged over the records after the first ``skip``; a batch is averaged over
+    replicas too. Bins are ``bin_size`` (one mean diameter) wide. Returns the path written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in PROFILES if n in records]
+    if not names:
+        raise ValueError(f"no profiles recorded; record some of {PROFILES}")
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4), squeeze=False)
+    batched = np.ndim(records["time"]) == 2
+    for ax, name in zip(axes[0], names, strict=True):
+        value = np.asarray(records[name], float)
+        value = value[:, skip:] if batched else value[skip:]
+        mean = value.mean(axis=(0, 1) if batched else 0)
+        coord = (np.arange(mean.shape[0]) + 0.5) * bin_size
+        if mean.ndim == 1:
+            ax.plot(mean, coord)
+        else:
+            flat = mean.reshape(mean.shape[0], -1)
+            labels = {"profile_velocity": ["v_x", "v_y"],
+                      "profile_area_fraction": ["all", "small", "large"],
+                      "profile_stress": ["xx", "xy", "yx", "yy"]}.get(name)
+            for c in range(flat.shape[1]):
+                ax.plot(flat[:, c], coord, label=labels[c] if labels else str(c))
+            ax.legend(fontsize=6)
+        ax.set_title(name.replace("profile_", ""), fontsize=9)
+        ax.set_ylabel(axis_label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def color_counts(scene, state) -> dict:
+    """How many disks of each colour a snapshot of ``state`` shows."""
+    colors = disk_colors(state)
+    return {"bridged": colors.count(BRIDGED), "unbridged": colors.count(UNBRIDGED),
+            "immobile": colors.count(IMMOBILE)}

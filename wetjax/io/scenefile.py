@@ -1,0 +1,329 @@
+"""Scene files: a whole job (geometry, force laws, parameters, protocol stages, what to record,
+outputs, an optional sweep) as a TOML file or the equivalent Python dict.
+
+Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
+
+    [scene]            name, description, integrator ("gear5"|"verlet"), dtype ("float64"|...)
+    [geometry]         builder = "regular_pile" | "random_box" | "sedimented_pile" |
+                       "dense_packing", plus that builder's keyword arguments
+    [forces]           repulsion, bridges ("minimal", "minimal_smooth", "soulie" or "none"),
+                       drag, damping (booleans), body_forces (list of names)
+    [parameters]       any wetjax.Params field (thesis units; ``tilt`` in radians, or
+                       ``tilt_deg`` in degrees)
+    [[stages]]         name, duration (simulation time), parameters = {overrides}; run in order,
+                       each stage starting from the previous stage's parameters (Table 2.1 is
+                       four stages)
+    [record]           observables = [...], every = steps between records
+    [output]           h5md (bool), xyz_every (steps, 0: last frame only), checkpoint_every
+                       (steps, 0: none), movie (bool)
+    [sweep]            Params fields or ``seed`` mapped to lists: the cartesian product runs as
+                       one batched program
+
+:func:`load`/:func:`loads` parse and validate (errors name the key and the reason);
+:func:`dumps` writes a spec back (TOML -> spec -> TOML round-trips).
+"""
+
+from __future__ import annotations
+
+import inspect
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+import tomli_w
+
+from ..errors import InvalidInputError
+from ..model import forces, integrators
+from ..model.parameters import Params, validate_params
+from ..model.scene import Scene, check_dtype
+from ..sim.recording import Record
+from ..studies import configurations, protocols
+
+
+class SceneFileError(InvalidInputError):
+    """An invalid scene file: the message starts with the offending key."""
+
+    def __init__(self, key: str, reason: str):
+        super().__init__(f"{key}: {reason}")
+        self.key = key
+
+
+BUILDERS = {
+    "regular_pile": configurations.regular_pile,
+    "random_box": configurations.random_box,
+    "sedimented_pile": protocols.sedimented_pile,
+    "dense_packing": protocols.dense_packing,
+}
+TABLES = ("scene", "geometry", "forces", "parameters", "stages", "record", "output", "sweep")
+SCENE_KEYS = {"name": str, "description": str, "integrator": str, "dtype": str}
+FORCE_KEYS = {"repulsion": str, "bridges": str, "drag": bool, "damping": bool,
+              "body_forces": list}
+OUTPUT_KEYS = {"h5md": bool, "xyz_every": int, "checkpoint_every": int, "movie": bool}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One protocol stage: run ``duration`` time units with ``parameters`` overriding the
+    parameters of the stage before."""
+
+    name: str
+    duration: float
+    parameters: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """A validated scene file. ``scene()``, ``build()`` and ``params()`` turn it into the
+    objects of the Python API."""
+
+    name: str
+    geometry: dict
+    forces: dict
+    parameters: dict
+    stages: tuple[Stage, ...]
+    description: str = ""
+    integrator: str = "gear5"
+    dtype: str = "float64"
+    record: tuple[str, ...] = ()
+    record_every: int = 0
+    output: dict = field(default_factory=dict)
+    sweep: dict = field(default_factory=dict)
+
+    def build(self, seed: int | None = None):
+        """(particles, boundary) from the geometry builder (``seed`` overrides the file's)."""
+        kwargs = {k: v for k, v in self.geometry.items() if k != "builder"}
+        if seed is not None:
+            kwargs["seed"] = seed
+        return BUILDERS[self.geometry["builder"]](**kwargs)
+
+    def scene(self, boundary) -> Scene:
+        """The physics of this file on ``boundary`` (what the geometry builder made)."""
+        bridges = self.forces.get("bridges", "none")
+        return Scene(boundary, repulsion=self.forces.get("repulsion", "nonlinear_spring"),
+                     bridges=None if bridges == "none" else bridges,
+                     drag=self.forces.get("drag", False),
+                     damping=self.forces.get("damping", False),
+                     body_forces=tuple(self.forces.get("body_forces", ())),
+                     integrator=self.integrator, dtype=self.dtype)
+
+    def recording(self) -> Record:
+        """What the file's ``[record]`` table asks for."""
+        return Record(self.record, self.record_every or None)
+
+    def params(self) -> Params:
+        return Params(**_params_fields(self.parameters))
+
+    def stage_params(self) -> list[Params]:
+        """The parameters in force during each stage (overrides accumulate)."""
+        current = dict(_params_fields(self.parameters))
+        out = []
+        for stage in self.stages:
+            current.update(_params_fields(stage.parameters))
+            out.append(Params(**current))
+        return out
+
+    def sweep_points(self) -> list[dict]:
+        """The cartesian product of the sweep lists, one dict per replica ([{}] if none)."""
+        if not self.sweep:
+            return [{}]
+        keys = list(self.sweep)
+        return [dict(zip(keys, combo, strict=True))
+                for combo in itertools.product(*(self.sweep[k] for k in keys))]
+
+    def to_dict(self) -> dict:
+        out: dict[str, Any] = {"scene": {"name": self.name, "integrator": self.integrator,
+                                         "dtype": self.dtype}}
+        if self.description:
+            out["scene"]["description"] = self.description
+        out["geometry"] = dict(self.geometry)
+        out["forces"] = dict(self.forces)
+        out["parameters"] = dict(self.parameters)
+        out["stages"] = [{"name": s.name, "duration": s.duration,
+                          **({"parameters": dict(s.parameters)} if s.parameters else {})}
+                         for s in self.stages]
+        if self.record:
+            out["record"] = {"observables": list(self.record), "every": self.record_every}
+        if self.output:
+            out["output"] = dict(self.output)
+        if self.sweep:
+            out["sweep"] = {k: list(v) for k, v in self.sweep.items()}
+        return out
+
+
+def _params_fields(values: dict) -> dict:
+    out = {k: v for k, v in values.items() if k != "tilt_deg"}
+    if "tilt_deg" in values:
+        out["tilt"] = math.radians(values["tilt_deg"])
+    return out
+
+
+def _check_table(data: dict, key: str) -> dict:
+    value = data.get(key, {})
+    if not isinstance(value, dict):
+        raise SceneFileError(key, f"must be a table, got {type(value).__name__}")
+    return value
+
+
+def _check_types(table: dict, schema: dict, prefix: str) -> None:
+    for key, value in table.items():
+        if key not in schema:
+            raise SceneFileError(f"{prefix}.{key}", f"unknown key; allowed: {sorted(schema)}")
+        want = schema[key]
+        if want is int and isinstance(value, bool) or not isinstance(value, want):
+            raise SceneFileError(f"{prefix}.{key}",
+                                 f"must be {want.__name__}, got {type(value).__name__}")
+
+
+def _speak(key: str, check, *args):
+    """``check(*args)``, its :class:`InvalidInputError` re-raised naming the file's ``key``: the
+    objects of the Python API validate, the scene file only says where."""
+    try:
+        return check(*args)
+    except SceneFileError:
+        raise
+    except InvalidInputError as err:
+        raise SceneFileError(key, str(err)) from None
+
+
+def _check_parameters(values: dict, prefix: str) -> None:
+    if not isinstance(values, dict):
+        raise SceneFileError(prefix, "must be a table of parameter values")
+    allowed = set(Params._fields) | {"tilt_deg"}
+    for key, value in values.items():
+        where = f"{prefix}.{key}"
+        if key not in allowed:
+            raise SceneFileError(where, f"unknown parameter; allowed: {sorted(allowed)}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SceneFileError(where, f"must be a number, got {value!r}")
+        _speak(where, validate_params, Params(**_params_fields({key: value})))
+    if "tilt" in values and "tilt_deg" in values:
+        raise SceneFileError(f"{prefix}.tilt_deg", "give tilt (radians) or tilt_deg, not both")
+
+
+def from_dict(data: dict) -> SceneSpec:
+    """Validate a scene-file dict (as read from TOML) and build the spec."""
+    if not isinstance(data, dict):
+        raise SceneFileError("<file>", "a scene file is a TOML table")
+    for key in data:
+        if key not in TABLES:
+            raise SceneFileError(key, f"unknown table; allowed: {list(TABLES)}")
+    meta = _check_table(data, "scene")
+    _check_types(meta, SCENE_KEYS, "scene")
+    integrator = meta.get("integrator", "gear5")
+    _speak("scene.integrator", integrators.integrator, integrator)
+    dtype = meta.get("dtype", "float64")
+    _speak("scene.dtype", check_dtype, dtype)
+
+    if "geometry" not in data:
+        raise SceneFileError("geometry", "missing: a scene file must say how to build the disks")
+    geometry = _check_table(data, "geometry")
+    builder = geometry.get("builder")
+    if builder not in BUILDERS:
+        raise SceneFileError("geometry.builder", f"unknown {builder!r}; choose {sorted(BUILDERS)}")
+    accepted = inspect.signature(BUILDERS[builder]).parameters
+    for key in geometry:
+        if key != "builder" and key not in accepted:
+            raise SceneFileError(f"geometry.{key}",
+                                 f"not an argument of {builder}; allowed: {list(accepted)}")
+    required = [n for n, p in accepted.items()
+                if p.default is inspect.Parameter.empty and p.kind is not p.VAR_KEYWORD]
+    for key in required:
+        if key not in geometry:
+            raise SceneFileError(f"geometry.{key}", f"missing (required by {builder})")
+
+    force_table = _check_table(data, "forces")
+    _check_types(force_table, FORCE_KEYS, "forces")
+    _speak("forces.repulsion", forces.repulsion_law,
+           force_table.get("repulsion", "nonlinear_spring"))
+    bridges = force_table.get("bridges", "none")
+    if bridges != "none":
+        _speak("forces.bridges", forces.bridge_law, bridges)
+    for name in force_table.get("body_forces", []):
+        _speak("forces.body_forces", forces.body_force, name)
+
+    parameters = _check_table(data, "parameters")
+    _check_parameters(parameters, "parameters")
+
+    raw_stages = data.get("stages")
+    if not raw_stages:
+        raise SceneFileError("stages", "missing: give at least one [[stages]] with a duration")
+    if not isinstance(raw_stages, list):
+        raise SceneFileError("stages", "must be an array of tables ([[stages]])")
+    stages = []
+    for k, st in enumerate(raw_stages):
+        where = f"stages[{k}]"
+        if not isinstance(st, dict):
+            raise SceneFileError(where, "must be a table")
+        for key in st:
+            if key not in ("name", "duration", "parameters"):
+                raise SceneFileError(f"{where}.{key}",
+                                     "unknown key; allowed: ['name', 'duration', 'parameters']")
+        duration = st.get("duration")
+        if isinstance(duration, bool) or not isinstance(duration, int | float) or not (
+                math.isfinite(duration) and duration > 0):
+            raise SceneFileError(f"{where}.duration", f"must be a time > 0, got {duration!r}")
+        overrides = st.get("parameters", {})
+        _check_parameters(overrides, f"{where}.parameters")
+        stages.append(Stage(str(st.get("name", f"stage {k}")), float(duration), dict(overrides)))
+
+    record_table = _check_table(data, "record")
+    _check_types(record_table, {"observables": list, "every": int}, "record")
+    record = tuple(record_table.get("observables", ()))
+    recording = _speak("record.observables", Record, record)
+    _speak("record.observables", recording.check_wet, bridges != "none")
+    every = record_table.get("every", 0)
+    if record and every <= 0:
+        raise SceneFileError("record.every", "must be a number of steps > 0 when recording")
+    if every:
+        _speak("record.every", Record, record, every)
+
+    output = _check_table(data, "output")
+    _check_types(output, OUTPUT_KEYS, "output")
+    for key in ("xyz_every", "checkpoint_every"):
+        if output.get(key, 0) < 0:
+            raise SceneFileError(f"output.{key}", "must be >= 0 steps")
+
+    sweep = _check_table(data, "sweep")
+    for key, values in sweep.items():
+        where = f"sweep.{key}"
+        if key != "seed" and key not in Params._fields and key != "tilt_deg":
+            raise SceneFileError(where, "unknown parameter; sweep Params fields or seed")
+        if key == "seed" and "seed" not in accepted:
+            raise SceneFileError(where, f"the {builder} builder takes no seed")
+        if not isinstance(values, list) or not values:
+            raise SceneFileError(where, "must be a non-empty list")
+        if key == "seed":
+            if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+                raise SceneFileError(where, "seeds must be integers")
+        else:
+            for v in values:
+                _check_parameters({key: v}, "sweep")  # names sweep.<key>
+
+    spec = SceneSpec(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
+                     integrator=integrator, dtype=dtype, geometry=dict(geometry),
+                     forces=dict(force_table), parameters=dict(parameters),
+                     stages=tuple(stages), record=record, record_every=int(every),
+                     output=dict(output), sweep={k: list(v) for k, v in sweep.items()})
+    return spec
+
+
+def loads(text: str) -> SceneSpec:
+    """Parse a scene file from TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SceneFileError("<toml>", f"not valid TOML: {err}") from None
+    return from_dict(data)
+
+
+def load(path: str) -> SceneSpec:
+    """Parse the scene file at ``path``."""
+    with open(path, encoding="utf-8") as f:
+        return loads(f.read())
+
+
+def dumps(spec: SceneSpec) -> str:
+    """The spec as TOML text (``loads(dumps(spec)) == spec``)."""
+    return tomli_w.dumps(spec.to_dict())

@@ -1,0 +1,141 @@
+"""Boundaries: the fully periodic box and the channel of chapter 3 (periodic in x, an immobilized
+rough floor made of disks, and a free top or a reflective top wall at height H).
+
+A boundary supplies the displacement ``r_i - r_j`` (minimum image along periodic axes), the
+positions handed to the cell list, and -- for the channel with a top wall -- the wall force.
+A periodic box has no wall code at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+
+from ..errors import InvalidInputError
+
+
+def _minimum_image(d, length):
+    return d - length * jnp.round(d / length)
+
+
+@dataclass(frozen=True)
+class PeriodicBox:
+    """Box periodic in x and y, ``width`` x ``height`` (height defaults to width)."""
+
+    width: float
+    height: float | None = None
+
+    def __post_init__(self):
+        if self.height is None:
+            object.__setattr__(self, "height", self.width)
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and value > 0 and value < float("inf")):
+                raise InvalidInputError(f"PeriodicBox.{name} must be a finite number > 0")
+
+    has_walls = False
+
+    @property
+    def area(self) -> float:
+        return float(self.width) * float(self.height)
+
+    def displacement_xy(self, dx, dy):
+        """Minimum-image components of r_i - r_j."""
+        return _minimum_image(dx, self.width), _minimum_image(dy, self.height)
+
+    def displacement(self, ra, rb):
+        dx, dy = self.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
+        return jnp.stack([dx, dy], axis=-1)
+
+    def cell_positions(self, position):
+        """Positions folded into the box, as the cell list expects them."""
+        box = jnp.asarray([self.width, self.height], dtype=position.dtype)
+        return jnp.mod(position, box)
+
+    @property
+    def cell_box(self):
+        return (float(self.width), float(self.height))
+
+    @property
+    def shortest_periodic_length(self) -> float:
+        return float(min(self.width, self.height))
+
+
+@dataclass(frozen=True)
+class Channel:
+    """Channel periodic in x (``width`` = L), open in y.
+
+    The floor is made of immobilized disks (``Particles.mobile == False``). ``top_wall`` is the
+    height H of a reflective (purely repulsive, same law as the disks) wall, or None for a free top.
+    ``cell_height`` bounds the region the cell list covers; disks above it are still found (their
+    cell index is clipped), just less efficiently. ``bottom_wall`` adds a flat repulsive wall at
+    y = 0 (used while a pile sediments, before its floor disks are immobilized).
+    """
+
+    width: float
+    top_wall: float | None = None
+    cell_height: float | None = None
+    bottom_wall: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.width, int | float) and 0 < self.width < float("inf")):
+            raise InvalidInputError("Channel.width must be a finite number > 0")
+        if self.top_wall is not None and not (0 < self.top_wall < float("inf")):
+            raise InvalidInputError("Channel.top_wall must be a finite height > 0 or None")
+        if self.cell_height is None:
+            object.__setattr__(
+                self, "cell_height", float(self.top_wall) if self.top_wall else float(self.width)
+            )
+
+    @property
+    def has_walls(self) -> bool:
+        return self.top_wall is not None or self.bottom_wall
+
+    @property
+    def area(self) -> float:
+        return float(self.width) * float(self.top_wall if self.top_wall else self.cell_height)
+
+    @property
+    def height(self) -> float:
+        return float(self.top_wall if self.top_wall else self.cell_height)
+
+    def displacement_xy(self, dx, dy):
+        return _minimum_image(dx, self.width), dy
+
+    def displacement(self, ra, rb):
+        dx, dy = self.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
+        return jnp.stack([dx, dy], axis=-1)
+
+    def cell_positions(self, position):
+        x = jnp.mod(position[:, 0], self.width)
+        # clip keeps neighbours neighbours: it only shortens distances along y
+        y = jnp.clip(position[:, 1], 0.0, self.cell_height * (1.0 - 1e-12))
+        return jnp.stack([x, y], axis=-1)
+
+    @property
+    def cell_box(self):
+        return (float(self.width), float(self.cell_height))
+
+    @property
+    def shortest_periodic_length(self) -> float:
+        return float(self.width)
+
+    def wall_force(self, position, radius, law, params):
+        """Force on each disk from the walls (a disk-wall pair is a disk against a disk of
+        infinite radius: contact = R, reduced radius = R) and the wall energy per disk."""
+        fy = jnp.zeros_like(position[:, 1])
+        energy = jnp.zeros_like(fy)
+        if self.top_wall is not None:
+            magnitude, e = law.pair(self.top_wall - position[:, 1], radius, radius, params)
+            fy, energy = fy - magnitude, energy + e
+        if self.bottom_wall:
+            magnitude, e = law.pair(position[:, 1], radius, radius, params)
+            fy, energy = fy + magnitude, energy + e
+        return jnp.stack([jnp.zeros_like(fy), fy], axis=-1), energy
+
+
+def tallest(boundaries):
+    """The boundary with the tallest cell (channels), for one batched program over replicas
+    whose preparations made boundaries of different heights (all must share the width)."""
+    return max(boundaries, key=lambda b: getattr(b, "cell_height", 0.0))

@@ -1,0 +1,370 @@
+"""Force laws as small pure functions of pair geometry (thesis sections 1.2.2, 1.2.3, eqs. 1.1,
+1.5, 4.1, 4.3).
+
+Conventions: ``r`` is the centre distance, ``contact = Ri + Rj``, the overlap is
+``delta = contact - r`` and the surface separation is ``s = r - contact = -delta``. A repulsion law
+returns the repulsive force magnitude along ``e_ij = (r_i - r_j) / r`` (force on i) and the pair
+energy; a bridge law returns the attractive magnitude and the bridge energy. All laws are frozen
+dataclasses: hashable, so a scene that names them is a static jit argument, and their exponents
+are Python numbers, so integer and half-integer exponents never pay for a general ``pow``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from ..errors import InvalidInputError
+
+
+def static_power(x: jax.Array, exponent: float) -> jax.Array:
+    """``x ** exponent`` for x >= 0, with multiplications and one sqrt where the exponent allows.
+
+    Integer exponents use ``lax.integer_pow``; half-integers use ``sqrt``; anything else falls back
+    to ``jnp.power``. The exponent is a Python float, fixed at trace time.
+    """
+    twice = 2.0 * exponent
+    if float(exponent).is_integer():
+        return jax.lax.integer_pow(x, int(exponent))
+    if twice.is_integer() and twice > 0:
+        return jax.lax.integer_pow(x, int(exponent - 0.5)) * jnp.sqrt(x)
+    return jnp.power(x, exponent)
+
+
+def _safe_positive(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Mask ``x > 0`` and a copy of x that is 1 where the mask is false (keeps gradients finite)."""
+    positive = x > 0
+    return positive, jnp.where(positive, x, 1.0)
+
+
+# --------------------------------------------------------------------------- repulsion laws
+
+
+@dataclass(frozen=True)
+class Spring:
+    """Spring family ``F = eps delta**alpha``, ``eps = A Ri Rj / (Ri + Rj)`` (section 1.2.2).
+
+    alpha = 0.5: non-linear spring, 1: linear spring, 1.5: Hertz; any positive float works.
+    Energy ``U = eps delta**(alpha+1) / (alpha+1)``. ``A`` is ``Params.stiffness``.
+
+    ``onset`` > 0 (a length) regularises the start of the contact for gradients: below
+    ``delta = onset`` the force rises linearly, ``F = eps onset**(alpha-1) delta``, continuous
+    with the power law above (energy continuous too). For alpha < 1 the unregularised stiffness
+    dF/d(delta) diverges at contact, and so do derivatives through runs that make contacts;
+    ``onset = 1e-6`` changes forces only at overlaps below 1e-6 (``"nonlinear_spring_smooth"``).
+    """
+
+    alpha: float = 1.5
+    onset: float = 0.0
+
+    @property
+    def range_factor(self) -> float:
+        """Interaction range in units of the contact distance Ri + Rj."""
+        return 1.0
+
+    def pair(self, r, contact, reduced_radius, params):
+        """(repulsive force magnitude, energy) of a pair at centre distance r."""
+        positive, delta = _safe_positive(contact - r)
+        eps = params.stiffness * reduced_radius
+        if self.onset > 0:
+            d0 = self.onset
+            linear = delta < d0
+            power_delta = jnp.where(linear, d0, delta)
+            power = eps * static_power(power_delta, self.alpha)
+            slope = eps * d0 ** (self.alpha - 1.0)
+            force = jnp.where(linear, slope * delta, power)
+            offset = eps * d0 ** (self.alpha + 1.0) * (0.5 - 1.0 / (self.alpha + 1.0))
+            energy = jnp.where(linear, 0.5 * slope * delta * delta,
+                               power * power_delta / (self.alpha + 1.0) + offset)
+            return jnp.where(positive, force, 0.0), jnp.where(positive, energy, 0.0)
+        force = eps * static_power(delta, self.alpha)
+        energy = force * delta / (self.alpha + 1.0)
+        return jnp.where(positive, force, 0.0), jnp.where(positive, energy, 0.0)
+
+    def stiffness_at(self, overlap, reduced_radius, params):
+        """dF/d(delta) at a given overlap (for the time-step guard)."""
+        eps = params.stiffness * reduced_radius
+        if self.onset > 0:  # the linear start caps the alpha < 1 stiffness
+            overlap = max(overlap, self.onset) if self.alpha < 1 else overlap
+        return self.alpha * eps * overlap ** (self.alpha - 1.0)
+
+    def overlap_for_force(self, force, reduced_radius, params):
+        """The overlap at which the law pushes with ``force``."""
+        eps = params.stiffness * reduced_radius
+        return (force / eps) ** (1.0 / self.alpha)
+
+    def overlap_for_energy(self, energy, reduced_radius, params):
+        """The overlap that stores ``energy``."""
+        eps = params.stiffness * reduced_radius
+        return ((self.alpha + 1.0) * energy / eps) ** (1.0 / (self.alpha + 1.0))
+
+
+@dataclass(frozen=True)
+class Schulz:
+    """Schulz potential (section 1.2.2, ref. [11]): for ``xi = r/(Ri+Rj) <= xi0``,
+    ``U = eps (xi**-13 - (xi - 1) xi0**-13 / (xi0 - 1))``, ``eps = Params.energy_scale``.
+
+    Deviation from the printed text: the thesis prints ``+ (xi - 1) ...``, which leaves U(xi0) =
+    2 xi0**-13 != 0 and would inject energy at every crossing of the cutoff; the minus sign makes
+    U continuous (zero) at xi0, leaving the force step of a repulsive-spring term there.
+    """
+
+    xi0: float = 1.05
+
+    @property
+    def range_factor(self) -> float:
+        return self.xi0
+
+    def pair(self, r, contact, reduced_radius, params):
+        xi = r / contact
+        inside = xi <= self.xi0
+        xi_safe = jnp.where(inside, xi, 1.0)
+        slope = self.xi0**-13 / (self.xi0 - 1.0)
+        inv = jax.lax.integer_pow(1.0 / xi_safe, 13)
+        energy = params.energy_scale * (inv - (xi_safe - 1.0) * slope)
+        force = params.energy_scale * (13.0 * inv / xi_safe + slope) / contact
+        return jnp.where(inside, force, 0.0), jnp.where(inside, energy, 0.0)
+
+    def stiffness_at(self, overlap, reduced_radius, params):
+        contact = 2.0 * reduced_radius * 2.0  # monodisperse estimate: Ri + Rj = 4 Ri Rj/(Ri+Rj)
+        xi = max(1.0 - overlap / contact, 0.5)
+        return params.energy_scale * 182.0 * xi**-15 / contact**2
+
+    def overlap_for_force(self, force, reduced_radius, params):
+        return 0.0
+
+    def overlap_for_energy(self, energy, reduced_radius, params):
+        contact = 4.0 * reduced_radius
+        # xi**-13 ~ energy/eps  ->  xi = (energy/eps)**(-1/13)
+        ratio = max(energy / max(params.energy_scale, 1e-300), 1.0)
+        return contact * (1.0 - ratio ** (-1.0 / 13.0))
+
+
+@dataclass(frozen=True)
+class LennardJones:
+    """Truncated and shifted Lennard-Jones, ``U = 4 eps ((sigma/r)**12 - (sigma/r)**6) - U(rc)``
+    with ``sigma = Ri + Rj`` and ``rc = cutoff * sigma`` (used in Fig. 1.7);
+    ``eps = Params.energy_scale``. Attractive between 2**(1/6) sigma and rc.
+    """
+
+    cutoff: float = 2.5
+
+    @property
+    def range_factor(self) -> float:
+        return self.cutoff
+
+    def pair(self, r, contact, reduced_radius, params):
+        inside = r < self.cutoff * contact
+        r_safe = jnp.where(inside, r, contact)
+        x6 = jax.lax.integer_pow(contact / r_safe, 6)
+        xc6 = self.cutoff**-6
+        eps = params.energy_scale
+        energy = 4.0 * eps * (x6 * x6 - x6) - 4.0 * eps * (xc6 * xc6 - xc6)
+        force = 24.0 * eps * (2.0 * x6 * x6 - x6) / r_safe
+        return jnp.where(inside, force, 0.0), jnp.where(inside, energy, 0.0)
+
+    def stiffness_at(self, overlap, reduced_radius, params):
+        contact = 4.0 * reduced_radius
+        x = max(1.0 - overlap / contact, 0.5)
+        return params.energy_scale * 24.0 * (26.0 * x**-14 - 7.0 * x**-8) / contact**2
+
+    def overlap_for_force(self, force, reduced_radius, params):
+        return 0.0
+
+    def overlap_for_energy(self, energy, reduced_radius, params):
+        contact = 4.0 * reduced_radius
+        ratio = max(energy / max(4.0 * params.energy_scale, 1e-300), 1.0)
+        return contact * (1.0 - ratio ** (-1.0 / 12.0))
+
+
+REPULSION_LAWS = {
+    "nonlinear_spring": lambda: Spring(0.5),
+    "nonlinear_spring_smooth": lambda: Spring(0.5, onset=1e-6),
+    "linear_spring": lambda: Spring(1.0),
+    "hertz": lambda: Spring(1.5),
+    "schulz": Schulz,
+    "lennard_jones": LennardJones,
+}
+
+RepulsionLaw = Spring | Schulz | LennardJones
+
+
+def repulsion_law(name_or_law) -> RepulsionLaw:
+    """Resolve a repulsion law from its name (see ``REPULSION_LAWS``) or pass a law through."""
+    if isinstance(name_or_law, Spring | Schulz | LennardJones):
+        if isinstance(name_or_law, Spring):
+            alpha = name_or_law.alpha
+            if not (isinstance(alpha, int | float) and math.isfinite(alpha) and alpha > 0):
+                raise InvalidInputError(f"Spring alpha must be a finite number > 0, got {alpha!r}")
+            onset = name_or_law.onset
+            if not (isinstance(onset, int | float) and math.isfinite(onset) and onset >= 0):
+                raise InvalidInputError(f"Spring onset must be a finite length >= 0, got {onset!r}")
+        return name_or_law
+    if isinstance(name_or_law, str) and name_or_law in REPULSION_LAWS:
+        return REPULSION_LAWS[name_or_law]()
+    raise InvalidInputError(
+        f"unknown repulsion law {name_or_law!r}; choose one of {sorted(REPULSION_LAWS)} "
+        "or pass a Spring/Schulz/LennardJones instance"
+    )
+
+
+# --------------------------------------------------------------------------- capillary bridges
+
+# A smoothed bridge is cut where its force has fallen to exp(-10) ~ 5e-5 of f_LB.
+SMOOTH_CUTOFF_WIDTHS = 10.0
+
+
+@dataclass(frozen=True)
+class MinimalBridge:
+    """Minimal capillary bridge (section 1.2.3, Fig. 1.5 right).
+
+    Forms when two disks touch (s <= 0), pulls with the constant ``f_LB`` while bridged and
+    ``s <= S_c``, ruptures when s exceeds S_c and does not re-form before the next contact.
+    Bridge energy ``U = f_LB min(s, S_c)``: continuous up to the rupture, so that a rupture
+    removes exactly ``f_LB S_c``.
+
+    With ``smooth=True`` the pull is relaxed to ``f_LB sigmoid((S_c - s)/w)`` with energy
+    ``f_LB (S_c - w softplus((S_c - s)/w))`` and the bridge is cut at ``S_c + 10 w``; outcomes then
+    depend smoothly on S_c (w = ``Params.rupture_width``; w -> 0 recovers the exact model).
+    """
+
+    smooth: bool = False
+
+    @property
+    def uses_radii(self) -> bool:
+        """Whether the pull depends on the two radii (not only on s)."""
+        return False
+
+    def rupture_limit(self, params):
+        """Largest surface separation a bridge survives."""
+        if self.smooth:
+            return params.rupture_separation + SMOOTH_CUTOFF_WIDTHS * params.rupture_width
+        return params.rupture_separation
+
+    def pair(self, s, radius_i, radius_j, params):
+        """(attractive force magnitude, bridge energy) of a bridged pair at separation s."""
+        f = params.capillary_force
+        sc = params.rupture_separation
+        if self.smooth:
+            w = params.rupture_width
+            x = (sc - s) / w
+            return f * jax.nn.sigmoid(x), f * (sc - w * jax.nn.softplus(x))
+        return jnp.full_like(s, 1.0) * f, f * jnp.minimum(s, sc)
+
+    def contact_force(self, params):
+        return params.capillary_force
+
+    def rupture_energy(self, params):
+        """The energy a rupture removes when it is the same for every bridge (exact model:
+        ``f_LB S_c``), else None (the step then sums each ruptured bridge's energy)."""
+        if self.smooth:
+            return None
+        return params.capillary_force * params.rupture_separation
+
+
+@dataclass(frozen=True)
+class SoulieBridge:
+    """Distance-dependent bridge of Soulie et al. (eq. 1.1):
+    ``F = pi gamma sqrt(R1 R2) (exp(a s + b) + c)`` for ``0 <= s <= S_c`` (the contact value
+    while overlapping), same formation and rupture rules as the minimal bridge. The energy is the
+    integral of F from contact, clipped at S_c, so a rupture removes exactly ``U(S_c)``.
+    """
+
+    @property
+    def uses_radii(self) -> bool:
+        return True
+
+    def rupture_limit(self, params):
+        return params.rupture_separation
+
+    def pair(self, s, radius_i, radius_j, params):
+        a, b, c = params.soulie_a, params.soulie_b, params.soulie_c
+        scale = math.pi * params.surface_tension * jnp.sqrt(radius_i * radius_j)
+        sp = jnp.clip(s, 0.0, params.rupture_separation)
+        force = scale * (jnp.exp(a * sp + b) + c)
+        stretched = scale * ((jnp.exp(a * sp + b) - jnp.exp(b)) / a + c * sp)
+        contact = scale * (jnp.exp(b) + c)
+        energy = jnp.where(s < 0, contact * s, stretched)
+        return force, energy
+
+    def contact_force(self, params):
+        return (
+            math.pi * params.surface_tension * 0.5 * (math.exp(params.soulie_b) + params.soulie_c)
+        )
+
+    def rupture_energy(self, params):
+        """None: U(S_c) depends on the radii of the pair, so the step sums it per bridge."""
+        return None
+
+
+BridgeLaw = MinimalBridge | SoulieBridge
+
+BRIDGE_LAWS = {
+    "minimal": MinimalBridge,
+    "minimal_smooth": lambda: MinimalBridge(True),
+    "soulie": SoulieBridge,
+}
+
+
+def bridge_law(name_or_law) -> BridgeLaw | None:
+    """Resolve a bridge law from its name, pass a law through, or None for a dry scene."""
+    if name_or_law is None or isinstance(name_or_law, MinimalBridge | SoulieBridge):
+        return name_or_law
+    if isinstance(name_or_law, str) and name_or_law in BRIDGE_LAWS:
+        return BRIDGE_LAWS[name_or_law]()
+    raise InvalidInputError(
+        f"unknown bridge law {name_or_law!r}; choose one of {sorted(BRIDGE_LAWS)} or None (dry)"
+    )
+
+
+# --------------------------------------------------------------------------- dissipative forces
+
+
+def normal_damping(relative_normal_velocity, contact, params):
+    """Viscoelastic normal damping of eq. 4.3 on overlapping pairs: the magnitude
+    ``-damping (v_i - v_j).e_ij / (Ri + Rj)`` along e_ij (force on i)."""
+    return -params.damping * relative_normal_velocity / contact
+
+
+def background_drag(velocity, params):
+    """Background drag of eq. 1.5, ``F = -b v`` (b = ``Params.drag``)."""
+    return -params.drag * velocity
+
+
+# --------------------------------------------------------------------------- body forces
+
+
+@dataclass(frozen=True)
+class TiltedGravity:
+    """Gravity tilted by theta: ``F = m g (sin theta, -cos theta)``, downhill along +x
+    (chapters 2-3). Reads ``Params.gravity`` and ``Params.tilt`` (radians)."""
+
+    def force(self, position, mass, params, boundary):
+        direction = jnp.stack([jnp.sin(params.tilt), -jnp.cos(params.tilt)])
+        return (mass * params.gravity)[:, None] * direction[None, :].astype(position.dtype)
+
+
+@dataclass(frozen=True)
+class CosineDrive:
+    """Cosine drive of eq. 4.1, ``F = e_y F0 cos(2 pi x / L)`` (``Params.drive_amplitude``)."""
+
+    def force(self, position, mass, params, boundary):
+        fy = params.drive_amplitude * jnp.cos(2.0 * jnp.pi * position[:, 0] / boundary.width)
+        return jnp.stack([jnp.zeros_like(fy), fy], axis=-1)
+
+
+BodyForce = TiltedGravity | CosineDrive
+BODY_FORCES = {"gravity": TiltedGravity, "cosine_drive": CosineDrive}
+
+
+def body_force(name_or_force) -> BodyForce:
+    if isinstance(name_or_force, TiltedGravity | CosineDrive):
+        return name_or_force
+    if isinstance(name_or_force, str) and name_or_force in BODY_FORCES:
+        return BODY_FORCES[name_or_force]()
+    raise InvalidInputError(
+        f"unknown body force {name_or_force!r}; choose from {sorted(BODY_FORCES)}"
+    )

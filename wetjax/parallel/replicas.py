@@ -1,0 +1,190 @@
+"""Ensembles of independent replicas as one worker process per core (see
+:mod:`wetjax.parallel.cores` for why processes, not one vmapped program, on the CPU).
+
+Every replica runs as a single system through :func:`wetjax.run` on one core, checkpointed after
+every chunk when a folder is given, so its result does not depend on how many processes share
+the work, and an interrupted ensemble resumes bit-identically.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import traceback
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..io import checkpoint
+from ..model.parameters import Params
+from ..model.particles import Particles
+from ..sim import runner
+from ..sim.recording import Record, concat
+from ..sim.runner import DEFAULT_SKIN, RunResult
+from .cores import ENVIRONMENT, available_cores
+
+
+def _take(params, i: int, batch: int):
+    """Replica i's parameters (scalars) from a batched ``Params``."""
+    return type(params)(*(np.asarray(v)[i] if np.ndim(v) == 1 and np.size(v) == batch else v
+                          for v in params))
+
+
+def _worker(task):
+    """One process (confined to its core by ``WETJAX_CORES``): run its replicas one after the
+    other, checkpointing each replica after every chunk when a folder is given (and resuming
+    from a checkpoint found there)."""
+    _core, scene, jobs, steps, state_kw, run_kw, folder, x64 = task
+    jax.config.update("jax_enable_x64", x64)  # as in the parent (spawned: a fresh JAX)
+    record = run_kw["record"]
+    out = []
+    for index, particles, params in jobs:
+        path = None if folder is None else _replica_path(folder, index)
+        identity = _check_identity(path, index, params)
+        records: list[dict] = []
+        if path is not None and os.path.exists(path):
+            state = checkpoint.load(path, scene)
+            kept = checkpoint.load_extra(path)
+            if kept:
+                records.append(kept)
+        else:
+            state = runner.initial_state(scene, particles, params, **state_kw)
+
+        def keep(state, recs, path=path, records=records, identity=identity):
+            records.append({k: np.asarray(v) for k, v in recs.items()})
+            if path is not None:
+                checkpoint.save(path, state, identity, extra=concat(records, False))
+
+        res = runner.run(scene, state, params, steps - int(state.step), record,
+                         chunk_steps=run_kw["chunk_steps"], on_chunk=keep)
+        out.append((index, checkpoint.pack(res.state), concat(records, False)))
+    return out
+
+
+def _replica_path(folder: str, index: int) -> str:
+    return os.path.join(folder, f"replica-{index}.npz")
+
+
+def _check_identity(path: str | None, index: int, params) -> dict:
+    """The metadata a replica's checkpoint carries (its index and parameters); raises if the
+    checkpoint at ``path`` was written for another replica or other parameters."""
+    identity = {"replica": index,
+                "params": {k: float(np.asarray(v)) for k, v in params._asdict().items()}}
+    if path is not None and os.path.exists(path):
+        found = checkpoint.metadata(path)
+        if found != identity:
+            raise InvalidInputError(
+                f"{path} was written for another replica or other parameters "
+                f"({found} against {identity}); use another checkpoint folder")
+    return identity
+
+
+def _serve(task, send) -> None:
+    try:
+        send.send((True, _worker(task)))
+    except BaseException as err:  # noqa: BLE001 -- reported to the parent, which raises
+        send.send((False, f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
+    finally:
+        send.close()
+
+
+def run_replicas(
+    scene,
+    particles,
+    params,
+    steps: int,
+    *,
+    processes: int | None = None,
+    cores: Sequence[int] | None = None,
+    record: Record | None = None,
+    chunk_steps: int = 10_000,
+    skin: float | None = None,
+    check_dt: bool = True,
+    checkpoint_dir: str | None = None,
+) -> list:
+    """Run independent replicas, spread over worker processes, one per core.
+
+    particles: one ``Particles`` for all replicas, or a sequence (one per replica).
+    params: a ``Params`` whose leaves may be 1-D arrays with one value per replica (as for
+    ``initial_states``). ``record``: what each replica records (a :class:`wetjax.Record`).
+    Returns one :class:`wetjax.RunResult` per replica, in order.
+
+    Every replica is run as a single system, with its own neighbour-rebuild decisions, by the
+    same compiled program on one core, so its result does not depend on how many processes
+    share the work (bit-identical for any ``processes``; tested). Replicas are dealt to the
+    processes in turn; each process pays its own start-up and compilation (a few seconds), so
+    this pays off for runs of more than a few seconds per replica.
+
+    checkpoint_dir: a folder where every replica's state and records are checkpointed after each
+    chunk (``replica-<i>.npz``). Calling again with the same folder resumes each replica where
+    it stopped (an interrupted ensemble loses at most a chunk per replica) and continues to
+    ``steps``: the result equals an uninterrupted run bit for bit (tested). A checkpoint written
+    for another replica or other parameters is refused.
+    """
+    seq = [particles] if isinstance(particles, Particles) else list(particles)
+    if not isinstance(params, Params):
+        raise InvalidInputError("params must be a wetjax.Params")
+    sizes = {len(seq)} if len(seq) > 1 else set()
+    if params.batch_size() is not None:
+        sizes.add(params.batch_size())
+    if len(sizes) > 1:
+        raise InvalidInputError(f"inconsistent numbers of replicas: {sorted(sizes)}")
+    batch = sizes.pop() if sizes else 1
+    if len(seq) == 1:
+        seq = seq * batch
+    skin = DEFAULT_SKIN if skin is None else skin
+    jobs = [(i, seq[i], _take(params, i, batch)) for i in range(batch)]
+    for _, configuration, p in jobs:  # every replica's input, before any process starts
+        runner.validate_input(scene, [configuration], p, skin, check_dt)
+    cores = list(available_cores() if cores is None else cores)
+    if not set(cores) <= set(available_cores()) or not cores:
+        raise InvalidInputError(f"cores {cores} are not among the available cores "
+                                f"{available_cores()}")
+    processes = min(len(cores) if processes is None else int(processes), batch)
+    if processes < 1:
+        raise InvalidInputError(f"processes must be >= 1, got {processes}")
+    state_kw = {"skin": skin, "check_dt": check_dt}
+    run_kw = {"record": runner.checked_record(scene, record), "chunk_steps": chunk_steps}
+    if checkpoint_dir is not None:
+        checkpoint_dir = os.path.abspath(os.fspath(checkpoint_dir))
+        os.makedirs(checkpoint_dir, exist_ok=True)
+        for index, _, p in jobs:  # refuse a foreign checkpoint before any process starts
+            _check_identity(_replica_path(checkpoint_dir, index), index, p)
+    x64 = bool(jax.config.read("jax_enable_x64"))
+    tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw,
+              checkpoint_dir, x64) for k in range(processes)]
+    # spawn, not fork: a forked child would inherit this process's already-started XLA runtime.
+    # Each child gets WETJAX_CORES, which its `import wetjax` applies before jax starts.
+    ctx = multiprocessing.get_context("spawn")
+    workers = []
+    saved = os.environ.get(ENVIRONMENT)
+    try:
+        for task in tasks:
+            receive, send = ctx.Pipe(duplex=False)
+            os.environ[ENVIRONMENT] = str(task[0])
+            proc = ctx.Process(target=_serve, args=(task, send), daemon=True)
+            proc.start()
+            send.close()
+            workers.append((proc, receive))
+    finally:
+        if saved is None:
+            os.environ.pop(ENVIRONMENT, None)
+        else:
+            os.environ[ENVIRONMENT] = saved
+    parts = []
+    for proc, receive in workers:
+        try:
+            ok, payload = receive.recv()
+        except EOFError:
+            ok, payload = False, "the worker process died"
+        proc.join()
+        if not ok:
+            raise RuntimeError(f"a run_replicas worker failed: {payload}")
+        parts.append(payload)
+    results = [None] * batch
+    for part in parts:
+        for index, packed, records in part:
+            results[index] = RunResult(checkpoint.unpack(packed, scene), records)
+    return results

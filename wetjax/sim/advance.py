@@ -1,0 +1,336 @@
+"""The step and the compiled loops of steps: predictor, neighbour rebuild, force evaluation,
+corrector and energy books composed into pure functions (section 1.3).
+
+``make_step(scene)`` is one step with its own rebuild decision (reverse mode and the checked
+re-run use it); ``make_unchecked_steps`` arranges the same steps for the forward fast path
+(rebuilds between ``while_loop`` segments instead of a ``cond`` in every step) and
+``make_advance`` adds the block-wise stability check. The loops carry the state in the layouts of
+:mod:`wetjax.sim.layouts`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ..model import bridges as bridge_ops
+from ..model.scene import Scene
+from . import layouts, neighbors
+from .evaluate import evaluate, powers
+from .state import Books, SimState
+
+
+def _needs_rebuild(scene: Scene, state: SimState, position, axis_name) -> jax.Array:
+    """Whether any disk at ``position`` is more than skin/2 from the last rebuild (shared by the
+    batch under vmap with ``axis_name``, so branches and loops stay unbatched)."""
+    need = neighbors.moved_beyond(scene.boundary, position, state.reference_position,
+                                  0.5 * state.skin)
+    if axis_name is not None:
+        need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+    return need
+
+
+def carried_bridges(state: SimState, new_idx) -> tuple[jax.Array | None, jax.Array]:
+    """The state's bridge mask carried over to the slots of a new neighbour list ``new_idx``
+    (in the state's layout), and how many bridges were lost on the way (must stay 0)."""
+    if state.bridges is None:
+        return None, jnp.int32(0)
+    orient = layouts.slot_major if layouts.mask_is_slot_major(state.layout) else (lambda m: m)
+    mask = bridge_ops.remap(state.neighbors.idx, orient(state.bridges), new_idx)
+    lost = ((jnp.sum(state.bridges) - jnp.sum(mask)) // 2).astype(jnp.int32)
+    return orient(mask), lost
+
+
+def _rebuilt_list(scene: Scene, state: SimState, position):
+    """(list, slot constants, remapped bridge mask, lost bridges) of a rebuild at ``position``;
+    the mask keeps the state's layout."""
+    nbrs = neighbors.rebuild(scene.boundary, state.cutoff, state.skin, position, state.neighbors)
+    slots = neighbors.slots(state.radius, state.mobile, nbrs.idx)
+    mask, lost = carried_bridges(state, nbrs.idx)
+    return nbrs, slots, mask, lost
+
+
+def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
+    """Rebuild the neighbour list (and remap the bridges, keeping the state's layout) if any disk
+    moved more than skin/2.
+
+    Returns (list, slot constants, bridge mask, reference positions, rebuilt, lost bridges,
+    positions). The positions come out of the ``cond`` as a materialised buffer (copied inside
+    each branch), so the force evaluation gathers from them instead of recomputing the predictor
+    per slot: ~10 % of a step.
+
+    Under vmap with ``axis_name`` the decision is shared by the batch (a psum), so the rebuild
+    stays a real branch instead of a select that would rebuild every step."""
+    need = _needs_rebuild(scene, state, position, axis_name)
+
+    def materialised():
+        return position[:, 0] + 0.0, position[:, 1] + 0.0
+
+    def rebuild(_):
+        nbrs, slots, mask, lost = _rebuilt_list(scene, state, position)
+        return nbrs, slots, mask, position, jnp.int32(1), lost, materialised()
+
+    def keep(_):
+        columns = materialised()
+        return (state.neighbors, state.slots, state.bridges, state.reference_position,
+                jnp.int32(0), jnp.int32(0), columns)
+
+    return jax.lax.cond(need, rebuild, keep, None)
+
+
+def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, slots, old_mask,
+              reference, rebuilt, lost, adjoint: bool = False, count: bool = True) -> SimState:
+    """The state one step on: forces at the predicted positions (``columns``: the same, as
+    materialised (x, y) columns) with the given list and bridge mask, then the corrector.
+    ``old_mask`` and the returned state's bridges are slot-major (K, N). ``rebuilt``/``lost``
+    (None: no rebuild in this step's books) count a rebuild made for this step. Without
+    ``count`` the step counter is left to the caller (the fast loops add their n steps at the
+    end: one scalar kernel less per step)."""
+    dt = params.dt
+    integrator = scene.integrator
+    by_column = state.layout == layouts.BY_COLUMN
+    if by_column:  # (x parts, y parts): the stacks below are fused into their consumers
+        position = jnp.stack([predicted[0][0], predicted[1][0]], -1)
+        velocity = jnp.stack([predicted[0][1], predicted[1][1]], -1)
+    else:
+        position, velocity = predicted[0], predicted[1]
+    ev = evaluate(scene, params, position, velocity, state.radius, state.mass, state.mobile,
+                  slots, old_mask, columns=columns, adjoint=adjoint)
+    if by_column:
+        derivatives = tuple(integrator.correct(predicted[c], ev.force_columns[c] / state.mass, dt)
+                            for c in (0, 1))
+        new_velocity = jnp.stack([derivatives[0][1], derivatives[1][1]], -1)
+    else:
+        # the same expression per column as the fast path (bit-identical steps)
+        acceleration = jnp.stack([f / state.mass for f in ev.force_columns], -1)
+        derivatives = integrator.correct(predicted, acceleration, dt)
+        new_velocity = derivatives[1]
+    books = _update_books(scene, state.books, ev, velocity, new_velocity, dt, params, rebuilt,
+                          lost)
+    return state.replace(
+        derivatives=derivatives,
+        neighbors=nbrs,
+        slots=slots,
+        reference_position=reference,
+        bridges=ev.bridges,
+        ruptures_per_disk=(
+            None if ev.bridges is None else state.ruptures_per_disk + ev.ruptured_per_disk
+        ),
+        time=state.time + dt,
+        step=state.step + 1 if count else state.step,
+        books=books,
+    )
+
+
+def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
+              adjoint: bool = False):
+    """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
+    rebuild decision (a ``lax.cond`` per step). The forward runner's fast path is
+    :func:`make_unchecked_steps`; this step is what reverse mode and the checked re-run of a
+    doubtful chunk use.
+
+    axis_name: the vmap axis name when the step runs batched, so the batch shares one
+    neighbour-rebuild decision.
+    checked: freeze the state at the last good step when this step goes bad (non-finite, or a
+    disk jumping more than its radius). The runner advances blocks of unchecked steps and
+    re-runs a chunk with checked steps only when one of its blocks looks bad (see
+    :func:`make_advance`).
+    adjoint: the pair forces carry the reverse-mode rule of :mod:`wetjax.sim.pair_adjoint` (the
+    path reverse mode goes through; it has no forward mode).
+
+    The step works on a state in the stacked, slot-major or split layout
+    (:mod:`wetjax.sim.layouts`) and returns the same layout; a stacked state's mask is
+    transposed twice per step, which the loops avoid by carrying it slot-major.
+    """
+
+    def step(state: SimState, params) -> SimState:
+        orient = (lambda m: m) if layouts.mask_is_slot_major(state.layout) else layouts.slot_major
+        predicted = scene.integrator.predict(state.derivatives, params.dt)
+        nbrs, slots, old_mask, reference, rebuilt, lost, columns = _maybe_rebuild(
+            scene, state, predicted[0], axis_name)
+        new = _advanced(scene, state, params, predicted, columns, nbrs, slots,
+                        orient(old_mask), reference, rebuilt, lost, adjoint)
+        new = new.replace(bridges=orient(new.bridges))
+        # unstable: non-finite values, or a disk jumping more than its radius in one step (the
+        # blow-up of a too-large dt, caught long before it overflows to inf)
+        if not checked:
+            return new
+        derivatives = new.derivatives
+        jump = jnp.sum((derivatives[0] - state.derivatives[0]) ** 2, axis=-1)
+        sane = jnp.all(jump < state.radius**2)
+        good = jnp.all(jnp.isfinite(derivatives)) & sane & (state.failed_step < 0)
+        out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, state)
+        failed = jnp.where(
+            state.failed_step >= 0, state.failed_step, jnp.where(good, -1, state.step)
+        )
+        return out.replace(failed_step=failed.astype(state.failed_step.dtype))
+
+    return step
+
+
+def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
+    """``steps(state, params, n)``: n unchecked steps, the forward runner's fast path.
+
+    Same steps as :func:`make_step` (``checked=False``), arranged so that no step carries a
+    ``lax.cond``: an inner ``while_loop`` steps while no disk's next predicted position is more
+    than skin/2 from the last rebuild, and an outer loop rebuilds (at those predicted positions,
+    as the per-step ``cond`` would) and resumes. The next step's predicted positions are a loop
+    carry (two contiguous columns), so the force evaluation gathers from buffers instead of
+    recomputing the predictor per slot (docs/design.md, "The forward fast path").
+
+    Not reverse-differentiable (``while_loop``); reverse mode uses :func:`make_step`. Under vmap
+    with ``axis_name`` the batch shares every rebuild decision, so the loops stay unbatched.
+    """
+    integrator = scene.integrator
+
+    def need_rebuild(state, position):
+        return _needs_rebuild(scene, state, position, axis_name)
+
+    def rebuilt(state, columns):
+        position = jnp.stack(columns, -1)
+        nbrs, slots, mask, lost = _rebuilt_list(scene, state, position)
+        books = state.books._replace(rebuilds=state.books.rebuilds + 1)
+        if mask is not None:
+            books = books._replace(lost_bridges=books.lost_bridges + lost)
+        return state.replace(neighbors=nbrs, slots=slots, bridges=mask,
+                             reference_position=position, books=books)
+
+    def steps(state: SimState, params, n: int) -> SimState:
+        dt = params.dt
+
+        def next_columns(state):
+            # x and y straight from the derivative columns: no (N, 2) array to slice
+            columns = tuple(integrator.predicted_position(d, dt) for d in state.derivatives)
+            return columns, need_rebuild(state, columns)
+
+        def one_step(carry):
+            state, columns, k, _ = carry
+            predicted = tuple(integrator.predict(d, dt) for d in state.derivatives)
+            new = _advanced(scene, state, params, predicted, columns, state.neighbors,
+                            state.slots, state.bridges, state.reference_position, None, None,
+                            count=False)
+            columns, need = next_columns(new)
+            return new, columns, k + 1, need
+
+        def segment(carry):
+            state, columns, k, need = carry
+            state = jax.lax.cond(need, rebuilt, lambda s, c: s, state, columns)
+            return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
+                                      (state, columns, k, jnp.asarray(False)))
+
+        state = layouts.to_loop(state, layouts.BY_COLUMN)
+        columns, need = next_columns(state)
+        carry = (state, columns, jnp.int32(0), need)
+        state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
+        state = state.replace(step=state.step + n)
+        return layouts.to_stacked(state)
+
+    return steps
+
+
+def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, lost) -> Books:
+    """The books after one step. Only what the scene can change is touched: a scene without
+    body forces, drag, damping or bridges carries those fields through unchanged (they stay 0),
+    so it pays for none of their scalar updates (each a kernel of its own in the step)."""
+    p_inj, p_drag, p_damp = powers(scene, ev, v_pred, v_new, params)
+    trap = lambda prev, now: 0.5 * dt * (prev + now)  # noqa: E731
+    changes = {} if rebuilt is None else {"rebuilds": books.rebuilds + rebuilt}
+    if scene.bridges is not None:
+        changes.update(
+            bridges_formed=books.bridges_formed + ev.formed,
+            bridges_ruptured=books.bridges_ruptured + ev.ruptured,
+            rupture=books.rupture + ev.rupture_loss,
+        )
+        if lost is not None:
+            changes["lost_bridges"] = books.lost_bridges + lost
+    if ev.body_force is not None:
+        changes.update(injected=books.injected + trap(books.power_injected, p_inj),
+                       power_injected=p_inj)
+    if scene.drag:
+        changes.update(drag=books.drag + trap(books.power_drag, p_drag), power_drag=p_drag)
+    if ev.damping_force is not None:
+        changes.update(damping=books.damping + trap(books.power_damping, p_damp),
+                       power_damping=p_damp)
+    return books._replace(**changes)
+
+
+def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) -> jax.Array:
+    """True when a block of unchecked steps from ``start`` to ``end`` is certainly good: finite,
+    no disk moved more than its radius over the whole block, no earlier failure. Under vmap with
+    ``axis_name`` the answer is shared by the batch (one replica's doubt rejects the block for
+    all, and the host re-runs the chunk for all)."""
+    moved = jnp.sum((end.derivatives[0] - start.derivatives[0]) ** 2, axis=-1)
+    ok = (jnp.all(jnp.isfinite(end.derivatives)) & jnp.all(moved < start.radius**2)
+          & (start.failed_step < 0))
+    if axis_name is not None:
+        ok = jax.lax.psum((~ok).astype(jnp.int32), axis_name) == 0
+    return ok
+
+
+def _block_length(steps: int) -> int:
+    """The longest block of at most BLOCK_STEPS steps that divides ``steps``."""
+    return max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+
+
+def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
+                 checked: bool = False, reverse_rules: bool = True):
+    """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
+    that fails :func:`block_is_sane` is rejected with a select: the state stays at the block's
+    start (the last good state known) and ``failed_step`` is the block's first step. The host
+    runner then re-runs its chunk with ``checked=True`` (every step checked, compiled only when
+    needed), which stops at the exact bad step and keeps the last good state.
+
+    ``differentiated=True`` (the path reverse mode goes through): the blocks are scans of steps
+    with a per-step rebuild ``cond`` (reverse mode cannot go through the fast path's
+    ``while_loop``); with ``reverse_rules`` the steps carry the pair rule of
+    :mod:`wetjax.sim.pair_adjoint` and the Gear stack as five arrays (the split layout), without
+    them every step is rematerialised (plain autodiff, forward mode possible). A pure run locates a
+    failure to within ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step). No block-level
+    ``lax.cond`` either way: linearising one keeps the residuals of both branches, and compiling
+    the checked re-run into every chunk costs compilation time (docs/design.md)."""
+    if checked:
+        safe = make_step(scene, axis_name, checked=True)
+
+        def checked_advance(state, params, steps):
+            return _scan_steps(safe, state, params, steps, layouts.SLOT_MAJOR)
+
+        return checked_advance
+
+    if differentiated:
+        step = make_step(scene, axis_name, checked=False, adjoint=reverse_rules)
+        if not reverse_rules:
+            # plain autodiff keeps a dozen (K, N) intermediates per step: rematerialise each
+            # step. With the pair rule a step's tape is a few (N,) arrays and the list's
+            # partner slots, smaller than the step's input state that remat would store.
+            step = jax.checkpoint(step)
+
+        def trial_steps(state, params, n):
+            return _scan_steps(step, state, params, n,
+                               layouts.SPLIT if reverse_rules else layouts.SLOT_MAJOR)
+    else:
+        trial_steps = make_unchecked_steps(scene, axis_name)
+
+    def select_advance(state, params, steps):
+        block = _block_length(steps)
+
+        def one_block(s, _):
+            trial = trial_steps(s, params, block)
+            good = block_is_sane(s, trial, axis_name)
+            out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), trial, s)
+            failed = jnp.where(s.failed_step >= 0, s.failed_step, jnp.where(good, -1, s.step))
+            return out.replace(failed_step=failed.astype(s.failed_step.dtype)), None
+
+        return jax.lax.scan(one_block, state, None, length=steps // block)[0]
+
+    return select_advance
+
+
+def _scan_steps(step, state, params, n, layout: str):
+    """n steps of ``step`` on a stacked state, carried in ``layout`` (see
+    :mod:`wetjax.sim.layouts`; the checked step needs the stacked derivatives)."""
+    state = layouts.to_loop(state, layout)
+    state = jax.lax.scan(lambda s, _: (step(s, params), None), state, None, length=n)[0]
+    return layouts.to_stacked(state)
+
+
+BLOCK_STEPS = 32

@@ -1,0 +1,316 @@
+"""One force evaluation: pair geometry of the Dense neighbour slots, the scene's force laws on
+every slot, body forces, drag and walls (thesis eqs. 1.1, 1.5, 4.1, 4.3, section 1.2).
+
+``evaluate`` is assembled from exactly the parts the scene names (a dry scene traces no bridge
+code, a periodic box no wall code). Per-slot arrays are slot-major, (K, N). Timing of the
+bridge decisions (a deliberate choice, see docs/design.md): the mask is updated from the
+*predicted* geometry of the step, immediately before the force of that same step is evaluated
+with it. A bridge therefore pulls from the first force evaluation at contact and stops pulling at
+the first evaluation beyond S_c -- no one-step lag. Because the bridge energy is
+``f_LB min(s, S_c)`` (continuous at contact and at S_c), a rupture removes exactly ``f_LB S_c``
+and the remaining energy error of switching the pull on and off is integration error.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..model import bridges as bridge_ops
+from ..model import forces as F
+from ..model.scene import Scene
+from . import neighbors, pair_adjoint
+from .layouts import slot_major
+from .neighbors import gather, slot_differences, slot_distance, slot_sum
+from .state import SimState
+
+
+class PairGeometry(NamedTuple):
+    """Geometry of the Dense neighbour slots, all slot-major (K, N) like
+    :class:`~wetjax.sim.neighbors.Slots`: partner index, whether the slot is a real pair that can
+    act (at least one disk mobile), the components of r_i - r_j, the distance, the contact
+    distance, the reduced radius and both radii."""
+
+    partner: jax.Array
+    active: jax.Array
+    dx: jax.Array
+    dy: jax.Array
+    r: jax.Array
+    contact: jax.Array
+    reduced_radius: jax.Array
+    radius_i: jax.Array
+    radius_j: jax.Array
+
+
+def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeometry:
+    """Geometry of every neighbour slot. ``position`` is (N, 2) or a pair of columns (x, y).
+
+    Per step only the partner's x and y are gathered (the contact distance, reduced radius and
+    pairability are the list's :class:`~wetjax.sim.neighbors.Slots`), as separate 1-D arrays: on
+    XLA's CPU backend that is several times faster than gathering rows of an (N, 2) array. The
+    step passes materialised, contiguous columns (a loop carry): otherwise XLA fuses their
+    producer (the Gear predictor) into every gather and recomputes it per slot, and gathers from
+    a stride-2 column of an (N, 2) array are slower."""
+    x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
+    j = slots.partner
+    dx, dy = slot_differences(boundary, x, y, j)
+    r = slot_distance(dx, dy)
+    active = slots.pairable
+    # radius_j is a gather XLA removes unless a bridge law uses it (Soulie)
+    return PairGeometry(j, active, dx, dy, r, slots.contact, slots.reduced_radius,
+                        radius[None, :], gather(radius, j))
+
+
+class Evaluation(NamedTuple):
+    """Everything one force evaluation produces. Fields a caller does not use are removed by XLA.
+
+    force: (N, 2) total force (mobile disks; zero on immobile ones).
+    bridges: (K, N) updated mask, slot-major (None in a dry scene).
+    formed, ruptured: numbers of bridges formed / ruptured in this evaluation.
+    rupture_loss: bridge energy removed by the ruptures (f_LB S_c each, minimal model).
+    body_force, damping_force: (N, 2) parts of the force (for the energy books; None if absent).
+    pair_magnitude: (K, N) total central pair force magnitude along e_ij (for the stress).
+    pair_energy: total pair + bridge + wall potential energy.
+    force_columns: the x and y columns of ``force``.
+    """
+
+    force: jax.Array
+    bridges: jax.Array | None
+    formed: jax.Array
+    ruptured: jax.Array
+    rupture_loss: jax.Array
+    body_force: jax.Array | None
+    damping_force: jax.Array | None
+    pair_magnitude: jax.Array
+    geometry: PairGeometry
+    potential_energy: jax.Array
+    ruptured_per_disk: jax.Array | None
+    force_columns: tuple[jax.Array, jax.Array]
+
+
+class PairMagnitudes(NamedTuple):
+    """Per-slot (K, N) magnitudes along e_ij of one force evaluation: the total central force,
+    its damping part (None without damping), the repulsion energy and the bridge energy (None in
+    a dry scene); energies unmasked."""
+
+    magnitude: jax.Array
+    damping: jax.Array | None
+    repulsion_energy: jax.Array
+    bridge_energy: jax.Array | None
+
+
+def _pair_magnitudes(scene: Scene, params, r, normal_velocity, contact, reduced_radius,
+                     radius_i, radius_j, active, bridges) -> PairMagnitudes:
+    """The force laws of the scene on every slot (repulsion on pairable slots, the bridge pull
+    on bridged ones, normal damping on overlapping ones): thesis eqs. 1.1, 4.3, section 1.2.
+    ``normal_velocity``: (v_i - v_j) . e_ij (None without damping)."""
+    f_rep, u_rep = scene.repulsion.pair(r, contact, reduced_radius, params)
+    magnitude = jnp.where(active, f_rep, 0.0)
+    u_cap = None
+    if scene.bridges is not None:
+        f_cap, u_cap = scene.bridges.pair(r - contact, radius_i, radius_j, params)
+        magnitude = magnitude - jnp.where(bridges, f_cap, 0.0)
+    damp = None
+    if scene.damping:
+        touching = active & (r < contact)
+        damp = jnp.where(touching, F.normal_damping(normal_velocity, contact, params), 0.0)
+        magnitude = magnitude + damp
+    return PairMagnitudes(magnitude, damp, u_rep, u_cap)
+
+
+def _uses_radii(scene: Scene) -> bool:
+    """Whether the scene's bridge law reads the two radii of a pair (not only their sum)."""
+    return scene.bridges is not None and scene.bridges.uses_radii
+
+
+def slot_coefficients(scene: Scene, r, w, constants, masks, params):
+    """Per-slot coefficients ``c = magnitude / r`` (force on i = sum_k c (r_i - r_j)) as
+    functions of the pair alone, for :func:`wetjax.sim.pair_adjoint.slot_force_sums`: the total, and
+    the damping part when the scene damps. ``w = (v_i - v_j) . (r_i - r_j)``; constants:
+    :func:`slot_constants`; masks: (pairable, bridges)."""
+    contact, reduced_radius, radius_i, radius_j = constants
+    active, bridges = masks
+    pair = _pair_magnitudes(scene, params, r, None if w is None else w / r, contact,
+                            reduced_radius, radius_i, radius_j, active, bridges)
+    return _coefficients(pair, r)
+
+
+def _coefficients(pair: PairMagnitudes, r):
+    """(total,) or (total, damping) magnitudes divided by the distance."""
+    if pair.damping is None:
+        return (pair.magnitude / r,)
+    return pair.magnitude / r, pair.damping / r
+
+
+def slot_constants(scene: Scene, radius, partner):
+    """The float per-slot constants :func:`slot_coefficients` reads: (contact distance, reduced
+    radius, radius_i, radius_j), the two radii only where the bridge law uses them (else None).
+    Recomputed by the reverse pass of the pair forces instead of being stored per step."""
+    contact, reduced_radius = neighbors.pair_constants(radius, partner)
+    if not _uses_radii(scene):
+        return contact, reduced_radius, None, None
+    return contact, reduced_radius, radius[None, :], gather(radius, partner)
+
+
+def _bridge_events(old_bridges, new_bridges):
+    """(bridges formed, ruptures per disk, bridges ruptured) between two slot-major masks.
+
+    Per-disk row sums first (elementwise fusions), then one short reduction: with 64-bit
+    integers both counts travel packed in one int64 per disk (formed + ruptured << 32; a disk
+    has fewer than 2**31 slots), one reduction instead of two, and int32 per-disk sums instead
+    of the int64 that ``jnp.sum`` promotes to."""
+    formed_mask = new_bridges & ~old_bridges
+    ruptured_mask = old_bridges & ~new_bridges
+    ruptured_per_disk = slot_sum(ruptured_mask.astype(jnp.int32))
+    if not jax.config.read("jax_enable_x64"):
+        formed = jnp.sum(slot_sum(formed_mask.astype(jnp.int32)), dtype=jnp.int32)
+        return formed // 2, ruptured_per_disk, jnp.sum(ruptured_per_disk, dtype=jnp.int32) // 2
+    wide = jnp.int64
+    packed = slot_sum(formed_mask.astype(wide) + (ruptured_mask.astype(wide) << 32))
+    total = jnp.sum(packed, dtype=wide)
+    formed = (total & 0xFFFFFFFF) // 2
+    ruptured = (total >> 32) // 2
+    return formed, ruptured_per_disk, ruptured
+
+
+def evaluate(
+    scene: Scene,
+    params,
+    position,
+    velocity,
+    radius,
+    mass,
+    mobile,
+    slots: neighbors.Slots,
+    old_bridges,
+    hysteresis: bool = True,
+    columns: tuple[jax.Array, jax.Array] | None = None,
+    adjoint: bool = False,
+) -> Evaluation:
+    """Forces on all disks at (position, velocity). ``old_bridges`` is slot-major (K, N), like
+    ``slots``. With ``hysteresis`` the bridge mask is first updated from this geometry
+    (formation on contact, rupture beyond S_c); without, the given mask is used as it is.
+    ``columns``: the same positions as materialised (x, y) columns, for the pair geometry.
+    ``adjoint``: the pair-force sums carry the hand-written reverse mode of
+    :mod:`wetjax.sim.pair_adjoint` (same values; reverse mode only, no forward mode)."""
+    g = pair_geometry(scene.boundary, position if columns is None else columns, radius, slots)
+    zero = jnp.zeros((), position.dtype)
+
+    new_bridges, formed, ruptured, rupture_loss = None, 0, 0, zero
+    ruptured_per_disk = None
+    if scene.bridges is not None:
+        law = scene.bridges
+        s = g.r - g.contact
+        if hysteresis:
+            new_bridges = bridge_ops.update_mask(
+                old_bridges, s, g.active, law.rupture_limit(params)
+            )
+        else:
+            new_bridges = old_bridges & g.active
+
+    j = g.partner
+    normal_velocity = None
+    if scene.damping:
+        dvx = velocity[:, 0][None, :] - gather(velocity[:, 0], j)
+        dvy = velocity[:, 1][None, :] - gather(velocity[:, 1], j)
+        # (v_i - v_j) . e_ij as slot_coefficients computes it, so both paths agree bit for bit
+        normal_velocity = (dvx * g.dx + dvy * g.dy) / g.r
+    pair = _pair_magnitudes(scene, params, g.r, normal_velocity, g.contact, g.reduced_radius,
+                            g.radius_i, g.radius_j, g.active, new_bridges)
+    magnitude = pair.magnitude
+    energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0))
+    if scene.bridges is not None:
+        u_cap = pair.bridge_energy
+        energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
+        formed, ruptured_per_disk, ruptured = _bridge_events(old_bridges, new_bridges)
+        each = law.rupture_energy(params)
+        if each is not None:  # one product instead of a second pass over the slots
+            rupture_loss = each * ruptured.astype(position.dtype)
+        else:
+            ruptured_mask = old_bridges & ~new_bridges
+            rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
+
+    if adjoint:
+        # the same sums with the hand-written reverse mode of pair_adjoint (no scatter)
+        x, y = columns if columns is not None else (position[:, 0], position[:, 1])
+        vx, vy = (velocity[:, 0], velocity[:, 1]) if scene.damping else (None, None)
+        constants = (g.contact, g.reduced_radius,
+                     *((g.radius_i, g.radius_j) if _uses_radii(scene) else (None, None)))
+        sums = pair_adjoint.slot_force_sums(
+            functools.partial(slot_coefficients, scene), functools.partial(slot_constants, scene),
+            scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
+    else:
+        # XLA materialises each per-slot coefficient (it holds a division) once for both sums
+        sums = pair_adjoint.coefficient_sums(_coefficients(pair, g.r), g.dx, g.dy)
+    # the total force is summed as x and y columns (what the fast path's corrector reads; an
+    # (N, 2) stack sliced back into columns was two more passes per step)
+    force_x, force_y = sums[:2]
+    damping_force = jnp.stack(sums[2:], -1) if scene.damping else None
+    energy = 0.5 * energy
+
+    def add(columns, extra):
+        return columns[0] + extra[:, 0], columns[1] + extra[:, 1]
+
+    body = None
+    if scene.body_forces:
+        body = sum(b.force(position, mass, params, scene.boundary) for b in scene.body_forces)
+        force_x, force_y = add((force_x, force_y), body)
+    if scene.drag:
+        force_x, force_y = add((force_x, force_y), F.background_drag(velocity, params))
+    if scene.boundary.has_walls:
+        wall_force, wall_energy = scene.boundary.wall_force(
+            position, radius, scene.repulsion, params
+        )
+        force_x, force_y = add((force_x, force_y), wall_force)
+        energy = energy + jnp.sum(jnp.where(mobile, wall_energy, 0.0))
+
+    keep = mobile[:, None]
+    force_columns = (jnp.where(mobile, force_x, 0.0), jnp.where(mobile, force_y, 0.0))
+    force = jnp.stack(force_columns, -1)
+    if body is not None:
+        body = jnp.where(keep, body, 0.0)
+    if damping_force is not None:
+        damping_force = jnp.where(keep, damping_force, 0.0)
+    return Evaluation(
+        force,
+        new_bridges,
+        jnp.asarray(formed, jnp.int32),
+        jnp.asarray(ruptured, jnp.int32),
+        rupture_loss,
+        body,
+        damping_force,
+        magnitude,
+        g,
+        energy,
+        ruptured_per_disk,
+        force_columns,
+    )
+
+
+def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:
+    """Evaluate the forces at the state's own (corrected) positions and velocities with its bridge
+    mask held fixed (no formation or rupture). Used by observables and initialisation."""
+    return evaluate(
+        scene,
+        params,
+        state.position,
+        state.velocity,
+        state.radius,
+        state.mass,
+        state.mobile,
+        state.slots,
+        slot_major(state.bridges),
+        hysteresis=False,
+    )
+
+
+def powers(scene: Scene, ev: Evaluation, v_predicted, v_new, params):
+    """(injected, drag, damping) powers at one step; zeros for absent parts."""
+    zero = jnp.zeros((), v_new.dtype)
+    injected = jnp.sum(ev.body_force * v_new) if ev.body_force is not None else zero
+    drag = params.drag * jnp.sum(v_predicted * v_new) if scene.drag else zero
+    damping = -jnp.sum(ev.damping_force * v_new) if ev.damping_force is not None else zero
+    return injected, drag, damping

@@ -1,0 +1,205 @@
+"""Neighbour lists from ``jax_md.partition`` (cell list, Dense format).
+
+wetjax decides rebuilds itself (any disk moved more than skin/2 since the last rebuild), so a
+batch of replicas can share one decision and the bridge mask can be remapped in the same branch.
+The jax-md list is therefore built with ``dr_threshold = 0`` (its update always rebuilds) and a
+cutoff of ``interaction range + skin`` passed as float64 arrays (jax-md down-casts Python floats).
+Overflow is never repaired inside jit: the runner checks ``overflowed`` after each chunk,
+reallocates on the host and re-runs the chunk.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax_md import dataclasses, partition
+
+CAPACITY_MULTIPLIER = 1.25
+
+
+@functools.lru_cache(maxsize=64)
+def neighbor_fns(boundary, cutoff: float, skin: float):
+    """The jax-md ``NeighborListFns`` for a boundary, interaction cutoff and skin (cached)."""
+
+    def distance(ra, rb, **unused_kwargs):
+        # A metric, not a displacement: jax-md then squares it instead of summing the squared
+        # components with ``jnp.sum(dR**2, -1)``, which XLA's CPU backend hands to a slow
+        # library (YNN) reduction over the size-2 axis (docs/design.md).
+        if ra.shape[-1] != 2:  # jax-md probes dimensions 1..3; wetjax is 2-D
+            raise TypeError("wetjax boundaries are two-dimensional")
+        dx, dy = boundary.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
+        return jnp.sqrt(dx * dx + dy * dy)
+
+    return partition.neighbor_list(
+        distance,
+        jnp.asarray(boundary.cell_box, dtype=jnp.float64),
+        r_cutoff=jnp.asarray(cutoff + skin, dtype=jnp.float64),
+        dr_threshold=0.0,
+        capacity_multiplier=CAPACITY_MULTIPLIER,
+        format=partition.NeighborListFormat.Dense,
+    )
+
+
+_CELL_LIST_FNS: dict = {}
+
+
+def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int = 0):
+    """Allocate a list on the host for one configuration.
+
+    jax-md builds new cell-list closures at every allocation, and they are part of the list's
+    static pytree data, so every new state would recompile every compiled chunk (seconds per
+    replica of a sweep). They only depend on the box, the cell size and the capacity
+    multiplier, all fixed by (boundary, cutoff, skin): the first allocation's are reused."""
+    fns = neighbor_fns(boundary, cutoff, skin)
+    nbrs = fns.allocate(
+        boundary.cell_positions(jnp.asarray(position)), extra_capacity=extra_capacity
+    )
+    if nbrs.cell_list_fn is None:
+        return nbrs
+    cell_fn, cell_size = _CELL_LIST_FNS.setdefault(
+        (boundary, float(cutoff), float(skin)), (nbrs.cell_list_fn, nbrs.cell_size))
+    return dataclasses.replace(nbrs, cell_list_fn=cell_fn, cell_size=cell_size)
+
+
+def rebuild(boundary, cutoff: float, skin: float, position, neighbors):
+    """Rebuild at the list's fixed capacity (traceable)."""
+    fns = neighbor_fns(boundary, cutoff, skin)
+    return fns.update(boundary.cell_positions(position), neighbors)
+
+
+def overflowed(neighbors) -> jax.Array:
+    """True where the list (or its cell list) ran out of capacity; jax-md's error code is a sticky
+    uint8 bitmask, so this stays set until the list is reallocated."""
+    return neighbors.did_buffer_overflow != 0
+
+
+@functools.lru_cache(maxsize=64)
+def _batched_rebuild(boundary, cutoff: float, skin: float):
+    return jax.jit(jax.vmap(lambda p, t: rebuild(boundary, cutoff, skin, p, t), in_axes=(0, None)))
+
+
+def allocate_common(boundary, cutoff: float, skin: float, positions, extra_capacity: int = 0):
+    """Allocate one list per configuration with one common capacity.
+
+    ``positions`` is (B, N, 2). A template is allocated on the host from the first configuration,
+    then every configuration is rebuilt at that capacity (one compiled, vmapped call); the extra
+    capacity grows until none overflows. Returns (stacked lists, extra capacity used).
+    """
+    positions = jnp.asarray(positions)
+    extra = int(extra_capacity)
+    for _ in range(16):
+        template = allocate(boundary, cutoff, skin, positions[0], extra_capacity=extra)
+        if positions.shape[0] == 1:  # one configuration: its own allocation cannot overflow
+            return jax.tree_util.tree_map(lambda x: x[None], template), extra
+        lists = _batched_rebuild(boundary, cutoff, skin)(positions, template)
+        if not bool(jnp.any(overflowed(lists))):
+            return lists, extra
+        extra = 2 * extra + 4
+    raise RuntimeError("could not allocate a common neighbour list capacity")
+
+
+def moved_beyond(boundary, position, reference, distance) -> jax.Array:
+    """Whether any disk moved more than ``distance`` from its reference position.
+    ``position``: (N, 2) or a pair of columns (x, y).
+
+    Written as a boolean ``any`` over x and y columns rather than ``max(sum(d^2, -1))``: XLA's
+    CPU backend hands float max and sum reductions to a slow library (YNN) kernel, while the
+    boolean reduction is an ordinary loop (docs/design.md)."""
+    x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
+    dx, dy = boundary.displacement_xy(x - reference[:, 0], y - reference[:, 1])
+    return jnp.any(dx * dx + dy * dy > distance * distance)
+
+
+def gather(values: jax.Array, index: jax.Array) -> jax.Array:
+    """``values[index]`` for indices known to be in range: no negative-index wrap, no clamp."""
+    return values.at[index].get(mode="promise_in_bounds")
+
+
+@jax.custom_jvp
+def slot_sum(a: jax.Array) -> jax.Array:
+    """Sum over a disk's slots (axis 0 of a slot-major (K, N) array) as K - 1 adds of contiguous
+    rows: one elementwise fusion, vectorised over the disks.
+
+    Its tangent is a plain ``jnp.sum``, whose transpose (reverse mode) is one broadcast: the
+    transpose of the unrolled adds was K pads per call, small fusions that took ~20 % of a
+    gradient's time."""
+    if a.shape[0] > 32:
+        return jnp.sum(a, axis=0)
+    out = a[0]
+    for k in range(1, a.shape[0]):
+        out = out + a[k]
+    return out
+
+
+@slot_sum.defjvp
+def _slot_sum_jvp(primals, tangents):
+    (a,), (da,) = primals, tangents
+    return slot_sum(a), jnp.sum(da, axis=0)
+
+
+def slot_differences(boundary, x, y, partner):
+    """Minimum-image components of r_i - r_j for every slot of the slot-major ``partner``
+    (K, N), from the (N,) columns x and y."""
+    return boundary.displacement_xy(x[None, :] - gather(x, partner),
+                                    y[None, :] - gather(y, partner))
+
+
+def slot_distance(dx, dy):
+    """Centre distance of every slot. The smallest normal number keeps r > 0 (and every 1/r
+    finite) even in an empty slot whose partner sits on the disk itself; it changes no real
+    distance. The force then needs no per-step mask beyond the precomputed
+    pairability: an intermediate used by several consumers is a buffer of its own (one more
+    pass over the slots)."""
+    return jnp.sqrt(dx * dx + dy * dy + jnp.finfo(dx.dtype).tiny)
+
+
+class Slots(NamedTuple):
+    """Per-slot constants of a Dense neighbour list, fixed between rebuilds, in *slot-major*
+    layout: (K, N), row k holding every disk's k-th slot (the transpose of ``idx``).
+
+    partner: the partner's index (uint32; in empty slots disk 0, or disk 1 in disk 0's own, so
+    that no slot pairs a disk with itself; gathers need no clamp and no negative-index wrap);
+    pairable: a real slot whose pair can act (at least one disk mobile);
+    contact: Ri + Rj; reduced_radius: Ri Rj / (Ri + Rj) (the stiffness prefactor of section 1.2.2).
+
+    Why: computing these once per rebuild leaves two gathers per slot and step (x and y of the
+    partner) where there were five; and in slot-major layout the sum over a disk's slots adds
+    K contiguous rows, which XLA's CPU backend vectorises over disks, where the (N, K) layout
+    made it a strided walk over 8-10 slots (docs/design.md)."""
+
+    partner: jax.Array
+    pairable: jax.Array
+    contact: jax.Array
+    reduced_radius: jax.Array
+
+
+def slots(radius, mobile, idx) -> Slots:
+    """The :class:`Slots` of list ``idx`` (N, K) for these radii and mobility (any leading batch
+    axes; the result is (..., K, N))."""
+    radius, mobile, idx = jnp.asarray(radius), jnp.asarray(mobile), jnp.asarray(idx)
+    if idx.ndim > 2:
+        return jax.vmap(slots)(radius, mobile, idx)
+    n = radius.shape[0]
+    idx = idx.T
+    valid = idx < n
+    # empty slots point at disk 0, and disk 0's own at disk 1: a slot whose partner is its own
+    # disk has r = 0, where the second derivative of the distance is inf and 0 * inf = NaN in
+    # the initial Gear derivatives (forward mode of second order), which zeroed disk 0's third
+    # and fourth derivatives at t = 0
+    empty = jnp.where(jnp.arange(n) == 0, min(1, n - 1), 0)
+    j = jnp.where(valid, idx, empty[None, :]).astype(jnp.uint32)
+    contact, reduced_radius = pair_constants(radius, j)
+    pairable = valid & (mobile[None, :] | gather(mobile, j))
+    return Slots(j, pairable, contact, reduced_radius)
+
+
+def pair_constants(radius, partner):
+    """(contact distance Ri + Rj, reduced radius Ri Rj / (Ri + Rj)) of every slot of the
+    slot-major ``partner`` (K, N): the float fields of :class:`Slots`, bit for bit."""
+    ri = radius[None, :]
+    rj = gather(radius, partner)
+    contact = ri + rj
+    return contact, ri * rj / contact

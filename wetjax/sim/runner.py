@@ -1,0 +1,514 @@
+"""Runner: initial states, compiled chunks of steps, the host loop, batches and gradients.
+
+``run`` compiles ``jit(lax.scan)`` over a chunk of steps, records the observables of a
+:class:`~wetjax.sim.recording.Record` every ``Record.every`` steps on the device, and loops over
+chunks on the host for progress, neighbour overflow repair (reallocate, re-run the chunk: no step
+is lost), instability stops and a per-chunk hook (outputs, checkpoints). It is the one host loop:
+scene-file jobs, replica workers and the yield search all run through it (``run_stages`` for
+protocols of several parameter stages). ``simulate`` is the same dynamics as one pure function
+(no host loop), for ``jax.grad`` and ``jax.vmap``; its chunks are rematerialised
+(``jax.checkpoint``) so reverse mode stores one state per record instead of one per step.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time as _time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InvalidInputError, LostBridgeError, UnstableRunError
+from ..model import stability
+from ..model.forces import SMOOTH_CUTOFF_WIDTHS
+from ..model.parameters import Params, max_value, validate_params
+from ..model.particles import Particles, validate_particles
+from ..model.scene import Scene
+from . import advance, evaluate, layouts, neighbors, sharding
+from .recording import NOTHING, Record, concat, observe, up_to
+from .state import Books, SimState
+
+DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate trade-off
+BATCH_AXIS = "batch"
+
+
+def _dtype(scene: Scene):
+    return jnp.float64 if scene.dtype == "float64" else jnp.float32
+
+
+def _check_x64(scene: Scene):
+    if scene.dtype == "float64" and not jax.config.read("jax_enable_x64"):
+        raise InvalidInputError(
+            "this scene is float64 but JAX runs in 32-bit mode (jax_enable_x64 is off): call "
+            "wetjax.enable_float64() (or set JAX_ENABLE_X64=1) before creating any JAX array, "
+            "or use Scene(..., dtype='float32')"
+        )
+
+
+def interaction_range(
+    scene: Scene, max_radius: float, params: Params, max_rupture_separation: float | None = None
+) -> float:
+    """Largest centre distance at which two disks still interact (the neighbour cutoff before
+    the skin): the repulsion range, or contact + the largest rupture separation for bridges, so no
+    bridge can leave the list before it ruptures."""
+    contact = 2.0 * max_radius
+    cutoff = scene.repulsion.range_factor * contact
+    if scene.bridges is not None:
+        reach = max_value(params.rupture_separation)
+        if getattr(scene.bridges, "smooth", False):
+            reach += SMOOTH_CUTOFF_WIDTHS * max_value(params.rupture_width)
+        if max_rupture_separation is not None:
+            reach = max(reach, float(max_rupture_separation))
+        cutoff = max(cutoff, contact + reach)
+    return float(cutoff)
+
+
+def validate_input(scene, particles_seq, params, skin, check_dt) -> None:
+    """Everything about a run's input that can be checked before anything compiles: the scene,
+    the parameters, the skin, every configuration against the boundary, and the time step."""
+    if not isinstance(scene, Scene):
+        raise InvalidInputError(f"scene must be a wetjax.Scene, got {type(scene).__name__}")
+    _check_x64(scene)
+    validate_params(params)
+    if not (isinstance(skin, int | float) and skin > 0 and np.isfinite(skin)):
+        raise InvalidInputError(f"skin must be a finite number > 0, got {skin!r}")
+    ns = {p.n for p in particles_seq}
+    for p in particles_seq:
+        validate_particles(p, scene.boundary)
+    if len(ns) != 1:
+        raise InvalidInputError(f"all replicas need the same number of disks, got {sorted(ns)}")
+    if check_dt:
+        for p in particles_seq:
+            stability.check_time_step(scene, p, params)
+    if scene.bridges is not None and getattr(scene.bridges, "smooth", False):
+        if np.any(np.asarray(params.rupture_width) <= 0):
+            raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
+
+
+def _assemble(
+    scene: Scene,
+    cutoff: float,
+    skin: float,
+    position,
+    velocity,
+    radius,
+    species,
+    mobile,
+    nbrs,
+    params,
+) -> SimState:
+    """Pure part of the initialisation (vmappable): initial bridges, derivatives, books."""
+    dtype = position.dtype
+    mass = jnp.pi * radius * radius
+    velocity = jnp.where(mobile[:, None], velocity, 0.0)
+    bridges = None
+    ruptures = None
+    slots = neighbors.slots(radius, mobile, nbrs.idx)
+    if scene.bridges is not None:
+        g = evaluate.pair_geometry(scene.boundary, position, radius, slots)
+        bridges = (g.active & (g.r <= g.contact)).T  # disks in contact start bridged
+        ruptures = jnp.zeros(position.shape[0], jnp.int32)
+
+    def acceleration(r, v):
+        ev = evaluate.evaluate(
+            scene, params, r, v, radius, mass, mobile, slots, layouts.slot_major(bridges),
+            hysteresis=False
+        )
+        return ev.force / mass[:, None]
+
+    derivatives = scene.integrator.initial_derivatives(acceleration, position, velocity)
+    state = SimState(
+        derivatives=derivatives.astype(dtype),
+        radius=radius,
+        mass=mass,
+        species=species,
+        mobile=mobile,
+        neighbors=nbrs,
+        slots=slots,
+        reference_position=position,
+        bridges=bridges,
+        ruptures_per_disk=ruptures,
+        time=jnp.zeros((), dtype),
+        step=jnp.zeros((), jnp.int64 if dtype == jnp.float64 else jnp.int32),
+        books=Books.zeros(dtype),
+        failed_step=jnp.full((), -1, jnp.int64 if dtype == jnp.float64 else jnp.int32),
+        cutoff=cutoff,
+        skin=skin,
+    )
+    ev = evaluate.evaluate_state(scene, state, params)
+    p_inj, p_drag, p_damp = evaluate.powers(scene, ev, state.velocity, state.velocity, params)
+    books = state.books._replace(power_injected=p_inj, power_drag=p_drag, power_damping=p_damp)
+    return state.replace(books=books)
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_assemble(scene: Scene, cutoff: float, skin: float, param_axes):
+    assemble = functools.partial(_assemble, scene, cutoff, skin)
+    return jax.jit(jax.vmap(assemble, in_axes=(0, 0, 0, 0, 0, 0, param_axes)))
+
+
+def _param_axes(params: Params):
+    return Params(*(0 if np.ndim(v) == 1 else None for v in params))
+
+
+def _cast_params(scene, params: Params) -> Params:
+    return params.astype(_dtype(scene))
+
+
+def initial_state(
+    scene: Scene,
+    particles: Particles,
+    params: Params,
+    *,
+    skin: float = DEFAULT_SKIN,
+    max_rupture_separation: float | None = None,
+    extra_capacity: int = 0,
+    check_dt: bool = True,
+    max_radius: float | None = None,
+) -> SimState:
+    """Validate the input and build the state at t = 0.
+
+    Disks in contact start bridged (a wet scene). ``max_rupture_separation`` widens the neighbour
+    cutoff for later stages that raise S_c; ``max_radius`` for protocols that grow the disks.
+    ``check_dt=False`` skips the time-step guard (for studies that probe instability on purpose).
+    """
+    return initial_states(
+        scene,
+        [particles],
+        params,
+        skin=skin,
+        max_rupture_separation=max_rupture_separation,
+        extra_capacity=extra_capacity,
+        check_dt=check_dt,
+        max_radius=max_radius,
+        _single=True,
+    )
+
+
+def initial_states(
+    scene: Scene,
+    particles: Particles | Sequence[Particles],
+    params: Params,
+    *,
+    skin: float = DEFAULT_SKIN,
+    max_rupture_separation: float | None = None,
+    extra_capacity: int = 0,
+    check_dt: bool = True,
+    batch_size: int | None = None,
+    max_radius: float | None = None,
+    _single: bool = False,
+) -> SimState:
+    """A batch of initial states with one common neighbour capacity.
+
+    ``particles`` is a sequence of configurations (one per replica) or one configuration shared by
+    all replicas; ``params`` may hold 1-D arrays (one value per replica). The batch size is taken
+    from the sequence, the parameter arrays or ``batch_size``.
+    """
+    seq = [particles] if isinstance(particles, Particles) else list(particles)
+    validate_input(scene, seq, params, skin, check_dt)
+    sizes = {len(seq)} if len(seq) > 1 else set()
+    if params.batch_size() is not None:
+        sizes.add(params.batch_size())
+    if batch_size is not None:
+        sizes.add(int(batch_size))
+    if len(sizes) > 1:
+        raise InvalidInputError(f"inconsistent batch sizes: {sorted(sizes)}")
+    b = sizes.pop() if sizes else 1
+    if _single and b != 1:
+        raise InvalidInputError("initial_state takes scalar params; use initial_states for batches")
+    if len(seq) == 1:
+        seq = seq * b
+    dtype = _dtype(scene)
+    r_max = max(float(np.max(p.radius)) for p in seq)
+    if max_radius is not None:
+        r_max = max(r_max, float(max_radius))
+    cutoff = interaction_range(scene, r_max, params, max_rupture_separation)
+    reach = cutoff + skin
+    if scene.boundary.shortest_periodic_length <= 2.0 * reach:
+        raise InvalidInputError(
+            f"the box ({scene.boundary.shortest_periodic_length:g}) is too small for the neighbour "
+            f"cutoff {cutoff:.4g} + skin {skin:g}: a periodic length must exceed {2 * reach:.4g}"
+        )
+    pos = jnp.asarray(np.stack([p.position for p in seq]), dtype)
+    vel = jnp.asarray(
+        np.stack([np.zeros_like(p.position) if p.velocity is None else p.velocity for p in seq]),
+        dtype,
+    )
+    rad = jnp.asarray(np.stack([p.radius for p in seq]), dtype)
+    spe = jnp.asarray(np.stack([p.species for p in seq]), jnp.int32)
+    mob = jnp.asarray(np.stack([p.mobile for p in seq]), bool)
+    nbrs, _ = neighbors.allocate_common(scene.boundary, cutoff, skin, pos, extra_capacity)
+    cparams = _cast_params(scene, params)
+    state = _compiled_assemble(scene, cutoff, float(skin), _param_axes(params))(
+        pos, vel, rad, spe, mob, nbrs, cparams
+    )
+    if _single:
+        state = jax.tree_util.tree_map(lambda x: x[0], state)
+    return state
+
+
+def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_name, remat: bool,
+              checked: bool = False, reverse_rules: bool = True):
+    advance_fn = advance.make_advance(scene, axis_name=axis_name, differentiated=remat,
+                                      checked=checked, reverse_rules=reverse_rules)
+
+    def interval(state, params):
+        state = advance_fn(state, params, every)
+        return state, observe(scene, record, state, params)
+
+    if remat:
+        interval = jax.checkpoint(interval)
+
+    def chunk(state, params):
+        return jax.lax.scan(lambda s, _: interval(s, params), state, None, length=n_records)
+
+    return chunk
+
+
+@functools.lru_cache(maxsize=128)
+def _compiled_chunk(scene: Scene, record: Record, n_records: int, every: int, param_axes,
+                    checked: bool = False):
+    """The jitted chunk; ``checked``: every step checked (the re-run of a chunk in which a block
+    failed its sanity check, compiled only then)."""
+    if param_axes is None:
+        return jax.jit(_chunk_fn(scene, record, n_records, every, None, False, checked))
+    chunk = _chunk_fn(scene, record, n_records, every, BATCH_AXIS, False, checked)
+    return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
+
+
+def checked_record(scene: Scene, record) -> Record:
+    """``record`` checked against the scene (None: record nothing but time and step)."""
+    if record is None:
+        return NOTHING
+    if not isinstance(record, Record):
+        raise InvalidInputError(f"record must be a wetjax.Record, got {type(record).__name__}")
+    record.check(scene)
+    return record
+
+
+def simulate(
+    scene: Scene,
+    state: SimState,
+    params: Params,
+    steps: int,
+    record: Record | None = None,
+    *,
+    axis_name: str | None = None,
+    reverse_rules: bool = True,
+):
+    """Pure, differentiable run of ``steps`` steps recording ``record`` every ``record.every``
+    steps (once at the end if ``record.every`` is None).
+
+    Returns (final state, records with a leading time axis). No overflow repair is possible
+    here: allocate enough capacity up front and check ``check_run(state)`` afterwards; a run that
+    went unstable keeps the state at the start of the block of steps (at most
+    ``advance.BLOCK_STEPS``) in which it did, and reports that block's first step. Each record
+    interval and each step is rematerialised in reverse mode, bounding memory by one state per
+    record.
+    Use ``axis_name`` when calling under ``jax.vmap(..., axis_name=...)`` to share rebuilds.
+
+    ``reverse_rules`` (default): reverse mode uses the hand-written rule of the pair forces
+    (:mod:`wetjax.sim.pair_adjoint`: Newton's third law turns the transposed gathers into
+    gathers, nothing per slot is stored) and carries the Gear stack as five arrays; same values,
+    faster gradients (benchmarks/gradient_cost.py). That rule has no forward mode: pass
+    ``reverse_rules=False`` for ``jax.jvp``/``jax.jacfwd`` through a run (plain autodiff
+    everywhere).
+    """
+    record = checked_record(scene, record)
+    every = record.every or steps
+    if steps % every:
+        raise InvalidInputError("steps must be a multiple of record.every")
+    chunk = _chunk_fn(scene, record, steps // every, every, axis_name, True,
+                      reverse_rules=reverse_rules)
+    return chunk(state, params)
+
+
+def check_run(state: SimState) -> None:
+    """Raise if a (pure) run overflowed its neighbour list, lost a bridge or went unstable."""
+    if bool(jnp.any(neighbors.overflowed(state.neighbors))):
+        raise RuntimeError(
+            "the neighbour list overflowed during the run: allocate more capacity "
+            "(extra_capacity) or use wetjax.run, which repairs overflow"
+        )
+    if bool(jnp.any(state.books.lost_bridges > 0)):
+        raise LostBridgeError("a bridged pair left the neighbour list before it ruptured")
+    failed = np.asarray(state.failed_step)
+    if np.any(failed >= 0):
+        raise UnstableRunError(int(failed[failed >= 0].min()), float(np.max(state.time)), state)
+
+
+class RunResult(NamedTuple):
+    """Final state and host-side records (leading axes: [batch,] record)."""
+
+    state: SimState
+    records: dict
+
+    def __getitem__(self, key):  # result["kinetic_energy"]
+        if isinstance(key, str):
+            return self.records[key]
+        return tuple.__getitem__(self, key)
+
+
+def reallocate(scene: Scene, state: SimState, extra_capacity: int) -> tuple[SimState, int]:
+    """New neighbour list(s) at the state's positions with more capacity, bridges carried over."""
+    batched = state.batched
+    pos = state.position if batched else state.position[None]
+    nbrs, extra = neighbors.allocate_common(
+        scene.boundary, state.cutoff, state.skin, pos, extra_capacity
+    )
+    if not batched:
+        nbrs = jax.tree_util.tree_map(lambda x: x[0], nbrs)
+    carry = jax.vmap(advance.carried_bridges) if batched else advance.carried_bridges
+    mask, _ = carry(state, nbrs.idx)
+    return state.replace(neighbors=nbrs, bridges=mask, reference_position=state.position), extra
+
+
+def _check_cutoff(scene, state, params):
+    r_max = float(np.max(np.asarray(state.radius)))
+    needed = interaction_range(scene, r_max, params)
+    if needed > state.cutoff * (1 + 1e-12):
+        raise InvalidInputError(
+            f"these parameters need an interaction range {needed:.4g} beyond the state's neighbour "
+            f"cutoff {state.cutoff:.4g}: build the state with max_rupture_separation large enough"
+        )
+
+
+class Progress:
+    """A one-line progress bar on interactive terminals (simulated time, disk-steps/s, ETA).
+    ``done``: steps already done before this bar started (a resumed job)."""
+
+    def __init__(self, enabled: bool, total_steps: int, n_disks: int, done: int = 0):
+        self.enabled = enabled and sys.stderr.isatty()
+        self.total, self.n, self.t0 = total_steps, n_disks, _time.perf_counter()
+        self.start = self.done = done
+
+    def update(self, steps, sim_time):
+        self.done += steps
+        if not self.enabled:
+            return
+        elapsed = _time.perf_counter() - self.t0
+        rate = (self.done - self.start) * self.n / max(elapsed, 1e-9)
+        left = (self.total - self.done) * elapsed / max(self.done - self.start, 1)
+        frac = self.done / self.total
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] t={sim_time:.4g} {rate:.3g} disk-steps/s ETA {left:.0f}s")
+        if self.done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def chunk_length(steps: int, record: Record, chunk_steps: int) -> int:
+    """Steps per compiled chunk: a whole number of record intervals, about ``chunk_steps``."""
+    unit = record.every or min(max(chunk_steps, 1), max(steps, 1))
+    return max(unit, (chunk_steps // unit) * unit)
+
+
+def run(
+    scene: Scene,
+    state: SimState,
+    params: Params,
+    steps: int,
+    record: Record | None = None,
+    *,
+    chunk_steps: int = 10_000,
+    progress: bool | Progress = False,
+    on_chunk=None,
+) -> RunResult:
+    """Advance ``state`` by ``steps`` steps, recording ``record`` (a :class:`wetjax.Record`;
+    None: only time and step at the end of every chunk).
+
+    Batched states (from ``initial_states``) run as one vmapped program with one shared rebuild
+    decision; parameters may then be 1-D arrays (one value per replica).
+
+    ``on_chunk(state, records)`` is called on the host after every completed chunk with the
+    state and that chunk's records (outputs and checkpoints hook in here); if it returns True the
+    run stops there and returns what it has. ``progress``: a bar on interactive terminals (True,
+    or a :class:`Progress` shared by several runs).
+
+    Raises :class:`UnstableRunError` (with the step, the time and the last good state) when the
+    run produces NaN or inf, and :class:`LostBridgeError` if a bridge ever leaves the list.
+    """
+    validate_params(params)
+    record = checked_record(scene, record)
+    if not isinstance(steps, int | np.integer) or steps < 0:
+        raise InvalidInputError(f"steps must be a non-negative integer, got {steps!r}")
+    every = record.every
+    if every is not None and steps % every:
+        raise InvalidInputError("record.every must divide steps")
+    _check_cutoff(scene, state, params)
+    batched = state.batched
+    if not batched and params.batch_size() is not None:
+        raise InvalidInputError("batched params need a batched state (initial_states)")
+    axes = _param_axes(params) if batched else None
+    cparams = _cast_params(scene, params)
+    chunk = chunk_length(steps, record, chunk_steps)
+    records: list[dict] = []
+    extra = 0
+    bar = progress if isinstance(progress, Progress) else Progress(
+        progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
+    done = 0
+    while done < steps:
+        n = min(chunk, steps - done)
+        n_rec, k = (1, n) if every is None else (n // every, every)
+        new, recs = _compiled_chunk(scene, record, n_rec, k, axes)(state, cparams)
+        overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
+        if not overflow and np.any(np.asarray(new.failed_step) >= 0):
+            # a block looked bad: re-run the chunk with every step checked (compiled only now),
+            # which finds the exact step, or shows that the block was fine after all
+            new, recs = _compiled_chunk(scene, record, n_rec, k, axes, True)(state, cparams)
+            overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
+        if overflow:
+            mesh = sharding.mesh_of(state)
+            state, extra = reallocate(scene, state, 2 * extra + 2)
+            if mesh is not None:  # keep a split batch split
+                state = sharding.shard_batch(state, mesh)
+            continue  # re-run this chunk with the larger list: no step is lost
+        recs = jax.device_get(recs)
+        failed = np.asarray(new.failed_step)
+        if np.any(failed >= 0):
+            records.append(up_to(recs, failed, batched))
+            first = int(failed[failed >= 0].min())
+            raise UnstableRunError(
+                first, float(np.max(np.asarray(new.time))), new, concat(records, batched)
+            )
+        if bool(jnp.any(new.books.lost_bridges > 0)):
+            raise LostBridgeError(
+                "a bridged pair left the neighbour list before it ruptured; "
+                "this is a bug in the cutoff logic -- please report it"
+            )
+        records.append(recs)
+        state = new
+        done += n
+        bar.update(n, float(np.max(np.asarray(state.time))))
+        if on_chunk is not None and on_chunk(state, recs):
+            break
+    return RunResult(state, concat(records, batched))
+
+
+def run_stages(
+    scene: Scene,
+    state: SimState,
+    stages: Sequence[tuple[int, Params]],
+    record: Record | None = None,
+    *,
+    chunk_steps: int = 10_000,
+    progress: bool | Progress = False,
+    on_chunk=None,
+) -> RunResult:
+    """A protocol: ``stages`` = [(steps, params), ...] run one after the other with :func:`run`,
+    each from the previous stage's final state (stages of 0 steps are skipped). ``record``,
+    ``chunk_steps``, ``progress`` and ``on_chunk`` as for :func:`run`; the records of all stages
+    are joined."""
+    records: list[dict] = []
+    for steps, params in stages:
+        if steps == 0:
+            continue
+        res = run(scene, state, params, steps, record, chunk_steps=chunk_steps,
+                  progress=progress, on_chunk=on_chunk)
+        state = res.state
+        records.append(res.records)
+    return RunResult(state, concat(records, state.batched))

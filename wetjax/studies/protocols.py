@@ -1,0 +1,142 @@
+"""Preparation protocols built on the runner.
+
+``grow`` is the Lubachevsky-Stillinger-type compression of section 4.1.1 (step 2): the disks are
+blown up in small stages at fixed box size while drag and viscoelastic damping remove the
+injected energy. ``dense_packing`` chains random sequential addition and growth to reach area
+fractions beyond RSA (up to random close packing, ~0.84).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..model.boundaries import Channel, PeriodicBox
+from ..model.parameters import Params
+from ..model.particles import Particles
+from ..model.scene import Scene
+from ..sim.runner import initial_state, run
+from . import configurations as scenes
+
+
+def grow(scene: Scene, particles: Particles, params: Params, target_radius, *,
+         stages: int = 20, steps_per_stage: int = 400, relax_steps: int = 2000) -> Particles:
+    """Inflate radii from ``particles.radius`` to ``target_radius`` in ``stages`` equal steps of
+    area, running ``steps_per_stage`` steps after each (the scene should carry drag and/or
+    damping), then ``relax_steps`` more at full size. One compiled program serves all stages:
+    the neighbour cutoff is sized for the final radii. Returns the grown configuration at rest."""
+    r0 = np.asarray(particles.radius, float)
+    r1 = np.broadcast_to(np.asarray(target_radius, float), r0.shape)
+    if np.any(r1 < r0):
+        raise InvalidInputError("grow only inflates: target radii must not be smaller")
+    state = initial_state(scene, particles, params, max_radius=float(r1.max()), check_dt=False)
+    for k in range(1, stages + 1):
+        f = k / stages
+        radius = np.sqrt((1 - f) * r0**2 + f * r1**2)
+        r = jnp.asarray(radius, state.radius.dtype)
+        state = state.replace(radius=r, mass=jnp.pi * r * r)
+        state = run(scene, state, params, steps_per_stage, chunk_steps=steps_per_stage).state
+    state = run(scene, state, params, relax_steps, chunk_steps=steps_per_stage).state
+    return Particles(np.asarray(state.position), np.asarray(state.radius),
+                     np.asarray(state.species), np.asarray(state.mobile), None)
+
+
+def dense_packing(n: int, area_fraction: float, *, seed: int = 0, ratio: float = 1.4,
+                  stages: int = 20) -> tuple[Particles, object]:
+    """A bidisperse periodic packing at ``area_fraction`` (up to ~0.84): RSA at 0.5 in the final
+    box, then growth with drag and damping (Hertz, A = 1e3, dt = 2e-4)."""
+    if not (0 < area_fraction < scenes.HEXAGONAL_PACKING):
+        raise InvalidInputError(f"area fraction {area_fraction} cannot be packed with disks")
+    if area_fraction > 0.86:
+        raise InvalidInputError(f"area fraction {area_fraction} is beyond random close packing")
+    start = min(0.5, area_fraction)
+    final_radius, _ = scenes.bidisperse_radii(n, ratio)
+    particles, box = scenes.random_box(n, area_fraction, bidisperse=True, ratio=ratio,
+                                       seed=seed) if area_fraction <= scenes.RSA_REACH else (
+        None, None)
+    if particles is None:
+        # RSA with radii shrunk to the starting fraction, in the box of the final fraction
+        area = float(np.sum(np.pi * final_radius**2)) / area_fraction
+        width = math.sqrt(area)
+        small = scenes.random_box(n, start, bidisperse=True, ratio=ratio, seed=seed)[0]
+        scale = width / math.sqrt(float(np.sum(np.pi * small.radius**2)) / start)
+        particles = small._replace(position=small.position * scale,
+                                   radius=final_radius * math.sqrt(start / area_fraction))
+        box = PeriodicBox(width)
+        scene = Scene(box, repulsion="hertz", drag=True, damping=True)
+        params = Params(dt=2e-4, drag=0.5, damping=1.0)
+        particles = grow(scene, particles, params, final_radius, stages=stages)
+    return particles, box
+
+
+def _max_speed(state) -> float:
+    v = np.asarray(state.velocity)[np.asarray(state.mobile)]
+    return float(np.sqrt(np.max(np.sum(v * v, axis=-1)))) if v.size else 0.0
+
+
+def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float = 1.4,
+                    gravity: float = 0.3, bridges: bool = True, dt: float = 5e-4,
+                    times: tuple[float, float, float] = (67.0, 133.0, 200.0),
+                    floor_tolerance: float = 0.02,
+                    repulsion: str = "nonlinear_spring", rest_speed: float = 1e-3,
+                    max_extra_time: float = 400.0) -> tuple[Particles, object]:
+    """A bidisperse pile prepared as in section 2.4 / Table 2.1.
+
+    Random sequential addition of n disks (half small, half large, ratio 1.4) into a
+    ``width``-wide periodic channel at area fraction 0.3; then, on a flat bottom wall:
+    0 < t < t1 equilibration (g = 0, b = 0), t1 < t < t2 sedimentation (g, b = 0.5),
+    t2 < t < t3 sedimentation with bridges (f_LB = 1) if ``bridges``; finally the disks touching
+    the bottom wall are immobilized and the wall removed. Returns (particles at rest, channel).
+    ``repulsion`` names the contact law (A = 1e3) of the scenes the pile is meant for.
+    The last stage is extended in steps of t = 5 until no disk moves faster than
+    ``rest_speed`` (at most ``max_extra_time``, then InvalidInputError): immobilizing the floor
+    of a pile that is still falling leaves it settling during the tilt (measured: shortened
+    protocols gave N = 300 piles that ran away at 1 deg).
+    """
+    radius, species = scenes.bidisperse_radii(n, ratio)
+    area = float(np.sum(np.pi * radius**2)) / 0.3
+    height = area / width
+    rng = np.random.default_rng(seed)
+    pos = np.zeros((n, 2))
+    for k in range(n):
+        for _ in range(100_000):
+            trial = np.array([rng.random() * width,
+                              radius[k] + rng.random() * (height - 2 * radius[k])])
+            d = trial - pos[:k]
+            d[:, 0] -= width * np.round(d[:, 0] / width)
+            if not k or np.all(np.sum(d * d, 1) >= (radius[k] + radius[:k]) ** 2):
+                pos[k] = trial
+                break
+        else:
+            raise InvalidInputError("random sequential addition failed: lower n")
+    wall = Channel(width, cell_height=height + 2.0, bottom_wall=True)
+    particles = Particles(pos, radius, species, np.ones(n, bool), None)
+    scene = Scene(wall, repulsion=repulsion, bridges="minimal" if bridges else None,
+                  drag=True, body_forces="gravity")
+    params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
+    state = initial_state(scene, particles, params)
+    t1, t2, t3 = times
+    state = run(scene, state, params, int(round(t1 / dt))).state
+    params = params.replace(gravity=gravity, drag=0.5)
+    state = run(scene, state, params, int(round((t2 - t1) / dt))).state
+    params = params.replace(capillary_force=1.0 if bridges else 0.0)
+    state = run(scene, state, params, int(round((t3 - t2) / dt))).state
+    # the pile must be at rest before its floor is fixed: a tall RSA column falls at the drag's
+    # terminal speed (~g/b), so short protocols are extended (same conditions) until it is
+    extra, step = 0.0, 5.0
+    while _max_speed(state) > rest_speed:
+        if extra >= max_extra_time:
+            raise InvalidInputError(
+                f"the pile is still moving (max speed {_max_speed(state):.3g} > {rest_speed:g}) "
+                f"after t = {t3 + extra:g}: lengthen the sedimentation times")
+        state = run(scene, state, params, int(round(step / dt))).state
+        extra += step
+    pos = np.asarray(state.position)
+    r = np.asarray(state.radius)
+    floor = pos[:, 1] - r < floor_tolerance
+    out = Particles(pos, r, np.asarray(state.species), ~floor, None)
+    top = float(np.max(pos[:, 1] + r))
+    return out, Channel(width, cell_height=top + 2.0)

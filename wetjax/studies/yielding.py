@@ -1,0 +1,335 @@
+"""Yield detection and yield thresholds of piles (thesis chapter 2).
+
+A pile *yields* when its centre of mass runs away downhill: a mobile-disk centre of mass that has
+moved more than ``runaway`` (default half a diameter) along x by the end of the run. For wet
+piles a second criterion is checked alongside: the bridges between the floor and the deepest
+layer (a wet pile fails there, eq. 2.6). Thresholds are found by batched bisection: every
+iteration evaluates several interior points of the bracket as one vmapped program.
+
+How the load is applied matters: switching a tilted gravity on at t = 0 on an undamped pile is a
+sudden (dynamic) loading whose overshoot lowers wet thresholds by up to 13 % near theta_c
+(measured). :class:`Loading` describes the quasi-static alternative used for the regular piles:
+settle under untilted gravity with drag, then raise the tilt in small steps, then hold.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..model.boundaries import tallest
+from ..model.parameters import Params
+from ..model.particles import Particles
+from ..model.scene import Scene
+from ..sim import observables
+from ..sim.recording import Record
+from ..sim.runner import initial_state, initial_states, run_stages, simulate
+
+
+class Loading(NamedTuple):
+    """A loading protocol run before the yield criterion is read (times in simulation units).
+
+    1. ``settle_time``: gravity on, untilted (tilt = 0), background drag ``settle_drag``; with
+       ``settle_ramp_stages`` = n > 0 gravity rises in n equal steps over the first half of it
+       (soft Hertz contacts bounce by ~ twice their static overlap when the full weight comes at
+       once, which breaks bridges of S_c = 0.01);
+    2. ``ramp_time``: the tilt rises from 0 to its final value in ``ramp_stages`` equal steps,
+       with the run's own drag (``params.drag``);
+    3. the hold of ``t_end`` (the argument of :func:`yields`) at the final tilt.
+
+    The centre-of-mass reference for the runaway criterion is taken after settling.
+    ``Loading()`` (all zero) is the sudden loading: tilted gravity from t = 0.
+    """
+
+    settle_time: float = 0.0
+    ramp_time: float = 0.0
+    ramp_stages: int = 10
+    settle_drag: float = 0.5
+    settle_ramp_stages: int = 0
+
+    def settle_count(self) -> int:
+        """How many of :meth:`stages` belong to the settling."""
+        if self.settle_time <= 0:
+            return 0
+        return int(self.settle_ramp_stages) + 1 if self.settle_ramp_stages > 0 else 1
+
+    def stages(self, params: Params, dt: float, hold_time: float):
+        """[(steps, params)] for settle, ramp and hold; stages of zero length are kept (they run
+        no step) so that the first :meth:`settle_count` entries are always the settling."""
+
+        def steps(t):
+            return int(round(t / dt))
+
+        out = []
+        if self.settle_time > 0:
+            settle = params.replace(tilt=0.0 * jnp.asarray(params.tilt),
+                                    drag=self.settle_drag + 0.0 * jnp.asarray(params.drag))
+            n = int(self.settle_ramp_stages)
+            if n > 0:
+                for k in range(1, n + 1):
+                    out.append((steps(0.5 * self.settle_time / n), settle.replace(
+                        gravity=jnp.asarray(params.gravity) * (k / n))))
+                out.append((steps(0.5 * self.settle_time), settle))
+            else:
+                out.append((steps(self.settle_time), settle))
+        if self.ramp_time > 0:
+            n = max(1, int(self.ramp_stages))
+            for k in range(1, n):  # the last ramp stage is the first part of the hold
+                out.append((steps(self.ramp_time / n),
+                            params.replace(tilt=jnp.asarray(params.tilt) * (k / n))))
+        last_ramp = self.ramp_time / max(1, self.ramp_stages) if self.ramp_time > 0 else 0.0
+        out.append((max(1, steps(hold_time + last_ramp)), params))
+        return out
+
+
+SUDDEN = Loading()
+
+
+class YieldResult(NamedTuple):
+    yielded: np.ndarray  # (B,) bool: centre-of-mass runaway
+    displacement: np.ndarray  # (B,) downhill displacement of the centre of mass
+    floor_bridges_start: np.ndarray  # (B,) bridges between the floor and mobile disks
+    floor_bridges_end: np.ndarray
+
+
+def floor_bridge_count(state) -> np.ndarray:
+    """Bridges between immobilized and mobile disks, per replica (batched state)."""
+    mobile = np.asarray(state.mobile)
+    idx = np.asarray(state.neighbors.idx)
+    mask = np.asarray(state.bridges)
+    out = []
+    for b in range(mask.shape[0]):
+        n = mobile.shape[1]
+        j = np.where(idx[b] < n, idx[b], 0)
+        floor_i = ~mobile[b][:, None]
+        mobile_j = mobile[b][j]
+        out.append(int(np.sum(mask[b] & floor_i & mobile_j)))
+    return np.asarray(out)
+
+
+def yields(scene: Scene, particles, params: Params, t_end: float, *,
+           runaway: float = 0.5, loading: Loading = SUDDEN) -> YieldResult:
+    """Run a batch (params may hold 1-D arrays; particles one configuration or one per replica)
+    through ``loading`` and a hold of ~t_end and report which replicas yielded."""
+    dt = float(np.max(np.asarray(params.dt)))
+    states = initial_states(scene, particles, params,
+                            batch_size=params.batch_size() or 1)
+    stages = loading.stages(params, dt, t_end)
+    settle = loading.settle_count()
+    states = run_stages(scene, states, stages[:settle], chunk_steps=5000).state
+    start_bridges = floor_bridge_count(states) if scene.wet else None
+    com0 = _com(states)
+    states = run_stages(scene, states, stages[settle:], chunk_steps=5000).state
+    disp = _com(states) - com0
+    end_bridges = floor_bridge_count(states) if scene.wet else None
+    zeros = np.zeros_like(disp, dtype=int)
+    return YieldResult(disp > runaway, disp,
+                       start_bridges if start_bridges is not None else zeros,
+                       end_bridges if end_bridges is not None else zeros)
+
+
+def _com(states) -> np.ndarray:
+    """Downhill (x) centre of mass of the mobile disks of every replica (host side)."""
+    pos = np.asarray(states.position)[..., 0]
+    w = np.asarray(states.mass) * np.asarray(states.mobile)
+    return np.sum(w * pos, axis=-1) / np.sum(w, axis=-1)
+
+
+class Threshold(NamedTuple):
+    value: float  # midpoint of the final bracket
+    low: float  # largest value that held
+    high: float  # smallest value that yielded
+    runs: int  # number of simulations used
+    history: list
+
+
+def _shrink(low, high, values, yielded):
+    held = values[~yielded]
+    failed = values[yielded]
+    new_low = max([low] + [v for v in held if not failed.size or v < failed.min()])
+    new_high = min([high] + [v for v in failed if v > new_low])
+    return float(new_low), float(new_high)
+
+
+def bisect_thresholds(scene: Scene, particles, params: Params, name: str, low, high, *,
+                      t_end: float, tolerance: float = 0.01, points: int = 3,
+                      runaway: float = 0.5, loading: Loading = SUDDEN,
+                      spacing: str = "linear") -> list[Threshold]:
+    """Several threshold searches at once (S searches: ``params`` fields may be 1-D arrays of
+    length S, ``particles`` one configuration or S of them, ``low``/``high`` scalars or length S).
+    Every iteration runs S x points simulations as one vmapped program; each search's bracket
+    shrinks by a factor points + 1 per iteration until its relative width is below
+    ``tolerance``. ``spacing="geometric"`` places the points evenly in log (for brackets that
+    span decades, such as g_c of bidisperse piles)."""
+    if spacing not in ("linear", "geometric"):
+        raise InvalidInputError(f"spacing must be 'linear' or 'geometric', got {spacing!r}")
+    space = np.linspace if spacing == "linear" else np.geomspace
+    size = params.batch_size() or 1
+    seq = [particles] * size if isinstance(particles, Particles) else list(particles)
+    if len(seq) != size:
+        size = len(seq)
+    low = np.broadcast_to(np.asarray(low, float), (size,)).copy()
+    high = np.broadcast_to(np.asarray(high, float), (size,)).copy()
+    runs = np.zeros(size, int)
+    history = [[] for _ in range(size)]
+    active = np.ones(size, bool)
+
+    def field(v, k):
+        return float(np.asarray(v)[k]) if np.ndim(v) == 1 else float(v)
+
+    while True:
+        active &= (high - low) > tolerance * 0.5 * (high + low)
+        todo = np.flatnonzero(active)
+        if not todo.size:
+            break
+        values = np.stack([space(low[k], high[k], points + 2)[1:-1] for k in todo])
+        fields = {f: np.repeat([field(getattr(params, f), k) for k in todo], points)
+                  for f in params._fields}
+        fields[name] = values.reshape(-1)
+        batch = Params(**fields)
+        configs = [seq[k] for k in todo for _ in range(points)]
+        res = yields(scene, configs, batch, t_end, runaway=runaway, loading=loading)
+        yielded = res.yielded.reshape(len(todo), points)
+        for row, k in enumerate(todo):
+            runs[k] += points
+            history[k].append({"values": values[row].tolist(),
+                               "yielded": yielded[row].tolist(),
+                               "displacement": res.displacement.reshape(len(todo), points)[
+                                   row].tolist()})
+            new = _shrink(low[k], high[k], values[row], yielded[row])
+            if new == (low[k], high[k]):  # non-monotone outcome: stop this search
+                active[k] = False
+            low[k], high[k] = new
+    return [Threshold(0.5 * (low[k] + high[k]), float(low[k]), float(high[k]), int(runs[k]),
+                      history[k]) for k in range(size)]
+
+
+def bisect_threshold(scene: Scene, particles: Particles, params: Params, name: str,
+                     low: float, high: float, **kwargs) -> Threshold:
+    """One threshold search; see :func:`bisect_thresholds`."""
+    return bisect_thresholds(scene, particles, params, name, low, high, **kwargs)[0]
+
+
+class GradientThreshold(NamedTuple):
+    value: float  # the parameter value where the runaway criterion is met
+    runs: int  # forward+reverse simulations used
+    history: list  # (value, displacement, derivative) per iteration
+    sensitivities: dict  # d(threshold)/d(other parameter) by implicit differentiation
+
+
+def gradient_threshold(scene: Scene, particles: Particles, params: Params, name: str,
+                       guess: float, *, t_end: float, runaway: float = 0.5,
+                       tolerance: float = 0.01, max_iterations: int = 12,
+                       sensitivity_to: tuple[str, ...] = (), record_every: int = 500,
+                       bracket: tuple[float, float] | None = None,
+                       loading: Loading = SUDDEN) -> GradientThreshold:
+    """Threshold of ``name`` by Newton's method on the smooth criterion
+    ``D(x) = downhill centre-of-mass displacement at t_end = runaway`` (the same criterion as the
+    bisection). ``scene`` should use the smoothed bridge (``bridges="minimal_smooth"``) so that D
+    is differentiable; derivatives come from ``jax.grad`` through :func:`wetjax.simulate`.
+    Safeguarded Newton: once values on both sides of the threshold have been evaluated, a Newton
+    step that leaves them (or a useless tangent) is replaced by regula falsi between them (or
+    bisection where regula falsi would land within 10 % of an end);
+    before that, steps are limited to a factor 2 and to ``bracket``. Stops when a step (or the
+    evaluated bracket) is below ``tolerance`` relative. ``loading`` is
+    applied as in :func:`yields` (inside the differentiated function).
+
+    Caveat (measured): with the alpha = 0.5 spring the tangent dynamics blows up at contact
+    onset, where dF/d(delta) diverges, so gradients through runs that make new contacts are
+    useless; Hertz (alpha = 1.5) contacts give finite gradients.
+
+    ``sensitivity_to`` names further parameters p; their threshold derivatives follow from the
+    implicit function theorem on D(x*, p) = runaway: ``dx*/dp = -(dD/dp) / (dD/dx)``.
+    """
+    dt = float(params.dt)
+    probe = params.replace(**{name: 2.0 * guess})
+    state = initial_state(scene, particles, probe,
+                          max_rupture_separation=float(params.rupture_separation) * 2.0)
+    names = (name,) + tuple(sensitivity_to)
+
+    def displacement(values):
+        p = params.replace(**dict(zip(names, values, strict=True)))
+        # exact stage lengths; each stage's record interval divides it (memory: one state
+        # per interval in reverse mode)
+        stages = loading.stages(p, dt, t_end)
+        s = state
+        def interval(steps):
+            return Record(("center_of_mass",), every=math.gcd(steps, record_every) or 1)
+
+        for steps, settle in stages[:loading.settle_count()]:
+            s, _ = simulate(scene, s, settle, steps, interval(steps))
+        stages = stages[loading.settle_count():]
+        com0 = observables.center_of_mass(scene, s, p)[0]
+        for steps, stage in stages:
+            s, records = simulate(scene, s, stage, steps, interval(steps))
+        return records["center_of_mass"][-1, 0] - com0
+
+    value_and_grad = jax.jit(jax.value_and_grad(displacement))
+    others = [float(getattr(params, n)) for n in sensitivity_to]
+    limit_lo, limit_hi = (0.0, math.inf) if bracket is None else bracket
+    held: tuple[float, float] | None = None  # (x, D) of the largest value that held
+    failed: tuple[float, float] | None = None  # (x, D) of the smallest value that yielded
+    x = float(guess)
+    history = []
+    for _ in range(max_iterations):
+        d, grad = value_and_grad(jnp.asarray([x] + others))
+        d, grad = float(d), np.asarray(grad)
+        history.append((x, d, float(grad[0])))
+        if d < runaway and (held is None or x > held[0]):
+            held = (x, d)
+        if d >= runaway and (failed is None or x < failed[0]):
+            failed = (x, d)
+        slope = grad[0]
+        newton = x - (d - runaway) / slope if np.isfinite(slope) and slope > 0 else math.nan
+        if held is not None and failed is not None:
+            lo, hi = held[0], failed[0]
+            if not lo < newton < hi:
+                # the tangent is useless (a rough or chaotic run): regula falsi on the two
+                # evaluated sides
+                # (bisection when it would hug an end: a step-like D)
+                w = (runaway - held[1]) / max(failed[1] - held[1], 1e-300)
+                newton = lo + (w if 0.1 <= w <= 0.9 else 0.5) * (hi - lo)
+            nxt = newton
+        elif np.isfinite(newton):
+            nxt = float(np.clip(newton, 0.5 * x, 2.0 * x))
+        else:
+            nxt = 2.0 * x if d < runaway else 0.5 * x
+        nxt = float(np.clip(nxt, limit_lo, limit_hi))
+        done = abs(nxt - x) < tolerance * abs(x) or (
+            held is not None and failed is not None
+            and failed[0] - held[0] < tolerance * abs(x))
+        x = nxt
+        if done:
+            break
+    d, grad = value_and_grad(jnp.asarray([x] + others))
+    history.append((x, float(d), float(np.asarray(grad)[0])))
+    grad = np.asarray(grad)
+    sens = {n: float(-grad[1 + k] / grad[0]) for k, n in enumerate(sensitivity_to)}
+    return GradientThreshold(x, len(history), history, sens)
+
+
+def common_channel(piles):
+    """One channel for an ensemble of prepared piles (``(particles, channel)`` pairs): the
+    tallest, so that every replica of one batched program fits."""
+    return tallest(c for _, c in piles)
+
+
+def critical_angles(piles, *, gravity: float = 0.15, drag: float = 0.0, dt: float = 5e-4,
+                    low: float = math.radians(1.0), high: float = math.radians(14.0),
+                    t_end: float = 40.0, tolerance: float = 0.06, points: int = 3,
+                    loading: Loading = SUDDEN,
+                    repulsion: str = "nonlinear_spring") -> list[Threshold]:
+    """Critical angles (radians) of dry piles, section 2.4.3: each pile of ``piles`` (from
+    :func:`wetjax.protocols.sedimented_pile`) gets gravity ``gravity`` tilted by theta with
+    background drag ``drag`` (thesis: g = 0.15, b = 0, the tilt applied at once); theta_c is
+    the smallest tilt at which the centre of mass runs away within ``t_end``. All piles are
+    searched as one batched program per bisection step (piles x ``points`` tilts)."""
+    scene = Scene(common_channel(piles), repulsion=repulsion, drag=True, body_forces="gravity")
+    params = Params(dt=dt, gravity=gravity, drag=drag, tilt=np.zeros(len(piles)))
+    return bisect_thresholds(scene, [p for p, _ in piles], params, "tilt", low, high,
+                             t_end=t_end, tolerance=tolerance, points=points, loading=loading)
