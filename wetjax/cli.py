@@ -17,7 +17,7 @@ import time
 import jax
 import numpy as np
 
-from .errors import InvalidInputError
+from .errors import InvalidInputError, LostBridgeError, UnstableRunError, WetjaxError
 from .io import job, outputs, render, scenefile
 from .parallel import cores
 from .studies.demo import SNAPSHOTS, run_demo
@@ -92,7 +92,13 @@ def _run(args, sweep: dict | None = None) -> int:
         spec = scenefile.from_dict({**spec.to_dict(), "sweep": merged})
     out = args.out or os.path.join("runs", spec.name)
     t0 = time.perf_counter()
-    res = job.run_job(spec, out, resume=args.resume, progress=not args.quiet)
+    notes: list[str] = []
+    try:
+        res = job.run_job(spec, out, resume=args.resume, force=args.force,
+                          progress=not args.quiet, notes=notes)
+    finally:
+        for note in notes:
+            print(f"wetjax: {note}", file=sys.stderr)
     wall = time.perf_counter() - t0
     if not args.quiet:
         print(f"{spec.name}: {len(spec.sweep_points())} replica(s), t = "
@@ -102,6 +108,8 @@ def _run(args, sweep: dict | None = None) -> int:
 
 
 def _render(args) -> int:
+    if not os.path.exists(os.path.join(args.run, "scene.toml")):
+        raise InvalidInputError(f"{args.run} is not a run folder (no scene.toml in it)")
     spec = scenefile.load(os.path.join(args.run, "scene.toml"))
     points = spec.sweep_points()
     boundary, _ = job.boundary_and_particles(spec, points)
@@ -131,10 +139,15 @@ def _render(args) -> int:
         written.append(render.movie(os.path.join(args.run, "movie.mp4"), boundary, frames,
                                     velocities=args.velocities))
     if args.profiles:
-        if len(points) > 1:  # (frames, replicas, ...) -> (replicas, frames, ...)
-            records = {k: np.moveaxis(v, 0, 1) if k != "time" else np.tile(v, (len(points), 1))
-                       for k, v in records.items()}
-        written.append(render.profiles(os.path.join(args.run, "profiles.png"), records))
+        title = f"{spec.name}, all stages"
+        if len(points) > 1:  # the chosen replica's rows of (frames, replicas, ...)
+            if not 0 <= args.replica < len(points):
+                raise InvalidInputError(f"--replica {args.replica}: the sweep has replicas "
+                                        f"0..{len(points) - 1}")
+            records = {k: v if k == "time" else v[:, args.replica] for k, v in records.items()}
+            title += f", replica {args.replica} {points[args.replica]}"
+        written.append(render.profiles(os.path.join(args.run, "profiles.png"), records,
+                                       title=title))
     print("wrote " + ", ".join(written))
     return 0
 
@@ -161,7 +174,11 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="wetjax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    p_demo = sub.add_parser("demo", help="run the built-in default scene and write a figure")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error instead of one line")
+    p_demo = sub.add_parser("demo", help="run the built-in default scene and write a figure",
+                            parents=[common])
     p_demo.add_argument("--out", default="figures", help="output folder (default figures/)")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
     cores_help = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
@@ -171,19 +188,23 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--cores", default="one", help=cores_help)
     for name, text in (("run", "run a scene file (or a built-in example by name)"),
                        ("sweep", "run a scene file over KEY=V1,V2 values as one batched program")):
-        p = sub.add_parser(name, help=text)
+        p = sub.add_parser(name, help=text, parents=[common])
         p.add_argument("scene", help="scene file (.toml) or built-in example name")
         if name == "sweep":
             p.add_argument("values", nargs="+", help="e.g. gravity=0.5,1.0 seed=0,1,2")
         p.add_argument("--out", help="output folder (default runs/<scene name>)")
         p.add_argument("--resume", action="store_true",
                        help="continue from the output folder's last checkpoint")
+        p.add_argument("--force", action="store_true",
+                       help="replace the files of an earlier run in the output folder")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
         p.add_argument("--cores", default="one", help=cores_help)
-    p_ex = sub.add_parser("examples", help="list the built-in scene files, or print one")
+    p_ex = sub.add_parser("examples", help="list the built-in scene files, or print one",
+                          parents=[common])
     p_ex.add_argument("name", nargs="?")
     p_ex.add_argument("--write", help="copy the example into this folder")
-    p_r = sub.add_parser("render", help="pictures of a finished run folder")
+    p_ex.add_argument("--force", action="store_true", help="replace a file of that name")
+    p_r = sub.add_parser("render", help="pictures of a finished run folder", parents=[common])
     p_r.add_argument("run", help="the output folder of `wetjax run`")
     p_r.add_argument("--gif", action="store_true", help="movie.gif of the snapshots")
     p_r.add_argument("--mp4", action="store_true", help="movie.mp4 (needs ffmpeg)")
@@ -207,31 +228,53 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             path = _scene_path(args.name)
             if args.write:
+                target = os.path.join(args.write, os.path.basename(path))
+                if os.path.exists(target) and not args.force:
+                    raise InvalidInputError(f"{target} exists (an edited copy?); --force "
+                                            "replaces it")
                 os.makedirs(args.write, exist_ok=True)
-                shutil.copy(path, args.write)
-                print(f"wrote {os.path.join(args.write, os.path.basename(path))}")
+                shutil.copy(path, target)
+                print(f"wrote {target}")
             else:
                 print(open(path).read())
             return 0
-    except InvalidInputError as err:
-        print(f"wetjax: error: {err}", file=sys.stderr)
+        if args.command == "demo":
+            return _demo(args)
+    except Exception as err:  # noqa: BLE001 -- one line and an exit code; --debug: traceback
+        if getattr(args, "debug", False):
+            raise
+        print(f"wetjax: error: {_one_line(err)}", file=sys.stderr)
+        return _exit_code(err)
+    return 0
+
+
+def _one_line(err: BaseException) -> str:
+    """What went wrong, in one line: the message, and the file for OS errors."""
+    if isinstance(err, OSError):
+        where = f" {err.filename}" if err.filename else ""
+        return f"{err.strerror or type(err).__name__}:{where}"
+    text = " ".join(str(err).split())
+    return text if isinstance(err, WetjaxError) else f"{type(err).__name__}: {text}"
+
+
+def _exit_code(err: BaseException) -> int:
+    """2: bad input; 3: the run stopped (its last good state is on disk); 1: anything else."""
+    if isinstance(err, InvalidInputError):
         return 2
-    if args.command == "demo":
-        res = demo(args.out, quick=not args.full)
-        dry, wet = res["cases"]["dry"], res["cases"]["wet"]
-        print(
-            "dry pile, mean downhill displacement per layer:",
-            {k: round(v, 3) for k, v in dry["mean_displacement_per_layer"].items()},
-        )
-        print(
-            "wet pile, mean downhill displacement per layer:",
-            {k: round(v, 3) for k, v in wet["mean_displacement_per_layer"].items()},
-        )
-        print(
-            "wet pile, bridges between layers at the end (32 each at start):",
-            wet["bridges_between_layers_at_end"],
-        )
-        print(f"wrote {args.out}/demo_pile.png and {args.out}/demo_pile.json")
+    if isinstance(err, job.RunFailedError | UnstableRunError | LostBridgeError):
+        return 3
+    return 1
+
+
+def _demo(args) -> int:
+    res = demo(args.out, quick=not args.full)
+    dry, wet = res["cases"]["dry"], res["cases"]["wet"]
+    for name, case in (("dry", dry), ("wet", wet)):
+        print(f"{name} pile, mean downhill displacement per layer:",
+              {k: round(v, 3) for k, v in case["mean_displacement_per_layer"].items()})
+    print("wet pile, bridges between layers at the start:", wet["bridges_between_layers_at_start"],
+          "and at the end:", wet["bridges_between_layers_at_end"])
+    print(f"wrote {args.out}/demo_pile.png and {args.out}/demo_pile.json")
     return 0
 
 

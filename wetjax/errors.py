@@ -50,4 +50,15 @@ class UnstableRunError(WetjaxError, RuntimeError):
 
 
 class LostBridgeError(WetjaxError, RuntimeError):
-    """A bridged pair left the neighbour list before its rupture (cutoff too small)."""
+    """A bridged pair left the neighbour list before its rupture: a disk moved further than the
+    list's skin between two rebuild checks (a time step too large for the speeds reached).
+
+    Attributes:
+      last_good_state: the state at the start of the chunk in which it happened.
+      records: observables recorded up to then (host numpy arrays).
+    """
+
+    def __init__(self, message: str, last_good_state: Any = None, records: Any = None):
+        super().__init__(message)
+        self.last_good_state = last_good_state
+        self.records = records

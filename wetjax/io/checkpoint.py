@@ -13,12 +13,14 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax_md import dataclasses
 
+from ..errors import WetjaxError
 from ..sim import neighbors
 from ..sim.state import Books, SimState
 
@@ -53,48 +55,111 @@ def pack(state: SimState, metadata: dict | None = None) -> dict:
     return arrays
 
 
+def previous_path(path: str) -> str:
+    """Where :func:`save` keeps the checkpoint it replaces (``checkpoint.npz`` ->
+    ``checkpoint.prev.npz``)."""
+    root, ext = os.path.splitext(path)
+    return f"{root}.prev{ext}"
+
+
+def fsync_path(path: str) -> None:
+    """Flush a file (or folder) that something else wrote to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def remove_temporaries(folder: str) -> list[str]:
+    """Delete the ``.ckpt-*.npz`` temporaries that runs killed while saving left in ``folder``
+    (call it when no run is writing there); returns what was removed."""
+    gone = []
+    for name in os.listdir(folder):
+        if name.startswith(TEMPORARY_PREFIX) and name.endswith(".npz"):
+            os.remove(os.path.join(folder, name))
+            gone.append(name)
+    return gone
+
+
+TEMPORARY_PREFIX = ".ckpt-"
+
+
 def save(path: str, state: SimState, metadata: dict | None = None,
-         extra: dict | None = None) -> None:
+         extra: dict | None = None, keep_previous: bool = False) -> None:
     """Write ``state`` to ``path`` atomically (temp file + fsync + rename). ``extra``: more named
-    arrays to keep with it (records so far, say), read back by :func:`load_extra`."""
+    arrays to keep with it (records so far, say), read back by :func:`load_extra`.
+    ``keep_previous``: the checkpoint being replaced stays as :func:`previous_path`, the
+    fallback of :func:`load_latest` should the new one be damaged later."""
     arrays = pack(state, metadata)
     for name, value in (extra or {}).items():
         arrays[f"extra:{name}"] = np.asarray(value)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=TEMPORARY_PREFIX, suffix=".npz", dir=folder)
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
+        if keep_previous and os.path.exists(path):
+            # a kill between the two renames leaves the previous checkpoint, which
+            # load_latest falls back to
+            os.replace(path, previous_path(path))
         os.replace(tmp, path)
-        dir_fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        fsync_path(folder)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
 
 
+class DamagedCheckpointError(WetjaxError):
+    """A checkpoint file that cannot be read (truncated, corrupted, or of another format)."""
+
+
+def _read(path: str) -> dict:
+    """All arrays of a checkpoint file, or :class:`DamagedCheckpointError` naming it."""
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+        json.loads(str(arrays["info"]))
+        return arrays
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, ValueError, KeyError, OSError) as err:
+        raise DamagedCheckpointError(f"{path} is damaged ({type(err).__name__}: {err})") from None
+
+
 def load_extra(path: str) -> dict:
     """The ``extra`` arrays :func:`save` kept with the state."""
-    with np.load(path) as data:
-        return {k[len("extra:"):]: data[k] for k in data.files if k.startswith("extra:")}
+    return {k[len("extra:"):]: v for k, v in _read(path).items() if k.startswith("extra:")}
 
 
 def metadata(path: str) -> dict:
-    with np.load(path) as data:
-        return json.loads(str(data["info"]))["metadata"]
+    return json.loads(str(_read(path)["info"]))["metadata"]
 
 
 def load(path: str, scene) -> SimState:
     """Read a checkpoint written by :func:`save` for this scene."""
-    with np.load(path) as data:
-        return unpack({k: data[k] for k in data.files}, scene, path)
+    return unpack(_read(path), scene, path)
+
+
+def load_latest(path: str, scene) -> tuple[SimState, dict, str, str | None]:
+    """(state, metadata, the file read, a note) from ``path``, or, if that file is missing or
+    damaged, from the previous checkpoint :func:`save` kept (the note then says why)."""
+    try:
+        arrays = _read(path)
+        return unpack(arrays, scene, path), json.loads(str(arrays["info"]))["metadata"], path, None
+    except (FileNotFoundError, DamagedCheckpointError) as err:
+        fallback = previous_path(path)
+        if not os.path.exists(fallback):
+            raise
+        reason = "missing" if isinstance(err, FileNotFoundError) else str(err)
+        arrays = _read(fallback)
+        note = (f"{path}: {reason}; resuming from the previous checkpoint {fallback}")
+        return (unpack(arrays, scene, fallback), json.loads(str(arrays["info"]))["metadata"],
+                fallback, note)
 
 
 def unpack(data: dict, scene, source: str = "the packed state") -> SimState:

@@ -11,8 +11,8 @@ bit-identical to an uninterrupted one, and a run killed at any moment loses at m
 checkpoint interval. (There are no random numbers after preparation, so no RNG state is needed.)
 
 Sweeps (``[sweep]``) run as one batched program: the cartesian product of the listed values,
-one replica each. A swept field takes its swept value in every stage except the stages that
-override that field themselves.
+one replica each. A swept field takes its swept value until the first stage that sets that
+field itself (stage overrides accumulate); a sweep the first stage would override is refused.
 """
 
 from __future__ import annotations
@@ -22,14 +22,14 @@ import math
 import os
 from typing import NamedTuple
 
+import h5py
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..model import stability
+from ..errors import InvalidInputError, LostBridgeError, UnstableRunError, WetjaxError
 from ..model.boundaries import tallest
 from ..model.parameters import Params
 from ..sim.recording import concat
-from ..sim.runner import Progress, initial_state, initial_states, run
+from ..sim.runner import DEFAULT_SKIN, Progress, initial_state, initial_states, run, validate_input
 from . import checkpoint, outputs
 from .scenefile import SceneFileError, SceneSpec, dumps
 
@@ -77,8 +77,8 @@ def stage_parameters(spec: SceneSpec, points: list[dict]) -> list[Params]:
 
 
 def plan(spec: SceneSpec) -> tuple[int, list[int]]:
-    """(chunk length, steps per stage) in steps; stage lengths are rounded to whole record
-    intervals."""
+    """(chunk length, steps per stage) in steps. A stage whose duration is not a whole number of
+    record intervals is refused with the nearest valid durations."""
     every = spec.record_every or 1
     intervals = [spec.output.get(k, 0) for k in ("checkpoint_every", "xyz_every")]
     chunk = math.gcd(*[i for i in intervals if i]) if any(intervals) else DEFAULT_CHUNK
@@ -87,27 +87,106 @@ def plan(spec: SceneSpec) -> tuple[int, list[int]]:
         raise SceneFileError(key, f"output intervals must be multiples of record.every = {every}")
     stage_params = spec.stage_params()
     steps = []
-    for stage, params in zip(spec.stages, stage_params, strict=True):
-        n = max(1, int(round(stage.duration / float(params.dt) / every))) * every
-        steps.append(n)
+    for k, (stage, params) in enumerate(zip(spec.stages, stage_params, strict=True)):
+        dt = float(params.dt)
+        intervals = stage.duration / dt / every
+        n = round(intervals)
+        if n < 1 or abs(intervals - n) > 1e-6 * max(1.0, intervals):
+            # run what the file says or refuse: never a silently rounded stage
+            lo, hi = max(1, math.floor(intervals)), max(1, math.ceil(intervals))
+            nearest = sorted({lo * every * dt, hi * every * dt})
+            raise SceneFileError(
+                f"stages[{k}].duration",
+                f"{stage.duration:g} is not a whole number of record intervals ({every} steps "
+                f"of dt = {dt:g}); use " + " or ".join(f"{d:.10g}" for d in nearest))
+        steps.append(n * every)
     return chunk, steps
 
 
-def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, progress: bool = True,
-            max_chunks: int | None = None) -> JobResult:
-    """Run ``spec`` writing into ``out_dir``. ``max_chunks`` stops after that many chunks (for
-    tests of interrupted runs); ``progress`` shows a bar on interactive terminals."""
-    os.makedirs(out_dir, exist_ok=True)
+class RunFailedError(WetjaxError, RuntimeError):
+    """A job's run stopped (instability, a lost bridge); what it had is on disk. The message is
+    one line: the cause, the step and time, and where the last good state and records are."""
+
+    def __init__(self, message: str, step: int, time: float, last_good_path: str):
+        super().__init__(message)
+        self.step, self.time, self.last_good_path = step, time, last_good_path
+
+
+LAST_GOOD = "last_good_state.npz"
+
+
+def _own_files(batch: int) -> set[str]:
+    """The names a job writes into its folder."""
+    xyz = {"snapshots.xyz"} if batch == 1 else {f"snapshots_{k}.xyz" for k in range(batch)}
+    return xyz | {"run.h5", "checkpoint.npz", checkpoint.previous_path("checkpoint.npz"),
+                  "scene.toml", "summary.json", LAST_GOOD}
+
+
+def _check_folder(out_dir: str, batch: int, resume: bool, force: bool) -> None:
+    """Refuse to write into a folder that holds anything, unless resuming or told to."""
+    if resume or not os.path.exists(out_dir):
+        return
+    if not os.path.isdir(out_dir):
+        raise InvalidInputError(f"--out {out_dir} exists and is not a folder")
+    present = sorted(os.listdir(out_dir))
+    if present and not force:
+        shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
+        raise InvalidInputError(
+            f"{out_dir} is not empty ({shown}): it may hold another run. Use --resume to "
+            "continue the run there, --force to replace wetjax's files in it, or another --out")
+
+
+def _verify_outputs(h5_path: str, xyz_paths: list[str], meta: dict, used: str) -> None:
+    """Before a resume: every output the checkpoint refers to is there and at least as long as
+    it was then (a shorter one would be padded or silently lack frames)."""
+    if not os.path.exists(h5_path):
+        raise InvalidInputError(
+            f"cannot resume: {h5_path} is missing, but {used} refers to its frames and records; "
+            "restore it, or start the run again with --force")
+    with h5py.File(h5_path, "r") as f:
+        have = {path: int(f[path]["step"].shape[0]) for path in meta["h5md_counts"] if path in f}
+    short = {k: (have.get(k, 0), n) for k, n in meta["h5md_counts"].items() if have.get(k, 0) < n}
+    if short:
+        key, (got, want) = next(iter(short.items()))
+        raise InvalidInputError(
+            f"cannot resume: {h5_path} holds {got} rows of {key}, but {used} was written after "
+            f"{want}; the file was changed or truncated. Restore it, or start again with --force")
+    for path, size in zip(xyz_paths, meta["xyz_bytes"], strict=True):
+        found = os.path.getsize(path) if os.path.exists(path) else None
+        if found is None or found < size:
+            raise InvalidInputError(
+                f"cannot resume: {path} is {'missing' if found is None else f'{found} bytes'}, "
+                f"but {used} was written when it had {size}; restore it, or start again with "
+                "--force")
+
+
+def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool = False,
+            progress: bool = True, max_chunks: int | None = None, notes=None) -> JobResult:
+    """Run ``spec`` writing into ``out_dir``.
+
+    A folder that holds anything is refused unless ``resume`` (continue the run there, after
+    checking that its outputs are as the checkpoint left them) or ``force`` (replace the files a
+    job writes). If the run stops (instability, a lost bridge) the last good state is written to
+    ``last_good_state.npz`` and the records up to it to ``run.h5``, then :class:`RunFailedError`
+    says where. ``max_chunks`` stops after that many chunks (for tests of interrupted runs);
+    ``progress`` shows a bar on interactive terminals; ``notes`` (a list) collects what the job
+    wants the user to know (a fallback to the previous checkpoint, removed temporaries)."""
+    notes = [] if notes is None else notes
     points = spec.sweep_points()
     boundary, particles = boundary_and_particles(spec, points)
     scene = spec.scene(boundary)
     params_by_stage = stage_parameters(spec, points)
+    seq = particles if isinstance(particles, list) else [particles]
+    # everything about the input is checked, stage by stage, before anything compiles
+    for k, params in enumerate(params_by_stage):
+        try:
+            validate_input(scene, seq, params, DEFAULT_SKIN, True)
+        except InvalidInputError as err:
+            raise SceneFileError(f"stages[{k}] ({spec.stages[k].name})", str(err)) from None
     chunk, stage_steps = plan(spec)
-    for params in params_by_stage:  # every stage's dt is checked before anything compiles
-        one = particles if not isinstance(particles, list) else particles[0]
-        stability.check_time_step(scene, one, params)
     max_sc = max(float(np.max(np.asarray(p.rupture_separation))) for p in params_by_stage)
     batch = len(points)
+    _check_folder(out_dir, batch, resume, force)
     ckpt_path = os.path.join(out_dir, "checkpoint.npz")
     h5_path = os.path.join(out_dir, "run.h5")
     xyz_paths = ([os.path.join(out_dir, "snapshots.xyz")] if batch == 1 else
@@ -115,14 +194,24 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, progress: bo
     files = {"h5md": h5_path, "xyz": xyz_paths, "checkpoint": ckpt_path,
              "scene": os.path.join(out_dir, "scene.toml")}
     toml_text = dumps(spec)
+    created = not os.path.exists(out_dir)
 
     if resume:
-        if not os.path.exists(ckpt_path):
+        if not (os.path.exists(ckpt_path) or os.path.exists(checkpoint.previous_path(ckpt_path))):
             raise InvalidInputError(f"nothing to resume: {ckpt_path} does not exist")
-        state = checkpoint.load(ckpt_path, scene)
-        meta = checkpoint.metadata(ckpt_path)
+        removed = checkpoint.remove_temporaries(out_dir)
+        if removed:
+            notes.append(f"removed {len(removed)} temporary file(s) of an interrupted save")
+        try:
+            state, meta, used, note = checkpoint.load_latest(ckpt_path, scene)
+        except checkpoint.DamagedCheckpointError as err:
+            raise InvalidInputError(f"cannot resume: {err}, and there is no previous "
+                                    "checkpoint to fall back to") from None
+        if note:
+            notes.append(note)
         if meta.get("scene_toml") != toml_text:
-            raise InvalidInputError("the checkpoint was written by a different scene file")
+            raise InvalidInputError(f"cannot resume: {used} was written by a different scene file")
+        _verify_outputs(h5_path, xyz_paths, meta, used)
         stage, done_in_stage = meta["stage"], meta["done_in_stage"]
         writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="a")
         writer.truncate(meta["h5md_counts"])
@@ -130,13 +219,23 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, progress: bo
             with open(path, "r+") as f:
                 f.truncate(size)
     else:
-        if batch == 1:
-            state = initial_state(scene, particles, params_by_stage[0],
-                                  max_rupture_separation=max_sc)
-        else:
-            state = initial_states(scene, particles, params_by_stage[0], batch_size=batch,
-                                   max_rupture_separation=max_sc)
+        os.makedirs(out_dir, exist_ok=True)
+        try:
+            if batch == 1:
+                state = initial_state(scene, particles, params_by_stage[0],
+                                      max_rupture_separation=max_sc)
+            else:
+                state = initial_states(scene, particles, params_by_stage[0], batch_size=batch,
+                                       max_rupture_separation=max_sc)
+        except BaseException:
+            if created and not os.listdir(out_dir):
+                os.rmdir(out_dir)  # leave no empty folder behind
+            raise
         stage, done_in_stage = 0, 0
+        for name in (checkpoint.previous_path("checkpoint.npz"), LAST_GOOD, "summary.json"):
+            if os.path.exists(os.path.join(out_dir, name)):  # --force: of the replaced run
+                os.remove(os.path.join(out_dir, name))
+        checkpoint.remove_temporaries(out_dir)
         writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="w")
         for path in xyz_paths:
             open(path, "w").close()
@@ -150,7 +249,25 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, progress: bo
     records: list[dict] = []
     xyz_every = spec.output.get("xyz_every", 0)
     ckpt_every = spec.output.get("checkpoint_every", 0)
-    where = {"stage": stage, "done": done_in_stage, "chunks": 0}
+    where = {"stage": stage, "done": done_in_stage, "chunks": 0, "rows": 0}
+
+    def write_frame(state):
+        writer.frame(state)
+        for k, path in enumerate(xyz_paths):
+            outputs.write_xyz(path, boundary, state, append=True,
+                              replica=k if batch > 1 else None)
+
+    def sync_outputs():
+        """Outputs on the disk before a checkpoint that refers to their lengths."""
+        writer.flush()
+        for path in [h5_path, *xyz_paths]:
+            checkpoint.fsync_path(path)
+
+    def position(stage, done_in_stage):
+        """Where the protocol stands after ``done_in_stage`` steps of ``stage``."""
+        if done_in_stage == stage_steps[stage]:
+            return stage + 1, 0
+        return stage, done_in_stage
 
     def after_chunk(state, recs) -> bool:
         """Outputs and checkpoints after every chunk; True stops the job (``max_chunks``)."""
@@ -159,25 +276,46 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, progress: bo
         if spec.record:
             writer.observables(recs)
             records.append(recs)
+            where["rows"] += int(np.shape(recs["step"])[-1])
         global_step = sum(stage_steps[:stage]) + done_in_stage
         last = stage == len(stage_steps) - 1 and done_in_stage == steps
         if (xyz_every and global_step % xyz_every == 0) or last:
-            writer.frame(state)
-            for k, path in enumerate(xyz_paths):
-                outputs.write_xyz(path, boundary, state, append=True,
-                                  replica=k if batch > 1 else None)
+            write_frame(state)
         if (ckpt_every and global_step % ckpt_every == 0) or last:
-            writer.flush()
-            next_stage, next_done = (stage, done_in_stage)
-            if done_in_stage == steps:
-                next_stage, next_done = stage + 1, 0
+            sync_outputs()
+            next_stage, next_done = position(stage, done_in_stage)
             checkpoint.save(ckpt_path, state, {
                 "scene_toml": toml_text, "stage": next_stage,
                 "done_in_stage": next_done, "global_step": global_step,
                 "h5md_counts": writer.counts(),
-                "xyz_bytes": [os.path.getsize(p) for p in xyz_paths]})
+                "xyz_bytes": [os.path.getsize(p) for p in xyz_paths]}, keep_previous=True)
         where["chunks"] += 1
         return max_chunks is not None and where["chunks"] >= max_chunks
+
+    def failed(err, cause: str):
+        """Write what the stopped run had (records up to the failure, the last good state as a
+        frame and a checkpoint file), then one line saying what happened and where it is."""
+        last = err.last_good_state
+        if spec.record and err.records:
+            axis = 1 if batch > 1 else 0
+            rest = {k: np.take(np.asarray(v), np.arange(where["rows"],
+                                                        np.shape(v)[axis]), axis=axis)
+                    for k, v in err.records.items()}
+            if np.size(rest["step"]):
+                writer.observables(rest)
+                records.append(rest)
+        step = int(np.max(np.asarray(last.step)))
+        time = float(np.max(np.asarray(last.time)))
+        write_frame(last)
+        sync_outputs()
+        stage = where["stage"]
+        path = os.path.join(out_dir, LAST_GOOD)
+        checkpoint.save(path, last, {"scene_toml": toml_text, "cause": cause,
+                                     "stage": stage, "global_step": step})
+        raise RunFailedError(
+            f"{spec.name}: {cause} after step {step} (t = {time:.6g}) in stage "
+            f"'{spec.stages[stage].name}'; the last good state is in {path}, the records up to "
+            f"it in {h5_path}", step, time, path) from None
 
     try:
         while where["stage"] < len(stage_steps):
@@ -185,8 +323,16 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, progress: bo
             left = stage_steps[stage] - where["done"]
             # the step counter at which this stage began (a resumed stage began earlier)
             where["origin"] = int(np.max(np.asarray(state.step))) - where["done"]
-            state = run(scene, state, params_by_stage[stage], left, record, chunk_steps=chunk,
-                        progress=bar, on_chunk=after_chunk).state
+            where["rows"] = 0
+            try:
+                state = run(scene, state, params_by_stage[stage], left, record,
+                            chunk_steps=chunk, progress=bar, on_chunk=after_chunk).state
+            except UnstableRunError as err:
+                failed(err, "the run became unstable (non-finite values or a disk jumping more "
+                            "than its radius in one step; try a smaller dt)")
+            except LostBridgeError as err:
+                failed(err, "a bridged pair left the neighbour list (a disk moved further than "
+                            "the list's skin in one rebuild interval; try a smaller dt)")
             if max_chunks is not None and where["chunks"] >= max_chunks:
                 return JobResult(state, concat(records, batch > 1), out_dir, files)
             where["stage"], where["done"] = stage + 1, 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InvalidInputError
+
 BRIDGED = "#1f4fd8"
 UNBRIDGED = "#d62728"
 IMMOBILE = "#800000"
@@ -163,10 +165,11 @@ PROFILES = ("profile_velocity", "profile_area_fraction", "profile_temperature",
 
 
 def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str = "y",
-             skip: int = 0) -> str:
+             skip: int = 0, title: str | None = None) -> str:
     """One figure with every recorded profile (velocity, area fraction, temperature, bridges,
     stress), averaged over the records after the first ``skip``; a batch is averaged over
-    replicas too. Bins are ``bin_size`` (one mean diameter) wide. Returns the path written."""
+    replicas too. Bins are ``bin_size`` (one mean diameter) wide; the figure's title says over
+    which times the average ran. Returns the path written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -174,7 +177,7 @@ def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str
 
     names = [n for n in PROFILES if n in records]
     if not names:
-        raise ValueError(f"no profiles recorded; record some of {PROFILES}")
+        raise InvalidInputError(f"no profiles recorded; record some of {PROFILES}")
     fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4), squeeze=False)
     batched = np.ndim(records["time"]) == 2
     for ax, name in zip(axes[0], names, strict=True):
@@ -194,6 +197,11 @@ def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str
             ax.legend(fontsize=6)
         ax.set_title(name.replace("profile_", ""), fontsize=9)
         ax.set_ylabel(axis_label)
+    time = np.asarray(records["time"], float)
+    time = time[..., skip:]
+    window = (f"averaged over t = {float(np.min(time)):.4g} .. {float(np.max(time)):.4g} "
+              f"({time.shape[-1]} records)" if time.size else "no records")
+    fig.suptitle(window if title is None else f"{title}: {window}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -16,8 +16,10 @@ Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
     [record]           observables = [...], every = steps between records
     [output]           h5md (bool), xyz_every (steps, 0: last frame only), checkpoint_every
                        (steps, 0: none), movie (bool)
-    [sweep]            Params fields or ``seed`` mapped to lists: the cartesian product runs as
-                       one batched program
+    [sweep]            Params fields (not dt) or ``seed`` mapped to lists: the cartesian product
+                       runs as one batched program; a swept field takes its swept value until
+                       the first stage that sets it (overrides accumulate), so a sweep of a
+                       field the first stage sets is refused
 
 :func:`load`/:func:`loads` parse and validate (errors name the key and the reason);
 :func:`dumps` writes a spec back (TOML -> spec -> TOML round-trips).
@@ -300,6 +302,20 @@ def from_dict(data: dict) -> SceneSpec:
         else:
             for v in values:
                 _check_parameters({key: v}, "sweep")  # names sweep.<key>
+        if key == "dt":
+            # one batched program runs the same number of steps for every replica, so a swept
+            # dt would end its replicas at different times
+            raise SceneFileError(where, "dt cannot be swept: the replicas of one batch take the "
+                                 "same steps; run one job per dt")
+        if key != "seed" and stages:
+            name = "tilt" if key == "tilt_deg" else key
+            first = stages[0]
+            if name in first.parameters or (name == "tilt" and "tilt_deg" in first.parameters):
+                # stage overrides accumulate: from the first stage that sets a field on, every
+                # stage runs with the set value, so this sweep would change nothing
+                raise SceneFileError(where, f"the first stage ({first.name}) sets {key} itself, "
+                                     "and later stages inherit it, so the sweep would change "
+                                     "nothing; remove it from that stage or sweep another field")
 
     spec = SceneSpec(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
                      integrator=integrator, dtype=dtype, geometry=dict(geometry),

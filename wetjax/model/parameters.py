@@ -88,12 +88,23 @@ NONNEGATIVE = (
 )
 
 
+def _numeric(name: str, value) -> np.ndarray:
+    """``value`` as a float array, or an error naming the field: booleans, strings and other
+    non-numbers are refused (``Params(dt="0.0004")`` or ``gravity=True`` are typing mistakes)."""
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":
+        kind = "a boolean" if raw.dtype.kind == "b" else f"{type(value).__name__} {value!r}"
+        raise InvalidInputError(f"parameter {name} must be a real number (or a 1-D batch of "
+                                f"them), got {kind}")
+    return raw.astype(float)
+
+
 def validate_params(params: Params) -> None:
     """Host-side check: finite values, positive dt, non-negative physical magnitudes."""
     if not isinstance(params, Params):
         raise InvalidInputError(f"params must be a wetjax.Params, got {type(params).__name__}")
     for name, value in zip(params._fields, params, strict=True):
-        arr = np.asarray(value, dtype=float)
+        arr = _numeric(name, value)
         if not np.all(np.isfinite(arr)):
             raise InvalidInputError(f"parameter {name} is not finite: {value!r}")
         if name == "dt" and np.any(arr <= 0):

@@ -47,6 +47,10 @@ class Scene:
             raise InvalidInputError(
                 f"boundary must be a PeriodicBox or Channel, got {type(self.boundary).__name__}"
             )
+        for flag in ("damping", "drag"):
+            if not isinstance(getattr(self, flag), bool):
+                raise InvalidInputError(f"Scene.{flag} must be True or False, got "
+                                        f"{getattr(self, flag)!r}")
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         set_("repulsion", forces.repulsion_law(self.repulsion))
         set_("bridges", forces.bridge_law(self.bridges))

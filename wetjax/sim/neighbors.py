@@ -54,9 +54,12 @@ def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int
     replica of a sweep). They only depend on the box, the cell size and the capacity
     multiplier, all fixed by (boundary, cutoff, skin): the first allocation's are reused."""
     fns = neighbor_fns(boundary, cutoff, skin)
-    nbrs = fns.allocate(
-        boundary.cell_positions(jnp.asarray(position)), extra_capacity=extra_capacity
-    )
+    cells = boundary.cell_positions(jnp.asarray(position))
+    nbrs = fns.allocate(cells, extra_capacity=extra_capacity)
+    if nbrs.idx.shape[1] == 0:
+        # a dilute gas with no pair inside the cutoff: one slot, so that the step has a shape
+        # to work on (and a later approach overflows it and is repaired like any other)
+        nbrs = fns.allocate(cells, extra_capacity=extra_capacity + 1)
     if nbrs.cell_list_fn is None:
         return nbrs
     cell_fn, cell_size = _CELL_LIST_FNS.setdefault(

@@ -84,12 +84,14 @@ def concat(records: list[dict], batched: bool) -> dict:
     return {k: np.concatenate([np.asarray(r[k]) for r in records], axis=axis) for k in records[0]}
 
 
-def up_to(records: dict, failed, batched: bool) -> dict:
-    """The records made before the first failed step (``failed``: -1 or the step per replica)."""
+def up_to(records: dict, start: int, every: int, batched: bool) -> dict:
+    """The real records of a chunk that started at step ``start`` and went bad: record j was due
+    at step ``start + (j + 1) every``; once a replica froze at its last good state its later
+    records repeat that state under its step, and are dropped (for a batch, a record is kept
+    only if it is real for every replica)."""
     steps = np.asarray(records["step"])
-    failed = np.asarray(failed)
-    limit = np.where(failed >= 0, failed, np.iinfo(np.int64).max)
-    keep = steps <= (limit[:, None] if batched else limit)
+    due = start + every * (np.arange(steps.shape[-1]) + 1)
+    keep = steps == due
     keep_all = keep.all(axis=0) if batched else keep
     axis = 1 if batched else 0
     return {k: np.compress(keep_all, v, axis=axis) for k, v in records.items()}

@@ -33,6 +33,10 @@ from .recording import NOTHING, Record, concat, observe, up_to
 from .state import Books, SimState
 
 DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate trade-off
+# the largest overlap two disks may start with, as a fraction of the smaller radius: a dense
+# packing under load overlaps by ~1e-3; coincident disks feel no force (they stay stuck) and an
+# overlap of most of a radius explodes
+MAX_START_OVERLAP = 0.2
 BATCH_AXIS = "batch"
 
 
@@ -145,6 +149,30 @@ def _assemble(
     return state.replace(books=books)
 
 
+def check_overlaps(scene: Scene, position, radius, idx, limit: float) -> None:
+    """Refuse a start in which two disks overlap by more than ``limit`` times the smaller radius
+    (host side, over the pairs of the freshly allocated lists: O(N K)). ``position``, ``radius``
+    and ``idx`` carry a leading replica axis."""
+    for b in range(position.shape[0]):
+        n = position.shape[1]
+        i, k = np.nonzero(idx[b] < n)
+        j = idx[b][i, k]
+        keep = i < j
+        i, j = i[keep], j[keep]
+        d = np.asarray(scene.boundary.displacement(position[b][i], position[b][j]))
+        dist = np.sqrt(np.sum(d * d, axis=-1))
+        r_i, r_j = radius[b][i], radius[b][j]
+        overlap = (r_i + r_j - dist) / np.minimum(r_i, r_j)
+        if overlap.size and np.max(overlap) > limit:
+            m = int(np.argmax(overlap))
+            where = f" in replica {b}" if position.shape[0] > 1 else ""
+            raise InvalidInputError(
+                f"disks {i[m]} and {j[m]}{where} start overlapping by {overlap[m]:.3g} of the "
+                f"smaller radius (distance {dist[m]:.4g}, radii {r_i[m]:.4g} and {r_j[m]:.4g}); "
+                f"more than {limit:g} is refused (coincident disks feel no force, deep overlaps "
+                "explode): move them apart, or pass max_overlap=None for a soft start")
+
+
 @functools.lru_cache(maxsize=64)
 def _compiled_assemble(scene: Scene, cutoff: float, skin: float, param_axes):
     assemble = functools.partial(_assemble, scene, cutoff, skin)
@@ -169,12 +197,15 @@ def initial_state(
     extra_capacity: int = 0,
     check_dt: bool = True,
     max_radius: float | None = None,
+    max_overlap: float | None = MAX_START_OVERLAP,
 ) -> SimState:
     """Validate the input and build the state at t = 0.
 
     Disks in contact start bridged (a wet scene). ``max_rupture_separation`` widens the neighbour
     cutoff for later stages that raise S_c; ``max_radius`` for protocols that grow the disks.
     ``check_dt=False`` skips the time-step guard (for studies that probe instability on purpose).
+    ``max_overlap``: the largest overlap of two disks at the start, as a fraction of the smaller
+    radius (None: any, for soft starts that push overlapping disks apart on purpose).
     """
     return initial_states(
         scene,
@@ -185,6 +216,7 @@ def initial_state(
         extra_capacity=extra_capacity,
         check_dt=check_dt,
         max_radius=max_radius,
+        max_overlap=max_overlap,
         _single=True,
     )
 
@@ -200,6 +232,7 @@ def initial_states(
     check_dt: bool = True,
     batch_size: int | None = None,
     max_radius: float | None = None,
+    max_overlap: float | None = MAX_START_OVERLAP,
     _single: bool = False,
 ) -> SimState:
     """A batch of initial states with one common neighbour capacity.
@@ -242,6 +275,9 @@ def initial_states(
     spe = jnp.asarray(np.stack([p.species for p in seq]), jnp.int32)
     mob = jnp.asarray(np.stack([p.mobile for p in seq]), bool)
     nbrs, _ = neighbors.allocate_common(scene.boundary, cutoff, skin, pos, extra_capacity)
+    if max_overlap is not None:
+        check_overlaps(scene, np.asarray(pos), np.asarray(rad), np.asarray(nbrs.idx),
+                       float(max_overlap))
     cparams = _cast_params(scene, params)
     state = _compiled_assemble(scene, cutoff, float(skin), _param_axes(params))(
         pos, vel, rad, spe, mob, nbrs, cparams
@@ -470,16 +506,19 @@ def run(
         recs = jax.device_get(recs)
         failed = np.asarray(new.failed_step)
         if np.any(failed >= 0):
-            records.append(up_to(recs, failed, batched))
+            start = int(np.max(np.asarray(state.step)))
+            records.append(up_to(recs, start, k, batched))
             first = int(failed[failed >= 0].min())
             raise UnstableRunError(
                 first, float(np.max(np.asarray(new.time))), new, concat(records, batched)
             )
         if bool(jnp.any(new.books.lost_bridges > 0)):
             raise LostBridgeError(
-                "a bridged pair left the neighbour list before it ruptured; "
-                "this is a bug in the cutoff logic -- please report it"
-            )
+                f"a bridged pair left the neighbour list before it ruptured, between steps "
+                f"{int(np.max(np.asarray(state.step)))} and {int(np.max(np.asarray(new.step)))}: "
+                "a disk moved further than the list's skin in one step, so the time step is too "
+                "large for the speeds reached; the state at the start of that chunk is attached",
+                state, concat(records, batched))
         records.append(recs)
         state = new
         done += n
