@@ -114,3 +114,28 @@ def test_guard_accepts_thesis_settings():
     wj.stability.check_time_step(
         scene, parts, wj.Params(dt=1e-4, gravity=1.0, tilt=math.radians(80))
     )
+
+
+def test_import_changes_no_jax_setting_and_float64_needs_it_switched_on():
+    """``import wetjax`` leaves jax_enable_x64 alone; a float64 scene under 32-bit JAX is refused
+    with the advice, a float32 scene runs (a fresh process: this one has x64 on)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import jax, wetjax as wj\n"
+        "assert not jax.config.read('jax_enable_x64')\n"
+        "p, box = wj.configurations.random_box(10, 0.3, seed=0)\n"
+        "try:\n"
+        "    wj.initial_state(wj.Scene(box), p, wj.Params())\n"
+        "except wj.InvalidInputError as e:\n"
+        "    assert 'enable_float64' in str(e), e\n"
+        "else:\n"
+        "    raise SystemExit('float64 scene accepted under 32-bit JAX')\n"
+        "s = wj.initial_state(wj.Scene(box, dtype='float32'), p, wj.Params())\n"
+        "assert str(s.position.dtype) == 'float32'\n"
+        "print('ok')\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_ENABLE_X64"}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

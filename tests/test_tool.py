@@ -1,5 +1,6 @@
 """Scene files, the job runner, its outputs (H5MD, extended XYZ), resume, pictures, the CLI."""
 
+import json
 import os
 import signal
 import subprocess
@@ -215,7 +216,8 @@ def test_extended_xyz_parses_back_with_the_counts_written(tmp_path):
     spec = tiny()
     res = job.run_job(spec, str(tmp_path), progress=False)
     frames = outputs.read_xyz(str(tmp_path / "snapshots.xyz"))
-    assert len(frames) == 6  # steps 200, 400, ..., 1200
+    assert len(frames) == 7  # steps 0, 200, 400, ..., 1200
+    assert float(frames[0]["info"]["Time"]) == 0.0
     last = frames[-1]
     state = res.state
     assert len(last["radius"]) == state.n == 8
@@ -227,15 +229,36 @@ def test_extended_xyz_parses_back_with_the_counts_written(tmp_path):
     assert last["info"]["Properties"].startswith("species:S:1:pos:R:3:radius:R:1")
 
 
-def test_ase_reads_the_extended_xyz(tmp_path):
+@pytest.mark.parametrize("scene", ["monodisperse_pile", "bidisperse_box"])
+def test_ase_reads_the_extended_xyz(tmp_path, scene):
+    """Positions, velocities, radii and disk types round-trip through ase.io.read, for a
+    monodisperse pile and a bidisperse periodic box; Time reads as a float."""
     ase_io = pytest.importorskip("ase.io")
-    res = job.run_job(tiny(), str(tmp_path), progress=False)
+    if scene == "monodisperse_pile":
+        res = job.run_job(tiny(), str(tmp_path), progress=False)
+        state, pbc = res.state, [True, False, False]
+    else:
+        particles, box = wj.configurations.random_box(30, 0.4, seed=2)
+        particles = wj.configurations.thermal_velocities(particles, 0.3, seed=1)
+        s = wj.Scene(box, repulsion="hertz")
+        state = wj.run(s, wj.initial_state(s, particles, wj.Params(dt=1e-3)), wj.Params(dt=1e-3),
+                       60).state
+        outputs.write_xyz(str(tmp_path / "snapshots.xyz"), box, state)
+        pbc = [True, True, False]
     frames = ase_io.read(str(tmp_path / "snapshots.xyz"), index=":")
-    assert len(frames) == 6 and len(frames[-1]) == 8
     last = frames[-1]
-    np.testing.assert_array_equal(last.arrays["bridges"], np.asarray(res.state.bridges).sum(1))
-    np.testing.assert_allclose(last.arrays["radius"], np.asarray(res.state.radius))
-    assert last.pbc.tolist() == [True, False, False]
+    assert len(last) == state.n
+    np.testing.assert_allclose(last.positions[:, :2], np.asarray(state.position), rtol=1e-11)
+    np.testing.assert_allclose(last.get_velocities()[:, :2], np.asarray(state.velocity),
+                               rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(last.arrays["radius"], np.asarray(state.radius))
+    np.testing.assert_array_equal(last.arrays["type"], np.asarray(state.species))
+    assert set(last.get_chemical_symbols()) == {"X"}  # no element pretends to be a disk
+    assert isinstance(last.info["Time"], float)
+    assert float(last.info["Time"]) == pytest.approx(float(state.time))
+    assert last.pbc.tolist() == pbc
+    if scene == "bidisperse_box":
+        assert set(np.asarray(state.species).tolist()) == {0, 1}
 
 
 def test_sweep_runs_as_one_batch(tmp_path):
@@ -244,7 +267,22 @@ def test_sweep_runs_as_one_batch(tmp_path):
     assert res.state.derivatives.shape[0] == 2
     com = res.records["center_of_mass"][:, -1, 0] - res.records["center_of_mass"][:, 0, 0]
     assert com[1] > 10 * abs(com[0])  # the strong pull tears the layer off its floor
-    assert len(outputs.read_xyz(str(tmp_path / "snapshots_1.xyz"))) == 6
+    frames = outputs.read_xyz(str(tmp_path / "snapshots_1.xyz"))
+    assert len(frames) == 7
+    assert frames[0]["info"]["replica"] == "1" and frames[0]["info"]["parameters"] == \
+        "gravity=6"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["replica_parameters"] == [{"replica": 0, "gravity": 0.5},
+                                             {"replica": 1, "gravity": 6.0}]
+    with h5py.File(tmp_path / "run.h5") as f:
+        assert f["particles/replica_1"].attrs["parameters"] == "gravity=6"
+        assert f["h5md/modules/units"].attrs["version"].tolist() == [1, 0]
+        assert f["observables/kinetic_energy/value"].attrs["unit"] == "fLB d"
+        assert f["observables/center_of_mass/value"].attrs["unit"] == "d"
+        assert "unit" not in f["observables/bridges/value"].attrs  # a count
+        assert f["particles/replica_0/velocity/value"].attrs["unit"] == "d t0-1"
+        assert f["particles/replica_0/position/time"].attrs["unit"] == "t0"
+        assert f["particles/replica_0/position/step"][0] == 0  # the frame at t = 0
 
 
 def test_snapshot_colours_count_the_disks():
@@ -283,7 +321,7 @@ def test_movie_and_profiles(tmp_path):
     from PIL import Image
 
     gif = Image.open(tmp_path / "movie.gif")
-    assert gif.n_frames == 6
+    assert gif.n_frames == 7
     assert (tmp_path / "profiles.png").stat().st_size > 0
 
 

@@ -113,6 +113,9 @@ def _render(args) -> int:
     spec = scenefile.load(os.path.join(args.run, "scene.toml"))
     points = spec.sweep_points()
     boundary, _ = job.boundary_and_particles(spec, points)
+    if len(points) > 1 and not 0 <= args.replica < len(points):
+        raise InvalidInputError(f"--replica {args.replica}: the sweep has replicas "
+                                f"0..{len(points) - 1}")
     frames, records = outputs.read_h5md(os.path.join(args.run, "run.h5"),
                                         None if len(points) == 1 else args.replica)
     import matplotlib
@@ -125,9 +128,11 @@ def _render(args) -> int:
         height = render.frame_height(boundary)
         fig, ax = plt.subplots(figsize=(8, 8 * height / boundary.width + 0.6))
         last = frames[-1]
+        label = ("" if len(points) == 1 else
+                 f", replica {args.replica} ({outputs.parameter_label(points[args.replica])})")
         render.draw_frame(ax, boundary, last["position"], last["radius"], last["mobile"],
                           last["bridges"], velocity=last["velocity"] if args.velocities else None,
-                          title=f"{spec.name}, t = {last['time']:.3g}")
+                          title=f"{spec.name}{label}, t = {last['time']:.3g}")
         path = os.path.join(args.run, "snapshot.png")
         fig.savefig(path, dpi=120)
         plt.close(fig)
@@ -141,9 +146,6 @@ def _render(args) -> int:
     if args.profiles:
         title = f"{spec.name}, all stages"
         if len(points) > 1:  # the chosen replica's rows of (frames, replicas, ...)
-            if not 0 <= args.replica < len(points):
-                raise InvalidInputError(f"--replica {args.replica}: the sweep has replicas "
-                                        f"0..{len(points) - 1}")
             records = {k: v if k == "time" else v[:, args.replica] for k, v in records.items()}
             title += f", replica {args.replica} {points[args.replica]}"
         written.append(render.profiles(os.path.join(args.run, "profiles.png"), records,

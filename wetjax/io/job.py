@@ -213,7 +213,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             raise InvalidInputError(f"cannot resume: {used} was written by a different scene file")
         _verify_outputs(h5_path, xyz_paths, meta, used)
         stage, done_in_stage = meta["stage"], meta["done_in_stage"]
-        writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="a")
+        writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="a",
+                                    replica_parameters=points)
         writer.truncate(meta["h5md_counts"])
         for path, size in zip(xyz_paths, meta["xyz_bytes"], strict=True):
             with open(path, "r+") as f:
@@ -236,7 +237,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             if os.path.exists(os.path.join(out_dir, name)):  # --force: of the replaced run
                 os.remove(os.path.join(out_dir, name))
         checkpoint.remove_temporaries(out_dir)
-        writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="w")
+        writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="w",
+                                    replica_parameters=points)
         for path in xyz_paths:
             open(path, "w").close()
         with open(files["scene"], "w") as f:
@@ -254,8 +256,13 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     def write_frame(state):
         writer.frame(state)
         for k, path in enumerate(xyz_paths):
+            labels = ({"replica": k, "parameters": outputs.parameter_label(points[k])}
+                      if batch > 1 else None)
             outputs.write_xyz(path, boundary, state, append=True,
-                              replica=k if batch > 1 else None)
+                              replica=k if batch > 1 else None, labels=labels)
+
+    if not resume:
+        write_frame(state)  # the frame at t = 0
 
     def sync_outputs():
         """Outputs on the disk before a checkpoint that refers to their lengths."""
@@ -340,6 +347,9 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         writer.close()
     summary = {"scene": spec.name, "replicas": batch, "steps": total,
                "final_time": float(np.max(np.asarray(state.time))), "files": files}
+    if batch > 1:
+        summary["replica_parameters"] = [{"replica": k, **point}
+                                         for k, point in enumerate(points)]
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     return JobResult(state, concat(records, batch > 1), out_dir, files)

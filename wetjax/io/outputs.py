@@ -4,16 +4,24 @@ Units are the thesis's rescaled units (section 1.2.4): length = mean disk diamet
 mass of a disk of unit area, time = sqrt(length mass / f_LB), force = f_LB. Positions are written
 unwrapped in x (periodic images are applied by readers through the box/lattice).
 
-Extended XYZ: one frame per snapshot, ``Properties=species:S:1:pos:R:3:radius:R:1:mobile:I:1:
-bridges:I:1:velo:R:3`` with z = 0, ``Lattice`` = the periodic cell (x width, y height, unit z),
-``pbc`` ("T F F" for a channel, "T T F" for a periodic box) and ``Time=``.
+Extended XYZ: one frame per snapshot, ``Properties=species:S:1:pos:R:3:radius:R:1:type:I:1:
+mobile:I:1:bridges:I:1:velo:R:3:momenta:R:3`` with z = 0, ``Lattice`` = the periodic cell (x
+width, y height, unit z), ``pbc`` ("T F F" for a channel, "T T F" for a periodic box), ``Time=``
+(always a float) and, for a replica of a sweep, ``replica=`` and its swept ``parameters=``.
+``species`` is ``X`` (the element-less placeholder that ASE and OVITO accept: a disk is not an
+atom); the disk type is ``type`` (0 small, 1 large). ``velo`` is the velocity for OVITO;
+``momenta`` equals it, because ASE derives velocities from momenta and its mass of ``X`` is 1,
+so ``ase.io.read(...).get_velocities()`` gives the disks' velocities.
 
-H5MD (version 1.1 layout): ``/h5md`` (creator, author), ``/particles/<group>/{box, position,
-velocity, radius, species, mobile, bridges}`` as time-dependent step/time/value groups, one
-particle group per replica (``all`` for one system, ``replica_<k>`` for a batch),
-``/observables/<name>/{step, time, value}`` (value shape (frames, replicas, ...)) and
-``/parameters/wetjax`` with the scene file as TOML text and the units. Datasets are resizable so
-that a resumed run truncates them to its last checkpoint and appends.
+H5MD (version 1.1 layout): ``/h5md`` (creator, author, and ``modules/units``: unit strings
+in the symbols ``d`` (mean disk diameter), ``m0`` (mass of a disk of unit area), ``fLB``
+(capillary force) and ``t0`` = sqrt(d m0 / fLB)), ``/particles/<group>/{box, position, velocity,
+radius, species, mobile, bridges}`` as time-dependent step/time/value groups, one particle group
+per replica (``all`` for one system, ``replica_<k>`` for a batch, with its swept parameters as
+the attribute ``parameters``), ``/observables/<name>/{step, time, value}`` (value shape (frames,
+replicas, ...), with a ``unit`` where the observable has one) and ``/parameters/wetjax`` with the
+scene file as TOML text and the unit legend. Datasets are resizable so that a resumed run
+truncates them to its last checkpoint and appends.
 """
 
 from __future__ import annotations
@@ -27,8 +35,30 @@ import numpy as np
 
 from ..model.boundaries import PeriodicBox
 
-LENGTH_UNIT = "mean disk diameter"
-TIME_UNIT = "sqrt(diameter * mass / f_LB)"
+# H5MD units-module strings (symbols defined in UNIT_LEGEND)
+LENGTH_UNIT = "d"
+TIME_UNIT = "t0"
+VELOCITY_UNIT = "d t0-1"
+ENERGY_UNIT = "fLB d"
+STRESS_UNIT = "fLB d-1"  # force per length: the stress of a 2D system
+UNIT_LEGEND = ("d = mean disk diameter; m0 = mass of a disk of unit area; fLB = the capillary "
+               "force f_LB; t0 = sqrt(d m0 / fLB) (thesis section 1.2.4)")
+OBSERVABLE_UNITS = {
+    "kinetic_energy": ENERGY_UNIT, "potential_energy": ENERGY_UNIT, "total_energy": ENERGY_UNIT,
+    "energy_injected": ENERGY_UNIT, "energy_dissipated": ENERGY_UNIT,
+    "granular_temperature": ENERGY_UNIT, "profile_temperature": ENERGY_UNIT,
+    "center_of_mass": LENGTH_UNIT, "position": LENGTH_UNIT,
+    "center_of_mass_velocity": VELOCITY_UNIT, "velocity": VELOCITY_UNIT,
+    "profile_velocity": VELOCITY_UNIT,
+    "stress": STRESS_UNIT, "stress_kinetic": STRESS_UNIT, "stress_static": STRESS_UNIT,
+    "profile_stress": STRESS_UNIT,
+}  # the others (bridge counts, area fractions) are dimensionless: no unit attribute
+
+
+def parameter_label(point: dict) -> str:
+    """A sweep point as text (``gravity=0.5 tilt_deg=70``), for titles and file headers."""
+    return " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                    for k, v in point.items())
 
 
 def _replicas(state) -> int:
@@ -60,29 +90,33 @@ def _lattice(boundary) -> tuple[str, str]:
     return f"{boundary.width:.10g} 0 0 0 {boundary.cell_height:.10g} 0 0 0 1", "T F F"
 
 
-def xyz_frame(boundary, snap: dict) -> str:
-    """One extended-XYZ frame of a snapshot (see the module docstring)."""
+def xyz_frame(boundary, snap: dict, labels: dict | None = None) -> str:
+    """One extended-XYZ frame of a snapshot (see the module docstring); ``labels``: more
+    key=value pairs for the comment line (a replica's index and swept parameters)."""
     lattice, pbc = _lattice(boundary)
     n = snap["position"].shape[0]
-    head = (f'{n}\nLattice="{lattice}" Properties=species:S:1:pos:R:3:radius:R:1:mobile:I:1:'
-            f'bridges:I:1:velo:R:3 Time={snap["time"]:.10g} pbc="{pbc}" '
-            f'units="length={LENGTH_UNIT}"\n')
+    time = float(snap["time"])
+    extra = "".join(f' {k}="{v}"' if isinstance(v, str) else f" {k}={v}"
+                    for k, v in (labels or {}).items())
+    head = (f'{n}\nLattice="{lattice}" Properties=species:S:1:pos:R:3:radius:R:1:type:I:1:'
+            f'mobile:I:1:bridges:I:1:velo:R:3:momenta:R:3 Time={time!r} pbc="{pbc}" '
+            f'units="length=mean disk diameter, time={TIME_UNIT}"{extra}\n')
     lines = []
-    names = np.where(np.asarray(snap["species"]) == 0, "S", "L")  # small / large disks
     for k in range(n):
         x, y = snap["position"][k]
         vx, vy = snap["velocity"][k]
-        lines.append(f"{names[k]} {x:.12g} {y:.12g} 0 {snap['radius'][k]:.12g} "
-                     f"{int(snap['mobile'][k])} {int(snap['bridges'][k])} "
-                     f"{vx:.12g} {vy:.12g} 0")
+        v = f"{vx:.12g} {vy:.12g} 0"
+        lines.append(f"X {x:.12g} {y:.12g} 0 {snap['radius'][k]:.12g} "
+                     f"{int(snap['species'][k])} {int(snap['mobile'][k])} "
+                     f"{int(snap['bridges'][k])} {v} {v}")
     return head + "\n".join(lines) + "\n"
 
 
 def write_xyz(path: str, boundary, state, *, append: bool = False,
-              replica: int | None = None) -> None:
+              replica: int | None = None, labels: dict | None = None) -> None:
     """Append (or write) one frame of ``state`` (one replica of a batch) to ``path``."""
     with open(path, "a" if append else "w") as f:
-        f.write(xyz_frame(boundary, snapshot(state, replica)))
+        f.write(xyz_frame(boundary, snapshot(state, replica), labels))
 
 
 def read_xyz(path: str) -> list[dict]:
@@ -104,12 +138,12 @@ def read_xyz(path: str) -> list[dict]:
             info[key] = value.strip('"')
         frames.append({
             "info": info,
-            "species": [r[0] for r in rows],
+            "species": np.array([int(r[5]) for r in rows]),
             "position": np.array([[float(r[1]), float(r[2])] for r in rows]),
             "radius": np.array([float(r[4]) for r in rows]),
-            "mobile": np.array([int(r[5]) for r in rows], bool),
-            "bridges": np.array([int(r[6]) for r in rows]),
-            "velocity": np.array([[float(r[7]), float(r[8])] for r in rows]),
+            "mobile": np.array([int(r[6]) for r in rows], bool),
+            "bridges": np.array([int(r[7]) for r in rows]),
+            "velocity": np.array([[float(r[8]), float(r[9])] for r in rows]),
         })
         k += 2 + n
     return frames
@@ -134,20 +168,24 @@ def _split_comment(comment: str) -> list[str]:
 class H5MDWriter:
     """Appends frames and observables to an H5MD file (see the module docstring)."""
 
-    def __init__(self, path: str, boundary, scene_toml: str = "", *, mode: str = "w"):
+    def __init__(self, path: str, boundary, scene_toml: str = "", *, mode: str = "w",
+                 replica_parameters: list[dict] | None = None):
         self.path = path
         self.file = h5py.File(path, mode)
         self.boundary = boundary
+        self.replica_parameters = replica_parameters
         f = self.file
         if "h5md" not in f:
             h5 = f.create_group("h5md")
             h5.attrs["version"] = np.array([1, 1])
             h5.create_group("creator").attrs.update({"name": "wetjax", "version": _version()})
             h5.create_group("author").attrs["name"] = os.environ.get("USER", "unknown")
+            units = h5.create_group("modules/units")
+            units.attrs["version"] = np.array([1, 0])
+            units.attrs["system"] = "wetjax rescaled units"
             par = f.create_group("parameters/wetjax")
             par.attrs["scene_toml"] = scene_toml
-            par.attrs["length_unit"] = LENGTH_UNIT
-            par.attrs["time_unit"] = TIME_UNIT
+            par.attrs["units"] = UNIT_LEGEND
             f.create_group("particles")
             f.create_group("observables")
 
@@ -157,6 +195,7 @@ class H5MDWriter:
             g = group.create_group(name)
             g.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8")
             g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8")
+            g["time"].attrs["unit"] = TIME_UNIT
             v = g.create_dataset("value", shape=(0,) + value.shape,
                                  maxshape=(None,) + value.shape, dtype=value.dtype,
                                  chunks=(1,) + value.shape if value.size else None)
@@ -176,6 +215,8 @@ class H5MDWriter:
             snap = snapshot(state, r if batch else None)
             name = f"replica_{r}" if batch else "all"
             grp = self.file["particles"].require_group(name)
+            if batch and self.replica_parameters and "parameters" not in grp.attrs:
+                grp.attrs["parameters"] = parameter_label(self.replica_parameters[r])
             if "box" not in grp:
                 box = grp.create_group("box")
                 box.attrs["dimension"] = 2
@@ -186,8 +227,7 @@ class H5MDWriter:
                     (self.boundary.width, self.boundary.height if periodic else
                      self.boundary.cell_height), float))
             self._series(grp, "position", snap["position"], step, snap["time"], LENGTH_UNIT)
-            self._series(grp, "velocity", snap["velocity"], step, snap["time"],
-                         f"{LENGTH_UNIT} / time")
+            self._series(grp, "velocity", snap["velocity"], step, snap["time"], VELOCITY_UNIT)
             self._series(grp, "bridges", snap["bridges"], step, snap["time"])
             for key in ("radius", "species", "mobile"):
                 if key not in grp:
@@ -208,7 +248,8 @@ class H5MDWriter:
             for t in range(time.shape[-1]):
                 v = value[:, t] if batched else value[t]
                 self._series(self.file["observables"], name, np.asarray(v),
-                             int(np.max(steps[..., t])), float(np.max(time[..., t])))
+                             int(np.max(steps[..., t])), float(np.max(time[..., t])),
+                             OBSERVABLE_UNITS.get(name))
 
     def counts(self) -> dict:
         """Number of stored frames and observable rows (saved in checkpoints for resume)."""
