@@ -271,3 +271,114 @@ def test_profiles_of_a_sweep_are_the_chosen_replicas(tmp_path, monkeypatch):
     assert "replica 1" in seen["title"] and "gravity" in seen["title"]
     assert cli.main(["render", str(out), "--profiles", "--replica", "5"]) == 2
     assert os.path.exists(out / "snapshot.png")
+
+
+# ----------------------------------------------------------------------------- the CLI as a tool
+
+
+class _Terminal:
+    def __init__(self):
+        self.text = ""
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return True
+
+
+def test_progress_says_compiling_clears_its_line_and_rates_after_the_first_chunk(monkeypatch):
+    clock = iter([30.0, 31.0, 32.0])  # the first chunk ended at 30 s (it compiled)
+    monkeypatch.setattr("wetjax.sim.runner._time.perf_counter", lambda: next(clock))
+    term = _Terminal()
+    bar = wj.sim.runner.Progress(True, 3000, 100, stream=term)
+    bar.begin()
+    assert "compiling" in term.text
+    bar.update(1000, 0.1)   # the chunk that compiled
+    assert "compiled" in term.text.split(bar.CLEAR)[-1]
+    bar.note("neighbour list grown")
+    bar.update(1000, 0.2)   # 1000 steps of 100 disks in 1 s
+    last = term.text.split(bar.CLEAR)[-1]
+    assert "1e+05 disk-steps/s" in last and "1 s left" in last
+    bar.update(1000, 0.3)
+    assert term.text.endswith("\n") and term.text.count(bar.CLEAR) == 5
+
+
+def test_a_job_keeps_a_log(tmp_path):
+    out = tmp_path / "logged"
+    job.run_job(tiny(), str(out), progress=False)
+    lines = (out / "log.txt").read_text().splitlines()
+    assert lines[1].split()[1:] == ["step", "time", "stage", "wall_s", "disk_steps_per_s",
+                                    "bridges", "kinetic_energy"]
+    rows = [line.split() for line in lines[2:]]
+    assert [int(r[0]) for r in rows] == [200, 400, 600, 800, 1000, 1200]
+    assert [r[2] for r in rows] == ["settle", "settle", "tilt", "tilt", "tilt", "tilt"]
+
+
+def test_validate_checks_without_running(tmp_path, capsys):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    assert cli.main(["validate", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "tiny: valid" in out and "stage tilt: 800 steps" in out
+    assert not (tmp_path / "runs").exists()
+    path.write_text(TINY.replace("dt = 1e-3", "dt = 0.05"))
+    assert cli.main(["validate", str(path)]) == 2
+    assert "stages[0] (settle)" in capsys.readouterr().err
+
+
+def test_a_local_file_wins_over_a_built_in_example(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "wet_pile.toml").write_text(TINY.replace('name = "tiny"', 'name = "mine"'))
+    assert cli.main(["validate", "wet_pile"]) == 0
+    captured = capsys.readouterr()
+    assert "mine: valid" in captured.out and "local file wet_pile.toml" in captured.err
+
+
+def test_a_finished_run_can_be_extended(tmp_path):
+    out = tmp_path / "run"
+    job.run_job(tiny(), str(out), progress=False)
+    longer = tiny(TINY.replace("duration = 0.8", "duration = 1.2"))
+    whole = job.run_job(longer, str(tmp_path / "whole"), progress=False)
+    with pytest.raises(InvalidInputError, match="--extend"):
+        job.run_job(longer, str(out), resume=True, progress=False)
+    other = tiny(TINY.replace("duration = 0.8", "duration = 1.2").replace("gravity = 1.5",
+                                                                          "gravity = 1.4"))
+    with pytest.raises(InvalidInputError, match="more than a longer last stage"):
+        job.run_job(other, str(out), resume=True, extend=True, progress=False)
+    notes = []
+    extended = job.run_job(longer, str(out), resume=True, extend=True, progress=False,
+                           notes=notes)
+    assert any("extending stage 'tilt'" in n for n in notes)
+    for a, b in zip(jax_leaves(whole.state), jax_leaves(extended.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with h5py.File(tmp_path / "whole" / "run.h5") as f, h5py.File(out / "run.h5") as g:
+        np.testing.assert_array_equal(f["observables/kinetic_energy/value"][()],
+                                      g["observables/kinetic_energy/value"][()])
+    assert "duration = 1.2" in (out / "scene.toml").read_text()
+
+
+def test_a_scene_can_start_from_an_xyz_frame_and_its_overlaps_are_checked(tmp_path):
+    first = job.run_job(tiny(), str(tmp_path / "first"), progress=False)
+    xyz = tmp_path / "first" / "snapshots.xyz"
+    text = TINY.replace('builder = "regular_pile"\nlayers = 1\nper_layer = 4',
+                        f'builder = "from_xyz"\npath = "{xyz}"')
+    spec = tiny(text)
+    particles, boundary = spec.build()
+    np.testing.assert_allclose(particles.position, np.asarray(first.state.position), rtol=1e-11)
+    np.testing.assert_allclose(particles.velocity, np.asarray(first.state.velocity), rtol=1e-11)
+    assert boundary.width == 4.0 * 1.125 or boundary.width > 0
+    job.run_job(spec, str(tmp_path / "second"), progress=False)
+    # a frame whose disks were pushed onto each other is refused, naming them
+    lines = xyz.read_text().splitlines()
+    n = int(lines[0])
+    last = lines[-n:]
+    a, b = last[-1].split(), last[-2].split()
+    a[1], a[2] = b[1], b[2]
+    lines[-1] = " ".join(a)
+    xyz.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InvalidInputError, match=f"disks {n - 2} and {n - 1} start overlapping"):
+        job.run_job(tiny(text), str(tmp_path / "third"), progress=False)

@@ -57,14 +57,23 @@ def examples() -> dict[str, str]:
             if f.endswith(".toml")}
 
 
-def _scene_path(name: str) -> str:
-    if os.path.exists(name):
-        return name
+def _scene_path(name: str, say=None) -> str:
+    """The scene file ``name`` names: a file here (``name`` or ``name.toml``) before a built-in
+    example of that name; ``say`` gets a line when both exist (which one was used)."""
     builtin = examples()
+    for local in (name, f"{name}.toml"):
+        if os.path.isfile(local):
+            if name in builtin and say is not None:
+                say(f"using the local file {local} (not the built-in example {name!r})")
+            return local
     if name in builtin:
         return builtin[name]
     raise InvalidInputError(f"no scene file {name!r} (and no built-in example of that name; "
                             f"examples: {sorted(builtin)})")
+
+
+def _say(line: str) -> None:
+    print(f"wetjax: {line}", file=sys.stderr)
 
 
 def _parse_sweep(items: list[str]) -> dict:
@@ -84,7 +93,7 @@ def _parse_sweep(items: list[str]) -> dict:
 
 
 def _run(args, sweep: dict | None = None) -> int:
-    path = _scene_path(args.scene)
+    path = _scene_path(args.scene, _say)
     spec = scenefile.load(path)
     if sweep:
         merged = dict(spec.sweep)
@@ -94,8 +103,8 @@ def _run(args, sweep: dict | None = None) -> int:
     t0 = time.perf_counter()
     notes: list[str] = []
     try:
-        res = job.run_job(spec, out, resume=args.resume, force=args.force,
-                          progress=not args.quiet, notes=notes)
+        res = job.run_job(spec, out, resume=args.resume or args.extend, force=args.force,
+                          extend=args.extend, progress=not args.quiet, notes=notes)
     finally:
         for note in notes:
             print(f"wetjax: {note}", file=sys.stderr)
@@ -199,8 +208,13 @@ def main(argv: list[str] | None = None) -> int:
                        help="continue from the output folder's last checkpoint")
         p.add_argument("--force", action="store_true",
                        help="replace the files of an earlier run in the output folder")
+        p.add_argument("--extend", action="store_true",
+                       help="continue a run whose scene file now has a longer last stage")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
         p.add_argument("--cores", default="one", help=cores_help)
+    p_v = sub.add_parser("validate", help="check a scene file completely without running it",
+                         parents=[common])
+    p_v.add_argument("scene", help="scene file (.toml) or built-in example name")
     p_ex = sub.add_parser("examples", help="list the built-in scene files, or print one",
                           parents=[common])
     p_ex.add_argument("name", nargs="?")
@@ -222,6 +236,11 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args, _parse_sweep(args.values))
         if args.command == "render":
             return _render(args)
+        if args.command == "validate":
+            path = _scene_path(args.scene, _say)
+            for line in job.validate(scenefile.load(path)):
+                print(line)
+            return 0
         if args.command == "examples":
             ex = examples()
             if args.name is None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from typing import NamedTuple
 
 import h5py
@@ -27,11 +28,11 @@ import numpy as np
 
 from ..errors import InvalidInputError, LostBridgeError, UnstableRunError, WetjaxError
 from ..model.boundaries import tallest
-from ..model.parameters import Params
+from ..model.parameters import Params, validate_params
 from ..sim.recording import concat
 from ..sim.runner import DEFAULT_SKIN, Progress, initial_state, initial_states, run, validate_input
 from . import checkpoint, outputs
-from .scenefile import SceneFileError, SceneSpec, dumps
+from .scenefile import SceneFileError, SceneSpec, dumps, loads
 
 DEFAULT_CHUNK = 10_000
 
@@ -103,6 +104,63 @@ def plan(spec: SceneSpec) -> tuple[int, list[int]]:
     return chunk, steps
 
 
+def _check_stages(spec: SceneSpec, scene, particles, params_by_stage) -> None:
+    """Every stage's input (parameters, configurations, dt guard), named by the stage."""
+    seq = particles if isinstance(particles, list) else [particles]
+    for k, params in enumerate(params_by_stage):
+        try:
+            validate_input(scene, seq, params, DEFAULT_SKIN, True)
+        except InvalidInputError as err:
+            raise SceneFileError(f"stages[{k}] ({spec.stages[k].name})", str(err)) from None
+
+
+def _checked(spec: SceneSpec):
+    """(points, boundary, particles, scene, parameters per stage, chunk, steps per stage), after
+    every check that can run before anything compiles."""
+    points = spec.sweep_points()
+    boundary, particles = boundary_and_particles(spec, points)
+    scene = spec.scene(boundary)
+    params_by_stage = stage_parameters(spec, points)
+    _check_stages(spec, scene, particles, params_by_stage)
+    chunk, stage_steps = plan(spec)
+    return points, boundary, particles, scene, params_by_stage, chunk, stage_steps
+
+
+# builders that prepare their disks by simulating (so building them compiles and runs)
+SIMULATING_BUILDERS = ("sedimented_pile", "dense_packing")
+
+
+def validate(spec: SceneSpec) -> list[str]:
+    """Check a scene file as a run would before it compiles, and say what it would run. A
+    builder that prepares its disks by simulation is not run: its parameters and the stages are
+    checked, the disks themselves when the job runs."""
+    points = spec.sweep_points()
+    builder = spec.geometry["builder"]
+    lines = []
+    if builder in SIMULATING_BUILDERS:
+        for k, params in enumerate(stage_parameters(spec, points)):
+            try:
+                validate_params(params)
+            except InvalidInputError as err:
+                raise SceneFileError(f"stages[{k}] ({spec.stages[k].name})", str(err)) from None
+        chunk, stage_steps = plan(spec)
+        disks = f"disks prepared by {builder} when the job runs (not checked here)"
+    else:
+        points, boundary, particles, scene, _, chunk, stage_steps = _checked(spec)
+        one = particles[0] if isinstance(particles, list) else particles
+        disks = f"{one.n} disks ({int(np.sum(one.mobile))} mobile) in a {boundary}"
+    params = spec.stage_params()
+    lines.append(f"{spec.name}: valid; {len(points)} replica(s); {disks}")
+    for stage, steps, p in zip(spec.stages, stage_steps, params, strict=True):
+        lines.append(f"  stage {stage.name}: {steps} steps of dt = {float(p.dt):g} "
+                     f"(t = {steps * float(p.dt):g})")
+    record = spec.recording()
+    lines.append(f"  records: {', '.join(record.observables) or 'time and step only'}"
+                 + (f" every {record.every} steps" if record.every else " once per chunk"))
+    lines.append(f"  chunks of {chunk} steps; outputs: {dict(spec.output) or 'defaults'}")
+    return lines
+
+
 class RunFailedError(WetjaxError, RuntimeError):
     """A job's run stopped (instability, a lost bridge); what it had is on disk. The message is
     one line: the cause, the step and time, and where the last good state and records are."""
@@ -113,13 +171,18 @@ class RunFailedError(WetjaxError, RuntimeError):
 
 
 LAST_GOOD = "last_good_state.npz"
+LOG = "log.txt"
+# observables with one number per record, which the log shows
+SCALAR_OBSERVABLES = ("kinetic_energy", "potential_energy", "total_energy", "energy_injected",
+                      "energy_dissipated", "granular_temperature", "bridges", "bridges_formed",
+                      "bridges_ruptured")
 
 
 def _own_files(batch: int) -> set[str]:
     """The names a job writes into its folder."""
     xyz = {"snapshots.xyz"} if batch == 1 else {f"snapshots_{k}.xyz" for k in range(batch)}
     return xyz | {"run.h5", "checkpoint.npz", checkpoint.previous_path("checkpoint.npz"),
-                  "scene.toml", "summary.json", LAST_GOOD}
+                  "scene.toml", "summary.json", LAST_GOOD, LOG}
 
 
 def _check_folder(out_dir: str, batch: int, resume: bool, force: bool) -> None:
@@ -160,8 +223,33 @@ def _verify_outputs(h5_path: str, xyz_paths: list[str], meta: dict, used: str) -
                 "--force")
 
 
+def _extended(spec: SceneSpec, meta: dict, used: str, stage: int, done_in_stage: int,
+               notes: list) -> tuple[int, int]:
+    """Where a run written by an earlier scene file stands in ``spec``, if ``spec`` only makes
+    its last stage longer (else an error saying what differs)."""
+    old = loads(meta["scene_toml"])
+    last = len(spec.stages) - 1
+    same_rest = (old.to_dict() | {"stages": None}) == (spec.to_dict() | {"stages": None}) and \
+        len(old.stages) == len(spec.stages) and old.stages[:last] == spec.stages[:last] and \
+        old.stages[last].name == spec.stages[last].name and \
+        old.stages[last].parameters == spec.stages[last].parameters
+    if not same_rest or spec.stages[last].duration <= old.stages[last].duration:
+        raise InvalidInputError(
+            f"cannot extend: {used} was written by a scene file that differs from this one in "
+            "more than a longer last stage")
+    old_steps = plan(old)[1][last]
+    if stage > last:  # the run had finished: it stands at the end of its old last stage
+        stage, done_in_stage = last, old_steps
+    notes.append(f"extending stage '{spec.stages[last].name}' from t = "
+                 f"{old.stages[last].duration:g} to {spec.stages[last].duration:g}")
+    with open(os.path.join(os.path.dirname(used), "scene.toml"), "w") as f:
+        f.write(dumps(spec))
+    return stage, done_in_stage
+
+
 def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool = False,
-            progress: bool = True, max_chunks: int | None = None, notes=None) -> JobResult:
+            extend: bool = False, progress: bool = True, max_chunks: int | None = None,
+            notes=None) -> JobResult:
     """Run ``spec`` writing into ``out_dir``.
 
     A folder that holds anything is refused unless ``resume`` (continue the run there, after
@@ -170,20 +258,11 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     ``last_good_state.npz`` and the records up to it to ``run.h5``, then :class:`RunFailedError`
     says where. ``max_chunks`` stops after that many chunks (for tests of interrupted runs);
     ``progress`` shows a bar on interactive terminals; ``notes`` (a list) collects what the job
-    wants the user to know (a fallback to the previous checkpoint, removed temporaries)."""
+    wants the user to know (a fallback to the previous checkpoint, removed temporaries).
+    ``extend`` (with ``resume``): ``spec`` may differ from the run's scene file in a longer last
+    stage only, and the run continues to its new end (a finished run too)."""
     notes = [] if notes is None else notes
-    points = spec.sweep_points()
-    boundary, particles = boundary_and_particles(spec, points)
-    scene = spec.scene(boundary)
-    params_by_stage = stage_parameters(spec, points)
-    seq = particles if isinstance(particles, list) else [particles]
-    # everything about the input is checked, stage by stage, before anything compiles
-    for k, params in enumerate(params_by_stage):
-        try:
-            validate_input(scene, seq, params, DEFAULT_SKIN, True)
-        except InvalidInputError as err:
-            raise SceneFileError(f"stages[{k}] ({spec.stages[k].name})", str(err)) from None
-    chunk, stage_steps = plan(spec)
+    points, boundary, particles, scene, params_by_stage, chunk, stage_steps = _checked(spec)
     max_sc = max(float(np.max(np.asarray(p.rupture_separation))) for p in params_by_stage)
     batch = len(points)
     _check_folder(out_dir, batch, resume, force)
@@ -192,7 +271,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     xyz_paths = ([os.path.join(out_dir, "snapshots.xyz")] if batch == 1 else
                  [os.path.join(out_dir, f"snapshots_{k}.xyz") for k in range(batch)])
     files = {"h5md": h5_path, "xyz": xyz_paths, "checkpoint": ckpt_path,
-             "scene": os.path.join(out_dir, "scene.toml")}
+             "scene": os.path.join(out_dir, "scene.toml"), "log": os.path.join(out_dir, LOG)}
     toml_text = dumps(spec)
     created = not os.path.exists(out_dir)
 
@@ -209,12 +288,17 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                                     "checkpoint to fall back to") from None
         if note:
             notes.append(note)
-        if meta.get("scene_toml") != toml_text:
-            raise InvalidInputError(f"cannot resume: {used} was written by a different scene file")
-        _verify_outputs(h5_path, xyz_paths, meta, used)
         stage, done_in_stage = meta["stage"], meta["done_in_stage"]
+        if meta.get("scene_toml") != toml_text:
+            if not extend:
+                raise InvalidInputError(f"cannot resume: {used} was written by a different "
+                                        "scene file (--extend continues one whose last stage "
+                                        "got longer)")
+            stage, done_in_stage = _extended(spec, meta, used, stage, done_in_stage, notes)
+        _verify_outputs(h5_path, xyz_paths, meta, used)
         writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="a",
                                     replica_parameters=points)
+        writer.file["parameters/wetjax"].attrs["scene_toml"] = toml_text  # (an extended file)
         writer.truncate(meta["h5md_counts"])
         for path, size in zip(xyz_paths, meta["xyz_bytes"], strict=True):
             with open(path, "r+") as f:
@@ -246,12 +330,27 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
 
     n_disks = state.n * max(batch, 1)
     total = sum(stage_steps)
+    started = time.perf_counter()
     bar = Progress(progress, total, n_disks, done=sum(stage_steps[:stage]) + done_in_stage)
     record = spec.recording()
     records: list[dict] = []
     xyz_every = spec.output.get("xyz_every", 0)
     ckpt_every = spec.output.get("checkpoint_every", 0)
-    where = {"stage": stage, "done": done_in_stage, "chunks": 0, "rows": 0}
+    where = {"stage": stage, "done": done_in_stage, "chunks": 0, "rows": 0,
+             "clock": started, "start": started}
+    log_path = os.path.join(out_dir, LOG)
+    log = open(log_path, "a" if resume else "w")
+    scalars = [n for n in spec.record if n in SCALAR_OBSERVABLES]
+    if resume:
+        log.write(f"# resumed at step {sum(stage_steps[:stage]) + done_in_stage} from {used}; "
+                  "lines after that step above were written before the interruption\n")
+    else:
+        log.write(f"# {spec.name}: {batch} replica(s), {n_disks} disks, {total} steps; "
+                  "disk-steps/s over each chunk (the first includes compilation); observables: "
+                  "the last record of the chunk (maximum over replicas)\n")
+        log.write("# " + " ".join(["step", "time", "stage", "wall_s", "disk_steps_per_s",
+                                   *scalars]) + "\n")
+    log.flush()
 
     def write_frame(state):
         writer.frame(state)
@@ -296,6 +395,16 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                 "done_in_stage": next_done, "global_step": global_step,
                 "h5md_counts": writer.counts(),
                 "xyz_bytes": [os.path.getsize(p) for p in xyz_paths]}, keep_previous=True)
+        now = time.perf_counter()
+        rate = (done_in_stage - where["logged"]) * n_disks
+        values = [float(np.max(np.asarray(recs[n])[..., -1])) for n in scalars if n in recs]
+        log.write(" ".join([str(global_step), f"{float(np.max(np.asarray(state.time))):.8g}",
+                            spec.stages[stage].name.replace(" ", "_"),
+                            f"{now - where['start']:.3f}",
+                            f"{rate / max(now - where['clock'], 1e-9):.4g}",
+                            *(f"{v:.8g}" for v in values)]) + "\n")
+        log.flush()
+        where["clock"], where["logged"] = now, done_in_stage
         where["chunks"] += 1
         return max_chunks is not None and where["chunks"] >= max_chunks
 
@@ -312,7 +421,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                 writer.observables(rest)
                 records.append(rest)
         step = int(np.max(np.asarray(last.step)))
-        time = float(np.max(np.asarray(last.time)))
+        t_fail = float(np.max(np.asarray(last.time)))
         write_frame(last)
         sync_outputs()
         stage = where["stage"]
@@ -320,9 +429,9 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         checkpoint.save(path, last, {"scene_toml": toml_text, "cause": cause,
                                      "stage": stage, "global_step": step})
         raise RunFailedError(
-            f"{spec.name}: {cause} after step {step} (t = {time:.6g}) in stage "
+            f"{spec.name}: {cause} after step {step} (t = {t_fail:.6g}) in stage "
             f"'{spec.stages[stage].name}'; the last good state is in {path}, the records up to "
-            f"it in {h5_path}", step, time, path) from None
+            f"it in {h5_path}", step, t_fail, path) from None
 
     try:
         while where["stage"] < len(stage_steps):
@@ -331,6 +440,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             # the step counter at which this stage began (a resumed stage began earlier)
             where["origin"] = int(np.max(np.asarray(state.step))) - where["done"]
             where["rows"] = 0
+            where["logged"] = where["done"]
             try:
                 state = run(scene, state, params_by_stage[stage], left, record,
                             chunk_steps=chunk, progress=bar, on_chunk=after_chunk).state
@@ -345,6 +455,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             where["stage"], where["done"] = stage + 1, 0
     finally:
         writer.close()
+        log.close()
     summary = {"scene": spec.name, "replicas": batch, "steps": total,
                "final_time": float(np.max(np.asarray(state.time))), "files": files}
     if batch > 1:

@@ -33,7 +33,9 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..model.boundaries import PeriodicBox
+from ..errors import InvalidInputError
+from ..model.boundaries import Channel, PeriodicBox
+from ..model.particles import Particles
 
 # H5MD units-module strings (symbols defined in UNIT_LEGEND)
 LENGTH_UNIT = "d"
@@ -147,6 +149,35 @@ def read_xyz(path: str) -> list[dict]:
         })
         k += 2 + n
     return frames
+
+
+def configuration_from_xyz(path: str, frame: int = -1, top_wall: float | None = None,
+                           bottom_wall: bool = False):
+    """(particles, boundary) from frame ``frame`` of an extended XYZ file written by
+    :func:`write_xyz` (positions, velocities, radii, types, mobility; the cell from ``Lattice``
+    and ``pbc``: "T T F" a periodic box, "T F F" a channel, with ``top_wall`` / ``bottom_wall``
+    as given here, since the file does not say)."""
+    frames = read_xyz(path)
+    if not frames:
+        raise InvalidInputError(f"{path} holds no frame")
+    try:
+        snap = frames[frame]
+    except IndexError:
+        raise InvalidInputError(f"{path} has {len(frames)} frames; there is no frame {frame}") \
+            from None
+    lattice = [float(v) for v in snap["info"]["Lattice"].split()]
+    width, height = lattice[0], lattice[4]
+    pbc = snap["info"].get("pbc", "T T F").split()
+    if pbc[:2] == ["T", "T"]:
+        boundary = PeriodicBox(width, height)
+    elif pbc[:2] == ["T", "F"]:
+        boundary = Channel(width, cell_height=height, top_wall=top_wall, bottom_wall=bottom_wall)
+    else:
+        raise InvalidInputError(f"{path}: pbc {snap['info'].get('pbc')!r} is neither a "
+                                "periodic box (T T F) nor a channel (T F F)")
+    particles = Particles(snap["position"], snap["radius"], snap["species"].astype(np.int32),
+                          snap["mobile"], snap["velocity"])
+    return particles, boundary
 
 
 def _split_comment(comment: str) -> list[str]:

@@ -5,7 +5,8 @@ Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
 
     [scene]            name, description, integrator ("gear5"|"verlet"), dtype ("float64"|...)
     [geometry]         builder = "regular_pile" | "random_box" | "sedimented_pile" |
-                       "dense_packing", plus that builder's keyword arguments
+                       "dense_packing" | "from_xyz" (a frame of an extended XYZ file: path,
+                       frame, top_wall, bottom_wall), plus that builder's keyword arguments
     [forces]           repulsion, bridges ("minimal", "minimal_smooth", "soulie" or "none"),
                        drag, damping (booleans), body_forces (list of names)
     [parameters]       any wetjax.Params field (thesis units; ``tilt`` in radians, or
@@ -42,6 +43,7 @@ from ..model.parameters import Params, validate_params
 from ..model.scene import Scene, check_dtype
 from ..sim.recording import Record
 from ..studies import configurations, protocols
+from . import outputs
 
 
 class SceneFileError(InvalidInputError):
@@ -57,6 +59,7 @@ BUILDERS = {
     "random_box": configurations.random_box,
     "sedimented_pile": protocols.sedimented_pile,
     "dense_packing": protocols.dense_packing,
+    "from_xyz": outputs.configuration_from_xyz,
 }
 TABLES = ("scene", "geometry", "forces", "parameters", "stages", "record", "output", "sweep")
 SCENE_KEYS = {"name": str, "description": str, "integrator": str, "dtype": str}

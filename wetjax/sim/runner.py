@@ -414,27 +414,58 @@ def _check_cutoff(scene, state, params):
 
 
 class Progress:
-    """A one-line progress bar on interactive terminals (simulated time, disk-steps/s, ETA).
-    ``done``: steps already done before this bar started (a resumed job)."""
+    """A one-line progress bar on interactive terminals: simulated time, disk-steps per second and
+    the time left, the line cleared before each rewrite. The first chunk of a run includes its
+    compilation, so the bar says "compiling" until it ends and measures the rate from there on;
+    :meth:`note` puts a message (a recompilation after the neighbour list grew) on the line.
+    ``done``: steps already done before this bar started (a resumed job); ``stream``: where to
+    write (default standard error; only a terminal gets a bar unless ``force``)."""
 
-    def __init__(self, enabled: bool, total_steps: int, n_disks: int, done: int = 0):
-        self.enabled = enabled and sys.stderr.isatty()
-        self.total, self.n, self.t0 = total_steps, n_disks, _time.perf_counter()
-        self.start = self.done = done
+    CLEAR = "\r\033[K"  # carriage return, then erase to the end of the line
 
-    def update(self, steps, sim_time):
+    def __init__(self, enabled: bool, total_steps: int, n_disks: int, done: int = 0,
+                 stream=None, force: bool = False):
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = enabled and (force or self.stream.isatty())
+        self.total, self.n = total_steps, n_disks
+        self.done = done
+        self.rate_from: tuple[float, int] | None = None  # (clock, steps done) after chunk 1
+        self.message = ""
+
+    def _write(self, text: str, end: bool = False) -> None:
+        if self.enabled:
+            self.stream.write(self.CLEAR + text + ("\n" if end else ""))
+            self.stream.flush()
+
+    def begin(self) -> None:
+        """Before the first chunk of a run (when it is compiled)."""
+        if self.rate_from is None:
+            self._write(f"compiling and running the first chunk ({self.total} steps, "
+                        f"{self.n} disks) ...")
+
+    def note(self, message: str) -> None:
+        """A message shown with the next update (and now)."""
+        self.message = message
+        self._write(message)
+
+    def update(self, steps: int, sim_time: float) -> None:
         self.done += steps
-        if not self.enabled:
-            return
-        elapsed = _time.perf_counter() - self.t0
-        rate = (self.done - self.start) * self.n / max(elapsed, 1e-9)
-        left = (self.total - self.done) * elapsed / max(self.done - self.start, 1)
-        frac = self.done / self.total
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] t={sim_time:.4g} {rate:.3g} disk-steps/s ETA {left:.0f}s")
-        if self.done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+        now = _time.perf_counter()
+        frac = self.done / max(self.total, 1)
+        bar = "#" * int(30 * min(frac, 1.0))
+        head = f"[{bar:<30}] t={sim_time:.4g}"
+        if self.rate_from is None:  # the first chunk included the compilation
+            self.rate_from = (now, self.done)
+            text = f"{head} (compiled; rate from the next chunk on)"
+        else:
+            clock, start = self.rate_from
+            elapsed = max(now - clock, 1e-9)
+            rate = (self.done - start) * self.n / elapsed
+            left = (self.total - self.done) * elapsed / max(self.done - start, 1)
+            text = f"{head} {rate:.3g} disk-steps/s, {left:.0f} s left"
+        if self.message:
+            text, self.message = f"{text}; {self.message}", ""
+        self._write(text, end=self.done >= self.total)
 
 
 def chunk_length(steps: int, record: Record, chunk_steps: int) -> int:
@@ -487,6 +518,7 @@ def run(
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
+    bar.begin()
     while done < steps:
         n = min(chunk, steps - done)
         n_rec, k = (1, n) if every is None else (n // every, every)
@@ -500,6 +532,8 @@ def run(
         if overflow:
             mesh = sharding.mesh_of(state)
             state, extra = reallocate(scene, state, 2 * extra + 2)
+            bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
+                     "recompiling")
             if mesh is not None:  # keep a split batch split
                 state = sharding.shard_batch(state, mesh)
             continue  # re-run this chunk with the larger list: no step is lost
