@@ -382,3 +382,33 @@ def test_a_scene_can_start_from_an_xyz_frame_and_its_overlaps_are_checked(tmp_pa
     xyz.write_text("\n".join(lines) + "\n")
     with pytest.raises(InvalidInputError, match=f"disks {n - 2} and {n - 1} start overlapping"):
         job.run_job(tiny(text), str(tmp_path / "third"), progress=False)
+
+
+def test_help_version_examples_and_scene_file_errors_do_not_load_the_engine(tmp_path):
+    """Structural, not timed (speed is measured, not asserted): --help, --version and examples
+    import no JAX at all; a bad scene file is reported without importing jax-md (which is
+    what makes the engine slow to load)."""
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.replace("gravity = 1.5", "gravity = -1.5"))
+    script = (
+        "import sys, contextlib, io\n"
+        "from wetjax import cli\n"
+        "for argv in (['--help'], ['--version']):\n"
+        "    with contextlib.redirect_stdout(io.StringIO()):\n"
+        "        try:\n"
+        "            cli.main(argv)\n"
+        "        except SystemExit:\n"
+        "            pass\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    assert cli.main(['examples']) == 0\n"
+        "assert 'jax' not in sys.modules, 'help/version/examples imported jax'\n"
+        f"assert cli.main(['run', {str(bad)!r}, '--out', {str(tmp_path / 'o')!r}]) == 2\n"
+        "assert 'jax_md' not in sys.modules, 'a scene-file error imported jax-md'\n"
+        "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+    assert "parameters.gravity" in out.stderr

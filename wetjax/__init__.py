@@ -14,106 +14,94 @@ The one thing done at import is opt-in: if the environment variable ``WETJAX_COR
 process is confined to those cores (:func:`wetjax.parallel.cores.apply_environment`) before
 jax-md is imported, because importing jax-md starts XLA's CPU runtime, which sizes its thread
 pool from the cores allowed at that moment.
+
+The names are loaded on first use (``wj.run`` imports the runner, and jax-md with it): importing
+wetjax itself is cheap, so the command line answers ``--help``, ``examples`` and scene-file
+errors without loading the engine.
 """
 
 from __future__ import annotations
+
+from importlib import import_module
 
 from .parallel import cores  # first: honour WETJAX_CORES before jax-md starts XLA
 
 cores.apply_environment()
 
-import jax  # noqa: E402
+# public name -> (module, attribute; None: the module itself)
+_PUBLIC = {
+    "InvalidInputError": ("errors", "InvalidInputError"),
+    "LostBridgeError": ("errors", "LostBridgeError"),
+    "UnstableRunError": ("errors", "UnstableRunError"),
+    "UnstableTimeStepError": ("errors", "UnstableTimeStepError"),
+    "WetjaxError": ("errors", "WetjaxError"),
+    "checkpoint": ("io.checkpoint", None),
+    "job": ("io.job", None),
+    "outputs": ("io.outputs", None),
+    "render": ("io.render", None),
+    "scenefile": ("io.scenefile", None),
+    "bridges": ("model.bridges", None),
+    "forces": ("model.forces", None),
+    "integrators": ("model.integrators", None),
+    "stability": ("model.stability", None),
+    "Channel": ("model.boundaries", "Channel"),
+    "PeriodicBox": ("model.boundaries", "PeriodicBox"),
+    "CosineDrive": ("model.forces", "CosineDrive"),
+    "LennardJones": ("model.forces", "LennardJones"),
+    "MinimalBridge": ("model.forces", "MinimalBridge"),
+    "Schulz": ("model.forces", "Schulz"),
+    "SoulieBridge": ("model.forces", "SoulieBridge"),
+    "Spring": ("model.forces", "Spring"),
+    "TiltedGravity": ("model.forces", "TiltedGravity"),
+    "Params": ("model.parameters", "Params"),
+    "Particles": ("model.particles", "Particles"),
+    "make_particles": ("model.particles", "make_particles"),
+    "Scene": ("model.scene", "Scene"),
+    "run_replicas": ("parallel.replicas", "run_replicas"),
+    "observables": ("sim.observables", None),
+    "sharding": ("sim.sharding", None),
+    "Record": ("sim.recording", "Record"),
+    "RunResult": ("sim.runner", "RunResult"),
+    "check_run": ("sim.runner", "check_run"),
+    "initial_state": ("sim.runner", "initial_state"),
+    "initial_states": ("sim.runner", "initial_states"),
+    "run": ("sim.runner", "run"),
+    "run_stages": ("sim.runner", "run_stages"),
+    "simulate": ("sim.runner", "simulate"),
+    "Books": ("sim.state", "Books"),
+    "SimState": ("sim.state", "SimState"),
+    "configurations": ("studies.configurations", None),
+    "protocols": ("studies.protocols", None),
+    "statics": ("studies.statics", None),
+    "theory": ("studies.theory", None),
+    "yielding": ("studies.yielding", None),
+}
+_LAYERS = ("model", "sim", "studies", "io", "parallel", "errors", "cli")
 
-from .errors import (  # noqa: E402
-    InvalidInputError,
-    LostBridgeError,
-    UnstableRunError,
-    UnstableTimeStepError,
-    WetjaxError,
-)
-from .io import checkpoint, job, outputs, render, scenefile  # noqa: E402
-from .model import bridges, forces, integrators, stability  # noqa: E402
-from .model.boundaries import Channel, PeriodicBox  # noqa: E402
-from .model.forces import (  # noqa: E402
-    CosineDrive,
-    LennardJones,
-    MinimalBridge,
-    Schulz,
-    SoulieBridge,
-    Spring,
-    TiltedGravity,
-)
-from .model.parameters import Params  # noqa: E402
-from .model.particles import Particles, make_particles  # noqa: E402
-from .model.scene import Scene  # noqa: E402
-from .parallel.replicas import run_replicas  # noqa: E402
-from .sim import observables, sharding  # noqa: E402
-from .sim.recording import Record  # noqa: E402
-from .sim.runner import (  # noqa: E402
-    RunResult,
-    check_run,
-    initial_state,
-    initial_states,
-    run,
-    run_stages,
-    simulate,
-)
-from .sim.state import Books, SimState  # noqa: E402
-from .studies import configurations, protocols, statics, theory, yielding  # noqa: E402
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        module, attribute = _PUBLIC[name]
+        found = import_module(f"{__name__}.{module}")
+        value = found if attribute is None else getattr(found, attribute)
+    elif name in _LAYERS:
+        value = import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # loaded once
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC) | set(_LAYERS))
 
 
 def enable_float64() -> None:
     """Switch JAX to 64-bit mode (``jax_enable_x64``), which float64 scenes need. Call it before
     creating any JAX array: arrays made before keep 32 bits."""
+    import jax
+
     jax.config.update("jax_enable_x64", True)
 
 
-__all__ = [
-    "Books",
-    "Channel",
-    "CosineDrive",
-    "InvalidInputError",
-    "LennardJones",
-    "LostBridgeError",
-    "MinimalBridge",
-    "Params",
-    "Particles",
-    "PeriodicBox",
-    "Record",
-    "RunResult",
-    "Scene",
-    "Schulz",
-    "SimState",
-    "SoulieBridge",
-    "Spring",
-    "TiltedGravity",
-    "UnstableRunError",
-    "UnstableTimeStepError",
-    "WetjaxError",
-    "bridges",
-    "check_run",
-    "checkpoint",
-    "configurations",
-    "cores",
-    "enable_float64",
-    "forces",
-    "initial_state",
-    "initial_states",
-    "integrators",
-    "job",
-    "make_particles",
-    "observables",
-    "outputs",
-    "protocols",
-    "render",
-    "run",
-    "run_replicas",
-    "run_stages",
-    "scenefile",
-    "sharding",
-    "simulate",
-    "stability",
-    "statics",
-    "theory",
-    "yielding",
-]
+__all__ = sorted([*_PUBLIC, "enable_float64"])

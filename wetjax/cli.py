@@ -1,8 +1,9 @@
 """Command line: ``wetjax demo`` (the built-in default scene of :mod:`wetjax.studies.demo`, end
 to end, with a figure), ``wetjax run|sweep FILE`` (scene files), ``wetjax examples``,
-``wetjax render RUN``. The command line is an application: it confines itself to its cores
-(``--cores``) and switches JAX to 64-bit mode for float64 scenes, which ``import wetjax`` does
-not do.
+``wetjax render RUN``, ``wetjax validate FILE``. The command line is an application: it confines
+itself to its cores (``--cores``) and switches JAX to 64-bit mode for float64 scenes, which
+``import wetjax`` does not do. The engine (jax, jax-md) is imported only by the commands that
+run something, so ``--help``, ``--version`` and ``examples`` answer at once.
 """
 
 from __future__ import annotations
@@ -13,14 +14,26 @@ import os
 import shutil
 import sys
 import time
+import tomllib
+from importlib.metadata import PackageNotFoundError, version
 
-import jax
-import numpy as np
-
-from .errors import InvalidInputError, LostBridgeError, UnstableRunError, WetjaxError
-from .io import job, outputs, render, scenefile
+from .errors import (
+    InvalidInputError,
+    LostBridgeError,
+    RunFailedError,
+    UnstableRunError,
+    WetjaxError,
+)
 from .parallel import cores
-from .studies.demo import SNAPSHOTS, run_demo
+
+
+def _engine():
+    """JAX in 64-bit mode for a command that runs something: an application, unlike the
+    library, may set JAX's global mode, and scene files default to float64 (float32 scenes run
+    in single precision regardless)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
 
 
 def demo(out_dir: str = "figures", quick: bool = True) -> dict:
@@ -31,6 +44,10 @@ def demo(out_dir: str = "figures", quick: bool = True) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .io import render
+    from .studies.demo import SNAPSHOTS, run_demo
+
+    _engine()
     results, cases = run_demo(quick)
     fig, axes = plt.subplots(2, SNAPSHOTS, figsize=(3.2 * SNAPSHOTS, 5.0))
     for row, name in enumerate(("dry", "wet")):
@@ -77,6 +94,8 @@ def _say(line: str) -> None:
 
 
 def _parse_sweep(items: list[str]) -> dict:
+    from .io import scenefile
+
     sweep = {}
     for item in items:
         key, sep, values = item.partition("=")
@@ -93,12 +112,19 @@ def _parse_sweep(items: list[str]) -> dict:
 
 
 def _run(args, sweep: dict | None = None) -> int:
+    from .io import scenefile
+
+    _engine()
     path = _scene_path(args.scene, _say)
     spec = scenefile.load(path)
     if sweep:
         merged = dict(spec.sweep)
         merged.update(sweep)
         spec = scenefile.from_dict({**spec.to_dict(), "sweep": merged})
+    # the scene file is valid: now the engine (jax-md) is worth loading
+    import numpy as np
+
+    from .io import job
     out = args.out or os.path.join("runs", spec.name)
     t0 = time.perf_counter()
     notes: list[str] = []
@@ -117,6 +143,10 @@ def _run(args, sweep: dict | None = None) -> int:
 
 
 def _render(args) -> int:
+
+    from .io import job, outputs, render, scenefile
+
+    _engine()
     if not os.path.exists(os.path.join(args.run, "scene.toml")):
         raise InvalidInputError(f"{args.run} is not a run folder (no scene.toml in it)")
     spec = scenefile.load(os.path.join(args.run, "scene.toml"))
@@ -163,27 +193,26 @@ def _render(args) -> int:
     return 0
 
 
-def _use_cores(choice: str, argv: list[str] | None) -> None:
-    """Confine the command to its cores. XLA sizes its thread pool when its CPU runtime starts,
-    which importing jax-md (so wetjax) already did; so a command started from the shell
-    re-executes itself once with ``WETJAX_CORES`` set, which ``import wetjax`` honours before
-    anything else. A call from Python (``main([...])``) only pins its threads."""
+def _use_cores(choice: str) -> None:
+    """Confine the command to its cores (``WETJAX_CORES``, applied at ``import wetjax``, wins).
+    The command line imports the engine only after this, so XLA sizes its thread pool for these
+    cores when it starts; from Python (``main([...])``), after JAX has started, it pins every
+    thread."""
     if choice == "all" or os.environ.get(cores.ENVIRONMENT):
         return
-    chosen = cores.parse(choice)
-    if argv is None:
-        env = dict(os.environ, **{cores.ENVIRONMENT: ",".join(map(str, chosen))})
-        sys.stdout.flush()
-        os.execve(sys.executable, [sys.executable, "-m", "wetjax", *sys.argv[1:]], env)
-    cores.use_cores(chosen)
+    cores.use_cores(cores.parse(choice))
+
+
+def _version() -> str:
+    try:
+        return version("wetjax")
+    except PackageNotFoundError:
+        return "unknown (not installed as a distribution)"
 
 
 def main(argv: list[str] | None = None) -> int:
-    # an application, unlike the library, may set JAX's global mode: scene files default to
-    # float64 (float32 scenes run in single precision regardless)
-    jax.config.update("jax_enable_x64", True)
-
     parser = argparse.ArgumentParser(prog="wetjax", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"wetjax {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true",
@@ -229,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     p_r.add_argument("--replica", type=int, default=0, help="which replica of a sweep")
     args = parser.parse_args(argv)
     try:
-        _use_cores(getattr(args, "cores", "all"), argv)
+        _use_cores(getattr(args, "cores", "all"))
         if args.command == "run":
             return _run(args)
         if args.command == "sweep":
@@ -237,15 +266,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "render":
             return _render(args)
         if args.command == "validate":
+            from .io import scenefile
+
+            _engine()
             path = _scene_path(args.scene, _say)
-            for line in job.validate(scenefile.load(path)):
+            spec = scenefile.load(path)
+            from .io import job
+
+            for line in job.validate(spec):
                 print(line)
             return 0
         if args.command == "examples":
             ex = examples()
             if args.name is None:
                 for name, path in ex.items():
-                    print(f"{name:18s} {scenefile.load(path).description}")
+                    with open(path, "rb") as f:
+                        meta = tomllib.load(f).get("scene", {})
+                    print(f"{name:18s} {meta.get('description', '')}")
                 return 0
             path = _scene_path(args.name)
             if args.write:
@@ -282,7 +319,7 @@ def _exit_code(err: BaseException) -> int:
     """2: bad input; 3: the run stopped (its last good state is on disk); 1: anything else."""
     if isinstance(err, InvalidInputError):
         return 2
-    if isinstance(err, job.RunFailedError | UnstableRunError | LostBridgeError):
+    if isinstance(err, RunFailedError | UnstableRunError | LostBridgeError):
         return 3
     return 1
 

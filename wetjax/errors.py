@@ -62,3 +62,12 @@ class LostBridgeError(WetjaxError, RuntimeError):
         super().__init__(message)
         self.last_good_state = last_good_state
         self.records = records
+
+
+class RunFailedError(WetjaxError, RuntimeError):
+    """A job's run stopped (instability, a lost bridge); what it had is on disk. The message is
+    one line: the cause, the step and time, and where the last good state and records are."""
+
+    def __init__(self, message: str, step: int, time: float, last_good_path: str):
+        super().__init__(message)
+        self.step, self.time, self.last_good_path = step, time, last_good_path

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import h5py
 import numpy as np
 
-from ..errors import InvalidInputError, LostBridgeError, UnstableRunError, WetjaxError
+from ..errors import InvalidInputError, LostBridgeError, RunFailedError, UnstableRunError
 from ..model.boundaries import tallest
 from ..model.parameters import Params, validate_params
 from ..sim.recording import concat
@@ -159,15 +159,6 @@ def validate(spec: SceneSpec) -> list[str]:
                  + (f" every {record.every} steps" if record.every else " once per chunk"))
     lines.append(f"  chunks of {chunk} steps; outputs: {dict(spec.output) or 'defaults'}")
     return lines
-
-
-class RunFailedError(WetjaxError, RuntimeError):
-    """A job's run stopped (instability, a lost bridge); what it had is on disk. The message is
-    one line: the cause, the step and time, and where the last good state and records are."""
-
-    def __init__(self, message: str, step: int, time: float, last_good_path: str):
-        super().__init__(message)
-        self.step, self.time, self.last_good_path = step, time, last_good_path
 
 
 LAST_GOOD = "last_good_state.npz"

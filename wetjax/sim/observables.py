@@ -17,7 +17,15 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..model import bridges as bridge_ops
-from .evaluate import evaluate_state
+
+
+def evaluate_state(scene, state, params):
+    """The force evaluation at the state (:func:`wetjax.sim.evaluate.evaluate_state`), imported
+    on first use: reading a scene file validates observable names without loading the step
+    (and jax-md with it), so ``wetjax validate`` and scene-file errors stay fast."""
+    from .evaluate import evaluate_state as evaluate
+
+    return evaluate(scene, state, params)
 
 
 def _mobile(state):

@@ -18,8 +18,15 @@ from ..model.boundaries import Channel, PeriodicBox
 from ..model.parameters import Params
 from ..model.particles import Particles
 from ..model.scene import Scene
-from ..sim.runner import initial_state, run
 from . import configurations as scenes
+
+
+def _runner():
+    """(initial_state, run), imported when a protocol runs: the scene-file reader lists these
+    builders, and reading a file should not load the step (and jax-md with it)."""
+    from ..sim.runner import initial_state, run
+
+    return initial_state, run
 
 
 def grow(scene: Scene, particles: Particles, params: Params, target_radius, *,
@@ -32,6 +39,7 @@ def grow(scene: Scene, particles: Particles, params: Params, target_radius, *,
     r1 = np.broadcast_to(np.asarray(target_radius, float), r0.shape)
     if np.any(r1 < r0):
         raise InvalidInputError("grow only inflates: target radii must not be smaller")
+    initial_state, run = _runner()
     state = initial_state(scene, particles, params, max_radius=float(r1.max()), check_dt=False)
     for k in range(1, stages + 1):
         f = k / stages
@@ -117,6 +125,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     scene = Scene(wall, repulsion=repulsion, bridges="minimal" if bridges else None,
                   drag=True, body_forces="gravity")
     params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
+    initial_state, run = _runner()
     state = initial_state(scene, particles, params)
     t1, t2, t3 = times
     state = run(scene, state, params, int(round(t1 / dt))).state
