@@ -209,7 +209,7 @@ def test_overlapping_mobile_disks_are_refused_and_named():
     stuck = wj.make_particles([[1.0, 1.0], [1.0, 1.0], [3.0, 3.0]], 0.5)
     with pytest.raises(InvalidInputError, match="disks 0 and 1 start overlapping by 2"):
         wj.initial_state(scene, stuck, params)
-    deep = wj.make_particles([[1.0, 1.0], [1.2, 1.0], [3.0, 3.0]], 0.5)
+    deep = wj.make_particles([[1.0, 1.0], [1.2, 1.0], [3.0, 3.0]], 0.5)  # 80 % of a diameter
     with pytest.raises(InvalidInputError, match="disks 0 and 1 start overlapping by 1.6"):
         wj.initial_state(scene, deep, params, check_dt=False)
     # a soft start is allowed when asked for, and touching disks are fine
@@ -412,3 +412,24 @@ def test_help_version_examples_and_scene_file_errors_do_not_load_the_engine(tmp_
                          timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
     assert "parameters.gravity" in out.stderr
+
+
+def test_pictures_have_units_periodic_images_and_scaled_arrows():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    box = wj.PeriodicBox(6.0)
+    particles = wj.make_particles([[0.1, 3.0], [3.0, 5.95], [3.0, 3.0]], 0.5,
+                                  velocity=[[0.0, 0.0], [0.0, 0.0], [4.0, 0.0]])
+    fig, ax = plt.subplots()
+    wj.render.draw_frame(ax, box, particles.position, particles.radius, particles.mobile,
+                         np.zeros(3), velocity=particles.velocity, title="t = 0")
+    # disk 0 crosses x = 0, disk 1 crosses y = 6: each is drawn twice, disk 2 once
+    assert len(ax.collections[0].get_paths()) == 5
+    assert ax.get_xlabel() == "x [d]" and ax.get_ylabel() == "y [d]"
+    quiver = ax.collections[1]
+    assert quiver.scale == pytest.approx(4.0)  # the fastest arrow is one diameter long
+    assert "speed 4" in ax.get_title()
+    plt.close(fig)

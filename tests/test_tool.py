@@ -300,7 +300,7 @@ def test_snapshot_colours_count_the_disks():
     state = wj.initial_state(scene, particles, wj.Params(dt=5e-4, gravity=0.0))
     fig, ax = plt.subplots()
     render.draw(ax, scene, state)
-    faces = ax.collections[0].get_facecolors()
+    faces = ax.collections[0].get_facecolors()[:state.n]  # the disks; periodic images follow
     from matplotlib.colors import to_rgba
 
     def count(c):

@@ -46,78 +46,92 @@ def bridge_segments(scene, state) -> np.ndarray:
     return np.stack([pos[i], pos[i] + d], axis=1)
 
 
-def draw(ax, scene, state, *, velocities: bool = False, title: str | None = None):
-    """Draw one (unbatched) state on a matplotlib axis, to scale; positions are folded into the
-    periodic box."""
-    from matplotlib.collections import LineCollection, PatchCollection
+def _folded(boundary, position) -> np.ndarray:
+    """Positions folded into the periodic cell (x always; y in a periodic box)."""
+    pos = np.array(position, dtype=float)
+    pos[:, 0] = np.mod(pos[:, 0], boundary.width)
+    if not hasattr(boundary, "top_wall"):
+        pos[:, 1] = np.mod(pos[:, 1], boundary.height)
+    return pos
+
+
+def periodic_images(boundary, position, radius):
+    """(centres, radii, index of the disk) of every disk and of its periodic images that reach
+    into the cell: a disk crossing an edge is drawn on both sides."""
+    shifts = [(0.0, 0.0)]
+    periodic_y = not hasattr(boundary, "top_wall")
+    for sx in (-1, 0, 1):
+        for sy in ((-1, 0, 1) if periodic_y else (0,)):
+            if (sx, sy) != (0, 0):
+                shifts.append((sx * boundary.width, sy * (boundary.height if periodic_y else 0)))
+    centres, radii, index = [], [], []
+    top = frame_height(boundary)
+    for dx, dy in shifts:
+        c = position + np.array([dx, dy])
+        inside = ((c[:, 0] + radius > 0) & (c[:, 0] - radius < boundary.width)
+                  & (c[:, 1] + radius > 0) & (c[:, 1] - radius < top))
+        if (dx, dy) == (0.0, 0.0):
+            inside = np.ones(len(c), bool)
+        centres.append(c[inside])
+        radii.append(radius[inside])
+        index.append(np.flatnonzero(inside))
+    return np.concatenate(centres), np.concatenate(radii), np.concatenate(index)
+
+
+def _picture(ax, boundary, pos, radius, colors, velocity, top, title):
+    """Disks (with periodic images), velocity arrows scaled so that the fastest is one diameter
+    long, axes in mean diameters, the title."""
+    from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle
 
-    pos = np.array(state.position, dtype=float)
-    width = scene.boundary.width
-    pos[:, 0] = np.mod(pos[:, 0], width)
-    if not hasattr(scene.boundary, "top_wall"):
-        pos[:, 1] = np.mod(pos[:, 1], scene.boundary.height)
+    centres, radii, index = periodic_images(boundary, pos, np.asarray(radius, float))
+    ax.add_collection(PatchCollection(
+        [Circle((x, y), r) for (x, y), r in zip(centres, radii, strict=True)],
+        facecolors=[colors[k] for k in index], edgecolors="black", linewidths=0.3))
+    if velocity is not None:
+        v = np.asarray(velocity, float)
+        fastest = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if len(v) else 0.0
+        ax.quiver(pos[:, 0], pos[:, 1], v[:, 0], v[:, 1], angles="xy", scale_units="xy",
+                  scale=fastest if fastest > 0 else 1.0, width=0.003)
+        title = f"{title or ''}{'; ' if title else ''}arrow of 1 d = speed {fastest:.3g} d/t0"
+    ax.set_xlim(0, boundary.width)
+    ax.set_ylim(0, top)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [d]", fontsize=8)
+    ax.set_ylabel("y [d]", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def draw(ax, scene, state, *, velocities: bool = False, title: str | None = None):
+    """Draw one (unbatched) state on a matplotlib axis, to scale: positions folded into the
+    periodic cell, disks crossing an edge drawn on both sides, bridges as segments; lengths in
+    mean diameters d."""
+    from matplotlib.collections import LineCollection
+
+    boundary = scene.boundary
+    pos = _folded(boundary, state.position)
     radius = np.asarray(state.radius)
-    circles = [Circle((x, y), r) for (x, y), r in zip(pos, radius, strict=True)]
-    ax.add_collection(
-        PatchCollection(circles, facecolors=disk_colors(state), edgecolors="black", linewidths=0.3)
-    )
     segs = bridge_segments(
         scene, state.replace(derivatives=state.derivatives.at[..., 0, :, :].set(pos))
     )
+    top = (boundary.height if not hasattr(boundary, "top_wall")
+           else (boundary.top_wall or float(pos[:, 1].max() + radius.max() + 0.5)))
+    _picture(ax, boundary, pos, radius, disk_colors(state),
+             np.asarray(state.velocity) if velocities else None, top, title)
     if len(segs):
         ax.add_collection(LineCollection(segs, colors="#00bfff", linewidths=1.2))
-    if velocities:
-        v = np.asarray(state.velocity)
-        ax.quiver(
-            pos[:, 0],
-            pos[:, 1],
-            v[:, 0],
-            v[:, 1],
-            angles="xy",
-            scale_units="xy",
-            scale=2.0,
-            width=0.003,
-        )
-    top = (
-        scene.boundary.height
-        if not hasattr(scene.boundary, "top_wall")
-        else (scene.boundary.top_wall or float(pos[:, 1].max() + radius.max() + 0.5))
-    )
-    ax.set_xlim(0, width)
-    ax.set_ylim(0, top)
-    ax.set_aspect("equal")
-    if title:
-        ax.set_title(title, fontsize=9)
     return ax
 
 
 def draw_frame(ax, boundary, position, radius, mobile, bridges_per_disk, *, velocity=None,
                title: str | None = None):
     """Draw a snapshot given as arrays (e.g. read back from H5MD or extended XYZ), with the
-    thesis's colours; no bridge segments (the pair list is not stored)."""
-    from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Circle
-
-    pos = np.array(position, dtype=float)
-    pos[:, 0] = np.mod(pos[:, 0], boundary.width)
-    periodic_y = not hasattr(boundary, "top_wall")
-    if periodic_y:
-        pos[:, 1] = np.mod(pos[:, 1], boundary.height)
+    thesis's colours and periodic images; no bridge segments (the pair list is not stored)."""
+    pos = _folded(boundary, position)
     colors = _colors(mobile, np.asarray(bridges_per_disk) > 0)
-    ax.add_collection(PatchCollection(
-        [Circle((x, y), r) for (x, y), r in zip(pos, radius, strict=True)],
-        facecolors=colors, edgecolors="black", linewidths=0.3))
-    if velocity is not None:
-        v = np.asarray(velocity)
-        ax.quiver(pos[:, 0], pos[:, 1], v[:, 0], v[:, 1], angles="xy", scale_units="xy",
-                  scale=2.0, width=0.003)
-    ax.set_xlim(0, boundary.width)
-    ax.set_ylim(0, frame_height(boundary))
-    ax.set_aspect("equal")
-    if title:
-        ax.set_title(title, fontsize=9)
-    return ax
+    return _picture(ax, boundary, pos, radius, colors, velocity, frame_height(boundary), title)
 
 
 def movie(path: str, boundary, frames: list[dict], *, fps: int = 10,

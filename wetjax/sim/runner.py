@@ -33,10 +33,10 @@ from .recording import NOTHING, Record, concat, observe, up_to
 from .state import Books, SimState
 
 DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate trade-off
-# the largest overlap two disks may start with, as a fraction of the smaller radius: a dense
-# packing under load overlaps by ~1e-3; coincident disks feel no force (they stay stuck) and an
-# overlap of most of a radius explodes
-MAX_START_OVERLAP = 0.2
+# the largest overlap two disks may start with, as a fraction of the smaller radius: a pile
+# under load overlaps by ~1e-3, a compressed packing by a few tenths; coincident disks feel no
+# force (they stay stuck) and an overlap of most of a diameter explodes
+MAX_START_OVERLAP = 0.5
 BATCH_AXIS = "batch"
 
 
