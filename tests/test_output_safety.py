@@ -433,3 +433,25 @@ def test_pictures_have_units_periodic_images_and_scaled_arrows():
     assert quiver.scale == pytest.approx(4.0)  # the fastest arrow is one diameter long
     assert "speed 4" in ax.get_title()
     plt.close(fig)
+
+
+def test_a_flow_that_outgrows_its_time_step_stops_with_the_speed_named():
+    """Two disks flying apart at relative speed 200 with dt = 2e-3 open 0.4 per step, more than
+    half the skin (0.3): the run stops after the chunk in which that is seen, with the speed and
+    a time step that would do."""
+    particles = wj.make_particles([[3.0, 3.0], [6.0, 3.0], [9.0, 9.0]], 0.5,
+                                  velocity=[[-100.0, 0.0], [100.0, 0.0], [0.0, 0.0]])
+    scene = wj.Scene(wj.PeriodicBox(12.0), repulsion="hertz")
+    params = wj.Params(dt=2e-3)
+    state = wj.initial_state(scene, particles, params, check_dt=False)
+    with pytest.raises(wj.FlowTooFastError) as err:
+        wj.run(scene, state, params, 20, chunk_steps=10)
+    e = err.value
+    assert e.speed == pytest.approx(200.0, rel=1e-9)  # 2 max |v - v_cm|, v_cm = 0
+    assert e.safe_dt * e.speed == pytest.approx(0.15)
+    assert "relative to each other" in str(e) and "dt <= " in str(e)
+    assert isinstance(e, wj.UnstableRunError) and int(e.last_good_state.step) == 10
+    # at a time step the message recommends, the same run goes on
+    slow = params.replace(dt=e.safe_dt * 0.99)
+    wj.run(scene, wj.initial_state(scene, particles, slow, check_dt=False), slow, 20,
+           chunk_steps=10)

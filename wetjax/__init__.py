@@ -30,6 +30,7 @@ cores.apply_environment()
 
 # public name -> (module, attribute; None: the module itself)
 _PUBLIC = {
+    "FlowTooFastError": ("errors", "FlowTooFastError"),
     "InvalidInputError": ("errors", "InvalidInputError"),
     "LostBridgeError": ("errors", "LostBridgeError"),
     "UnstableRunError": ("errors", "UnstableRunError"),

@@ -36,17 +36,37 @@ class UnstableRunError(WetjaxError, RuntimeError):
       records: observables recorded up to the failure (host numpy arrays).
     """
 
-    def __init__(self, step: int, time: float, last_good_state: Any, records: Any = None):
-        super().__init__(
+    def __init__(self, step: int, time: float, last_good_state: Any, records: Any = None,
+                 message: str | None = None):
+        super().__init__(message or (
             f"the run became unstable at step {step}, time {time:.6g} (non-finite values or a "
             "disk jumping more than its radius in one step); "
             "the last good state is attached as .last_good_state. Reduce the time step "
             "(see wetjax.stability.max_stable_time_step) or check the forces."
-        )
+        ))
         self.step = step
         self.time = time
         self.last_good_state = last_good_state
         self.records = records
+
+
+class FlowTooFastError(UnstableRunError):
+    """Disks move so fast relative to each other that one step carries a pair further than the
+    neighbour list's margin allows: the time step chosen at rest is too large for the flow the
+    run has reached. ``speed`` is the largest relative speed bound found."""
+
+    def __init__(self, step: int, time: float, last_good_state: Any, records: Any,
+                 speed: float, dt: float, skin: float):
+        safe = FLOW_SKIN_FRACTION * skin / speed
+        super().__init__(step, time, last_good_state, records, message=(
+            f"the flow got too fast for dt = {dt:.3g} by step {step} (t = {time:.6g}): disks "
+            f"move at up to {speed:.4g} relative to each other, {speed * dt:.3g} per step, more "
+            f"than {FLOW_SKIN_FRACTION:g} of the neighbour skin {skin:g}, so bridged pairs could "
+            f"leave the list unseen; continue from the attached state with dt <= {safe:.3g}"))
+        self.speed, self.dt, self.safe_dt = speed, dt, safe
+
+
+FLOW_SKIN_FRACTION = 0.5  # the most of the skin a pair may close or open in one step
 
 
 class LostBridgeError(WetjaxError, RuntimeError):

@@ -26,7 +26,13 @@ from typing import NamedTuple
 import h5py
 import numpy as np
 
-from ..errors import InvalidInputError, LostBridgeError, RunFailedError, UnstableRunError
+from ..errors import (
+    FlowTooFastError,
+    InvalidInputError,
+    LostBridgeError,
+    RunFailedError,
+    UnstableRunError,
+)
 from ..model.boundaries import tallest
 from ..model.parameters import Params, validate_params
 from ..sim.recording import concat
@@ -435,6 +441,9 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             try:
                 state = run(scene, state, params_by_stage[stage], left, record,
                             chunk_steps=chunk, progress=bar, on_chunk=after_chunk).state
+            except FlowTooFastError as err:
+                failed(err, f"the flow outgrew the time step (disks at relative speeds up to "
+                            f"{err.speed:.3g}; run on with dt <= {err.safe_dt:.3g})")
             except UnstableRunError as err:
                 failed(err, "the run became unstable (non-finite values or a disk jumping more "
                             "than its radius in one step; try a smaller dt)")

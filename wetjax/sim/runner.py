@@ -22,7 +22,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InvalidInputError, LostBridgeError, UnstableRunError
+from ..errors import (
+    FLOW_SKIN_FRACTION,
+    FlowTooFastError,
+    InvalidInputError,
+    LostBridgeError,
+    UnstableRunError,
+)
 from ..model import stability
 from ..model.forces import SMOOTH_CUTOFF_WIDTHS
 from ..model.parameters import Params, max_value, validate_params
@@ -474,6 +480,22 @@ def chunk_length(steps: int, record: Record, chunk_steps: int) -> int:
     return max(unit, (chunk_steps // unit) * unit)
 
 
+@jax.jit
+def _spread(velocity, mobile, mass):
+    """Twice the largest speed of a mobile disk relative to the mobile disks' centre of mass:
+    a bound on any two disks' relative speed (per replica under vmap)."""
+    w = (mobile * mass)[:, None]
+    drift = jnp.sum(w * velocity, axis=0) / jnp.maximum(jnp.sum(w), 1e-300)
+    dv = jnp.where(mobile[:, None], velocity - drift, 0.0)
+    return 2.0 * jnp.sqrt(jnp.max(jnp.sum(dv * dv, axis=-1)))
+
+
+def _relative_speed_bound(state: SimState) -> float:
+    """The largest relative speed two disks of any replica can have (host float)."""
+    fn = jax.vmap(_spread) if state.batched else _spread
+    return float(np.max(np.asarray(fn(state.velocity, state.mobile, state.mass))))
+
+
 def run(
     scene: Scene,
     state: SimState,
@@ -497,7 +519,9 @@ def run(
     or a :class:`Progress` shared by several runs).
 
     Raises :class:`UnstableRunError` (with the step, the time and the last good state) when the
-    run produces NaN or inf, and :class:`LostBridgeError` if a bridge ever leaves the list.
+    run produces NaN or inf, :class:`FlowTooFastError` (one of them) when, after a chunk, two
+    disks could move apart or together by more than half the neighbour skin in one step (the
+    flow outgrew the time step), and :class:`LostBridgeError` if a bridge ever leaves the list.
     """
     validate_params(params)
     record = checked_record(scene, record)
@@ -531,7 +555,10 @@ def run(
             overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if overflow:
             mesh = sharding.mesh_of(state)
-            state, extra = reallocate(scene, state, 2 * extra + 2)
+            # headroom: a quarter more slots than the list had, so that a densifying or
+            # flowing run reallocates (and recompiles) rarely
+            grow = max(2 * extra + 2, state.neighbors.idx.shape[-1] // 4)
+            state, extra = reallocate(scene, state, grow)
             bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
                      "recompiling")
             if mesh is not None:  # keep a split batch split
@@ -553,6 +580,13 @@ def run(
                 "a disk moved further than the list's skin in one step, so the time step is too "
                 "large for the speeds reached; the state at the start of that chunk is attached",
                 state, concat(records, batched))
+        speed = _relative_speed_bound(new)
+        dt = max_value(params.dt)
+        if speed * dt > FLOW_SKIN_FRACTION * new.skin:
+            records.append(recs)
+            raise FlowTooFastError(int(np.max(np.asarray(new.step))),
+                                   float(np.max(np.asarray(new.time))), new,
+                                   concat(records, batched), speed, dt, new.skin)
         records.append(recs)
         state = new
         done += n
