@@ -85,3 +85,40 @@ def test_verlet_second_order():
 
     e1, e2 = verlet_error(0.02), verlet_error(0.01)
     assert math.log2(e1 / e2) == pytest.approx(2.0, abs=0.2)
+
+
+@pytest.mark.parametrize("overlap", [1e-10, 3e-11, 1e-11])
+def test_gear_start_is_cold_at_contacts_within_a_step_of_onset(overlap):
+    """Two dry disks separating at relative speed 1 from a tiny overlap (alpha = 0.5, whose
+    c ~ delta^-1.5 is huge there but describes the law only over ~delta): the run stays on free
+    flight (the hot start ended 2e-2 off after 100 steps at 1e-10, and was refused as unstable
+    at 1e-11)."""
+    import wetjax as wj
+
+    scene = wj.Scene(wj.PeriodicBox(10.0), repulsion="nonlinear_spring")
+    d = 1.0 - overlap
+    p = wj.make_particles([[4.0, 5.0], [4.0 + d, 5.0]], 0.5,
+                          velocity=[[-0.5, 0.0], [0.5, 0.0]])
+    params = wj.Params(dt=1e-4)
+    state = wj.initial_state(scene, p, params)
+    assert np.all(np.asarray(state.derivatives[3:]) == 0.0)
+    final = wj.run(scene, state, params, 100).state
+    free = np.array([[4.0 - 0.005, 5.0], [4.0 + d + 0.005, 5.0]])
+    assert np.max(np.abs(np.asarray(final.position) - free)) < 1e-8
+
+
+def test_gear_start_keeps_the_higher_derivatives_of_contacts_well_inside():
+    """A pair pressed together by 1e-2 and approaching slowly keeps b and c from the dynamics
+    (Gear-5's order depends on them), and the round-off overlaps of a built-in pile get none."""
+    import math
+
+    import wetjax as wj
+
+    scene = wj.Scene(wj.PeriodicBox(10.0), repulsion="hertz")
+    p = wj.make_particles([[4.0, 5.0], [4.99, 5.0]], 0.5, velocity=[[0.1, 0.0], [-0.1, 0.0]])
+    state = wj.initial_state(scene, p, wj.Params(dt=1e-4))
+    assert np.all(np.abs(np.asarray(state.derivatives[3])[:, 0]) > 0)
+    particles, channel = wj.configurations.regular_pile(3)
+    pile = wj.Scene(channel, body_forces="gravity")
+    st = wj.initial_state(pile, particles, wj.Params(dt=2e-4, gravity=1.0, tilt=math.radians(80)))
+    assert float(np.max(np.abs(np.asarray(st.derivatives[4])))) < 1.0  # was ~5e10

@@ -1,9 +1,15 @@
-"""Trajectories, records and gradients stay bit-identical to states stored by the engine at
-commit 4ea5030 (before the layered restructure): the benchmark system (dry and wet, float64 and
-float32), the demo piles, the stored sedimented pile (wet Hertz with drag, damping and profiles,
-batched tilts, Verlet between walls), a driven Soulie gas with x profiles, and a gradient and a
-tangent through the dynamics. ``tests/data/reference_trajectories.npz`` holds them (written by
-``python tests/test_reference_trajectories.py OUT.npz``, then with the old API)."""
+"""Trajectories, records and gradients stay bit-identical to stored states: the benchmark system
+(dry and wet, float64 and float32), the demo piles, the stored sedimented pile (wet Hertz with
+drag, damping and profiles, batched tilts, Verlet between walls), a driven Soulie gas with x
+profiles, and a gradient and a tangent through the dynamics.
+
+``tests/data/reference_trajectories.npz`` holds them. They were written by the engine of
+4ea5030, before the layered restructure (which reproduced all of them bit for bit), and
+rewritten once, deliberately, when Gear's start became cold at contacts within a step of onset:
+that changed only the benchmark system, the float64 dry run by 1.7e-16 and the float32 wet run's
+velocities by 2.4e-7 (one disk's fourth derivative dropped). ``python
+tests/test_reference_trajectories.py OUT.npz`` writes a new file for the next deliberate
+change."""
 
 from __future__ import annotations
 
@@ -173,4 +179,8 @@ if __name__ == "__main__":  # write a new reference file (for a deliberate behav
     for fn in (lambda o: benchmark_system(o, ref), demo_piles, stored_pile, driven_gas,
                gradient):
         fn(result)
+    import subprocess
+
+    result["commit"] = np.asarray(subprocess.check_output(["git", "rev-parse", "HEAD"],
+                                                          text=True).strip())
     np.savez_compressed(sys.argv[1], **result)

@@ -99,6 +99,33 @@ def validate_input(scene, particles_seq, params, skin, check_dt) -> None:
             raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
 
 
+def _cold_near_onset(scene: Scene, derivatives, position, velocity, radius, slots, dt):
+    """Gear's third and fourth derivatives set to zero (a cold start) for every disk with a
+    contact whose overlap is smaller than the relative motion of its pair in one step.
+
+    b = da/dt and c = d2a/dt2 come from the force law's derivatives at t = 0; near contact onset
+    those grow without bound (c ~ delta^-1.5 for alpha = 0.5: ~5e10 for the 1e-16 round-off
+    overlaps of a regular pile), but they describe the law only over a distance ~delta, which
+    the first step leaves. Extrapolated over the step they throw the disk off (two disks
+    separating from an overlap of 1e-10 ended 2e-2 off free flight after 100 steps); a cold
+    start is exact to the integrator's order there."""
+    g = evaluate.pair_geometry(scene.boundary, position, radius, slots)
+    a = derivatives[2]
+    j = g.partner
+    rel = []
+    for field in (velocity, a):
+        dx = field[:, 0][None, :] - neighbors.gather(field[:, 0], j)
+        dy = field[:, 1][None, :] - neighbors.gather(field[:, 1], j)
+        rel.append(jnp.sqrt(dx * dx + dy * dy))
+    motion = rel[0] * dt + 0.5 * rel[1] * dt * dt  # how far the pair moves in one step
+    overlap = g.contact - g.r
+    near_onset = g.active & (overlap > 0.0) & (overlap < motion)
+    cold = neighbors.slot_sum(near_onset.astype(jnp.int32)) > 0
+    keep = ~cold[:, None]
+    return derivatives.at[3].set(jnp.where(keep, derivatives[3], 0.0)).at[4].set(
+        jnp.where(keep, derivatives[4], 0.0))
+
+
 def _assemble(
     scene: Scene,
     cutoff: float,
@@ -131,6 +158,9 @@ def _assemble(
         return ev.force / mass[:, None]
 
     derivatives = scene.integrator.initial_derivatives(acceleration, position, velocity)
+    if scene.integrator.order > 3:
+        derivatives = _cold_near_onset(scene, derivatives, position, velocity, radius, slots,
+                                       params.dt)
     state = SimState(
         derivatives=derivatives.astype(dtype),
         radius=radius,
