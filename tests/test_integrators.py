@@ -118,7 +118,9 @@ def test_gear_start_keeps_the_higher_derivatives_of_contacts_well_inside():
     p = wj.make_particles([[4.0, 5.0], [4.99, 5.0]], 0.5, velocity=[[0.1, 0.0], [-0.1, 0.0]])
     state = wj.initial_state(scene, p, wj.Params(dt=1e-4))
     assert np.all(np.abs(np.asarray(state.derivatives[3])[:, 0]) > 0)
-    particles, channel = wj.configurations.regular_pile(3)
-    pile = wj.Scene(channel, body_forces="gravity")
-    st = wj.initial_state(pile, particles, wj.Params(dt=2e-4, gravity=1.0, tilt=math.radians(80)))
-    assert float(np.max(np.abs(np.asarray(st.derivatives[4])))) < 1.0  # was ~5e10
+    for gap in (0.0, 0.2):  # round-off overlaps of ~1e-16 (hyperstatic / wide-gap piles)
+        particles, channel = wj.configurations.regular_pile(3, gap=gap)
+        pile = wj.Scene(channel, body_forces="gravity")
+        st = wj.initial_state(pile, particles,
+                              wj.Params(dt=2e-4, gravity=1.0, tilt=math.radians(80)))
+        assert float(np.max(np.abs(np.asarray(st.derivatives[4])))) < 1.0  # was 7.4e9
