@@ -112,6 +112,7 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     import wetjax as wj
 
     wj.enable_float64()  # as the benchmarks always ran (float32 scenes run in float32 anyway)
+    import wetjax.sim.runner  # noqa: F401  -- load the engine (jax-md) before any timing
 
     if cores:
         wj.cores.use_cores(int(c) for c in cores.split(","))

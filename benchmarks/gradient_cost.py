@@ -34,6 +34,7 @@ def case(mode: str, steps: int, every: int, cores: str) -> dict:
     import wetjax as wj
 
     wj.enable_float64()  # as the benchmarks always ran (float32 scenes run in float32 anyway)
+    import wetjax.sim.runner  # noqa: F401  -- load the engine (jax-md) before any timing
 
     if cores != "all":
         wj.cores.use_cores(int(c) for c in cores.split(","))
