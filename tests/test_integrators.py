@@ -91,7 +91,7 @@ def test_verlet_second_order():
 def test_gear_start_is_cold_at_contacts_within_a_step_of_onset(overlap):
     """Two dry disks separating at relative speed 1 from a tiny overlap (alpha = 0.5, whose
     c ~ delta^-1.5 is huge there but describes the law only over ~delta): the run stays on free
-    flight (the hot start ended 2e-2 off after 100 steps at 1e-10, and was refused as unstable
+    flight (the hot start ended 2.9e-2 off after 100 steps at 1e-10, and was refused as unstable
     at 1e-11)."""
     import wetjax as wj
 

@@ -71,6 +71,9 @@ def fsync_path(path: str) -> None:
         os.close(fd)
 
 
+TEMPORARY_PREFIX = ".ckpt-"
+
+
 def remove_temporaries(folder: str) -> list[str]:
     """Delete the ``.ckpt-*.npz`` temporaries that runs killed while saving left in ``folder``
     (call it when no run is writing there); returns what was removed."""
@@ -80,9 +83,6 @@ def remove_temporaries(folder: str) -> list[str]:
             os.remove(os.path.join(folder, name))
             gone.append(name)
     return gone
-
-
-TEMPORARY_PREFIX = ".ckpt-"
 
 
 def save(path: str, state: SimState, metadata: dict | None = None,
@@ -148,18 +148,19 @@ def load(path: str, scene) -> SimState:
 def load_latest(path: str, scene) -> tuple[SimState, dict, str, str | None]:
     """(state, metadata, the file read, a note) from ``path``, or, if that file is missing or
     damaged, from the previous checkpoint :func:`save` kept (the note then says why)."""
+    def read(source):
+        arrays = _read(source)
+        return unpack(arrays, scene, source), json.loads(str(arrays["info"]))["metadata"]
+
     try:
-        arrays = _read(path)
-        return unpack(arrays, scene, path), json.loads(str(arrays["info"]))["metadata"], path, None
+        return (*read(path), path, None)
     except (FileNotFoundError, DamagedCheckpointError) as err:
         fallback = previous_path(path)
         if not os.path.exists(fallback):
             raise
         reason = "missing" if isinstance(err, FileNotFoundError) else str(err)
-        arrays = _read(fallback)
-        note = (f"{path}: {reason}; resuming from the previous checkpoint {fallback}")
-        return (unpack(arrays, scene, fallback), json.loads(str(arrays["info"]))["metadata"],
-                fallback, note)
+        note = f"{path}: {reason}; resuming from the previous checkpoint {fallback}"
+        return (*read(fallback), fallback, note)
 
 
 def unpack(data: dict, scene, source: str = "the packed state") -> SimState:

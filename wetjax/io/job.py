@@ -72,10 +72,7 @@ def stage_parameters(spec: SceneSpec, points: list[dict]) -> list[Params]:
             if key == "seed":
                 continue
             name = "tilt" if key == "tilt_deg" else key
-            overridden = any(name in s.parameters or (name == "tilt" and "tilt_deg" in
-                                                      s.parameters)
-                             for s in spec.stages[:k + 1])
-            if not overridden:
+            if not any(s.sets(key) for s in spec.stages[:k + 1]):
                 values = [p[key] for p in points]
                 fields[name] = np.radians(values) if key == "tilt_deg" else np.asarray(
                     values, float)
@@ -110,12 +107,11 @@ def plan(spec: SceneSpec) -> tuple[int, list[int]]:
     return chunk, steps
 
 
-def _check_stages(spec: SceneSpec, scene, particles, params_by_stage) -> None:
-    """Every stage's input (parameters, configurations, dt guard), named by the stage."""
-    seq = particles if isinstance(particles, list) else [particles]
+def _check_stages(spec: SceneSpec, params_by_stage, check) -> None:
+    """``check(params)`` for every stage, its error re-raised under the stage's name."""
     for k, params in enumerate(params_by_stage):
         try:
-            validate_input(scene, seq, params, DEFAULT_SKIN, True)
+            check(params)
         except InvalidInputError as err:
             raise SceneFileError(f"stages[{k}] ({spec.stages[k].name})", str(err)) from None
 
@@ -127,7 +123,10 @@ def _checked(spec: SceneSpec):
     boundary, particles = boundary_and_particles(spec, points)
     scene = spec.scene(boundary)
     params_by_stage = stage_parameters(spec, points)
-    _check_stages(spec, scene, particles, params_by_stage)
+    seq = particles if isinstance(particles, list) else [particles]
+    # parameters, configurations and the dt guard of every stage
+    _check_stages(spec, params_by_stage,
+                  lambda params: validate_input(scene, seq, params, DEFAULT_SKIN, True))
     chunk, stage_steps = plan(spec)
     return points, boundary, particles, scene, params_by_stage, chunk, stage_steps
 
@@ -144,11 +143,7 @@ def validate(spec: SceneSpec) -> list[str]:
     builder = spec.geometry["builder"]
     lines = []
     if builder in SIMULATING_BUILDERS:
-        for k, params in enumerate(stage_parameters(spec, points)):
-            try:
-                validate_params(params)
-            except InvalidInputError as err:
-                raise SceneFileError(f"stages[{k}] ({spec.stages[k].name})", str(err)) from None
+        _check_stages(spec, stage_parameters(spec, points), validate_params)
         chunk, stage_steps = plan(spec)
         disks = f"disks prepared by {builder} when the job runs (not checked here)"
     else:
@@ -175,14 +170,7 @@ SCALAR_OBSERVABLES = ("kinetic_energy", "potential_energy", "total_energy", "ene
                       "bridges_ruptured")
 
 
-def _own_files(batch: int) -> set[str]:
-    """The names a job writes into its folder."""
-    xyz = {"snapshots.xyz"} if batch == 1 else {f"snapshots_{k}.xyz" for k in range(batch)}
-    return xyz | {"run.h5", "checkpoint.npz", checkpoint.previous_path("checkpoint.npz"),
-                  "scene.toml", "summary.json", LAST_GOOD, LOG}
-
-
-def _check_folder(out_dir: str, batch: int, resume: bool, force: bool) -> None:
+def _check_folder(out_dir: str, resume: bool, force: bool) -> None:
     """Refuse to write into a folder that holds anything, unless resuming or told to."""
     if resume or not os.path.exists(out_dir):
         return
@@ -239,8 +227,6 @@ def _extended(spec: SceneSpec, meta: dict, used: str, stage: int, done_in_stage:
         stage, done_in_stage = last, old_steps
     notes.append(f"extending stage '{spec.stages[last].name}' from t = "
                  f"{old.stages[last].duration:g} to {spec.stages[last].duration:g}")
-    with open(os.path.join(os.path.dirname(used), "scene.toml"), "w") as f:
-        f.write(dumps(spec))
     return stage, done_in_stage
 
 
@@ -262,7 +248,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     points, boundary, particles, scene, params_by_stage, chunk, stage_steps = _checked(spec)
     max_sc = max(float(np.max(np.asarray(p.rupture_separation))) for p in params_by_stage)
     batch = len(points)
-    _check_folder(out_dir, batch, resume, force)
+    _check_folder(out_dir, resume, force)
     ckpt_path = os.path.join(out_dir, "checkpoint.npz")
     h5_path = os.path.join(out_dir, "run.h5")
     xyz_paths = ([os.path.join(out_dir, "snapshots.xyz")] if batch == 1 else
@@ -295,7 +281,10 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         _verify_outputs(h5_path, xyz_paths, meta, used)
         writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="a",
                                     replica_parameters=points)
-        writer.file["parameters/wetjax"].attrs["scene_toml"] = toml_text  # (an extended file)
+        if meta.get("scene_toml") != toml_text:  # extended: the run's file is now this one
+            writer.file["parameters/wetjax"].attrs["scene_toml"] = toml_text
+            with open(files["scene"], "w") as f:
+                f.write(toml_text)
         writer.truncate(meta["h5md_counts"])
         for path, size in zip(xyz_paths, meta["xyz_bytes"], strict=True):
             with open(path, "r+") as f:
@@ -335,8 +324,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     ckpt_every = spec.output.get("checkpoint_every", 0)
     where = {"stage": stage, "done": done_in_stage, "chunks": 0, "rows": 0,
              "clock": started, "start": started}
-    log_path = os.path.join(out_dir, LOG)
-    log = open(log_path, "a" if resume else "w")
+    log = open(files["log"], "a" if resume else "w")
     scalars = [n for n in spec.record if n in SCALAR_OBSERVABLES]
     if resume:
         log.write(f"# resumed at step {sum(stage_steps[:stage]) + done_in_stage} from {used}; "

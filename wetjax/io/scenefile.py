@@ -77,6 +77,12 @@ class Stage:
     duration: float
     parameters: dict = field(default_factory=dict)
 
+    def sets(self, key: str) -> bool:
+        """Whether this stage overrides the parameter ``key`` (``tilt_deg`` and ``tilt`` are one
+        parameter)."""
+        names = {"tilt", "tilt_deg"} if key in ("tilt", "tilt_deg") else {key}
+        return bool(names & self.parameters.keys())
+
 
 @dataclass(frozen=True)
 class SceneSpec:
@@ -310,15 +316,12 @@ def from_dict(data: dict) -> SceneSpec:
             # dt would end its replicas at different times
             raise SceneFileError(where, "dt cannot be swept: the replicas of one batch take the "
                                  "same steps; run one job per dt")
-        if key != "seed" and stages:
-            name = "tilt" if key == "tilt_deg" else key
-            first = stages[0]
-            if name in first.parameters or (name == "tilt" and "tilt_deg" in first.parameters):
-                # stage overrides accumulate: from the first stage that sets a field on, every
-                # stage runs with the set value, so this sweep would change nothing
-                raise SceneFileError(where, f"the first stage ({first.name}) sets {key} itself, "
-                                     "and later stages inherit it, so the sweep would change "
-                                     "nothing; remove it from that stage or sweep another field")
+        if key != "seed" and stages and stages[0].sets(key):
+            # stage overrides accumulate: from the first stage that sets a field on, every stage
+            # runs with the set value, so this sweep would change nothing
+            raise SceneFileError(where, f"the first stage ({stages[0].name}) sets {key} "
+                                 "itself, and later stages inherit it, so the sweep would change "
+                                 "nothing; remove it from that stage or sweep another field")
 
     spec = SceneSpec(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
                      integrator=integrator, dtype=dtype, geometry=dict(geometry),

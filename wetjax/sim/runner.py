@@ -34,7 +34,7 @@ from ..model.forces import SMOOTH_CUTOFF_WIDTHS
 from ..model.parameters import Params, max_value, validate_params
 from ..model.particles import Particles, validate_particles
 from ..model.scene import Scene
-from . import advance, evaluate, layouts, neighbors, sharding
+from . import advance, evaluate, layouts, neighbors, observables, sharding
 from .recording import NOTHING, Record, concat, observe, up_to
 from .state import Books, SimState
 
@@ -99,17 +99,16 @@ def validate_input(scene, particles_seq, params, skin, check_dt) -> None:
             raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
 
 
-def _cold_near_onset(scene: Scene, derivatives, position, velocity, radius, slots, dt):
+def _cold_near_onset(g: evaluate.PairGeometry, derivatives, velocity, dt):
     """Gear's third and fourth derivatives set to zero (a cold start) for every disk with a
     contact whose overlap is smaller than the relative motion of its pair in one step.
 
     b = da/dt and c = d2a/dt2 come from the force law's derivatives at t = 0; near contact onset
-    those grow without bound (c ~ delta^-1.5 for alpha = 0.5: ~5e10 for the 1e-16 round-off
-    overlaps of a regular pile), but they describe the law only over a distance ~delta, which
-    the first step leaves. Extrapolated over the step they throw the disk off (two disks
-    separating from an overlap of 1e-10 ended 2e-2 off free flight after 100 steps); a cold
-    start is exact to the integrator's order there."""
-    g = evaluate.pair_geometry(scene.boundary, position, radius, slots)
+    those grow without bound (c ~ delta^-1.5 for alpha = 0.5: ~7e9 for the 1e-16 round-off
+    overlaps of the gap-0 and gap-0.2 piles), but they describe the law only over a distance
+    ~delta, which the first step leaves. Extrapolated over the step they throw the disk off
+    (docs/design.md, "Gear's start near contact onset"); a cold start is exact to the
+    integrator's order there. ``g``: the geometry at t = 0."""
     a = derivatives[2]
     j = g.partner
     rel = []
@@ -145,8 +144,8 @@ def _assemble(
     bridges = None
     ruptures = None
     slots = neighbors.slots(radius, mobile, nbrs.idx)
+    g = evaluate.pair_geometry(scene.boundary, position, radius, slots)
     if scene.bridges is not None:
-        g = evaluate.pair_geometry(scene.boundary, position, radius, slots)
         bridges = (g.active & (g.r <= g.contact)).T  # disks in contact start bridged
         ruptures = jnp.zeros(position.shape[0], jnp.int32)
 
@@ -159,8 +158,7 @@ def _assemble(
 
     derivatives = scene.integrator.initial_derivatives(acceleration, position, velocity)
     if scene.integrator.order > 3:
-        derivatives = _cold_near_onset(scene, derivatives, position, velocity, radius, slots,
-                                       params.dt)
+        derivatives = _cold_near_onset(g, derivatives, velocity, params.dt)
     state = SimState(
         derivatives=derivatives.astype(dtype),
         radius=radius,
@@ -510,20 +508,20 @@ def chunk_length(steps: int, record: Record, chunk_steps: int) -> int:
     return max(unit, (chunk_steps // unit) * unit)
 
 
-@jax.jit
-def _spread(velocity, mobile, mass):
+def _spread(state: SimState):
     """Twice the largest speed of a mobile disk relative to the mobile disks' centre of mass:
-    a bound on any two disks' relative speed (per replica under vmap)."""
-    w = (mobile * mass)[:, None]
-    drift = jnp.sum(w * velocity, axis=0) / jnp.maximum(jnp.sum(w), 1e-300)
-    dv = jnp.where(mobile[:, None], velocity - drift, 0.0)
+    a bound on any two disks' relative speed."""
+    drift = observables.center_of_mass_velocity(None, state, None)
+    dv = jnp.where(state.mobile[:, None], state.velocity - drift, 0.0)
     return 2.0 * jnp.sqrt(jnp.max(jnp.sum(dv * dv, axis=-1)))
+
+
+_SPREAD = {False: jax.jit(_spread), True: jax.jit(jax.vmap(_spread))}
 
 
 def _relative_speed_bound(state: SimState) -> float:
     """The largest relative speed two disks of any replica can have (host float)."""
-    fn = jax.vmap(_spread) if state.batched else _spread
-    return float(np.max(np.asarray(fn(state.velocity, state.mobile, state.mass))))
+    return float(np.max(np.asarray(_SPREAD[state.batched](state))))
 
 
 def run(
