@@ -62,7 +62,17 @@ _PUBLIC = {
     "observables": ("sim.observables", None),
     "sharding": ("sim.sharding", None),
     "Record": ("sim.recording", "Record"),
+    "Average": ("sim.averaging", "Average"),
+    "Averages": ("sim.averaging", "Averages"),
+    "Bins": ("sim.averaging", "Bins"),
+    "Histogram": ("sim.averaging", "Histogram"),
+    "Autocorrelation": ("sim.averaging", "Autocorrelation"),
     "RunResult": ("sim.runner", "RunResult"),
+    "replicate": ("sim.runner", "replicate"),
+    "ramp": ("studies.ramps", "ramp"),
+    "ramp_values": ("studies.ramps", "ramp_values"),
+    "steady": ("studies.steady", "steady"),
+    "phase": ("studies.steady", "phase"),
     "check_run": ("sim.runner", "check_run"),
     "initial_state": ("sim.runner", "initial_state"),
     "initial_states": ("sim.runner", "initial_states"),
@@ -76,6 +86,9 @@ _PUBLIC = {
     "statics": ("studies.statics", None),
     "theory": ("studies.theory", None),
     "yielding": ("studies.yielding", None),
+    "ramps": ("studies.ramps", None),
+    "steady_states": ("studies.steady", None),
+    "averaging": ("sim.averaging", None),
 }
 _LAYERS = ("model", "sim", "studies", "io", "parallel", "errors", "cli")
 

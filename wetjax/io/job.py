@@ -35,6 +35,7 @@ from ..errors import (
 )
 from ..model.boundaries import tallest
 from ..model.parameters import Params, validate_params
+from ..sim.averaging import Averager
 from ..sim.recording import concat
 from ..sim.runner import DEFAULT_SKIN, Progress, initial_state, initial_states, run, validate_input
 from . import checkpoint, outputs
@@ -128,6 +129,15 @@ def _checked(spec: SceneSpec):
     _check_stages(spec, params_by_stage,
                   lambda params: validate_input(scene, seq, params, DEFAULT_SKIN, True))
     chunk, stage_steps = plan(spec)
+    average, averaged = spec.averaging()
+    for k, stage in enumerate(spec.stages):
+        if average is not None and stage.source in averaged:
+            _check_stages(spec, [params_by_stage[k]],
+                          lambda p, k=k: average.check(scene, stage_steps[k]))
+            if stage_steps[k] % average.sample_every or chunk % average.sample_every:
+                raise SceneFileError(f"stages[{k}] ({stage.name})", f"its {stage_steps[k]} steps "
+                                     f"and the chunks of {chunk} steps must be whole numbers of "
+                                     f"average.sample_every = {average.sample_every} steps")
     return points, boundary, particles, scene, params_by_stage, chunk, stage_steps
 
 
@@ -314,6 +324,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         with open(files["scene"], "w") as f:
             f.write(toml_text)
 
+    average, averaged = spec.averaging()
+    averaging_state = meta.get("averager") if resume else None
     n_disks = state.n * max(batch, 1)
     total = sum(stage_steps)
     started = time.perf_counter()
@@ -372,6 +384,9 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         last = stage == len(stage_steps) - 1 and done_in_stage == steps
         if (xyz_every and global_step % xyz_every == 0) or last:
             write_frame(state)
+        averager = where.get("averager")
+        if averager is not None:
+            writer.averages(averager.pop_fresh(), spec.stages[stage].source)
         if (ckpt_every and global_step % ckpt_every == 0) or last:
             sync_outputs()
             next_stage, next_done = position(stage, done_in_stage)
@@ -379,7 +394,10 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                 "scene_toml": toml_text, "stage": next_stage,
                 "done_in_stage": next_done, "global_step": global_step,
                 "h5md_counts": writer.counts(),
-                "xyz_bytes": [os.path.getsize(p) for p in xyz_paths]}, keep_previous=True)
+                "xyz_bytes": [os.path.getsize(p) for p in xyz_paths],
+                # the open windows of a stage that goes on after this checkpoint
+                "averager": (averager.pack() if averager is not None and next_stage == stage
+                             else None)}, keep_previous=True)
         now = time.perf_counter()
         rate = (done_in_stage - where["logged"]) * n_disks
         values = [float(np.max(np.asarray(recs[n])[..., -1])) for n in scalars if n in recs]
@@ -426,9 +444,20 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             where["origin"] = int(np.max(np.asarray(state.step))) - where["done"]
             where["rows"] = 0
             where["logged"] = where["done"]
+            where["averager"] = None
+            if average is not None and spec.stages[stage].source in averaged:
+                where["averager"] = averager = Averager(
+                    scene, average, where["origin"],
+                    np.asarray(state.time) - where["done"] * np.asarray(
+                        params_by_stage[stage].dt), np.asarray(params_by_stage[stage].dt),
+                    batch if batch > 1 else None)
+                if averaging_state is not None and where["done"]:
+                    averager.restore(averaging_state)  # the open windows at the checkpoint
+                averaging_state = None
             try:
                 state = run(scene, state, params_by_stage[stage], left, record,
-                            chunk_steps=chunk, progress=bar, on_chunk=after_chunk).state
+                            chunk_steps=chunk, progress=bar, on_chunk=after_chunk,
+                            average=where["averager"]).state
             except FlowTooFastError as err:
                 failed(err, f"the flow outgrew the time step (disks at relative speeds up to "
                             f"{err.speed:.3g}; run on with dt <= {err.safe_dt:.3g})")

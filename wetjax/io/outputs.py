@@ -43,6 +43,8 @@ TIME_UNIT = "t0"
 VELOCITY_UNIT = "d t0-1"
 ENERGY_UNIT = "fLB d"
 STRESS_UNIT = "fLB d-1"  # force per length: the stress of a 2D system
+POWER_UNIT = "fLB d t0-1"
+RATE_UNIT = "t0-1"  # per unit time (ruptures per disk, shear rate; flow rate: disks per t0)
 UNIT_LEGEND = ("d = mean disk diameter; m0 = mass of a disk of unit area; fLB = the capillary "
                "force f_LB; t0 = sqrt(d m0 / fLB) (thesis section 1.2.4)")
 OBSERVABLE_UNITS = {
@@ -54,6 +56,11 @@ OBSERVABLE_UNITS = {
     "profile_velocity": VELOCITY_UNIT,
     "stress": STRESS_UNIT, "stress_kinetic": STRESS_UNIT, "stress_static": STRESS_UNIT,
     "profile_stress": STRESS_UNIT,
+    # averaged quantities (wetjax.Average) not recordable as observables
+    "downhill_velocity": VELOCITY_UNIT, "delta_vy": VELOCITY_UNIT,
+    "power_injected": POWER_UNIT, "power_dissipated": POWER_UNIT,
+    "rupture_rate": RATE_UNIT, "profile_rupture_rate": RATE_UNIT,
+    "profile_shear_rate": RATE_UNIT, "flow_rate": RATE_UNIT,
 }  # the others (bridge counts, area fractions) are dimensionless: no unit attribute
 
 
@@ -282,6 +289,43 @@ class H5MDWriter:
                              int(np.max(steps[..., t])), float(np.max(time[..., t])),
                              OBSERVABLE_UNITS.get(name))
 
+    def averages(self, averages, stage: str = "") -> None:
+        """Append the finished windows of an :class:`~wetjax.sim.averaging.Averages`: for every
+        quantity ``q`` the series ``average_q`` (window means) and ``average_q_error``
+        (standard errors from the block averages), and ``average_q_std`` for directly averaged
+        quantities; time and step are the window ends. Attributes say the window, blocks, sample
+        interval, the stage, profile bin centres and histogram edges."""
+        if averages is None or not averages.windows:
+            return
+        steps = np.asarray(averages.step_end)
+        time = np.asarray(averages.time_end)
+        batched = averages.batched
+        obs = self.file["observables"]
+        for name in averages.mean:
+            unit = OBSERVABLE_UNITS.get(name)
+            for kind, store in (("", averages.mean), ("_error", averages.error),
+                                ("_std", averages.std)):
+                if name not in store:
+                    continue
+                series = f"average_{name}{kind}"
+                value = np.asarray(store[name], float)
+                for t in range(steps.shape[-1]):
+                    v = value[:, t] if batched else value[t]
+                    self._series(obs, series, v, int(np.max(steps[..., t])),
+                                 float(np.max(time[..., t])), unit)
+                g = obs[series]
+                g.attrs.update({"window_steps": averages.average.window,
+                                "blocks": averages.average.blocks,
+                                "sample_every": averages.average.sample_every})
+                if stage:
+                    g.attrs["stages"] = " | ".join(sorted(
+                        set(str(g.attrs.get("stages", "")).split(" | ")) - {""} | {stage}))
+                if averages.centers is not None and name.startswith("profile_"):
+                    g.attrs["bin_centers"] = np.asarray(averages.centers, float)
+                    g.attrs["bin_axis"] = "xy"[averages.average.bins.axis]
+                if name in averages.edges and averages.edges[name] is not None:
+                    g.attrs["edges"] = np.asarray(averages.edges[name], float)
+
     def counts(self) -> dict:
         """Number of stored frames and observable rows (saved in checkpoints for resume)."""
         return {path: int(grp["step"].shape[0]) for path, grp in self._all_series()}
@@ -336,6 +380,26 @@ def read_h5md(path: str, replica: int | None = None) -> tuple[list[dict], dict]:
         if records:
             records["time"] = next(iter(f["observables"].values()))["time"][()]
     return frames, records
+
+
+def read_averages(path: str) -> dict:
+    """The window averages of an H5MD file: {quantity: {"time", "step", "mean", "error"[,
+    "std"], and the attributes (bin_centers, edges, window_steps, ...)}}."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        obs = f["observables"]
+        for series in obs:
+            if not series.startswith("average_") or series.endswith(("_error", "_std")):
+                continue
+            name = series[len("average_"):]
+            g = obs[series]
+            entry = {"time": g["time"][()], "step": g["step"][()], "mean": g["value"][()],
+                     **{k: g.attrs[k] for k in g.attrs}}
+            for kind in ("error", "std"):
+                if f"{series}_{kind}" in obs:
+                    entry[kind] = obs[f"{series}_{kind}"]["value"][()]
+            out[name] = entry
+    return out
 
 
 def _version() -> str:

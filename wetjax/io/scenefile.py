@@ -61,7 +61,8 @@ BUILDERS = {
     "dense_packing": protocols.dense_packing,
     "from_xyz": outputs.configuration_from_xyz,
 }
-TABLES = ("scene", "geometry", "forces", "parameters", "stages", "record", "output", "sweep")
+TABLES = ("scene", "geometry", "forces", "parameters", "stages", "record", "output", "sweep",
+          "average")
 SCENE_KEYS = {"name": str, "description": str, "integrator": str, "dtype": str}
 FORCE_KEYS = {"repulsion": str, "bridges": str, "drag": bool, "damping": bool,
               "body_forces": list}
@@ -76,6 +77,16 @@ class Stage:
     name: str
     duration: float
     parameters: dict = field(default_factory=dict)
+    # a plateau of a ramp stage: the ramp's table ({name, parameter, start, stop, step, dwell,
+    # parameters}) and the plateau's index; plain stages have None and -1
+    ramp: dict | None = None
+    plateau: int = -1
+
+    @property
+    def source(self) -> str:
+        """The name of the scene file's stage this stage comes from (a ramp's name for its
+        plateaus)."""
+        return self.ramp["name"] if self.ramp else self.name
 
     def sets(self, key: str) -> bool:
         """Whether this stage overrides the parameter ``key`` (``tilt_deg`` and ``tilt`` are one
@@ -101,6 +112,7 @@ class SceneSpec:
     record_every: int = 0
     output: dict = field(default_factory=dict)
     sweep: dict = field(default_factory=dict)
+    average: dict = field(default_factory=dict)
 
     def build(self, seed: int | None = None):
         """(particles, boundary) from the geometry builder (``seed`` overrides the file's)."""
@@ -125,6 +137,18 @@ class SceneSpec:
 
     def params(self) -> Params:
         return Params(**_params_fields(self.parameters))
+
+    def averaging(self):
+        """(the file's :class:`~wetjax.sim.averaging.Average`, the names of the stages it
+        averages), or (None, ()) without an ``[average]`` table."""
+        if not self.average:
+            return None, ()
+        return build_average(self.average), tuple(self.averaged_stages())
+
+    def averaged_stages(self) -> list[str]:
+        if not self.average:
+            return []
+        return list(self.average.get("stages", [self.stages[-1].source]))
 
     def stage_params(self) -> list[Params]:
         """The parameters in force during each stage (overrides accumulate)."""
@@ -151,9 +175,21 @@ class SceneSpec:
         out["geometry"] = dict(self.geometry)
         out["forces"] = dict(self.forces)
         out["parameters"] = dict(self.parameters)
-        out["stages"] = [{"name": s.name, "duration": s.duration,
-                          **({"parameters": dict(s.parameters)} if s.parameters else {})}
-                         for s in self.stages]
+        out["stages"] = []
+        for s in self.stages:
+            if s.ramp is None:
+                out["stages"].append({"name": s.name, "duration": s.duration,
+                                      **({"parameters": dict(s.parameters)} if s.parameters
+                                         else {})})
+            elif s.plateau == 0:  # a ramp is written once, as the file had it
+                r = dict(s.ramp)
+                table = {"name": r.pop("name"), "dwell": r.pop("dwell"),
+                         "ramp": {k: r[k] for k in ("parameter", "start", "stop", "step")}}
+                if r.get("parameters"):
+                    table["parameters"] = dict(r["parameters"])
+                out["stages"].append(table)
+        if self.average:
+            out["average"] = dict(self.average)
         if self.record:
             out["record"] = {"observables": list(self.record), "every": self.record_every}
         if self.output:
@@ -267,10 +303,13 @@ def from_dict(data: dict) -> SceneSpec:
         where = f"stages[{k}]"
         if not isinstance(st, dict):
             raise SceneFileError(where, "must be a table")
+        if "ramp" in st:
+            stages.extend(_ramp_stages(st, k))
+            continue
         for key in st:
             if key not in ("name", "duration", "parameters"):
-                raise SceneFileError(f"{where}.{key}",
-                                     "unknown key; allowed: ['name', 'duration', 'parameters']")
+                raise SceneFileError(f"{where}.{key}", "unknown key; allowed: ['name', "
+                                     "'duration', 'parameters'] (or 'ramp' and 'dwell')")
         duration = st.get("duration")
         if isinstance(duration, bool) or not isinstance(duration, int | float) or not (
                 math.isfinite(duration) and duration > 0):
@@ -323,12 +362,129 @@ def from_dict(data: dict) -> SceneSpec:
                                  "itself, and later stages inherit it, so the sweep would change "
                                  "nothing; remove it from that stage or sweep another field")
 
+    names = [st.source for st in stages if st.plateau <= 0]  # one per stage of the file
+    if len(set(names)) != len(names):
+        raise SceneFileError("stages", "stage names must be unique (the [average] table and "
+                             "the outputs refer to stages by name)")
+    average = _check_table(data, "average")
+    if average:
+        _speak("average", build_average, average)
+        for name in average.get("stages", []):
+            if name not in names:
+                raise SceneFileError("average.stages", f"no stage named {name!r}; stages: "
+                                     f"{sorted(set(names))}")
+        spec_record_every = int(every)
+        se = average.get("sample_every", 10)
+        if spec_record_every and spec_record_every % se:
+            raise SceneFileError("record.every", f"must be a multiple of average.sample_every "
+                                 f"({se}) when averaging")
+
     spec = SceneSpec(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
                      integrator=integrator, dtype=dtype, geometry=dict(geometry),
                      forces=dict(force_table), parameters=dict(parameters),
                      stages=tuple(stages), record=record, record_every=int(every),
-                     output=dict(output), sweep={k: list(v) for k, v in sweep.items()})
+                     output=dict(output), sweep={k: list(v) for k, v in sweep.items()},
+                     average=dict(average))
     return spec
+
+
+RAMP_KEYS = ("parameter", "start", "stop", "step")
+
+
+def _ramp_stages(st: dict, k: int) -> list[Stage]:
+    """The plateaus of a ramp stage ``{name, ramp = {parameter, start, stop, step}, dwell,
+    parameters}``: one stage of ``dwell`` time units per value, each checked as a parameter."""
+    from ..studies.ramps import ramp_values
+
+    where = f"stages[{k}]"
+    for key in st:
+        if key not in ("name", "ramp", "dwell", "parameters"):
+            raise SceneFileError(f"{where}.{key}", "unknown key of a ramp stage; allowed: "
+                                 "['name', 'ramp', 'dwell', 'parameters']")
+    ramp = st["ramp"]
+    if not isinstance(ramp, dict):
+        raise SceneFileError(f"{where}.ramp", "must be a table {parameter, start, stop, step}")
+    for key in ramp:
+        if key not in RAMP_KEYS:
+            raise SceneFileError(f"{where}.ramp.{key}", f"unknown key; allowed: {list(RAMP_KEYS)}")
+    for key in RAMP_KEYS:
+        if key not in ramp:
+            raise SceneFileError(f"{where}.ramp.{key}", "missing")
+    name = ramp["parameter"]
+    if name == "dt":
+        raise SceneFileError(f"{where}.ramp.parameter", "dt cannot be ramped")
+    if name not in Params._fields and name != "tilt_deg":
+        raise SceneFileError(f"{where}.ramp.parameter",
+                             f"{name!r} is not a parameter; allowed: "
+                             f"{sorted(set(Params._fields) - {'dt'} | {'tilt_deg'})}")
+    values = _speak(f"{where}.ramp", ramp_values, ramp["start"], ramp["stop"], ramp["step"])
+    dwell = st.get("dwell")
+    if isinstance(dwell, bool) or not isinstance(dwell, int | float) or not (
+            math.isfinite(dwell) and dwell > 0):
+        raise SceneFileError(f"{where}.dwell", f"must be a time > 0 per plateau, got {dwell!r}")
+    overrides = st.get("parameters", {})
+    _check_parameters(overrides, f"{where}.parameters")
+    if name in overrides or (name in ("tilt", "tilt_deg") and
+                             {"tilt", "tilt_deg"} & overrides.keys()):
+        raise SceneFileError(f"{where}.parameters.{name}", "is the ramped parameter")
+    title = str(st.get("name", f"stage {k}"))
+    table = {"name": title, "parameter": name, "start": ramp["start"], "stop": ramp["stop"],
+             "step": ramp["step"], "dwell": float(dwell), "parameters": dict(overrides)}
+    out = []
+    for j, v in enumerate(values):
+        value = float(v)
+        _check_parameters({name: value}, f"{where}.ramp (plateau {j}: {name} = {value:g})")
+        out.append(Stage(f"{title} [{name}={value:.6g}]", float(dwell),
+                         {**overrides, name: value}, table, j))
+    return out
+
+
+def _construct(key: str, cls, kwargs: dict):
+    """``cls(**kwargs)`` for a table of the file: unknown keys and invalid values named."""
+    import dataclasses
+
+    allowed = [f.name for f in dataclasses.fields(cls)]
+    for k in kwargs:
+        if k not in allowed:
+            raise SceneFileError(f"{key}.{k}", f"unknown key; allowed: {allowed}")
+    return _speak(key, lambda: cls(**kwargs))
+
+
+def build_average(table: dict):
+    """The :class:`~wetjax.sim.averaging.Average` of an ``[average]`` table: quantities,
+    sample_every, window (steps), blocks, bins = {axis, width, origin, extent, subtract_drift},
+    histograms = [{quantity, bins, range, max_count}], autocorrelation = {quantity, max_lag},
+    stages (names; default the last stage)."""
+    from ..sim import averaging
+
+    allowed = {"quantities", "sample_every", "window", "blocks", "bins", "histograms",
+               "autocorrelation", "stages"}
+    for key in table:
+        if key not in allowed:
+            raise SceneFileError(f"average.{key}", f"unknown key; allowed: {sorted(allowed)}")
+    if not isinstance(table.get("bins", {}), dict):
+        raise SceneFileError("average.bins", "must be a table {axis, width, origin, extent, "
+                             "subtract_drift}")
+    bins = _construct("average.bins", averaging.Bins, table.get("bins", {}))
+    hists = []
+    for j, h in enumerate(table.get("histograms", [])):
+        if not isinstance(h, dict):
+            raise SceneFileError(f"average.histograms[{j}]", "must be a table")
+        h = dict(h)
+        if "range" in h:
+            h["range"] = tuple(h["range"])
+        hists.append(_construct(f"average.histograms[{j}]", averaging.Histogram, h))
+    auto = table.get("autocorrelation")
+    if auto is not None:
+        if not isinstance(auto, dict):
+            raise SceneFileError("average.autocorrelation", "must be a table {quantity, max_lag}")
+        auto = _construct("average.autocorrelation", averaging.Autocorrelation, auto)
+    stages = table.get("stages", [])
+    if not isinstance(stages, list) or not all(isinstance(x, str) for x in stages):
+        raise SceneFileError("average.stages", "must be a list of stage names")
+    return _speak("average", lambda: averaging.Average(
+        tuple(table.get("quantities", ())), table.get("sample_every", 10),
+        table.get("window", 10_000), table.get("blocks", 10), bins, tuple(hists), auto))
 
 
 def loads(text: str) -> SceneSpec:

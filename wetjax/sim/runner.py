@@ -13,6 +13,7 @@ protocols of several parameter stages). ``simulate`` is the same dynamics as one
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import time as _time
 from collections.abc import Sequence
@@ -34,7 +35,8 @@ from ..model.forces import SMOOTH_CUTOFF_WIDTHS
 from ..model.parameters import Params, max_value, validate_params
 from ..model.particles import Particles, validate_particles
 from ..model.scene import Scene
-from . import advance, evaluate, layouts, neighbors, observables, sharding
+from . import advance, averaging, evaluate, layouts, neighbors, observables, sharding
+from .averaging import Average, Averager, Averages
 from .recording import NOTHING, Record, concat, observe, up_to
 from .state import Books, SimState
 
@@ -339,6 +341,55 @@ def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_nam
     return chunk
 
 
+def _averaged_chunk_fn(scene: Scene, record: Record, average: Average, n_records: int,
+                       every: int, n_slots: int, axis_name, checked: bool = False):
+    """A chunk of ``n_records`` record intervals of ``every`` steps that also samples
+    ``average`` every ``average.sample_every`` steps into per-block sums.
+
+    ``chunk(state, params, ring, done, first_block) -> (state, records, sums, ring)``: ``done``
+    samples were taken before this chunk, ``first_block`` is the block of its first sample; both
+    are traced (no recompilation per chunk) and shared by a batch, so the block slot a sample
+    goes to is one dynamic index for all replicas."""
+    advance_fn = advance.make_advance(scene, axis_name=axis_name, checked=checked)
+    sampler = averaging.make_sampler(scene, average)
+    se = average.sample_every
+    per_interval = every // se
+    spb = average.samples_per_block
+
+    def chunk(state, params, ring, done, first_block):
+        acc = averaging.empty_accumulators(scene, average, state, params, n_slots)
+
+        def one_sample(carry, k):
+            state, acc, ring, previous = carry
+            state = advance_fn(state, params, se)
+            slot = (done + k) // spb - first_block  # sample done + k + 1 (1-based)
+            acc, ring = sampler(acc, ring, state, params, previous, slot)
+            return (state, acc, ring, averaging.clock_of(state)), None
+
+        def interval(carry, r):
+            carry = jax.lax.scan(one_sample, carry, r * per_interval + jnp.arange(per_interval))[0]
+            return carry, observe(scene, record, carry[0], params)
+
+        carry = (state, acc, ring, averaging.clock_of(state))
+        carry, recs = jax.lax.scan(interval, carry, jnp.arange(n_records))
+        state, acc, ring, _ = carry
+        return state, recs, acc, ring
+
+    return chunk
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_averaged_chunk(scene: Scene, record: Record, average: Average, n_records: int,
+                             every: int, n_slots: int, param_axes, checked: bool = False):
+    if param_axes is None:
+        return jax.jit(_averaged_chunk_fn(scene, record, average, n_records, every, n_slots,
+                                          None, checked))
+    chunk = _averaged_chunk_fn(scene, record, average, n_records, every, n_slots, BATCH_AXIS,
+                               checked)
+    return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes, 0, None, None),
+                            axis_name=BATCH_AXIS))
+
+
 @functools.lru_cache(maxsize=128)
 def _compiled_chunk(scene: Scene, record: Record, n_records: int, every: int, param_axes,
                     checked: bool = False):
@@ -412,10 +463,12 @@ def check_run(state: SimState) -> None:
 
 
 class RunResult(NamedTuple):
-    """Final state and host-side records (leading axes: [batch,] record)."""
+    """Final state, host-side records (leading axes: [batch,] record) and the time averages of
+    an ``average`` (:class:`~wetjax.sim.averaging.Averages`; None without)."""
 
     state: SimState
     records: dict
+    averages: Averages | None = None
 
     def __getitem__(self, key):  # result["kinetic_energy"]
         if isinstance(key, str):
@@ -437,7 +490,42 @@ def reallocate(scene: Scene, state: SimState, extra_capacity: int) -> tuple[SimS
     return state.replace(neighbors=nbrs, bridges=mask, reference_position=state.position), extra
 
 
+def replicate(scene: Scene, state: SimState | Sequence[SimState],
+              copies: int | None = None) -> SimState:
+    """A batch built from evolved states (not from configurations): ``copies`` copies of one
+    unbatched state, or a sequence of unbatched states of ``scene`` (replicas picked from
+    earlier runs). Bridges (stretched ones included), counters and clocks are kept as they are,
+    where ``initial_states`` would rebuild the bridges from contacts and drop stretched ones. A
+    sequence gets one common neighbour capacity, each list rebuilt at its own positions."""
+    if isinstance(state, SimState):
+        if state.batched:
+            raise InvalidInputError("replicate() takes an unbatched state (it is batched already)")
+        if isinstance(copies, bool) or not isinstance(copies, int | np.integer) or copies < 1:
+            raise InvalidInputError(f"copies must be an integer >= 1, got {copies!r}")
+        return jax.tree_util.tree_map(lambda x: jnp.stack([x] * int(copies)), state)
+    states = list(state)
+    if copies is not None:
+        raise InvalidInputError("pass copies only with a single state")
+    if not states or any((not isinstance(s, SimState)) or s.batched for s in states):
+        raise InvalidInputError("replicate() takes an unbatched state or a non-empty sequence "
+                                "of unbatched states")
+    if len({(s.n, s.cutoff, s.skin, s.bridges is None) for s in states}) > 1:
+        raise InvalidInputError("these states cannot form one batch: they differ in disk "
+                                "number, neighbour cutoff, skin or wetness")
+    pos = jnp.stack([s.position for s in states])
+    nbrs, _ = neighbors.allocate_common(scene.boundary, states[0].cutoff, states[0].skin, pos)
+    out = []
+    for k, s in enumerate(states):
+        lst = jax.tree_util.tree_map(lambda x, k=k: x[k], nbrs)
+        mask, lost = advance.carried_bridges(s, lst.idx)
+        if int(lost):
+            raise LostBridgeError(f"state {k}: {int(lost)} bridge(s) do not fit the common list")
+        out.append(s.replace(neighbors=lst, bridges=mask, reference_position=s.position))
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *out)
+
+
 def _check_cutoff(scene, state, params):
+    """Raise if ``params`` need a longer interaction range than the state's list cutoff."""
     r_max = float(np.max(np.asarray(state.radius)))
     needed = interaction_range(scene, r_max, params)
     if needed > state.cutoff * (1 + 1e-12):
@@ -445,6 +533,9 @@ def _check_cutoff(scene, state, params):
             f"these parameters need an interaction range {needed:.4g} beyond the state's neighbour "
             f"cutoff {state.cutoff:.4g}: build the state with max_rupture_separation large enough"
         )
+
+
+check_cutoff = _check_cutoff
 
 
 class Progress:
@@ -534,9 +625,14 @@ def run(
     chunk_steps: int = 10_000,
     progress: bool | Progress = False,
     on_chunk=None,
+    average: Average | Averager | None = None,
 ) -> RunResult:
     """Advance ``state`` by ``steps`` steps, recording ``record`` (a :class:`wetjax.Record`;
-    None: only time and step at the end of every chunk).
+    None: only time and step at the end of every chunk) and averaging ``average`` (a
+    :class:`wetjax.Average`: time averages accumulated in the loop, returned as
+    ``result.averages``; or the :class:`~wetjax.sim.averaging.Averager` of an earlier run to
+    continue its open windows, as a resumed job does). Windows are counted from the run's first
+    step; steps after the last whole window are not reported.
 
     Batched states (from ``initial_states``) run as one vmapped program with one shared rebuild
     decision; parameters may then be 1-D arrays (one value per replica).
@@ -564,7 +660,12 @@ def run(
         raise InvalidInputError("batched params need a batched state (initial_states)")
     axes = _param_axes(params) if batched else None
     cparams = _cast_params(scene, params)
-    chunk = chunk_length(steps, record, chunk_steps)
+    averager = _averager(scene, state, params, steps, record, average)
+    if averager is None:
+        chunk = chunk_length(steps, record, chunk_steps)
+    else:
+        unit = math.lcm(every or averager.average.sample_every, averager.average.sample_every)
+        chunk = max(unit, (chunk_steps // unit) * unit)
     records: list[dict] = []
     extra = 0
     bar = progress if isinstance(progress, Progress) else Progress(
@@ -574,12 +675,26 @@ def run(
     while done < steps:
         n = min(chunk, steps - done)
         n_rec, k = (1, n) if every is None else (n // every, every)
-        new, recs = _compiled_chunk(scene, record, n_rec, k, axes)(state, cparams)
+        if averager is None:
+            def attempt(checked, n_rec=n_rec, k=k, state=state):
+                return (*_compiled_chunk(scene, record, n_rec, k, axes, checked)(state, cparams),
+                        None, None)
+        else:
+            taken, first_block = averager.chunk_arguments(int(np.max(np.asarray(state.step))))
+            n_slots = averaging.slots_in_chunk(averager.average, n // averager.average.sample_every)
+
+            def attempt(checked, n_rec=n_rec, k=k, n_slots=n_slots, taken=taken,
+                        first_block=first_block, state=state):
+                fn = _compiled_averaged_chunk(scene, record, averager.average, n_rec, k, n_slots,
+                                              axes, checked)
+                return fn(state, cparams, averager.ring, taken, first_block)
+
+        new, recs, sums, ring = attempt(False)
         overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if not overflow and np.any(np.asarray(new.failed_step) >= 0):
             # a block looked bad: re-run the chunk with every step checked (compiled only now),
             # which finds the exact step, or shows that the block was fine after all
-            new, recs = _compiled_chunk(scene, record, n_rec, k, axes, True)(state, cparams)
+            new, recs, sums, ring = attempt(True)
             overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if overflow:
             mesh = sharding.mesh_of(state)
@@ -608,6 +723,9 @@ def run(
                 "a disk moved further than the list's skin in one step, so the time step is too "
                 "large for the speeds reached; the state at the start of that chunk is attached",
                 state, concat(records, batched))
+        if averager is not None:
+            averager.add(sums, first_block)
+            averager.ring = ring
         speed = _relative_speed_bound(new)
         dt = max_value(params.dt)
         if speed * dt > FLOW_SKIN_FRACTION * new.skin:
@@ -621,7 +739,33 @@ def run(
         bar.update(n, float(np.max(np.asarray(state.time))))
         if on_chunk is not None and on_chunk(state, recs):
             break
-    return RunResult(state, concat(records, batched))
+    return RunResult(state, concat(records, batched),
+                     None if averager is None else averager.finished)
+
+
+def _averager(scene, state, params, steps, record, average) -> Averager | None:
+    """The host side of ``average`` for this run (checked against the scene and the run)."""
+    if average is None:
+        return None
+    if isinstance(average, Averager):
+        averager = average
+    elif isinstance(average, Average):
+        average.check(scene, steps)
+        batch = state.derivatives.shape[0] if state.batched else None
+        averager = Averager(scene, average, int(np.max(np.asarray(state.step))),
+                            np.asarray(state.time), np.asarray(params.dt), batch)
+    else:
+        raise InvalidInputError(f"average must be a wetjax.Average, got {type(average).__name__}")
+    spec = averager.average
+    if steps % spec.sample_every:
+        raise InvalidInputError(f"the run's {steps} steps are not a whole number of samples "
+                                f"(Average.sample_every = {spec.sample_every})")
+    if record.every is not None and record.every % spec.sample_every:
+        raise InvalidInputError(f"record.every ({record.every}) must be a multiple of "
+                                f"Average.sample_every ({spec.sample_every})")
+    if averager.ring is None and spec.autocorrelation is not None:
+        averager.ring = averaging.empty_ring(spec, state.time.dtype, averager.batch)
+    return averager
 
 
 def run_stages(
@@ -633,17 +777,21 @@ def run_stages(
     chunk_steps: int = 10_000,
     progress: bool | Progress = False,
     on_chunk=None,
+    average: Average | None = None,
 ) -> RunResult:
     """A protocol: ``stages`` = [(steps, params), ...] run one after the other with :func:`run`,
     each from the previous stage's final state (stages of 0 steps are skipped). ``record``,
     ``chunk_steps``, ``progress`` and ``on_chunk`` as for :func:`run`; the records of all stages
-    are joined."""
+    are joined. ``average`` is taken over the last stage (the measurement after the
+    preparation)."""
     records: list[dict] = []
-    for steps, params in stages:
-        if steps == 0:
-            continue
+    averages = None
+    live = [(steps, params) for steps, params in stages if steps]
+    for n, (steps, params) in enumerate(live):
+        last = n == len(live) - 1
         res = run(scene, state, params, steps, record, chunk_steps=chunk_steps,
-                  progress=progress, on_chunk=on_chunk)
+                  progress=progress, on_chunk=on_chunk, average=average if last else None)
         state = res.state
         records.append(res.records)
-    return RunResult(state, concat(records, state.batched))
+        averages = res.averages if last else averages
+    return RunResult(state, concat(records, state.batched), averages)

@@ -1,0 +1,139 @@
+"""Ramps of a control parameter with a dwell at each value (the hysteresis loops of chapters 3
+and 4: F0 stepped by 2e-4 every 1e3 time units in Fig. 4.24, the tilt in Fig. 3.10).
+
+:func:`ramp` runs plateau after plateau from the previous plateau's final state, averages each
+plateau with an :class:`~wetjax.sim.averaging.Average`, classifies its last window
+(:func:`wetjax.studies.steady.phase`) and tests it for drift; the transition is where the
+classification flips. A batched state runs several seeds and several ramps (a 2-D ``values``
+array, one column per replica) as one vmapped program.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..model.parameters import Params, validate_params
+from ..model.scene import Scene
+from ..sim.averaging import Average, Averages
+from . import steady as steady_mod
+
+
+def _runner():
+    from ..sim import runner  # the step's modules, loaded when a ramp runs
+
+    return runner
+
+
+def ramp_values(start: float, stop: float, step: float) -> np.ndarray:
+    """The plateau values start, start + step, ... up to stop (inclusive within 1e-9 step); a
+    zero step, or one that points away from ``stop``, is refused."""
+    for name, v in (("start", start), ("stop", stop), ("step", step)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise InvalidInputError(f"ramp {name} must be a finite number, got {v!r}")
+    if step == 0:
+        raise InvalidInputError("a ramp needs a step != 0")
+    if (stop - start) * step < 0:
+        raise InvalidInputError(f"a ramp from {start:g} to {stop:g} needs a step of the sign of "
+                                f"{stop - start:g}, got {step:g}")
+    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    return start + step * np.arange(n)
+
+
+def ramp_parameters(params: Params, field: str, values) -> list[Params]:
+    """The parameters of every plateau (``values``: 1-D, or 2-D (plateaus, replicas)); each
+    checked by ``validate_params`` under the ramp's name. ``tilt_deg`` ramps the tilt in
+    degrees."""
+    if field == "dt":
+        raise InvalidInputError("dt cannot be ramped: a plateau's length is a number of steps")
+    name = "tilt" if field == "tilt_deg" else field
+    if name not in Params._fields:
+        raise InvalidInputError(f"ramp: {field!r} is not a Params field; choose from "
+                                f"{list(Params._fields)} or tilt_deg")
+    values = np.asarray(values, float)
+    if values.ndim not in (1, 2) or values.shape[0] < 1:
+        raise InvalidInputError("ramp values must be 1-D (plateaus) or 2-D (plateaus, replicas)")
+    out = []
+    for k, v in enumerate(values):
+        v = np.radians(v) if field == "tilt_deg" else v
+        p = params.replace(**{name: float(v) if np.ndim(v) == 0 else v})
+        try:
+            validate_params(p)
+        except InvalidInputError as err:
+            raise InvalidInputError(f"ramp of {field}, plateau {k} ({values[k]}): {err}") from None
+        out.append(p)
+    return out
+
+
+class RampResult(NamedTuple):
+    """One entry per plateau: ``values`` (plateaus[, replicas]), ``fluid`` (the last window's
+    phase), ``steady`` (no drift over the plateau's windows; None where it had fewer than 3),
+    ``averages`` (the plateau's :class:`~wetjax.sim.averaging.Averages`), and the final state."""
+
+    field: str
+    values: np.ndarray
+    fluid: np.ndarray
+    steady: list
+    averages: list[Averages]
+    state: object
+
+    def transitions(self) -> list[tuple[float, float] | None]:
+        """Per replica, the bracket (last value before, first value after) of the first flip of
+        the phase along the ramp; None where it never flips."""
+        fluid = self.fluid.reshape(self.fluid.shape[0], -1)
+        values = np.broadcast_to(self.values.reshape(self.values.shape[0], -1), fluid.shape)
+        out = []
+        for r in range(fluid.shape[1]):
+            flips = np.nonzero(fluid[:, r] != fluid[0, r])[0]
+            out.append(None if not flips.size else
+                       (float(values[flips[0] - 1, r]), float(values[flips[0], r])))
+        return out
+
+
+def ramp(scene: Scene, state, params: Params, field: str, values, dwell_steps: int,
+         average: Average, criterion: str | steady_mod.Criterion, *, record=None,
+         steady_quantity: str | None = None, chunk_steps: int = 10_000,
+         progress: bool = False, on_plateau: Callable | None = None) -> RampResult:
+    """Step ``field`` through ``values``, ``dwell_steps`` steps per plateau, each from the last
+    state of the one before (so a ramp down and a ramp up trace a hysteresis loop).
+
+    ``average`` is taken over every plateau (its window at most ``dwell_steps``); the phase of a
+    plateau is ``criterion`` (a key of :data:`wetjax.studies.steady.CRITERIA` or a
+    :class:`~wetjax.studies.steady.Criterion`) on its last window; ``steady_quantity`` (default:
+    the criterion's quantity) is tested for drift over the plateau's windows.
+    ``on_plateau(k, result_so_far)`` is called after every plateau (return True to stop).
+    Every plateau's parameters are checked before anything runs."""
+    runner = _runner()
+    plateaus = ramp_parameters(params, field, values)
+    if not isinstance(average, Average):
+        raise InvalidInputError("ramp needs an Average (what each plateau measures)")
+    average.check(scene, dwell_steps)
+    crit = steady_mod.CRITERIA.get(criterion) if isinstance(criterion, str) else criterion
+    if not isinstance(crit, steady_mod.Criterion):
+        raise InvalidInputError(f"unknown criterion {criterion!r}; choose from "
+                                f"{sorted(steady_mod.CRITERIA)}")
+    if crit.quantity not in average.quantities:
+        raise InvalidInputError(f"the criterion reads {crit.quantity!r}: add it to the "
+                                "Average's quantities")
+    for p in plateaus:
+        runner.check_cutoff(scene, state, p)
+    vals = np.asarray(values, float)
+    fluid, steady, avgs = [], [], []
+    quantity = steady_quantity or crit.quantity
+    for k, p in enumerate(plateaus):
+        res = runner.run(scene, state, p, dwell_steps, record, chunk_steps=chunk_steps,
+                         progress=progress, average=average)
+        state = res.state
+        a = res.averages
+        avgs.append(a)
+        fluid.append(steady_mod.phase(a, crit))
+        steady.append(steady_mod.steady(a, quantity, last=a.windows).steady
+                      if a.windows >= 3 else None)
+        partial = RampResult(field, vals[:k + 1], np.asarray(fluid), steady, avgs, state)
+        if on_plateau is not None and on_plateau(k, partial):
+            return partial
+    return RampResult(field, vals, np.asarray(fluid), steady, avgs, state)
