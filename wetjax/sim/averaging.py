@@ -3,11 +3,11 @@ states of chapters 3 and 4.
 
 An :class:`Average` is passed to a run beside the scene, like a
 :class:`~wetjax.sim.recording.Record` (diffrax's ``SaveAt`` beside the problem). Every
-``sample_every`` steps the run samples its quantities on the device and adds them to
-per-block sums; a window of ``window`` steps is ``blocks`` blocks, and each finished window gives one average with the standard error of the
-mean from its block averages (and, for directly averaged quantities, the standard deviation of
-the samples). Sums live on the device for one chunk and on the host for the open blocks only, so
-memory does not grow with the run length.
+``sample_every`` steps the run samples its quantities on the device and adds them to per-block
+sums; a window of ``window`` steps is ``blocks`` blocks, and each finished window gives one
+average with the standard error of the mean from its block averages (and, for directly averaged
+quantities, the standard deviation of the samples). Sums live on the device for one chunk and on
+the host for the open blocks only, so memory does not grow with the run length.
 
 Conventions (thesis section 1.2.5, chapter 4):
 
