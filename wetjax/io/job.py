@@ -132,8 +132,10 @@ def _checked(spec: SceneSpec):
     average, averaged = spec.averaging()
     for k, stage in enumerate(spec.stages):
         if average is not None and stage.source in averaged:
-            _check_stages(spec, [params_by_stage[k]],
-                          lambda p, k=k: average.check(scene, stage_steps[k]))
+            try:
+                average.check(scene, stage_steps[k])
+            except InvalidInputError as err:
+                raise SceneFileError(f"stages[{k}] ({stage.name})", str(err)) from None
             if stage_steps[k] % average.sample_every or chunk % average.sample_every:
                 raise SceneFileError(f"stages[{k}] ({stage.name})", f"its {stage_steps[k]} steps "
                                      f"and the chunks of {chunk} steps must be whole numbers of "

@@ -12,8 +12,8 @@ the host for the open blocks only, so memory does not grow with the run length.
 Conventions (thesis section 1.2.5, chapter 4):
 
 * Profiles bin disk centres in bins of ``Bins.width`` (one mean diameter by default) along
-  ``Bins.axis`` starting at ``Bins.origin`` (``origin = -width/2`` centres bin 0 on x = 0 as
-  eq. 4.2 needs). Only mobile disks are binned.
+  ``Bins.axis`` starting at ``Bins.origin`` (``centered=True`` centres bin 0 on the origin, as
+  eq. 4.2 needs at x = 0). Only mobile disks are binned.
 * Ratios are ratios of time averages: the velocity profile of a window is
   ``<sum m v> / <sum m>`` per bin, not the time average of instantaneous bin means (those are
   biased in sparse bins). The granular temperature and the kinetic stress are taken relative to
@@ -59,8 +59,9 @@ def _finite(value, name: str) -> float:
 @dataclass(frozen=True)
 class Bins:
     """Profile bins: along ``axis`` (0: x, 1: y) of width ``width`` (mean diameters), edges at
-    ``origin + k width``. A periodic axis is tiled exactly (the width is adjusted to a whole
-    number of bins over the box); a walled axis is binned from ``origin`` over ``extent``
+    ``origin + k width`` (``centered``: bin 0 centred on ``origin``, as eq. 4.2's bins at x = 0
+    and x = L/2 with an even number of bins). A periodic axis is tiled exactly (the width is
+    adjusted to a whole number of bins over the box); a walled axis is binned from ``origin`` over ``extent``
     (default: the channel's height up to its top wall). ``subtract_drift``: velocity profiles
     relative to the centre-of-mass velocity of the mobile disks."""
 
@@ -69,6 +70,7 @@ class Bins:
     origin: float = 0.0
     extent: float | None = None
     subtract_drift: bool = False
+    centered: bool = False
 
     def __post_init__(self):
         if self.axis not in (0, 1) or isinstance(self.axis, bool):
@@ -78,8 +80,9 @@ class Bins:
         _finite(self.origin, "Bins.origin")
         if self.extent is not None and _finite(self.extent, "Bins.extent") <= 0:
             raise InvalidInputError(f"Bins.extent must be > 0, got {self.extent!r}")
-        if not isinstance(self.subtract_drift, bool):
-            raise InvalidInputError("Bins.subtract_drift must be True or False")
+        for flag in ("subtract_drift", "centered"):
+            if not isinstance(getattr(self, flag), bool):
+                raise InvalidInputError(f"Bins.{flag} must be True or False")
 
     def periodic(self, boundary) -> bool:
         return self.axis == 0 or not hasattr(boundary, "top_wall")
@@ -105,10 +108,14 @@ class Bins:
             return self.length(boundary) / self.count(boundary)
         return self.width
 
+    def start(self, boundary) -> float:
+        """The lower edge of bin 0."""
+        return self.origin - (0.5 * self.bin_width(boundary) if self.centered else 0.0)
+
     def centers(self, boundary) -> np.ndarray:
         """Bin centres along the axis (host array)."""
         w = self.bin_width(boundary)
-        return self.origin + w * (np.arange(self.count(boundary)) + 0.5)
+        return self.start(boundary) + w * (np.arange(self.count(boundary)) + 0.5)
 
     def bin_area(self, boundary) -> float:
         other = boundary.height if self.axis == 0 else boundary.width
@@ -118,7 +125,7 @@ class Bins:
         """Bin of each coordinate; outside a walled axis's range: clipped to the end bins."""
         n = self.count(boundary)
         w = self.bin_width(boundary)
-        u = coordinate - self.origin
+        u = coordinate - self.start(boundary)
         if self.periodic(boundary):
             u = jnp.mod(u, self.length(boundary))
         return jnp.clip(jnp.floor(u / w).astype(jnp.int32), 0, n - 1)
@@ -787,7 +794,9 @@ def make_sampler(scene: Scene, average: Average):
 def empty_accumulators(scene: Scene, average: Average, state, params, n_slots: int) -> dict:
     """Zero accumulators of ``n_slots`` blocks shaped like one sample (traced inside the chunk;
     ``state`` unbatched)."""
-    raw = jax.eval_shape(lambda s: sample_raw(scene, average, s, params, clock_of(s)), state)
+    # traced for its shapes only (XLA drops the unused computation); eval_shape would compare
+    # the neighbour list's static fields, one of which jax-md keeps as an array
+    raw = sample_raw(scene, average, state, params, clock_of(state))
     if average.autocorrelation is not None:
         lags = average.autocorrelation.max_lag + 1
         raw[average.autocorrelation.name] = {k: jax.ShapeDtypeStruct((lags,), state.time.dtype)
