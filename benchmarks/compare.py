@@ -105,7 +105,8 @@ def timed_chunks(advance, chunks: int):
 
 
 def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas: int,
-                skin: float | None, cores: str | None = None, sequential: bool = False) -> dict:
+                skin: float | None, cores: str | None = None, sequential: bool = False,
+                averaged: bool = False) -> dict:
     import jax
     import numpy as np
 
@@ -134,11 +135,19 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     else:
         states = [wj.initial_state(scene, particles, params, **kw)]
     holder = {"states": states}
+    average = None
+    if averaged:
+        # issue 17's measured case: velocity, area-fraction, temperature and stress profiles
+        # along x and a bridge-number histogram, sampled every 10 steps; one window per chunk
+        average = wj.Average(("profile_velocity", "profile_area_fraction",
+                              "profile_temperature", "profile_stress"), sample_every=10,
+                             window=steps, blocks=2, bins=wj.Bins(axis=0),
+                             histograms=(wj.Histogram("bridges_per_disk"),) if wet else ())
 
     def advance():
         out = []
         for state in holder["states"]:
-            res = wj.run(scene, state, params, steps, chunk_steps=steps)
+            res = wj.run(scene, state, params, steps, chunk_steps=steps, average=average)
             jax.block_until_ready(res.state.derivatives)
             out.append(res.state)
         holder["states"] = out
@@ -152,7 +161,7 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     rebuilds = int(np.max(np.asarray(state.books.rebuilds)))
     return {"code": "wetjax", "scene": ("wet" if wet else "dry"), "dtype": dtype, "n": n,
             "replicas": replicas, "devices": len(jax.devices()), "steps_per_chunk": steps,
-            "cores": cores or "all", "sequential_replicas": sequential,
+            "cores": cores or "all", "sequential_replicas": sequential, "averaged": averaged,
             "ns_per_disk_step": median / steps / disks * 1e9,
             "disk_steps_per_s": steps * disks / median,
             "compile_s": max(first - median, 0.0), "peak_mib": peak_mib(),
@@ -305,6 +314,8 @@ def main(argv=None) -> int:
     ap.add_argument("--processes", type=int, default=1)
     ap.add_argument("--skin", type=float)
     ap.add_argument("--cores", help="confine the case to these cores (comma-separated)")
+    ap.add_argument("--averaged", type=int, default=0,
+                    help="1: also average profiles and a histogram in the loop (issue 17)")
     ap.add_argument("--sequential", type=int, default=0,
                     help="run the replicas one after another instead of vmapped")
     ap.add_argument("--sizes", default="506")
@@ -315,7 +326,7 @@ def main(argv=None) -> int:
     if args.case == "wetjax":
         print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
                                      args.chunks, args.replicas, args.skin, args.cores,
-                                     bool(args.sequential))))
+                                     bool(args.sequential), bool(args.averaged))))
         return 0
     if args.case == "jaxmd":
         print(json.dumps(case_jaxmd(args.n, args.dtype, args.steps, args.chunks)))
@@ -344,6 +355,8 @@ def main(argv=None) -> int:
             ("wetjax_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32",
                                 *one], None),
             ("wetjax_wet", ["--n", str(n), "--steps", str(steps), "--wet", "1", *one], None),
+            ("wetjax_wet_averaged", ["--n", str(n), "--steps", str(steps // 20 * 20), "--wet",
+                                     "1", "--averaged", "1", *one], None),
             ("wetjax_wet_f32", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",
                                 "float32", *one], None),
             ("jaxmd_dry", ["--n", str(n), "--steps", str(steps)], "jaxmd"),

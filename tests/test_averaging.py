@@ -192,8 +192,11 @@ def test_batched_average_equals_replica_by_replica_and_replicate_keeps_bridges()
     amplitudes = np.array([0.02, 0.08])
     batch = wj.replicate(scene, state, 2)
     np.testing.assert_array_equal(np.asarray(batch.bridges[1]), np.asarray(state.bridges))
+    streamed = []
     both = wj.run(scene, batch, params.replace(drive_amplitude=amplitudes), 200,
-                  average=avg).averages
+                  average=avg, chunk_steps=100, on_window=streamed.append).averages
+    assert [w.windows for w in streamed] == [1, 1]  # each chunk finished one window
+    np.testing.assert_array_equal(streamed[1].mean["delta_vy"][:, 0], both.mean["delta_vy"][:, 1])
     assert both.mean["profile_velocity"].shape[:2] == (2, 2)
     for k, F0 in enumerate(amplitudes):
         one = wj.run(scene, state, params.replace(drive_amplitude=float(F0)), 200,
@@ -319,6 +322,9 @@ def test_ramp_stage_in_a_scene_file_resumes_bit_identically(tmp_path):
     assert a["profile_velocity"]["bin_axis"] == "x"
     np.testing.assert_array_equal(np.asarray(whole.state.derivatives),
                                   np.asarray(resumed.state.derivatives))
+    from wetjax import cli
+    assert cli.main(["render", str(tmp_path / "whole"), "--profiles"]) == 0
+    assert (tmp_path / "whole" / "averaged_profiles.png").stat().st_size > 10_000
 
 
 def test_bad_input_is_refused_before_compiling():

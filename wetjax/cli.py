@@ -183,12 +183,24 @@ def _render(args) -> int:
         written.append(render.movie(os.path.join(args.run, "movie.mp4"), boundary, frames,
                                     velocities=args.velocities))
     if args.profiles:
+        averaged = outputs.read_averages(os.path.join(args.run, "run.h5"))
+        recorded = any(k in records for k in render.PROFILES)
+        if not recorded and not any(k.startswith("profile_") for k in averaged):
+            raise InvalidInputError("this run recorded no profiles and averaged none: add "
+                                    "profile_* observables to [record] or [average]")
         title = f"{spec.name}, all stages"
-        if len(points) > 1:  # the chosen replica's rows of (frames, replicas, ...)
-            records = {k: v if k == "time" else v[:, args.replica] for k, v in records.items()}
-            title += f", replica {args.replica} {points[args.replica]}"
-        written.append(render.profiles(os.path.join(args.run, "profiles.png"), records,
-                                       title=title))
+        label = f", replica {args.replica} {points[args.replica]}" if len(points) > 1 else ""
+        if recorded:
+            if len(points) > 1:  # the chosen replica's rows of (frames, replicas, ...)
+                records = {k: v if k == "time" else v[:, args.replica]
+                           for k, v in records.items() if not k.startswith("average_")}
+            written.append(render.profiles(os.path.join(args.run, "profiles.png"), records,
+                                           title=title + label))
+        if any(k.startswith("profile_") for k in averaged):
+            written.append(render.averaged_profiles(
+                os.path.join(args.run, "averaged_profiles.png"), averaged,
+                replica=args.replica if len(points) > 1 else None,
+                title=f"{spec.name}{label}"))
     print("wrote " + ", ".join(written))
     return 0
 

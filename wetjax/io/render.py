@@ -222,6 +222,58 @@ def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str
     return path
 
 
+_COMPONENTS = {"profile_velocity": ["v_x", "v_y"],
+               "profile_area_fraction": ["all", "small", "large"],
+               "profile_stress": [f"{part} {ab}" for part in ("kinetic", "static")
+                                  for ab in ("xx", "xy", "yx", "yy")]}
+
+
+def averaged_profiles(path: str, averages: dict, *, window: int = -1, replica: int | None = None,
+                      title: str | None = None) -> str:
+    """One figure with every averaged profile of a run (``averages``: what
+    :func:`wetjax.io.outputs.read_averages` returns) in window ``window`` (default the last),
+    each point with its standard error from the block averages as an error bar. Returns the
+    path written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in averages if n.startswith("profile_")]
+    if not names:
+        raise InvalidInputError("the run averaged no profiles ([average] quantities profile_*)")
+    fig, axes = plt.subplots(1, len(names), figsize=(max(3.4 * len(names), 7.0), 3.8),
+                             squeeze=False)
+    when = ""
+    for ax, name in zip(axes[0], names, strict=True):
+        entry = averages[name]
+        mean, err = np.asarray(entry["mean"], float), np.asarray(entry["error"], float)
+        mean, err = mean[window], err[window]
+        if replica is not None and mean.ndim >= 2 and "bin_centers" in entry and \
+                mean.shape[0] != len(entry["bin_centers"]):
+            mean, err = mean[replica], err[replica]
+        coord = np.asarray(entry.get("bin_centers", np.arange(mean.shape[0]) + 0.5), float)
+        flat_m = mean.reshape(mean.shape[0], -1)
+        flat_e = err.reshape(err.shape[0], -1)
+        labels = _COMPONENTS.get(name, [str(c) for c in range(flat_m.shape[1])])
+        for c in range(flat_m.shape[1]):
+            ax.errorbar(coord, flat_m[:, c], yerr=flat_e[:, c], fmt="o-", ms=2.5, lw=0.8,
+                        capsize=1.5, label=labels[c] if flat_m.shape[1] > 1 else None)
+        if flat_m.shape[1] > 1:
+            ax.legend(fontsize=6)
+        ax.set_title(name.replace("profile_", ""), fontsize=9)
+        ax.set_xlabel(str(entry.get("bin_axis", "")))
+        t_end = float(np.asarray(entry["time"])[window])
+        span = float(entry["window_steps"])
+        when = f"window ending at t = {t_end:.4g} ({int(span)} steps, {entry['blocks']} blocks)"
+    head = "averaged profiles" if title is None else title
+    fig.suptitle(f"{head}: {when}\nerror bars: standard error of the mean", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def color_counts(scene, state) -> dict:
     """How many disks of each colour a snapshot of ``state`` shows."""
     colors = disk_colors(state)

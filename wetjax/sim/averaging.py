@@ -62,8 +62,8 @@ class Bins:
     ``origin + k width`` (``centered``: bin 0 centred on ``origin``, as eq. 4.2's bins at x = 0
     and x = L/2 with an even number of bins). A periodic axis is tiled exactly (the width is
     adjusted to a whole number of bins over the box); a walled axis is binned from ``origin``
-    over ``extent`` (default: the channel's height up to its top wall). ``subtract_drift``: velocity profiles
-    relative to the centre-of-mass velocity of the mobile disks."""
+    over ``extent`` (default: the channel's height up to its top wall). ``subtract_drift``:
+    velocity profiles relative to the centre-of-mass velocity of the mobile disks."""
 
     axis: int = 1
     width: float = 1.0

@@ -626,13 +626,15 @@ def run(
     progress: bool | Progress = False,
     on_chunk=None,
     average: Average | Averager | None = None,
+    on_window=None,
 ) -> RunResult:
     """Advance ``state`` by ``steps`` steps, recording ``record`` (a :class:`wetjax.Record`;
     None: only time and step at the end of every chunk) and averaging ``average`` (a
     :class:`wetjax.Average`: time averages accumulated in the loop, returned as
     ``result.averages``; or the :class:`~wetjax.sim.averaging.Averager` of an earlier run to
     continue its open windows, as a resumed job does). Windows are counted from the run's first
-    step; steps after the last whole window are not reported.
+    step; steps after the last whole window are not reported. ``on_window(averages)`` is called
+    on the host with the windows each chunk finished (stream them while a long run goes on).
 
     Batched states (from ``initial_states``) run as one vmapped program with one shared rebuild
     decision; parameters may then be 1-D arrays (one value per replica).
@@ -726,6 +728,10 @@ def run(
         if averager is not None:
             averager.add(sums, first_block)
             averager.ring = ring
+            if on_window is not None:
+                fresh = averager.pop_fresh()
+                if fresh is not None:
+                    on_window(fresh)
         speed = _relative_speed_bound(new)
         dt = max_value(params.dt)
         if speed * dt > FLOW_SKIN_FRACTION * new.skin:
