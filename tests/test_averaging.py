@@ -380,3 +380,23 @@ def test_bad_input_is_refused_before_compiling():
         with pytest.raises(scenefile.SceneFileError) as info:
             job.validate(scenefile.loads(text))
         assert info.value.key.startswith(key), (info.value.key, key)
+
+
+def test_y_profiles_of_a_walled_channel_and_drift_subtraction_in_float32():
+    particles, channel = configurations.regular_pile(2)
+    walled = wj.Channel(channel.width, top_wall=8.0)
+    scene = wj.Scene(walled, bridges="minimal", drag=True, body_forces="gravity",
+                     dtype="float32")
+    params = wj.Params(dt=5e-4, gravity=0.5, drag=0.5, tilt=0.5)
+    avg = wj.Average(("profile_count", "profile_velocity", "profile_area_fraction",
+                      "center_of_mass_velocity"), sample_every=5, window=100, blocks=2,
+                     bins=wj.Bins(axis=1, subtract_drift=True))
+    res = wj.run(scene, wj.initial_state(scene, particles, params), params, 100, average=avg)
+    a = res.averages
+    np.testing.assert_allclose(a.centers, np.arange(8) + 0.5)  # 0 .. top wall, one per diameter
+    assert a.mean["profile_count"].sum() == pytest.approx(np.sum(particles.mobile))
+    # relative to the centre of mass, the mobile disks carry no momentum
+    mass = a.mean["profile_area_fraction"][0, :, 0] * wj.Bins(axis=1).bin_area(walled)
+    v = np.nan_to_num(a.mean["profile_velocity"][0])
+    assert np.abs(np.sum(mass[:, None] * v, axis=0)).max() < 1e-5
+    assert np.abs(a.mean["center_of_mass_velocity"][0, 0]) > 1e-4  # the pile does move

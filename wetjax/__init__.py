@@ -73,6 +73,7 @@ _PUBLIC = {
     "ramp_values": ("studies.ramps", "ramp_values"),
     "steady": ("studies.steady", "steady"),
     "phase": ("studies.steady", "phase"),
+    "until_steady": ("studies.steady", "until_steady"),
     "check_run": ("sim.runner", "check_run"),
     "initial_state": ("sim.runner", "initial_state"),
     "initial_states": ("sim.runner", "initial_states"),

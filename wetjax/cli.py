@@ -186,7 +186,7 @@ def _render(args) -> int:
         averaged = outputs.read_averages(os.path.join(args.run, "run.h5"))
         recorded = any(k in records for k in render.PROFILES)
         if not recorded and not any(k.startswith("profile_") for k in averaged):
-            raise InvalidInputError("this run recorded no profiles and averaged none: add "
+            raise InvalidInputError("no profiles recorded or averaged in this run: add "
                                     "profile_* observables to [record] or [average]")
         title = f"{spec.name}, all stages"
         label = f", replica {args.replica} {points[args.replica]}" if len(points) > 1 else ""

@@ -170,6 +170,12 @@ def validate(spec: SceneSpec) -> list[str]:
     record = spec.recording()
     lines.append(f"  records: {', '.join(record.observables) or 'time and step only'}"
                  + (f" every {record.every} steps" if record.every else " once per chunk"))
+    average, averaged = spec.averaging()
+    if average is not None:
+        names = ", ".join(average.names)
+        lines.append(f"  averages: {names}, sampled every {average.sample_every} steps, windows "
+                     f"of {average.window} steps ({average.blocks} blocks) in stage(s) "
+                     f"{', '.join(averaged)}")
     lines.append(f"  chunks of {chunk} steps; outputs: {dict(spec.output) or 'defaults'}")
     return lines
 
@@ -179,7 +185,7 @@ LOG = "log.txt"
 # observables with one number per record, which the log shows
 SCALAR_OBSERVABLES = ("kinetic_energy", "potential_energy", "total_energy", "energy_injected",
                       "energy_dissipated", "granular_temperature", "bridges", "bridges_formed",
-                      "bridges_ruptured")
+                      "bridges_ruptured", "rupture_clock")
 
 
 def _check_folder(out_dir: str, resume: bool, force: bool) -> None:

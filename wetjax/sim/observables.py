@@ -119,6 +119,12 @@ def bridges_ruptured(scene, state, params):
     return state.books.bridges_ruptured
 
 
+def rupture_clock(scene, state, params):
+    """The rupture-normalised time t' = t f_R / N of eq. 3.1: bridges ruptured since the start
+    per mobile disk."""
+    return state.books.bridges_ruptured / jnp.sum(_mobile(state))
+
+
 def position(scene, state, params):
     """The positions (a trajectory when recorded)."""
     return state.position
@@ -236,6 +242,7 @@ OBSERVABLES = {
     "bridges": bridge_count,
     "bridges_formed": bridges_formed,
     "bridges_ruptured": bridges_ruptured,
+    "rupture_clock": rupture_clock,
     "bridges_per_disk": bridges_per_disk,
     "position": position,
     "velocity": velocity,
@@ -247,7 +254,8 @@ OBSERVABLES = {
     "profile_stress": profile_stress,
 }
 
-WET_ONLY = {"bridges", "bridges_per_disk", "profile_bridges", "profile_ruptures"}
+WET_ONLY = {"bridges", "bridges_per_disk", "profile_bridges", "profile_ruptures",
+            "rupture_clock"}
 PROFILES = {name for name in OBSERVABLES if name.startswith("profile_")}
 
 

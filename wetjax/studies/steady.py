@@ -111,3 +111,47 @@ def phase(averages: Averages, criterion: str | Criterion, window: int = -1) -> n
     mean = np.take(averages.mean[c.quantity], window, axis=ax)
     err = np.take(averages.error[c.quantity], window, axis=ax)
     return (np.abs(mean) > c.threshold) & (np.abs(mean) > c.z * err)
+
+
+class SteadyRun(NamedTuple):
+    """The result of :func:`until_steady`: the final state, every window's averages, the
+    drift verdict of the last test, and whether every replica became steady."""
+
+    state: object
+    averages: Averages
+    verdict: SteadyVerdict | None
+    reached: bool
+
+
+def until_steady(scene, state, params, average, quantity: str, *, last: int = 5,
+                 z: float = 2.0, max_windows: int = 100, record=None,
+                 chunk_steps: int = 10_000, progress: bool = False) -> SteadyRun:
+    """Run window after window of ``average`` until the last ``last`` window means of the
+    scalar ``quantity`` stop drifting (:func:`steady`; every replica for a batch), or
+    ``max_windows`` windows have run (``reached`` is then False). The windows continue one
+    another (one :class:`~wetjax.sim.averaging.Averager`), so the result is the same as one long
+    run stopped at that window."""
+    from ..sim import runner  # the step's modules, loaded when the protocol runs
+    from ..sim.averaging import Average, Averager
+
+    if not isinstance(average, Average):
+        raise InvalidInputError("until_steady needs a wetjax.Average")
+    if quantity not in average.quantities:
+        raise InvalidInputError(f"{quantity!r} is not among the Average's quantities")
+    if isinstance(last, bool) or not isinstance(last, int) or last < 3:
+        raise InvalidInputError(f"last must be an integer >= 3 windows, got {last!r}")
+    if isinstance(max_windows, bool) or not isinstance(max_windows, int) or max_windows < last:
+        raise InvalidInputError(f"max_windows must be an integer >= last = {last}")
+    average.check(scene, average.window)
+    batch = state.derivatives.shape[0] if state.batched else None
+    averager = Averager(scene, average, int(np.max(np.asarray(state.step))),
+                        np.asarray(state.time), np.asarray(params.dt), batch)
+    verdict = None
+    for w in range(max_windows):
+        state = runner.run(scene, state, params, average.window, record,
+                           chunk_steps=chunk_steps, progress=progress, average=averager).state
+        if w + 1 >= last:
+            verdict = steady(averager.finished, quantity, last=last, z=z)
+            if np.all(verdict.steady):
+                return SteadyRun(state, averager.finished, verdict, True)
+    return SteadyRun(state, averager.finished, verdict, False)
