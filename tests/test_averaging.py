@@ -400,3 +400,24 @@ def test_y_profiles_of_a_walled_channel_and_drift_subtraction_in_float32():
     v = np.nan_to_num(a.mean["profile_velocity"][0])
     assert np.abs(np.sum(mass[:, None] * v, axis=0)).max() < 1e-5
     assert np.abs(a.mean["center_of_mass_velocity"][0, 0]) > 1e-4  # the pile does move
+
+
+def test_batched_ramps_equal_ramps_one_by_one():
+    """Two seeds, each with its own ramp (a 2-D value array), in one vmapped program."""
+    scene, p0, params = driven_box(n=30, seed=3)
+    p1, _ = random_box(30, 0.4, seed=3)  # same box; the second seed below
+    p1 = thermal_velocities(p1, 0.05, seed=9)
+    values = np.array([[0.08, 0.02], [0.04, 0.06]])  # plateau x replica: one down, one up
+    avg = wj.Average(("delta_vy", "kinetic_energy"), sample_every=5, window=100, blocks=2,
+                     bins=BINS)
+    batch = wj.initial_states(scene, [p0, p1], params)
+    both = wj.ramp(scene, batch, params, "drive_amplitude", values, 200, avg, "driven_box")
+    assert both.fluid.shape == (2, 2) and len(both.transitions()) == 2
+    for k, p in enumerate((p0, p1)):
+        one = wj.ramp(scene, wj.initial_state(scene, p, params), params, "drive_amplitude",
+                      values[:, k], 200, avg, "driven_box")
+        for plateau in range(2):
+            np.testing.assert_allclose(both.averages[plateau].mean["delta_vy"][k],
+                                       one.averages[plateau].mean["delta_vy"], rtol=1e-9,
+                                       atol=1e-12)
+        np.testing.assert_array_equal(both.fluid[:, k], one.fluid)

@@ -139,3 +139,28 @@ def test_import_changes_no_jax_setting_and_float64_needs_it_switched_on():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          env=env, timeout=300)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_energy_growth_stops_a_run_that_no_step_check_catches():
+    """Issue 20, point 10: two disks colliding in a box at a time step far beyond the guard
+    gain energy in a collision without any step jumping; the per-chunk energy balance stops the
+    run, with the state at the start of the chunk."""
+    import numpy as np
+
+    from wetjax.errors import EnergyGrowthError
+
+    p = wj.Particles(np.array([[2.0, 2.0], [2.98, 2.0]]), np.full(2, 0.5), np.zeros(2, int),
+                     np.ones(2, bool))
+    scene = wj.Scene(wj.PeriodicBox(8.0))
+    params = wj.Params(dt=8e-3)
+    state = wj.initial_state(scene, p, params, check_dt=False)
+    quiet = wj.run(scene, state, params, 4000, chunk_steps=200, check_energy=False)
+    assert np.all(np.isfinite(np.asarray(quiet.state.derivatives)))  # the step checks pass
+    with pytest.raises(EnergyGrowthError, match="created energy between steps") as info:
+        wj.run(scene, state, params, 4000, chunk_steps=200)
+    err = info.value
+    assert err.end_step == err.step + 200 and err.created > 0
+    assert int(err.last_good_state.step) == err.step
+    # at the guard's time step the same collisions pass the check
+    safe = params.replace(dt=wj.stability.max_stable_time_step(scene, p, params))
+    wj.run(scene, wj.initial_state(scene, p, safe), safe, 4000, chunk_steps=200)

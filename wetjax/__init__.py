@@ -31,6 +31,7 @@ cores.apply_environment()
 # public name -> (module, attribute; None: the module itself)
 _PUBLIC = {
     "FlowTooFastError": ("errors", "FlowTooFastError"),
+    "EnergyGrowthError": ("errors", "EnergyGrowthError"),
     "InvalidInputError": ("errors", "InvalidInputError"),
     "LostBridgeError": ("errors", "LostBridgeError"),
     "UnstableRunError": ("errors", "UnstableRunError"),

@@ -69,6 +69,26 @@ class FlowTooFastError(UnstableRunError):
 FLOW_SKIN_FRACTION = 0.5  # the most of the skin a pair may close or open in one step
 
 
+class EnergyGrowthError(UnstableRunError):
+    """A chunk of steps created energy: the total energy grew by more than a tenth of the
+    energies involved beyond the work of the body forces minus what the books dissipated. No
+    step jumped or went non-finite, so the exact step is not known: ``step`` is the chunk's
+    first, ``last_good_state`` the state there, ``end_step`` where the growth was seen."""
+
+    def __init__(self, step: int, end_step: int, time: float, last_good_state: Any,
+                 records: Any, created: float, kinetic_end: float, kinetic_start: float,
+                 replica: int | None = None):
+        where = "" if replica is None else f" (replica {replica})"
+        super().__init__(step, time, last_good_state, records, message=(
+            f"the run created energy between steps {step} and {end_step}{where}: the total "
+            f"energy grew by {created:.4g} beyond the work of the body forces and the books' "
+            f"losses (kinetic energy {kinetic_start:.4g} -> {kinetic_end:.4g}), an instability "
+            "too slow for the per-step check. Reduce the time step (wetjax.stability), or start "
+            f"closer to equilibrium; the state at step {step} is attached as .last_good_state."))
+        self.end_step = end_step
+        self.created = created
+
+
 class LostBridgeError(WetjaxError, RuntimeError):
     """A bridged pair left the neighbour list before its rupture: a disk moved further than the
     list's skin between two rebuild checks (a time step too large for the speeds reached).

@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 
 from ..errors import (
+    EnergyGrowthError,
     FlowTooFastError,
     InvalidInputError,
     LostBridgeError,
@@ -466,6 +467,9 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                 state = run(scene, state, params_by_stage[stage], left, record,
                             chunk_steps=chunk, progress=bar, on_chunk=after_chunk,
                             average=where["averager"]).state
+            except EnergyGrowthError as err:
+                failed(err, f"the run created energy ({err.created:.3g} beyond the books between "
+                            f"steps {err.step} and {err.end_step}; try a smaller dt)")
             except FlowTooFastError as err:
                 failed(err, f"the flow outgrew the time step (disks at relative speeds up to "
                             f"{err.speed:.3g}; run on with dt <= {err.safe_dt:.3g})")

@@ -20,9 +20,13 @@ from jax_md import dataclasses, partition
 CAPACITY_MULTIPLIER = 1.25
 
 
-@functools.lru_cache(maxsize=64)
+@functools.cache
 def neighbor_fns(boundary, cutoff: float, skin: float):
-    """The jax-md ``NeighborListFns`` for a boundary, interaction cutoff and skin (cached)."""
+    """The jax-md ``NeighborListFns`` for a boundary, interaction cutoff and skin (cached for
+    the process, never evicted: a list's static data holds the cell size of the functions that
+    built it, and a rebuild by re-created functions brings another array into the same static
+    slot, which jax can only compare inside a trace by failing; a bounded cache evicted them
+    once a process had seen 64 boxes)."""
 
     def distance(ra, rb, **unused_kwargs):
         # A metric, not a displacement: jax-md then squares it instead of summing the squared
@@ -79,7 +83,7 @@ def overflowed(neighbors) -> jax.Array:
     return neighbors.did_buffer_overflow != 0
 
 
-@functools.lru_cache(maxsize=64)
+@functools.cache
 def _batched_rebuild(boundary, cutoff: float, skin: float):
     return jax.jit(jax.vmap(lambda p, t: rebuild(boundary, cutoff, skin, p, t), in_axes=(0, None)))
 

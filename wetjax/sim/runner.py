@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import (
     FLOW_SKIN_FRACTION,
+    EnergyGrowthError,
     FlowTooFastError,
     InvalidInputError,
     LostBridgeError,
@@ -378,14 +379,31 @@ def _averaged_chunk_fn(scene: Scene, record: Record, average: Average, n_records
     return chunk
 
 
+def _energies(scene: Scene, state: SimState, params):
+    """(kinetic, potential) energy of a state: what the energy-growth check compares."""
+    return (observables.kinetic_energy(scene, state, params),
+            observables.potential_energy(scene, state, params))
+
+
+def _with_energies(scene: Scene, chunk):
+    """``chunk`` that also returns the energies at its start and end (two force evaluations per
+    chunk, inside the compiled program: no compilation of their own)."""
+    def measured(state, params, *args):
+        start = _energies(scene, state, params)
+        out = chunk(state, params, *args)
+        return (*out, (start, _energies(scene, out[0], params)))
+
+    return measured
+
+
 @functools.lru_cache(maxsize=64)
 def _compiled_averaged_chunk(scene: Scene, record: Record, average: Average, n_records: int,
                              every: int, n_slots: int, param_axes, checked: bool = False):
     if param_axes is None:
-        return jax.jit(_averaged_chunk_fn(scene, record, average, n_records, every, n_slots,
-                                          None, checked))
-    chunk = _averaged_chunk_fn(scene, record, average, n_records, every, n_slots, BATCH_AXIS,
-                               checked)
+        return jax.jit(_with_energies(scene, _averaged_chunk_fn(
+            scene, record, average, n_records, every, n_slots, None, checked)))
+    chunk = _with_energies(scene, _averaged_chunk_fn(scene, record, average, n_records, every,
+                                                     n_slots, BATCH_AXIS, checked))
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes, 0, None, None),
                             axis_name=BATCH_AXIS))
 
@@ -396,8 +414,10 @@ def _compiled_chunk(scene: Scene, record: Record, n_records: int, every: int, pa
     """The jitted chunk; ``checked``: every step checked (the re-run of a chunk in which a block
     failed its sanity check, compiled only then)."""
     if param_axes is None:
-        return jax.jit(_chunk_fn(scene, record, n_records, every, None, False, checked))
-    chunk = _chunk_fn(scene, record, n_records, every, BATCH_AXIS, False, checked)
+        return jax.jit(_with_energies(scene, _chunk_fn(scene, record, n_records, every, None,
+                                                       False, checked)))
+    chunk = _with_energies(scene, _chunk_fn(scene, record, n_records, every, BATCH_AXIS, False,
+                                            checked))
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
 
 
@@ -627,6 +647,7 @@ def run(
     on_chunk=None,
     average: Average | Averager | None = None,
     on_window=None,
+    check_energy: bool = True,
 ) -> RunResult:
     """Advance ``state`` by ``steps`` steps, recording ``record`` (a :class:`wetjax.Record`;
     None: only time and step at the end of every chunk) and averaging ``average`` (a
@@ -647,7 +668,10 @@ def run(
     Raises :class:`UnstableRunError` (with the step, the time and the last good state) when the
     run produces NaN or inf, :class:`FlowTooFastError` (one of them) when, after a chunk, two
     disks could move apart or together by more than half the neighbour skin in one step (the
-    flow outgrew the time step), and :class:`LostBridgeError` if a bridge ever leaves the list.
+    flow outgrew the time step), :class:`EnergyGrowthError` when a chunk created energy that
+    neither the body forces injected nor the books account for (``check_energy``: more than
+    ``ENERGY_GROWTH_FRACTION`` of the energies involved; an instability that no single step
+    shows as a jump), and :class:`LostBridgeError` if a bridge ever leaves the list.
     """
     validate_params(params)
     record = checked_record(scene, record)
@@ -679,8 +703,9 @@ def run(
         n_rec, k = (1, n) if every is None else (n // every, every)
         if averager is None:
             def attempt(checked, n_rec=n_rec, k=k, state=state):
-                return (*_compiled_chunk(scene, record, n_rec, k, axes, checked)(state, cparams),
-                        None, None)
+                new, recs, energies = _compiled_chunk(scene, record, n_rec, k, axes,
+                                                      checked)(state, cparams)
+                return new, recs, None, None, energies
         else:
             taken, first_block = averager.chunk_arguments(int(np.max(np.asarray(state.step))))
             n_slots = averaging.slots_in_chunk(averager.average, n // averager.average.sample_every)
@@ -691,12 +716,12 @@ def run(
                                               axes, checked)
                 return fn(state, cparams, averager.ring, taken, first_block)
 
-        new, recs, sums, ring = attempt(False)
+        new, recs, sums, ring, energies = attempt(False)
         overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if not overflow and np.any(np.asarray(new.failed_step) >= 0):
             # a block looked bad: re-run the chunk with every step checked (compiled only now),
             # which finds the exact step, or shows that the block was fine after all
-            new, recs, sums, ring = attempt(True)
+            new, recs, sums, ring, energies = attempt(True)
             overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if overflow:
             mesh = sharding.mesh_of(state)
@@ -725,6 +750,8 @@ def run(
                 "a disk moved further than the list's skin in one step, so the time step is too "
                 "large for the speeds reached; the state at the start of that chunk is attached",
                 state, concat(records, batched))
+        if check_energy:
+            _check_energy_growth(state, new, energies, concat(records, batched))
         if averager is not None:
             averager.add(sums, first_block)
             averager.ring = ring
@@ -747,6 +774,32 @@ def run(
             break
     return RunResult(state, concat(records, batched),
                      None if averager is None else averager.finished)
+
+
+# the energy-growth check: a chunk whose total energy grew, beyond the work of the body forces
+# minus what the books dissipated, by more than this fraction of the energies involved is
+# unstable. Integration error at the guard's time steps is orders of magnitude smaller (the
+# accuracy study: relative energy errors <= 1e-3 per unit time), a blow-up creates energy of
+# the order of everything else.
+ENERGY_GROWTH_FRACTION = 0.1
+
+
+def _check_energy_growth(start: SimState, end: SimState, energies, records) -> None:
+    """Raise :class:`EnergyGrowthError` if the chunk from ``start`` to ``end`` created energy."""
+    (ke0, u0), (ke1, u1) = (tuple(np.asarray(x, float) for x in e) for e in energies)
+    b0, b1 = start.books, end.books
+    injected = np.asarray(b1.injected, float) - np.asarray(b0.injected, float)
+    dissipated = np.asarray(b1.dissipated, float) - np.asarray(b0.dissipated, float)
+    created = (ke1 + u1) - (ke0 + u0) - (injected - dissipated)
+    scale = ke0 + np.abs(u0) + ke1 + np.abs(u1) + np.abs(injected) + np.abs(dissipated)
+    bad = created > ENERGY_GROWTH_FRACTION * scale + 1e-12 * start.n
+    if np.any(bad):
+        k = int(np.argmax(np.where(bad, created / np.maximum(scale, 1e-300), -np.inf)))
+        pick = (lambda x: float(np.ravel(x)[k])) if np.ndim(created) else float
+        raise EnergyGrowthError(
+            int(np.max(np.asarray(start.step))), int(np.max(np.asarray(end.step))),
+            float(np.max(np.asarray(start.time))), start, records, pick(created),
+            pick(ke1), pick(ke0), k if np.ndim(created) else None)
 
 
 def _averager(scene, state, params, steps, record, average) -> Averager | None:

@@ -81,10 +81,12 @@ def energy_trace(scene: Scene, particles: Particles, params: Params, t_end: floa
     t0 = time.perf_counter()
     clock = ChunkClock()
     try:
-        warm = run(scene, state, params, CHUNK, record, chunk_steps=CHUNK)
+        # the study measures the energy error itself, at time steps beyond the guard too
+        warm = run(scene, state, params, CHUNK, record, chunk_steps=CHUNK, check_energy=False)
         jax.block_until_ready(warm.state.derivatives)
         clock.start()
-        res = run(scene, state, params, steps, record, chunk_steps=CHUNK, on_chunk=clock)
+        res = run(scene, state, params, steps, record, chunk_steps=CHUNK, on_chunk=clock,
+                  check_energy=False)
     except UnstableRunError as err:
         return EnergyTrace(float(params.dt), steps, np.array([]), np.array([]), np.array([]),
                            time.perf_counter() - t0, False, err.step)
@@ -115,10 +117,11 @@ def final_positions(scene: Scene, particles: Particles, params: Params, t_end: f
     state = initial_state(scene, particles, params, check_dt=False)
     steps = int(round(t_end / float(params.dt)))
     unit = TRAJECTORY_UNIT
-    jax.block_until_ready(run(scene, state, params, unit, chunk_steps=unit).state.derivatives)
+    jax.block_until_ready(run(scene, state, params, unit, chunk_steps=unit,
+                              check_energy=False).state.derivatives)
     clock = ChunkClock()
     clock.start()
-    res = run(scene, state, params, steps, chunk_steps=unit, on_chunk=clock)
+    res = run(scene, state, params, steps, chunk_steps=unit, on_chunk=clock, check_energy=False)
     return np.asarray(res.state.position), steps * float(params.dt), clock.steady_seconds(
         steps, unit)
 
