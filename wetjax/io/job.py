@@ -145,7 +145,7 @@ def _checked(spec: SceneSpec):
 
 
 # builders that prepare their disks by simulating (so building them compiles and runs)
-SIMULATING_BUILDERS = ("sedimented_pile", "dense_packing")
+SIMULATING_BUILDERS = ("sedimented_pile", "dense_packing", "isochoric_packing")
 
 
 def validate(spec: SceneSpec) -> list[str]:

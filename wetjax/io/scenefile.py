@@ -5,6 +5,7 @@ Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
 
     [scene]            name, description, integrator ("gear5"|"verlet"), dtype ("float64"|...)
     [geometry]         builder = "regular_pile" | "random_box" | "sedimented_pile" |
+                       "isochoric_packing" (Table 4.1: area_fraction, width, seed) |
                        "dense_packing" | "from_xyz" (a frame of an extended XYZ file: path,
                        frame, top_wall, bottom_wall), plus that builder's keyword arguments
     [forces]           repulsion, bridges ("minimal", "minimal_smooth", "soulie" or "none"),
@@ -59,6 +60,7 @@ BUILDERS = {
     "random_box": configurations.random_box,
     "sedimented_pile": protocols.sedimented_pile,
     "dense_packing": protocols.dense_packing,
+    "isochoric_packing": protocols.isochoric_packing,
     "from_xyz": outputs.configuration_from_xyz,
 }
 TABLES = ("scene", "geometry", "forces", "parameters", "stages", "record", "output", "sweep",

@@ -375,7 +375,9 @@ def _delta_vy_finish(m, c):
 
 
 def _rupture_increments(s):
-    return (s.state.ruptures_per_disk - s.previous.ruptures_per_disk).astype(s.dtype)
+    """Ruptures since the previous sample per disk, each rupture counted half for each of its
+    two disks, so that the profile sums to the global rupture rate f_R."""
+    return 0.5 * (s.state.ruptures_per_disk - s.previous.ruptures_per_disk).astype(s.dtype)
 
 
 def _dissipated_power(s):

@@ -9,6 +9,7 @@ fractions beyond RSA (up to random close packing, ~0.84).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -149,3 +150,132 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     out = Particles(pos, r, np.asarray(state.species), ~floor, None)
     top = float(np.max(pos[:, 1] + r))
     return out, Channel(width, cell_height=top + 2.0)
+
+
+def disks_for(area_fraction: float, width: float, ratio: float = 1.4) -> int:
+    """The even number of bidisperse disks (equal numbers, mean diameter 1) whose area fraction
+    in a ``width`` x ``width`` box is closest to ``area_fraction``. (The thesis's N = 506 at
+    L = 18, phi = 0.70 is not consistent with a unit mean diameter: 282 disks are.)"""
+    radius, _ = scenes.bidisperse_radii(2, ratio)
+    pair_area = float(np.sum(np.pi * radius**2))  # one small and one large disk
+    pairs = max(1, round(area_fraction * width * width / pair_area))
+    return 2 * pairs
+
+
+class PreparedBox(NamedTuple):
+    """The isochoric box of chapter 4 after the Table 4.1 preparation, at rest at t = t2:
+    ``scene`` (wet, drag, cosine drive), ``state`` (bridges between touching disks tracked
+    during the preparation), ``params`` for the driven stage (F0 = 0 here: set
+    ``drive_amplitude``; b = 0, f_LB = 1), the disk number and the exact area fraction."""
+
+    scene: Scene
+    state: object
+    params: Params
+    n: int
+    area_fraction: float
+    max_overlap: float
+    max_speed: float
+
+
+def isochoric_box(area_fraction: float, width: float, *, seed: int = 0, ratio: float = 1.4,
+                  dt: float = 2e-4, drag: float = 1.0, times: tuple[float, float] = (20.0, 100.0),
+                  rsa_fraction: float = 0.45, rupture_separation: float = 0.01,
+                  growth_stages: int = 40, rest_speed: float = 1e-3,
+                  max_extra_time: float = 200.0, dtype: str = "float64") -> PreparedBox:
+    """Table 4.1: a bidisperse wet periodic L x L box (radius ratio 1.4, equal numbers,
+    non-linear spring A = 1e3, minimal bridges) at ``area_fraction``, prepared at rest.
+
+    N follows from phi and L (:func:`disks_for`; the exact phi is returned). Random sequential
+    addition (species alternating) places the disks with radii shrunk to ``rsa_fraction`` in the
+    final box (RSA jams near 0.55 for these disks; the thesis's 0.62 is not reached by RSA
+    alone), then the radii grow in ``growth_stages`` steps of equal area until t1 (the
+    Lubachevsky-Stillinger blow-up; the drag b removes the injected energy, the thesis's
+    "thermostat"), and the drag stays on at full size until t2 (F0 = 0, f_LB = 0 throughout).
+    Bridges are tracked during the preparation (the mask forms on contact and ruptures beyond
+    S_c, with no force while f_LB = 0), as Fig. 4.1 shows bridges right after the blow-up. The
+    last stage is extended until no disk moves faster than ``rest_speed``."""
+    from ..model import stability
+
+    if not (0 < area_fraction <= 0.84):
+        raise InvalidInputError(f"area fraction {area_fraction!r} must lie in (0, 0.84] (random "
+                                "close packing)")
+    if not (isinstance(width, int | float) and math.isfinite(width) and width > 0):
+        raise InvalidInputError(f"width must be a finite length > 0, got {width!r}")
+    t1, t2 = times
+    if not (0 < t1 < t2):
+        raise InvalidInputError(f"times must be 0 < t1 < t2, got {times!r}")
+    n = disks_for(area_fraction, width, ratio)
+    radius, species = scenes.bidisperse_radii(n, ratio)
+    phi = float(np.sum(np.pi * radius**2)) / (width * width)
+    start = min(rsa_fraction, phi)
+    shrink = math.sqrt(start / phi)
+    rng = np.random.default_rng(seed)
+    small = radius * shrink
+    pos = np.zeros((n, 2))
+    for k in range(n):
+        for _ in range(1_000_000):
+            trial = rng.random(2) * width
+            d = trial - pos[:k]
+            d -= width * np.round(d / width)
+            if not k or np.all(np.sum(d * d, 1) >= (small[k] + small[:k]) ** 2):
+                pos[k] = trial
+                break
+        else:
+            raise InvalidInputError(f"random sequential addition placed only {k} of {n} disks at "
+                                    f"area fraction {start}: lower rsa_fraction")
+    box = PeriodicBox(float(width))
+    scene = Scene(box, repulsion="nonlinear_spring", bridges="minimal", drag=True,
+                  body_forces=("cosine_drive",), dtype=dtype)
+    prep = Params(dt=dt, stiffness=1e3, capillary_force=0.0, drag=drag,
+                  rupture_separation=rupture_separation, drive_amplitude=0.0)
+    particles = Particles(pos, small, species, np.ones(n, bool), None)
+    initial_state, run = _runner()
+    # the guard judges the grown packing; the shrunken start has no contact at all
+    stability.check_time_step(scene, particles._replace(radius=radius), prep)
+    state = initial_state(scene, particles, prep, max_radius=float(radius.max()),
+                          check_dt=False)
+    steps = max(1, int(round(t1 / dt / growth_stages)))
+    for k in range(1, growth_stages + 1):
+        f = k / growth_stages
+        r = jnp.asarray(np.sqrt((1 - f) * small**2 + f * radius**2), state.radius.dtype)
+        state = state.replace(radius=r, mass=jnp.pi * r * r)
+        state = run(scene, state, prep, steps, chunk_steps=steps).state
+    # every run below uses chunks of the growth stages' length: one compiled program
+    rest = int(round((t2 - t1) / dt / steps)) * steps
+    if rest:
+        state = run(scene, state, prep, rest, chunk_steps=steps).state
+    extra, more = 0.0, max(steps, int(round(10.0 / dt / steps)) * steps)
+    while _max_speed(state) > rest_speed:
+        if extra >= max_extra_time:
+            raise InvalidInputError(f"the box is still moving (max speed {_max_speed(state):.3g}) "
+                                    f"after t = {t2 + extra:g}: lengthen the preparation")
+        state = run(scene, state, prep, more, chunk_steps=steps).state
+        extra += more * dt
+    drive = prep.replace(capillary_force=1.0, drag=0.0)
+    return PreparedBox(scene, state, drive, n, phi, _max_overlap(box, state), _max_speed(state))
+
+
+def _max_overlap(box, state) -> float:
+    """The largest overlap of two disks relative to the smaller radius (host, all pairs)."""
+    pos = np.asarray(state.position)
+    r = np.asarray(state.radius)
+    d = pos[:, None] - pos[None]
+    d -= box.width * np.round(d / box.width)
+    dist = np.sqrt(np.sum(d * d, -1))
+    overlap = (r[:, None] + r[None] - dist) / np.minimum(r[:, None], r[None])
+    np.fill_diagonal(overlap, -np.inf)
+    return float(max(np.max(overlap), 0.0))
+
+
+def isochoric_packing(area_fraction: float, width: float, *, seed: int = 0, ratio: float = 1.4,
+                      dt: float = 2e-4, times: tuple[float, float] = (20.0, 100.0),
+                      rsa_fraction: float = 0.45) -> tuple[Particles, PeriodicBox]:
+    """:func:`isochoric_box` as a scene-file builder: the prepared disks (at rest) and the box.
+    A job rebuilds the bridges from contacts at its start (bridges stretched during the
+    preparation are not kept; use the Python protocol for the exact state)."""
+    prepared = isochoric_box(area_fraction, width, seed=seed, ratio=ratio, dt=dt, times=times,
+                             rsa_fraction=rsa_fraction)
+    s = prepared.state
+    particles = Particles(np.asarray(s.position), np.asarray(s.radius), np.asarray(s.species),
+                          np.asarray(s.mobile), np.asarray(s.velocity))
+    return particles, prepared.scene.boundary
