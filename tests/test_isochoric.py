@@ -15,7 +15,7 @@ wj.enable_float64()
 
 @pytest.fixture(scope="module")
 def prepared():
-    return wj.protocols.isochoric_box(0.70, 6.0, seed=1, times=(2.0, 8.0), growth_stages=10)
+    return wj.protocols.isochoric_box(0.70, 6.0, seed=1, times=(1.0, 3.0), growth_stages=10)
 
 
 def test_preparation_reaches_phi_at_rest_without_deep_overlaps(prepared):
@@ -31,7 +31,7 @@ def test_preparation_reaches_phi_at_rest_without_deep_overlaps(prepared):
     assert np.sum(np.asarray(state.species) == 0) == n // 2
     assert prepared.max_overlap < 0.01  # the spring's scale: ~1e-3 under load
     assert prepared.max_speed < 1e-3
-    assert float(state.time) >= 8.0 - 1e-6
+    assert float(state.time) >= 3.0 - 1e-6
     p = prepared.params
     assert (p.capillary_force, p.drag, p.drive_amplitude) == (1.0, 0.0, 0.0)
 
