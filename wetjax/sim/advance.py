@@ -168,8 +168,14 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
     return step
 
 
-def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
+def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None):
     """``steps(state, params, n)``: n unchecked steps, the forward runner's fast path.
+
+    ``sample`` (optional): ``(period, hook)``; the loop then also carries ``extra`` (whatever
+    the hook keeps, with a step counter ``extra["steps"]``) and calls
+    ``hook(extra, stacked_state, params)`` after every step whose count is a multiple of
+    ``period``, inside the loop (a ``lax.cond`` on an unbatched counter): time averages sample
+    the state without leaving the loop. ``steps(state, params, n, extra) -> (state, extra)``.
 
     Same steps as :func:`make_step` (``checked=False``), arranged so that no step carries a
     ``lax.cond``: an inner ``while_loop`` steps while no disk's next predicted position is more
@@ -195,7 +201,7 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
         return state.replace(neighbors=nbrs, slots=slots, bridges=mask,
                              reference_position=position, books=books)
 
-    def steps(state: SimState, params, n: int) -> SimState:
+    def steps(state: SimState, params, n: int, extra=None):
         dt = params.dt
 
         def next_columns(state):
@@ -203,27 +209,45 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None):
             columns = tuple(integrator.predicted_position(d, dt) for d in state.derivatives)
             return columns, need_rebuild(state, columns)
 
+        start_step = state.step
+
+        def sampled(new, k, extra):
+            if sample is None:
+                return extra
+            period, hook = sample
+            count = extra["steps"] + 1
+
+            def take(extra):
+                view = layouts.to_stacked(new.replace(step=start_step + k + 1))
+                return hook(extra, view, params)
+
+            extra = jax.lax.cond(count % period == 0, take, lambda e: e, extra)
+            return {**extra, "steps": count}
+
         def one_step(carry):
-            state, columns, k, _ = carry
+            state, columns, k, _, extra = carry
             predicted = tuple(integrator.predict(d, dt) for d in state.derivatives)
             new = _advanced(scene, state, params, predicted, columns, state.neighbors,
                             state.slots, state.bridges, state.reference_position, None, None,
                             count=False)
+            extra = sampled(new, k, extra)
             columns, need = next_columns(new)
-            return new, columns, k + 1, need
+            return new, columns, k + 1, need, extra
 
         def segment(carry):
-            state, columns, k, need = carry
+            state, columns, k, need, extra = carry
             state = jax.lax.cond(need, rebuilt, lambda s, c: s, state, columns)
             return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
-                                      (state, columns, k, jnp.asarray(False)))
+                                      (state, columns, k, jnp.asarray(False), extra))
 
         state = layouts.to_loop(state, layouts.BY_COLUMN)
         columns, need = next_columns(state)
-        carry = (state, columns, jnp.int32(0), need)
-        state = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)[0]
+        carry = (state, columns, jnp.int32(0), need, extra)
+        state, _, _, _, extra = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)
         state = state.replace(step=state.step + n)
-        return layouts.to_stacked(state)
+        if sample is None:
+            return layouts.to_stacked(state)
+        return layouts.to_stacked(state), extra
 
     return steps
 
@@ -273,7 +297,7 @@ def _block_length(steps: int) -> int:
 
 
 def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
-                 checked: bool = False, reverse_rules: bool = True):
+                 checked: bool = False, reverse_rules: bool = True, sample=None):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
     that fails :func:`block_is_sane` is rejected with a select: the state stays at the block's
     start (the last good state known) and ``failed_step`` is the block's first step. The host
@@ -287,14 +311,59 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     them every step is rematerialised (plain autodiff, forward mode possible). A pure run locates a
     failure to within ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step). No block-level
     ``lax.cond`` either way: linearising one keeps the residuals of both branches, and compiling
-    the checked re-run into every chunk costs compilation time (docs/design.md)."""
+    the checked re-run into every chunk costs compilation time (docs/design.md).
+
+    ``sample`` (forward only): ``(period, hook)`` as for :func:`make_unchecked_steps`;
+    ``advance(state, params, steps, extra) -> (state, extra)``, and a rejected block rolls
+    ``extra`` back with the state (its samples were of steps that did not happen)."""
     if checked:
         safe = make_step(scene, axis_name, checked=True)
+        if sample is not None:
+            period, hook = sample
+
+            def checked_sampled(state, params, steps, extra):
+                def one(carry, _):
+                    s, e = carry
+                    s = safe(s, params)
+                    count = e["steps"] + 1
+                    e = jax.lax.cond(count % period == 0,
+                                     lambda e: hook(e, layouts.to_stacked(s), params),
+                                     lambda e: e, e)
+                    return (s, {**e, "steps": count}), None
+
+                state = layouts.to_loop(state, layouts.SLOT_MAJOR)
+                state, extra = jax.lax.scan(one, (state, extra), None, length=steps)[0]
+                return layouts.to_stacked(state), extra
+
+            return checked_sampled
 
         def checked_advance(state, params, steps):
             return _scan_steps(safe, state, params, steps, layouts.SLOT_MAJOR)
 
         return checked_advance
+
+    if sample is not None:
+        if differentiated:
+            raise ValueError("sampled advance is forward only")
+        sampled_steps = make_unchecked_steps(scene, axis_name, sample)
+
+        def sampled_advance(state, params, steps, extra):
+            block = _block_length(steps)
+
+            def one_block(carry, _):
+                s, e = carry
+                trial, e_trial = sampled_steps(s, params, block, e)
+                good = block_is_sane(s, trial, axis_name)
+                pick = lambda a, b: jnp.where(good, a, b)  # noqa: E731
+                out = jax.tree_util.tree_map(pick, trial, s)
+                e = jax.tree_util.tree_map(pick, e_trial, e)
+                failed = jnp.where(s.failed_step >= 0, s.failed_step,
+                                   jnp.where(good, -1, s.step))
+                return (out.replace(failed_step=failed.astype(s.failed_step.dtype)), e), None
+
+            return jax.lax.scan(one_block, (state, extra), None, length=steps // block)[0]
+
+        return sampled_advance
 
     if differentiated:
         step = make_step(scene, axis_name, checked=False, adjoint=reverse_rules)

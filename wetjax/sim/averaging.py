@@ -304,15 +304,38 @@ def _kinetic_energy(s):
     return 0.5 * jnp.sum(s.mass * jnp.sum(v * v, -1))
 
 
-def _moments(s, binned: bool):
-    """Sums of m, n, m v, m v v^T and m v^2/2 (per bin, or over the box)."""
+def _per_disk_moments(s):
+    """Per-disk columns of every moment a profile or a global average needs: m, n, m v (2),
+    m v v^T (4) and the disk area by species (3)."""
     v = s.velocity
     m = s.mass
-    values = {"m": m, "n": s.mobile, "mv": m[:, None] * v,
-              "mvv": m[:, None, None] * v[:, :, None] * v[:, None, :]}
-    if binned:
-        return {k: s.binned(x) for k, x in values.items()}
-    return {k: jnp.sum(x, axis=0) for k, x in values.items()}
+    area = jnp.pi * s.state.radius**2 * s.mobile
+    return jnp.concatenate([
+        m[:, None], s.mobile[:, None], m[:, None] * v,
+        (m[:, None, None] * v[:, :, None] * v[:, None, :]).reshape(-1, 4),
+        jnp.stack([area, area * (s.state.species == 0), area * (s.state.species == 1)], -1)],
+        axis=-1)
+
+
+def _split_moments(columns):
+    lead = columns.shape[:-1]
+    return {"m": columns[..., 0], "n": columns[..., 1], "mv": columns[..., 2:4],
+            "mvv": columns[..., 4:8].reshape(lead + (2, 2)), "area": columns[..., 8:11]}
+
+
+def _moments(s, binned: bool):
+    """Sums of m, n, m v, m v v^T and the area by species, per bin (one scatter for all
+    profiles of a sample) or over the box."""
+    key = "binned_moments" if binned else "moments"
+    def make():
+        columns = _per_disk_moments(s)
+        return _split_moments(s.binned(columns) if binned else jnp.sum(columns, axis=0))
+    return s._cached(key, make)
+
+
+def _flow_moments(s, binned: bool):
+    """The moments the mean-flow-relative quantities need (m, n, m v, m v v^T)."""
+    return {k: v for k, v in _moments(s, binned).items() if k != "area"}
 
 
 def _temperature(m, c):
@@ -413,9 +436,9 @@ QUANTITIES: dict[str, Quantity] = {
                                                                       0)},
                               lambda m, c: m["static"] / c["area"]),
     # global, from moments of the window
-    "granular_temperature": Quantity("scalar", lambda s: _moments(s, False), _temperature),
-    "stress_kinetic": Quantity("scalar", lambda s: _moments(s, False), _kinetic_stress),
-    "stress": Quantity("scalar", lambda s: {**_moments(s, False),
+    "granular_temperature": Quantity("scalar", lambda s: _flow_moments(s, False), _temperature),
+    "stress_kinetic": Quantity("scalar", lambda s: _flow_moments(s, False), _kinetic_stress),
+    "stress": Quantity("scalar", lambda s: {**_flow_moments(s, False),
                                             "static": jnp.sum(s.static_stress_per_disk, 0)},
                        _stress_total),
     "bridges_per_disk": _ratio("scalar", lambda s: jnp.sum(s.mobile * s.bridges_per_disk),
@@ -426,17 +449,13 @@ QUANTITIES: dict[str, Quantity] = {
                                           _ratio("scalar", None, None).finish, wet_only=True),
     "delta_vy": Quantity("scalar", _delta_vy, _delta_vy_finish),
     # profiles
-    "profile_count": _direct("profile", lambda s: s.binned(s.mobile)),
+    "profile_count": _direct("profile", lambda s: _moments(s, True)["n"]),
     "profile_area_fraction": Quantity(
-        "profile",
-        lambda s: {"area": s.binned(jnp.stack(
-            [jnp.pi * s.state.radius**2 * w for w in
-             (s.mobile, s.mobile * (s.state.species == 0), s.mobile * (s.state.species == 1))],
-            -1))},
+        "profile", lambda s: {"area": _moments(s, True)["area"]},
         lambda m, c: m["area"] / c["bin_area"]),
-    "profile_velocity": _ratio("profile", lambda s: s.binned(s.mass[:, None] * s.velocity),
-                               lambda s: s.binned(s.mass)),
-    "profile_temperature": Quantity("profile", lambda s: _moments(s, True), _temperature),
+    "profile_velocity": _ratio("profile", lambda s: _moments(s, True)["mv"],
+                               lambda s: _moments(s, True)["m"]),
+    "profile_temperature": Quantity("profile", lambda s: _flow_moments(s, True), _temperature),
     "profile_bridges": _ratio("profile", lambda s: s.binned(s.mobile * s.bridges_per_disk),
                               lambda s: s.binned(s.mobile), wet_only=True),
     "profile_contacts": _ratio("profile", lambda s: s.binned(s.mobile * s.contacts_per_disk),
@@ -444,13 +463,13 @@ QUANTITIES: dict[str, Quantity] = {
     "profile_rupture_rate": _ratio(
         "profile", lambda s: s.binned(s.mobile * _rupture_increments(s)) / s.interval,
         lambda s: s.binned(s.mobile), wet_only=True),
-    "profile_stress": Quantity("profile", lambda s: {**_moments(s, True),
+    "profile_stress": Quantity("profile", lambda s: {**_flow_moments(s, True),
                                                      "static": s.binned(
                                                          s.static_stress_per_disk)},
                                lambda m, c: _stress_profile(m, {**c, "area": c["bin_area"]})),
-    "profile_shear_rate": Quantity("profile", lambda s: {"mv": s.binned(s.mass[:, None]
-                                                                        * s.velocity),
-                                                         "m": s.binned(s.mass)}, _shear_rate),
+    "profile_shear_rate": Quantity("profile", lambda s: {"mv": _moments(s, True)["mv"],
+                                                         "m": _moments(s, True)["m"]},
+                                   _shear_rate),
 }
 
 PROFILES = {k for k, q in QUANTITIES.items() if q.kind == "profile"}
@@ -769,45 +788,68 @@ def is_direct(name: str) -> bool:
 # --------------------------------------------------------------------------- in the loop
 
 
-def make_sampler(scene: Scene, average: Average):
+def _with_squares(average: Average, raw: dict) -> dict:
+    """What a sample adds: the raw arrays and the squares of the directly averaged values."""
+    return {"sums": raw, "squares": {n: raw[n]["value"] ** 2 for n in average.quantities
+                                     if is_direct(n)}}
+
+
+class FlatLayout(NamedTuple):
+    """How one sample's arrays sit in the flat accumulator row (all of them in one vector, so
+    a sample is one dynamic-slice update instead of a few per array)."""
+
+    treedef: Any
+    shapes: tuple
+    sizes: tuple
+
+    def flatten(self, tree, dtype) -> jax.Array:
+        leaves = jax.tree_util.tree_leaves(tree)
+        return jnp.concatenate([jnp.ravel(jnp.asarray(x, dtype)) for x in leaves]
+                               + [jnp.ones(1, dtype)])  # the last entry counts samples
+
+    def unflatten(self, rows) -> dict:
+        """{"sums", "squares", "count"} with the leading slot axis of ``rows``."""
+        lead = rows.shape[:-1]
+        out, start = [], 0
+        for shape, size in zip(self.shapes, self.sizes, strict=True):
+            out.append(rows[..., start:start + size].reshape(lead + shape))
+            start += size
+        tree = jax.tree_util.tree_unflatten(self.treedef, out)
+        return {**tree, "count": jnp.round(rows[..., start]).astype(jnp.int32)}
+
+
+def _raw_with_ring(scene, average, state, params, previous, ring):
+    raw = sample_raw(scene, average, state, params, previous)
+    if average.autocorrelation is not None:
+        x = _scalar_of(average.autocorrelation.quantity, state, scene, params)
+        raw[average.autocorrelation.name], ring = _autocorrelation_raw(ring, x)
+    return raw, ring
+
+
+def make_sampler(scene: Scene, average: Average, layout: FlatLayout):
     """``sampler(acc, ring, state, params, previous, slot) -> (acc, ring)``: add one sample of
-    ``state`` to slot ``slot`` of the accumulators (sums and squares of the raw arrays and a
-    sample count per slot)."""
+    ``state`` to row ``slot`` of the flat accumulators (:func:`empty_accumulators`)."""
 
     def sampler(acc, ring, state, params, previous, slot):
-        raw = sample_raw(scene, average, state, params, previous)
-        if average.autocorrelation is not None:
-            x = _scalar_of(average.autocorrelation.quantity, state, scene, params)
-            raw[average.autocorrelation.name], ring = _autocorrelation_raw(ring, x)
-
-        def add(a, v):
-            v = jnp.asarray(v, a.dtype)
-            return jax.lax.dynamic_update_index_in_dim(
-                a, jax.lax.dynamic_index_in_dim(a, slot, 0, keepdims=False) + v, slot, 0)
-
-        sums = jax.tree_util.tree_map(add, acc["sums"], raw)
-        squares = {n: add(acc["squares"][n], raw[n]["value"] ** 2) for n in acc["squares"]}
-        count = acc["count"].at[slot].add(1)
-        return {"sums": sums, "squares": squares, "count": count}, ring
+        raw, ring = _raw_with_ring(scene, average, state, params, previous, ring)
+        row = layout.flatten(_with_squares(average, raw), acc.dtype)
+        current = jax.lax.dynamic_index_in_dim(acc, slot, 0, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(acc, current + row, slot, 0), ring
 
     return sampler
 
 
-def empty_accumulators(scene: Scene, average: Average, state, params, n_slots: int) -> dict:
-    """Zero accumulators of ``n_slots`` blocks shaped like one sample (traced inside the chunk;
-    ``state`` unbatched)."""
-    # traced for its shapes only (XLA drops the unused computation); eval_shape would compare
-    # the neighbour list's static fields, one of which jax-md keeps as an array
-    raw = sample_raw(scene, average, state, params, clock_of(state))
-    if average.autocorrelation is not None:
-        lags = average.autocorrelation.max_lag + 1
-        raw[average.autocorrelation.name] = {k: jax.ShapeDtypeStruct((lags,), state.time.dtype)
-                                             for k in ("xy", "x", "y", "xx", "yy", "valid")}
-    dtype = state.time.dtype
-    sums = jax.tree_util.tree_map(lambda a: jnp.zeros((n_slots,) + a.shape, dtype), raw)
-    squares = {n: jnp.zeros((n_slots,) + raw[n]["value"].shape, dtype)
-               for n in average.quantities if is_direct(n)}
-    return {"sums": sums, "squares": squares, "count": jnp.zeros(n_slots, jnp.int32)}
+def empty_accumulators(scene: Scene, average: Average, state, params, n_slots: int, ring):
+    """(zero flat accumulators of ``n_slots`` rows, their :class:`FlatLayout`), shaped by
+    tracing one sample of ``state`` (unbatched; XLA drops the unused computation; eval_shape
+    would compare the neighbour list's static fields, one of which jax-md keeps as an array).
+    Counts ride in the rows in floating point: exact up to 2**24 samples per block in float32."""
+    raw, _ = _raw_with_ring(scene, average, state, params, clock_of(state), ring)
+    leaves, treedef = jax.tree_util.tree_flatten(_with_squares(average, raw))
+    shapes = tuple(tuple(jnp.shape(x)) for x in leaves)
+    sizes = tuple(int(np.prod(sh)) for sh in shapes)
+    layout = FlatLayout(treedef, shapes, sizes)
+    return jnp.zeros((n_slots, sum(sizes) + 1), state.time.dtype), layout
 
 
 def slots_in_chunk(average: Average, samples: int) -> int:

@@ -345,36 +345,37 @@ def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_nam
 def _averaged_chunk_fn(scene: Scene, record: Record, average: Average, n_records: int,
                        every: int, n_slots: int, axis_name, checked: bool = False):
     """A chunk of ``n_records`` record intervals of ``every`` steps that also samples
-    ``average`` every ``average.sample_every`` steps into per-block sums.
+    ``average`` every ``average.sample_every`` steps into per-block sums, inside the steps'
+    own loop (:func:`wetjax.sim.advance.make_unchecked_steps`' sample hook: the blocks keep
+    their length, and a rejected block rolls its samples back with its steps).
 
     ``chunk(state, params, ring, done, first_block) -> (state, records, sums, ring)``: ``done``
     samples were taken before this chunk, ``first_block`` is the block of its first sample; both
     are traced (no recompilation per chunk) and shared by a batch, so the block slot a sample
     goes to is one dynamic index for all replicas."""
-    advance_fn = advance.make_advance(scene, axis_name=axis_name, checked=checked)
-    sampler = averaging.make_sampler(scene, average)
-    se = average.sample_every
-    per_interval = every // se
     spb = average.samples_per_block
 
     def chunk(state, params, ring, done, first_block):
-        acc = averaging.empty_accumulators(scene, average, state, params, n_slots)
+        acc, layout = averaging.empty_accumulators(scene, average, state, params, n_slots, ring)
+        sampler = averaging.make_sampler(scene, average, layout)
 
-        def one_sample(carry, k):
-            state, acc, ring, previous = carry
-            state = advance_fn(state, params, se)
-            slot = (done + k) // spb - first_block  # sample done + k + 1 (1-based)
-            acc, ring = sampler(acc, ring, state, params, previous, slot)
-            return (state, acc, ring, averaging.clock_of(state)), None
+        def hook(extra, view, params):
+            slot = (done + extra["samples"]) // spb - first_block  # sample done + samples + 1
+            acc, ring = sampler(extra["acc"], extra["ring"], view, params, extra["clock"], slot)
+            return {**extra, "acc": acc, "ring": ring, "clock": averaging.clock_of(view),
+                    "samples": extra["samples"] + 1}
 
-        def interval(carry, r):
-            carry = jax.lax.scan(one_sample, carry, r * per_interval + jnp.arange(per_interval))[0]
-            return carry, observe(scene, record, carry[0], params)
+        advance_fn = advance.make_advance(scene, axis_name=axis_name, checked=checked,
+                                          sample=(average.sample_every, hook))
+        extra = {"acc": acc, "ring": ring, "clock": averaging.clock_of(state),
+                 "samples": jnp.int32(0), "steps": jnp.int32(0)}
 
-        carry = (state, acc, ring, averaging.clock_of(state))
-        carry, recs = jax.lax.scan(interval, carry, jnp.arange(n_records))
-        state, acc, ring, _ = carry
-        return state, recs, acc, ring
+        def interval(carry, _):
+            state, extra = advance_fn(*carry[:1], params, every, carry[1])
+            return (state, extra), observe(scene, record, state, params)
+
+        (state, extra), recs = jax.lax.scan(interval, (state, extra), None, length=n_records)
+        return state, recs, layout.unflatten(extra["acc"]), extra["ring"]
 
     return chunk
 

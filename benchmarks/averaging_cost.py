@@ -1,0 +1,84 @@
+"""What averaging in the loop costs: the wet N = 506 benchmark system of compare.py, run plain
+and with issue 17's average (velocity, area-fraction, temperature and stress profiles along x,
+a bridge-number histogram, sampled every 10 steps), chunks of the two alternating in one
+process on one core (this VM's speed drifts by tens of percent within minutes, so separate
+runs cannot resolve a 10 % difference). Writes benchmarks/averaging_cost.json.
+
+    python benchmarks/averaging_cost.py [--repeats 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--steps", type=int, default=2000)
+    args = ap.parse_args(argv)
+    import jax
+    import numpy as np
+
+    import compare
+    import wetjax as wj
+
+    wj.enable_float64()
+    import wetjax.sim.runner  # noqa: F401  -- load the engine before timing
+
+    wj.cores.use_cores([0])
+    n, steps = 506, args.steps
+    pos, radius, species, box = compare.read_data(compare.prepare_data(n))
+    vel = compare.gaussian_velocities(radius, 1.0, seed=0)
+    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(n, bool), vel)
+    scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring", bridges="minimal")
+    params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
+    average = wj.Average(("profile_velocity", "profile_area_fraction", "profile_temperature",
+                          "profile_stress"), sample_every=10, window=steps, blocks=2,
+                         bins=wj.Bins(axis=0), histograms=(wj.Histogram("bridges_per_disk"),))
+    states = {}
+    compile_s = {}
+    for name, avg in (("plain", None), ("averaged", average)):
+        t0 = time.perf_counter()
+        st = wj.initial_state(scene, particles, params)
+        for _ in range(2):  # compile, then absorb a neighbour-list growth
+            st = wj.run(scene, st, params, steps, chunk_steps=steps, average=avg).state
+        jax.block_until_ready(st.derivatives)
+        compile_s[name] = time.perf_counter() - t0
+        states[name] = st
+    times = {"plain": [], "averaged": []}
+    for _ in range(args.repeats):
+        for name, avg in (("plain", None), ("averaged", average)):
+            t0 = time.perf_counter()
+            res = wj.run(scene, states[name], params, steps, chunk_steps=steps, average=avg)
+            jax.block_until_ready(res.state.derivatives)
+            times[name].append(time.perf_counter() - t0)
+            states[name] = res.state
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    ratios = [a / p for a, p in zip(times["averaged"], times["plain"], strict=True)]
+    out = {"command": "python benchmarks/averaging_cost.py", "date": time.strftime("%Y-%m-%d"),
+           "machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} CPU",
+           "n": n, "steps_per_chunk": steps, "repeats": args.repeats,
+           "ns_per_disk_step": {k: v / steps / n * 1e9 for k, v in med.items()},
+           "ratio_of_medians": med["averaged"] / med["plain"],
+           "ratio_pairs_median": float(np.median(ratios)),
+           "ratio_pairs_quartiles": [float(np.percentile(ratios, 25)),
+                                     float(np.percentile(ratios, 75))],
+           "first_two_chunks_s": compile_s, "chunk_seconds": times}
+    with open(os.path.join(HERE, "averaging_cost.json"), "w") as f:
+        json.dump(out, f, indent=1)
+    print(json.dumps({k: out[k] for k in ("ns_per_disk_step", "ratio_of_medians",
+                                          "ratio_pairs_median", "ratio_pairs_quartiles")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
