@@ -25,10 +25,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--steps", type=int, default=2000)
     args = ap.parse_args(argv)
+    import compare
     import jax
     import numpy as np
 
-    import compare
     import wetjax as wj
 
     wj.enable_float64()
