@@ -312,13 +312,10 @@ def from_dict(data: dict) -> SceneSpec:
             if key not in ("name", "duration", "parameters"):
                 raise SceneFileError(f"{where}.{key}", "unknown key; allowed: ['name', "
                                      "'duration', 'parameters'] (or 'ramp' and 'dwell')")
-        duration = st.get("duration")
-        if isinstance(duration, bool) or not isinstance(duration, int | float) or not (
-                math.isfinite(duration) and duration > 0):
-            raise SceneFileError(f"{where}.duration", f"must be a time > 0, got {duration!r}")
+        duration = _positive_time(st.get("duration"), f"{where}.duration")
         overrides = st.get("parameters", {})
         _check_parameters(overrides, f"{where}.parameters")
-        stages.append(Stage(str(st.get("name", f"stage {k}")), float(duration), dict(overrides)))
+        stages.append(Stage(str(st.get("name", f"stage {k}")), duration, dict(overrides)))
 
     record_table = _check_table(data, "record")
     _check_types(record_table, {"observables": list, "every": int}, "record")
@@ -390,13 +387,21 @@ def from_dict(data: dict) -> SceneSpec:
     return spec
 
 
+def _positive_time(value, key: str, per: str = "") -> float:
+    """A stage's duration or a ramp's dwell: a finite time > 0."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            math.isfinite(value) and value > 0):
+        raise SceneFileError(key, f"must be a time > 0{per}, got {value!r}")
+    return float(value)
+
+
 RAMP_KEYS = ("parameter", "start", "stop", "step")
 
 
 def _ramp_stages(st: dict, k: int) -> list[Stage]:
     """The plateaus of a ramp stage ``{name, ramp = {parameter, start, stop, step}, dwell,
     parameters}``: one stage of ``dwell`` time units per value, each checked as a parameter."""
-    from ..studies.ramps import ramp_values
+    from ..studies.ramps import ramp_field, ramp_values
 
     where = f"stages[{k}]"
     for key in st:
@@ -413,30 +418,21 @@ def _ramp_stages(st: dict, k: int) -> list[Stage]:
         if key not in ramp:
             raise SceneFileError(f"{where}.ramp.{key}", "missing")
     name = ramp["parameter"]
-    if name == "dt":
-        raise SceneFileError(f"{where}.ramp.parameter", "dt cannot be ramped")
-    if name not in Params._fields and name != "tilt_deg":
-        raise SceneFileError(f"{where}.ramp.parameter",
-                             f"{name!r} is not a parameter; allowed: "
-                             f"{sorted(set(Params._fields) - {'dt'} | {'tilt_deg'})}")
+    _speak(f"{where}.ramp.parameter", ramp_field, name)
     values = _speak(f"{where}.ramp", ramp_values, ramp["start"], ramp["stop"], ramp["step"])
-    dwell = st.get("dwell")
-    if isinstance(dwell, bool) or not isinstance(dwell, int | float) or not (
-            math.isfinite(dwell) and dwell > 0):
-        raise SceneFileError(f"{where}.dwell", f"must be a time > 0 per plateau, got {dwell!r}")
+    dwell = _positive_time(st.get("dwell"), f"{where}.dwell", " per plateau")
     overrides = st.get("parameters", {})
     _check_parameters(overrides, f"{where}.parameters")
-    if name in overrides or (name in ("tilt", "tilt_deg") and
-                             {"tilt", "tilt_deg"} & overrides.keys()):
+    if Stage("", dwell, overrides).sets(name):
         raise SceneFileError(f"{where}.parameters.{name}", "is the ramped parameter")
     title = str(st.get("name", f"stage {k}"))
     table = {"name": title, "parameter": name, "start": ramp["start"], "stop": ramp["stop"],
-             "step": ramp["step"], "dwell": float(dwell), "parameters": dict(overrides)}
+             "step": ramp["step"], "dwell": dwell, "parameters": dict(overrides)}
     out = []
     for j, v in enumerate(values):
         value = float(v)
         _check_parameters({name: value}, f"{where}.ramp (plateau {j}: {name} = {value:g})")
-        out.append(Stage(f"{title} [{name}={value:.6g}]", float(dwell),
+        out.append(Stage(f"{title} [{name}={value:.6g}]", dwell,
                          {**overrides, name: value}, table, j))
     return out
 

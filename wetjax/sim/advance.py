@@ -122,6 +122,25 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
     )
 
 
+def _keep_if(good, trial: SimState, start: SimState) -> SimState:
+    """``trial`` where ``good``, else ``start`` marked failed at its step (unless it had failed
+    already): how a step or a block that went bad is rejected, with a select."""
+    out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), trial, start)
+    failed = jnp.where(start.failed_step >= 0, start.failed_step,
+                       jnp.where(good, -1, start.step))
+    return out.replace(failed_step=failed.astype(start.failed_step.dtype))
+
+
+def _maybe_sample(sample, extra, view, params):
+    """Count a step in ``extra`` and, every ``period`` steps, call the sample hook on ``view()``
+    (the stacked state after the step; built inside the branch only)."""
+    period, hook = sample
+    count = extra["steps"] + 1
+    extra = jax.lax.cond(count % period == 0, lambda e: hook(e, view(), params), lambda e: e,
+                         extra)
+    return {**extra, "steps": count}
+
+
 def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
               adjoint: bool = False):
     """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
@@ -159,11 +178,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
         jump = jnp.sum((derivatives[0] - state.derivatives[0]) ** 2, axis=-1)
         sane = jnp.all(jump < state.radius**2)
         good = jnp.all(jnp.isfinite(derivatives)) & sane & (state.failed_step < 0)
-        out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, state)
-        failed = jnp.where(
-            state.failed_step >= 0, state.failed_step, jnp.where(good, -1, state.step)
-        )
-        return out.replace(failed_step=failed.astype(state.failed_step.dtype))
+        return _keep_if(good, new, state)
 
     return step
 
@@ -214,15 +229,8 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
         def sampled(new, k, extra):
             if sample is None:
                 return extra
-            period, hook = sample
-            count = extra["steps"] + 1
-
-            def take(extra):
-                view = layouts.to_stacked(new.replace(step=start_step + k + 1))
-                return hook(extra, view, params)
-
-            extra = jax.lax.cond(count % period == 0, take, lambda e: e, extra)
-            return {**extra, "steps": count}
+            return _maybe_sample(sample, extra, lambda: layouts.to_stacked(
+                new.replace(step=start_step + k + 1)), params)
 
         def one_step(carry):
             state, columns, k, _, extra = carry
@@ -319,17 +327,12 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     if checked:
         safe = make_step(scene, axis_name, checked=True)
         if sample is not None:
-            period, hook = sample
-
             def checked_sampled(state, params, steps, extra):
                 def one(carry, _):
                     s, e = carry
                     s = safe(s, params)
-                    count = e["steps"] + 1
-                    e = jax.lax.cond(count % period == 0,
-                                     lambda e: hook(e, layouts.to_stacked(s), params),
-                                     lambda e: e, e)
-                    return (s, {**e, "steps": count}), None
+                    return (s, _maybe_sample(sample, e, lambda: layouts.to_stacked(s),
+                                             params)), None
 
                 state = layouts.to_loop(state, layouts.SLOT_MAJOR)
                 state, extra = jax.lax.scan(one, (state, extra), None, length=steps)[0]
@@ -354,12 +357,9 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
                 s, e = carry
                 trial, e_trial = sampled_steps(s, params, block, e)
                 good = block_is_sane(s, trial, axis_name)
-                pick = lambda a, b: jnp.where(good, a, b)  # noqa: E731
-                out = jax.tree_util.tree_map(pick, trial, s)
-                e = jax.tree_util.tree_map(pick, e_trial, e)
-                failed = jnp.where(s.failed_step >= 0, s.failed_step,
-                                   jnp.where(good, -1, s.step))
-                return (out.replace(failed_step=failed.astype(s.failed_step.dtype)), e), None
+                # a rejected block's samples were of steps that did not happen
+                e = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), e_trial, e)
+                return (_keep_if(good, trial, s), e), None
 
             return jax.lax.scan(one_block, (state, extra), None, length=steps // block)[0]
 
@@ -384,10 +384,7 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
 
         def one_block(s, _):
             trial = trial_steps(s, params, block)
-            good = block_is_sane(s, trial, axis_name)
-            out = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), trial, s)
-            failed = jnp.where(s.failed_step >= 0, s.failed_step, jnp.where(good, -1, s.step))
-            return out.replace(failed_step=failed.astype(s.failed_step.dtype)), None
+            return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
 
         return jax.lax.scan(one_block, state, None, length=steps // block)[0]
 

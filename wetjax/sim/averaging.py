@@ -41,6 +41,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..model import bridges as bridge_ops
 from ..model.scene import Scene
+from . import observables
 
 
 def _positive_int(value, name: str) -> int:
@@ -181,8 +182,8 @@ class Sample:
     @property
     def drift(self):
         """Centre-of-mass velocity of the mobile disks."""
-        return self._cached("drift", lambda: jnp.sum(self.mass[:, None] * self.state.velocity, 0)
-                            / jnp.sum(self.mass))
+        return self._cached("drift", lambda: observables.center_of_mass_velocity(
+            self.scene, self.state, self.params))
 
     @property
     def velocity(self):
@@ -264,13 +265,7 @@ class Sample:
     @property
     def static_stress_per_disk(self):
         def make():
-            ev = self.evaluation
-            g = ev.geometry
-            f = jnp.where(g.active, ev.pair_magnitude / g.r, 0.0)
-            d = (g.dx, g.dy)
-            rows = [jnp.stack([0.5 * jnp.sum(f * d[a] * d[b], axis=0) for b in range(2)], -1)
-                    for a in range(2)]
-            return jnp.stack(rows, -2)
+            return observables.static_stress_per_disk(self.evaluation)
         return self._cached("static_stress", make)
 
 
@@ -300,8 +295,7 @@ def _ratio(kind, numerator, denominator, wet_only=False) -> Quantity:
 
 
 def _kinetic_energy(s):
-    v = s.state.velocity
-    return 0.5 * jnp.sum(s.mass * jnp.sum(v * v, -1))
+    return observables.kinetic_energy(s.scene, s.state, s.params)
 
 
 def _per_disk_moments(s):
@@ -683,10 +677,6 @@ class Average:
         return self.window // self.blocks // self.sample_every
 
     @property
-    def block_steps(self) -> int:
-        return self.window // self.blocks
-
-    @property
     def names(self) -> list[str]:
         out = list(self.quantities) + [h.name for h in self.histograms]
         if self.autocorrelation is not None:
@@ -925,9 +915,8 @@ class Averages:
 
     def to_dict(self) -> dict:
         """JSON-ready lists (NaN becomes None)."""
-        def clean(a):
-            a = np.asarray(a, float)
-            return np.where(np.isfinite(a), a, np.nan).tolist()
+        def clean(a):  # NaN (an empty bin) becomes null below
+            return np.asarray(a, float).tolist()
         out = {"window_steps": self.average.window, "blocks": self.average.blocks,
                "sample_every": self.average.sample_every,
                "time_start": clean(self.time_start), "time_end": clean(self.time_end),

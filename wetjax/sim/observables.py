@@ -83,7 +83,12 @@ def _kinetic_stress_per_disk(scene, state, params, drift):
 
 def _static_stress_per_disk(scene, state, params):
     """Half of each pair's r_ij (x) F_ij assigned to each of its two disks (eq. 1.2)."""
-    ev = evaluate_state(scene, state, params)
+    return static_stress_per_disk(evaluate_state(scene, state, params))
+
+
+def static_stress_per_disk(ev):
+    """(N, 2, 2): half of each pair's r_ij (x) F_ij for each of its two disks (eq. 1.2), from a
+    force evaluation (:class:`wetjax.sim.evaluate.Evaluation`)."""
     g = ev.geometry
     f = jnp.where(g.active, ev.pair_magnitude / g.r, 0.0)  # F_ij = f d, d = r_i - r_j
     d = (g.dx, g.dy)

@@ -687,7 +687,7 @@ def run(
         raise InvalidInputError("batched params need a batched state (initial_states)")
     axes = _param_axes(params) if batched else None
     cparams = _cast_params(scene, params)
-    averager = _averager(scene, state, params, steps, record, average)
+    averager = averager_for(scene, state, params, steps, record, average)
     if averager is None:
         chunk = chunk_length(steps, record, chunk_steps)
     else:
@@ -752,7 +752,9 @@ def run(
                 "large for the speeds reached; the state at the start of that chunk is attached",
                 state, concat(records, batched))
         if check_energy:
-            _check_energy_growth(state, new, energies, concat(records, batched))
+            # the records are joined only if the check fails (joining every chunk's records
+            # at every chunk would grow quadratically with the run)
+            _check_energy_growth(state, new, energies, lambda: concat(records, batched))
         if averager is not None:
             averager.add(sums, first_block)
             averager.ring = ring
@@ -786,7 +788,8 @@ ENERGY_GROWTH_FRACTION = 0.1
 
 
 def _check_energy_growth(start: SimState, end: SimState, energies, records) -> None:
-    """Raise :class:`EnergyGrowthError` if the chunk from ``start`` to ``end`` created energy."""
+    """Raise :class:`EnergyGrowthError` if the chunk from ``start`` to ``end`` created energy
+    (``records()``: the records up to ``start``, for the error)."""
     (ke0, u0), (ke1, u1) = (tuple(np.asarray(x, float) for x in e) for e in energies)
     b0, b1 = start.books, end.books
     injected = np.asarray(b1.injected, float) - np.asarray(b0.injected, float)
@@ -799,12 +802,14 @@ def _check_energy_growth(start: SimState, end: SimState, energies, records) -> N
         pick = (lambda x: float(np.ravel(x)[k])) if np.ndim(created) else float
         raise EnergyGrowthError(
             int(np.max(np.asarray(start.step))), int(np.max(np.asarray(end.step))),
-            float(np.max(np.asarray(start.time))), start, records, pick(created),
+            float(np.max(np.asarray(start.time))), start, records(), pick(created),
             pick(ke1), pick(ke0), k if np.ndim(created) else None)
 
 
-def _averager(scene, state, params, steps, record, average) -> Averager | None:
-    """The host side of ``average`` for this run (checked against the scene and the run)."""
+def averager_for(scene, state, params, steps, record, average) -> Averager | None:
+    """The host side of ``average`` (an :class:`Average`, or the :class:`Averager` of a run to
+    continue) for a run of ``steps`` steps from ``state``, checked against the scene, the run
+    and ``record`` (a checked :class:`Record`)."""
     if average is None:
         return None
     if isinstance(average, Averager):

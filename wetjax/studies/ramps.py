@@ -44,16 +44,23 @@ def ramp_values(start: float, stop: float, step: float) -> np.ndarray:
     return start + step * np.arange(n)
 
 
-def ramp_parameters(params: Params, field: str, values) -> list[Params]:
-    """The parameters of every plateau (``values``: 1-D, or 2-D (plateaus, replicas)); each
-    checked by ``validate_params`` under the ramp's name. ``tilt_deg`` ramps the tilt in
-    degrees."""
+def ramp_field(field: str) -> str:
+    """The ``Params`` field a ramp of ``field`` steps (``tilt_deg``: ``tilt``); refuses ``dt``
+    (a plateau's length is a number of steps) and names that are not parameters."""
     if field == "dt":
         raise InvalidInputError("dt cannot be ramped: a plateau's length is a number of steps")
     name = "tilt" if field == "tilt_deg" else field
     if name not in Params._fields:
         raise InvalidInputError(f"ramp: {field!r} is not a Params field; choose from "
-                                f"{list(Params._fields)} or tilt_deg")
+                                f"{[f for f in Params._fields if f != 'dt']} or tilt_deg")
+    return name
+
+
+def ramp_parameters(params: Params, field: str, values) -> list[Params]:
+    """The parameters of every plateau (``values``: 1-D, or 2-D (plateaus, replicas)); each
+    checked by ``validate_params`` under the ramp's name. ``tilt_deg`` ramps the tilt in
+    degrees."""
+    name = ramp_field(field)
     values = np.asarray(values, float)
     if values.ndim not in (1, 2) or values.shape[0] < 1:
         raise InvalidInputError("ramp values must be 1-D (plateaus) or 2-D (plateaus, replicas)")

@@ -132,7 +132,7 @@ def until_steady(scene, state, params, average, quantity: str, *, last: int = 5,
     another (one :class:`~wetjax.sim.averaging.Averager`), so the result is the same as one long
     run stopped at that window."""
     from ..sim import runner  # the step's modules, loaded when the protocol runs
-    from ..sim.averaging import Average, Averager
+    from ..sim.averaging import Average
 
     if not isinstance(average, Average):
         raise InvalidInputError("until_steady needs a wetjax.Average")
@@ -142,10 +142,8 @@ def until_steady(scene, state, params, average, quantity: str, *, last: int = 5,
         raise InvalidInputError(f"last must be an integer >= 3 windows, got {last!r}")
     if isinstance(max_windows, bool) or not isinstance(max_windows, int) or max_windows < last:
         raise InvalidInputError(f"max_windows must be an integer >= last = {last}")
-    average.check(scene, average.window)
-    batch = state.derivatives.shape[0] if state.batched else None
-    averager = Averager(scene, average, int(np.max(np.asarray(state.step))),
-                        np.asarray(state.time), np.asarray(params.dt), batch)
+    record = runner.checked_record(scene, record)
+    averager = runner.averager_for(scene, state, params, average.window, record, average)
     verdict = None
     for w in range(max_windows):
         state = runner.run(scene, state, params, average.window, record,
