@@ -4,7 +4,9 @@ a bridge-number histogram, sampled every 10 steps), chunks of the two alternatin
 process on one core (this VM's speed drifts by tens of percent within minutes, so separate
 runs cannot resolve a 10 % difference). Writes benchmarks/averaging_cost.json.
 
-    python benchmarks/averaging_cost.py [--repeats 15]
+    python benchmarks/averaging_cost.py [--repeats 15] [--without-stress]
+
+``--without-stress`` leaves the stress profile out (writes averaging_cost_without_stress.json).
 """
 
 from __future__ import annotations
@@ -20,10 +22,22 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 
+def bootstrap_ci(plain, averaged, resamples: int = 10_000) -> list[float]:
+    """95 % interval of the ratio of medians, resampling the chunk pairs (seed 0)."""
+    import numpy as np
+
+    p, a = np.asarray(plain), np.asarray(averaged)
+    rng = np.random.default_rng(0)
+    draws = [np.median(a[i]) / np.median(p[i])
+             for i in (rng.integers(0, len(p), len(p)) for _ in range(resamples))]
+    return [float(x) for x in np.percentile(draws, [2.5, 97.5])]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--without-stress", action="store_true")
     args = ap.parse_args(argv)
     import compare
     import jax
@@ -41,8 +55,11 @@ def main(argv=None) -> int:
     particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(n, bool), vel)
     scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring", bridges="minimal")
     params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
-    average = wj.Average(("profile_velocity", "profile_area_fraction", "profile_temperature",
-                          "profile_stress"), sample_every=10, window=steps, blocks=2,
+    profiles = ("profile_velocity", "profile_area_fraction", "profile_temperature",
+                "profile_stress")
+    if args.without_stress:
+        profiles = profiles[:-1]
+    average = wj.Average(profiles, sample_every=10, window=steps, blocks=2,
                          bins=wj.Bins(axis=0), histograms=(wj.Histogram("bridges_per_disk"),))
     states = {}
     compile_s = {}
@@ -64,18 +81,23 @@ def main(argv=None) -> int:
             states[name] = res.state
     med = {k: float(np.median(v)) for k, v in times.items()}
     ratios = [a / p for a, p in zip(times["averaged"], times["plain"], strict=True)]
-    out = {"command": "python benchmarks/averaging_cost.py", "date": time.strftime("%Y-%m-%d"),
+    out = {"command": "python benchmarks/averaging_cost.py" + (
+               " --without-stress" if args.without_stress else ""),
+           "date": time.strftime("%Y-%m-%d"),
            "machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} CPU",
            "n": n, "steps_per_chunk": steps, "repeats": args.repeats,
            "ns_per_disk_step": {k: v / steps / n * 1e9 for k, v in med.items()},
            "ratio_of_medians": med["averaged"] / med["plain"],
+           "ratio_of_medians_95ci": bootstrap_ci(times["plain"], times["averaged"]),
            "ratio_pairs_median": float(np.median(ratios)),
            "ratio_pairs_quartiles": [float(np.percentile(ratios, 25)),
                                      float(np.percentile(ratios, 75))],
            "first_two_chunks_s": compile_s, "chunk_seconds": times}
-    with open(os.path.join(HERE, "averaging_cost.json"), "w") as f:
+    name = "averaging_cost_without_stress.json" if args.without_stress else "averaging_cost.json"
+    with open(os.path.join(HERE, name), "w") as f:
         json.dump(out, f, indent=1)
     print(json.dumps({k: out[k] for k in ("ns_per_disk_step", "ratio_of_medians",
+                                          "ratio_of_medians_95ci",
                                           "ratio_pairs_median", "ratio_pairs_quartiles")}))
     return 0
 

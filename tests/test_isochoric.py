@@ -68,7 +68,7 @@ def test_short_driven_run_balances_its_energy(prepared):
         float(state.books.injected) - float(state.books.dissipated))
     injected = res["energy_injected"][-1] - float(state.books.injected)
     assert injected > 0
-    # measured: 3.1e-3 of the injected work after t = 1 at dt = 2e-4, from the start of the
+    # measured: 3.4e-3 of the injected work after t = 1 at dt = 2e-4, from the start of the
     # drive (bridge formation books nothing: its switch-on error is integration error, and
     # the transient forms many bridges); App. B's 5.4e-4 is for steady states
     assert np.max(np.abs(stored - books)) < 1e-2 * injected
