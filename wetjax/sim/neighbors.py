@@ -3,7 +3,8 @@
 wetjax decides rebuilds itself (any disk moved more than skin/2 since the last rebuild), so a
 batch of replicas can share one decision and the bridge mask can be remapped in the same branch.
 The jax-md list is therefore built with ``dr_threshold = 0`` (its update always rebuilds) and a
-cutoff of ``interaction range + skin`` passed as float64 arrays (jax-md down-casts Python floats).
+cutoff of ``interaction range + skin`` passed as a numpy float64 scalar (jax-md down-casts
+Python floats; a jax array would sit in the list's static data, where jax compares it by ==).
 Overflow is never repaired inside jit: the runner checks ``overflowed`` after each chunk,
 reallocates on the host and re-runs the chunk.
 """
@@ -15,6 +16,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax_md import dataclasses, partition
 
 CAPACITY_MULTIPLIER = 1.25
@@ -40,7 +42,10 @@ def neighbor_fns(boundary, cutoff: float, skin: float):
     return partition.neighbor_list(
         distance,
         jnp.asarray(boundary.cell_box, dtype=jnp.float64),
-        r_cutoff=jnp.asarray(cutoff + skin, dtype=jnp.float64),
+        # a numpy float64 scalar, not a jax array: jax-md keeps it as the list's cell size in
+        # the pytree's static data, where jax compares it by == (inside traces too, where two
+        # jax arrays compare to a tracer and fail: "checking equality of metadata fields")
+        r_cutoff=np.float64(cutoff + skin),
         dr_threshold=0.0,
         capacity_multiplier=CAPACITY_MULTIPLIER,
         format=partition.NeighborListFormat.Dense,
