@@ -79,3 +79,54 @@ def test_bad_box_input():
         wj.protocols.isochoric_box(0.9, 10.0)
     with pytest.raises(InvalidInputError, match="t1 < t2"):
         wj.protocols.isochoric_box(0.7, 10.0, times=(20.0, 10.0))
+
+
+def test_drive_ensemble_and_loop_classify_rest_and_strong_drive(prepared):
+    """Switched on from rest, F0 = 0 stays at rest (solid, Delta v_y ~ 0) and a drive of
+    0.15 (about 30 F_c L / L for this 6 x 6 box) flows; the loop from F0 = 0 (solid at once)
+    steps up to 0.15 and brackets the fluidization there."""
+    from wetjax import driven_box as box
+
+    dt = float(prepared.params.dt)
+    avg = box.box_average(dt, 0.5, sample_time=0.01)
+    t2 = float(prepared.state.time)
+    ens = box.drive_ensemble([prepared], [0.0, 0.15], 3.0, avg, t_from=t2 + 0.5)
+    assert ens.averages.windows == 6 and ens.averages.batched
+    # f_LB = 1 switched on pulls the bridged pairs together a little: no flow
+    assert abs(ens.delta_vy[0]) < 1e-2 and not ens.fluid[0]
+    assert ens.delta_vy[1] > 0.1 and ens.fluid[1]
+    # the cosine drive's net force on a finite sample is the rigid-body acceleration
+    acc = ens.averages.mean["body_acceleration"][1, :, 1]
+    assert np.all(np.isfinite(acc)) and np.any(acc != 0)
+    assert box.solidification_bracket(ens.amplitude, ens.fluid) == (0.0, 0.15)
+    loop = box.hysteresis_loop(prepared.scene, prepared.state, prepared.params, [0.0],
+                               box.steps_for(1.0, dt, avg.window), avg, up_step=0.15,
+                               up_plateaus=2)
+    assert loop.solidify == [box.Bracket(0.0, 0.0)]
+    assert loop.up is not None and len(loop.up.values) == 1  # stopped at the first fluid one
+    assert loop.fluidize == [box.Bracket(0.0, 0.15)]
+
+
+def test_brackets_power_law_and_books():
+    from wetjax import driven_box as box
+
+    amp = np.array([1, 2, 3, 4, 5, 1, 2, 3, 4, 5], float)
+    fluid = np.array([0, 0, 1, 1, 1, 0, 0, 0, 1, 1], bool)  # seed 1 freezes at 3 as well
+    assert box.solidification_bracket(amp, fluid) == (2.0, 4.0)
+    with pytest.raises(InvalidInputError, match="bracket"):
+        box.solidification_bracket(amp, np.ones_like(fluid))
+    # a power law with 3 % noise: the fitted exponent within its error of the truth
+    rng = np.random.default_rng(0)
+    x = np.logspace(-5, 0, 11)
+    y = 9.24 * x**0.64 * (1 + 0.03 * rng.standard_normal(x.size))
+    fit = box.power_law(x, y, 0.03 * y)
+    assert abs(fit.exponent - 0.64) < 3 * fit.exponent_error < 0.02
+    assert abs(fit.prefactor - 9.24) < 3 * fit.prefactor_error
+    # the books: exact conservation gives 0, a leak of 1 % of the injected work gives 0.01
+    t = np.arange(10.0)
+    w_in, w_out = 2.0 * t, 1.5 * t
+    e = 5.0 + w_in - w_out
+    rec = {"time": t, "total_energy": e, "energy_injected": w_in, "energy_dissipated": w_out}
+    assert box.books_residual(rec, 2.0) == pytest.approx(0.0, abs=1e-15)
+    leak = dict(rec, total_energy=e - 0.01 * (w_in - w_in[2]))
+    assert box.books_residual(leak, 2.0) == pytest.approx(0.01)

@@ -161,6 +161,20 @@ def test_invalid_sweep_and_stage_structure():
         scenefile.loads(TINY + "\n[[[")
 
 
+def test_record_profile_axis_and_the_chapter4_example():
+    """The driven-box example bins its profiles along x (the cosine flow varies along x; bins
+    along y average it away); an axis other than 0 or 1 names the key."""
+    spec = scenefile.load(cli.examples()["driven_box"])
+    assert spec.recording().profile_axis == 0
+    assert spec.geometry["builder"] == "isochoric_packing"
+    assert spec.forces["repulsion"] == "nonlinear_spring"
+    assert spec.parameters["rupture_separation"] == 0.01
+    assert tiny().recording().profile_axis == 1  # the default: along y (piles, channels)
+    bad = TINY.replace("[record]", "[record]\nprofile_axis = 2")
+    with pytest.raises(scenefile.SceneFileError, match="^record.profile_axis"):
+        scenefile.loads(bad)
+
+
 def _leaves(state):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
 

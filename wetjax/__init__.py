@@ -89,6 +89,7 @@ _PUBLIC = {
     "theory": ("studies.theory", None),
     "yielding": ("studies.yielding", None),
     "ramps": ("studies.ramps", None),
+    "driven_box": ("studies.driven_box", None),
     "steady_states": ("studies.steady", None),
     "averaging": ("sim.averaging", None),
 }

@@ -112,6 +112,7 @@ class SceneSpec:
     dtype: str = "float64"
     record: tuple[str, ...] = ()
     record_every: int = 0
+    record_profile_axis: int = 1
     output: dict = field(default_factory=dict)
     sweep: dict = field(default_factory=dict)
     average: dict = field(default_factory=dict)
@@ -135,7 +136,7 @@ class SceneSpec:
 
     def recording(self) -> Record:
         """What the file's ``[record]`` table asks for."""
-        return Record(self.record, self.record_every or None)
+        return Record(self.record, self.record_every or None, self.record_profile_axis)
 
     def params(self) -> Params:
         return Params(**_params_fields(self.parameters))
@@ -193,7 +194,8 @@ class SceneSpec:
         if self.average:
             out["average"] = dict(self.average)
         if self.record:
-            out["record"] = {"observables": list(self.record), "every": self.record_every}
+            out["record"] = {"observables": list(self.record), "every": self.record_every,
+                             "profile_axis": self.record_profile_axis}
         if self.output:
             out["output"] = dict(self.output)
         if self.sweep:
@@ -318,7 +320,12 @@ def from_dict(data: dict) -> SceneSpec:
         stages.append(Stage(str(st.get("name", f"stage {k}")), duration, dict(overrides)))
 
     record_table = _check_table(data, "record")
-    _check_types(record_table, {"observables": list, "every": int}, "record")
+    _check_types(record_table, {"observables": list, "every": int, "profile_axis": int},
+                 "record")
+    profile_axis = record_table.get("profile_axis", 1)
+    if profile_axis not in (0, 1):
+        raise SceneFileError("record.profile_axis", "must be 0 (bins along x, the cosine-driven "
+                             "box) or 1 (along y, piles and channels)")
     record = tuple(record_table.get("observables", ()))
     recording = _speak("record.observables", Record, record)
     _speak("record.observables", recording.check_wet, bridges != "none")
@@ -382,6 +389,7 @@ def from_dict(data: dict) -> SceneSpec:
                      integrator=integrator, dtype=dtype, geometry=dict(geometry),
                      forces=dict(force_table), parameters=dict(parameters),
                      stages=tuple(stages), record=record, record_every=int(every),
+                     record_profile_axis=int(profile_axis),
                      output=dict(output), sweep={k: list(v) for k, v in sweep.items()},
                      average=dict(average))
     return spec

@@ -369,6 +369,16 @@ def _shear_rate(m, c):
     return np.gradient(v, w, axis=-1)
 
 
+def _body_acceleration(s):
+    """Net body force on the mobile disks over their mass, (2,): the acceleration of a rigid
+    body (section 4.2.1: a finite solid sample is pushed by the imbalance of the drive)."""
+    st = s.state
+    force = sum(b.force(st.position, st.mass, s.params, s.scene.boundary)
+                for b in s.scene.body_forces) if s.scene.body_forces else jnp.zeros_like(
+        st.position)
+    return jnp.sum(s.mobile[:, None] * force, 0) / jnp.sum(s.mass)
+
+
 def _delta_vy(s):
     """<m v_y> and <m> in the x-bins centred on x = 0 (= L) and x = L/2 (eq. 4.2)."""
     box = s.scene.boundary
@@ -418,6 +428,7 @@ QUANTITIES: dict[str, Quantity] = {
                             lambda s: _kinetic_energy(s) + s.evaluation.potential_energy),
     "bridges": _direct("scalar", lambda s: jnp.sum(s.bridges_per_disk) / 2, wet_only=True),
     "center_of_mass_velocity": _direct("scalar", lambda s: s.drift),
+    "body_acceleration": _direct("scalar", lambda s: _body_acceleration(s)),
     "downhill_velocity": _direct("scalar", lambda s: s.drift[0]),
     "flow_rate": _direct("scalar", lambda s: jnp.sum(s.mobile * s.state.velocity[:, 0])
                          / s.scene.boundary.width),

@@ -1,0 +1,1016 @@
+"""Chapter 4: the cosine-driven isochoric wet box (Table 4.1, eqs. 4.1-4.6).
+
+    python experiments/chapter4.py                    # every part, quick setting
+    python experiments/chapter4.py --full             # every part, thesis-like setting
+    python experiments/chapter4.py --parts ensemble,dry   # some parts
+    python experiments/chapter4.py --summary          # merge the parts into isochoric.json
+
+Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
+``wetjax.studies.driven_box`` and ``wetjax.studies.protocols``):
+
+- ``ensemble``: seeds x F0 switched on from rest as one batched program: the transient
+  (Figs. 4.2-4.6: Delta v_y(t), drift in the first and central bin, the rigid-body drift of the
+  solid against the net drive force), Delta v_y(F0) and F_c (Figs. 4.6-4.7), the stretched-bridge
+  fraction (Fig. 4.22) and the energy balance of the fluid states (App. B);
+- ``dt``: the ensemble's amplitudes around F_c again at dt / 2 (the thresholds must not move);
+- ``dry``: the viscoelastic dry control (eq. 4.3), Delta v_y = A F0^eta (Fig. 4.8), and the same
+  at the thesis's N = 506 in L = 18 (disks of mean diameter 0.75) to test where the prefactor
+  comes from;
+- ``loop``: the hysteresis loop (Figs. 4.24-4.25): F0 down from a fluid state until solid, then up
+  until fluid; F_s, F_f, and a longer dwell at the last fluid and last solid values;
+- ``profiles``: L = 40, solid (F0 = 1e-3) and fluid (6.6e-3): profiles along x, eq. 4.6, the
+  fluid's momentum balance, viscosity against area fraction, force distributions (Figs. 4.9-4.23);
+- ``sizes``: F_s L at L = 18, 24, 30 (Table 4.3, Fig. 4.28);
+- ``rupture``: F_s against S_c = 1e-4 .. 0.1 as one batched ramp (Fig. 4.27);
+- ``phase``: F_s and F_f against phi, and the S_c = 0.05 solidification line (Fig. 4.26).
+
+Time step: the guard (``wetjax.stability``) allows dt <= 7.1e-4 for this box (unit force on the
+stiffest contact); the quick and the full setting run dt = 5e-4 and the ``dt`` part repeats the
+threshold at 2.5e-4. The thesis ran 1e-4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+import wetjax as wj  # noqa: E402
+
+wj.enable_float64()
+from wetjax import driven_box as box  # noqa: E402
+from wetjax import protocols  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIGURES = os.path.join(ROOT, "figures")
+PARTS = ("ensemble", "dt", "dry", "loop", "profiles", "sizes", "rupture", "phase")
+
+# Thesis values (chapter 4 and thesis-results.md) the parts compare with.
+THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
+          "F_f_error": 0.05e-2, "F_f_over_F_s": 1.54, "dry_prefactor": 9.24,
+          "dry_exponent": 0.64, "xi": 0.74, "xi_error": 0.03, "FsL_070": 0.148,
+          "FsL_082": 0.46, "energy_balance": 5.4e-4,
+          "stretched_fluid": 0.38, "stretched_solid": 0.24, "bridges_solid": 4.0}
+
+SETTINGS = {
+    "quick": {
+        "phi": 0.70, "L": 18.0, "dt": 5e-4, "prep_dt": 5e-4, "seeds": 2,
+        "ensemble_amplitudes": [4.5e-3, 6.5e-3, 8e-3, 8.5e-3, 9e-3, 9.5e-3, 1.05e-2, 1.3e-2,
+                                1.8e-2],
+        "ensemble_duration": 300.0, "ensemble_late": 150.0, "window": 5.0,
+        "dt_amplitudes": [8e-3, 8.5e-3, 9e-3, 9.5e-3], "dt_seeds": 2,
+        "dry_amplitudes": [1e-5, 1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0],
+        "dry_duration": 200.0, "dry_late": 100.0, "dry_seeds": 1,
+        "dry_thesis_n_amplitudes": [1e-3, 1e-2],
+        "loop_seeds": 1, "loop_fluidize": 1.3e-2, "loop_fluidize_time": 100.0,
+        "loop_start": 8.8e-3, "loop_down_step": 2e-4, "loop_lowest": 5.0e-3,
+        "loop_up_step": 5e-4, "loop_dwell": 250.0, "loop_check_dwell": 750.0,
+        "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
+        "profiles_window": 150.0,
+        "sizes": [24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
+        "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 200.0,
+        "rupture_factor": 0.9,
+        "phase_fractions": [0.62, 0.80], "phase_dwell": 200.0,
+        "phase_factor": 0.88, "phase_wide_rupture": 0.05,
+    },
+    # a smoke test of every part (small box, short times): not physics
+    "tiny": {
+        "phi": 0.70, "L": 8.0, "dt": 5e-4, "prep_dt": 5e-4, "seeds": 1,
+        "ensemble_amplitudes": [2e-3, 5e-2], "ensemble_duration": 30.0, "ensemble_late": 25.0,
+        "window": 1.0, "dt_amplitudes": [2e-3, 5e-2], "dt_seeds": 1,
+        "dry_amplitudes": [1e-3, 1e-2, 1e-1], "dry_duration": 10.0, "dry_late": 5.0,
+        "dry_seeds": 1, "dry_thesis_n_amplitudes": [1e-2],
+        "loop_seeds": 1, "loop_fluidize": 5e-2, "loop_fluidize_time": 10.0,
+        "loop_start": 4e-2, "loop_down_step": 1.5e-2, "loop_lowest": 1e-3,
+        "loop_up_step": 2e-2, "loop_dwell": 10.0, "loop_check_dwell": 10.0,
+        "profiles_L": 8.0, "profiles_amplitudes": [1e-3, 5e-2], "profiles_duration": 10.0,
+        "profiles_window": 5.0,
+        "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
+        "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
+        "rupture_factor": 0.5,
+        "phase_fractions": [0.65], "phase_dwell": 10.0, "phase_factor": 0.5,
+        "phase_wide_rupture": 0.05,
+    },
+    "full": {
+        "phi": 0.70, "L": 18.0, "dt": 5e-4, "prep_dt": 2e-4, "seeds": 5,
+        "ensemble_amplitudes": [4.5e-3, 6e-3, 7e-3, 7.5e-3, 8e-3, 8.25e-3, 8.5e-3, 8.75e-3,
+                                9e-3, 9.5e-3, 1e-2, 1.1e-2, 1.3e-2, 1.8e-2],
+        "ensemble_duration": 900.0, "ensemble_late": 500.0, "window": 5.0,
+        "dt_amplitudes": [8e-3, 8.25e-3, 8.5e-3, 8.75e-3, 9e-3, 9.5e-3], "dt_seeds": 5,
+        "dry_amplitudes": list(np.logspace(-5, 0, 16)),
+        "dry_duration": 900.0, "dry_late": 500.0, "dry_seeds": 3,
+        "dry_thesis_n_amplitudes": [1e-4, 1e-3, 1e-2, 1e-1],
+        "loop_seeds": 3, "loop_fluidize": 1.3e-2, "loop_fluidize_time": 400.0,
+        "loop_start": 8.8e-3, "loop_down_step": 2e-4, "loop_lowest": 5.0e-3,
+        "loop_up_step": 2e-4, "loop_dwell": 1000.0, "loop_check_dwell": 3000.0,
+        "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 3000.0,
+        "profiles_window": 1000.0,
+        "sizes": [24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
+        "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
+        "rupture_dwell": 1000.0, "rupture_factor": 0.95,
+        "phase_fractions": [0.525, 0.60, 0.65, 0.75, 0.80, 0.84], "phase_dwell": 1000.0,
+        "phase_factor": 0.95, "phase_wide_rupture": 0.05,
+    },
+}
+
+
+def _log(*args) -> None:
+    print(time.strftime("%H:%M:%S"), *args, flush=True)
+
+
+def _setting(args) -> tuple[str, dict]:
+    name = "full" if args.full else ("tiny" if args.tiny else "quick")
+    return name, SETTINGS[name]
+
+
+def _command(args, part: str) -> str:
+    return "python experiments/chapter4.py --parts " + part + (" --full" if args.full else
+                                                                "")
+
+
+def _write(part: str, out: dict, fig=None) -> None:
+    os.makedirs(FIGURES, exist_ok=True)
+    path = os.path.join(FIGURES, f"isochoric_{part}.json")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(out, f, indent=1, default=_jsonable)
+    os.replace(tmp, path)
+    if fig is not None:
+        fig.savefig(os.path.join(FIGURES, f"isochoric_{part}.png"), dpi=110)
+        plt.close(fig)
+    _log("wrote", path)
+
+
+def _jsonable(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, box.Bracket):
+        return {"low": x.low, "high": x.high, "value": x.value, "error": x.error}
+    raise TypeError(type(x))
+
+
+def _prepare(s: dict, seeds, *, width=None, phi=None, rupture_separation=0.01) -> list:
+    out = []
+    for seed in seeds:
+        t0 = time.time()
+        p = protocols.isochoric_box(phi or s["phi"], width or s["L"], seed=seed,
+                                    dt=s["prep_dt"], rupture_separation=rupture_separation)
+        _log(f"prepared seed {seed}: N = {p.n}, phi = {p.area_fraction:.4f}, "
+             f"max overlap {p.max_overlap:.2g}, max speed {p.max_speed:.2g}, t = "
+             f"{float(p.state.time):g} ({time.time() - t0:.0f} s)")
+        out.append(p)
+    return out
+
+
+def _base(s: dict, p) -> dict:
+    return {"phi": p.area_fraction, "L": float(p.scene.boundary.width), "N": p.n, "dt": s["dt"],
+            "prep_dt": s["prep_dt"]}
+
+
+def _brackets(brackets) -> list:
+    return [None if b is None else _jsonable(b) for b in brackets]
+
+
+# ---------------------------------------------------------------------------------------------
+def part_ensemble(args, s, dt=None, amplitudes=None, seeds=None, name="ensemble") -> dict:
+    dt = dt or s["dt"]
+    amplitudes = amplitudes or s["ensemble_amplitudes"]
+    prepared = _prepare(s, range(seeds or s["seeds"]))
+    t2 = float(prepared[0].state.time)
+    average = box.box_average(dt, s["window"], quantities=(*box.SCALARS, "profile_velocity"))
+    record = wj.Record(("total_energy", "energy_injected", "energy_dissipated"),
+                       every=box.steps_for(s["window"], dt))
+    t0 = time.time()
+    ens = box.drive_ensemble(prepared, amplitudes, s["ensemble_duration"], average,
+                             t_from=t2 + s["ensemble_duration"] - s["ensemble_late"],
+                             params=prepared[0].params.replace(dt=dt), record=record,
+                             progress=args.progress)
+    wall = time.time() - t0
+    _log(f"{name}: {len(ens.amplitude)} replicas x {s['ensemble_duration']:g} in {wall:.0f} s")
+    a = ens.averages
+    out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, name),
+           "wall_s": wall, "seeds": len(prepared), "t_drive_on": t2,
+           "late_from": ens.t_from, "amplitude": ens.amplitude, "seed": ens.seed,
+           "delta_vy": ens.delta_vy, "delta_vy_error": ens.delta_vy_error, "fluid": ens.fluid,
+           "criterion": box.CRITERION._asdict()}
+    try:
+        out["F_c"] = box.solidification_bracket(ens.amplitude, ens.fluid)
+    except wj.InvalidInputError as err:
+        out["F_c"] = None
+        out["F_c_note"] = str(err)
+    late = {q: box.late_mean(a, q, ens.t_from) for q in
+            ("bridges_per_disk", "stretched_bridge_fraction", "rupture_rate", "power_injected",
+             "power_dissipated", "kinetic_energy")}
+    for q, m in late.items():
+        out[q] = m.mean
+        out[q + "_error"] = m.error
+    # energy balance of the fluid states (App. B): the power books, and the integration residual
+    fl = ens.fluid
+    p_in, p_out = late["power_injected"], late["power_dissipated"]
+    mismatch = (p_in.mean - p_out.mean) / p_in.mean
+    out["power_mismatch"] = mismatch
+    out["power_mismatch_error"] = np.hypot(p_in.error, p_out.error) / np.abs(p_in.mean)
+    out["books_residual"] = box.books_residual(ens.records, ens.t_from)
+    if fl.any():
+        out["energy_balance"] = {
+            "power_mismatch_fluid_median": float(np.median(np.abs(mismatch[fl]))),
+            "power_mismatch_fluid_max": float(np.max(np.abs(mismatch[fl]))),
+            "books_residual_fluid_max": float(np.max(np.asarray(out["books_residual"])[fl])),
+            "replicas": int(fl.sum())}
+    # transient (Figs. 4.2-4.6): per window, Delta v_y and the drift in the first bin (x = 0)
+    # and the central bin (x = L/2); the solid's rigid-body drift against the drive's net force
+    mid = 0.5 * (a.time_start[0] + a.time_end[0])
+    prof = a.mean["profile_velocity"][..., 1]  # (replicas, windows, bins)
+    nb = prof.shape[-1]
+    out["transient"] = {"time": mid, "delta_vy": a.mean["delta_vy"],
+                        "first_bin_vy": prof[..., 0], "central_bin_vy": prof[..., nb // 2],
+                        "com_vy": a.mean["center_of_mass_velocity"][..., 1],
+                        "body_acceleration_y": a.mean["body_acceleration"][..., 1]}
+    out["rigid_body"] = _rigid_body(a, ens)
+    out["relaxation_time"] = _relaxation_times(mid, a.mean["delta_vy"], ens.fluid, t2)
+    fit = _cubic_branch(ens)
+    if fit:
+        out["fluid_branch_fit"] = fit
+    _write(name, out, _plot_ensemble(out))
+    return out
+
+
+def _rigid_body(a, ens) -> dict:
+    """For solid replicas: the slope of the centre-of-mass velocity over the late windows against
+    the mean acceleration by the drive's net force (a rigid body: equal)."""
+    mid = 0.5 * (a.time_start[0] + a.time_end[0])
+    late = mid >= ens.t_from
+    vy = a.mean["center_of_mass_velocity"][..., 1][:, late]
+    ay = a.mean["body_acceleration"][..., 1][:, late]
+    t = mid[late]
+    slope = np.polyfit(t, vy.T, 1)[0]
+    mean_a = ay.mean(1)
+    return {"solid": ~ens.fluid, "com_vy_slope": slope, "net_force_acceleration": mean_a,
+            "ratio_solid": [float(slope[k] / mean_a[k]) for k in np.nonzero(~ens.fluid)[0]
+                            if abs(mean_a[k]) > 0]}
+
+
+def _relaxation_times(t, dvy, fluid, t2) -> list:
+    """Per solid replica the time after switch-on at which |Delta v_y| last exceeds the
+    criterion's threshold (the thesis's Delta t_relax of Fig. 4.6); None for fluid ones."""
+    out = []
+    for k in range(dvy.shape[0]):
+        if fluid[k]:
+            out.append(None)
+            continue
+        above = np.nonzero(np.abs(dvy[k]) > box.CRITERION.threshold)[0]
+        out.append(float(t[above[-1]] - t2) if above.size else 0.0)
+    return out
+
+
+def _cubic_branch(ens) -> dict | None:
+    """The thesis's inverse fit F0 = C0 + C1 dv + C2 dv^2 + C3 dv^3 of the fluid branch; its
+    minimum over the branch's range is the solidification point of the fit."""
+    fl = ens.fluid
+    if fl.sum() < 5:
+        return None
+    dv, f = ens.delta_vy[fl], ens.amplitude[fl]
+    c = np.polyfit(dv, f, 3)
+    grid = np.linspace(0, dv.max(), 2001)
+    fit = np.polyval(c, grid)
+    k = int(np.argmin(fit))
+    return {"coefficients_C3_to_C0": c, "F_min": float(fit[k]), "delta_vy_at_F_min":
+            float(grid[k]), "points": int(fl.sum())}
+
+
+def _plot_ensemble(out) -> plt.Figure:
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    tr = out["transient"]
+    amp = np.asarray(out["amplitude"])
+    for k in range(len(amp)):
+        c = "tab:red" if out["fluid"][k] else "tab:blue"
+        if out["seed"][k] == 0:
+            ax[0].plot(tr["time"], tr["delta_vy"][k], color=c, lw=0.8, alpha=0.7)
+    ax[0].axhline(box.CRITERION.threshold, color="k", ls=":")
+    ax[0].set(xlabel="t", ylabel="Delta v_y (window means)",
+              title="switch-on at t2 (red: fluid at the end; seed 0)")
+    k = int(np.argmin(np.abs(amp - 8e-3)))
+    ax[1].plot(tr["time"], tr["first_bin_vy"][k], label=f"first bin, F0 = {amp[k]:g}")
+    ax[1].plot(tr["time"], tr["central_bin_vy"][k], label="central bin")
+    ax[1].plot(tr["time"], tr["com_vy"][k], "k--", label="centre of mass")
+    ax[1].set(xlabel="t", ylabel="drift v_y", title="Figs. 4.2/4.4: drift in two bins")
+    ax[1].legend(fontsize=8)
+    dv, err = np.asarray(out["delta_vy"]), np.asarray(out["delta_vy_error"])
+    fl = np.asarray(out["fluid"], bool)
+    ax[2].errorbar(amp[fl], dv[fl], err[fl], fmt="o", color="tab:red", label="fluid")
+    ax[2].errorbar(amp[~fl], dv[~fl], err[~fl], fmt="s", color="tab:blue", label="solid")
+    ax[2].axvline(THESIS["F_c"], color="k", ls=":", label="thesis F_c")
+    if out.get("F_c"):
+        fc = out["F_c"]
+        ax[2].axvspan(fc.low if isinstance(fc, box.Bracket) else fc["low"],
+                      fc.high if isinstance(fc, box.Bracket) else fc["high"], color="0.85")
+    ax[2].set(xlabel="F0", ylabel="late Delta v_y", title="Fig. 4.7")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+def part_dt(args, s) -> dict:
+    half = s["dt"] / 2
+    return part_ensemble(args, s, dt=half, amplitudes=s["dt_amplitudes"], seeds=s["dt_seeds"],
+                         name="dt")
+
+
+# ---------------------------------------------------------------------------------------------
+def _dry_run(args, s, prepared, amplitudes, duration, late):
+    width = float(prepared[0].scene.boundary.width)
+    scene = box.dry_scene(width)
+    params = wj.Params(dt=s["dt"], stiffness=1e3, damping=1.0, drive_amplitude=0.0)
+    states = box.dry_states(prepared, scene, params, len(amplitudes))
+    t2 = float(prepared[0].state.time)
+    states = states.replace(time=states.time + t2)
+    amp = np.tile(np.asarray(amplitudes, float), len(prepared))
+    average = box.box_average(s["dt"], s["window"], quantities=box.DRY_SCALARS)
+    steps = box.steps_for(duration, s["dt"], average.window)
+    t0 = time.time()
+    res = wj.run(scene, states, params.replace(drive_amplitude=amp), steps, average=average,
+                 chunk_steps=20_000, progress=args.progress)
+    wall = time.time() - t0
+    lm = box.late_mean(res.averages, "delta_vy", t2 + duration - late)
+    p_in = box.late_mean(res.averages, "power_injected", t2 + duration - late)
+    p_out = box.late_mean(res.averages, "power_dissipated", t2 + duration - late)
+    return amp, lm, p_in, p_out, wall
+
+
+def part_dry(args, s) -> dict:
+    prepared = _prepare(s, range(s["dry_seeds"]))
+    amp, lm, p_in, p_out, wall = _dry_run(args, s, prepared, s["dry_amplitudes"],
+                                          s["dry_duration"], s["dry_late"])
+    _log(f"dry: {len(amp)} replicas in {wall:.0f} s")
+    fit = box.power_law(amp, np.abs(lm.mean), lm.error)
+    out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, "dry"),
+           "wall_s": wall, "amplitude": amp, "delta_vy": lm.mean, "delta_vy_error": lm.error,
+           "power_injected": p_in.mean, "power_dissipated": p_out.mean,
+           "fit": fit._asdict(), "thesis": {"prefactor": 9.24, "exponent": 0.64},
+           "ratio_to_thesis_law": np.abs(lm.mean) / (9.24 * amp**0.64)}
+    # the thesis's N = 506 in L = 18 at phi = 0.70: disks of mean diameter sqrt(282/506) = 0.75
+    n_th = 506 * (s["L"] / 18.0) ** 2  # the thesis's number density (506 at L = 18)
+    scale = math.sqrt(prepared[0].n / n_th)
+    big = protocols.isochoric_box(s["phi"], s["L"] / scale, seed=0, dt=s["prep_dt"])
+    shrunk = [_scaled(big, scale)]
+    amp2, lm2, _, _, wall2 = _dry_run(args, s, shrunk, s["dry_thesis_n_amplitudes"],
+                                      s["dry_duration"], s["dry_late"])
+    out["thesis_N"] = {"N": big.n, "L": s["L"], "mean_diameter": scale, "amplitude": amp2,
+                       "delta_vy": lm2.mean, "delta_vy_error": lm2.error, "wall_s": wall2,
+                       "ratio_to_thesis_law": np.abs(lm2.mean) / (9.24 * amp2**0.64)}
+    _write("dry", out, _plot_dry(out))
+    return out
+
+
+def _scaled(prepared, scale: float):
+    """A prepared box with every length multiplied by ``scale`` (mass ~ scale^2): the same
+    packing with smaller disks in the thesis's L."""
+    st = prepared.state
+    width = float(prepared.scene.boundary.width) * scale
+    scene = box.dry_scene(width)
+    particles = wj.Particles(np.asarray(st.position) * scale, np.asarray(st.radius) * scale,
+                             np.asarray(st.species), np.asarray(st.mobile), None)
+    params = prepared.params
+    state = wj.initial_state(scene, particles, params.replace(capillary_force=0.0))
+    state = state.replace(time=st.time)
+    return prepared._replace(scene=scene, state=state)
+
+
+def _plot_dry(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    amp = np.asarray(out["amplitude"])
+    ax.errorbar(amp, np.abs(out["delta_vy"]), out["delta_vy_error"], fmt="o",
+                label=f"N = {out['N']}, L = {out['L']:.2f}")
+    f = out["fit"]
+    grid = np.logspace(np.log10(amp.min()), np.log10(amp.max()), 50)
+    ax.plot(grid, f["prefactor"] * grid ** f["exponent"], "C0-",
+            label=f"fit {f['prefactor']:.2f} F0^{f['exponent']:.3f}")
+    ax.plot(grid, 9.24 * grid**0.64, "k:", label="thesis 9.24 F0^0.64")
+    t = out["thesis_N"]
+    ax.errorbar(t["amplitude"], np.abs(t["delta_vy"]), t["delta_vy_error"], fmt="s",
+                label=f"N = 506 in L = 18 (d = {t['mean_diameter']:.2f})")
+    ax.set(xscale="log", yscale="log", xlabel="F0", ylabel="Delta v_y",
+           title="Fig. 4.8: dry viscoelastic disks")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+def part_loop(args, s) -> dict:
+    prepared = _prepare(s, range(s["loop_seeds"]))
+    scene = prepared[0].scene
+    params = prepared[0].params.replace(dt=s["dt"])
+    state = wj.replicate(scene, [p.state for p in prepared])
+    t0 = time.time()
+    # fluidize first (the loop starts from a fluid state at 8.8e-3, Fig. 4.24)
+    state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
+                   box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
+    dwell = s["loop_dwell"]
+    average = box.box_average(s["dt"], dwell / 2)
+    dwell_steps = box.steps_for(dwell, s["dt"], average.window)
+    down = wj.ramp_values(s["loop_start"], s["loop_lowest"], -s["loop_down_step"])
+    kept = {}
+
+    def on_plateau(leg, k, partial):
+        kept[(leg, k)] = (float(np.asarray(partial.values[k]).ravel()[0]), partial.state,
+                          np.asarray(partial.fluid[k]))
+        _log(f"loop {leg} F0 = {kept[(leg, k)][0]:.4g}: fluid {kept[(leg, k)][2]}")
+
+    loop = box.hysteresis_loop(scene, state, params, down, dwell_steps, average,
+                               up_step=s["loop_up_step"], up_plateaus=40,
+                               progress=args.progress, on_plateau=on_plateau)
+    wall = time.time() - t0
+    out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, "loop"),
+           "wall_s": wall, "dwell": dwell, "down_step": s["loop_down_step"],
+           "up_step": s["loop_up_step"], "solidify": _brackets(loop.solidify),
+           "fluidize": _brackets(loop.fluidize)}
+    for leg, res in (("down", loop.down), ("up", loop.up)):
+        if res is None:
+            continue
+        out[leg] = {"values": res.values, "fluid": res.fluid,
+                    "delta_vy": [a.mean["delta_vy"][..., -1] for a in res.averages],
+                    "delta_vy_error": [a.error["delta_vy"][..., -1] for a in res.averages],
+                    "bridges_per_disk": [a.mean["bridges_per_disk"][..., -1]
+                                         for a in res.averages],
+                    "rupture_rate": [a.mean["rupture_rate"][..., -1] for a in res.averages]}
+    fs = [b for b in loop.solidify if b is not None]
+    ff = [b for b in loop.fluidize if b is not None]
+    if fs:
+        out["F_s"] = _combine(fs)
+    if fs and ff:
+        out["F_f"] = _combine(ff)
+        out["F_f_over_F_s"] = out["F_f"]["value"] / out["F_s"]["value"]
+    # a longer dwell at the last fluid value of the way down and the last solid value of the
+    # way up: do the phases hold?
+    out["longer_dwell"] = _longer_dwell(args, s, scene, params, kept, average)
+    out["wall_s"] = time.time() - t0
+    _write("loop", out, _plot_loop(out))
+    return out
+
+
+def _combine(brackets) -> dict:
+    """Seeds' brackets: the mean of their midpoints, error = the larger of the mean half width
+    and the standard error of the midpoints."""
+    mids = np.array([b.value for b in brackets])
+    half = np.mean([b.error for b in brackets])
+    spread = mids.std(ddof=1) / math.sqrt(len(mids)) if len(mids) > 1 else 0.0
+    return {"value": float(mids.mean()), "error": float(max(half, spread)),
+            "seeds": len(brackets), "brackets": _brackets(brackets)}
+
+
+def _longer_dwell(args, s, scene, params, kept, average) -> dict:
+    down = sorted(k for k in kept if k[0] == "down")
+    up = sorted(k for k in kept if k[0] == "up")
+    cases = []
+    last_fluid = [k for k in down if np.all(kept[k][2])]
+    last_solid = [k for k in up if not np.any(kept[k][2])]
+    if last_fluid:
+        cases.append(("down: last fluid", kept[last_fluid[-1]]))
+    if last_solid:
+        cases.append(("up: last solid", kept[last_solid[-1]]))
+    if not cases:
+        return {}
+    out = {}
+    for name, (value, state, phase) in cases:
+        steps = box.steps_for(s["loop_check_dwell"], s["dt"], average.window)
+        res = wj.run(scene, state, params.replace(drive_amplitude=value), steps, average=average,
+                     progress=args.progress)
+        fluid = wj.phase(res.averages, box.CRITERION)
+        out[name] = {"F0": value, "dwell": s["loop_check_dwell"], "phase_before": phase,
+                     "fluid_after": fluid, "held": bool(np.all(fluid == phase)),
+                     "delta_vy_last": res.averages.mean["delta_vy"][..., -1]}
+        _log(f"longer dwell {name} at {value:.4g}: held {out[name]['held']}")
+    return out
+
+
+def _plot_loop(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for leg, c in (("down", "tab:blue"), ("up", "tab:red")):
+        if leg in out:
+            v = np.asarray(out[leg]["values"], float).reshape(len(out[leg]["values"]), -1)
+            d = np.asarray(out[leg]["delta_vy"], float).reshape(v.shape[0], -1)
+            ax.plot(v, d, "o-", color=c, label=f"F0 {leg}")
+    for thesis in (THESIS["F_s"], THESIS["F_f"]):
+        ax.axvline(thesis, color="k", ls=":")
+    ax.axhline(box.CRITERION.threshold, color="0.5", ls="--")
+    ax.set(xlabel="F0", ylabel="Delta v_y (last window of each plateau)",
+           title=f"Figs. 4.24-4.25: dwell {out['dwell']:g} (dotted: thesis F_s, F_f)")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+def part_profiles(args, s) -> dict:
+    prepared = _prepare(s, [0], width=s["profiles_L"])[0]
+    scene = prepared.scene
+    amps = np.asarray(s["profiles_amplitudes"], float)
+    state = wj.replicate(scene, prepared.state, len(amps))
+    hist = (wj.Histogram("bridges_per_disk"), wj.Histogram("repulsive_force", 40, (0.0, 0.2)),
+            wj.Histogram("bridge_force", 20, (0.0, 1.0)),
+            wj.Histogram("bridge_separation", 20, (0.0, 0.01)),
+            wj.Histogram("bridges_vs_area_fraction", 20, (0.4, 0.9)),
+            wj.Histogram("strongest_force_position"))
+    quantities = (*box.SCALARS, "profile_velocity", "profile_area_fraction",
+                  "profile_temperature", "profile_bridges", "profile_rupture_rate",
+                  "profile_stress", "profile_shear_rate", "profile_count", "profile_contacts")
+    average = box.box_average(s["dt"], s["profiles_window"], quantities=quantities,
+                              histograms=hist)
+    steps = box.steps_for(s["profiles_duration"], s["dt"], average.window)
+    t0 = time.time()
+    res = wj.run(scene, state, prepared.params.replace(dt=s["dt"], drive_amplitude=amps), steps,
+                 average=average, chunk_steps=20_000, progress=args.progress)
+    wall = time.time() - t0
+    a = res.averages
+    L, n = float(scene.boundary.width), prepared.n
+    centers = np.asarray(a.centers)
+    fluid = wj.phase(a, box.CRITERION)
+    out = {**_base(s, prepared), "setting": args.setting, "command": _command(args, "profiles"),
+           "wall_s": wall, "amplitude": amps, "fluid": fluid, "x": centers,
+           "window": [float(a.time_start[0, -1]), float(a.time_end[0, -1])]}
+    prof = {}
+    for q in quantities:
+        if q.startswith("profile_"):
+            prof[q] = a.mean[q][:, -1]
+            prof[q + "_error"] = a.error[q][:, -1]
+    out["profiles"] = prof
+    for q in ("delta_vy", "bridges_per_disk", "stretched_bridge_fraction", "rupture_rate"):
+        out[q] = a.mean[q][:, -1]
+        out[q + "_error"] = a.error[q][:, -1]
+    # the last window's mean counts per sample, per replica
+    out["distributions"] = {h.quantity: {"counts": a.mean[h.name][:, -1],
+                                         "edges": a.edges[h.name]} for h in hist}
+    out["checks"] = _stress_checks(prof, centers, L, n, amps, fluid)
+    _write("profiles", out, _plot_profiles(out))
+    return out
+
+
+def _stress_checks(prof, x, L, n, amps, fluid) -> dict:
+    """Eq. 4.6 in the solid, S_xy(x) = n L F0 / (2 pi) sin(2 pi x / L), and the momentum balance
+    dS_xy/dx = n(x) F_y(x) in either state: the measured amplitude of the sine against the
+    prediction, and the fluid's viscosity eta = |S_xy| / |shear rate| against area fraction."""
+    st = np.asarray(prof["profile_stress"])  # (replicas, bins, part, a, b)
+    sxy = st[..., 0, 1].sum(-1)  # kinetic + static, (replicas, bins)
+    sine = np.sin(2 * np.pi * x / L)
+    out = {"replicas": []}
+    rho = n / L**2
+    count = np.asarray(prof["profile_count"])  # disks per bin (mean)
+    width = x[1] - x[0]
+    for k, f0 in enumerate(amps):
+        amp_meas = float(np.sum(sxy[k] * sine) / np.sum(sine * sine))
+        predicted = rho * L * f0 / (2 * np.pi)
+        # momentum balance: integrate n(x) F0 cos(2 pi x / L) over x, mean removed
+        local_n = count[k] / (width * L)
+        integral = np.cumsum(local_n * f0 * np.cos(2 * np.pi * x / L)) * width
+        integral -= integral.mean()
+        amp_int = float(np.sum(integral * sine) / np.sum(sine * sine))
+        entry = {"F0": float(f0), "fluid": bool(fluid[k]), "Sxy_sine_amplitude": amp_meas,
+                 "eq_4_6_amplitude": predicted, "ratio_to_eq_4_6": amp_meas / predicted,
+                 "momentum_balance_amplitude": amp_int,
+                 "ratio_to_momentum_balance": amp_meas / amp_int,
+                 "Sxx_relative_spread": float(np.std(st[k, :, :, 0, 0].sum(-1))
+                                              / abs(np.mean(st[k, :, :, 0, 0].sum(-1))))}
+        rate = np.asarray(prof["profile_shear_rate"])[k]
+        phi = np.asarray(prof["profile_area_fraction"])[k][:, 0]
+        big = np.abs(rate) > 0.3 * np.max(np.abs(rate))
+        if fluid[k] and big.sum() >= 3:
+            eta = np.abs(sxy[k][big] / rate[big])
+            entry["viscosity"] = {"area_fraction": phi[big], "eta": eta,
+                                  "bins": int(big.sum())}
+            sel = phi[big] < 0.84
+            if sel.sum() >= 3:
+                fit = box.power_law(0.84 - phi[big][sel], eta[sel])
+                entry["viscosity"]["fit_vs_0.84_minus_phi"] = fit._asdict()
+        out["replicas"].append(entry)
+    return out
+
+
+def _plot_profiles(out) -> plt.Figure:
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
+    x = np.asarray(out["x"])
+    p = out["profiles"]
+    labels = [f"F0 = {f:g} ({'fluid' if fl else 'solid'})"
+              for f, fl in zip(out["amplitude"], out["fluid"], strict=True)]
+    panels = [("profile_velocity", lambda v: v[..., 1], "drift v_y"),
+              ("profile_shear_rate", lambda v: v, "shear rate dv_y/dx"),
+              ("profile_area_fraction", lambda v: v[..., 0], "area fraction"),
+              ("profile_temperature", lambda v: v, "granular temperature"),
+              ("profile_bridges", lambda v: v, "bridges per disk"),
+              ("profile_rupture_rate", lambda v: v, "ruptures per disk per time"),
+              ("profile_stress", lambda v: v[..., 0, 1].sum(-1), "S_xy (kinetic + static)"),
+              ("profile_stress", lambda v: v[..., 1, 0, 0], "S_xx static")]
+    for ax, (q, fn, title) in zip(axes.ravel(), panels, strict=True):
+        v = fn(np.asarray(p[q]))
+        for k in range(v.shape[0]):
+            ax.plot(x, v[k], label=labels[k])
+        ax.set(title=title, xlabel="x")
+    L, n = out["L"], out["N"]
+    for k, f0 in enumerate(out["amplitude"]):
+        if not out["fluid"][k]:
+            axes[1, 2].plot(x, n / L**2 * L * f0 / (2 * np.pi) * np.sin(2 * np.pi * x / L),
+                            "k:", label="eq. 4.6")
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 2].legend(fontsize=7)
+    fig.suptitle(f"Figs. 4.9-4.15: L = {L:g}, N = {n}, window {out['window']}")
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+def _down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, plateaus=40):
+    """F_s by a geometric ramp down from a fluid state (start may be per replica)."""
+    scene = prepared[0].scene
+    start = np.atleast_1d(np.asarray(start, float))
+    state = wj.replicate(scene, [p.state for p in prepared])
+    params = prepared[0].params.replace(dt=s["dt"], **(extra_params or {}))
+    # fluidize at 1.5x the start, then step down
+    state = wj.run(scene, state, params.replace(drive_amplitude=1.5 * start),
+                   box.steps_for(100.0, s["dt"]), progress=args.progress).state
+    average = box.box_average(s["dt"], dwell / 2)
+    dwell_steps = box.steps_for(dwell, s["dt"], average.window)
+    values = start[None, :] * factor ** np.arange(plateaus)[:, None]
+
+    def stop_when_all_solid(k, partial):
+        _log(f"ramp down plateau {k}: F0 {np.asarray(partial.values[k]).round(6)} fluid "
+             f"{np.asarray(partial.fluid[k])}")
+        fluid = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
+        return bool(np.all(np.any(~fluid, axis=0)))
+
+    res = wj.ramp(scene, state, params, "drive_amplitude", values, dwell_steps, average,
+                  box.CRITERION, progress=args.progress, on_plateau=stop_when_all_solid)
+    return res, box.first_flips(res, to_fluid=False)
+
+
+def part_sizes(args, s) -> dict:
+    out = {"setting": args.setting, "command": _command(args, "sizes"), "phi": s["phi"],
+           "dt": s["dt"], "sizes": []}
+    t0 = time.time()
+    for L in s["sizes"]:
+        prepared = _prepare(s, [0], width=L)
+        res, flips = _down_ramp(args, s, prepared, 1.8 * THESIS["FsL_070"] / L,
+                                s["sizes_factor"], s["sizes_dwell"])
+        b = flips[0]
+        entry = {"L": L, "N": prepared[0].n, "phi": prepared[0].area_fraction,
+                 "values": res.values, "fluid": res.fluid,
+                 "started_fluid": bool(np.all(np.asarray(res.fluid)[0]))}
+        if b is not None:
+            entry.update(F_s=_jsonable(b), FsL=b.value * L, FsL_error=b.error * L)
+        out["sizes"].append(entry)
+        _log(f"size L = {L}: {entry.get('FsL')}")
+        _write("sizes", out)
+    out["wall_s"] = time.time() - t0
+    _write("sizes", out, _plot_sizes(out))
+    return out
+
+
+def _plot_sizes(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    rows = [r for r in out["sizes"] if "FsL" in r]
+    ax.errorbar([r["L"] for r in rows], [r["FsL"] for r in rows],
+                [r["FsL_error"] for r in rows], fmt="o", label="F_s L (down ramp)")
+    ax.axhline(THESIS["FsL_070"], color="k", ls=":", label="thesis 0.148")
+    ax.set(xlabel="L", ylabel="F_s L", title="Table 4.3 / Fig. 4.28")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+def part_rupture(args, s) -> dict:
+    sc = np.asarray(s["rupture_separations"], float)
+    prepared = _prepare(s, [0], rupture_separation=float(sc.max()))
+    replicas = [prepared[0]] * len(sc)
+    start = 1.8 * THESIS["F_s"] * (sc / 0.01) ** THESIS["xi"]
+    t0 = time.time()
+    res, flips = _down_ramp(args, s, replicas, start, s["rupture_factor"], s["rupture_dwell"],
+                            extra_params={"rupture_separation": sc})
+    out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, "rupture"),
+           "wall_s": time.time() - t0, "rupture_separation": sc, "values": res.values,
+           "fluid": res.fluid, "F_s": _brackets(flips)}
+    ok = [k for k, b in enumerate(flips) if b is not None and b.low != b.high]
+    if len(ok) >= 3:
+        fit = box.power_law(sc[ok], [flips[k].value for k in ok],
+                            [flips[k].error for k in ok])
+        out["xi_sweep"] = fit._asdict()
+    _write("rupture", out, _plot_rupture(out))
+    return out
+
+
+def _plot_rupture(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    sc = np.asarray(out["rupture_separation"])
+    rows = [(sc[k], b) for k, b in enumerate(out["F_s"]) if b is not None]
+    ax.errorbar([r[0] for r in rows], [r[1]["value"] for r in rows],
+                [r[1]["error"] for r in rows], fmt="o", label="F_s (down ramp)")
+    grid = np.logspace(np.log10(sc.min()), np.log10(sc.max()), 20)
+    ax.plot(grid, THESIS["F_s"] * (grid / 0.01) ** 0.74, "k:", label="thesis slope 0.74")
+    if "xi_sweep" in out:
+        f = out["xi_sweep"]
+        ax.plot(grid, f["prefactor"] * grid ** f["exponent"], "C0-",
+                label=f"fit xi = {f['exponent']:.3f} +- {f['exponent_error']:.3f}")
+    ax.set(xscale="log", yscale="log", xlabel="S_c", ylabel="F_s", title="Fig. 4.27")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# F_s L of Fig. 4.26 (thesis, read off at L = 30), to start each ramp above the transition
+def _fs_guess(phi: float) -> float:
+    return float(np.interp(phi, [0.525, 0.62, 0.70, 0.82, 0.84], [0.06, 0.105, 0.15, 0.42, 0.6]))
+
+
+def part_phase(args, s) -> dict:
+    out = {"setting": args.setting, "command": _command(args, "phase"), "dt": s["dt"],
+           "L": s["L"], "rows": []}
+    t0 = time.time()
+    wide = s["phase_wide_rupture"]
+    for phi in s["phase_fractions"]:
+        prepared = _prepare(s, [0], phi=phi, rupture_separation=wide)
+        sc = np.array([0.01, wide])
+        start = 1.8 * _fs_guess(phi) / s["L"] * (sc / 0.01) ** THESIS["xi"]
+        scene = prepared[0].scene
+        params = prepared[0].params.replace(dt=s["dt"], rupture_separation=sc)
+        state = wj.replicate(scene, prepared[0].state, 2)
+        state = wj.run(scene, state, params.replace(drive_amplitude=1.5 * start),
+                       box.steps_for(100.0, s["dt"]), progress=args.progress).state
+        average = box.box_average(s["dt"], s["phase_dwell"] / 2)
+        dwell = box.steps_for(s["phase_dwell"], s["dt"], average.window)
+        values = start[None, :] * s["phase_factor"] ** np.arange(40)[:, None]
+        loop = box.hysteresis_loop(scene, state, params, values, dwell, average,
+                                   up_factor=1 / s["phase_factor"], up_plateaus=40,
+                                   progress=args.progress,
+                                   on_plateau=lambda leg, k, p, phi=phi: _log(
+                                       f"phase {phi} {leg} {k}: {np.asarray(p.values[k])} "
+                                       f"{np.asarray(p.fluid[k])}"))
+        row = {"phi": prepared[0].area_fraction, "N": prepared[0].n,
+               "rupture_separation": sc, "solidify": _brackets(loop.solidify),
+               "fluidize": _brackets(loop.fluidize),
+               "started_fluid": np.asarray(loop.down.fluid)[0]}
+        out["rows"].append(row)
+        _write("phase", out)
+    out["wall_s"] = time.time() - t0
+    _write("phase", out, _plot_phase(out))
+    return out
+
+
+def _plot_phase(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    L = out["L"]
+    for key, k, style, label in (("solidify", 0, "bo", "F_s L, S_c = 0.01"),
+                                 ("fluidize", 0, "r^", "F_f L, S_c = 0.01"),
+                                 ("solidify", 1, "gs", "F_s L, S_c = 0.05")):
+        pts = [(r["phi"], r[key][k]) for r in out["rows"] if r[key][k] is not None]
+        ax.errorbar([p[0] for p in pts], [p[1]["value"] * L for p in pts],
+                    [p[1]["error"] * L for p in pts], fmt=style, label=label)
+    ax.set(xlabel="phi", ylabel="F0 L", yscale="log", title="Fig. 4.26")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+def summary(args) -> dict:
+    """Merge the parts' JSON into figures/isochoric.json (the issue's keys) and the README."""
+    def load(part):
+        path = os.path.join(FIGURES, f"isochoric_{part}.json")
+        return json.load(open(path)) if os.path.exists(path) else None
+
+    parts = {p: load(p) for p in PARTS}
+    ens = parts["ensemble"] or {}
+    out = {"phi": ens.get("phi"), "L": ens.get("L"), "N": ens.get("N"), "dt": ens.get("dt"),
+           "setting": {p: (v or {}).get("setting") for p, v in parts.items()},
+           "command": "python experiments/chapter4.py" + (" --full" if args.full else ""),
+           "parts": sorted(p for p, v in parts.items() if v), "thesis": THESIS}
+    out["F_c"] = ens.get("F_c")
+    if parts["dt"]:
+        out["F_c_half_dt"] = parts["dt"].get("F_c")
+    loop = parts["loop"] or {}
+    out["F_s"], out["F_f"] = loop.get("F_s"), loop.get("F_f")
+    out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
+    dry = parts["dry"] or {}
+    if dry:
+        out["dry_exponent"] = {"value": dry["fit"]["exponent"],
+                               "error": dry["fit"]["exponent_error"],
+                               "points": dry["fit"]["points"]}
+        out["dry_prefactor"] = {"value": dry["fit"]["prefactor"],
+                                "error": dry["fit"]["prefactor_error"]}
+    rup = parts["rupture"] or {}
+    out["xi_sweep"] = rup.get("xi_sweep")
+    out["xi_gradient"] = None
+    sizes = parts["sizes"] or {}
+    fsl = []
+    if loop.get("F_s"):
+        fsl.append({"L": loop["L"], "FsL": loop["F_s"]["value"] * loop["L"],
+                    "error": loop["F_s"]["error"] * loop["L"]})
+    for r in sizes.get("sizes", []):
+        if "FsL" in r:
+            fsl.append({"L": r["L"], "FsL": r["FsL"], "error": r["FsL_error"]})
+    out["FsL_by_L"] = fsl
+    out["energy_balance"] = ens.get("energy_balance")
+    prof = parts["profiles"] or {}
+    if prof:
+        out["profiles_checks"] = prof["checks"]
+        out["stretched_bridge_fraction"] = {
+            "F0": prof["amplitude"], "fluid": prof["fluid"],
+            "value": prof["stretched_bridge_fraction"],
+            "error": prof["stretched_bridge_fraction_error"]}
+    if parts["phase"]:
+        out["phase_diagram"] = parts["phase"]["rows"]
+    rows = readme_rows(out, parts)
+    out["readme_rows"] = rows
+    if args.readme:
+        from reporting import replace_readme_block
+
+        head = ("| claim | thesis | ours | deviation | command (setting, wall time on this "
+                "machine, one core) |\n|---|---|---|---|---|")
+        replace_readme_block("chapter4-table", head + "\n" + "\n".join(rows),
+                             title="The driven wet box (chapter 4)")
+    path = os.path.join(FIGURES, "isochoric.json")
+    with open(path + ".tmp", "w") as f:
+        json.dump(out, f, indent=1, default=_jsonable)
+    os.replace(path + ".tmp", path)
+    _log("wrote", path)
+    return out
+
+
+def _pm(v, e, digits=3) -> str:
+    return f"{v:.{digits}g} +- {e:.2g}" if e is not None else f"{v:.{digits}g}"
+
+
+def _verdict(ours, error, thesis, thesis_error=0.0) -> str:
+    """Relative deviation and whether it exceeds twice the combined error."""
+    d = (ours - thesis) / thesis
+    sigma = math.hypot(error or 0.0, thesis_error or 0.0)
+    beyond = abs(ours - thesis) > 2 * sigma
+    return f"{d:+.0%} ({'beyond' if beyond else 'within'} 2 sigma)"
+
+
+def readme_rows(out: dict, parts: dict) -> list[str]:
+    """One row per claim of the issue, from the parts' JSON (missing parts say so)."""
+    rows = []
+
+    def cmd(part):
+        p = parts.get(part) or {}
+        return f"`{p.get('command', 'python experiments/chapter4.py --parts ' + part)}` " \
+               f"({p.get('setting', 'not run')}, {p.get('wall_s', float('nan')) / 60:.0f} min)"
+
+    ens = parts.get("ensemble")
+    if ens:
+        rel = [r for r in ens["relaxation_time"] if r is not None]
+        rb = ens["rigid_body"]["ratio_solid"]
+        rows.append("| 1. transient after switch-on (Figs. 4.2-4.6) | solid after Delta t_relax ~ "
+                    "33-180; the solid drifts as a rigid body | relaxation "
+                    + (f"{min(rel):.0f}-{max(rel):.0f} (median {np.median(rel):.0f}, "
+                       f"{len(rel)} solid replicas)" if rel else "no solid replica")
+                    + (f"; centre-of-mass acceleration / net drive force per mass = "
+                       f"{np.mean(rb):.3f} +- {np.std(rb):.3f} over {len(rb)} solid replicas"
+                       if rb else "") + f" | see JSON | {cmd('ensemble')} |")
+        fc = ens.get("F_c")
+        half = (parts.get("dt") or {}).get("F_c")
+        rows.append("| 2. F_c from seeds x F0 switched on (Figs. 4.6-4.7) | 8.75e-3 (solid <= "
+                    "8.5e-3, fluid >= 9e-3) | "
+                    + (f"solid <= {fc['low']:.4g}, fluid >= {fc['high']:.4g} "
+                       f"({ens['seeds']} seeds x {len(set(ens['amplitude']))} F0, N = "
+                       f"{ens['N']}, dt = {ens['dt']:g})" if fc else "not bracketed")
+                    + (f"; at dt/2: solid <= {half['low']:.4g}, fluid >= {half['high']:.4g}"
+                       if half else "")
+                    + " | " + (_verdict(fc["value"], fc["error"], THESIS["F_c"]) if fc else "-")
+                    + f" | {cmd('ensemble')} |")
+        eb = ens.get("energy_balance")
+        if eb:
+            rows.append("| 10. energy balance of fluid states (App. B) | 5.4e-4 | power "
+                        f"injected vs dissipated: median {eb['power_mismatch_fluid_median']:.2g}"
+                        f", max {eb['power_mismatch_fluid_max']:.2g} over {eb['replicas']} "
+                        "fluid replicas (late windows; includes the change of stored energy); "
+                        f"books residual (integration error) <= "
+                        f"{eb['books_residual_fluid_max']:.2g} | see ours | {cmd('ensemble')} |")
+    dry = parts.get("dry")
+    if dry:
+        f = dry["fit"]
+        t = dry["thesis_N"]
+        rows.append("| 3. dry viscoelastic disks never solidify (Fig. 4.8) | Delta v_y = 9.24 "
+                    f"F0^0.64 | {_pm(f['prefactor'], f['prefactor_error'])} F0^"
+                    f"{_pm(f['exponent'], f['exponent_error'])} ({f['points']} points, F0 "
+                    f"{min(dry['amplitude']):g}-{max(dry['amplitude']):g}); at the thesis's N = "
+                    f"{t['N']} in L = {t['L']:g}: "
+                    + ", ".join(f"{r:.2f}" for r in t["ratio_to_thesis_law"])
+                    + " x the thesis law | exponent "
+                    + _verdict(f["exponent"], f["exponent_error"], 0.64)
+                    + f" | {cmd('dry')} |")
+    loop = parts.get("loop")
+    if loop and loop.get("F_s"):
+        fs, ff = loop["F_s"], loop.get("F_f")
+        held = loop.get("longer_dwell", {})
+        rows.append("| 4. hysteresis loop (Figs. 4.24-4.25) | F_s = (8.1 +- 0.1)e-3, F_f = "
+                    "(1.25 +- 0.05)e-2, ratio 1.54 | "
+                    f"F_s = {_pm(fs['value'], fs['error'])}"
+                    + (f", F_f = {_pm(ff['value'], ff['error'])}, ratio "
+                       f"{loop['F_f_over_F_s']:.2f}" if ff else ", no fluidization reached")
+                    + f" (dwell {loop['dwell']:g}, steps {loop['down_step']:g} down / "
+                    f"{loop['up_step']:g} up); longer dwell ("
+                    + "; ".join(f"{k} at {v['F0']:.4g} for {v['dwell']:g}: "
+                                f"{'held' if v['held'] else 'flipped'}"
+                                for k, v in held.items()) + ") | F_s "
+                    + _verdict(fs["value"], fs["error"], THESIS["F_s"], THESIS["F_s_error"])
+                    + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"],
+                                           THESIS["F_f_error"]) if ff else "")
+                    + f" | {cmd('loop')} |")
+    prof = parts.get("profiles")
+    if prof:
+        c = prof["checks"]["replicas"]
+        solid = [r for r in c if not r["fluid"]]
+        fluid = [r for r in c if r["fluid"]]
+        bits = [f"{'fluid' if r['fluid'] else 'solid'} F0 = {r['F0']:g}: S_xy sine amplitude "
+                f"{r['ratio_to_eq_4_6']:.3f} x eq. 4.6, {r['ratio_to_momentum_balance']:.3f} x "
+                "the integral of n F_y" for r in c]
+        visc = [r["viscosity"].get("fit_vs_0.84_minus_phi") for r in fluid
+                if "viscosity" in r]
+        nb = [prof["bridges_per_disk"][k] for k, fl in enumerate(prof["fluid"]) if not fl]
+        rows.append(f"| 5. profiles at L = {prof['L']:g} (Figs. 4.9-4.20) | solid: S_xy = n L F0 /"
+                    " (2 pi) sin(2 pi x / L); ~4 bridges per disk; fluid: eta ~ (0.84 - phi)^-1"
+                    " | " + "; ".join(bits)
+                    + (f"; bridges per disk in the solid {nb[0]:.2f}" if nb else "")
+                    + (f"; eta ~ (0.84 - phi)^{-visc[0]['exponent']:.2f} +- "
+                       f"{visc[0]['exponent_error']:.2f} over {visc[0]['points']} bins"
+                       if visc and visc[0] else "")
+                    + f" | see ours | {cmd('profiles')} |")
+        sf = prof["stretched_bridge_fraction"]
+        rows.append("| 6. stretched-bridge fraction (Fig. 4.22) | ~0.38 fluid, ~0.24 solid | "
+                    + ", ".join(f"{'fluid' if fl else 'solid'} {_pm(v, e, 3)}" for v, e, fl in
+                                zip(sf, prof["stretched_bridge_fraction_error"], prof["fluid"],
+                                    strict=True))
+                    + f" (L = {prof['L']:g}) | see ours | {cmd('profiles')} |")
+        del solid
+    ph = parts.get("phase")
+    if ph:
+        bits = []
+        for r in ph["rows"]:
+            s_, f_ = r["solidify"], r["fluidize"]
+            bits.append(f"phi {r['phi']:.3f}: F_s L = "
+                        + (f"{s_[0]['value'] * ph['L']:.3f}" if s_[0] else "-")
+                        + ", F_f L = " + (f"{f_[0]['value'] * ph['L']:.3f}" if f_[0] else "-")
+                        + ", F_s L(S_c = 0.05) = "
+                        + (f"{s_[1]['value'] * ph['L']:.3f}" if s_[1] else "-"))
+        rows.append("| 7. phase diagram (Fig. 4.26) | F_s, F_f rise toward RCP; the S_c = 0.05 "
+                    "solidification line above the S_c = 0.01 fluidization line | "
+                    + "; ".join(bits) + f" | see ours | {cmd('phase')} |")
+    rup = parts.get("rupture")
+    if rup:
+        xi = rup.get("xi_sweep")
+        rows.append("| 8. F_s ~ S_c^xi (Fig. 4.27) | xi = 0.74 +- 0.03 | "
+                    + (f"xi = {_pm(xi['exponent'], xi['exponent_error'])} ({xi['points']} S_c "
+                       "values, one batched ramp); from gradients: not built"
+                       if xi else "fewer than 3 brackets")
+                    + " | " + (_verdict(xi["exponent"], xi["exponent_error"], 0.74, 0.03)
+                               if xi else "-") + f" | {cmd('rupture')} |")
+    fsl = out.get("FsL_by_L") or []
+    if fsl:
+        rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
+                    + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])}" for r in fsl)
+                    + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
+                    + f" | {cmd('sizes')} |")
+    return rows
+
+
+def main(argv=None) -> int:
+    global FIGURES
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--full", action="store_true")
+    ap.add_argument("--tiny", action="store_true",
+                    help="a smoke test of the parts (tiny box, short times; writes to --out)")
+    ap.add_argument("--out", default=FIGURES, help="folder for the JSON and PNG files")
+    ap.add_argument("--parts", default=",".join(PARTS))
+    ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
+    ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--readme", action="store_true",
+                    help="write the claims table into README.md (with --summary)")
+    args = ap.parse_args(argv)
+    args.setting, s = _setting(args)
+    FIGURES = args.out
+    if not args.summary:
+        for part in args.parts.split(","):
+            if part not in PARTS:
+                ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
+        for part in args.parts.split(","):
+            _log(f"part {part} ({args.setting})")
+            globals()[f"part_{part}"](args, s)
+    summary(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,331 @@
+"""The cosine-driven isochoric box of chapter 4 as protocols.
+
+A prepared box (:func:`wetjax.studies.protocols.isochoric_box`, Table 4.1) is driven by
+``F = e_y F0 cos(2 pi x / L)`` (eq. 4.1) and classified by the order parameter Delta v_y
+(eq. 4.2) with the criterion :data:`CRITERION`. The protocols:
+
+- :func:`drive_ensemble`: seeds x amplitudes switched on from rest as one batched program
+  (Figs. 4.2-4.7: the transient, Delta v_y(F0), the solidification point F_c);
+- :func:`hysteresis_loop`: F0 stepped down from a fluid state until every replica is solid,
+  then up until every replica is fluid (Figs. 4.24-4.25: F_s and F_f);
+- :func:`dry_scene` and :func:`power_law`: the viscoelastic dry control of eq. 4.3 (Fig. 4.8).
+
+Every function returns host arrays with their standard errors; nothing here prints or writes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..model.boundaries import PeriodicBox
+from ..model.parameters import Params
+from ..model.scene import Scene
+from ..sim.averaging import Average, Averages, Bins
+from . import ramps, steady
+
+CRITERION = steady.CRITERIA["driven_box"]
+"""Fluid where |Delta v_y| > 0.05 and more than 3 standard errors from 0 (eq. 4.2)."""
+
+SCALARS = ("delta_vy", "kinetic_energy", "rupture_rate", "bridges_per_disk",
+           "stretched_bridge_fraction", "power_injected", "power_dissipated",
+           "center_of_mass_velocity", "body_acceleration")
+"""The global quantities every chapter-4 protocol averages (cheap: no force evaluation
+beyond the bridge forces of ``stretched_bridge_fraction``)."""
+
+DRY_SCALARS = ("delta_vy", "kinetic_energy", "power_injected", "power_dissipated",
+               "center_of_mass_velocity")
+
+
+def _runner():
+    from ..sim import runner  # the step's modules, loaded when a protocol runs
+
+    return runner
+
+
+def steps_for(duration: float, dt: float, multiple: int = 1) -> int:
+    """The number of steps of ``duration`` time units at ``dt``, rounded to a multiple."""
+    if not (duration > 0 and dt > 0):
+        raise InvalidInputError(f"duration and dt must be > 0, got {duration!r}, {dt!r}")
+    return max(1, int(round(duration / dt / multiple))) * multiple
+
+
+def box_average(dt: float, window_time: float, *, sample_time: float = 0.05, blocks: int = 5,
+                quantities: Sequence[str] = SCALARS, histograms: Sequence = ()) -> Average:
+    """Window averages of the driven box: samples every ``sample_time`` (time units), windows of
+    ``window_time`` split into ``blocks`` blocks for the standard error, bins of width 1 along x
+    centred on x = 0 and x = L/2 (eq. 4.2's bins)."""
+    sample_every = max(1, int(round(sample_time / dt)))
+    window = steps_for(window_time, dt, sample_every * blocks)
+    return Average(tuple(quantities), sample_every=sample_every, window=window, blocks=blocks,
+                   bins=Bins(axis=0, centered=True), histograms=tuple(histograms))
+
+
+class LateMean(NamedTuple):
+    """The mean of a scalar over the windows that start at or after ``t_from``, with the
+    standard error from ``groups`` groups of consecutive windows (batch means: neighbouring
+    windows of a slowly fluctuating fluid are correlated, groups of several are less so)."""
+
+    mean: np.ndarray
+    error: np.ndarray
+    windows: int
+
+
+def late_mean(averages: Averages, quantity: str, t_from: float, groups: int = 5) -> LateMean:
+    """:class:`LateMean` of ``quantity`` (per replica for a batch; components last)."""
+    if quantity not in averages.mean:
+        raise InvalidInputError(f"{quantity!r} was not averaged")
+    start = np.asarray(averages.time_start)
+    start = start[0] if start.ndim > 1 else start
+    keep = np.nonzero(start >= t_from - 1e-9)[0]
+    if keep.size < groups:
+        raise InvalidInputError(f"only {keep.size} windows start after t = {t_from:g}; "
+                                f"{groups} groups need at least as many")
+    ax = 1 if averages.batched else 0
+    values = np.take(averages.mean[quantity], keep, axis=ax)
+    parts = np.array_split(np.arange(keep.size), groups)
+    group_means = np.stack([np.take(values, p, axis=ax).mean(axis=ax) for p in parts], ax)
+    mean = values.mean(axis=ax)
+    error = group_means.std(axis=ax, ddof=1) / math.sqrt(groups)
+    return LateMean(mean, error, int(keep.size))
+
+
+def is_fluid(mean, error, criterion: steady.Criterion = CRITERION) -> np.ndarray:
+    """The criterion applied to a mean and its standard error."""
+    mean, error = np.asarray(mean), np.asarray(error)
+    return (np.abs(mean) > criterion.threshold) & (np.abs(mean) > criterion.z * error)
+
+
+class Ensemble(NamedTuple):
+    """The result of :func:`drive_ensemble`: per replica its ``seed`` (index into the prepared
+    boxes) and ``amplitude``; every window's averages (the transient); the late means of
+    Delta v_y with standard errors and the phase; the final batched state."""
+
+    seed: np.ndarray
+    amplitude: np.ndarray
+    averages: Averages
+    delta_vy: np.ndarray
+    delta_vy_error: np.ndarray
+    fluid: np.ndarray
+    t_from: float
+    state: object
+    records: dict
+
+
+def drive_ensemble(prepared: Sequence, amplitudes, duration: float, average: Average, *,
+                   t_from: float, scene: Scene | None = None, params: Params | None = None,
+                   record=None, chunk_steps: int = 20_000, progress: bool = False) -> Ensemble:
+    """Switch the drive on in every prepared box (a :class:`~wetjax.studies.protocols.
+    PreparedBox` each, same N) at every amplitude, as one batched program of
+    ``len(prepared) * len(amplitudes)`` replicas, for ``duration`` time units; classify each
+    replica by the late mean of Delta v_y over the windows that start at or after ``t_from``
+    (absolute time; the drive starts at the prepared boxes' time). ``record`` (optional) is
+    kept in ``records``."""
+    runner = _runner()
+    amplitudes = np.asarray(amplitudes, float).ravel()
+    if not prepared or amplitudes.size == 0:
+        raise InvalidInputError("drive_ensemble needs prepared boxes and amplitudes")
+    scene = scene or prepared[0].scene
+    base = params or prepared[0].params
+    states = [p.state for p in prepared for _ in amplitudes]
+    batch = runner.replicate(scene, states)
+    seed = np.repeat(np.arange(len(prepared)), amplitudes.size)
+    amp = np.tile(amplitudes, len(prepared))
+    p = base.replace(drive_amplitude=amp)
+    steps = steps_for(duration, float(base.dt), average.window)
+    res = runner.run(scene, batch, p, steps, record, chunk_steps=chunk_steps, progress=progress,
+                     average=average)
+    late = late_mean(res.averages, "delta_vy", t_from)
+    return Ensemble(seed, amp, res.averages, late.mean, late.error,
+                    is_fluid(late.mean, late.error), t_from, res.state, dict(res.records))
+
+
+def books_residual(records: dict, t_from: float) -> np.ndarray:
+    """App. B's check from recorded ``total_energy``, ``energy_injected`` and
+    ``energy_dissipated``: the largest |E(t) - E(t_a) - (W_in - W_out)(t_a..t)| over the records
+    from t_a = the first record at or after ``t_from``, relative to the work injected from t_a
+    to the last record (per replica). Zero up to integration error: the books count every
+    joule the drive puts in and drag, damping and ruptures take out."""
+    time = np.asarray(records["time"])
+    e, w_in, w_out = (np.asarray(records[k]) for k in
+                      ("total_energy", "energy_injected", "energy_dissipated"))
+    t = time if time.ndim == 1 else time[0]
+    ax = 0 if e.ndim == 1 or e.shape[0] == t.size else 1
+    e, w_in, w_out = (np.moveaxis(x, ax, 0) for x in (e, w_in, w_out))
+    late = np.nonzero(t >= t_from - 1e-9)[0]
+    if late.size < 2:
+        raise InvalidInputError(f"fewer than 2 records after t = {t_from:g}")
+    a = late[0]
+    stored = e[late] - e[a]
+    books = (w_in[late] - w_in[a]) - (w_out[late] - w_out[a])
+    injected = w_in[late[-1]] - w_in[a]
+    return np.max(np.abs(stored - books), axis=0) / np.abs(injected)
+
+
+class Bracket(NamedTuple):
+    """A transition located between two control values: ``low`` (the largest value on the
+    low side) and ``high``; ``value`` the midpoint and ``error`` the half width."""
+
+    low: float
+    high: float
+
+    @property
+    def value(self) -> float:
+        return 0.5 * (self.low + self.high)
+
+    @property
+    def error(self) -> float:
+        return 0.5 * abs(self.high - self.low)
+
+
+def solidification_bracket(amplitude, fluid) -> Bracket:
+    """F_c from switched-on runs: between the largest amplitude at which every replica froze
+    and the smallest at which every replica (and every replica at larger amplitudes) stayed
+    fluid. Refused where the amplitudes do not bracket the transition."""
+    amplitude = np.asarray(amplitude, float)
+    fluid = np.asarray(fluid, bool)
+    values = np.unique(amplitude)
+    all_fluid = np.array([fluid[amplitude == v].all() for v in values])
+    all_solid = np.array([(~fluid[amplitude == v]).all() for v in values])
+    fluid_from = [k for k in range(values.size) if all_fluid[k:].all()]
+    if not fluid_from or not all_solid.any():
+        raise InvalidInputError("the amplitudes do not bracket the transition (need a value "
+                                "where every replica is solid and one where every replica "
+                                "is fluid)")
+    high = values[fluid_from[0]]
+    solid = values[all_solid & (values < high)]
+    if not solid.size:
+        raise InvalidInputError("no all-solid amplitude lies below the all-fluid ones")
+    return Bracket(float(solid.max()), float(high))
+
+
+class Loop(NamedTuple):
+    """A hysteresis loop (:func:`hysteresis_loop`): the down and up ramps and, per replica,
+    the brackets of solidification (``solidify``) and fluidization (``fluidize``)."""
+
+    down: ramps.RampResult
+    up: ramps.RampResult | None
+    solidify: list
+    fluidize: list
+
+
+def hysteresis_loop(scene: Scene, state, params: Params, down_values, dwell_steps: int,
+                    average: Average, *, up_step: float | None = None,
+                    up_factor: float | None = None, up_plateaus: int = 30,
+                    chunk_steps: int = 20_000, progress: bool = False, on_plateau=None) -> Loop:
+    """Figs. 4.24-4.25: from a (fluid) state step F0 through ``down_values`` (plateaus, or
+    (plateaus, replicas) for one column per replica) until every replica is solid, then from
+    that state up from the last value, by ``up_step`` (added) or ``up_factor`` (multiplied),
+    at most ``up_plateaus`` plateaus, until every replica is fluid. Each plateau lasts
+    ``dwell_steps``; its phase is :data:`CRITERION` on its last window of ``average``. A
+    batched state runs several seeds (or several S_c) side by side. ``on_plateau(leg, k,
+    partial)`` sees every plateau (``leg``: "down" or "up"; ``partial.state`` its end state)."""
+    if (up_step is None) == (up_factor is None):
+        raise InvalidInputError("give exactly one of up_step and up_factor")
+    if up_factor is not None and not up_factor > 1:
+        raise InvalidInputError(f"up_factor must be > 1, got {up_factor!r}")
+    if up_step is not None and not up_step > 0:
+        raise InvalidInputError(f"up_step must be > 0, got {up_step!r}")
+    down_values = np.asarray(down_values, float)
+
+    def hook(leg, target):
+        def call(k, partial):
+            if on_plateau is not None:
+                on_plateau(leg, k, partial)
+            fluid = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
+            return bool(np.all(np.any(fluid == target, axis=0)))
+        return call
+
+    down = ramps.ramp(scene, state, params, "drive_amplitude", down_values, dwell_steps, average,
+                      CRITERION, chunk_steps=chunk_steps, progress=progress,
+                      on_plateau=hook("down", False))
+    solidify = first_flips(down, to_fluid=False)
+    if np.any(np.asarray(down.fluid)[-1]):
+        return Loop(down, None, solidify, [None] * len(solidify))
+    last = np.asarray(down.values[-1], float)
+    k = np.arange(1, up_plateaus + 1).reshape((-1,) + (1,) * last.ndim)
+    up_values = last * up_factor**k if up_factor is not None else last + up_step * k
+    up = ramps.ramp(scene, down.state, params, "drive_amplitude", up_values, dwell_steps,
+                    average, CRITERION, chunk_steps=chunk_steps, progress=progress,
+                    on_plateau=hook("up", True))
+    return Loop(down, up, solidify, first_flips(up, to_fluid=True, before=last))
+
+
+def first_flips(result: ramps.RampResult, to_fluid: bool, before=None) -> list:
+    """Per replica the Bracket of the first plateau in the phase ``to_fluid`` (fluid or
+    solid): between it and the plateau before (for the first plateau: ``before``, the value
+    the ramp started from, per replica; without it the plateau's own value)."""
+    fluid = np.asarray(result.fluid).reshape(len(result.values), -1)
+    values = np.asarray(result.values, float).reshape(len(result.values), -1)
+    values = np.broadcast_to(values, fluid.shape)
+    out = []
+    for r in range(fluid.shape[1]):
+        hit = np.nonzero(fluid[:, r] == to_fluid)[0]
+        if not hit.size:
+            out.append(None)
+            continue
+        k = hit[0]
+        if k:
+            previous = values[k - 1, r]
+        else:
+            previous = values[k, r] if before is None else np.broadcast_to(
+                np.asarray(before, float), (fluid.shape[1],))[r]
+        out.append(Bracket(*sorted((float(previous), float(values[k, r])))))
+    return out
+
+
+def dry_scene(width: float, dtype: str = "float64") -> Scene:
+    """The dry viscoelastic control of section 4.2.3: non-linear spring plus the normal
+    damping of eq. 4.3 on overlapping pairs (``Params.damping`` = 1 is the thesis's
+    coefficient), no bridges, the cosine drive."""
+    return Scene(PeriodicBox(float(width)), repulsion="nonlinear_spring", bridges=None,
+                 damping=True, body_forces=("cosine_drive",), dtype=dtype)
+
+
+def dry_states(prepared: Sequence, scene: Scene, params: Params, copies: int):
+    """A batch of dry states from the prepared (wet) boxes' positions at rest: each box
+    ``copies`` times, in the order of :func:`drive_ensemble`."""
+    from ..model.particles import Particles
+
+    runner = _runner()
+    particles = []
+    for p in prepared:
+        s = p.state
+        particles += [Particles(np.asarray(s.position), np.asarray(s.radius),
+                                np.asarray(s.species), np.asarray(s.mobile), None)] * copies
+    return runner.initial_states(scene, particles, params)
+
+
+class PowerLaw(NamedTuple):
+    """``y = prefactor * x**exponent``, fitted in log-log space by weighted least squares, with
+    standard errors (scaled by the residual scatter where it exceeds the errors) and the number
+    of points."""
+
+    exponent: float
+    exponent_error: float
+    prefactor: float
+    prefactor_error: float
+    points: int
+
+
+def power_law(x, y, y_error=None) -> PowerLaw:
+    """Fit :class:`PowerLaw` to positive ``y`` (errors propagate as y_error / y)."""
+    x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    if x.size < 3 or np.any(x <= 0) or np.any(y <= 0):
+        raise InvalidInputError("a power law needs >= 3 points with x > 0 and y > 0")
+    e = np.ones_like(y) if y_error is None else np.maximum(np.asarray(y_error, float).ravel()
+                                                           / y, 1e-12)
+    lx, ly, w = np.log(x), np.log(y), 1.0 / e**2
+    a = np.stack([np.ones_like(lx), lx], 1)
+    cov = np.linalg.inv(a.T @ (w[:, None] * a))
+    coef = cov @ (a.T @ (w * ly))
+    resid = ly - a @ coef
+    chi2 = float(np.sum(w * resid**2)) / max(x.size - 2, 1)
+    cov = cov * (max(chi2, 1.0) if y_error is not None else chi2)
+    pref = math.exp(coef[0])
+    return PowerLaw(float(coef[1]), float(math.sqrt(cov[1, 1])), pref,
+                    pref * float(math.sqrt(cov[0, 0])), int(x.size))
