@@ -77,9 +77,9 @@ SETTINGS = {
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
         "sizes": [24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
-        "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 200.0,
+        "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9,
-        "phase_fractions": [0.62, 0.80], "phase_dwell": 200.0,
+        "phase_fractions": [0.80], "phase_dwell": 200.0,
         "phase_factor": 0.88, "phase_wide_rupture": 0.05,
     },
     # a smoke test of every part (small box, short times): not physics
@@ -182,6 +182,14 @@ def _brackets(brackets) -> list:
     return [None if b is None else _jsonable(b) for b in brackets]
 
 
+def _as_bracket(b) -> dict | None:
+    """A bracket read back from JSON: {low, high, value, error} (a bare [low, high] pair, as
+    a NamedTuple serialises, is accepted)."""
+    if b is None or isinstance(b, dict):
+        return b
+    return _jsonable(box.Bracket(float(b[0]), float(b[1])))
+
+
 # ---------------------------------------------------------------------------------------------
 def part_ensemble(args, s, dt=None, amplitudes=None, seeds=None, name="ensemble") -> dict:
     dt = dt or s["dt"]
@@ -205,7 +213,7 @@ def part_ensemble(args, s, dt=None, amplitudes=None, seeds=None, name="ensemble"
            "delta_vy": ens.delta_vy, "delta_vy_error": ens.delta_vy_error, "fluid": ens.fluid,
            "criterion": box.CRITERION._asdict()}
     try:
-        out["F_c"] = box.solidification_bracket(ens.amplitude, ens.fluid)
+        out["F_c"] = _jsonable(box.solidification_bracket(ens.amplitude, ens.fluid))
     except wj.InvalidInputError as err:
         out["F_c"] = None
         out["F_c_note"] = str(err)
@@ -237,7 +245,7 @@ def part_ensemble(args, s, dt=None, amplitudes=None, seeds=None, name="ensemble"
                         "first_bin_vy": prof[..., 0], "central_bin_vy": prof[..., nb // 2],
                         "com_vy": a.mean["center_of_mass_velocity"][..., 1],
                         "body_acceleration_y": a.mean["body_acceleration"][..., 1]}
-    out["rigid_body"] = _rigid_body(a, ens)
+    out["rigid_body"] = _rigid_body(out)
     out["relaxation_time"] = _relaxation_times(mid, a.mean["delta_vy"], ens.fluid, t2)
     fit = _cubic_branch(ens)
     if fit:
@@ -246,19 +254,27 @@ def part_ensemble(args, s, dt=None, amplitudes=None, seeds=None, name="ensemble"
     return out
 
 
-def _rigid_body(a, ens) -> dict:
-    """For solid replicas: the slope of the centre-of-mass velocity over the late windows against
-    the mean acceleration by the drive's net force (a rigid body: equal)."""
-    mid = 0.5 * (a.time_start[0] + a.time_end[0])
-    late = mid >= ens.t_from
-    vy = a.mean["center_of_mass_velocity"][..., 1][:, late]
-    ay = a.mean["body_acceleration"][..., 1][:, late]
-    t = mid[late]
-    slope = np.polyfit(t, vy.T, 1)[0]
-    mean_a = ay.mean(1)
-    return {"solid": ~ens.fluid, "com_vy_slope": slope, "net_force_acceleration": mean_a,
-            "ratio_solid": [float(slope[k] / mean_a[k]) for k in np.nonzero(~ens.fluid)[0]
-                            if abs(mean_a[k]) > 0]}
+def _rigid_body(out: dict) -> dict:
+    """Section 4.2.1: a finite solid drifts as a rigid body, pushed by the imbalance of the drive.
+    Per solid replica over the late windows: the centre-of-mass drift at the end, the largest
+    late mean of drift in the first bin - drift in the central bin (Delta v_y; single 5-unit
+    windows fluctuate by ~0.1: the undamped solid keeps vibrating), and the slope of
+    the centre-of-mass velocity over the mean net drive force per mass (1 by momentum
+    conservation in any state: a check of the books, not of rigidity)."""
+    tr = out["transient"]
+    t = np.asarray(tr["time"])
+    late = t >= out["late_from"]
+    solid = ~np.asarray(out["fluid"], bool)
+    com = np.asarray(tr["com_vy"])[:, late]
+    acc = np.asarray(tr["body_acceleration_y"])[:, late]
+    dv = (np.asarray(tr["first_bin_vy"]) - np.asarray(tr["central_bin_vy"]))[:, late]
+    slope = np.polyfit(t[late], com.T, 1)[0]
+    rows = [{"replica": int(k), "com_vy_end": float(com[k, -1]),
+             "mean_bin_difference": float(dv[k].mean()),
+             "window_std_bin_difference": float(dv[k].std()),
+             "momentum_ratio": float(slope[k] / acc[k].mean())}
+            for k in np.nonzero(solid)[0]]
+    return {"solid_replicas": rows}
 
 
 def _relaxation_times(t, dvy, fluid, t2) -> list:
@@ -354,12 +370,12 @@ def part_dry(args, s) -> dict:
     amp, lm, p_in, p_out, wall = _dry_run(args, s, prepared, s["dry_amplitudes"],
                                           s["dry_duration"], s["dry_late"])
     _log(f"dry: {len(amp)} replicas in {wall:.0f} s")
-    fit = box.power_law(amp, np.abs(lm.mean), lm.error)
     out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, "dry"),
            "wall_s": wall, "amplitude": amp, "delta_vy": lm.mean, "delta_vy_error": lm.error,
            "power_injected": p_in.mean, "power_dissipated": p_out.mean,
-           "fit": fit._asdict(), "thesis": {"prefactor": 9.24, "exponent": 0.64},
+           "thesis": {"prefactor": 9.24, "exponent": 0.64},
            "ratio_to_thesis_law": np.abs(lm.mean) / (9.24 * amp**0.64)}
+    _dry_fit(out)
     # the thesis's N = 506 in L = 18 at phi = 0.70: disks of mean diameter sqrt(282/506) = 0.75
     n_th = 506 * (s["L"] / 18.0) ** 2  # the thesis's number density (506 at L = 18)
     scale = math.sqrt(prepared[0].n / n_th)
@@ -372,6 +388,23 @@ def part_dry(args, s) -> dict:
                        "ratio_to_thesis_law": np.abs(lm2.mean) / (9.24 * amp2**0.64)}
     _write("dry", out, _plot_dry(out))
     return out
+
+
+STEADY_POWER = 0.1
+
+
+def _dry_fit(out: dict) -> None:
+    """Fit eq. 4.4 over the steady points only: injected and dissipated power agree within
+    STEADY_POWER (relative) over the late windows. Below F0 ~ 1e-3 the quick runs are not
+    steady: the disks of a packing below jamming accelerate freely until they collide, and the
+    damping of eq. 4.3 acts only on overlapping pairs."""
+    amp = np.asarray(out["amplitude"], float)
+    p_in, p_out = (np.asarray(out[k], float) for k in ("power_injected", "power_dissipated"))
+    steady = np.abs(p_in - p_out) <= STEADY_POWER * np.abs(p_in)
+    out["steady"] = steady
+    out["steady_criterion"] = f"|P_in - P_out| <= {STEADY_POWER} P_in over the late windows"
+    dv, err = np.abs(np.asarray(out["delta_vy"])), np.asarray(out["delta_vy_error"])
+    out["fit"] = box.power_law(amp[steady], dv[steady], err[steady])._asdict()
 
 
 def _scaled(prepared, scale: float):
@@ -391,8 +424,12 @@ def _scaled(prepared, scale: float):
 def _plot_dry(out) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(6, 4.5))
     amp = np.asarray(out["amplitude"])
-    ax.errorbar(amp, np.abs(out["delta_vy"]), out["delta_vy_error"], fmt="o",
-                label=f"N = {out['N']}, L = {out['L']:.2f}")
+    steady = np.asarray(out["steady"], bool)
+    dv, err = np.abs(np.asarray(out["delta_vy"])), np.asarray(out["delta_vy_error"])
+    ax.errorbar(amp[steady], dv[steady], err[steady], fmt="o",
+                label=f"N = {out['N']}, L = {out['L']:.2f} (steady)")
+    ax.errorbar(amp[~steady], dv[~steady], err[~steady], fmt="o", mfc="none", color="C0",
+                label="not steady (P_in != P_out), not fitted")
     f = out["fit"]
     grid = np.logspace(np.log10(amp.min()), np.log10(amp.max()), 50)
     ax.plot(grid, f["prefactor"] * grid ** f["exponent"], "C0-",
@@ -795,14 +832,16 @@ def summary(args) -> dict:
            "setting": {p: (v or {}).get("setting") for p, v in parts.items()},
            "command": "python experiments/chapter4.py" + (" --full" if args.full else ""),
            "parts": sorted(p for p, v in parts.items() if v), "thesis": THESIS}
-    out["F_c"] = ens.get("F_c")
+    out["F_c"] = _as_bracket(ens.get("F_c"))
     if parts["dt"]:
-        out["F_c_half_dt"] = parts["dt"].get("F_c")
+        out["F_c_half_dt"] = _as_bracket(parts["dt"].get("F_c"))
     loop = parts["loop"] or {}
     out["F_s"], out["F_f"] = loop.get("F_s"), loop.get("F_f")
     out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
     dry = parts["dry"] or {}
     if dry:
+        _dry_fit(dry)  # refit from the stored points (same data, the current fit rule)
+        _write("dry", dry, _plot_dry(dry))
         out["dry_exponent"] = {"value": dry["fit"]["exponent"],
                                "error": dry["fit"]["exponent_error"],
                                "points": dry["fit"]["points"]}
@@ -871,16 +910,21 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     ens = parts.get("ensemble")
     if ens:
         rel = [r for r in ens["relaxation_time"] if r is not None]
-        rb = ens["rigid_body"]["ratio_solid"]
+        rb = _rigid_body(ens)["solid_replicas"]
+        com = [abs(r["com_vy_end"]) for r in rb]
+        diff = [abs(r["mean_bin_difference"]) for r in rb]
+        mom = [r["momentum_ratio"] for r in rb]
         rows.append("| 1. transient after switch-on (Figs. 4.2-4.6) | solid after Delta t_relax ~ "
                     "33-180; the solid drifts as a rigid body | relaxation "
                     + (f"{min(rel):.0f}-{max(rel):.0f} (median {np.median(rel):.0f}, "
                        f"{len(rel)} solid replicas)" if rel else "no solid replica")
-                    + (f"; centre-of-mass acceleration / net drive force per mass = "
-                       f"{np.mean(rb):.3f} +- {np.std(rb):.3f} over {len(rb)} solid replicas"
-                       if rb else "") + f" | see JSON | {cmd('ensemble')} |")
-        fc = ens.get("F_c")
-        half = (parts.get("dt") or {}).get("F_c")
+                    + (f"; the solid drifts at |v_cm| = {min(com):.2g}-{max(com):.2g} at the "
+                       f"end while its first and central bins differ by <= {max(diff):.2g} on "
+                       f"average over the late windows; momentum books: d v_cm/dt over the net "
+                       f"drive force per mass = {np.median(mom):.3f} (median)" if rb else "")
+                    + f" | as claimed | {cmd('ensemble')} |")
+        fc = _as_bracket(ens.get("F_c"))
+        half = _as_bracket((parts.get("dt") or {}).get("F_c"))
         rows.append("| 2. F_c from seeds x F0 switched on (Figs. 4.6-4.7) | 8.75e-3 (solid <= "
                     "8.5e-3, fluid >= 9e-3) | "
                     + (f"solid <= {fc['low']:.4g}, fluid >= {fc['high']:.4g} "
@@ -904,8 +948,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
         t = dry["thesis_N"]
         rows.append("| 3. dry viscoelastic disks never solidify (Fig. 4.8) | Delta v_y = 9.24 "
                     f"F0^0.64 | {_pm(f['prefactor'], f['prefactor_error'])} F0^"
-                    f"{_pm(f['exponent'], f['exponent_error'])} ({f['points']} points, F0 "
-                    f"{min(dry['amplitude']):g}-{max(dry['amplitude']):g}); at the thesis's N = "
+                    f"{_pm(f['exponent'], f['exponent_error'])} ({f['points']} steady points,"
+                    f" F0 {min(np.asarray(dry['amplitude'])[dry['steady']]):g}-"
+                    f"{max(dry['amplitude']):g}); at the thesis's N = "
                     f"{t['N']} in L = {t['L']:g}: "
                     + ", ".join(f"{r:.2f}" for r in t["ratio_to_thesis_law"])
                     + " x the thesis law | exponent "

@@ -195,7 +195,8 @@ def _render(args) -> int:
                 records = {k: v if k == "time" else v[:, args.replica]
                            for k, v in records.items() if not k.startswith("average_")}
             written.append(render.profiles(os.path.join(args.run, "profiles.png"), records,
-                                           title=title + label))
+                                           title=title + label,
+                                           axis_label="xy"[spec.record_profile_axis]))
         if any(k.startswith("profile_") for k in averaged):
             written.append(render.averaged_profiles(
                 os.path.join(args.run, "averaged_profiles.png"), averaged,
