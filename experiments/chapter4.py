@@ -918,8 +918,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     "33-180; the solid drifts as a rigid body | relaxation "
                     + (f"{min(rel):.0f}-{max(rel):.0f} (median {np.median(rel):.0f}, "
                        f"{len(rel)} solid replicas)" if rel else "no solid replica")
-                    + (f"; the solid drifts at |v_cm| = {min(com):.2g}-{max(com):.2g} at the "
-                       f"end while its first and central bins differ by <= {max(diff):.2g} on "
+                    + (f"; the solid drifts at a centre-of-mass speed {min(com):.2g}-"
+                       f"{max(com):.2g} at the end while its first and central bins differ "
+                       f"by <= {max(diff):.2g} on "
                        f"average over the late windows; momentum books: d v_cm/dt over the net "
                        f"drive force per mass = {np.median(mom):.3f} (median)" if rb else "")
                     + f" | as claimed | {cmd('ensemble')} |")
@@ -1028,6 +1029,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])}" for r in fsl)
                     + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
                     + f" | {cmd('sizes')} |")
+    # claim order; no cell may hold a "|" (it would split the Markdown cell)
+    rows = sorted(rows, key=lambda r: int(r.split(".")[0].lstrip("| ")))
+    assert all(r.count("|") == 6 for r in rows), [r for r in rows if r.count("|") != 6]
     return rows
 
 
