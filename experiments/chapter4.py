@@ -386,6 +386,13 @@ def part_dry(args, s) -> dict:
     out["thesis_N"] = {"N": big.n, "L": s["L"], "mean_diameter": scale, "amplitude": amp2,
                        "delta_vy": lm2.mean, "delta_vy_error": lm2.error, "wall_s": wall2,
                        "ratio_to_thesis_law": np.abs(lm2.mean) / (9.24 * amp2**0.64)}
+    # the same N with unit disks: the box of that N at phi = 0.70 (L = 24.1)
+    amp3, lm3, _, _, wall3 = _dry_run(args, s, [big], s["dry_thesis_n_amplitudes"],
+                                      s["dry_duration"], s["dry_late"])
+    out["thesis_N_unit_disks"] = {
+        "N": big.n, "L": float(big.scene.boundary.width), "mean_diameter": 1.0,
+        "amplitude": amp3, "delta_vy": lm3.mean, "delta_vy_error": lm3.error, "wall_s": wall3,
+        "ratio_to_thesis_law": np.abs(lm3.mean) / (9.24 * amp3**0.64)}
     _write("dry", out, _plot_dry(out))
     return out
 
@@ -437,7 +444,11 @@ def _plot_dry(out) -> plt.Figure:
     ax.plot(grid, 9.24 * grid**0.64, "k:", label="thesis 9.24 F0^0.64")
     t = out["thesis_N"]
     ax.errorbar(t["amplitude"], np.abs(t["delta_vy"]), t["delta_vy_error"], fmt="s",
-                label=f"N = 506 in L = 18 (d = {t['mean_diameter']:.2f})")
+                label=f"N = {t['N']} in L = {t['L']:g} (d = {t['mean_diameter']:.2f})")
+    if "thesis_N_unit_disks" in out:
+        u = out["thesis_N_unit_disks"]
+        ax.errorbar(u["amplitude"], np.abs(u["delta_vy"]), u["delta_vy_error"], fmt="^",
+                    label=f"N = {u['N']} unit disks in L = {u['L']:.1f}")
     ax.set(xscale="log", yscale="log", xlabel="F0", ylabel="Delta v_y",
            title="Fig. 4.8: dry viscoelastic disks")
     ax.legend(fontsize=8)
@@ -556,7 +567,7 @@ def part_profiles(args, s) -> dict:
     scene = prepared.scene
     amps = np.asarray(s["profiles_amplitudes"], float)
     state = wj.replicate(scene, prepared.state, len(amps))
-    hist = (wj.Histogram("bridges_per_disk"), wj.Histogram("repulsive_force", 40, (0.0, 0.2)),
+    hist = (wj.Histogram("bridges_per_disk"), wj.Histogram("repulsive_force", 40, (0.0, 4.0)),
             wj.Histogram("bridge_force", 20, (0.0, 1.0)),
             wj.Histogram("bridge_separation", 20, (0.0, 0.01)),
             wj.Histogram("bridges_vs_area_fraction", 20, (0.4, 0.9)),
@@ -661,7 +672,8 @@ def _plot_profiles(out) -> plt.Figure:
                             "k:", label="eq. 4.6")
     axes[0, 0].legend(fontsize=7)
     axes[1, 2].legend(fontsize=7)
-    fig.suptitle(f"Figs. 4.9-4.15: L = {L:g}, N = {n}, window {out['window']}")
+    fig.suptitle(f"Figs. 4.9-4.15: L = {L:g}, N = {n}, averaged over t = "
+                 f"{out['window'][0]:.0f}..{out['window'][1]:.0f}")
     fig.tight_layout()
     return fig
 
@@ -867,6 +879,8 @@ def summary(args) -> dict:
             "F0": prof["amplitude"], "fluid": prof["fluid"],
             "value": prof["stretched_bridge_fraction"],
             "error": prof["stretched_bridge_fraction_error"]}
+    if prof:
+        out["stretched_bridge_fraction"]["beyond_tolerance"] = _stretched_beyond(prof)
     if parts["phase"]:
         out["phase_diagram"] = parts["phase"]["rows"]
     rows = readme_rows(out, parts)
@@ -896,6 +910,25 @@ def _verdict(ours, error, thesis, thesis_error=0.0) -> str:
     sigma = math.hypot(error or 0.0, thesis_error or 0.0)
     beyond = abs(ours - thesis) > 2 * sigma
     return f"{d:+.0%} ({'beyond' if beyond else 'within'} 2 sigma)"
+
+
+TOLERANCES = (0.0, 5e-4, 1e-3, 2e-3)
+
+
+def _stretched_beyond(prof: dict) -> dict:
+    """The stretched-bridge fraction counting only separations beyond a tolerance, from the
+    bridge-separation histogram (bin edges on multiples of 5e-4) over all bridges
+    (bridges per disk x N / 2): how much of Fig. 4.22's number depends on what "no longer
+    overlapping" means when the bridges of a solid sit within 1e-3 of contact."""
+    h = prof["distributions"]["bridge_separation"]
+    edges = np.asarray(h["edges"])
+    total = np.asarray(prof["bridges_per_disk"]) * prof["N"] / 2
+    out = {}
+    for tol in TOLERANCES:
+        k = int(np.searchsorted(edges, tol - 1e-12))
+        beyond = np.asarray(h["counts"])[:, k:].sum(-1)
+        out[f"{tol:g}"] = beyond / total
+    return out
 
 
 def readme_rows(out: dict, parts: dict) -> list[str]:
@@ -954,7 +987,12 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     f"{max(dry['amplitude']):g}); at the thesis's N = "
                     f"{t['N']} in L = {t['L']:g}: "
                     + ", ".join(f"{r:.2f}" for r in t["ratio_to_thesis_law"])
-                    + " x the thesis law | exponent "
+                    + " x the thesis law"
+                    + ("; the same N of unit disks (L = "
+                       f"{dry['thesis_N_unit_disks']['L']:.1f}): " + ", ".join(
+                           f"{r:.2f}" for r in dry["thesis_N_unit_disks"]["ratio_to_thesis_law"])
+                       + " x" if "thesis_N_unit_disks" in dry else "")
+                    + " | exponent "
                     + _verdict(f["exponent"], f["exponent_error"], 0.64)
                     + f" | {cmd('dry')} |")
     loop = parts.get("loop")
@@ -990,17 +1028,29 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     " (2 pi) sin(2 pi x / L); ~4 bridges per disk; fluid: eta ~ (0.84 - phi)^-1"
                     " | " + "; ".join(bits)
                     + (f"; bridges per disk in the solid {nb[0]:.2f}" if nb else "")
-                    + (f"; eta ~ (0.84 - phi)^{-visc[0]['exponent']:.2f} +- "
-                       f"{visc[0]['exponent_error']:.2f} over {visc[0]['points']} bins"
+                    + (f"; eta ~ (0.84 - phi)^({visc[0]['exponent']:.2f} +- "
+                       f"{visc[0]['exponent_error']:.2f}) over {visc[0]['points']} bins"
                        if visc and visc[0] else "")
-                    + f" | see ours | {cmd('profiles')} |")
+                    + " | solid S_xy "
+                    + ", ".join(f"{r['ratio_to_eq_4_6'] - 1:+.0%}" for r in solid)
+                    + " from eq. 4.6; fluid S_xy "
+                    + ", ".join(f"{r['ratio_to_momentum_balance'] - 1:+.0%}" for r in fluid)
+                    + " from the momentum balance"
+                    + (f"; viscosity exponent {visc[0]['exponent'] + 1:+.2f} from -1"
+                       if visc and visc[0] else "")
+                    + f" | {cmd('profiles')} |")
         sf = prof["stretched_bridge_fraction"]
         rows.append("| 6. stretched-bridge fraction (Fig. 4.22) | ~0.38 fluid, ~0.24 solid | "
                     + ", ".join(f"{'fluid' if fl else 'solid'} {_pm(v, e, 3)}" for v, e, fl in
                                 zip(sf, prof["stretched_bridge_fraction_error"], prof["fluid"],
                                     strict=True))
-                    + f" (L = {prof['L']:g}) | see ours | {cmd('profiles')} |")
-        del solid
+                    + f" (L = {prof['L']:g}); counting only separations > 1e-3 (S_c / 10): "
+                    + ", ".join(f"{'fluid' if fl else 'solid'} {v:.2f}" for v, fl in
+                                zip(_stretched_beyond(prof)["0.001"], prof["fluid"],
+                                    strict=True))
+                    + " | fluid > solid as claimed; the magnitudes depend on the contact "
+                    "tolerance (0 in ours)"
+                    f" | {cmd('profiles')} |")
     ph = parts.get("phase")
     if ph:
         bits = []
