@@ -1003,7 +1003,12 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     "(1.25 +- 0.05)e-2, ratio 1.54 | "
                     f"F_s = {_pm(fs['value'], fs['error'])}"
                     + (f", F_f = {_pm(ff['value'], ff['error'])}, ratio "
-                       f"{loop['F_f_over_F_s']:.2f}" if ff else ", no fluidization reached")
+                       f"{loop['F_f_over_F_s']:.2f}" if ff else
+                       f"; no fluidization up to {np.max(loop['up']['values']):.4g} "
+                       f"({len(loop['up']['values'])} plateaus; rupture rate in their last "
+                       f"windows <= {np.max(loop['up']['rupture_rate']):.2g} per disk per unit "
+                       f"time, bridges per disk {np.min(loop['up']['bridges_per_disk']):.3f}-"
+                       f"{np.max(loop['up']['bridges_per_disk']):.3f})")
                     + f" (dwell {loop['dwell']:g}, steps {loop['down_step']:g} down / "
                     f"{loop['up_step']:g} up); longer dwell ("
                     + "; ".join(f"{k} at {v['F0']:.4g} for {v['dwell']:g}: "
@@ -1011,7 +1016,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                                 for k, v in held.items()) + ") | F_s "
                     + _verdict(fs["value"], fs["error"], THESIS["F_s"], THESIS["F_s_error"])
                     + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"],
-                                           THESIS["F_f_error"]) if ff else "")
+                                           THESIS["F_f_error"]) if ff else
+                       f", F_f > {np.max(loop['up']['values']) / THESIS['F_f']:.1f} x the "
+                       "thesis's (cause not found, see docs/design.md)")
                     + f" | {cmd('loop')} |")
     prof = parts.get("profiles")
     if prof:
