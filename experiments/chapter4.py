@@ -76,7 +76,7 @@ SETTINGS = {
         "loop_up_step": 5e-4, "loop_dwell": 250.0, "loop_check_dwell": 750.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
-        "sizes": [24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
+        "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9,
         "phase_fractions": [0.80], "phase_dwell": 200.0,
@@ -114,7 +114,7 @@ SETTINGS = {
         "loop_up_step": 2e-4, "loop_dwell": 1000.0, "loop_check_dwell": 3000.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 3000.0,
         "profiles_window": 1000.0,
-        "sizes": [24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
+        "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
         "rupture_dwell": 1000.0, "rupture_factor": 0.95,
         "phase_fractions": [0.525, 0.60, 0.65, 0.75, 0.80, 0.84], "phase_dwell": 1000.0,
@@ -207,8 +207,9 @@ def part_ensemble(args, s, dt=None, amplitudes=None, seeds=None, name="ensemble"
     wall = time.time() - t0
     _log(f"{name}: {len(ens.amplitude)} replicas x {s['ensemble_duration']:g} in {wall:.0f} s")
     a = ens.averages
-    out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, name),
-           "wall_s": wall, "seeds": len(prepared), "t_drive_on": t2,
+    out = {**_base(s, prepared[0]), "dt": dt, "setting": args.setting,
+           "command": _command(args, name), "wall_s": wall, "seeds": len(prepared),
+           "t_drive_on": t2,
            "late_from": ens.t_from, "amplitude": ens.amplitude, "seed": ens.seed,
            "delta_vy": ens.delta_vy, "delta_vy_error": ens.delta_vy_error, "fluid": ens.fluid,
            "criterion": box.CRITERION._asdict()}
@@ -705,7 +706,7 @@ def _down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, plate
 
 def part_sizes(args, s) -> dict:
     out = {"setting": args.setting, "command": _command(args, "sizes"), "phi": s["phi"],
-           "dt": s["dt"], "sizes": []}
+           "dt": s["dt"], "factor": s["sizes_factor"], "dwell": s["sizes_dwell"], "sizes": []}
     t0 = time.time()
     for L in s["sizes"]:
         prepared = _prepare(s, [0], width=L)
@@ -863,13 +864,18 @@ def summary(args) -> dict:
     out["xi_sweep"] = rup.get("xi_sweep")
     out["xi_gradient"] = None
     sizes = parts["sizes"] or {}
-    fsl = []
-    if loop.get("F_s"):
-        fsl.append({"L": loop["L"], "FsL": loop["F_s"]["value"] * loop["L"],
-                    "error": loop["F_s"]["error"] * loop["L"]})
-    for r in sizes.get("sizes", []):
-        if "FsL" in r:
-            fsl.append({"L": r["L"], "FsL": r["FsL"], "error": r["FsL_error"]})
+    # one protocol for every L (the down ramp of the sizes part); the loop's F_s (another dwell
+    # and step) only where the sizes part has no L = 18
+    ran = SETTINGS.get(sizes.get("setting"), {})
+    fsl = [{"L": r["L"], "FsL": r["FsL"], "error": r["FsL_error"],
+            "protocol": f"down ramp, factor {sizes.get('factor', ran.get('sizes_factor'))}, "
+                        f"dwell {sizes.get('dwell', ran.get('sizes_dwell'))}"}
+           for r in sizes.get("sizes", []) if "FsL" in r]
+    if loop.get("F_s") and not any(abs(r["L"] - loop["L"]) < 1e-9 for r in fsl):
+        fsl.insert(0, {"L": loop["L"], "FsL": loop["F_s"]["value"] * loop["L"],
+                       "error": loop["F_s"]["error"] * loop["L"],
+                       "protocol": f"hysteresis loop, steps {loop['down_step']:g}, dwell "
+                                   f"{loop['dwell']:g}"})
     out["FsL_by_L"] = fsl
     out["energy_balance"] = ens.get("energy_balance")
     prof = parts["profiles"] or {}
@@ -1083,7 +1089,8 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     fsl = out.get("FsL_by_L") or []
     if fsl:
         rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
-                    + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])}" for r in fsl)
+                    + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])} ({r['protocol']})"
+                                for r in fsl)
                     + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
                     + f" | {cmd('sizes')} |")
     # claim order; no cell may hold a "|" (it would split the Markdown cell)
