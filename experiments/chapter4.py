@@ -800,12 +800,20 @@ def part_phase(args, s) -> dict:
         average = box.box_average(s["dt"], s["phase_dwell"] / 2)
         dwell = box.steps_for(s["phase_dwell"], s["dt"], average.window)
         values = start[None, :] * s["phase_factor"] ** np.arange(40)[:, None]
+        plateaus = []
+        out["in_progress"] = {"phi": phi, "rupture_separation": sc, "plateaus": plateaus}
+
+        def on_plateau(leg, k, p, phi=phi, plateaus=plateaus):
+            # every plateau goes to the JSON at once: a stopped run keeps what it measured
+            plateaus.append({"leg": leg, "F0": np.asarray(p.values[k]),
+                             "fluid": np.asarray(p.fluid[k])})
+            _log(f"phase {phi} {leg} {k}: {np.asarray(p.values[k])} {np.asarray(p.fluid[k])}")
+            _write("phase", out)
+
         loop = box.hysteresis_loop(scene, state, params, values, dwell, average,
                                    up_factor=1 / s["phase_factor"], up_plateaus=40,
-                                   progress=args.progress,
-                                   on_plateau=lambda leg, k, p, phi=phi: _log(
-                                       f"phase {phi} {leg} {k}: {np.asarray(p.values[k])} "
-                                       f"{np.asarray(p.fluid[k])}"))
+                                   progress=args.progress, on_plateau=on_plateau)
+        del out["in_progress"]
         row = {"phi": prepared[0].area_fraction, "N": prepared[0].n,
                "rupture_separation": sc, "solidify": _brackets(loop.solidify),
                "fluidize": _brackets(loop.fluidize),
