@@ -150,6 +150,13 @@ def _write(part: str, out: dict, fig=None) -> None:
     _log("wrote", path)
 
 
+def _finish(part: str, out: dict, t0: float, plot) -> dict:
+    """The last write of a part that wrote as it went: its wall time and its figure."""
+    out["wall_s"] = time.time() - t0
+    _write(part, out, plot(out))
+    return out
+
+
 def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -693,14 +700,12 @@ def _down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, plate
     dwell_steps = box.steps_for(dwell, s["dt"], average.window)
     values = start[None, :] * factor ** np.arange(plateaus)[:, None]
 
-    def stop_when_all_solid(k, partial):
+    def log(k, partial):
         _log(f"ramp down plateau {k}: F0 {np.asarray(partial.values[k]).round(6)} fluid "
              f"{np.asarray(partial.fluid[k])}")
-        fluid = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
-        return bool(np.all(np.any(~fluid, axis=0)))
 
-    res = wj.ramp(scene, state, params, "drive_amplitude", values, dwell_steps, average,
-                  box.CRITERION, progress=args.progress, on_plateau=stop_when_all_solid)
+    res = box.ramp_until(scene, state, params, values, dwell_steps, average, fluid=False,
+                         progress=args.progress, on_plateau=log)
     return res, box.first_flips(res, to_fluid=False)
 
 
@@ -721,9 +726,7 @@ def part_sizes(args, s) -> dict:
         out["sizes"].append(entry)
         _log(f"size L = {L}: {entry.get('FsL')}")
         _write("sizes", out)
-    out["wall_s"] = time.time() - t0
-    _write("sizes", out, _plot_sizes(out))
-    return out
+    return _finish("sizes", out, t0, _plot_sizes)
 
 
 def _plot_sizes(out) -> plt.Figure:
@@ -820,9 +823,7 @@ def part_phase(args, s) -> dict:
                "started_fluid": np.asarray(loop.down.fluid)[0]}
         out["rows"].append(row)
         _write("phase", out)
-    out["wall_s"] = time.time() - t0
-    _write("phase", out, _plot_phase(out))
-    return out
+    return _finish("phase", out, t0, _plot_phase)
 
 
 def _plot_phase(out) -> plt.Figure:
@@ -861,8 +862,7 @@ def summary(args) -> dict:
     out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
     dry = parts["dry"] or {}
     if dry:
-        _dry_fit(dry)  # refit from the stored points (same data, the current fit rule)
-        _write("dry", dry, _plot_dry(dry))
+        _dry_fit(dry)  # the current fit rule on the stored points, in memory only
         out["dry_exponent"] = {"value": dry["fit"]["exponent"],
                                "error": dry["fit"]["exponent_error"],
                                "points": dry["fit"]["points"]}
@@ -989,7 +989,10 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                         f", max {eb['power_mismatch_fluid_max']:.2g} over {eb['replicas']} "
                         "fluid replicas (late windows; includes the change of stored energy); "
                         f"books residual (integration error) <= "
-                        f"{eb['books_residual_fluid_max']:.2g} | see ours | {cmd('ensemble')} |")
+                        f"{eb['books_residual_fluid_max']:.2g} | books residual "
+                        f"{eb['books_residual_fluid_max'] / THESIS['energy_balance']:.1f}x the "
+                        "thesis's figure; the power mismatch is not a steady-state quantity "
+                        f"over windows this short | {cmd('ensemble')} |")
     dry = parts.get("dry")
     if dry:
         f = dry["fit"]

@@ -230,29 +230,40 @@ def hysteresis_loop(scene: Scene, state, params: Params, down_values, dwell_step
         raise InvalidInputError(f"up_factor must be > 1, got {up_factor!r}")
     if up_step is not None and not up_step > 0:
         raise InvalidInputError(f"up_step must be > 0, got {up_step!r}")
-    down_values = np.asarray(down_values, float)
-
-    def hook(leg, target):
-        def call(k, partial):
-            if on_plateau is not None:
-                on_plateau(leg, k, partial)
-            fluid = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
-            return bool(np.all(np.any(fluid == target, axis=0)))
-        return call
-
-    down = ramps.ramp(scene, state, params, "drive_amplitude", down_values, dwell_steps, average,
-                      CRITERION, chunk_steps=chunk_steps, progress=progress,
-                      on_plateau=hook("down", False))
+    down = ramp_until(scene, state, params, down_values, dwell_steps, average, fluid=False,
+                      chunk_steps=chunk_steps, progress=progress,
+                      on_plateau=_leg(on_plateau, "down"))
     solidify = first_flips(down, to_fluid=False)
     if np.any(np.asarray(down.fluid)[-1]):
         return Loop(down, None, solidify, [None] * len(solidify))
     last = np.asarray(down.values[-1], float)
     k = np.arange(1, up_plateaus + 1).reshape((-1,) + (1,) * last.ndim)
     up_values = last * up_factor**k if up_factor is not None else last + up_step * k
-    up = ramps.ramp(scene, down.state, params, "drive_amplitude", up_values, dwell_steps,
-                    average, CRITERION, chunk_steps=chunk_steps, progress=progress,
-                    on_plateau=hook("up", True))
+    up = ramp_until(scene, down.state, params, up_values, dwell_steps, average, fluid=True,
+                    chunk_steps=chunk_steps, progress=progress,
+                    on_plateau=_leg(on_plateau, "up"))
     return Loop(down, up, solidify, first_flips(up, to_fluid=True, before=last))
+
+
+def _leg(on_plateau, leg: str):
+    return None if on_plateau is None else (lambda k, partial: on_plateau(leg, k, partial))
+
+
+def ramp_until(scene: Scene, state, params: Params, values, dwell_steps: int,
+               average: Average, *, fluid: bool, chunk_steps: int = 20_000,
+               progress: bool = False, on_plateau=None) -> ramps.RampResult:
+    """A ramp of F0 through ``values`` that stops once every replica has reached the phase
+    ``fluid`` (True: fluid, False: solid) on some plateau; ``on_plateau(k, partial)`` sees every
+    plateau first."""
+    def stop(k, partial):
+        if on_plateau is not None:
+            on_plateau(k, partial)
+        phases = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
+        return bool(np.all(np.any(phases == fluid, axis=0)))
+
+    return ramps.ramp(scene, state, params, "drive_amplitude", np.asarray(values, float),
+                      dwell_steps, average, CRITERION, chunk_steps=chunk_steps,
+                      progress=progress, on_plateau=stop)
 
 
 def first_flips(result: ramps.RampResult, to_fluid: bool, before=None) -> list:
