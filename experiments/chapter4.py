@@ -52,7 +52,8 @@ from wetjax import protocols  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
-PARTS = ("ensemble", "dt", "dry", "loop", "profiles", "sizes", "rupture", "phase")
+PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "profiles", "sizes", "rupture",
+         "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -74,13 +75,17 @@ SETTINGS = {
         "loop_seeds": 1, "loop_fluidize": 1.3e-2, "loop_fluidize_time": 100.0,
         "loop_start": 8.8e-3, "loop_down_step": 2e-4, "loop_lowest": 5.0e-3,
         "loop_up_step": 5e-4, "loop_dwell": 250.0, "loop_check_dwell": 750.0,
+        "fluidization_seeds": 2,
+        "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2],
+        "jump_dwell": 250.0, "step_sizes": [1e-3, 3e-3], "step_plateaus": 12,
+        "step_seeds": 1,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9,
-        "phase_fractions": [0.80], "phase_dwell": 200.0,
-        "phase_factor": 0.88, "phase_wide_rupture": 0.05,
+        "phase_fractions": [0.60, 0.70, 0.80], "phase_L": 12.0, "phase_dwell": 200.0,
+        "phase_factor": 0.88, "phase_wide_rupture": 0.05, "phase_up_plateaus": 15,
     },
     # a smoke test of every part (small box, short times): not physics
     "tiny": {
@@ -90,15 +95,17 @@ SETTINGS = {
         "dry_amplitudes": [1e-3, 1e-2, 1e-1], "dry_duration": 10.0, "dry_late": 5.0,
         "dry_seeds": 1, "dry_thesis_n_amplitudes": [1e-2],
         "loop_seeds": 1, "loop_fluidize": 5e-2, "loop_fluidize_time": 10.0,
-        "loop_start": 4e-2, "loop_down_step": 1.5e-2, "loop_lowest": 1e-3,
+        "loop_start": 4e-2, "loop_down_step": 1.3e-2, "loop_lowest": 1e-3,
         "loop_up_step": 2e-2, "loop_dwell": 10.0, "loop_check_dwell": 10.0,
+        "fluidization_seeds": 1, "jumps": [1e-3, 0.2], "jump_dwell": 10.0,
+        "step_sizes": [0.1], "step_plateaus": 2, "step_seeds": 1,
         "profiles_L": 8.0, "profiles_amplitudes": [1e-3, 5e-2], "profiles_duration": 10.0,
         "profiles_window": 5.0,
         "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
         "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
         "rupture_factor": 0.5,
-        "phase_fractions": [0.65], "phase_dwell": 10.0, "phase_factor": 0.5,
-        "phase_wide_rupture": 0.05,
+        "phase_fractions": [0.65], "phase_L": 8.0, "phase_dwell": 10.0, "phase_factor": 0.5,
+        "phase_wide_rupture": 0.05, "phase_up_plateaus": 3,
     },
     "full": {
         "phi": 0.70, "L": 18.0, "dt": 5e-4, "prep_dt": 2e-4, "seeds": 5,
@@ -112,13 +119,18 @@ SETTINGS = {
         "loop_seeds": 3, "loop_fluidize": 1.3e-2, "loop_fluidize_time": 400.0,
         "loop_start": 8.8e-3, "loop_down_step": 2e-4, "loop_lowest": 5.0e-3,
         "loop_up_step": 2e-4, "loop_dwell": 1000.0, "loop_check_dwell": 3000.0,
+        "fluidization_seeds": 5,
+        "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2,
+                  3e-2], "jump_dwell": 1000.0, "step_sizes": [2e-4, 5e-4, 1e-3, 3e-3],
+        "step_plateaus": 60, "step_seeds": 3,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 3000.0,
         "profiles_window": 1000.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
         "rupture_dwell": 1000.0, "rupture_factor": 0.95,
-        "phase_fractions": [0.525, 0.60, 0.65, 0.75, 0.80, 0.84], "phase_dwell": 1000.0,
-        "phase_factor": 0.95, "phase_wide_rupture": 0.05,
+        "phase_fractions": [0.525, 0.60, 0.65, 0.70, 0.75, 0.80, 0.84], "phase_L": 18.0,
+        "phase_dwell": 1000.0, "phase_factor": 0.95, "phase_wide_rupture": 0.05,
+        "phase_up_plateaus": 40,
     },
 }
 
@@ -570,6 +582,96 @@ def _plot_loop(out) -> plt.Figure:
 
 
 # ---------------------------------------------------------------------------------------------
+def part_fluidization(args, s) -> dict:
+    """Is F_f a property of the solid or of the protocol? The solids a down ramp (the loop's
+    steps and dwell) leaves are jumped at once to each amplitude, and ramped up in steps of
+    several sizes (the loop's up leg used 5e-4; the thesis 2e-4, then 1e-3)."""
+    prepared = _prepare(s, range(s["fluidization_seeds"]))
+    scene = prepared[0].scene
+    params = prepared[0].params.replace(dt=s["dt"])
+    state = wj.replicate(scene, [p.state for p in prepared])
+    t0 = time.time()
+    state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
+                   box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
+    average = box.box_average(s["dt"], s["loop_dwell"] / 2,
+                              quantities=box.SCALARS + ("granular_temperature",))
+    dwell = box.steps_for(s["loop_dwell"], s["dt"], average.window)
+    out = {**_base(s, prepared[0]), "setting": args.setting,
+           "command": _command(args, "fluidization"), "dwell": s["loop_dwell"],
+           "down_step": s["loop_down_step"], "seeds": s["fluidization_seeds"]}
+
+    def log(k, partial):
+        _log(f"down F0 = {partial.values[k]:.4g}: fluid {np.asarray(partial.fluid[k])}")
+
+    down = box.ramp_until(scene, state, params,
+                          wj.ramp_values(s["loop_start"], s["loop_lowest"], -s["loop_down_step"]),
+                          dwell, average, fluid=False, progress=args.progress, on_plateau=log)
+    if np.any(np.asarray(down.fluid)[-1]):
+        out["error"] = "the down ramp did not freeze every seed"
+        return _finish("fluidization", out, t0, _plot_fluidization)
+    solid_at = float(down.values[-1])
+    last = down.averages[-1]
+    out["solid_at"] = solid_at
+    out["solidify"] = _brackets(box.first_flips(down, to_fluid=False))
+    out["solid"] = {k: np.asarray(last.mean[k])[..., -1] for k in
+                    ("bridges_per_disk", "kinetic_energy", "granular_temperature",
+                     "rupture_rate", "delta_vy")}
+    _write("fluidization", out)
+    jump_avg = box.box_average(s["dt"], s["jump_dwell"] / 2)
+    jumps = box.jump_test(scene, down.state, params, s["jumps"],
+                          box.steps_for(s["jump_dwell"], s["dt"], jump_avg.window), jump_avg,
+                          progress=args.progress)
+    out["jumps"] = {"amplitudes": jumps.amplitudes, "dwell": s["jump_dwell"],
+                    "fluid": jumps.fluid, "delta_vy": jumps.delta_vy,
+                    "ruptures_per_disk": jumps.ruptures, "brackets": _brackets(jumps.brackets)}
+    held = [b for b in jumps.brackets if b is not None]
+    if held:
+        out["F_f_jump"] = _combine(held)
+    _log("jumps:", out["jumps"]["brackets"])
+    _write("fluidization", out)
+    starts = box.unbatch(down.state)[:s["step_seeds"]]
+    steps = np.asarray(s["step_sizes"], float)
+    out["ramps"] = {"step_sizes": steps, "dwell": s["loop_dwell"], "seeds": len(starts)}
+
+    def log_up(k, partial):
+        out["ramps"]["values"] = partial.values
+        out["ramps"]["fluid"] = partial.fluid
+        _log(f"up plateau {k}: {np.asarray(partial.values[k])} {np.asarray(partial.fluid[k])}")
+        _write("fluidization", out)
+
+    up, brackets = box.step_ramps(scene, wj.replicate(scene, starts), params, solid_at, steps,
+                                  s["step_plateaus"], dwell, average, progress=args.progress,
+                                  on_plateau=log_up)
+    out["ramps"]["brackets"] = [_brackets(b) for b in brackets]
+    out["ramps"]["delta_vy"] = [a.mean["delta_vy"][..., -1] for a in up.averages]
+    out["ramps"]["ruptures_rate"] = [a.mean["rupture_rate"][..., -1] for a in up.averages]
+    return _finish("fluidization", out, t0, _plot_fluidization)
+
+
+def _plot_fluidization(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    if "jumps" in out:
+        j = out["jumps"]
+        amp = np.asarray(j["amplitudes"], float)
+        for r, d in enumerate(np.asarray(j["delta_vy"], float)):
+            ax.plot(amp, np.abs(d) + 1e-6, "o-", label=f"jump from solid, seed {r}")
+    if "ramps" in out and "values" in out["ramps"]:
+        v = np.asarray(out["ramps"]["values"], float)
+        f = np.asarray(out["ramps"]["fluid"], bool)
+        for r in range(v.shape[1]):
+            ax.plot(v[:, r], np.where(f[:, r], 0.3, 1e-5), "s--", ms=3,
+                    label=f"ramp replica {r} (fluid up, solid down)")
+    ax.axvline(THESIS["F_f"], color="k", ls=":", label="thesis F_f")
+    if "solid_at" in out:
+        ax.axvline(out["solid_at"], color="b", ls=":", label="solid start")
+    ax.set(xlabel="F0", ylabel="|Delta v_y| (last window)", yscale="log",
+           title="Fluidization: jumps vs ramps")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
 def part_profiles(args, s) -> dict:
     prepared = _prepare(s, [0], width=s["profiles_L"])[0]
     scene = prepared.scene
@@ -788,13 +890,13 @@ def _fs_guess(phi: float) -> float:
 
 def part_phase(args, s) -> dict:
     out = {"setting": args.setting, "command": _command(args, "phase"), "dt": s["dt"],
-           "L": s["L"], "rows": []}
+           "L": s["phase_L"], "rows": []}
     t0 = time.time()
     wide = s["phase_wide_rupture"]
     for phi in s["phase_fractions"]:
-        prepared = _prepare(s, [0], phi=phi, rupture_separation=wide)
+        prepared = _prepare(s, [0], width=s["phase_L"], phi=phi, rupture_separation=wide)
         sc = np.array([0.01, wide])
-        start = 1.8 * _fs_guess(phi) / s["L"] * (sc / 0.01) ** THESIS["xi"]
+        start = 1.8 * _fs_guess(phi) / s["phase_L"] * (sc / 0.01) ** THESIS["xi"]
         scene = prepared[0].scene
         params = prepared[0].params.replace(dt=s["dt"], rupture_separation=sc)
         state = wj.replicate(scene, prepared[0].state, 2)
@@ -814,7 +916,8 @@ def part_phase(args, s) -> dict:
             _write("phase", out)
 
         loop = box.hysteresis_loop(scene, state, params, values, dwell, average,
-                                   up_factor=1 / s["phase_factor"], up_plateaus=40,
+                                   up_factor=1 / s["phase_factor"],
+                                   up_plateaus=s["phase_up_plateaus"],
                                    progress=args.progress, on_plateau=on_plateau)
         del out["in_progress"]
         row = {"phi": prepared[0].area_fraction, "N": prepared[0].n,

@@ -99,3 +99,74 @@ def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differ
     tight = threshold(sc, tolerance=1e-6, locate_ruptures=False)
     assert tight.bisection_value == pytest.approx(found.value, rel=2e-6)
     assert found.minimisations + found.newton_minimisations < tight.minimisations
+
+
+@pytest.fixture(scope="module")
+def frozen_box():
+    """A wet solid of the chapter-4 box (phi = 0.70, L = 8, 56 disks, ~4 bridges per disk,
+    stretched ones included), frozen under the drive by tests/data/make_frozen_box.py:
+    (scene, particles, bridged pairs, params)."""
+    wj.enable_float64()
+    d = np.load(os.path.join(os.path.dirname(__file__), "data", "frozen_box_L8.npz"))
+    n = d["radius"].size
+    scene = wj.Scene(wj.PeriodicBox(8.0), repulsion="nonlinear_spring", bridges="minimal",
+                     body_forces=("cosine_drive",))
+    particles = wj.Particles(d["position"], d["radius"], d["species"], np.ones(n, bool), None)
+    params = wj.Params(dt=5e-4, stiffness=1e3, capillary_force=1.0, rupture_separation=0.01)
+    return scene, particles, d["bridged"], params
+
+
+def test_cosine_drive_equilibria_and_their_linear_response(frozen_box):
+    """Under the non-conservative drive of eq. 4.1 the equilibria are zeros of the force
+    residual in the centre-of-mass frame: the residual vanishes, the centre of mass stays, and
+    dx*/dF0 from the Jacobian (the implicit derivative) matches central differences of
+    equilibria at F0 +- h."""
+    from wetjax.model.forces import Spring
+
+    scene, particles, bridged, params = frozen_box
+    static_scene = wj.Scene(scene.boundary, repulsion=Spring(0.5, onset=1e-6),
+                            bridges="minimal", body_forces=("cosine_drive",))
+    f0, h = 0.02, 1e-4
+    params = params.replace(drive_amplitude=f0)
+    model = statics._model(static_scene, particles, "cosine_drive")
+    search = statics._Search(model, params, 1e-10, 200_000, 0.5, 0.3,
+                             statics.fire_time_step(static_scene, particles, params))
+    eq, ref = statics._initial_equilibrium(model, particles, search, f0, bridged)
+    assert eq is not None and eq.max_force < 1e-9
+    assert int(np.sum(eq.bridged & eq.active)) == len(bridged)  # none lost on the way
+    mass = np.pi * np.asarray(particles.radius) ** 2
+    com = lambda x: mass @ np.asarray(x) / mass.sum()  # noqa: E731
+    args = [np.asarray(a) for a in (eq.pairs, eq.active, eq.bridged)]
+    dx, _, _ = model.response(eq.mobile_position, *args, f0, params)
+    ends = []
+    for load in (f0 - h, f0 + h):
+        x, fmax, slid = search.minimise(eq.mobile_position + np.asarray(dx) * (load - f0),
+                                        *args, load, ref)
+        assert not slid and fmax < 1e-9
+        np.testing.assert_allclose(com(x), com(eq.mobile_position), atol=1e-12)
+        ends.append(x)
+    fd = (ends[1] - ends[0]) / (2 * h)
+    scale = np.max(np.abs(fd))
+    assert scale > 0
+    np.testing.assert_allclose(np.asarray(dx), fd, atol=1e-3 * scale)
+
+
+def test_cosine_drive_yield_of_a_frozen_box_is_bracketed(frozen_box):
+    """The quasi-static yield of the frozen box: a threshold between a load that holds and one
+    that flows, with its mechanism and a finite implicit log-slope (0 for a fold)."""
+    from wetjax import driven_box as box
+
+    scene, particles, bridged, params = frozen_box
+    res = box.quasistatic_yield(scene, (particles, bridged), params, [0.01], start=0.1,
+                                growth=1.5, tolerance=1e-2)
+    r = res.results[0]
+    assert r.low <= res.thresholds[0] <= r.high and r.high > r.low
+    assert any(ok and g <= r.low * (1 + 1e-12) for g, ok in r.history)
+    assert any(not ok and g >= r.high * (1 - 1e-12) for g, ok in r.history)
+    assert res.mechanisms[0] in ("fold", "rupture")
+    assert np.isfinite(res.log_slopes[0])
+    assert (res.log_slopes[0] == 0.0) == (res.mechanisms[0] == "fold")
+    with pytest.raises(wj.InvalidInputError, match="periodic box"):
+        statics.quasistatic_threshold(
+            wj.Scene(wj.Channel(6.0), repulsion="hertz", bridges="minimal"), particles, params,
+            load="cosine_drive", start=0.01)

@@ -289,6 +289,171 @@ def first_flips(result: ramps.RampResult, to_fluid: bool, before=None) -> list:
     return out
 
 
+def unbatch(state) -> list:
+    """The replicas of a batched state, each an unbatched state (for :func:`jump_test`)."""
+    import jax
+
+    if not state.batched:
+        return [state]
+    n = int(np.asarray(state.time).shape[0])
+    return [jax.tree_util.tree_map(lambda x, k=k: x[k], state) for k in range(n)]
+
+
+def fluidization_bracket(amplitude, fluid) -> Bracket | None:
+    """One start's fluidization from jumps: between the largest amplitude that stayed solid
+    below the smallest from which every larger amplitude melted, and that amplitude; None where
+    the amplitudes do not bracket it (all solid, all fluid, or no solid one below)."""
+    amplitude, fluid = np.asarray(amplitude, float), np.asarray(fluid, bool)
+    order = np.argsort(amplitude)
+    amplitude, fluid = amplitude[order], fluid[order]
+    melted_from = [k for k in range(amplitude.size) if fluid[k:].all()]
+    if not melted_from or melted_from[0] == 0:
+        return None
+    return Bracket(float(amplitude[melted_from[0] - 1]), float(amplitude[melted_from[0]]))
+
+
+class JumpTest(NamedTuple):
+    """Sudden jumps of F0 from solid states (:func:`jump_test`): ``fluid`` (starts, amplitudes)
+    on the last window, ``delta_vy`` the same window's order parameter, ``ruptures`` per disk
+    over the dwell, ``brackets`` per start (:func:`fluidization_bracket`)."""
+
+    amplitudes: np.ndarray
+    fluid: np.ndarray
+    delta_vy: np.ndarray
+    ruptures: np.ndarray
+    brackets: list
+    averages: Averages
+
+
+def jump_test(scene: Scene, solid_states, params: Params, amplitudes, dwell_steps: int,
+              average: Average, *, chunk_steps: int = 20_000, progress: bool = False) -> JumpTest:
+    """The solid-to-fluid transition without a ramp: every solid start (a batched state, one
+    replica per start, e.g. the end of a down ramp) jumped at once to every amplitude, all as one
+    batched program of ``dwell_steps``; classified by :data:`CRITERION` on the last window.
+
+    Why: with b = 0 nothing damps the solid's elastic response, so the work a sudden load step
+    puts in stays as vibration that can break bridges a slow ramp to the same load never does.
+    Comparing jumps with ramps of several step sizes shows whether F_f is a property of the
+    solid or of the protocol (Fig. 4.24's steps were 2e-4, then 1e-3)."""
+    from ..sim import runner
+
+    starts = unbatch(solid_states)
+    amplitudes = np.asarray(amplitudes, float).ravel()
+    if amplitudes.size < 1 or not np.all(np.isfinite(amplitudes)) or np.any(amplitudes < 0):
+        raise InvalidInputError(f"jump amplitudes must be finite and >= 0, got {amplitudes}")
+    batch = runner.replicate(scene, [s for s in starts for _ in amplitudes])
+    values = np.tile(amplitudes, len(starts))
+    p = params.replace(drive_amplitude=values)
+    res = runner.run(scene, batch, p, dwell_steps, average=average, chunk_steps=chunk_steps,
+                     progress=progress)
+    a = res.averages
+    fluid = steady.phase(a, CRITERION).reshape(len(starts), amplitudes.size)
+    dvy = np.asarray(a.mean["delta_vy"])[..., -1].reshape(fluid.shape)
+    n = int(np.asarray(batch.mobile).sum(axis=-1)[0])
+    broken = (np.asarray(res.state.books.bridges_ruptured, float)
+              - np.asarray(batch.books.bridges_ruptured, float))
+    ruptures = (broken / n).reshape(fluid.shape)
+    return JumpTest(amplitudes, fluid, dvy, ruptures,
+                    [fluidization_bracket(amplitudes, f) for f in fluid], a)
+
+
+def step_ramps(scene: Scene, solid_states, params: Params, solid_at, step_sizes,
+               plateaus: int, dwell_steps: int, average: Average, *,
+               chunk_steps: int = 20_000, progress: bool = False, on_plateau=None):
+    """Up ramps from solid starts in steps of each size, all as one batched program (replicas:
+    starts x step sizes, F0 = solid_at + step * k on plateau k = 1..plateaus) until every
+    replica is fluid. Returns (RampResult, brackets per (start, step) -- None where it never
+    melted)."""
+    from ..sim import runner
+
+    starts = unbatch(solid_states)
+    steps = np.asarray(step_sizes, float).ravel()
+    solid_at = np.broadcast_to(np.asarray(solid_at, float), (len(starts),))
+    if steps.size < 1 or np.any(~(steps > 0)):
+        raise InvalidInputError(f"step sizes must be > 0, got {steps}")
+    batch = runner.replicate(scene, [s for s in starts for _ in steps])
+    start = np.repeat(solid_at, steps.size)
+    k = np.arange(1, plateaus + 1)[:, None]
+    values = start[None, :] + np.tile(steps, len(starts))[None, :] * k
+    up = ramp_until(scene, batch, params, values, dwell_steps, average, fluid=True,
+                    chunk_steps=chunk_steps, progress=progress, on_plateau=on_plateau)
+    flips = first_flips(up, to_fluid=True, before=start)
+    return up, [flips[i * steps.size:(i + 1) * steps.size] for i in range(len(starts))]
+
+
+def bridged_pairs(state) -> np.ndarray:
+    """The bridges of an unbatched state as (k, 2) disk indices i < j (stretched ones
+    included), for :func:`quasistatic_fluidization`."""
+    if state.batched:
+        raise InvalidInputError("bridged_pairs takes an unbatched state (see unbatch)")
+    if state.bridges is None:
+        return np.zeros((0, 2), int)
+    idx = np.asarray(state.neighbors.idx)
+    mask = np.asarray(state.bridges, bool) & (idx < state.n)
+    i = np.repeat(np.arange(idx.shape[0])[:, None], idx.shape[1], 1)[mask]
+    j = idx[mask]
+    return np.unique(np.sort(np.stack([i, j], 1), axis=1), axis=0)
+
+
+class QuasiStaticYield(NamedTuple):
+    """The quasi-static yield of one frozen solid at several S_c (:func:`quasistatic_yield`):
+    per S_c the threshold F0, its mechanism ("fold": no bridge at S_c ends the branch, S_c does
+    not enter; "rupture": a bridge reaching S_c does), the implicit d ln F / d ln S_c and the
+    bridges broken on the way; ``secant`` the slope of ln F against ln S_c over the S_c given
+    (None for one S_c)."""
+
+    rupture_separations: np.ndarray
+    thresholds: np.ndarray
+    brackets: list
+    mechanisms: list
+    log_slopes: np.ndarray
+    ruptures: np.ndarray
+    secant: float | None
+    results: list
+
+
+def quasistatic_yield(scene: Scene, solid, params: Params, rupture_separations, *,
+                      start: float, growth: float = 1.1, maximum: float | None = None,
+                      tolerance: float = 1e-4) -> QuasiStaticYield:
+    """Claim 8's gradient route: a frozen solid -- an unbatched state, or (Particles, bridged
+    pairs) -- loaded infinitely slowly by the cosine drive (:func:`wetjax.studies.statics.
+    quasistatic_threshold` with ``load="cosine_drive"``), bridge set and structure as the
+    dynamics left them, for each S_c. The non-linear spring's infinite stiffness at contact
+    onset is regularised below an overlap of 1e-6 (``Spring(alpha, onset=1e-6)``), which leaves
+    forces at the solid's overlaps (~1e-5 under f_LB) unchanged."""
+    import dataclasses
+
+    from ..model.forces import Spring
+    from ..model.particles import Particles
+    from . import statics
+
+    if isinstance(solid, tuple):
+        particles, pairs = solid
+    else:
+        if solid.batched:
+            raise InvalidInputError("quasistatic_yield takes an unbatched state (see unbatch)")
+        particles = Particles(np.asarray(solid.position), np.asarray(solid.radius),
+                              np.asarray(solid.species), np.asarray(solid.mobile), None)
+        pairs = bridged_pairs(solid)
+    law = scene.repulsion
+    if isinstance(law, Spring) and law.alpha < 1 and law.onset <= 0:
+        law = Spring(law.alpha, onset=1e-6)
+    static_scene = dataclasses.replace(scene, repulsion=law, damping=False)
+    scs = np.asarray(rupture_separations, float).ravel()
+    results = []
+    for sc in scs:
+        results.append(statics.quasistatic_threshold(
+            static_scene, particles, params.replace(rupture_separation=float(sc)),
+            load="cosine_drive", start=start, growth=growth, maximum=maximum,
+            tolerance=tolerance, bridged_pairs=pairs))
+    f = np.array([r.value for r in results])
+    slopes = np.array([sc / r.value * r.dload_dSc for sc, r in zip(scs, results, strict=True)])
+    secant = (float(np.polyfit(np.log(scs), np.log(f), 1)[0]) if scs.size > 1 else None)
+    return QuasiStaticYield(scs, f, [Bracket(r.low, r.high) for r in results],
+                            [r.mechanism for r in results], slopes,
+                            np.array([r.ruptures for r in results]), secant, results)
+
+
 def dry_scene(width: float, dtype: str = "float64") -> Scene:
     """The dry viscoelastic control of section 4.2.3: non-linear spring plus the normal
     damping of eq. 4.3 on overlapping pairs (``Params.damping`` = 1 is the thesis's

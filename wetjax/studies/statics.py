@@ -43,13 +43,16 @@ from jax_md import minimize
 
 from ..errors import InvalidInputError
 from ..model import bridges as bridge_rule
+from ..model.boundaries import PeriodicBox
 from ..model.forces import MinimalBridge, Spring
 from ..model.parameters import Params, max_value
 from ..model.particles import Particles, validate_particles
 from ..model.scene import Scene
 from ..model.stability import contact_frequency
 
-LOADS = ("gravity", "tilt")
+LOADS = ("gravity", "tilt", "cosine_drive")
+# the Params field each load sets
+LOAD_FIELDS = {"gravity": "gravity", "tilt": "tilt", "cosine_drive": "drive_amplitude"}
 
 
 @dataclass(frozen=True)
@@ -107,10 +110,12 @@ def _check_scene(scene: Scene, load: str) -> None:
             "quasi-static thresholds use the exact minimal bridge (bridges='minimal') or a dry "
             f"scene; got {scene.bridges!r}"
         )
-    if scene.boundary.has_walls:
-        raise InvalidInputError("quasi-static piles sit on immobilized disks: remove the walls")
     if load not in LOADS:
         raise InvalidInputError(f"load must be one of {LOADS}, got {load!r}")
+    if scene.boundary.has_walls:
+        raise InvalidInputError("quasi-static piles sit on immobilized disks: remove the walls")
+    if load == "cosine_drive" and not isinstance(scene.boundary, PeriodicBox):
+        raise InvalidInputError("the cosine drive (eq. 4.1) loads a periodic box: use PeriodicBox")
     law = scene.repulsion
     if isinstance(law, Spring) and law.alpha < 1 and law.onset <= 0:
         raise InvalidInputError(
@@ -163,6 +168,9 @@ def _carry_mask(old_pairs, old_active, old_bridged, new_pairs):
 
 class _Model:
     """Compiled energy, forces, Hessian and minimiser of one pile (static shapes)."""
+
+    # retry a failed minimisation from the unpredicted start (see _Search.equilibrate)
+    retry_unpredicted = False
 
     def __init__(self, scene: Scene, particles: Particles, load: str):
         self.scene = scene
@@ -300,6 +308,164 @@ class _Model:
         return dx, s, ds
 
 
+class _DriveModel(_Model):
+    """The solid box under the cosine drive of eq. 4.1 (chapter 4), quasi-statically.
+
+    The drive has a curl (d F_y / dx != 0), so there is no energy to minimise: equilibria are
+    zeros of the force residual. A finite sample feels a net drive force (the sum of
+    cos(2 pi x_i / L) over its disks is not 0), under which a solid accelerates as a rigid body
+    (Fig. 4.3): equilibria are taken in the frame that accelerates with the centre of mass,
+
+        R_i(x; F0) = -dE_int/dx_i + F0 cos(2 pi x_i / L) e_y - m_i a,   a = sum_j F_j / M,
+
+    E_int the contact and bridge energy of :class:`_Model`. The residual sums to 0 identically
+    (2 dependent equations), so the centre of mass is held fixed (two constraint rows in every
+    Newton and linear-response solve). Stability is the static (divergence) criterion: every
+    eigenvalue of the mass-scaled Jacobian but the two of the constrained directions has a
+    negative real part. The progress measure of a run-away (``centre_x``) is the drive's
+    conjugate displacement sum_i m_i cos(2 pi x_i / L) (y_i - y_com) / M, which grows without
+    bound once the solid flows."""
+
+    # measured on an 8 x 8 solid: a 10 % load step predicted linearly failed where the
+    # equilibrium itself, as a start, found the next equilibrium
+    retry_unpredicted = True
+
+    def __init__(self, scene: Scene, particles: Particles, load: str):
+        super().__init__(scene, particles, load)
+        self.width = float(scene.boundary.width)
+
+    def internal_energy(self, x, pairs, active, bridged, params):
+        ri, rj = self.radius[pairs[:, 0]], self.radius[pairs[:, 1]]
+        contact = ri + rj
+        s = self.separations(x, pairs)
+        _, e_rep = self.law.pair(s + contact, contact, ri * rj / contact, params)
+        e = jnp.sum(jnp.where(active, e_rep, 0.0))
+        if self.wet:
+            e = e + params.capillary_force * jnp.sum(jnp.where(active & bridged, s, 0.0))
+        return e
+
+    def residual(self, x, pairs, active, bridged, load_value, params):
+        f = -jax.grad(self.internal_energy)(x, pairs, active, bridged, params)
+        fy = load_value * jnp.cos(2.0 * jnp.pi * x[:, 0] / self.width)
+        ext = jnp.stack([jnp.zeros_like(fy), fy], -1)
+        acc = jnp.sum(ext, 0) / jnp.sum(self.mass)
+        return f + ext - self.mass[:, None] * acc[None, :]
+
+    def _progress(self, x):
+        m = self.mass
+        y = x[:, 1] - jnp.sum(m * x[:, 1]) / jnp.sum(m)
+        return jnp.sum(m * jnp.cos(2.0 * jnp.pi * x[:, 0] / self.width) * y) / jnp.sum(m)
+
+    def centre_x(self, x) -> float:
+        return float(self._progress(jnp.asarray(x)))
+
+    def _constraints(self, n):
+        m = jnp.repeat(self.mass, 2).reshape(-1, 2)
+        return jnp.stack([(m * jnp.array([1.0, 0.0])).reshape(n),
+                          (m * jnp.array([0.0, 1.0])).reshape(n)]) / jnp.sum(self.mass)
+
+    def _solve(self, jac, rhs):
+        """The centre-of-mass-fixed solution of jac dx = rhs (least squares on the bordered
+        system: jac has two left null vectors)."""
+        n = rhs.size
+        a = jnp.concatenate([jac, self._constraints(n)], 0)
+        b = jnp.concatenate([rhs, jnp.zeros(2)])
+        return jnp.linalg.lstsq(a, b)[0]
+
+    def stable(self, x, pairs, active, bridged, load_value, params):
+        """The largest real part of the mass-scaled Jacobian's eigenvalues, the two constrained
+        zeros left out, relative to the largest magnitude (< 0: stable)."""
+        n = x.size
+        jac = jax.jacfwd(self.residual)(x, pairs, active, bridged, load_value,
+                                        params).reshape(n, n)
+        w = 1.0 / jnp.sqrt(jnp.repeat(self.mass, 2))
+        lam = jnp.linalg.eigvals(w[:, None] * jac * w[None, :])
+        order = jnp.argsort(jnp.abs(lam))
+        rest = jnp.real(lam[order[2:]])
+        return jnp.max(rest) / jnp.max(jnp.abs(lam))
+
+    @partial(jax.jit, static_argnums=(0, 10))
+    def relax(self, x0, pairs, active, bridged, load_value, params, force_tolerance,
+              max_iterations, runaway, dt_max):
+        """An equilibrium near x0 with the bridge mask fixed: Newton on the residual (accepted
+        if it converges in a few clipped steps to a stable equilibrium), else FIRE on the
+        residual until the largest force < force_tolerance, the conjugate displacement grows
+        by ``runaway`` (the solid flows: no equilibrium) or ``max_iterations``, then a Newton
+        polish. Returns (x, max_force, FIRE iterations, slid)."""
+        res = lambda x: self.residual(x, pairs, active, bridged, load_value, params)  # noqa: E731
+        n = x0.size
+        p0 = self._progress(x0)
+
+        def newton_step(x):
+            r = res(x).reshape(n)
+            jac = jax.jacfwd(res)(x).reshape(n, n)
+            step = self._solve(jac, -r).reshape(x.shape)
+            size = jnp.max(jnp.abs(step))
+            finite = jnp.all(jnp.isfinite(step))
+            return jnp.where(finite, x + step * jnp.minimum(1.0, 0.02 / size), x), finite
+
+        def fmax(x):
+            return jnp.max(jnp.abs(res(x)))
+
+        def newton_cond(carry):
+            x, k, ok, f = carry
+            return ok & (k < 40) & (f >= force_tolerance)
+
+        def newton_body(carry):
+            x, k, ok, f = carry
+            x_new, finite = newton_step(x)
+            f_new = fmax(x_new)
+            # clipped steps may raise the residual a little far from the solution; a rise
+            # by 10x means Newton is not converging here
+            ok = ok & finite & (f_new < 10 * f)
+            return jnp.where(ok, x_new, x), k + 1, ok, jnp.where(ok, f_new, f)
+
+        x_newton, _, ok, f = jax.lax.while_loop(newton_cond, newton_body,
+                                                (x0, 0, True, fmax(x0)))
+        ok = ok & (f < force_tolerance)
+        ok = ok & (self.stable(x_newton, pairs, active, bridged, load_value, params) < 0)
+
+        def fire(x0):
+            init, apply = minimize.fire_descent(res, lambda r, dr: r + dr,
+                                                dt_start=dt_max / 10, dt_max=dt_max)
+
+            def cond(carry):
+                state, k = carry
+                return (jnp.max(jnp.abs(state.force)) > force_tolerance) & (
+                    k < max_iterations) & (self._progress(state.position) - p0 < runaway)
+
+            def body(carry):
+                state, k = carry
+                return apply(state), k + 1
+
+            state, k = jax.lax.while_loop(cond, body, (init(x0, mass=self.mass[:, None]), 0))
+            slid = self._progress(state.position) - p0 >= runaway
+
+            def polish(x, _):
+                x_new, finite = newton_step(x)
+                better = finite & (fmax(x_new) < fmax(x)) & ~slid
+                return jnp.where(better, x_new, x), None
+
+            x, _ = jax.lax.scan(polish, state.position, None, length=3)
+            return x, k, slid
+
+        x, k, slid = jax.lax.cond(ok, lambda x0: (x_newton, 0, False), fire, x0)
+        return x, fmax(x), k, slid
+
+    @partial(jax.jit, static_argnums=0)
+    def response(self, x, pairs, active, bridged, load_value, params):
+        """dx*/dF0 of the equilibrium x (centre of mass fixed) and the separations with their
+        derivatives: (dx, s, ds/dF0)."""
+        n = x.size
+        jac = jax.jacfwd(self.residual)(x, pairs, active, bridged, load_value,
+                                        params).reshape(n, n)
+        b = jax.jacfwd(self.residual, argnums=4)(x, pairs, active, bridged, load_value,
+                                                  params).reshape(n)
+        dx = self._solve(jac, -b).reshape(x.shape)
+        s, ds = jax.jvp(lambda y: self.separations(y, pairs), (x,), (dx,))
+        return dx, s, ds
+
+
 _MODELS: dict = {}
 
 
@@ -311,7 +477,8 @@ def _model(scene: Scene, particles: Particles, load: str) -> _Model:
     if key not in _MODELS:
         if len(_MODELS) >= 8:
             _MODELS.pop(next(iter(_MODELS)))
-        _MODELS[key] = _Model(scene, particles, load)
+        _MODELS[key] = (_DriveModel if load == "cosine_drive" else _Model)(scene, particles,
+                                                                             load)
     return _MODELS[key]
 
 
@@ -351,13 +518,21 @@ class _Search:
         until it changes nothing. Returns the new Equilibrium, or None if the pile slides."""
         x, pairs, active, bridged = eq.mobile_position, eq.pairs, eq.active, eq.bridged
         sc = float(self.params.rupture_separation)
-        if eq.max_force <= 10 * self.force_tolerance:
+        predicted = eq.max_force <= 10 * self.force_tolerance
+        if predicted:
             # start from the linear prediction along the branch: Newton then usually suffices
             dx, _, _ = self.model.response(jnp.asarray(x), jnp.asarray(pairs), jnp.asarray(active),
                                            jnp.asarray(bridged), eq.load, self.params)
             x = np.asarray(x) + np.asarray(dx) * (float(load_value) - eq.load)
         for _ in range(max_rounds):
             x, fmax, slid = self.minimise(x, pairs, active, bridged, load_value, reference)
+            if slid and predicted and self.model.retry_unpredicted:
+                # near a rearrangement the linear prediction can overshoot into a neighbouring
+                # basin that flows: try once more from the equilibrium itself
+                predicted = False
+                x, fmax, slid = self.minimise(eq.mobile_position, pairs, active, bridged,
+                                              load_value, reference)
+            predicted = False
             if slid:
                 return None
             pos = np.asarray(self.model.positions(jnp.asarray(x)))
@@ -378,14 +553,22 @@ class _Search:
         return Equilibrium(x, pairs, active, bridged, float(load_value), fmax)
 
 
-def _initial_equilibrium(model: _Model, particles: Particles, search: _Search, load_value):
-    """The pile as given, bridged on its contacts (as a dynamic run starts), relaxed at
-    ``load_value``; None if it has no equilibrium there."""
+def _initial_equilibrium(model: _Model, particles: Particles, search: _Search, load_value,
+                         bridged_pairs=None):
+    """The pile as given, bridged on its contacts (as a dynamic run starts) and on
+    ``bridged_pairs`` ((k, 2) disk indices, e.g. the bridges of an evolved state, stretched
+    ones included), relaxed at ``load_value``; None if it has no equilibrium there."""
     x = np.asarray(particles.position, float)[model.mobile]
     pairs, active = pair_list(particles.position, particles.radius, particles.mobile,
                               model.boundary, search.skin)
     s = np.asarray(model.separations(jnp.asarray(x), jnp.asarray(pairs)))
-    bridged = bridge_rule.update_mask(np.zeros_like(active), s, active,
+    given = np.zeros_like(active)
+    if bridged_pairs is not None and len(bridged_pairs):
+        bp = np.sort(np.asarray(bridged_pairs, int).reshape(-1, 2), axis=1)
+        given = _carry_mask(bp, np.ones(len(bp), bool), np.ones(len(bp), bool), pairs) & active
+        if given.sum() < len(np.unique(bp, axis=0)):
+            raise InvalidInputError("some bridged pairs are beyond the pair list's skin")
+    bridged = bridge_rule.update_mask(given, s, active,
                                       float(search.params.rupture_separation)) & model.wet
     start = Equilibrium(x, pairs, active, bridged, float(load_value), math.inf)
     reference = model.centre_x(x)
@@ -411,22 +594,25 @@ def quasistatic_threshold(
     skin: float = 0.3,
     newton_steps: int = 8,
     locate_ruptures: bool = True,
+    bridged_pairs=None,
 ) -> QuasiStaticThreshold:
     """The quasi-static yield threshold of a pile and its implicit S_c-derivative.
 
-    The load (``"gravity"`` at ``params.tilt``, or ``"tilt"`` in radians at ``params.gravity``)
-    starts at ``start`` and is multiplied by ``growth`` while the pile finds an equilibrium
-    (bridge rule applied). Before each step the first bridge to reach S_c on the current branch
-    is located by Newton on s_k(x*(g)) = S_c and broken exactly there, so the path does not
-    depend on the steps. If the pile then slides, that load is g_c (mechanism "rupture",
-    dg_c/dS_c = 1/(ds_k/dg)). If a step fails with no rupture predicted, it is bisected to
-    relative ``tolerance`` and the end of the branch inside the bracket is classified: a bridge
-    reaching S_c there (Newton-refined and confirmed by probes just below and above) or a fold
-    (derivative 0). ``runaway``: downhill centre-of-mass displacement (diameters) that counts
-    as sliding. ``locate_ruptures=False`` turns the rupture prediction off (ruptures then happen
-    at the load steps, and the threshold comes from bisection alone: the reference that counts
-    what the Newton location saves). Raises InvalidInputError for bad input, before anything
-    compiles.
+    The load (``"gravity"`` at ``params.tilt``, ``"tilt"`` in radians at ``params.gravity``, or
+    ``"cosine_drive"``: F0 of eq. 4.1 on a periodic box, see :class:`_DriveModel`) starts at
+    ``start`` and is multiplied by ``growth`` while the pile finds an equilibrium (bridge rule
+    applied). Before each step the first bridge to reach S_c on the current branch is located by
+    Newton on s_k(x*(g)) = S_c and broken exactly there, so the path does not depend on the
+    steps. If the pile then slides, that load is g_c (mechanism "rupture", dg_c/dS_c =
+    1/(ds_k/dg)). If a step fails with no rupture predicted, it is bisected to relative
+    ``tolerance`` and the end of the branch inside the bracket is classified: a bridge reaching
+    S_c there (Newton-refined and confirmed by probes just below and above) or a fold
+    (derivative 0). ``runaway``: downhill centre-of-mass displacement (diameters) that counts as
+    sliding. ``locate_ruptures=False`` turns the rupture prediction off (ruptures then happen at
+    the load steps, and the threshold comes from bisection alone: the reference that counts what
+    the Newton location saves). ``bridged_pairs`` ((k, 2) disk indices) are bridged at the start
+    besides the contacts (an evolved solid's bridges, stretched ones included). Raises
+    InvalidInputError for bad input, before anything compiles.
     """
     _check_scene(scene, load)
     validate_particles(particles, scene.boundary)
@@ -438,12 +624,12 @@ def quasistatic_threshold(
         raise InvalidInputError("growth must be > 1")
     if maximum is None:
         maximum = start * growth**60
-    params = params.replace(**{load: float(start)}).astype(jnp.float64)
+    params = params.replace(**{LOAD_FIELDS[load]: float(start)}).astype(jnp.float64)
     model = _model(scene, particles, load)
     search = _Search(model, params, force_tolerance, max_iterations, runaway, skin,
                      fire_time_step(scene, particles, params))
     history = []
-    eq, reference = _initial_equilibrium(model, particles, search, start)
+    eq, reference = _initial_equilibrium(model, particles, search, start, bridged_pairs)
     history.append((float(start), eq is not None))
     if eq is None:
         raise InvalidInputError(f"the pile has no equilibrium at the starting load {start:g}")
