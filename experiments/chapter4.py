@@ -52,8 +52,8 @@ from wetjax import protocols  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
-PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "profiles", "sizes", "rupture",
-         "phase")
+PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "statics", "vibration", "profiles",
+         "sizes", "rupture", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -79,6 +79,8 @@ SETTINGS = {
         "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2],
         "jump_dwell": 250.0, "step_sizes": [1e-3, 3e-3], "step_plateaus": 12,
         "step_seeds": 1,
+        "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
+        "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
@@ -99,6 +101,8 @@ SETTINGS = {
         "loop_up_step": 2e-2, "loop_dwell": 10.0, "loop_check_dwell": 10.0,
         "fluidization_seeds": 1, "jumps": [1e-3, 0.2], "jump_dwell": 10.0,
         "step_sizes": [0.1], "step_plateaus": 2, "step_seeds": 1,
+        "statics_seeds": 1, "statics_rupture_separations": [0.01], "statics_growth": 1.5,
+        "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
         "profiles_L": 8.0, "profiles_amplitudes": [1e-3, 5e-2], "profiles_duration": 10.0,
         "profiles_window": 5.0,
         "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
@@ -123,6 +127,10 @@ SETTINGS = {
         "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2,
                   3e-2], "jump_dwell": 1000.0, "step_sizes": [2e-4, 5e-4, 1e-3, 3e-3],
         "step_plateaus": 60, "step_seeds": 3,
+        "statics_seeds": 5,
+        "statics_rupture_separations": [0.005, 0.007, 0.0085, 0.01, 0.012, 0.014, 0.02],
+        "statics_growth": 1.05, "vibration_dts": [5e-4, 2.5e-4, 1e-4, 5e-5],
+        "vibration_time": 500.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 3000.0,
         "profiles_window": 1000.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
@@ -582,23 +590,22 @@ def _plot_loop(out) -> plt.Figure:
 
 
 # ---------------------------------------------------------------------------------------------
-def part_fluidization(args, s) -> dict:
-    """Is F_f a property of the solid or of the protocol? The solids a down ramp (the loop's
-    steps and dwell) leaves are jumped at once to each amplitude, and ramped up in steps of
-    several sizes (the loop's up leg used 5e-4; the thesis 2e-4, then 1e-3)."""
-    prepared = _prepare(s, range(s["fluidization_seeds"]))
+def _freeze(args, s, seeds, out: dict, part: str):
+    """The loop's way into the solid: prepare, fluidize, step F0 down (loop steps and dwell)
+    until every seed is solid. Returns (scene, params, down ramp) or None (written to ``out``)
+    where a seed never froze; the solids' positions and bridges go to
+    ``isochoric_solids.npz`` for the statics part."""
+    prepared = _prepare(s, seeds)
     scene = prepared[0].scene
     params = prepared[0].params.replace(dt=s["dt"])
     state = wj.replicate(scene, [p.state for p in prepared])
-    t0 = time.time()
     state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
                    box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
     average = box.box_average(s["dt"], s["loop_dwell"] / 2,
                               quantities=box.SCALARS + ("granular_temperature",))
     dwell = box.steps_for(s["loop_dwell"], s["dt"], average.window)
-    out = {**_base(s, prepared[0]), "setting": args.setting,
-           "command": _command(args, "fluidization"), "dwell": s["loop_dwell"],
-           "down_step": s["loop_down_step"], "seeds": s["fluidization_seeds"]}
+    out.update({**_base(s, prepared[0]), "dwell": s["loop_dwell"],
+                "down_step": s["loop_down_step"], "seeds": len(seeds)})
 
     def log(k, partial):
         _log(f"down F0 = {partial.values[k]:.4g}: fluid {np.asarray(partial.fluid[k])}")
@@ -608,15 +615,31 @@ def part_fluidization(args, s) -> dict:
                           dwell, average, fluid=False, progress=args.progress, on_plateau=log)
     if np.any(np.asarray(down.fluid)[-1]):
         out["error"] = "the down ramp did not freeze every seed"
-        return _finish("fluidization", out, t0, _plot_fluidization)
-    solid_at = float(down.values[-1])
+        return None
     last = down.averages[-1]
-    out["solid_at"] = solid_at
+    out["solid_at"] = float(down.values[-1])
     out["solidify"] = _brackets(box.first_flips(down, to_fluid=False))
     out["solid"] = {k: np.asarray(last.mean[k])[..., -1] for k in
                     ("bridges_per_disk", "kinetic_energy", "granular_temperature",
                      "rupture_rate", "delta_vy")}
-    _write("fluidization", out)
+    # the solids themselves (bridges, stretched ones included), for the statics part
+    wj.checkpoint.save(os.path.join(FIGURES, "isochoric_solids.npz"), down.state,
+                       {"setting": args.setting, "L": out["L"], "solid_at": out["solid_at"]})
+    _write(part, out)
+    return scene, params, average, dwell, down
+
+
+def part_fluidization(args, s) -> dict:
+    """Is F_f a property of the solid or of the protocol? The solids a down ramp (the loop's
+    steps and dwell) leaves are jumped at once to each amplitude, and ramped up in steps of
+    several sizes (the loop's up leg used 5e-4; the thesis 2e-4, then 1e-3)."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "fluidization")}
+    frozen = _freeze(args, s, range(s["fluidization_seeds"]), out, "fluidization")
+    if frozen is None:
+        return _finish("fluidization", out, t0, _plot_fluidization)
+    scene, params, average, dwell, down = frozen
+    solid_at = out["solid_at"]
     jump_avg = box.box_average(s["dt"], s["jump_dwell"] / 2)
     jumps = box.jump_test(scene, down.state, params, s["jumps"],
                           box.steps_for(s["jump_dwell"], s["dt"], jump_avg.window), jump_avg,
@@ -646,6 +669,159 @@ def part_fluidization(args, s) -> dict:
     out["ramps"]["delta_vy"] = [a.mean["delta_vy"][..., -1] for a in up.averages]
     out["ramps"]["ruptures_rate"] = [a.mean["rupture_rate"][..., -1] for a in up.averages]
     return _finish("fluidization", out, t0, _plot_fluidization)
+
+
+def _box_scene(width: float):
+    """The scene of protocols.isochoric_box (Table 4.1), to read stored solids with."""
+    return wj.Scene(wj.PeriodicBox(width), repulsion="nonlinear_spring", bridges="minimal",
+                    drag=True, body_forces=("cosine_drive",))
+
+
+def _stored_solids(s, args):
+    """The solids of the last fluidization or statics run at this setting, if any:
+    (solid_at, [unbatched states])."""
+    path = os.path.join(FIGURES, "isochoric_solids.npz")
+    if not os.path.exists(path):
+        return None
+    meta = wj.checkpoint.metadata(path)
+    if meta.get("setting") != args.setting or float(meta.get("L", -1)) != s["L"]:
+        return None
+    state = wj.checkpoint.load(path, _box_scene(s["L"]))
+    return float(meta["solid_at"]), box.unbatch(state)
+
+
+def part_statics(args, s) -> dict:
+    """Claim 8 by gradients: the down ramp's solids loaded quasi-statically by the cosine drive
+    (bridges and structure as the dynamics left them) at several S_c: the threshold, its
+    mechanism, the implicit d ln F / d ln S_c, and the secant slope over the S_c grid."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "statics")}
+    stored = _stored_solids(s, args)
+    if stored is None or len(stored[1]) < s["statics_seeds"]:
+        frozen = _freeze(args, s, range(s["statics_seeds"]), out, "statics")
+        if frozen is None:
+            return _finish("statics", out, t0, _plot_statics)
+        stored = _stored_solids(s, args)
+    else:
+        out["solids"] = "isochoric_solids.npz (written by an earlier run at this setting)"
+    solid_at, solids = stored
+    scene = _box_scene(s["L"])
+    params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0)
+    scs = np.asarray(s["statics_rupture_separations"], float)
+    out.update({"L": s["L"], "solid_at": solid_at, "rupture_separations": scs, "rows": []})
+    for r, solid in enumerate(solids[:s["statics_seeds"]]):
+        t1 = time.time()
+        try:
+            res = box.quasistatic_yield(scene, solid, params, scs, start=solid_at,
+                                        growth=s["statics_growth"])
+        except wj.InvalidInputError as err:  # e.g. no equilibrium at the load it froze at
+            out["rows"].append({"seed": r, "error": str(err)})
+            _log(f"statics seed {r}: {err}")
+            _write("statics", out)
+            continue
+        row = {"seed": r, "thresholds": res.thresholds, "FL": res.thresholds * s["L"],
+               "mechanisms": res.mechanisms, "log_slopes": res.log_slopes,
+               "ruptures": res.ruptures, "secant": res.secant,
+               "brackets": _brackets(res.brackets), "wall_s": time.time() - t1}
+        out["rows"].append(row)
+        _log(f"statics seed {r}: F = {res.thresholds}, {res.mechanisms}, slopes "
+             f"{res.log_slopes}, secant {res.secant}")
+        _write("statics", out)
+    done = [row for row in out["rows"] if "error" not in row]
+    if not done:
+        return _finish("statics", out, t0, _plot_statics)
+    slopes = np.array([row["log_slopes"] for row in done], float)
+    at = int(np.argmin(np.abs(scs - 0.01)))
+    local = slopes[:, at]
+    out["xi_gradient"] = {"value": float(local.mean()),
+                          "error": float(local.std(ddof=1) / math.sqrt(local.size))
+                          if local.size > 1 else None,
+                          "at_rupture_separation": float(scs[at]), "seeds": int(local.size),
+                          "mechanisms": [row["mechanisms"][at] for row in done]}
+    if scs.size > 1:
+        # the slope of the seed-averaged ln F (what a sweep over S_c on these solids gives)
+        mean_log = np.mean(np.log([row["thresholds"] for row in done]), axis=0)
+        out["xi_secant"] = float(np.polyfit(np.log(scs), mean_log, 1)[0])
+    out["FL_at_0.01"] = float(np.mean([row["FL"][at] for row in done]))
+    return _finish("statics", out, t0, _plot_statics)
+
+
+def part_vibration(args, s) -> dict:
+    """Does the integrator heat or cool the undamped solid? The stored solids (b = 0, no rupture
+    expected) run at the load they froze at for the same time at each dt: the granular
+    temperature (eq. 1.3, about the local mean flow) per window, its drift, the stretched-bridge
+    fraction and the ruptures. In exact dynamics nothing dissipates a rupture-free solid."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "vibration")}
+    stored = _stored_solids(s, args)
+    if stored is None:
+        frozen = _freeze(args, s, range(s["statics_seeds"]), out, "vibration")
+        if frozen is None:
+            return _finish("vibration", out, t0, _plot_vibration)
+        stored = _stored_solids(s, args)
+    solid_at, solids = stored
+    scene = _box_scene(s["L"])
+    params = wj.Params(stiffness=1e3, capillary_force=1.0, rupture_separation=0.01,
+                       drive_amplitude=solid_at)
+    state = wj.replicate(scene, solids)
+    out.update({"L": s["L"], "solid_at": solid_at, "time": s["vibration_time"], "runs": []})
+    window = s["vibration_time"] / 10
+    for dt in s["vibration_dts"]:
+        average = box.box_average(dt, window, quantities=("granular_temperature",
+                                                          "stretched_bridge_fraction",
+                                                          "kinetic_energy", "delta_vy"))
+        steps = box.steps_for(s["vibration_time"], dt, average.window)
+        t1 = time.time()
+        res = wj.run(scene, state, params.replace(dt=dt), steps, average=average,
+                     progress=args.progress)
+        a = res.averages
+        temp = np.asarray(a.mean["granular_temperature"])  # (replicas, windows)
+        t = np.asarray(a.time_end)
+        t = t[0] if t.ndim > 1 else t
+        broken = (np.asarray(res.state.books.bridges_ruptured, float)
+                  - np.asarray(state.books.bridges_ruptured, float))
+        run = {"dt": dt, "window_time": t, "granular_temperature": temp,
+               "temperature_change": temp[:, -1] / temp[:, 0] - 1,
+               "stretched_bridge_fraction": np.asarray(a.mean["stretched_bridge_fraction"])[
+                   :, -1], "ruptures": broken, "wall_s": time.time() - t1}
+        out["runs"].append(run)
+        _log(f"vibration dt = {dt:g}: T {temp[:, 0]} -> {temp[:, -1]}, ruptures {broken}")
+        _write("vibration", out)
+    return _finish("vibration", out, t0, _plot_vibration)
+
+
+def _plot_vibration(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for run in out.get("runs", []):
+        t = np.asarray(run["window_time"], float)
+        for r, temp in enumerate(np.asarray(run["granular_temperature"], float)):
+            ax.plot(t, temp, "-" if r == 0 else "--", label=f"dt = {run['dt']:g}" if r == 0
+                    else None)
+    ax.set(xlabel="t", ylabel="granular temperature", yscale="log",
+           title="The undamped solid at the load it froze at")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_statics(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for row in out.get("rows", []):
+        if "error" in row:
+            continue
+        sc = np.asarray(out["rupture_separations"], float)
+        fl = np.asarray(row["FL"], float)
+        ax.plot(sc, fl, "o-", label=f"seed {row['seed']} (quasi-static)")
+        for x, y, m in zip(sc, fl, row["mechanisms"], strict=True):
+            ax.annotate(m[0], (x, y), fontsize=7)
+    if "solid_at" in out:
+        ax.axhline(out["solid_at"] * out["L"], color="b", ls=":",
+                   label="F L where the down ramp froze")
+    ax.set(xscale="log", yscale="log", xlabel="S_c", ylabel="F0 L at quasi-static yield",
+           title="Claim 8 by statics (f: fold, r: rupture)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def _plot_fluidization(out) -> plt.Figure:
