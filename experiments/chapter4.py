@@ -1139,6 +1139,13 @@ def summary(args) -> dict:
     loop = parts["loop"] or {}
     out["F_s"], out["F_f"] = loop.get("F_s"), loop.get("F_f")
     out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
+    flu = parts["fluidization"] or {}
+    out["F_f_by_protocol"] = _fluidization_protocols(loop, flu)
+    if out["F_f"] is None and flu.get("F_f_jump"):
+        # the loop's slow up leg never melted the solid: F_f is the jump's (protocol named)
+        out["F_f"] = dict(flu["F_f_jump"], protocol=f"jump from the solid frozen at "
+                          f"{flu['solid_at']:g}, dwell {flu['jumps']['dwell']:g}")
+        out["F_f_over_F_s"] = out["F_f"]["value"] / flu["solid_at"]
     dry = parts["dry"] or {}
     if dry:
         _dry_fit(dry)  # the current fit rule on the stored points, in memory only
@@ -1149,7 +1156,10 @@ def summary(args) -> dict:
                                 "error": dry["fit"]["prefactor_error"]}
     rup = parts["rupture"] or {}
     out["xi_sweep"] = rup.get("xi_sweep")
-    out["xi_gradient"] = None
+    stat = parts["statics"] or {}
+    out["xi_gradient"] = stat.get("xi_gradient")
+    if stat.get("xi_secant") is not None:
+        out["xi_statics_secant"] = stat["xi_secant"]
     sizes = parts["sizes"] or {}
     # one protocol for every L (the down ramp of the sizes part); the loop's F_s (another dwell
     # and step) only where the sizes part has no L = 18
@@ -1186,11 +1196,42 @@ def summary(args) -> dict:
         replace_readme_block("chapter4-table", head + "\n" + "\n".join(rows),
                              title="The driven wet box (chapter 4)")
     path = os.path.join(FIGURES, "isochoric.json")
+    os.makedirs(FIGURES, exist_ok=True)
     with open(path + ".tmp", "w") as f:
         json.dump(out, f, indent=1, default=_jsonable)
     os.replace(path + ".tmp", path)
     _log("wrote", path)
     return out
+
+
+def _fluidization_protocols(loop: dict, flu: dict) -> list:
+    """F_f as each protocol found it: the loop's up leg, single jumps, step ramps."""
+    rows = []
+    if loop.get("up"):
+        ff = loop.get("F_f")
+        rows.append({"protocol": f"loop up leg, steps {loop['up_step']:g}, dwell "
+                                 f"{loop['dwell']:g}", "F_f": ff,
+                     "solid_up_to": None if ff else float(np.max(loop["up"]["values"]))})
+    if flu.get("jumps"):
+        j = flu["jumps"]
+        rows.append({"protocol": f"jump from the solid at {flu['solid_at']:g}, dwell "
+                                 f"{j['dwell']:g}", "F_f": flu.get("F_f_jump"),
+                     "brackets": j["brackets"]})
+    ramps = flu.get("ramps") or {}
+    if "values" in ramps:
+        v = np.asarray(ramps["values"], float)
+        f = np.asarray(ramps["fluid"], bool)
+        steps = list(ramps["step_sizes"]) * int(ramps.get("seeds", 1))
+        for r, step in enumerate(steps):
+            hit = np.nonzero(f[:, r])[0]
+            row = {"protocol": f"ramp, steps {step:g}, dwell {ramps['dwell']:g}"}
+            if hit.size:
+                low = v[hit[0] - 1, r] if hit[0] else flu["solid_at"]
+                row["F_f"] = _jsonable(box.Bracket(float(low), float(v[hit[0], r])))
+            else:
+                row["F_f"], row["solid_up_to"] = None, float(v[-1, r])
+            rows.append(row)
+    return rows
 
 
 def _pm(v, e, digits=3) -> str:
@@ -1222,6 +1263,21 @@ def _stretched_beyond(prof: dict) -> dict:
         beyond = np.asarray(h["counts"])[:, k:].sum(-1)
         out[f"{tol:g}"] = beyond / total
     return out
+
+
+def _statics_text(stat: dict | None) -> str:
+    if not stat or not stat.get("xi_gradient"):
+        return "; from gradients: not run"
+    g = stat["xi_gradient"]
+    done = [r for r in stat["rows"] if "error" not in r]
+    at = int(np.argmin(np.abs(np.asarray(stat["rupture_separations"]) - 0.01)))
+    fl = ", ".join(f"{r['FL'][at]:.3g}" for r in done)
+    return (f"; from gradients (quasi-static yield of {g['seeds']} frozen solids at S_c = "
+            f"{g['at_rupture_separation']:g}): implicit d ln F / d ln S_c = "
+            + (_pm(g["value"], g["error"]) if g["error"] is not None else f"{g['value']:.3g}")
+            + f" (mechanisms {', '.join(g['mechanisms'])}; yield at F L = {fl})"
+            + (f", secant over S_c = {', '.join(f'{x:g}' for x in stat['rupture_separations'])}"
+               f": {stat['xi_secant']:.2f}" if stat.get("xi_secant") is not None else ""))
 
 
 def readme_rows(out: dict, parts: dict) -> list[str]:
@@ -1314,8 +1370,20 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"],
                                            THESIS["F_f_error"]) if ff else
                        f", F_f > {np.max(loop['up']['values']) / THESIS['F_f']:.1f} x the "
-                       "thesis's (cause not found, see docs/design.md)")
+                       "thesis's with this slow ramp (row 4b: F_f depends on the load step)")
                     + f" | {cmd('loop')} |")
+    protos = out.get("F_f_by_protocol") or []
+    if protos:
+        def show(p):
+            ff = p.get("F_f")
+            return (f"{p['protocol']}: " + (f"{_pm(ff['value'], ff['error'])}" if ff else
+                                            f"solid up to {p['solid_up_to']:.4g}"))
+        rows.append("| 4b. F_f by protocol (is the solid's strength the protocol's?) | "
+                    "F_f = (1.25 +- 0.05)e-2 (steps 2e-4, then 1e-3, dwell 1e3) | "
+                    + "; ".join(show(p) for p in protos)
+                    + " | the bigger the load step, the lower F_f: F_f is not a property of "
+                    "the solid alone (see docs/design.md) | "
+                    f"{cmd('fluidization')} |")
     prof = parts.get("profiles")
     if prof:
         c = prof["checks"]["replicas"]
@@ -1372,8 +1440,8 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
         xi = rup.get("xi_sweep")
         rows.append("| 8. F_s ~ S_c^xi (Fig. 4.27) | xi = 0.74 +- 0.03 | "
                     + (f"xi = {_pm(xi['exponent'], xi['exponent_error'])} ({xi['points']} S_c "
-                       "values, one batched ramp); from gradients: not built"
-                       if xi else "fewer than 3 brackets")
+                       "values, one batched ramp)" if xi else "fewer than 3 brackets")
+                    + _statics_text(parts.get("statics"))
                     + " | " + (_verdict(xi["exponent"], xi["exponent_error"], 0.74, 0.03)
                                if xi else "-") + f" | {cmd('rupture')} |")
     fsl = out.get("FsL_by_L") or []
@@ -1384,7 +1452,12 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
                     + f" | {cmd('sizes')} |")
     # claim order; no cell may hold a "|" (it would split the Markdown cell)
-    rows = sorted(rows, key=lambda r: int(r.split(".")[0].lstrip("| ")))
+    def order(row):
+        label = row.split(".")[0].lstrip("| ")
+        digits = label.rstrip("abcdefgh")
+        return int(digits), label[len(digits):]
+
+    rows = sorted(rows, key=order)
     assert all(r.count("|") == 6 for r in rows), [r for r in rows if r.count("|") != 6]
     return rows
 
