@@ -1059,7 +1059,8 @@ def _plot_rupture(out) -> plt.Figure:
 
 
 # ---------------------------------------------------------------------------------------------
-# F_s L of Fig. 4.26 (thesis, read off at L = 30), to start each ramp above the transition
+# where each phase ramp starts (1.8x this guess of F_s L): Table 4.3's two points (0.148 at
+# 0.70, 0.46 at 0.82) and rough guesses elsewhere; not a thesis curve
 def _fs_guess(phi: float) -> float:
     return float(np.interp(phi, [0.525, 0.62, 0.70, 0.82, 0.84], [0.06, 0.105, 0.15, 0.42, 0.6]))
 
@@ -1108,9 +1109,12 @@ def part_phase(args, s) -> dict:
 def _plot_phase(out) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(6, 4.5))
     L = out["L"]
+    ax.plot([0.70, 0.82], [THESIS["FsL_070"], THESIS["FsL_082"]], "k*", ms=10,
+            label="thesis F_s L, S_c = 0.01 (Table 4.3)")
     for key, k, style, label in (("solidify", 0, "bo", "F_s L, S_c = 0.01"),
                                  ("fluidize", 0, "r^", "F_f L, S_c = 0.01"),
-                                 ("solidify", 1, "gs", "F_s L, S_c = 0.05")):
+                                 ("solidify", 1, "gs", "F_s L, S_c = 0.05"),
+                                 ("fluidize", 1, "mv", "F_f L, S_c = 0.05")):
         pts = [(r["phi"], r[key][k]) for r in out["rows"] if r[key][k] is not None]
         ax.errorbar([p[0] for p in pts], [p[1]["value"] * L for p in pts],
                     [p[1]["error"] * L for p in pts], fmt=style, label=label)
@@ -1263,6 +1267,29 @@ def _stretched_beyond(prof: dict) -> dict:
         beyond = np.asarray(h["counts"])[:, k:].sum(-1)
         out[f"{tol:g}"] = beyond / total
     return out
+
+
+def _phase_verdict(ph: dict) -> str:
+    """F_s L against Table 4.3 where a row sits at phi = 0.70 (+- 0.01), the order of the lines,
+    and F_f / F_s."""
+    bits, L = [], ph["L"]
+    for r in ph["rows"]:
+        s0 = r["solidify"][0]
+        if s0 and abs(r["phi"] - 0.70) < 0.01:
+            bits.append(f"F_s L at phi {r['phi']:.3f} "
+                        + _verdict(s0["value"] * L, s0["error"] * L, THESIS["FsL_070"]))
+    both = [r for r in ph["rows"] if r["solidify"][1] and r["fluidize"][0]]
+    if both:
+        above = all(r["solidify"][1]["value"] > r["fluidize"][0]["value"] for r in both)
+        bits.append("the S_c = 0.05 solidification line lies "
+                    + ("above" if above else "not everywhere above")
+                    + " the S_c = 0.01 fluidization line")
+    ratios = [r["fluidize"][0]["value"] / r["solidify"][0]["value"] for r in ph["rows"]
+              if r["fluidize"][0] and r["solidify"][0]]
+    if ratios:
+        bits.append(f"F_f / F_s = {min(ratios):.1f}-{max(ratios):.1f} (thesis 1.54 at 0.70; "
+                    "row 4b)")
+    return "; ".join(bits) or "-"
 
 
 def _statics_text(stat: dict | None) -> str:
@@ -1431,10 +1458,14 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                         + (f"{s_[0]['value'] * ph['L']:.3f}" if s_[0] else "-")
                         + ", F_f L = " + (f"{f_[0]['value'] * ph['L']:.3f}" if f_[0] else "-")
                         + ", F_s L(S_c = 0.05) = "
-                        + (f"{s_[1]['value'] * ph['L']:.3f}" if s_[1] else "-"))
+                        + (f"{s_[1]['value'] * ph['L']:.3f}" if s_[1] else "-")
+                        + ", F_f L(S_c = 0.05) = "
+                        + (f"{f_[1]['value'] * ph['L']:.3f}" if f_[1] else "-"))
         rows.append("| 7. phase diagram (Fig. 4.26) | F_s, F_f rise toward RCP; the S_c = 0.05 "
                     "solidification line above the S_c = 0.01 fluidization line | "
-                    + "; ".join(bits) + f" | see ours | {cmd('phase')} |")
+                    + "; ".join(bits) + f" (L = {ph['L']:g}, one seed, up steps x "
+                    f"{1 / SETTINGS.get(ph['setting'], {}).get('phase_factor', 1):.3f})"
+                    " | " + _phase_verdict(ph) + f" | {cmd('phase')} |")
     rup = parts.get("rupture")
     if rup:
         xi = rup.get("xi_sweep")
