@@ -834,17 +834,19 @@ def _plot_fluidization(out) -> plt.Figure:
         amp = np.asarray(j["amplitudes"], float)
         for r, d in enumerate(np.asarray(j["delta_vy"], float)):
             ax.plot(amp, np.abs(d) + 1e-6, "o-", label=f"jump from solid, seed {r}")
-    if "ramps" in out and "values" in out["ramps"]:
-        v = np.asarray(out["ramps"]["values"], float)
-        f = np.asarray(out["ramps"]["fluid"], bool)
-        for r in range(v.shape[1]):
-            ax.plot(v[:, r], np.where(f[:, r], 0.3, 1e-5), "s--", ms=3,
-                    label=f"ramp replica {r} (fluid up, solid down)")
+    ramps = out.get("ramps") or {}
+    if "delta_vy" in ramps:
+        v = np.asarray(ramps["values"], float)
+        d = np.asarray(ramps["delta_vy"], float).reshape(v.shape)
+        steps = list(ramps["step_sizes"]) * int(ramps.get("seeds", 1))
+        for r, step in enumerate(steps):
+            ax.plot(v[:, r], np.abs(d[:, r]) + 1e-6, "s--", ms=3,
+                    label=f"ramp in steps of {step:g} (seed {r // len(ramps['step_sizes'])})")
     ax.axvline(THESIS["F_f"], color="k", ls=":", label="thesis F_f")
     if "solid_at" in out:
         ax.axvline(out["solid_at"], color="b", ls=":", label="solid start")
-    ax.set(xlabel="F0", ylabel="|Delta v_y| (last window)", yscale="log",
-           title="Fluidization: jumps vs ramps")
+    ax.set(xlabel="F0", ylabel="|Delta v_y| (last window) + 1e-6", yscale="log",
+           title="Fluidization from the solid: jumps vs ramps")
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
