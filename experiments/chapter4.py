@@ -711,42 +711,75 @@ def part_statics(args, s) -> dict:
     scene = _box_scene(s["L"])
     params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0)
     scs = np.asarray(s["statics_rupture_separations"], float)
-    out.update({"L": s["L"], "solid_at": solid_at, "rupture_separations": scs, "rows": []})
+    # S_c = 0.01 (the thesis's, where xi_gradient is read) first: a stopped run keeps it
+    order = sorted(range(scs.size), key=lambda k: (abs(scs[k] - 0.01) > 1e-12, k))
+    out.update({"L": s["L"], "solid_at": solid_at, "rupture_separations": scs, "points": []})
     for r, solid in enumerate(solids[:s["statics_seeds"]]):
-        t1 = time.time()
-        try:
-            res = box.quasistatic_yield(scene, solid, params, scs, start=solid_at,
-                                        growth=s["statics_growth"])
-        except wj.InvalidInputError as err:  # e.g. no equilibrium at the load it froze at
-            out["rows"].append({"seed": r, "error": str(err)})
-            _log(f"statics seed {r}: {err}")
+        for k in order:
+            t1 = time.time()
+            point = {"seed": r, "rupture_separation": float(scs[k])}
+            try:
+                res = box.quasistatic_yield(scene, solid, params, [scs[k]], start=solid_at,
+                                            growth=s["statics_growth"])
+            except wj.InvalidInputError as err:  # e.g. no equilibrium at the load it froze at
+                point["error"] = str(err)
+            else:
+                point.update(threshold=float(res.thresholds[0]),
+                             FL=float(res.thresholds[0] * s["L"]),
+                             mechanism=res.mechanisms[0], log_slope=float(res.log_slopes[0]),
+                             ruptures=int(res.ruptures[0]),
+                             bracket=_jsonable(res.brackets[0]))
+            point["wall_s"] = time.time() - t1
+            out["points"].append(point)
+            _log(f"statics seed {r}, S_c = {scs[k]:g}: {point}")
             _write("statics", out)
-            continue
-        row = {"seed": r, "thresholds": res.thresholds, "FL": res.thresholds * s["L"],
-               "mechanisms": res.mechanisms, "log_slopes": res.log_slopes,
-               "ruptures": res.ruptures, "secant": res.secant,
-               "brackets": _brackets(res.brackets), "wall_s": time.time() - t1}
-        out["rows"].append(row)
-        _log(f"statics seed {r}: F = {res.thresholds}, {res.mechanisms}, slopes "
-             f"{res.log_slopes}, secant {res.secant}")
-        _write("statics", out)
-    done = [row for row in out["rows"] if "error" not in row]
-    if not done:
-        return _finish("statics", out, t0, _plot_statics)
-    slopes = np.array([row["log_slopes"] for row in done], float)
-    at = int(np.argmin(np.abs(scs - 0.01)))
-    local = slopes[:, at]
-    out["xi_gradient"] = {"value": float(local.mean()),
-                          "error": float(local.std(ddof=1) / math.sqrt(local.size))
-                          if local.size > 1 else None,
-                          "at_rupture_separation": float(scs[at]), "seeds": int(local.size),
-                          "mechanisms": [row["mechanisms"][at] for row in done]}
-    if scs.size > 1:
-        # the slope of the seed-averaged ln F (what a sweep over S_c on these solids gives)
-        mean_log = np.mean(np.log([row["thresholds"] for row in done]), axis=0)
-        out["xi_secant"] = float(np.polyfit(np.log(scs), mean_log, 1)[0])
-    out["FL_at_0.01"] = float(np.mean([row["FL"][at] for row in done]))
+    _statics_summary(out)
     return _finish("statics", out, t0, _plot_statics)
+
+
+def _statics_summary(out: dict) -> None:
+    """xi_gradient: the seed mean of the implicit d ln F / d ln S_c at S_c = 0.01; xi_secant:
+    the slope of the seed-averaged ln F over the S_c grid (seeds with every S_c)."""
+    pts = [p for p in out["points"] if "error" not in p]
+    local = np.array([p["log_slope"] for p in pts if abs(p["rupture_separation"] - 0.01)
+                      < 1e-12])
+    if local.size:
+        out["xi_gradient"] = {
+            "value": float(local.mean()),
+            "error": float(local.std(ddof=1) / math.sqrt(local.size)) if local.size > 1
+            else None, "at_rupture_separation": 0.01, "seeds": int(local.size),
+            "mechanisms": [p["mechanism"] for p in pts
+                           if abs(p["rupture_separation"] - 0.01) < 1e-12],
+            "FL": [p["FL"] for p in pts if abs(p["rupture_separation"] - 0.01) < 1e-12]}
+    scs = sorted(set(float(x) for x in out["rupture_separations"]))
+    seeds = sorted({p["seed"] for p in pts})
+    full = [r for r in seeds if len({p["rupture_separation"] for p in pts
+                                     if p["seed"] == r}) == len(scs)]
+    if len(scs) > 1 and full:
+        logf = [[math.log(next(p["threshold"] for p in pts if p["seed"] == r
+                               and p["rupture_separation"] == sc)) for sc in scs] for r in full]
+        out["xi_secant"] = float(np.polyfit(np.log(scs), np.mean(logf, axis=0), 1)[0])
+        out["xi_secant_seeds"] = len(full)
+
+
+def _plot_statics(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    pts = [p for p in out.get("points", []) if "error" not in p]
+    for r in sorted({p["seed"] for p in pts}):
+        mine = sorted((p for p in pts if p["seed"] == r), key=lambda p: p["rupture_separation"])
+        sc = [p["rupture_separation"] for p in mine]
+        fl = [p["FL"] for p in mine]
+        ax.plot(sc, fl, "o-", label=f"seed {r} (quasi-static)")
+        for p in mine:
+            ax.annotate(p["mechanism"][0], (p["rupture_separation"], p["FL"]), fontsize=7)
+    if "solid_at" in out:
+        ax.axhline(out["solid_at"] * out["L"], color="b", ls=":",
+                   label="F L where the down ramp froze")
+    ax.set(xscale="log", yscale="log", xlabel="S_c", ylabel="F0 L at quasi-static yield",
+           title="Claim 8 by statics (f: fold, r: rupture)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def part_vibration(args, s) -> dict:
@@ -803,26 +836,6 @@ def _plot_vibration(out) -> plt.Figure:
     ax.set(xlabel="t", ylabel="granular temperature", yscale="log",
            title="The undamped solid at the load it froze at")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def _plot_statics(out) -> plt.Figure:
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    for row in out.get("rows", []):
-        if "error" in row:
-            continue
-        sc = np.asarray(out["rupture_separations"], float)
-        fl = np.asarray(row["FL"], float)
-        ax.plot(sc, fl, "o-", label=f"seed {row['seed']} (quasi-static)")
-        for x, y, m in zip(sc, fl, row["mechanisms"], strict=True):
-            ax.annotate(m[0], (x, y), fontsize=7)
-    if "solid_at" in out:
-        ax.axhline(out["solid_at"] * out["L"], color="b", ls=":",
-                   label="F L where the down ramp froze")
-    ax.set(xscale="log", yscale="log", xlabel="S_c", ylabel="F0 L at quasi-static yield",
-           title="Claim 8 by statics (f: fold, r: rupture)")
-    ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
 
@@ -1198,6 +1211,8 @@ def summary(args) -> dict:
     rup = parts["rupture"] or {}
     out["xi_sweep"] = rup.get("xi_sweep")
     stat = parts["statics"] or {}
+    if stat.get("points"):
+        _statics_summary(stat)  # a stopped run's points count too
     out["xi_gradient"] = stat.get("xi_gradient")
     if stat.get("xi_secant") is not None:
         out["xi_statics_secant"] = stat["xi_secant"]
@@ -1337,15 +1352,14 @@ def _statics_text(stat: dict | None) -> str:
     if not stat or not stat.get("xi_gradient"):
         return "; from gradients: not run"
     g = stat["xi_gradient"]
-    done = [r for r in stat["rows"] if "error" not in r]
-    at = int(np.argmin(np.abs(np.asarray(stat["rupture_separations"]) - 0.01)))
-    fl = ", ".join(f"{r['FL'][at]:.3g}" for r in done)
+    fl = ", ".join(f"{x:.3g}" for x in g["FL"])
     return (f"; from gradients (quasi-static yield of {g['seeds']} frozen solids at S_c = "
             f"{g['at_rupture_separation']:g}): implicit d ln F / d ln S_c = "
             + (_pm(g["value"], g["error"]) if g["error"] is not None else f"{g['value']:.3g}")
             + f" (mechanisms {', '.join(g['mechanisms'])}; yield at F L = {fl})"
             + (f", secant over S_c = {', '.join(f'{x:g}' for x in stat['rupture_separations'])}"
-               f": {stat['xi_secant']:.2f}" if stat.get("xi_secant") is not None else ""))
+               f" ({stat['xi_secant_seeds']} seeds): {stat['xi_secant']:.2f}"
+               if stat.get("xi_secant") is not None else ""))
 
 
 def readme_rows(out: dict, parts: dict) -> list[str]:
