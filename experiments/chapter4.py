@@ -1211,6 +1211,15 @@ def summary(args) -> dict:
     rup = parts["rupture"] or {}
     out["xi_sweep"] = rup.get("xi_sweep")
     stat = parts["statics"] or {}
+    if "rows" in stat and "points" not in stat:
+        # a file of per-seed rows (every S_c of a seed at once): the same numbers as points
+        stat["points"] = [
+            {"seed": r["seed"], "rupture_separation": float(sc), "threshold": f, "FL": fl,
+             "mechanism": m, "log_slope": g, "ruptures": n}
+            for r in stat["rows"] if "error" not in r
+            for sc, f, fl, m, g, n in zip(stat["rupture_separations"], r["thresholds"], r["FL"],
+                                          r["mechanisms"], r["log_slopes"], r["ruptures"],
+                                          strict=True)]
     if stat.get("points"):
         _statics_summary(stat)  # a stopped run's points count too
     out["xi_gradient"] = stat.get("xi_gradient")
