@@ -320,9 +320,9 @@ class _DriveModel(_Model):
 
     E_int the contact and bridge energy of :class:`_Model`. The residual sums to 0 identically
     (2 dependent equations), so the centre of mass is held fixed (two constraint rows in every
-    Newton and linear-response solve). Stability is the static (divergence) criterion: every
-    eigenvalue of the mass-scaled Jacobian but the two of the constrained directions has a
-    negative real part. The progress measure of a run-away (``centre_x``) is the drive's
+    Newton and linear-response solve). Stability is static: the symmetric part of the
+    mass-scaled Jacobian is negative definite off the centre-of-mass directions (see
+    :meth:`stable`). The progress measure of a run-away (``centre_x``) is the drive's
     conjugate displacement sum_i m_i cos(2 pi x_i / L) (y_i - y_com) / M, which grows without
     bound once the solid flows."""
 
