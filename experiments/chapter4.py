@@ -80,6 +80,7 @@ SETTINGS = {
         "jump_dwell": 250.0, "step_sizes": [1e-3, 3e-3], "step_plateaus": 12,
         "step_seeds": 1,
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
+        "statics_L": 12.0,
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
@@ -103,6 +104,7 @@ SETTINGS = {
         "fluidization_seeds": 1, "jumps": [1e-3, 0.2], "jump_dwell": 10.0,
         "step_sizes": [0.1], "step_plateaus": 2, "step_seeds": 1,
         "statics_seeds": 1, "statics_rupture_separations": [0.01], "statics_growth": 1.5,
+        "statics_L": 8.0,
         "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
         "profiles_L": 8.0, "profiles_amplitudes": [1e-3, 5e-2], "profiles_duration": 10.0,
         "profiles_window": 5.0,
@@ -129,7 +131,7 @@ SETTINGS = {
         "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2,
                   3e-2], "jump_dwell": 1000.0, "step_sizes": [2e-4, 5e-4, 1e-3, 3e-3],
         "step_plateaus": 60, "step_seeds": 3,
-        "statics_seeds": 5,
+        "statics_seeds": 5, "statics_L": 18.0,
         "statics_rupture_separations": [0.005, 0.007, 0.0085, 0.01, 0.012, 0.014, 0.02],
         "statics_growth": 1.05, "vibration_dts": [5e-4, 2.5e-4, 1e-4, 5e-5],
         "vibration_time": 500.0,
@@ -593,16 +595,22 @@ def _plot_loop(out) -> plt.Figure:
 
 
 # ---------------------------------------------------------------------------------------------
-def _freeze(args, s, seeds, out: dict, part: str):
-    """The loop's way into the solid: prepare, fluidize, step F0 down (loop steps and dwell)
-    until every seed is solid. Returns (scene, params, down ramp) or None (written to ``out``)
-    where a seed never froze; the solids' positions and bridges go to
-    ``isochoric_solids.npz`` for the statics part."""
-    prepared = _prepare(s, seeds)
+def _solids_path(width: float) -> str:
+    return os.path.join(FIGURES, f"isochoric_solids_L{width:g}.npz")
+
+
+def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None):
+    """The loop's way into the solid: prepare, fluidize, step F0 down (loop steps and dwell,
+    loads scaled by L_loop / L, since F ~ 1/L) until every seed is solid. Returns (scene,
+    params, down ramp) or None (written to ``out``) where a seed never froze; the solids go to
+    ``isochoric_solids_L<L>.npz`` (a checkpoint) for the statics and vibration parts."""
+    width = width or s["L"]
+    scale = s["L"] / width
+    prepared = _prepare(s, seeds, width=width)
     scene = prepared[0].scene
     params = prepared[0].params.replace(dt=s["dt"])
     state = wj.replicate(scene, [p.state for p in prepared])
-    state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
+    state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"] * scale),
                    box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
     average = box.box_average(s["dt"], s["loop_dwell"] / 2,
                               quantities=box.SCALARS + ("granular_temperature",))
@@ -614,7 +622,8 @@ def _freeze(args, s, seeds, out: dict, part: str):
         _log(f"down F0 = {partial.values[k]:.4g}: fluid {np.asarray(partial.fluid[k])}")
 
     down = box.ramp_until(scene, state, params,
-                          wj.ramp_values(s["loop_start"], s["loop_lowest"], -s["loop_down_step"]),
+                          scale * wj.ramp_values(s["loop_start"], s["loop_lowest"],
+                                                 -s["loop_down_step"]),
                           dwell, average, fluid=False, progress=args.progress, on_plateau=log)
     if np.any(np.asarray(down.fluid)[-1]):
         out["error"] = "the down ramp did not freeze every seed"
@@ -626,7 +635,7 @@ def _freeze(args, s, seeds, out: dict, part: str):
                     ("bridges_per_disk", "kinetic_energy", "granular_temperature",
                      "rupture_rate", "delta_vy")}
     # the solids themselves (bridges, stretched ones included), for the statics part
-    wj.checkpoint.save(os.path.join(FIGURES, "isochoric_solids.npz"), down.state,
+    wj.checkpoint.save(_solids_path(width), down.state,
                        {"setting": args.setting, "L": out["L"], "solid_at": out["solid_at"]})
     _write(part, out)
     return scene, params, average, dwell, down
@@ -680,16 +689,17 @@ def _box_scene(width: float):
                     drag=True, body_forces=("cosine_drive",))
 
 
-def _stored_solids(s, args):
-    """The solids of the last fluidization or statics run at this setting, if any:
+def _stored_solids(s, args, width: float | None = None):
+    """The solids of the last run at this setting and box size, if any:
     (solid_at, [unbatched states])."""
-    path = os.path.join(FIGURES, "isochoric_solids.npz")
+    width = width or s["L"]
+    path = _solids_path(width)
     if not os.path.exists(path):
         return None
     meta = wj.checkpoint.metadata(path)
-    if meta.get("setting") != args.setting or float(meta.get("L", -1)) != s["L"]:
+    if meta.get("setting") != args.setting or float(meta.get("L", -1)) != width:
         return None
-    state = wj.checkpoint.load(path, _box_scene(s["L"]))
+    state = wj.checkpoint.load(path, _box_scene(width))
     return float(meta["solid_at"]), box.unbatch(state)
 
 
@@ -699,21 +709,23 @@ def part_statics(args, s) -> dict:
     mechanism, the implicit d ln F / d ln S_c, and the secant slope over the S_c grid."""
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, "statics")}
-    stored = _stored_solids(s, args)
+    L = s["statics_L"]
+    stored = _stored_solids(s, args, L)
     if stored is None or len(stored[1]) < s["statics_seeds"]:
-        frozen = _freeze(args, s, range(s["statics_seeds"]), out, "statics")
+        frozen = _freeze(args, s, range(s["statics_seeds"]), out, "statics", width=L)
         if frozen is None:
             return _finish("statics", out, t0, _plot_statics)
-        stored = _stored_solids(s, args)
+        stored = _stored_solids(s, args, L)
     else:
-        out["solids"] = "isochoric_solids.npz (written by an earlier run at this setting)"
+        out["solids"] = (f"{os.path.basename(_solids_path(L))} (written by an earlier run at "
+                         "this setting)")
     solid_at, solids = stored
-    scene = _box_scene(s["L"])
+    scene = _box_scene(L)
     params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0)
     scs = np.asarray(s["statics_rupture_separations"], float)
     # S_c = 0.01 (the thesis's, where xi_gradient is read) first: a stopped run keeps it
     order = sorted(range(scs.size), key=lambda k: (abs(scs[k] - 0.01) > 1e-12, k))
-    out.update({"L": s["L"], "solid_at": solid_at, "rupture_separations": scs, "points": []})
+    out.update({"L": L, "solid_at": solid_at, "rupture_separations": scs, "points": []})
     for r, solid in enumerate(solids[:s["statics_seeds"]]):
         for k in order:
             t1 = time.time()
@@ -725,7 +737,7 @@ def part_statics(args, s) -> dict:
                 point["error"] = str(err)
             else:
                 point.update(threshold=float(res.thresholds[0]),
-                             FL=float(res.thresholds[0] * s["L"]),
+                             FL=float(res.thresholds[0] * L),
                              mechanism=res.mechanisms[0], log_slope=float(res.log_slopes[0]),
                              ruptures=int(res.ruptures[0]),
                              bracket=_jsonable(res.brackets[0]))
