@@ -703,6 +703,19 @@ def _stored_solids(s, args, width: float | None = None):
     return float(meta["solid_at"]), box.unbatch(state)
 
 
+def _solids(args, s, out: dict, part: str, seeds: int, width: float | None = None):
+    """The stored solids at this setting and box size, or new ones frozen by :func:`_freeze`
+    (written to ``out``); None where a seed never froze."""
+    stored = _stored_solids(s, args, width)
+    if stored is not None and len(stored[1]) >= seeds:
+        out["solids"] = (f"{os.path.basename(_solids_path(width or s['L']))} (written by an "
+                         "earlier run at this setting)")
+        return stored
+    if _freeze(args, s, range(seeds), out, part, width=width) is None:
+        return None
+    return _stored_solids(s, args, width)
+
+
 def part_statics(args, s) -> dict:
     """Claim 8 by gradients: the down ramp's solids loaded quasi-statically by the cosine drive
     (bridges and structure as the dynamics left them) at several S_c: the threshold, its
@@ -710,15 +723,9 @@ def part_statics(args, s) -> dict:
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, "statics")}
     L = s["statics_L"]
-    stored = _stored_solids(s, args, L)
-    if stored is None or len(stored[1]) < s["statics_seeds"]:
-        frozen = _freeze(args, s, range(s["statics_seeds"]), out, "statics", width=L)
-        if frozen is None:
-            return _finish("statics", out, t0, _plot_statics)
-        stored = _stored_solids(s, args, L)
-    else:
-        out["solids"] = (f"{os.path.basename(_solids_path(L))} (written by an earlier run at "
-                         "this setting)")
+    stored = _solids(args, s, out, "statics", s["statics_seeds"], L)
+    if stored is None:
+        return _finish("statics", out, t0, _plot_statics)
     solid_at, solids = stored
     scene = _box_scene(L)
     params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0)
@@ -801,12 +808,9 @@ def part_vibration(args, s) -> dict:
     fraction and the ruptures. In exact dynamics nothing dissipates a rupture-free solid."""
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, "vibration")}
-    stored = _stored_solids(s, args)
+    stored = _solids(args, s, out, "vibration", s["statics_seeds"])
     if stored is None:
-        frozen = _freeze(args, s, range(s["statics_seeds"]), out, "vibration")
-        if frozen is None:
-            return _finish("vibration", out, t0, _plot_vibration)
-        stored = _stored_solids(s, args)
+        return _finish("vibration", out, t0, _plot_vibration)
     solid_at, solids = stored
     scene = _box_scene(s["L"])
     params = wj.Params(stiffness=1e3, capillary_force=1.0, rupture_separation=0.01,

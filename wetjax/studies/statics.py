@@ -199,8 +199,8 @@ class _Model:
         r = jnp.sqrt(dx * dx + dy * dy)
         return r - (self.radius[pairs[:, 0]] + self.radius[pairs[:, 1]])
 
-    def energy(self, x, pairs, active, bridged, load_value, params):
-        """E(x; load) of the module docstring (units f_LB x diameter)."""
+    def internal_energy(self, x, pairs, active, bridged, params):
+        """Contact and bridge energy (units f_LB x diameter)."""
         ri, rj = self.radius[pairs[:, 0]], self.radius[pairs[:, 1]]
         contact = ri + rj
         s = self.separations(x, pairs)
@@ -210,6 +210,11 @@ class _Model:
             # the bridged branch: constant pull f_LB, energy f_LB s (rupture is applied between
             # minimisations, so the branch stays smooth for Newton and the linear response)
             e = e + params.capillary_force * jnp.sum(jnp.where(active & bridged, s, 0.0))
+        return e
+
+    def energy(self, x, pairs, active, bridged, load_value, params):
+        """E(x; load) of the module docstring (units f_LB x diameter)."""
+        e = self.internal_energy(x, pairs, active, bridged, params)
         g, tilt = (load_value, params.tilt) if self.load == "gravity" else (
             params.gravity, load_value)
         down = jnp.sin(tilt) * x[:, 0] - jnp.cos(tilt) * x[:, 1]
@@ -333,16 +338,6 @@ class _DriveModel(_Model):
     def __init__(self, scene: Scene, particles: Particles, load: str):
         super().__init__(scene, particles, load)
         self.width = float(scene.boundary.width)
-
-    def internal_energy(self, x, pairs, active, bridged, params):
-        ri, rj = self.radius[pairs[:, 0]], self.radius[pairs[:, 1]]
-        contact = ri + rj
-        s = self.separations(x, pairs)
-        _, e_rep = self.law.pair(s + contact, contact, ri * rj / contact, params)
-        e = jnp.sum(jnp.where(active, e_rep, 0.0))
-        if self.wet:
-            e = e + params.capillary_force * jnp.sum(jnp.where(active & bridged, s, 0.0))
-        return e
 
     def residual(self, x, pairs, active, bridged, load_value, params):
         f = -jax.grad(self.internal_energy)(x, pairs, active, bridged, params)
