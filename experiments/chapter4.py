@@ -52,8 +52,8 @@ from wetjax import protocols  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
-PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "statics", "vibration", "profiles",
-         "sizes", "rupture", "phase")
+PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "statics", "vibration",
+         "profiles", "sizes", "rupture", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -79,6 +79,7 @@ SETTINGS = {
         "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2],
         "jump_dwell": 250.0, "step_sizes": [1e-3, 3e-3], "step_plateaus": 12,
         "step_seeds": 1,
+        "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
         "statics_L": 12.0,
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
@@ -103,6 +104,7 @@ SETTINGS = {
         "loop_up_step": 2e-2, "loop_dwell": 10.0, "loop_check_dwell": 10.0,
         "fluidization_seeds": 1, "jumps": [1e-3, 0.2], "jump_dwell": 10.0,
         "step_sizes": [0.1], "step_plateaus": 2, "step_seeds": 1,
+        "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 10.0, "thesis_ramp_top": 3e-2,
         "statics_seeds": 1, "statics_rupture_separations": [0.01], "statics_growth": 1.5,
         "statics_L": 8.0,
         "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
@@ -131,6 +133,7 @@ SETTINGS = {
         "jumps": [9e-3, 1e-2, 1.1e-2, 1.2e-2, 1.3e-2, 1.4e-2, 1.5e-2, 1.75e-2, 2e-2, 2.5e-2,
                   3e-2], "jump_dwell": 1000.0, "step_sizes": [2e-4, 5e-4, 1e-3, 3e-3],
         "step_plateaus": 60, "step_seeds": 3,
+        "thesis_ramp_seeds": 5, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "statics_seeds": 5, "statics_L": 18.0,
         "statics_rupture_separations": [0.005, 0.007, 0.0085, 0.01, 0.012, 0.014, 0.02],
         "statics_growth": 1.05, "vibration_dts": [5e-4, 2.5e-4, 1e-4, 5e-5],
@@ -683,6 +686,72 @@ def part_fluidization(args, s) -> dict:
     return _finish("fluidization", out, t0, _plot_fluidization)
 
 
+def thesis_up_values(solid_at: float, top: float) -> np.ndarray:
+    """The thesis's up leg (section 4.4, Figs. 4.24-4.25): steps of 2e-4 from the solid up to
+    9e-3, then steps of 1e-3 (its 1.0e-2, 1.1e-2, ...) up to ``top``."""
+    fine = wj.ramp_values(solid_at + 2e-4, 9e-3, 2e-4) if solid_at + 2e-4 <= 9e-3 + 1e-12 \
+        else np.zeros(0)
+    first = max(1e-2, (math.floor(solid_at / 1e-3 + 1e-9) + 1) * 1e-3)
+    coarse = wj.ramp_values(first, top, 1e-3)
+    return np.concatenate([fine, coarse])
+
+
+def part_thesis_ramp(args, s) -> dict:
+    """Claim 4's up leg with the thesis's own protocol: the down ramp's solids (as the
+    fluidization part froze them) stepped up by 2e-4 to 9e-3, then by 1e-3, dwell 1e3 (quick
+    and full alike: the dwell is the protocol), until every seed is fluid."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "thesis_ramp")}
+    stored = _solids(args, s, out, "thesis_ramp", s["thesis_ramp_seeds"])
+    if stored is None:
+        return _finish("thesis_ramp", out, t0, _plot_thesis_ramp)
+    solid_at, solids = stored
+    scene = _box_scene(s["L"])
+    params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0, rupture_separation=0.01,
+                       drive_amplitude=solid_at)
+    dwell = s["thesis_ramp_dwell"]
+    average = box.box_average(s["dt"], dwell / 2)
+    values = thesis_up_values(solid_at, s["thesis_ramp_top"])
+    out.update({"L": s["L"], "solid_at": solid_at, "dwell": dwell, "planned": values,
+                "seeds": s["thesis_ramp_seeds"]})
+
+    def log(k, partial):
+        out["values"] = np.asarray(partial.values[:k + 1])
+        out["fluid"] = np.asarray(partial.fluid[:k + 1])
+        out["delta_vy"] = [a.mean["delta_vy"][..., -1] for a in partial.averages[:k + 1]]
+        out["rupture_rate"] = [a.mean["rupture_rate"][..., -1]
+                               for a in partial.averages[:k + 1]]
+        out["bridges_per_disk"] = [a.mean["bridges_per_disk"][..., -1]
+                                   for a in partial.averages[:k + 1]]
+        _log(f"thesis ramp F0 = {values[k]:.4g}: fluid {out['fluid'][-1]}")
+        _write("thesis_ramp", out)
+
+    up = box.ramp_until(scene, wj.replicate(scene, solids[:s["thesis_ramp_seeds"]]), params,
+                        values, box.steps_for(dwell, s["dt"], average.window), average,
+                        fluid=True, progress=args.progress, on_plateau=log)
+    brackets = box.first_flips(up, to_fluid=True, before=solid_at)
+    out["brackets"] = _brackets(brackets)
+    held = [b for b in brackets if b is not None]
+    if held:
+        out["F_f"] = _combine(held)
+    return _finish("thesis_ramp", out, t0, _plot_thesis_ramp)
+
+
+def _plot_thesis_ramp(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    if "values" in out:
+        v = np.asarray(out["values"], float)
+        d = np.asarray(out["delta_vy"], float).reshape(len(v), -1)
+        for r in range(d.shape[1]):
+            ax.plot(v, np.abs(d[:, r]), "o-", label=f"seed {r}")
+        ax.axvline(THESIS["F_f"], color="k", ls=":", label="thesis F_f")
+        ax.legend(fontsize=8)
+    ax.set(xlabel="F0", ylabel="|Delta v_y| (last window)",
+           title=f"Up leg, thesis protocol (dwell {out.get('dwell', 0):g})")
+    fig.tight_layout()
+    return fig
+
+
 def _box_scene(width: float):
     """The scene of protocols.isochoric_box (Table 4.1), to read stored solids with."""
     return wj.Scene(wj.PeriodicBox(width), repulsion="nonlinear_spring", bridges="minimal",
@@ -1210,7 +1279,7 @@ def summary(args) -> dict:
     out["F_s"], out["F_f"] = loop.get("F_s"), loop.get("F_f")
     out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
     flu = parts["fluidization"] or {}
-    out["F_f_by_protocol"] = _fluidization_protocols(loop, flu)
+    out["F_f_by_protocol"] = _fluidization_protocols(loop, flu, parts["thesis_ramp"] or {})
     if out["F_f"] is None and flu.get("F_f_jump"):
         # the loop's slow up leg never melted the solid: F_f is the jump's (protocol named)
         out["F_f"] = dict(flu["F_f_jump"], protocol=f"jump from the solid frozen at "
@@ -1289,9 +1358,20 @@ def summary(args) -> dict:
     return out
 
 
-def _fluidization_protocols(loop: dict, flu: dict) -> list:
-    """F_f as each protocol found it: the loop's up leg, single jumps, step ramps."""
+def _fluidization_protocols(loop: dict, flu: dict, thesis_ramp: dict) -> list:
+    """F_f as each protocol found it: the loop's up leg, the thesis's up leg, single jumps,
+    step ramps."""
     rows = []
+    if "values" in thesis_ramp:
+        tr = thesis_ramp
+        v = np.asarray(tr["values"], float)
+        row = {"protocol": f"thesis's up leg from the solid at {tr['solid_at']:.3g} (steps 2e-4 "
+                           f"to 9e-3, then 1e-3; dwell {tr['dwell']:g}), {tr['seeds']} seed(s)"
+                           + ("" if "brackets" in tr else f", stopped after {v.size} plateaus"),
+               "F_f": tr.get("F_f")}
+        if row["F_f"] is None:
+            row["solid_up_to"] = float(v.max())
+        rows.append(row)
     if loop.get("up"):
         ff = loop.get("F_f")
         rows.append({"protocol": f"loop up leg, steps {loop['up_step']:g}, dwell "
