@@ -38,7 +38,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--without-stress", action="store_true")
+    ap.add_argument("--force", action="store_true",
+                    help="replace the JSON an earlier run wrote (else the run refuses)")
     args = ap.parse_args(argv)
+    from wetjax.io.results import ResultFiles
+
+    results = ResultFiles(args.force)
+    name = "averaging_cost_without_stress.json" if args.without_stress else "averaging_cost.json"
+    results.check(os.path.join(HERE, name))  # before the measurement, not after it
     import compare
     import jax
     import numpy as np
@@ -93,9 +100,7 @@ def main(argv=None) -> int:
            "ratio_pairs_quartiles": [float(np.percentile(ratios, 25)),
                                      float(np.percentile(ratios, 75))],
            "first_two_chunks_s": compile_s, "chunk_seconds": times}
-    name = "averaging_cost_without_stress.json" if args.without_stress else "averaging_cost.json"
-    with open(os.path.join(HERE, name), "w") as f:
-        json.dump(out, f, indent=1)
+    results.write_json(os.path.join(HERE, name), out)
     print(json.dumps({k: out[k] for k in ("ns_per_disk_step", "ratio_of_medians",
                                           "ratio_of_medians_95ci",
                                           "ratio_pairs_median", "ratio_pairs_quartiles")}))
@@ -103,4 +108,11 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from wetjax.io.results import OutputExistsError
+
+    try:
+        code = main()
+    except OutputExistsError as err:  # one line, before anything was measured
+        print(f"averaging_cost.py: error: {err}", file=sys.stderr)
+        code = 1
+    sys.exit(code)

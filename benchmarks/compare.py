@@ -322,6 +322,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="", help="comma-separated row names to run")
     ap.add_argument("--out", help="JSON file (default: compare.json for N = 506 alone, "
                     "cost_growth.json for --sizes)")
+    ap.add_argument("--force", action="store_true",
+                    help="replace the JSON an earlier run wrote (else the run refuses)")
     args = ap.parse_args(argv)
     if args.case == "wetjax":
         print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
@@ -335,6 +337,13 @@ def main(argv=None) -> int:
         print(json.dumps(case_lammps(args.n, args.steps, args.processes)))
         return 0
 
+    from wetjax.io.results import ResultFiles
+
+    results = ResultFiles(args.force)
+    if args.out is None:
+        args.out = os.path.join(HERE, "compare.json" if args.sizes == "506" else
+                                "cost_growth.json")
+    results.check(args.out)  # before the measurement, not after it
     rows = []
     have_lammps = lammps_bin("lmp") is not None
     if not have_lammps:
@@ -399,11 +408,7 @@ def main(argv=None) -> int:
                                                         if args.sizes != "506" else "")
            + (f" --only {args.only}" if only else ""),
            "date": time.strftime("%Y-%m-%d"), "rows": rows}
-    if args.out is None:
-        args.out = os.path.join(HERE, "compare.json" if args.sizes == "506" else
-                                "cost_growth.json")
-    with open(args.out, "w") as f:
-        json.dump(out, f, indent=1)
+    results.write_json(args.out, out)
     if args.sizes == "506" and not only:
         write_readme(out)
     elif args.sizes != "506":
@@ -457,4 +462,11 @@ def write_readme(out) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from wetjax.io.results import OutputExistsError
+
+    try:
+        code = main()
+    except OutputExistsError as err:  # one line, before anything was measured
+        print(f"compare.py: error: {err}", file=sys.stderr)
+        code = 1
+    sys.exit(code)

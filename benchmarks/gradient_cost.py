@@ -84,10 +84,16 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=250)
     ap.add_argument("--cores", default="0",
                     help="cores to confine both runs to (default: core 0; 'all': XLA's default)")
+    ap.add_argument("--force", action="store_true",
+                    help="replace the JSON an earlier run wrote (else the run refuses)")
     args = ap.parse_args(argv)
     if args.case:
         print(json.dumps(case(args.case, args.steps, args.every, args.cores)))
         return 0
+    from wetjax.io.results import ResultFiles
+
+    results = ResultFiles(args.force)
+    results.check(os.path.join(HERE, "gradient_cost.json"))  # before the measurement
     rows = {}
     for mode in ("forward", "gradient", "run"):
         out = subprocess.run([sys.executable, __file__, "--case", mode, "--steps",
@@ -114,8 +120,7 @@ def main(argv=None) -> int:
               + (f" --cores {args.cores}" if args.cores != "0" else ""),
               "cores": args.cores,
               "time_ratio": ratio, "time_ratio_to_run": ratio_run, **rows}
-    with open(os.path.join(HERE, "gradient_cost.json"), "w") as f:
-        json.dump(result, f, indent=1)
+    results.write_json(os.path.join(HERE, "gradient_cost.json"), result)
     sys.path.insert(0, os.path.dirname(HERE))
     import reporting
 
@@ -137,4 +142,11 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from wetjax.io.results import OutputExistsError
+
+    try:
+        code = main()
+    except OutputExistsError as err:  # one line, before anything was measured
+        print(f"gradient_cost.py: error: {err}", file=sys.stderr)
+        code = 1
+    sys.exit(code)

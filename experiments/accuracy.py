@@ -96,7 +96,7 @@ def fig_1_7(cfg) -> dict:
     ax.set_title(f"Fig. 1.7: N = {cfg['n']} gas, Gear-5 ({cfg['setting']})")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(FIG, "accuracy_fig1_7.png"), dpi=120)
+    reporting.RESULTS.save_figure(fig, os.path.join(FIG, "accuracy_fig1_7.png"), dpi=120)
     plt.close(fig)
     return out
 
@@ -191,7 +191,8 @@ def work_precision(cfg) -> dict:
     axes[0].legend(fontsize=6)
     fig.suptitle(f"Work-precision, N = {cfg['n']} bidisperse gas ({cfg['setting']})")
     fig.tight_layout()
-    fig.savefig(os.path.join(FIG, "accuracy_work_precision.png"), dpi=120)
+    reporting.RESULTS.save_figure(fig, os.path.join(FIG, "accuracy_work_precision.png"),
+                                  dpi=120)
     plt.close(fig)
     return out
 
@@ -302,7 +303,7 @@ def stability_cases(cfg) -> dict:
     for ax in axes:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(FIG, "accuracy_stability.png"), dpi=120)
+    reporting.RESULTS.save_figure(fig, os.path.join(FIG, "accuracy_stability.png"), dpi=120)
     plt.close(fig)
     return out
 
@@ -579,13 +580,15 @@ def write_readme_float32(result) -> None:
                                    title="float32 against float64")
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true")
+    reporting.add_force(ap)
     ap.add_argument("--only", choices=("fig", "work", "stability", "stiffness", "float32",
                                        "readme"),
                     default=None)
     args = ap.parse_args(argv)
+    reporting.RESULTS.force = args.force
     if args.full:
         cfg = {
             "setting": "full",
@@ -618,6 +621,10 @@ def main(argv=None) -> int:
     if args.only == "readme":
         write_readme_accuracy(result)
         return 0
+    figures = {"fig": "accuracy_fig1_7.png", "work": "accuracy_work_precision.png",
+               "stability": "accuracy_stability.png"}
+    reporting.RESULTS.check(path, [os.path.join(FIG, f) for k, f in figures.items()
+                                   if args.only in (None, k)])
     result.update(
         {
             "setting": cfg["setting"],
@@ -640,10 +647,16 @@ def main(argv=None) -> int:
     if args.only in (None, "float32"):
         result["float32"] = float32_study(cfg)
         write_readme_float32(result)
-    with open(path, "w") as f:
-        json.dump(result, f, indent=1, default=float)
+    reporting.RESULTS.write_json(path, result, default=float)
     write_readme_accuracy(result)
     return 0
+
+
+def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except reporting.OutputExistsError as err:
+        return reporting.refused("accuracy.py", err)
 
 
 if __name__ == "__main__":

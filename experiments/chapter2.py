@@ -18,6 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import critical_angles  # noqa: E402
 import pile_thresholds  # noqa: E402
+import reporting  # noqa: E402
 import results_table  # noqa: E402
 import threshold_gradients  # noqa: E402
 import wet_bidisperse  # noqa: E402
@@ -33,12 +34,24 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    reporting.add_force(ap)
     args = ap.parse_args(argv)
-    flag = ["--full"] if args.full else []
-    demo(os.path.join(ROOT, "figures"), quick=not args.full)
+    flag = (["--full"] if args.full else []) + (["--force"] if args.force else [])
+    figures = os.path.join(ROOT, "figures")
+    # every file of every script, checked before the first one computes for an hour
+    reporting.RESULTS.force = args.force
+    try:
+        reporting.RESULTS.check([os.path.join(figures, f"{name}.{ext}") for ext in ("png", "json")
+                                 for name in ("demo_pile", "pile_thresholds", "critical_angles",
+                                              "wet_bidisperse", "threshold_gradients")])
+        demo(figures, quick=not args.full, force=args.force)
+    except reporting.OutputExistsError as err:
+        return reporting.refused("chapter2.py", err)
     for module in (pile_thresholds, critical_angles, wet_bidisperse, threshold_gradients):
         print(f"== {module.__name__} {' '.join(flag)}", flush=True)
-        module.main(flag)
+        code = module.main(flag)
+        if code:
+            return code
     return results_table.main()
 
 

@@ -18,6 +18,13 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
   comes from;
 - ``loop``: the hysteresis loop (Figs. 4.24-4.25): F0 down from a fluid state until solid, then up
   until fluid; F_s, F_f, and a longer dwell at the last fluid and last solid values;
+- ``fluidization``: the down ramp's solids jumped to each F0 and ramped up in steps of several
+  sizes (is F_f the solid's or the protocol's?);
+- ``thesis_ramp``: the thesis's own up leg (steps 2e-4 to 9e-3, then 1e-3, dwell 1e3) from the
+  same solids;
+- ``statics``: claim 8 by gradients, the solids loaded quasi-statically by the cosine drive
+  (threshold, mechanism, implicit d ln F / d ln S_c);
+- ``vibration``: does the integrator heat or cool the undamped solid, at several dt?
 - ``profiles``: L = 40, solid (F0 = 1e-3) and fluid (6.6e-3): profiles along x, eq. 4.6, the
   fluid's momentum balance, viscosity against area fraction, force distributions (Figs. 4.9-4.23);
 - ``sizes``: F_s L at L = 18, 24, 30 (Table 4.3, Fig. 4.28);
@@ -27,6 +34,10 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
 Time step: the guard (``wetjax.stability``) allows dt <= 7.1e-4 for this box (unit force on the
 stiffest contact); the quick and the full setting run dt = 5e-4 and the ``dt`` part repeats the
 threshold at 2.5e-4. The thesis ran 1e-4.
+
+Files: a part refuses to replace a file of an earlier run (its JSON and PNG, the stored solids
+``isochoric_solids_L<L>.npz``) unless ``--force`` is given; ``isochoric.json`` and the README
+table are views regenerated from the parts' files on every run.
 """
 
 from __future__ import annotations
@@ -49,9 +60,11 @@ import wetjax as wj  # noqa: E402
 wj.enable_float64()
 from wetjax import driven_box as box  # noqa: E402
 from wetjax import protocols  # noqa: E402
+from wetjax.io.results import OutputExistsError, ResultFiles  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
+RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "statics", "vibration",
          "profiles", "sizes", "rupture", "phase")
 
@@ -166,16 +179,16 @@ def _command(args, part: str) -> str:
 
 
 def _write(part: str, out: dict, fig=None) -> None:
-    os.makedirs(FIGURES, exist_ok=True)
-    path = os.path.join(FIGURES, f"isochoric_{part}.json")
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=1, default=_jsonable)
-    os.replace(tmp, path)
+    path = RESULTS.write_json(_part_files(part)[0], out, default=_jsonable)
     if fig is not None:
-        fig.savefig(os.path.join(FIGURES, f"isochoric_{part}.png"), dpi=110)
+        RESULTS.save_figure(fig, _part_files(part)[1], dpi=110)
         plt.close(fig)
     _log("wrote", path)
+
+
+def _part_files(part: str) -> tuple[str, str]:
+    return (os.path.join(FIGURES, f"isochoric_{part}.json"),
+            os.path.join(FIGURES, f"isochoric_{part}.png"))
 
 
 def _finish(part: str, out: dict, t0: float, plot) -> dict:
@@ -608,6 +621,7 @@ def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None):
     params, down ramp) or None (written to ``out``) where a seed never froze; the solids go to
     ``isochoric_solids_L<L>.npz`` (a checkpoint) for the statics and vibration parts."""
     width = width or s["L"]
+    RESULTS.check(_solids_path(width))  # before the work, not after it
     scale = s["L"] / width
     prepared = _prepare(s, seeds, width=width)
     scene = prepared[0].scene
@@ -638,7 +652,7 @@ def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None):
                     ("bridges_per_disk", "kinetic_energy", "granular_temperature",
                      "rupture_rate", "delta_vy")}
     # the solids themselves (bridges, stretched ones included), for the statics part
-    wj.checkpoint.save(_solids_path(width), down.state,
+    wj.checkpoint.save(RESULTS.claim(_solids_path(width)), down.state,
                        {"setting": args.setting, "L": out["L"], "solid_at": out["solid_at"]})
     _write(part, out)
     return scene, params, average, dwell, down
@@ -1667,19 +1681,28 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--force", action="store_true",
+                    help="replace the parts' files (JSON, PNG, stored solids) of an earlier run")
     ap.add_argument("--readme", action="store_true",
                     help="write the claims table into README.md (with --summary)")
     args = ap.parse_args(argv)
     args.setting, s = _setting(args)
     FIGURES = args.out
-    if not args.summary:
-        for part in args.parts.split(","):
-            if part not in PARTS:
-                ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
-        for part in args.parts.split(","):
-            _log(f"part {part} ({args.setting})")
-            globals()[f"part_{part}"](args, s)
-    summary(args)
+    RESULTS.force = args.force
+    try:
+        if not args.summary:
+            for part in args.parts.split(","):
+                if part not in PARTS:
+                    ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
+            for part in args.parts.split(","):
+                RESULTS.check(_part_files(part))
+            for part in args.parts.split(","):
+                _log(f"part {part} ({args.setting})")
+                globals()[f"part_{part}"](args, s)
+        summary(args)
+    except OutputExistsError as err:
+        print(f"chapter4.py: error: {err}", file=sys.stderr)
+        return 1
     return 0
 
 

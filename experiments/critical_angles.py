@@ -17,7 +17,6 @@ Writes figures/critical_angles.png and figures/critical_angles.json.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -28,6 +27,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import reporting  # noqa: E402
 
 import wetjax  # noqa: E402
 from wetjax import protocols, yielding  # noqa: E402
@@ -37,15 +37,20 @@ wetjax.enable_float64()
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    reporting.add_force(ap)
     ap.add_argument("--tilt-drag", type=float, default=0.0,
                     help="background drag during the tilt (thesis: 0)")
     ap.add_argument("--seeds", type=int, default=20, help="configurations per size (thesis 20)")
     ap.add_argument("--sizes", default="200,300", help="comma-separated numbers of disks")
     ap.add_argument("--tag", default="", help="suffix of the output files")
     args = ap.parse_args(argv)
+    reporting.RESULTS.force = args.force
+    files = [os.path.join(ROOT, "figures", f"critical_angles{args.tag}.{ext}")
+             for ext in ("png", "json")]
+    reporting.RESULTS.check(files)
     sizes, seeds = tuple(int(n) for n in args.sizes.split(",")), args.seeds
     if args.full:
         times, t_end, tol = (67.0, 133.0, 200.0), 300.0, 0.03
@@ -88,10 +93,16 @@ def main(argv=None) -> int:
     ax.set_title(f"Fig. 2.14, dry bidisperse piles ({out['setting']})")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", f"critical_angles{args.tag}.png"), dpi=120)
-    with open(os.path.join(ROOT, "figures", f"critical_angles{args.tag}.json"), "w") as f:
-        json.dump(out, f, indent=1)
+    reporting.RESULTS.save_figure(fig, files[0], dpi=120)
+    reporting.RESULTS.write_json(files[1], out)
     return 0
+
+
+def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except reporting.OutputExistsError as err:
+        return reporting.refused("critical_angles.py", err)
 
 
 if __name__ == "__main__":

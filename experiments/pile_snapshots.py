@@ -19,7 +19,12 @@ wetjax.enable_float64()
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--force", action="store_true", help="replace the figure of an earlier run")
     args = ap.parse_args()
-    result = demo("figures", quick=not args.full)
+    try:
+        result = demo("figures", quick=not args.full, force=args.force)
+    except wetjax.errors.InvalidInputError as err:
+        print(f"pile_snapshots.py: error: {err}", file=sys.stderr)
+        sys.exit(1)
     print(result["cases"]["wet"]["bridges_between_layers_at_end"])
     sys.exit(0)

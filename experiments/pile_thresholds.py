@@ -68,9 +68,10 @@ CASES = [
 ]
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    reporting.add_force(ap)
     ap.add_argument(
         "--figures",
         default="2.7,2.8,2.9,2.10,2.11,2.12",
@@ -85,11 +86,15 @@ def main(argv=None) -> int:
     ap.add_argument("--replot", action="store_true",
                     help="redraw the figure and README table from the existing JSON")
     args = ap.parse_args(argv)
+    reporting.RESULTS.force = args.force
     if args.replot:
         out = json.load(open(os.path.join(ROOT, "figures", "pile_thresholds.json")))
+        reporting.RESULTS.regenerate(os.path.join(ROOT, "figures", "pile_thresholds.png"))
         plot(out)
         write_readme(out)
         return 0
+    reporting.RESULTS.check([os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.{ext}")
+                             for ext in ("png", "json")])
     wanted = set(args.figures.split(","))
     tol = 0.01 if args.full else 0.02
     t_end = 20.0 if args.full else 8.0
@@ -171,8 +176,8 @@ def main(argv=None) -> int:
                 flush=True,
             )
     plot(out, args.tag)
-    with open(os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.json"), "w") as f:
-        json.dump(out, f, indent=1)
+    reporting.RESULTS.write_json(os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.json"),
+                                 out)
     if not args.tag:
         write_readme(out)
     return 0
@@ -202,7 +207,8 @@ def plot(out, tag: str = "") -> None:
     fig.suptitle(f"Yield thresholds of regular wet piles vs eq. 2.7 ({out['setting']})",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", f"pile_thresholds{tag}.png"), dpi=120)
+    reporting.RESULTS.save_figure(fig, os.path.join(ROOT, "figures", f"pile_thresholds{tag}.png"),
+                                  dpi=120)
     plt.close(fig)
 
 
@@ -235,6 +241,13 @@ def write_readme(out) -> None:
         )
     reporting.replace_readme_block("pile-results", "\n".join(lines),
                                    title="Wet pile thresholds (chapter 2)")
+
+
+def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except reporting.OutputExistsError as err:
+        return reporting.refused("pile_thresholds.py", err)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import reporting  # noqa: E402
 
 import wetjax as wj  # noqa: E402
 
@@ -171,15 +172,20 @@ def quasistatic_bidisperse(full: bool) -> dict:
     return row
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    reporting.add_force(ap)
     ap.add_argument("--replot", action="store_true", help="redraw from the existing JSON")
     args = ap.parse_args(argv)
+    reporting.RESULTS.force = args.force
+    files = [os.path.join(ROOT, "figures", f"threshold_gradients.{ext}") for ext in ("png", "json")]
     if args.replot:
-        with open(os.path.join(ROOT, "figures", "threshold_gradients.json")) as f:
+        reporting.RESULTS.regenerate(files[0])
+        with open(files[1]) as f:
             plot(json.load(f))
         return 0
+    reporting.RESULTS.check(files)
     t_end = 8.0 if args.full else 5.0
     out = {"setting": "full" if args.full else "quick", "t_end": t_end,
            "rupture_separation": RUPTURE, "finite_difference_step": STEP,
@@ -188,8 +194,7 @@ def main(argv=None) -> int:
            + (" --full" if args.full else ""),
            "cases": [dynamic_regular(args.full, t_end), quasistatic_bidisperse(args.full)]}
     plot(out)
-    with open(os.path.join(ROOT, "figures", "threshold_gradients.json"), "w") as f:
-        json.dump(out, f, indent=1)
+    reporting.RESULTS.write_json(files[1], out)
     return 0
 
 
@@ -239,8 +244,16 @@ def plot(out) -> None:
     fig.suptitle(f"dg_c/dS_c: implicit gradients vs finite differences ({out['setting']})",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", "threshold_gradients.png"), dpi=120)
+    reporting.RESULTS.save_figure(fig, os.path.join(ROOT, "figures", "threshold_gradients.png"),
+                                  dpi=120)
     plt.close(fig)
+
+
+def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except reporting.OutputExistsError as err:
+        return reporting.refused("threshold_gradients.py", err)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import reporting  # noqa: E402
 
 import wetjax as wj  # noqa: E402
 
@@ -42,20 +43,25 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE_SEPARATIONS = (0.01, 0.1)
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    reporting.add_force(ap)
     ap.add_argument("--replot", action="store_true",
                     help="recompute the fits and redraw from figures/wet_bidisperse.json")
     args = ap.parse_args(argv)
+    reporting.RESULTS.force = args.force
+    files = [os.path.join(ROOT, "figures", f"wet_bidisperse.{ext}") for ext in ("png", "json")]
     if args.replot:
-        path = os.path.join(ROOT, "figures", "wet_bidisperse.json")
-        out = json.load(open(path))
+        # the figure is a view of the JSON; the JSON's fits are replaced only when told to
+        reporting.RESULTS.regenerate(files[0])
+        reporting.RESULTS.check(files[1])
+        out = json.load(open(files[1]))
         summarize(out)
         plot(out)
-        with open(path, "w") as f:
-            json.dump(out, f, indent=1)
+        reporting.RESULTS.write_json(files[1], out)
         return 0
+    reporting.RESULTS.check(files)
     if args.full:
         n, seeds, times, offsets_deg = 200, 9, (67.0, 133.0, 200.0), (2, 4, 8, 16, 32, 60)
         t_tilt, t_end, tol_angle, tol_g = 300.0, 100.0, 0.03, 0.02
@@ -117,8 +123,7 @@ def main(argv=None) -> int:
         out[f"search_seconds_{sc:g}"] = seconds
     summarize(out)
     plot(out)
-    with open(os.path.join(ROOT, "figures", "wet_bidisperse.json"), "w") as f:
-        json.dump(out, f, indent=1)
+    reporting.RESULTS.write_json(files[1], out)
     return 0
 
 
@@ -178,8 +183,16 @@ def plot(out) -> None:
     fig.suptitle(f"Fig. 2.15, wet bidisperse piles, N = {out['n']} ({out['setting']})",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(os.path.join(ROOT, "figures", "wet_bidisperse.png"), dpi=120)
+    reporting.RESULTS.save_figure(fig, os.path.join(ROOT, "figures", "wet_bidisperse.png"),
+                                  dpi=120)
     plt.close(fig)
+
+
+def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except reporting.OutputExistsError as err:
+        return reporting.refused("wet_bidisperse.py", err)
 
 
 if __name__ == "__main__":

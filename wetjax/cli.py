@@ -9,7 +9,6 @@ run something, so ``--help``, ``--version`` and ``examples`` answer at once.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -36,17 +35,22 @@ def _engine():
     jax.config.update("jax_enable_x64", True)
 
 
-def demo(out_dir: str = "figures", quick: bool = True) -> dict:
+def demo(out_dir: str = "demo", quick: bool = True, force: bool = False) -> dict:
     """Run the built-in default scene (:mod:`wetjax.studies.demo`), draw its snapshots into
-    ``out_dir/demo_pile.png`` and write what it measured to ``out_dir/demo_pile.json``."""
+    ``out_dir/demo_pile.png`` and write what it measured to ``out_dir/demo_pile.json``. Files
+    of an earlier run there are replaced only with ``force`` (checked before the run)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .io import render
+    from .io.results import ResultFiles
     from .studies.demo import SNAPSHOTS, run_demo
 
+    files = ResultFiles(force)
+    png, js = (os.path.join(out_dir, f"demo_pile.{ext}") for ext in ("png", "json"))
+    files.check(png, js)
     _engine()
     results, cases = run_demo(quick)
     fig, axes = plt.subplots(2, SNAPSHOTS, figsize=(3.2 * SNAPSHOTS, 5.0))
@@ -57,11 +61,9 @@ def demo(out_dir: str = "figures", quick: bool = True) -> dict:
     fig.suptitle("Three-layer isostatic pile at 80 deg, g = 1: dry (top) moves as a whole, "
                  "wet (bottom) fails at the floor bridges")
     fig.tight_layout()
-    os.makedirs(out_dir, exist_ok=True)
-    fig.savefig(os.path.join(out_dir, "demo_pile.png"), dpi=110)
+    files.save_figure(fig, png, dpi=110)
     plt.close(fig)
-    with open(os.path.join(out_dir, "demo_pile.json"), "w") as f:
-        json.dump(results, f, indent=2)
+    files.write_json(js, results, indent=2)
     return results
 
 
@@ -232,7 +234,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="show the Python traceback of an error instead of one line")
     p_demo = sub.add_parser("demo", help="run the built-in default scene and write a figure",
                             parents=[common])
-    p_demo.add_argument("--out", default="figures", help="output folder (default figures/)")
+    p_demo.add_argument("--out", default="demo", help="output folder (default demo/)")
+    p_demo.add_argument("--force", action="store_true",
+                        help="replace demo_pile.png and .json of an earlier run in --out")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
     cores_help = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
                   "runtime is faster on one core than spread over two, see "
@@ -321,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _one_line(err: BaseException) -> str:
     """What went wrong, in one line: the message, and the file for OS errors."""
-    if isinstance(err, OSError):
+    if isinstance(err, OSError) and not isinstance(err, WetjaxError):
         where = f" {err.filename}" if err.filename else ""
         return f"{err.strerror or type(err).__name__}:{where}"
     text = " ".join(str(err).split())
@@ -338,7 +342,7 @@ def _exit_code(err: BaseException) -> int:
 
 
 def _demo(args) -> int:
-    res = demo(args.out, quick=not args.full)
+    res = demo(args.out, quick=not args.full, force=args.force)
     dry, wet = res["cases"]["dry"], res["cases"]["wet"]
     for name, case in (("dry", dry), ("wet", wet)):
         print(f"{name} pile, mean downhill displacement per layer:",
