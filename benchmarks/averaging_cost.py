@@ -38,14 +38,16 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--without-stress", action="store_true")
+    ap.add_argument("--core", type=int, default=0, help="the one core to run on (default 0)")
     ap.add_argument("--force", action="store_true",
                     help="replace the JSON an earlier run wrote (else the run refuses)")
     args = ap.parse_args(argv)
     from wetjax.io.results import ResultFiles
 
     results = ResultFiles(args.force)
-    name = "averaging_cost_without_stress.json" if args.without_stress else "averaging_cost.json"
-    results.check(os.path.join(HERE, name))  # before the measurement, not after it
+    target = os.path.join(HERE, "averaging_cost_without_stress.json" if args.without_stress
+                          else "averaging_cost.json")
+    results.check(target)  # before the measurement, not after it
     import compare
     import jax
     import numpy as np
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
     wj.enable_float64()
     import wetjax.sim.runner  # noqa: F401  -- load the engine before timing
 
-    wj.cores.use_cores([0])
+    wj.cores.use_cores([args.core])
     n, steps = 506, args.steps
     pos, radius, species, box = compare.read_data(compare.prepare_data(n))
     vel = compare.gaussian_velocities(radius, 1.0, seed=0)
@@ -89,7 +91,9 @@ def main(argv=None) -> int:
     med = {k: float(np.median(v)) for k, v in times.items()}
     ratios = [a / p for a, p in zip(times["averaged"], times["plain"], strict=True)]
     out = {"command": "python benchmarks/averaging_cost.py" + (
-               " --without-stress" if args.without_stress else ""),
+               " --without-stress" if args.without_stress else "") + (
+               f" --repeats {args.repeats}" if args.repeats != 15 else "") + (
+               f" --core {args.core}" if args.core else ""),
            "date": time.strftime("%Y-%m-%d"),
            "machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} CPU",
            "n": n, "steps_per_chunk": steps, "repeats": args.repeats,
@@ -100,7 +104,7 @@ def main(argv=None) -> int:
            "ratio_pairs_quartiles": [float(np.percentile(ratios, 25)),
                                      float(np.percentile(ratios, 75))],
            "first_two_chunks_s": compile_s, "chunk_seconds": times}
-    results.write_json(os.path.join(HERE, name), out)
+    results.write_json(target, out)
     print(json.dumps({k: out[k] for k in ("ns_per_disk_step", "ratio_of_medians",
                                           "ratio_of_medians_95ci",
                                           "ratio_pairs_median", "ratio_pairs_quartiles")}))

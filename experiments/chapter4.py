@@ -806,18 +806,29 @@ def part_statics(args, s) -> dict:
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, "statics")}
     L = s["statics_L"]
-    stored = _solids(args, s, out, "statics", s["statics_seeds"], L)
+    earlier = _resumable("statics", args, L) if args.resume else None
+    stored = _solids(args, s, out if earlier is None else {}, "statics", s["statics_seeds"], L)
     if stored is None:
         return _finish("statics", out, t0, _plot_statics)
     solid_at, solids = stored
+    if earlier is not None:
+        if abs(earlier.get("solid_at", -1) - solid_at) > 1e-12:
+            raise OutputExistsError(f"{_part_files('statics')[0]} is of other solids (frozen at "
+                                    f"{earlier.get('solid_at')}, stored ones at {solid_at}): "
+                                    "--force to start again")
+        out = earlier
     scene = _box_scene(L)
     params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0)
     scs = np.asarray(s["statics_rupture_separations"], float)
     # S_c = 0.01 (the thesis's, where xi_gradient is read) first: a stopped run keeps it
     order = sorted(range(scs.size), key=lambda k: (abs(scs[k] - 0.01) > 1e-12, k))
-    out.update({"L": L, "solid_at": solid_at, "rupture_separations": scs, "points": []})
+    done = {(p["seed"], p["rupture_separation"]) for p in out.get("points", [])}
+    out.update({"L": L, "solid_at": solid_at, "rupture_separations": scs,
+                "points": out.get("points", [])})
     for r, solid in enumerate(solids[:s["statics_seeds"]]):
         for k in order:
+            if (r, float(scs[k])) in done:
+                continue  # kept from the run this one resumes
             t1 = time.time()
             point = {"seed": r, "rupture_separation": float(scs[k])}
             try:
@@ -837,6 +848,24 @@ def part_statics(args, s) -> dict:
             _write("statics", out)
     _statics_summary(out)
     return _finish("statics", out, t0, _plot_statics)
+
+
+RESUMABLE = ("statics",)
+
+
+def _resumable(part: str, args, width: float) -> dict | None:
+    """The JSON of a stopped run of ``part`` at this setting and box size, to continue (its
+    files become this run's); None when there is none."""
+    path = _part_files(part)[0]
+    if not os.path.exists(path):
+        return None
+    earlier = json.load(open(path))
+    if earlier.get("setting") != args.setting or float(earlier.get("L", -1)) != width:
+        raise OutputExistsError(f"{path} is of another run (setting {earlier.get('setting')}, "
+                                f"L = {earlier.get('L')}): --force to start again")
+    RESULTS.regenerate(_part_files(part))
+    _log(f"resuming {part}: {len(earlier.get('points', []))} points kept")
+    return earlier
 
 
 def _statics_summary(out: dict) -> None:
@@ -1681,6 +1710,8 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue a stopped part (statics) from its JSON, keeping its points")
     ap.add_argument("--force", action="store_true",
                     help="replace the parts' files (JSON, PNG, stored solids) of an earlier run")
     ap.add_argument("--readme", action="store_true",
@@ -1695,7 +1726,10 @@ def main(argv=None) -> int:
                 if part not in PARTS:
                     ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
             for part in args.parts.split(","):
-                RESULTS.check(_part_files(part))
+                if args.resume and part not in RESUMABLE:
+                    ap.error(f"--resume: part {part} cannot resume (only {', '.join(RESUMABLE)})")
+                if not (args.resume and part in RESUMABLE):
+                    RESULTS.check(_part_files(part))
             for part in args.parts.split(","):
                 _log(f"part {part} ({args.setting})")
                 globals()[f"part_{part}"](args, s)

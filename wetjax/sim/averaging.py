@@ -156,9 +156,12 @@ class Sample:
     """One sample of a state: the pieces quantities share, each computed once per sample when
     first asked for (trace time: a quantity nobody asks for compiles nothing)."""
 
-    def __init__(self, scene: Scene, state, params, bins: Bins, previous: Clock):
+    def __init__(self, scene: Scene, state, params, bins: Bins, previous: Clock,
+                 binned_stress: bool = False):
         self.scene, self.state, self.params, self.bins = scene, state, params, bins
         self.previous = previous
+        # the static stress rides in the moments' one scatter when a profile needs it
+        self.binned_stress = binned_stress
         self._cache: dict[str, Any] = {}
         self.dtype = state.derivatives.dtype
 
@@ -313,23 +316,30 @@ def _per_disk_moments(s):
 
 def _split_moments(columns):
     lead = columns.shape[:-1]
-    return {"m": columns[..., 0], "n": columns[..., 1], "mv": columns[..., 2:4],
-            "mvv": columns[..., 4:8].reshape(lead + (2, 2)), "area": columns[..., 8:11]}
+    out = {"m": columns[..., 0], "n": columns[..., 1], "mv": columns[..., 2:4],
+           "mvv": columns[..., 4:8].reshape(lead + (2, 2)), "area": columns[..., 8:11]}
+    if columns.shape[-1] > 11:
+        out["static"] = columns[..., 11:15].reshape(lead + (2, 2))
+    return out
 
 
 def _moments(s, binned: bool):
     """Sums of m, n, m v, m v v^T and the area by species, per bin (one scatter for all
-    profiles of a sample) or over the box."""
+    profiles of a sample, the static stress included when a profile needs it) or over the
+    box."""
     key = "binned_moments" if binned else "moments"
     def make():
         columns = _per_disk_moments(s)
+        if binned and s.binned_stress:
+            columns = jnp.concatenate(
+                [columns, s.static_stress_per_disk.reshape(-1, 4).astype(columns.dtype)], -1)
         return _split_moments(s.binned(columns) if binned else jnp.sum(columns, axis=0))
     return s._cached(key, make)
 
 
 def _flow_moments(s, binned: bool):
     """The moments the mean-flow-relative quantities need (m, n, m v, m v v^T)."""
-    return {k: v for k, v in _moments(s, binned).items() if k != "area"}
+    return {k: v for k, v in _moments(s, binned).items() if k not in ("area", "static")}
 
 
 def _temperature(m, c):
@@ -469,8 +479,7 @@ QUANTITIES: dict[str, Quantity] = {
         "profile", lambda s: s.binned(s.mobile * _rupture_increments(s)) / s.interval,
         lambda s: s.binned(s.mobile), wet_only=True),
     "profile_stress": Quantity("profile", lambda s: {**_flow_moments(s, True),
-                                                     "static": s.binned(
-                                                         s.static_stress_per_disk)},
+                                                     "static": _moments(s, True)["static"]},
                                lambda m, c: _stress_profile(m, {**c, "area": c["bin_area"]})),
     "profile_shear_rate": Quantity("profile", lambda s: {"mv": _moments(s, True)["mv"],
                                                          "m": _moments(s, True)["m"]},
@@ -727,7 +736,8 @@ class Average:
 
 def sample_raw(scene: Scene, average: Average, state, params, previous: Clock) -> dict:
     """The raw arrays of one sample: {name: {part: array}} (on the device)."""
-    s = Sample(scene, state, params, average.bins, previous)
+    s = Sample(scene, state, params, average.bins, previous,
+               binned_stress="profile_stress" in average.quantities)
     out = {name: QUANTITIES[name].raw(s) for name in average.quantities}
     for h in average.histograms:
         out[h.name] = _histogram_raw(h, s)
