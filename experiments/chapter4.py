@@ -65,8 +65,8 @@ from wetjax.io.results import OutputExistsError, ResultFiles  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
-PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "statics", "vibration",
-         "profiles", "sizes", "rupture", "phase")
+PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt", "statics",
+         "vibration", "profiles", "sizes", "rupture", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -93,6 +93,7 @@ SETTINGS = {
         "jump_dwell": 250.0, "step_sizes": [1e-3, 3e-3], "step_plateaus": 12,
         "step_seeds": 1,
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
+        "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [1e-4], "jump_dt_dwell": 1000.0,
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
         "statics_L": 12.0,
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
@@ -118,6 +119,7 @@ SETTINGS = {
         "fluidization_seeds": 1, "jumps": [1e-3, 0.2], "jump_dwell": 10.0,
         "step_sizes": [0.1], "step_plateaus": 2, "step_seeds": 1,
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 10.0, "thesis_ramp_top": 3e-2,
+        "jump_dt_amplitudes": [0.2], "jump_dt_dts": [2.5e-4], "jump_dt_dwell": 5.0,
         "statics_seeds": 1, "statics_rupture_separations": [0.01], "statics_growth": 1.5,
         "statics_L": 8.0,
         "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
@@ -147,6 +149,8 @@ SETTINGS = {
                   3e-2], "jump_dwell": 1000.0, "step_sizes": [2e-4, 5e-4, 1e-3, 3e-3],
         "step_plateaus": 60, "step_seeds": 3,
         "thesis_ramp_seeds": 5, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
+        "jump_dt_amplitudes": [1.3e-2, 1.5e-2], "jump_dt_dts": [2.5e-4, 1e-4],
+        "jump_dt_dwell": 1000.0,
         "statics_seeds": 5, "statics_L": 18.0,
         "statics_rupture_separations": [0.005, 0.007, 0.0085, 0.01, 0.012, 0.014, 0.02],
         "statics_growth": 1.05, "vibration_dts": [5e-4, 2.5e-4, 1e-4, 5e-5],
@@ -766,6 +770,51 @@ def _plot_thesis_ramp(out) -> plt.Figure:
     return fig
 
 
+def part_jump_dt(args, s) -> dict:
+    """Is the solid's strength the time step's? The stored solids (frozen at dt = s["dt"])
+    jumped to the thesis's melting load at its own dt (1e-4) and others, dwell 1e3: a solid that
+    holds at every dt rules the time step out as the cause of a higher F_f."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "jump_dt")}
+    stored = _solids(args, s, out, "jump_dt", s["fluidization_seeds"])
+    if stored is None:
+        return _finish("jump_dt", out, t0, _plot_jump_dt)
+    solid_at, solids = stored
+    scene = _box_scene(s["L"])
+    params = wj.Params(stiffness=1e3, capillary_force=1.0, rupture_separation=0.01)
+    state = wj.replicate(scene, solids)
+    dwell = s["jump_dt_dwell"]
+    out.update({"L": s["L"], "solid_at": solid_at, "frozen_dt": s["dt"], "dwell": dwell,
+                "amplitudes": s["jump_dt_amplitudes"], "runs": []})
+    for dt in s["jump_dt_dts"]:
+        average = box.box_average(dt, dwell / 2)
+        t1 = time.time()
+        res = box.jump_test(scene, state, params.replace(dt=dt), s["jump_dt_amplitudes"],
+                            box.steps_for(dwell, dt, average.window), average,
+                            progress=args.progress)
+        out["runs"].append({"dt": dt, "fluid": res.fluid, "delta_vy": res.delta_vy,
+                            "ruptures_per_disk": res.ruptures, "wall_s": time.time() - t1})
+        _log(f"jump at dt = {dt:g}: fluid {res.fluid.tolist()}, ruptures per disk "
+             f"{np.round(res.ruptures, 3).tolist()}")
+        _write("jump_dt", out)
+    return _finish("jump_dt", out, t0, _plot_jump_dt)
+
+
+def _plot_jump_dt(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    for run in out.get("runs", []):
+        r = np.asarray(run["ruptures_per_disk"], float)
+        for i, amp in enumerate(out["amplitudes"]):
+            ax.plot([run["dt"]] * r.shape[0], r[:, i], "o", label=f"F0 = {amp:g}, dt {run['dt']:g}")
+    ax.set(xscale="log", xlabel="dt", ylabel="ruptures per disk in the dwell",
+           title=f"Jumps from the solid at {out.get('solid_at', 0):.3g}, dwell "
+                 f"{out.get('dwell', 0):g}")
+    if out.get("runs"):
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def _box_scene(width: float):
     """The scene of protocols.isochoric_box (Table 4.1), to read stored solids with."""
     return wj.Scene(wj.PeriodicBox(width), repulsion="nonlinear_spring", bridges="minimal",
@@ -1323,6 +1372,16 @@ def summary(args) -> dict:
     out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
     flu = parts["fluidization"] or {}
     out["F_f_by_protocol"] = _fluidization_protocols(loop, flu, parts["thesis_ramp"] or {})
+    jd = parts["jump_dt"] or {}
+    if jd.get("runs"):
+        # the time-step check of F_f: per dt, how many solids each jump melted
+        out["F_f_dt_check"] = {
+            "solid_at": jd["solid_at"], "frozen_dt": jd["frozen_dt"], "dwell": jd["dwell"],
+            "runs": [{"dt": r["dt"], "amplitudes": jd["amplitudes"],
+                      "melted": np.asarray(r["fluid"], bool).sum(axis=0).tolist(),
+                      "seeds": len(r["fluid"]),
+                      "ruptures_per_disk": np.asarray(r["ruptures_per_disk"]).tolist()}
+                     for r in jd["runs"]]}
     if out["F_f"] is None and flu.get("F_f_jump"):
         # the loop's slow up leg never melted the solid: F_f is the jump's (protocol named)
         out["F_f"] = dict(flu["F_f_jump"], protocol=f"jump from the solid frozen at "
@@ -1440,6 +1499,16 @@ def _fluidization_protocols(loop: dict, flu: dict, thesis_ramp: dict) -> list:
                 row["F_f"], row["solid_up_to"] = None, float(v[-1, r])
             rows.append(row)
     return rows
+
+
+def _dt_check_text(out: dict) -> str:
+    check = out.get("F_f_dt_check")
+    if not check:
+        return ""
+    bits = [f"{m}/{r['seeds']} melted at F0 = {a:g}, dt = {r['dt']:g}"
+            for r in check["runs"] for a, m in zip(r["amplitudes"], r["melted"], strict=True)]
+    return (f"; time step: solids frozen at dt = {check['frozen_dt']:g} jumped for "
+            f"{check['dwell']:g}: " + ", ".join(bits))
 
 
 def _pm(v, e, digits=3) -> str:
@@ -1612,8 +1681,8 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     "F_f = (1.25 +- 0.05)e-2 (steps 2e-4, then 1e-3, dwell 1e3) | "
                     + "; ".join(show(p) for p in protos)
                     + " | the bigger the load step, the lower F_f: F_f is not a property of "
-                    "the solid alone (see docs/design.md) | "
-                    f"{cmd('fluidization')} |")
+                    "the solid alone (see docs/design.md)" + _dt_check_text(out)
+                    + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')} |")
     prof = parts.get("profiles")
     if prof:
         c = prof["checks"]["replicas"]
