@@ -1,6 +1,8 @@
 # ruff: noqa: E501, E402, I001
 """Writes experiments/explore.ipynb (the notebook is generated so that its code stays reviewable:
-``python experiments/make_explore_notebook.py``)."""
+``python experiments/make_explore_notebook.py``), then executes it and stores it with its
+outputs (``--no-execute``: the cells only). Figures use Jupyter's own inline backend, so they
+show in a notebook; nothing here selects a backend."""
 import nbformat as nbf
 nb = nbf.v4.new_notebook()
 md, code = nbf.v4.new_markdown_cell, nbf.v4.new_code_cell
@@ -13,16 +15,13 @@ raise `LAYERS` and `T_HOLD` for real work. Units: length = mean disk diameter, f
 (thesis section 1.2.4)."""),
 code("""import math
 
-import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import Image, display
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from IPython.display import Image, display  # noqa: E402
-
-import wetjax as wj  # noqa: E402
-from wetjax import configurations as scenes  # noqa: E402
-from wetjax import render, theory, yielding  # noqa: E402
+import wetjax as wj
+from wetjax import configurations as scenes
+from wetjax import render, theory, yielding
 
 wj.enable_float64()  # float64 scenes (the default) need JAX's 64-bit mode
 
@@ -75,4 +74,10 @@ display(Image(filename="explore.gif"))"""),
 ]
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 import os
-nbf.write(nb, os.path.join(os.path.dirname(os.path.abspath(__file__)), "explore.ipynb"))
+import sys
+here = os.path.dirname(os.path.abspath(__file__))
+if "--no-execute" not in sys.argv:
+    from nbclient import NotebookClient
+    NotebookClient(nb, timeout=900, kernel_name="python3",
+                   resources={"metadata": {"path": here}}).execute()
+nbf.write(nb, os.path.join(here, "explore.ipynb"))

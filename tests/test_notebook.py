@@ -12,7 +12,16 @@ def test_explore_notebook_executes(tmp_path):
     nb = nbformat.read(os.path.join(ROOT, "experiments", "explore.ipynb"), as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
-    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
-                   for o in c.get("outputs", []))
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    text = "".join(o.get("text", "") for o in outputs)
     assert "g_c =" in text and "yielded=True" in text and "yielded=False" in text
     assert (tmp_path / "explore.gif").exists()
+    # the figures are shown inline (Jupyter's non-interactive inline backend), not swallowed
+    assert sum("image/png" in o.get("data", {}) for o in outputs) >= 2
+
+
+def test_explore_notebook_is_stored_with_its_outputs():
+    nb = nbformat.read(os.path.join(ROOT, "experiments", "explore.ipynb"), as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.get("execution_count") for c in code)
+    assert sum("image/png" in o.get("data", {}) for c in code for o in c.get("outputs", [])) >= 2
