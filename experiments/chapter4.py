@@ -1579,6 +1579,17 @@ def _statics_text(stat: dict | None) -> str:
                if stat.get("xi_secant") is not None else ""))
 
 
+def _statics_verdict(stat: dict | None) -> str:
+    """What the gradient route says, from its mechanisms: folds do not depend on S_c at all."""
+    if not stat or not stat.get("xi_gradient"):
+        return ""
+    mechanisms = stat["xi_gradient"]["mechanisms"]
+    if all(m == "fold" for m in mechanisms):
+        return ("; gradients: every quasi-static threshold at S_c = 0.01 is a fold (no S_c "
+                "dependence), so the sweep's xi is not a static strength of the frozen solid")
+    return f"; gradients: mechanisms {', '.join(mechanisms)}"
+
+
 def readme_rows(out: dict, parts: dict) -> list[str]:
     """One row per claim of the issue, from the parts' JSON (missing parts say so)."""
     rows = []
@@ -1746,7 +1757,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                        "values, one batched ramp)" if xi else "fewer than 3 brackets")
                     + _statics_text(parts.get("statics"))
                     + " | " + (_verdict(xi["exponent"], xi["exponent_error"], 0.74, 0.03)
-                               if xi else "-") + f" | {cmd('rupture')} |")
+                               if xi else "-") + _statics_verdict(parts.get("statics"))
+                    + f" | {cmd('rupture')}" + (f", {cmd('statics')}" if parts.get("statics")
+                                                else "") + " |")
     fsl = out.get("FsL_by_L") or []
     if fsl:
         rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
