@@ -65,8 +65,8 @@ from wetjax.io.results import OutputExistsError, ResultFiles  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
-PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt", "statics",
-         "vibration", "profiles", "sizes", "rupture", "phase")
+PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
+         "freeze_dwell", "statics", "vibration", "profiles", "sizes", "rupture", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -94,6 +94,8 @@ SETTINGS = {
         "step_seeds": 1,
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [1e-4], "jump_dt_dwell": 1000.0,
+        "freeze_dwell": 1000.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
+        "freeze_dwell_jump_dwell": 1000.0,
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
         "statics_L": 12.0,
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
@@ -120,6 +122,8 @@ SETTINGS = {
         "step_sizes": [0.1], "step_plateaus": 2, "step_seeds": 1,
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 10.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [0.2], "jump_dt_dts": [2.5e-4], "jump_dt_dwell": 5.0,
+        "freeze_dwell": 20.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [0.2],
+        "freeze_dwell_jump_dwell": 5.0,
         "statics_seeds": 1, "statics_rupture_separations": [0.01], "statics_growth": 1.5,
         "statics_L": 8.0,
         "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
@@ -151,6 +155,8 @@ SETTINGS = {
         "thesis_ramp_seeds": 5, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [1.3e-2, 1.5e-2], "jump_dt_dts": [2.5e-4, 1e-4],
         "jump_dt_dwell": 1000.0,
+        "freeze_dwell": 3000.0, "freeze_dwell_seeds": 3, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
+        "freeze_dwell_jump_dwell": 1000.0,
         "statics_seeds": 5, "statics_L": 18.0,
         "statics_rupture_separations": [0.005, 0.007, 0.0085, 0.01, 0.012, 0.014, 0.02],
         "statics_growth": 1.05, "vibration_dts": [5e-4, 2.5e-4, 1e-4, 5e-5],
@@ -615,17 +621,20 @@ def _plot_loop(out) -> plt.Figure:
 
 
 # ---------------------------------------------------------------------------------------------
-def _solids_path(width: float) -> str:
-    return os.path.join(FIGURES, f"isochoric_solids_L{width:g}.npz")
+def _solids_path(width: float, tag: str = "") -> str:
+    return os.path.join(FIGURES, f"isochoric_solids_L{width:g}{tag}.npz")
 
 
-def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None):
+def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None,
+            dwell: float | None = None, tag: str = ""):
     """The loop's way into the solid: prepare, fluidize, step F0 down (loop steps and dwell,
     loads scaled by L_loop / L, since F ~ 1/L) until every seed is solid. Returns (scene,
     params, down ramp) or None (written to ``out``) where a seed never froze; the solids go to
-    ``isochoric_solids_L<L>.npz`` (a checkpoint) for the statics and vibration parts."""
+    ``isochoric_solids_L<L><tag>.npz`` (a checkpoint) for the statics and vibration parts.
+    ``dwell``: the plateaus' length (default the loop's)."""
     width = width or s["L"]
-    RESULTS.check(_solids_path(width))  # before the work, not after it
+    dwell_time = dwell or s["loop_dwell"]
+    RESULTS.check(_solids_path(width, tag))  # before the work, not after it
     scale = s["L"] / width
     prepared = _prepare(s, seeds, width=width)
     scene = prepared[0].scene
@@ -633,10 +642,10 @@ def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None):
     state = wj.replicate(scene, [p.state for p in prepared])
     state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"] * scale),
                    box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
-    average = box.box_average(s["dt"], s["loop_dwell"] / 2,
+    average = box.box_average(s["dt"], dwell_time / 2,
                               quantities=box.SCALARS + ("granular_temperature",))
-    dwell = box.steps_for(s["loop_dwell"], s["dt"], average.window)
-    out.update({**_base(s, prepared[0]), "dwell": s["loop_dwell"],
+    dwell = box.steps_for(dwell_time, s["dt"], average.window)
+    out.update({**_base(s, prepared[0]), "dwell": dwell_time,
                 "down_step": s["loop_down_step"], "seeds": len(seeds)})
 
     def log(k, partial):
@@ -654,9 +663,9 @@ def _freeze(args, s, seeds, out: dict, part: str, width: float | None = None):
     out["solidify"] = _brackets(box.first_flips(down, to_fluid=False))
     out["solid"] = {k: np.asarray(last.mean[k])[..., -1] for k in
                     ("bridges_per_disk", "kinetic_energy", "granular_temperature",
-                     "rupture_rate", "delta_vy")}
+                     "rupture_rate", "delta_vy", "stretched_bridge_fraction")}
     # the solids themselves (bridges, stretched ones included), for the statics part
-    wj.checkpoint.save(RESULTS.claim(_solids_path(width)), down.state,
+    wj.checkpoint.save(RESULTS.claim(_solids_path(width, tag)), down.state,
                        {"setting": args.setting, "L": out["L"], "solid_at": out["solid_at"]})
     _write(part, out)
     return scene, params, average, dwell, down
@@ -811,6 +820,45 @@ def _plot_jump_dt(out) -> plt.Figure:
                  f"{out.get('dwell', 0):g}")
     if out.get("runs"):
         ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def part_freeze_dwell(args, s) -> dict:
+    """Does the way into the solid set its strength? The loop's down ramp with a longer dwell
+    (the thesis's 1e3), then jumps of those solids to the thesis's melting load: their
+    temperature, stretched-bridge fraction and outcome against the solids of the loop's dwell
+    (``--parts fluidization``)."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "freeze_dwell")}
+    d = s["freeze_dwell"]
+    frozen = _freeze(args, s, range(s["freeze_dwell_seeds"]), out, "freeze_dwell", dwell=d,
+                     tag=f"_dwell{d:g}")
+    if frozen is None:
+        return _finish("freeze_dwell", out, t0, _plot_freeze_dwell)
+    scene, params, _, _, down = frozen
+    jump_time = s["freeze_dwell_jump_dwell"]
+    jump_avg = box.box_average(s["dt"], jump_time / 2)
+    jumps = box.jump_test(scene, down.state, params, s["freeze_dwell_jumps"],
+                          box.steps_for(jump_time, s["dt"], jump_avg.window), jump_avg,
+                          progress=args.progress)
+    out["jumps"] = {"amplitudes": jumps.amplitudes, "dwell": jump_time, "fluid": jumps.fluid,
+                    "delta_vy": jumps.delta_vy, "ruptures_per_disk": jumps.ruptures}
+    _log(f"jumps from the dwell-{d:g} solids: fluid {jumps.fluid.tolist()}, ruptures per disk "
+         f"{np.round(jumps.ruptures, 3).tolist()}")
+    return _finish("freeze_dwell", out, t0, _plot_freeze_dwell)
+
+
+def _plot_freeze_dwell(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    j = out.get("jumps")
+    if j:
+        r = np.asarray(j["ruptures_per_disk"], float)
+        for seed in range(r.shape[0]):
+            ax.plot(j["amplitudes"], r[seed], "o-", label=f"seed {seed}")
+        ax.legend(fontsize=7)
+    ax.set(xlabel="jump to F0", ylabel="ruptures per disk in the dwell",
+           title=f"Solids frozen with dwell {out.get('dwell', 0):g}")
     fig.tight_layout()
     return fig
 
