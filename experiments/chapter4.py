@@ -1549,6 +1549,24 @@ def _fluidization_protocols(loop: dict, flu: dict, thesis_ramp: dict) -> list:
     return rows
 
 
+def _freeze_dwell_text(parts: dict) -> str:
+    fd = parts.get("freeze_dwell") or {}
+    if "jumps" not in fd:
+        return ""
+    j = fd["jumps"]
+    melted = np.asarray(j["fluid"], bool).sum(axis=0)
+    solid = fd.get("solid", {})
+    temp = np.mean(solid.get("granular_temperature", [np.nan]))
+    stretched = np.mean(solid.get("stretched_bridge_fraction", [np.nan]))
+    flu = (parts.get("fluidization") or {}).get("solid", {})
+    before = np.mean(flu.get("granular_temperature", [np.nan]))
+    return (f"; solids frozen with dwell {fd['dwell']:g} (at {fd['solid_at']:g}): temperature "
+            f"{temp:.2g} (dwell {(parts.get('fluidization') or {}).get('dwell', 0):g}: "
+            f"{before:.2g}), stretched fraction {stretched:.2f}; jumped for {j['dwell']:g}: "
+            + ", ".join(f"{m}/{len(j['fluid'])} melted at {a:g}"
+                        for a, m in zip(j["amplitudes"], melted, strict=True)))
+
+
 def _dt_check_text(out: dict) -> str:
     check = out.get("F_f_dt_check")
     if not check:
@@ -1741,7 +1759,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + "; ".join(show(p) for p in protos)
                     + " | the bigger the load step, the lower F_f: F_f is not a property of "
                     "the solid alone (see docs/design.md)" + _dt_check_text(out)
-                    + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')} |")
+                    + _freeze_dwell_text(parts)
+                    + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')}, "
+                    f"{cmd('freeze_dwell')} |")
     prof = parts.get("profiles")
     if prof:
         c = prof["checks"]["replicas"]
