@@ -93,7 +93,7 @@ SETTINGS = {
         "jump_dwell": 250.0, "step_sizes": [1e-3, 3e-3], "step_plateaus": 12,
         "step_seeds": 1,
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
-        "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [1e-4], "jump_dt_dwell": 1000.0,
+        "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [5e-4, 1e-4], "jump_dt_dwell": 1000.0,
         "freeze_dwell": 1000.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
         "freeze_dwell_jump_dwell": 1000.0,
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
@@ -153,7 +153,7 @@ SETTINGS = {
                   3e-2], "jump_dwell": 1000.0, "step_sizes": [2e-4, 5e-4, 1e-3, 3e-3],
         "step_plateaus": 60, "step_seeds": 3,
         "thesis_ramp_seeds": 5, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
-        "jump_dt_amplitudes": [1.3e-2, 1.5e-2], "jump_dt_dts": [2.5e-4, 1e-4],
+        "jump_dt_amplitudes": [1.3e-2, 1.5e-2], "jump_dt_dts": [5e-4, 2.5e-4, 1e-4],
         "jump_dt_dwell": 1000.0,
         "freeze_dwell": 3000.0, "freeze_dwell_seeds": 3, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
         "freeze_dwell_jump_dwell": 1000.0,
@@ -785,6 +785,9 @@ def part_jump_dt(args, s) -> dict:
     holds at every dt rules the time step out as the cause of a higher F_f."""
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, "jump_dt")}
+    earlier = _resumable("jump_dt", args, s["L"]) if args.resume else None
+    if earlier is not None:
+        out = earlier
     stored = _solids(args, s, out, "jump_dt", s["fluidization_seeds"])
     if stored is None:
         return _finish("jump_dt", out, t0, _plot_jump_dt)
@@ -793,9 +796,16 @@ def part_jump_dt(args, s) -> dict:
     params = wj.Params(stiffness=1e3, capillary_force=1.0, rupture_separation=0.01)
     state = wj.replicate(scene, solids)
     dwell = s["jump_dt_dwell"]
+    if earlier is not None and (abs(earlier["solid_at"] - solid_at) > 1e-12
+                                or earlier["amplitudes"] != s["jump_dt_amplitudes"]
+                                or earlier["dwell"] != dwell):
+        raise OutputExistsError(f"{_part_files('jump_dt')[0]} is of other solids or jumps: "
+                                "--force to start again")
     out.update({"L": s["L"], "solid_at": solid_at, "frozen_dt": s["dt"], "dwell": dwell,
-                "amplitudes": s["jump_dt_amplitudes"], "runs": []})
+                "amplitudes": s["jump_dt_amplitudes"], "runs": out.get("runs", [])})
     for dt in s["jump_dt_dts"]:
+        if any(abs(r["dt"] - dt) < 1e-15 for r in out["runs"]):
+            continue  # kept from the run this one resumes
         average = box.box_average(dt, dwell / 2)
         t1 = time.time()
         res = box.jump_test(scene, state, params.replace(dt=dt), s["jump_dt_amplitudes"],
@@ -947,7 +957,7 @@ def part_statics(args, s) -> dict:
     return _finish("statics", out, t0, _plot_statics)
 
 
-RESUMABLE = ("statics",)
+RESUMABLE = ("statics", "jump_dt")
 
 
 def _resumable(part: str, args, width: float) -> dict | None:
@@ -961,7 +971,7 @@ def _resumable(part: str, args, width: float) -> dict | None:
         raise OutputExistsError(f"{path} is of another run (setting {earlier.get('setting')}, "
                                 f"L = {earlier.get('L')}): --force to start again")
     RESULTS.regenerate(_part_files(part))
-    _log(f"resuming {part}: {len(earlier.get('points', []))} points kept")
+    _log(f"resuming {part}: {len(earlier.get('points', earlier.get('runs', [])))} entries kept")
     return earlier
 
 
@@ -1861,7 +1871,8 @@ def main(argv=None) -> int:
     ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--resume", action="store_true",
-                    help="continue a stopped part (statics) from its JSON, keeping its points")
+                    help="continue a stopped part (statics, jump_dt) from its JSON, keeping "
+                    "what it measured")
     ap.add_argument("--force", action="store_true",
                     help="replace the parts' files (JSON, PNG, stored solids) of an earlier run")
     ap.add_argument("--readme", action="store_true",
