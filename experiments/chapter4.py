@@ -1559,6 +1559,14 @@ def _fluidization_protocols(loop: dict, flu: dict, thesis_ramp: dict) -> list:
     return rows
 
 
+def _wall_s(part: dict) -> float:
+    """A part's wall time: its last run's, or the sum over its points or runs where a resumed
+    run kept those of an earlier one."""
+    kept = [sum(e.get("wall_s", 0.0) for e in part.get(k, []) if isinstance(e, dict))
+            for k in ("points", "runs")]
+    return max([part.get("wall_s", float("nan"))] + kept) if part else float("nan")
+
+
 def _freeze_dwell_text(parts: dict) -> str:
     fd = parts.get("freeze_dwell") or {}
     if "jumps" not in fd:
@@ -1673,7 +1681,7 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     def cmd(part):
         p = parts.get(part) or {}
         return f"`{p.get('command', 'python experiments/chapter4.py --parts ' + part)}` " \
-               f"({p.get('setting', 'not run')}, {p.get('wall_s', float('nan')) / 60:.0f} min)"
+               f"({p.get('setting', 'not run')}, {_wall_s(p) / 60:.0f} min)"
 
     ens = parts.get("ensemble")
     if ens:
