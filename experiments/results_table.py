@@ -76,7 +76,7 @@ def rows() -> list[str]:
             + " / ".join(f"{v:.2f}" for v in dry.values())
             + f" at t = {demo['t_end']:g}; wet: bridges floor-1 {b0['0-1']} -> {b1['0-1']}, "
             f"1-2 {b0['1-2']} -> {b1['1-2']}, 2-3 {b0['2-3']} -> {b1['2-3']} | as claimed | "
-            f"`wetjax demo` ({demo['setting']}) |")
+            f"`wetjax demo --out figures` ({demo['setting']}) |")
     piles = _load("pile_thresholds.json")
     if piles:
         out += _pile_rows(piles)
