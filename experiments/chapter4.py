@@ -66,7 +66,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
-         "freeze_dwell", "statics", "vibration", "profiles", "sizes", "rupture", "phase")
+         "freeze_dwell", "thesis_ramp_dwell", "statics", "vibration", "profiles", "sizes",
+         "rupture", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -723,15 +724,22 @@ def thesis_up_values(solid_at: float, top: float) -> np.ndarray:
     return np.concatenate([fine, coarse])
 
 
-def part_thesis_ramp(args, s) -> dict:
+def part_thesis_ramp(args, s, name: str = "thesis_ramp", tag: str = "") -> dict:
     """Claim 4's up leg with the thesis's own protocol: the down ramp's solids (as the
     fluidization part froze them) stepped up by 2e-4 to 9e-3, then by 1e-3, dwell 1e3 (quick
     and full alike: the dwell is the protocol), until every seed is fluid."""
     t0 = time.time()
-    out = {"setting": args.setting, "command": _command(args, "thesis_ramp")}
-    stored = _solids(args, s, out, "thesis_ramp", s["thesis_ramp_seeds"])
+    out = {"setting": args.setting, "command": _command(args, name)}
+    if tag:  # solids another part froze (freeze_dwell): never refrozen here
+        stored = _stored_solids(s, args, tag=tag)
+        if stored is None:
+            raise OutputExistsError(f"no stored solids {_solids_path(s['L'], tag)} at this "
+                                    "setting: run --parts freeze_dwell first")
+        out["solids"] = os.path.basename(_solids_path(s["L"], tag))
+    else:
+        stored = _solids(args, s, out, name, s["thesis_ramp_seeds"])
     if stored is None:
-        return _finish("thesis_ramp", out, t0, _plot_thesis_ramp)
+        return _finish(name, out, t0, _plot_thesis_ramp)
     solid_at, solids = stored
     scene = _box_scene(s["L"])
     params = wj.Params(dt=s["dt"], stiffness=1e3, capillary_force=1.0, rupture_separation=0.01,
@@ -751,7 +759,7 @@ def part_thesis_ramp(args, s) -> dict:
         out["bridges_per_disk"] = [a.mean["bridges_per_disk"][..., -1]
                                    for a in partial.averages[:k + 1]]
         _log(f"thesis ramp F0 = {values[k]:.4g}: fluid {out['fluid'][-1]}")
-        _write("thesis_ramp", out)
+        _write(name, out)
 
     up = box.ramp_until(scene, wj.replicate(scene, solids[:s["thesis_ramp_seeds"]]), params,
                         values, box.steps_for(dwell, s["dt"], average.window), average,
@@ -761,7 +769,12 @@ def part_thesis_ramp(args, s) -> dict:
     held = [b for b in brackets if b is not None]
     if held:
         out["F_f"] = _combine(held)
-    return _finish("thesis_ramp", out, t0, _plot_thesis_ramp)
+    return _finish(name, out, t0, _plot_thesis_ramp)
+
+
+def part_thesis_ramp_dwell(args, s) -> dict:
+    """The thesis's up leg from the solids frozen with the thesis's dwell (``freeze_dwell``)."""
+    return part_thesis_ramp(args, s, "thesis_ramp_dwell", f"_dwell{s['freeze_dwell']:g}")
 
 
 def _plot_thesis_ramp(out) -> plt.Figure:
@@ -879,11 +892,11 @@ def _box_scene(width: float):
                     drag=True, body_forces=("cosine_drive",))
 
 
-def _stored_solids(s, args, width: float | None = None):
-    """The solids of the last run at this setting and box size, if any:
+def _stored_solids(s, args, width: float | None = None, tag: str = ""):
+    """The solids of the last run at this setting and box size (and ``tag``), if any:
     (solid_at, [unbatched states])."""
     width = width or s["L"]
-    path = _solids_path(width)
+    path = _solids_path(width, tag)
     if not os.path.exists(path):
         return None
     meta = wj.checkpoint.metadata(path)
