@@ -1442,7 +1442,8 @@ def summary(args) -> dict:
     out["F_s"], out["F_f"] = loop.get("F_s"), loop.get("F_f")
     out["F_f_over_F_s"] = loop.get("F_f_over_F_s")
     flu = parts["fluidization"] or {}
-    out["F_f_by_protocol"] = _fluidization_protocols(loop, flu, parts["thesis_ramp"] or {})
+    out["F_f_by_protocol"] = _fluidization_protocols(
+        loop, flu, [parts["thesis_ramp"] or {}, parts["thesis_ramp_dwell"] or {}])
     jd = parts["jump_dt"] or {}
     if jd.get("runs"):
         # the time-step check of F_f: per dt, how many solids each jump melted
@@ -1531,15 +1532,18 @@ def summary(args) -> dict:
     return out
 
 
-def _fluidization_protocols(loop: dict, flu: dict, thesis_ramp: dict) -> list:
-    """F_f as each protocol found it: the loop's up leg, the thesis's up leg, single jumps,
-    step ramps."""
+def _fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
+    """F_f as each protocol found it: the thesis's up leg (from each kind of stored solid), the
+    loop's up leg, single jumps, step ramps."""
     rows = []
-    if "values" in thesis_ramp:
-        tr = thesis_ramp
+    for tr in thesis_ramps:
+        if "values" not in tr:
+            continue
         v = np.asarray(tr["values"], float)
-        row = {"protocol": f"thesis's up leg from the solid at {tr['solid_at']:.3g} (steps 2e-4 "
-                           f"to 9e-3, then 1e-3; dwell {tr['dwell']:g}), {tr['seeds']} seed(s)"
+        row = {"protocol": f"thesis's up leg from the solid at {tr['solid_at']:.3g}"
+                           + (f" ({tr['solids']})" if tr.get("solids") else "")
+                           + f" (steps 2e-4 to 9e-3, then 1e-3; dwell {tr['dwell']:g}), "
+                           f"{tr['seeds']} seed(s)"
                            + ("" if "brackets" in tr else f", stopped after {v.size} plateaus"),
                "F_f": tr.get("F_f")}
         if row["F_f"] is None:
@@ -1792,7 +1796,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     "the solid alone (see docs/design.md)" + _dt_check_text(out)
                     + _freeze_dwell_text(parts)
                     + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')}, "
-                    f"{cmd('freeze_dwell')} |")
+                    f"{cmd('freeze_dwell')}"
+                    + (f", {cmd('thesis_ramp_dwell')}" if parts.get("thesis_ramp_dwell") else "")
+                    + " |")
     prof = parts.get("profiles")
     if prof:
         c = prof["checks"]["replicas"]
