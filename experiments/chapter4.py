@@ -21,7 +21,10 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
 - ``fluidization``: the down ramp's solids jumped to each F0 and ramped up in steps of several
   sizes (is F_f the solid's or the protocol's?);
 - ``thesis_ramp``: the thesis's own up leg (steps 2e-4 to 9e-3, then 1e-3, dwell 1e3) from the
-  same solids;
+  same solids; ``thesis_ramp_dwell`` the same from the solids of ``freeze_dwell``;
+- ``jump_dt``: those solids jumped to the thesis's melting load at several dt (the time step's
+  part in F_f);
+- ``freeze_dwell``: the down ramp with the thesis's dwell, and jumps of its solids;
 - ``statics``: claim 8 by gradients, the solids loaded quasi-statically by the cosine drive
   (threshold, mechanism, implicit d ln F / d ln S_c);
 - ``vibration``: does the integrator heat or cool the undamped solid, at several dt?
