@@ -112,11 +112,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from wetjax.io.results import OutputExistsError
+    from wetjax.io.results import exit_code
 
-    try:
-        code = main()
-    except OutputExistsError as err:  # one line, before anything was measured
-        print(f"averaging_cost.py: error: {err}", file=sys.stderr)
-        code = 1
-    sys.exit(code)
+    sys.exit(exit_code(main, "averaging_cost.py"))

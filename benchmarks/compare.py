@@ -462,11 +462,6 @@ def write_readme(out) -> None:
 
 
 if __name__ == "__main__":
-    from wetjax.io.results import OutputExistsError
+    from wetjax.io.results import exit_code
 
-    try:
-        code = main()
-    except OutputExistsError as err:  # one line, before anything was measured
-        print(f"compare.py: error: {err}", file=sys.stderr)
-        code = 1
-    sys.exit(code)
+    sys.exit(exit_code(main, "compare.py"))

@@ -653,10 +653,7 @@ def _main(argv=None) -> int:
 
 
 def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except reporting.OutputExistsError as err:
-        return reporting.refused("accuracy.py", err)
+    return reporting.exit_code(lambda: _main(argv), "accuracy.py")
 
 
 if __name__ == "__main__":

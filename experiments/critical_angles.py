@@ -99,10 +99,7 @@ def _main(argv=None) -> int:
 
 
 def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except reporting.OutputExistsError as err:
-        return reporting.refused("critical_angles.py", err)
+    return reporting.exit_code(lambda: _main(argv), "critical_angles.py")
 
 
 if __name__ == "__main__":

@@ -244,10 +244,7 @@ def write_readme(out) -> None:
 
 
 def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except reporting.OutputExistsError as err:
-        return reporting.refused("pile_thresholds.py", err)
+    return reporting.exit_code(lambda: _main(argv), "pile_thresholds.py")
 
 
 if __name__ == "__main__":

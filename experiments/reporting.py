@@ -9,9 +9,10 @@ import os
 import re
 import sys
 
-from wetjax.io.results import OutputExistsError, ResultFiles
+from wetjax.io.results import OutputExistsError, ResultFiles, exit_code
 
-__all__ = ["OutputExistsError", "RESULTS", "add_force", "refused", "replace_readme_block"]
+__all__ = ["OutputExistsError", "RESULTS", "add_force", "exit_code", "refused",
+           "replace_readme_block"]
 
 # the result files of this command (one per process): an experiment checks what it will write
 # before it computes, and writes through it (wetjax.io.results)

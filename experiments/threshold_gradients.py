@@ -250,10 +250,7 @@ def plot(out) -> None:
 
 
 def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except reporting.OutputExistsError as err:
-        return reporting.refused("threshold_gradients.py", err)
+    return reporting.exit_code(lambda: _main(argv), "threshold_gradients.py")
 
 
 if __name__ == "__main__":

@@ -189,10 +189,7 @@ def plot(out) -> None:
 
 
 def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except reporting.OutputExistsError as err:
-        return reporting.refused("wet_bidisperse.py", err)
+    return reporting.exit_code(lambda: _main(argv), "wet_bidisperse.py")
 
 
 if __name__ == "__main__":

@@ -79,6 +79,18 @@ class ResultFiles:
         return self.replace(path, lambda tmp: fig.savefig(tmp, format=fmt, **savefig_kwargs))
 
 
+def exit_code(main: Callable[[], int], prog: str) -> int:
+    """``main()``'s exit code, or 1 with one line on stderr where it refused to replace an
+    earlier run's file (the scripts' shared ending)."""
+    import sys
+
+    try:
+        return main()
+    except OutputExistsError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 1
+
+
 def _flatten(paths) -> list[str]:
     out = []
     for p in paths:
