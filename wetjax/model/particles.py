@@ -85,6 +85,7 @@ def validate_particles(particles: Particles, boundary) -> None:
     mobile = np.asarray(particles.mobile, bool)
     if not mobile.any():
         raise InvalidInputError("no disk is mobile")
+    _check_walls(pos, mobile, boundary)
     fixed = np.flatnonzero(~mobile)
     if fixed.size > 1:
         p, r = pos[fixed], rad[fixed]
@@ -101,3 +102,21 @@ def validate_particles(particles: Particles, boundary) -> None:
                 f"immobilized disks {fixed[i]} and {fixed[j]} overlap by {overlap[i, j]:.3g}: "
                 "they would push on each other forever"
             )
+
+
+def _check_walls(pos, mobile, boundary) -> None:
+    """A wall pushes a disk back only while the disk's centre is on its side: a mobile disk
+    centred beyond the top wall (y >= H) or below the bottom wall (y <= 0) would be driven
+    through it, so the start is refused, naming the disk."""
+    y = pos[:, 1]
+    top = getattr(boundary, "top_wall", None)
+    if top is not None and np.any(mobile & (y >= top)):
+        k = int(np.flatnonzero(mobile & (y >= top))[0])
+        raise InvalidInputError(
+            f"disk {k} is centred at y = {y[k]:.4g}, on or above the top wall at H = {top:g}: "
+            "raise the wall or move the disk below it")
+    if getattr(boundary, "bottom_wall", False) and np.any(mobile & (y <= 0.0)):
+        k = int(np.flatnonzero(mobile & (y <= 0.0))[0])
+        raise InvalidInputError(
+            f"disk {k} is centred at y = {y[k]:.4g}, on or below the bottom wall at y = 0")
+

@@ -40,6 +40,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..model import bridges as bridge_ops
+from ..model.boundaries import Channel
 from ..model.scene import Scene
 from . import observables
 
@@ -389,6 +390,36 @@ def _body_acceleration(s):
     return jnp.sum(s.mobile[:, None] * force, 0) / jnp.sum(s.mass)
 
 
+def _wall_pressure(s):
+    """Force per unit length that the mobile disks exert on the top wall (2-D pressure, the
+    wall's share of the momentum balance: in a steady channel it equals S_yy at the top)."""
+    st = s.state
+    box = s.scene.boundary
+    magnitude, _ = s.scene.repulsion.pair(box.top_wall - st.position[:, 1], st.radius,
+                                          st.radius, s.params)
+    return jnp.sum(s.mobile * magnitude) / box.width
+
+
+def _floor_force(s):
+    """Net force of the immobile disks (the floor) on the mobile ones, (2,), per unit length
+    of floor: what is left of the total force on the mobile disks after the body forces, the
+    drag and the walls (pairs of mobile disks cancel by Newton's third law). Its x part is
+    minus the shear stress the flow puts on the floor; a steady flow down the channel needs it
+    to balance the downhill weight, N m g sin(theta) / L."""
+    st = s.state
+    ev = s.evaluation
+    total = jnp.sum(s.mobile[:, None] * ev.force, 0)
+    if ev.body_force is not None:
+        total = total - jnp.sum(ev.body_force, 0)
+    if s.scene.drag:
+        total = total + s.params.drag * jnp.sum(s.mobile[:, None] * st.velocity, 0)
+    box = s.scene.boundary
+    if box.has_walls:
+        wall, _ = box.wall_force(st.position, st.radius, s.scene.repulsion, s.params)
+        total = total - jnp.sum(s.mobile[:, None] * wall, 0)
+    return total / box.width
+
+
 def _delta_vy(s):
     """<m v_y> and <m> in the x-bins centred on x = 0 (= L) and x = L/2 (eq. 4.2)."""
     box = s.scene.boundary
@@ -442,6 +473,8 @@ QUANTITIES: dict[str, Quantity] = {
     "downhill_velocity": _direct("scalar", lambda s: s.drift[0]),
     "flow_rate": _direct("scalar", lambda s: jnp.sum(s.mobile * s.state.velocity[:, 0])
                          / s.scene.boundary.width),
+    "wall_pressure": _direct("scalar", _wall_pressure),
+    "floor_force": _direct("scalar", _floor_force),
     "power_injected": _direct("scalar", lambda s: s.state.books.power_injected),
     "power_dissipated": _direct("scalar", _dissipated_power),
     "rupture_rate": _direct("scalar", lambda s: (s.state.books.bridges_ruptured
@@ -716,6 +749,12 @@ class Average:
                 h.quantity in ("bridges_vs_area_fraction", "strongest_force_position")
                 for h in self.histograms):
             self.bins.length(scene.boundary)  # raises for an axis without a length
+        if "wall_pressure" in self.quantities and getattr(scene.boundary, "top_wall",
+                                                          None) is None:
+            raise InvalidInputError("Average: wall_pressure needs a channel with a top wall")
+        if "floor_force" in self.quantities and not isinstance(scene.boundary, Channel):
+            raise InvalidInputError("Average: floor_force needs a channel (a floor of immobile "
+                                    "disks)")
         if any(n in NEEDS_X_BINS for n in self.quantities) and self.bins.axis != 0:
             raise InvalidInputError("Average: delta_vy (eq. 4.2) compares x-bins: use "
                                     "Bins(axis=0)")

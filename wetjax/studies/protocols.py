@@ -91,7 +91,8 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                     times: tuple[float, float, float] = (67.0, 133.0, 200.0),
                     floor_tolerance: float = 0.02,
                     repulsion: str = "nonlinear_spring", rest_speed: float = 1e-3,
-                    max_extra_time: float = 400.0) -> tuple[Particles, object]:
+                    max_extra_time: float = 400.0, top_wall: float | None = None,
+                    bottom_wall: bool = False) -> tuple[Particles, object]:
     """A bidisperse pile prepared as in section 2.4 / Table 2.1.
 
     Random sequential addition of n disks (half small, half large, ratio 1.4) into a
@@ -104,7 +105,16 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     ``rest_speed`` (at most ``max_extra_time``, then InvalidInputError): immobilizing the floor
     of a pile that is still falling leaves it settling during the tilt (measured: shortened
     protocols gave N = 300 piles that ran away at 1 deg).
+
+    The channel of chapter 3: ``top_wall`` = H puts the reflective wall at height H over the
+    sedimented pile (refused, naming the height needed, if a disk would touch it: the wall is
+    placed after the preparation, so it must clear the pile); ``bottom_wall`` keeps a flat wall at
+    y = 0 under the immobilized floor, which catches disks that tunnel between floor disks
+    (docs/design.md, "The inclined channel").
     """
+    if top_wall is not None and not (isinstance(top_wall, int | float)
+                                     and 0 < top_wall < float("inf")):
+        raise InvalidInputError(f"top_wall must be a finite height > 0 or None, got {top_wall!r}")
     radius, species = scenes.bidisperse_radii(n, ratio)
     area = float(np.sum(np.pi * radius**2)) / 0.3
     height = area / width
@@ -149,7 +159,13 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     floor = pos[:, 1] - r < floor_tolerance
     out = Particles(pos, r, np.asarray(state.species), ~floor, None)
     top = float(np.max(pos[:, 1] + r))
-    return out, Channel(width, cell_height=top + 2.0)
+    if top_wall is None:
+        return out, Channel(width, cell_height=top + 2.0, bottom_wall=bottom_wall)
+    if top_wall <= top:
+        raise InvalidInputError(
+            f"top_wall = {top_wall:g} cuts the sedimented pile, whose top is at y = {top:.3f}: "
+            "choose a higher wall")
+    return out, Channel(width, top_wall=float(top_wall), bottom_wall=bottom_wall)
 
 
 def disks_for(area_fraction: float, width: float, ratio: float = 1.4) -> int:

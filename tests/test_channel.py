@@ -1,0 +1,119 @@
+"""The inclined channel of chapter 3: the walled sedimented channel builder, the wall's and the
+floor's momentum books, and a tilt ramp that flips a wet pile from solid to fluid."""
+
+import math
+
+import numpy as np
+import pytest
+
+import wetjax as wj
+from wetjax.errors import InvalidInputError
+
+TIMES = (2.0, 12.0, 16.0)  # a shortened Table 2.1 (the test pile is 30 disks)
+
+
+@pytest.fixture(scope="module")
+def walled_pile():
+    return wj.protocols.sedimented_pile(30, width=9.0, seed=1, times=TIMES, dt=5e-4,
+                                        top_wall=8.0, bottom_wall=True)
+
+
+def test_walled_sedimented_channel(walled_pile):
+    particles, channel = walled_pile
+    assert channel.top_wall == 8.0 and channel.bottom_wall
+    y = np.asarray(particles.position)[:, 1]
+    r = np.asarray(particles.radius)
+    assert np.all(y + r < channel.top_wall)  # no disk above the wall, none touching it
+    assert np.all(y - r > -1e-2)  # the floor rests on the bottom wall (load overlaps ~1e-3)
+    scene = wj.Scene(channel, bridges="minimal", body_forces="gravity")
+    wj.initial_state(scene, particles, wj.Params(dt=5e-4, gravity=1.0))
+    # a wall that would cut the pile is refused, naming the height the pile reaches
+    with pytest.raises(InvalidInputError, match="cuts the sedimented pile"):
+        wj.protocols.sedimented_pile(30, width=9.0, seed=1, times=TIMES, dt=5e-4, top_wall=2.0)
+    with pytest.raises(InvalidInputError, match="top_wall"):
+        wj.protocols.sedimented_pile(30, width=9.0, top_wall=-1.0)
+    # and a disk placed above a wall is refused before anything compiles
+    pos = np.asarray(particles.position).copy()
+    k = int(np.flatnonzero(particles.mobile)[0])
+    pos[k, 1] = channel.top_wall + 0.5
+    moved = wj.Particles(pos, particles.radius, particles.species, particles.mobile, None)
+    with pytest.raises(InvalidInputError, match=f"disk {k} .*above the top wall"):
+        wj.initial_state(scene, moved, wj.Params(dt=5e-4))
+
+
+def test_wall_pressure_equals_the_stress_under_the_wall():
+    """A dry elastic gas between a floor of immobile disks and the top wall, no gravity: the
+    momentum flux through every height is the force per length on the wall, so the time
+    average of S_yy (kinetic + static, eq. 1.2) in the bulk bins equals the wall pressure."""
+    width, height = 9.0, 9.0
+    floor_r = 0.5
+    fx = np.arange(9) * 1.0 + 0.5
+    floor = np.stack([fx, np.full(9, floor_r)], -1)
+    rng = np.random.default_rng(3)
+    gas = []
+    while len(gas) < 24:
+        p = np.array([rng.random() * width, 1.6 + rng.random() * (height - 2.2)])
+        d = np.array(gas) - p if gas else np.zeros((0, 2))
+        if len(gas):
+            d[:, 0] -= width * np.round(d[:, 0] / width)
+        if not len(gas) or np.min(np.sum(d * d, 1)) > 1.1**2:
+            gas.append(p)
+    pos = np.concatenate([floor, np.array(gas)])
+    n = len(pos)
+    radius = np.full(n, 0.5)
+    mobile = np.arange(n) >= 9
+    particles = wj.configurations.thermal_velocities(
+        wj.Particles(pos, radius, np.zeros(n, int), mobile, None), 2.0, seed=2)
+    channel = wj.Channel(width, top_wall=height)
+    scene = wj.Scene(channel, repulsion="hertz")
+    params = wj.Params(dt=2e-3)
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, 2000).state  # relax the start
+    avg = wj.Average(("wall_pressure", "floor_force", "profile_stress"), sample_every=5,
+                     window=40000, blocks=8, bins=wj.Bins(axis=1, width=2.0))
+    a = wj.run(scene, state, params, 40000, average=avg).averages
+    wall = float(a.mean["wall_pressure"][0])
+    stress = a.mean["profile_stress"][0]  # (bins, part, a, b)
+    err = a.error["profile_stress"][0]
+    s_yy = stress[:, 0, 1, 1] + stress[:, 1, 1, 1]
+    e_yy = np.hypot(err[:, 0, 1, 1], err[:, 1, 1, 1])
+    bulk = slice(1, 4)  # bins 2-8 (away from the floor's bumps and the wall's contact layer)
+    assert wall > 0.1
+    mean = np.average(s_yy[bulk], weights=1 / e_yy[bulk] ** 2)
+    error = 1 / np.sqrt(np.sum(1 / e_yy[bulk] ** 2))
+    assert abs(mean - wall) < 4 * error + 0.03 * wall, (mean, error, wall)
+    # the floor carries the same push downward: force per length on the mobile disks is +P
+    floor_y = float(a.mean["floor_force"][0][1])
+    assert floor_y == pytest.approx(wall, rel=0.1)
+
+
+def test_floor_force_carries_the_weight_of_a_resting_tilted_pile(walled_pile):
+    particles, channel = walled_pile
+    # drag damps the elastic ringing of the tilted pile (b = 0 would leave it oscillating);
+    # floor_force takes the drag out of the books
+    scene = wj.Scene(channel, bridges="minimal", body_forces="gravity", drag=True)
+    tilt = math.radians(10.0)
+    params = wj.Params(dt=5e-4, gravity=0.3, tilt=tilt, drag=0.5)
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, 10000).state
+    avg = wj.Average(("floor_force", "downhill_velocity"), sample_every=10, window=4000)
+    a = wj.run(scene, state, params, 4000, average=avg).averages
+    mobile = np.asarray(particles.mobile)
+    weight = float(np.sum(np.pi * np.asarray(particles.radius)[mobile] ** 2)) * 0.3
+    fx, fy = a.mean["floor_force"][0] * channel.width
+    assert abs(a.mean["downhill_velocity"][0]) < 1e-3  # it rests
+    # the floor holds the weight: uphill along x, up along y (the wall is not touched)
+    assert fx == pytest.approx(-weight * math.sin(tilt), rel=0.02)
+    assert fy == pytest.approx(weight * math.cos(tilt), rel=0.02)
+
+
+def test_tilt_ramp_flips_the_walled_channel_from_solid_to_fluid(walled_pile):
+    particles, channel = walled_pile
+    scene = wj.Scene(channel, bridges="minimal", body_forces="gravity")
+    params = wj.Params(dt=5e-4, gravity=1.0)
+    state = wj.initial_state(scene, particles, params)
+    avg = wj.Average(("downhill_velocity", "rupture_rate"), sample_every=10, window=2000,
+                     blocks=4)
+    ramp = wj.ramp(scene, state, params, "tilt_deg", [5.0, 60.0], 4000, avg, "channel")
+    assert list(ramp.fluid) == [False, True]
+    assert ramp.transitions() == [(5.0, 60.0)]
