@@ -117,3 +117,46 @@ def test_tilt_ramp_flips_the_walled_channel_from_solid_to_fluid(walled_pile):
     ramp = wj.ramp(scene, state, params, "tilt_deg", [5.0, 60.0], 4000, avg, "channel")
     assert list(ramp.fluid) == [False, True]
     assert ramp.transitions() == [(5.0, 60.0)]
+
+
+@pytest.mark.parametrize("wall", ["soft", "specular", "bounce_back"])
+def test_top_wall_kinds(wall):
+    """A fast disk thrown at the top wall (kinetic energy 200, of which 128 normal to the wall,
+    above the soft wall's barrier at full overlap, A R^2.5 / 1.5 = 67 for R = 0.4): the soft
+    wall lets its centre pass the wall line before throwing it back; the kinematic walls
+    reflect it at contact (specular: v_y reversed; bounce-back: v reversed), kinetic energy
+    unchanged."""
+    floor = np.stack([np.arange(6) + 0.5, np.full(6, 0.5)], -1)
+    pos = np.concatenate([floor, [[3.0, 5.0], [1.0, 3.0]]])
+    radius = np.array([0.5] * 6 + [0.4, 0.4])
+    mobile = np.arange(8) >= 6
+    speed = math.sqrt(2 * 200.0 / (math.pi * 0.4**2))
+    velocity = np.zeros((8, 2))
+    velocity[6] = [0.6 * speed, 0.8 * speed]
+    particles = wj.Particles(pos, radius, np.zeros(8, int), mobile, velocity)
+    channel = wj.Channel(6.0, top_wall=7.0, wall=wall)
+    scene = wj.Scene(channel, repulsion="nonlinear_spring")
+    params = wj.Params(dt=5e-5)
+    state = wj.initial_state(scene, particles, params)
+    steps = int(round(0.15 / params.dt))  # the disk reaches the wall after ~0.07
+    rec = wj.run(scene, state, params, steps,
+                 wj.Record(("kinetic_energy", "center_of_mass"), every=20))
+    # the other mobile disk floats at y = 3, so the thrown one is at 2 y_com - 3
+    top = float(np.max(2 * np.asarray(rec["center_of_mass"])[:, 1] - 3.0))
+    v = np.asarray(rec.state.velocity)[6]
+    if wall == "soft":
+        assert top > 7.0 and v[1] < 0  # its centre passed the wall line, then it came back
+        return
+    assert top < 7.0 - 0.4 + speed * params.dt and v[1] < 0
+    assert v[0] == pytest.approx((1 if wall == "specular" else -1) * 0.6 * speed, rel=1e-9)
+    assert v[1] == pytest.approx(-0.8 * speed, rel=1e-9)
+    ke = np.asarray(rec["kinetic_energy"])
+    assert np.allclose(ke, 200.0, rtol=1e-9)
+    with pytest.raises(InvalidInputError, match="kinematic wall"):
+        wj.run(scene, state, params, 1000,
+               average=wj.Average(("wall_pressure",), sample_every=10, window=1000))
+
+
+def test_unknown_wall_kind_is_refused():
+    with pytest.raises(InvalidInputError, match="Channel.wall must be one of"):
+        wj.Channel(6.0, top_wall=7.0, wall="sticky")

@@ -159,11 +159,11 @@ def read_xyz(path: str) -> list[dict]:
 
 
 def configuration_from_xyz(path: str, frame: int = -1, top_wall: float | None = None,
-                           bottom_wall: bool = False):
+                           bottom_wall: bool = False, wall: str = "soft"):
     """(particles, boundary) from frame ``frame`` of an extended XYZ file written by
     :func:`write_xyz` (positions, velocities, radii, types, mobility; the cell from ``Lattice``
-    and ``pbc``: "T T F" a periodic box, "T F F" a channel, with ``top_wall`` / ``bottom_wall``
-    as given here, since the file does not say)."""
+    and ``pbc``: "T T F" a periodic box, "T F F" a channel, with ``top_wall`` / ``bottom_wall`` /
+    ``wall`` (the top wall's kind, :class:`Channel`) as given here, since the file does not say)."""
     frames = read_xyz(path)
     if not frames:
         raise InvalidInputError(f"{path} holds no frame")
@@ -178,7 +178,8 @@ def configuration_from_xyz(path: str, frame: int = -1, top_wall: float | None = 
     if pbc[:2] == ["T", "T"]:
         boundary = PeriodicBox(width, height)
     elif pbc[:2] == ["T", "F"]:
-        boundary = Channel(width, cell_height=height, top_wall=top_wall, bottom_wall=bottom_wall)
+        boundary = Channel(width, cell_height=height, top_wall=top_wall, bottom_wall=bottom_wall,
+                           wall=wall)
     else:
         raise InvalidInputError(f"{path}: pbc {snap['info'].get('pbc')!r} is neither a "
                                 "periodic box (T T F) nor a channel (T F F)")

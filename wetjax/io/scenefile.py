@@ -7,7 +7,7 @@ Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
     [geometry]         builder = "regular_pile" | "random_box" | "sedimented_pile" |
                        "isochoric_packing" (Table 4.1: area_fraction, width, seed) |
                        "dense_packing" | "from_xyz" (a frame of an extended XYZ file: path,
-                       frame, top_wall, bottom_wall), plus that builder's keyword arguments
+                       frame, top_wall, bottom_wall, wall), plus that builder's keyword arguments
     [forces]           repulsion, bridges ("minimal", "minimal_smooth", "soulie" or "none"),
                        drag, damping (booleans), body_forces (list of names)
     [parameters]       any wetjax.Params field (thesis units; ``tilt`` in radians, or

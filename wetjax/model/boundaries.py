@@ -67,22 +67,35 @@ class Channel:
     """Channel periodic in x (``width`` = L), open in y.
 
     The floor is made of immobilized disks (``Particles.mobile == False``). ``top_wall`` is the
-    height H of a reflective (purely repulsive, same law as the disks) wall, or None for a free top.
+    height H of the top wall, or None for a free top. ``wall`` says what the top wall does:
+    ``"soft"`` pushes with the disks' repulsion law (a disk against a disk of infinite radius),
+    ``"specular"`` reflects a disk that touches it (y + R > H) moving up, ``v_y -> -v_y``, and
+    ``"bounce_back"`` reverses its whole velocity, ``v -> -v`` (a no-slip reflection; see
+    :meth:`reflect`). A soft wall lets a disk's centre pass the wall line when its normal
+    kinetic energy exceeds the barrier at full overlap, A R^2.5 / 1.5 (75 for a small disk at
+    A = 1e3, 173 for a large one: a hot granular gas reaches it); a kinematic wall holds every
+    disk below it.
     ``cell_height`` bounds the region the cell list covers; disks above it are still found (their
-    cell index is clipped), just less efficiently. ``bottom_wall`` adds a flat repulsive wall at
-    y = 0 (used while a pile sediments, before its floor disks are immobilized).
+    cell index is clipped), just less efficiently. ``bottom_wall`` adds a flat soft wall at
+    y = 0 (while a pile sediments, and under the immobilized floor to catch disks that tunnel
+    between floor disks).
     """
 
     width: float
     top_wall: float | None = None
     cell_height: float | None = None
     bottom_wall: bool = False
+    wall: str = "soft"
+
+    WALLS = ("soft", "specular", "bounce_back")
 
     def __post_init__(self):
         if not (isinstance(self.width, int | float) and 0 < self.width < float("inf")):
             raise InvalidInputError("Channel.width must be a finite number > 0")
         if self.top_wall is not None and not (0 < self.top_wall < float("inf")):
             raise InvalidInputError("Channel.top_wall must be a finite height > 0 or None")
+        if self.wall not in self.WALLS:
+            raise InvalidInputError(f"Channel.wall must be one of {self.WALLS}, got {self.wall!r}")
         if self.cell_height is None:
             object.__setattr__(
                 self, "cell_height", float(self.top_wall) if self.top_wall else float(self.width)
@@ -90,7 +103,37 @@ class Channel:
 
     @property
     def has_walls(self) -> bool:
-        return self.top_wall is not None or self.bottom_wall
+        """Whether a wall exerts a force (a soft top wall or the bottom wall)."""
+        return (self.top_wall is not None and self.wall == "soft") or self.bottom_wall
+
+    @property
+    def reflects(self) -> bool:
+        """Whether the top wall is kinematic (a reflection after each step, no force)."""
+        return self.top_wall is not None and self.wall != "soft"
+
+    def reflect(self, x_parts, y_parts, radius):
+        """The kinematic top wall applied to a corrected step: each disk whose rim is beyond the
+        wall (y + R > H) and that moves up is mirrored back (y -> 2 (H - R) - y) with
+        ``v_y -> -v_y`` (specular) or ``v -> -v`` (bounce-back). Its higher derivatives along
+        the reversed components restart cold (b = c = 0; the acceleration is kept, it is the
+        force at a point ~v dt away). ``x_parts``, ``y_parts``: the Gear (or Verlet) derivatives
+        of the x and y columns, (k, N) stacks or tuples of k (N,) arrays. Kinetic energy is
+        unchanged by either rule."""
+        limit = self.top_wall - radius
+        hit = (y_parts[0] > limit) & (y_parts[1] > 0)
+
+        def turned(parts, position=None):
+            # parts: a (k, N) stack or a tuple of k (N,) arrays (the loops' by-column layout)
+            out = [parts[0] if position is None else jnp.where(hit, position, parts[0]),
+                   jnp.where(hit, -parts[1], parts[1])]
+            out += [parts[2]] if len(parts) > 2 else []
+            out += [jnp.where(hit, 0.0, p) for p in parts[3:]]
+            return tuple(out) if isinstance(parts, tuple) else jnp.stack(out)
+
+        y_parts = turned(y_parts, 2.0 * limit - y_parts[0])
+        if self.wall == "bounce_back":
+            x_parts = turned(x_parts)
+        return x_parts, y_parts
 
     @property
     def area(self) -> float:
@@ -126,7 +169,7 @@ class Channel:
         infinite radius: contact = R, reduced radius = R) and the wall energy per disk."""
         fy = jnp.zeros_like(position[:, 1])
         energy = jnp.zeros_like(fy)
-        if self.top_wall is not None:
+        if self.top_wall is not None and self.wall == "soft":
             magnitude, e = law.pair(self.top_wall - position[:, 1], radius, radius, params)
             fy, energy = fy - magnitude, energy + e
         if self.bottom_wall:

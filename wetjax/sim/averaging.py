@@ -752,6 +752,10 @@ class Average:
         if "wall_pressure" in self.quantities and getattr(scene.boundary, "top_wall",
                                                           None) is None:
             raise InvalidInputError("Average: wall_pressure needs a channel with a top wall")
+        if "wall_pressure" in self.quantities and getattr(scene.boundary, "reflects", False):
+            raise InvalidInputError(
+                "Average: wall_pressure reads the soft wall's force; a kinematic wall "
+                f"({scene.boundary.wall!r}) exerts none: read S_yy of profile_stress at the top")
         if "floor_force" in self.quantities and not isinstance(scene.boundary, Channel):
             raise InvalidInputError("Average: floor_force needs a channel (a floor of immobile "
                                     "disks)")

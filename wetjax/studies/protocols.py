@@ -92,7 +92,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                     floor_tolerance: float = 0.02,
                     repulsion: str = "nonlinear_spring", rest_speed: float = 1e-3,
                     max_extra_time: float = 400.0, top_wall: float | None = None,
-                    bottom_wall: bool = False) -> tuple[Particles, object]:
+                    bottom_wall: bool = False, wall: str = "soft") -> tuple[Particles, object]:
     """A bidisperse pile prepared as in section 2.4 / Table 2.1.
 
     Random sequential addition of n disks (half small, half large, ratio 1.4) into a
@@ -109,12 +109,15 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     The channel of chapter 3: ``top_wall`` = H puts the reflective wall at height H over the
     sedimented pile (refused, naming the height needed, if a disk would touch it: the wall is
     placed after the preparation, so it must clear the pile); ``bottom_wall`` keeps a flat wall at
-    y = 0 under the immobilized floor, which catches disks that tunnel between floor disks
-    (docs/design.md, "The inclined channel").
+    y = 0 under the immobilized floor, which catches disks that tunnel between floor disks;
+    ``wall`` is the top wall's kind (:class:`~wetjax.model.boundaries.Channel`: "soft",
+    "specular" or "bounce_back"; docs/design.md, "The inclined channel").
     """
     if top_wall is not None and not (isinstance(top_wall, int | float)
                                      and 0 < top_wall < float("inf")):
         raise InvalidInputError(f"top_wall must be a finite height > 0 or None, got {top_wall!r}")
+    if wall not in Channel.WALLS:
+        raise InvalidInputError(f"wall must be one of {Channel.WALLS}, got {wall!r}")
     radius, species = scenes.bidisperse_radii(n, ratio)
     area = float(np.sum(np.pi * radius**2)) / 0.3
     height = area / width
@@ -165,7 +168,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
         raise InvalidInputError(
             f"top_wall = {top_wall:g} cuts the sedimented pile, whose top is at y = {top:.3f}: "
             "choose a higher wall")
-    return out, Channel(width, top_wall=float(top_wall), bottom_wall=bottom_wall)
+    return out, Channel(width, top_wall=float(top_wall), bottom_wall=bottom_wall, wall=wall)
 
 
 def disks_for(area_fraction: float, width: float, ratio: float = 1.4) -> int:

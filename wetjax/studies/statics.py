@@ -112,7 +112,7 @@ def _check_scene(scene: Scene, load: str) -> None:
         )
     if load not in LOADS:
         raise InvalidInputError(f"load must be one of {LOADS}, got {load!r}")
-    if scene.boundary.has_walls:
+    if scene.boundary.has_walls or getattr(scene.boundary, "reflects", False):
         raise InvalidInputError("quasi-static piles sit on immobilized disks: remove the walls")
     if load == "cosine_drive" and not isinstance(scene.boundary, PeriodicBox):
         raise InvalidInputError("the cosine drive (eq. 4.1) loads a periodic box: use PeriodicBox")
