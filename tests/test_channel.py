@@ -160,3 +160,22 @@ def test_top_wall_kinds(wall):
 def test_unknown_wall_kind_is_refused():
     with pytest.raises(InvalidInputError, match="Channel.wall must be one of"):
         wj.Channel(6.0, top_wall=7.0, wall="sticky")
+
+
+def test_channel_flow_books_of_a_pile_at_rest(walled_pile):
+    """studies.channel.flow on a wet pile tilted below its yield: the floor takes the whole
+    downhill weight (floor_share ~ 1), nothing accelerates, nothing leaves the channel."""
+    from wetjax.studies import channel as ch
+
+    particles, channel = walled_pile
+    params = wj.Params(dt=5e-4, gravity=0.3, tilt=math.radians(5.0))
+    f = ch.flow(ch.scene(channel), particles, params, 6.0, window_time=2.0)
+    assert f.time.shape == (3,) and f.floor_share.shape == (3,) and f.acceleration.shape == (2,)
+    assert f.outside == 0
+    assert np.all(np.abs(f.mean["downhill_velocity"]) < 0.05)
+    # the tilt rings the undamped pile: the floor's share oscillates about 1
+    assert float(np.mean(f.floor_share)) == pytest.approx(1.0, abs=0.15)
+    # f_R / N = m g sin(theta) <v_x> / (f_LB S_c)
+    assert ch.balance_needed(0.8, 1.0, math.radians(30), 2.0) == pytest.approx(80.0)
+    with pytest.raises(InvalidInputError, match="top wall"):
+        ch.scene(wj.Channel(9.0))

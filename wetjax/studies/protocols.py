@@ -134,9 +134,9 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                 break
         else:
             raise InvalidInputError("random sequential addition failed: lower n")
-    wall = Channel(width, cell_height=height + 2.0, bottom_wall=True)
+    settling_box = Channel(width, cell_height=height + 2.0, bottom_wall=True)
     particles = Particles(pos, radius, species, np.ones(n, bool), None)
-    scene = Scene(wall, repulsion=repulsion, bridges="minimal" if bridges else None,
+    scene = Scene(settling_box, repulsion=repulsion, bridges="minimal" if bridges else None,
                   drag=True, body_forces="gravity")
     params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
     initial_state, run = _runner()

@@ -1,0 +1,112 @@
+"""The inclined channel of chapter 3 as protocols.
+
+A bidisperse wet pile sedimented as in Table 2.1 on a floor of immobilized disks
+(:func:`wetjax.studies.protocols.sedimented_pile` with ``top_wall``) flows down the channel
+under tilted gravity with b = 0. :func:`flow` runs it from rest and returns window averages
+with the channel's books: the downhill momentum (how much of the weight's downhill pull the
+floor takes, ``floor_share``) and the energy (injected against dissipated power).
+:func:`balance_needed` is the energy balance a steady state must satisfy, eq. 3.1's rupture
+rate f_R / N = m g sin(theta) <v_x> / (f_LB S_c) when ruptures are the only sink.
+
+Every function returns host arrays; nothing here prints or writes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..model.boundaries import Channel
+from ..model.parameters import Params
+from ..model.particles import Particles
+from ..model.scene import Scene
+from ..sim.averaging import Average
+from .driven_box import steps_for
+
+QUANTITIES = ("downhill_velocity", "kinetic_energy", "granular_temperature", "power_injected",
+              "power_dissipated", "rupture_rate", "bridges_per_disk", "floor_force")
+"""The global quantities of a channel flow (no profile: one scatter-free sample)."""
+
+
+def _runner():
+    from ..sim import runner  # the step's modules, loaded when a protocol runs
+
+    return runner
+
+
+def scene(channel: Channel, *, repulsion: str = "nonlinear_spring", damping: bool = False,
+          dtype: str = "float64") -> Scene:
+    """The chapter-3 scene: wet (minimal bridges), tilted gravity, no drag (b = 0 in the flow,
+    Table 2.1); ``damping`` adds eq. 4.3's viscous normal force (a control, not the thesis)."""
+    if not isinstance(channel, Channel) or channel.top_wall is None:
+        raise InvalidInputError("the chapter-3 channel needs a wetjax.Channel with a top wall")
+    return Scene(channel, repulsion=repulsion, bridges="minimal", damping=damping,
+                 body_forces=("gravity",), dtype=dtype)
+
+
+class Flow(NamedTuple):
+    """Window averages of one channel flow from rest. ``time``: window ends; per window the
+    means (``mean[q]``, per disk for energies and powers) and standard errors; ``floor_share``:
+    the floor's downhill force over the weight's downhill component (1 in a steady state);
+    ``acceleration``: d<v_x>/dt between windows over g sin(theta); ``outside``: mobile disks
+    below the floor (y < 0) or above the top wall at the end."""
+
+    time: np.ndarray
+    mean: dict
+    error: dict
+    floor_share: np.ndarray
+    acceleration: np.ndarray
+    ruptures_per_disk: float
+    outside: int
+    wall_s: float
+
+
+def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
+         window_time: float = 10.0, sample_time: float = 5e-3, blocks: int = 5,
+         progress: bool = False) -> Flow:
+    """Tilt the resting pile at t = 0 (``params``: gravity, tilt, dt) and run ``duration``,
+    averaging :data:`QUANTITIES` over windows of ``window_time``."""
+    import time as _time
+
+    if params.tilt <= 0 or params.gravity <= 0:
+        raise InvalidInputError("a channel flow needs gravity > 0 and tilt > 0")
+    run = _runner()
+    window = steps_for(window_time, params.dt)
+    sample = max(1, int(round(sample_time / params.dt)))
+    window = max(sample * blocks, window - window % (sample * blocks))
+    average = Average(QUANTITIES, sample_every=sample, window=window, blocks=blocks)
+    steps = steps_for(duration, params.dt, window)
+    state = run.initial_state(scene, particles, params)
+    t0 = _time.perf_counter()
+    res = run.run(scene, state, params, steps, average=average, progress=progress)
+    wall_s = _time.perf_counter() - t0
+    a = res.averages
+    mobile = np.asarray(particles.mobile)
+    n = int(mobile.sum())
+    mass = float(np.sum(np.pi * np.asarray(particles.radius)[mobile] ** 2))
+    per_disk = ("kinetic_energy", "power_injected", "power_dissipated")
+    mean = {q: np.asarray(a.mean[q]) / (n if q in per_disk else 1) for q in a.mean}
+    error = {q: np.asarray(a.error[q]) / (n if q in per_disk else 1) for q in a.error}
+    downhill = mass * params.gravity * math.sin(params.tilt)
+    width = scene.boundary.width
+    floor_share = -mean["floor_force"][:, 0] * width / downhill
+    v = mean["downhill_velocity"]
+    dt_window = window * params.dt
+    acceleration = np.diff(v) / dt_window / (params.gravity * math.sin(params.tilt))
+    y = np.asarray(res.state.position)[mobile, 1]
+    outside = int(np.sum(y < 0) + np.sum(y > scene.boundary.top_wall))
+    return Flow(np.asarray(a.time_end), mean, error, floor_share, acceleration,
+                float(res.state.books.bridges_ruptured) / n, outside, wall_s)
+
+
+def balance_needed(mass: float, gravity: float, tilt: float, downhill_velocity,
+                   capillary_force: float = 1.0, rupture_separation: float = 0.01):
+    """Ruptures per disk per unit time that balance the injected power of a flow at mean
+    downhill velocity <v_x> when bridge ruptures are the only sink (b = 0, elastic
+    repulsion): f_R / N = m g sin(theta) <v_x> / (f_LB S_c) (the power balance of App. B with
+    eq. 3.1's rupture frequency). ``mass``: the mean disk mass."""
+    return (mass * gravity * math.sin(tilt) * np.asarray(downhill_velocity)
+            / (capillary_force * rupture_separation))
