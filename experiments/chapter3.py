@@ -11,7 +11,7 @@ preparation (Table 2.1 sedimentation, floor disks immobilized), what the model a
 - part ``heights``: the bounce-back wall at several H: late kinetic energy, V = (2K/m)^0.5
   (eq. 3.2) and its drift over the last windows.
 
-    python experiments/chapter3.py            # quick: t = 300 per run (~1 h on 2 cores)
+    python experiments/chapter3.py            # quick: t = 300 (walls), 1000 (heights)
     python experiments/chapter3.py --full     # t = 5000 per run, dt = 1e-4, H = 18..40
     python experiments/chapter3.py --parts walls --force
 
@@ -41,9 +41,11 @@ wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
 PARTS = ("walls", "heights")
 SETTINGS = {
-    "quick": dict(duration=300.0, dt=2e-4, heights=(18.0, 27.0, 36.0), window=10.0),
-    "full": dict(duration=5000.0, dt=1e-4, heights=tuple(range(18, 41, 2)), window=50.0),
-    "tiny": dict(duration=4.0, dt=2e-4, heights=(10.0, 14.0), window=1.0),
+    "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 27.0, 36.0),
+                  window=10.0),
+    "full": dict(duration=5000.0, heights_duration=5000.0, dt=1e-4,
+                 heights=tuple(range(18, 41, 2)), window=50.0),
+    "tiny": dict(duration=4.0, heights_duration=4.0, dt=2e-4, heights=(10.0, 14.0), window=1.0),
 }
 THESIS = dict(V_slope=0.58, V_offset_H=13.0, ruptures_per_disk_to_steady=5000.0,
               V_at_36=0.58 * (36 - 13))
@@ -65,11 +67,14 @@ def _pile(setting: str):
     return wj.protocols.sedimented_pile(200, width=18.0, seed=0)
 
 
-def _run(particles, width, height, wall, s, dt=None, damping=False) -> dict:
+def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
+         duration=None) -> dict:
+    if floor_depth is not None:
+        particles = ch.thicker_floor(particles, floor_depth)
     channel = wj.Channel(width, top_wall=height, bottom_wall=True, wall=wall)
     params = wj.Params(dt=dt or s["dt"], gravity=GRAVITY, tilt=TILT, rupture_separation=0.01)
-    f = ch.flow(ch.scene(channel, damping=damping), particles, params, s["duration"],
-                window_time=s["window"])
+    f = ch.flow(ch.scene(channel, damping=damping), particles, params,
+                duration or s["duration"], window_time=s["window"])
     mobile = np.asarray(particles.mobile)
     mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
     ke = f.mean["kinetic_energy"]
@@ -81,6 +86,7 @@ def _run(particles, width, height, wall, s, dt=None, damping=False) -> dict:
     needed = ch.balance_needed(mass, GRAVITY, TILT, float(np.mean(v[late])))
     return dict(
         wall=wall, H=height, dt=params.dt, damping=damping, mean_mass=mass,
+        floor=ch.floor(particles, width)._asdict(), floor_depth=floor_depth,
         time=f.time, downhill_velocity=v, kinetic_energy_per_disk=ke,
         granular_temperature=f.mean["granular_temperature"],
         power_injected_per_disk=f.mean["power_injected"],
@@ -102,6 +108,11 @@ def _run(particles, width, height, wall, s, dt=None, damping=False) -> dict:
         ruptures_per_disk=f.ruptures_per_disk, outside=f.outside, wall_s=f.wall_s)
 
 
+def _label(r: dict) -> str:
+    floor = f"_floor{r['floor_depth']:g}" if r.get("floor_depth") else ""
+    return f"{r['wall']}{'_damped' if r['damping'] else ''}{floor}_dt{r['dt']:g}"
+
+
 def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -113,8 +124,7 @@ def _jsonable(x):
 def _plot(runs: list[dict], title: str):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for r in runs:
-        label = f"{r['wall']} H={r['H']:g}" + (" damped" if r["damping"] else "") + (
-            f" dt={r['dt']:g}")
+        label = f"H={r['H']:g} " + _label(r)
         axes[0].plot(r["time"], r["downhill_velocity"], label=label)
         axes[1].semilogy(r["time"], r["kinetic_energy_per_disk"], label=label)
         axes[2].semilogy(r["time"], np.asarray(r["power_injected_per_disk"])
@@ -148,11 +158,15 @@ def part_walls(args, s, pile) -> None:
     particles, prepared = pile
     height = s["heights"][-1]
     runs = []
-    for wall, dt, damping in (("soft", None, False), ("specular", None, False),
-                              ("bounce_back", None, False), ("soft", None, True),
-                              ("soft", s["dt"] / 2, False)):
-        _log(f"walls: {wall} H={height} dt={dt or s['dt']} damping={damping}")
-        runs.append(_run(particles, prepared.width, height, wall, s, dt=dt, damping=damping))
+    # (wall, dt, eq. 4.3 damping, floor depth): the thesis's wall read three ways, then
+    # controls: viscous damping, a two-layer floor, half the time step
+    for wall, dt, damping, depth in (("soft", None, False, None), ("specular", None, False, None),
+                                     ("bounce_back", None, False, None),
+                                     ("soft", None, True, None), ("soft", None, False, 0.9),
+                                     ("soft", s["dt"] / 2, False, None)):
+        _log(f"walls: {wall} H={height} dt={dt or s['dt']} damping={damping} floor={depth}")
+        runs.append(_run(particles, prepared.width, height, wall, s, dt=dt, damping=damping,
+                         floor_depth=depth))
     out = _header(args, "walls", s, t0) | dict(H=height, runs=runs)
     _write("walls", out, runs, f"chapter 3 channel, H = {height:g}: top walls ({args.setting})")
 
@@ -163,8 +177,9 @@ def part_heights(args, s, pile) -> None:
     runs = []
     for height in s["heights"]:
         _log(f"heights: bounce_back H={height}")
-        runs.append(_run(particles, prepared.width, height, "bounce_back", s))
-    out = _header(args, "heights", s, t0) | dict(runs=runs)
+        runs.append(_run(particles, prepared.width, height, "bounce_back", s,
+                         duration=s["heights_duration"]))
+    out = _header(args, "heights", s, t0) | dict(runs=runs, duration=s["heights_duration"])
     _write("heights", out, runs, f"chapter 3 channel, bounce-back wall ({args.setting})")
 
 
@@ -183,9 +198,9 @@ def summary(args) -> dict:
                setting=sorted({p["setting"] for p in parts.values()}),
                command="python experiments/chapter3.py")
     if "walls" in parts:
-        out["walls"] = {f"{r['wall']}{'_damped' if r['damping'] else ''}_dt{r['dt']:g}":
-                        r["late"] | dict(steady=r["kinetic_energy_steady"], outside=r["outside"])
-                        for r in parts["walls"]["runs"]}
+        out["walls"] = {_label(r): r["late"] | dict(
+            steady=r["kinetic_energy_steady"], outside=r["outside"], floor=r["floor"])
+            for r in parts["walls"]["runs"]}
     if "heights" in parts:
         out["heights"] = {f"H{r['H']:g}": r["late"] | dict(
             steady=r["kinetic_energy_steady"], slope=r["kinetic_energy_slope"],

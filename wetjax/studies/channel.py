@@ -110,3 +110,38 @@ def balance_needed(mass: float, gravity: float, tilt: float, downhill_velocity,
     eq. 3.1's rupture frequency). ``mass``: the mean disk mass."""
     return (mass * gravity * math.sin(tilt) * np.asarray(downhill_velocity)
             / (capillary_force * rupture_separation))
+
+
+class Floor(NamedTuple):
+    """The immobilized floor of a channel: how many disks, the largest surface gap between
+    neighbours along x (a small disk, diameter ~0.83, slips through a gap near its size when
+    fast), and the mean height of the floor disks' tops."""
+
+    disks: int
+    largest_gap: float
+    mean_top: float
+
+
+def floor(particles: Particles, width: float) -> Floor:
+    """The :class:`Floor` of ``particles`` (immobile disks) in a channel of ``width``."""
+    mobile = np.asarray(particles.mobile)
+    pos = np.asarray(particles.position)[~mobile]
+    rad = np.asarray(particles.radius)[~mobile]
+    if not len(pos):
+        raise InvalidInputError("the channel has no immobilized floor disks")
+    order = np.argsort(np.mod(pos[:, 0], width))
+    x, y, r = np.mod(pos[order, 0], width), pos[order, 1], rad[order]
+    dx = np.diff(np.append(x, x[0] + width))
+    dy = np.diff(np.append(y, y[0]))
+    gaps = np.hypot(dx, dy) - r - np.roll(r, -1)
+    return Floor(len(pos), float(np.max(gaps)), float(np.mean(y + r)))
+
+
+def thicker_floor(particles: Particles, depth: float) -> Particles:
+    """The same configuration with every disk whose bottom is below ``depth`` immobilized (a
+    rougher, two-layer floor: a control for the floor's role, not the thesis's floor)."""
+    pos = np.asarray(particles.position)
+    rad = np.asarray(particles.radius)
+    mobile = np.asarray(particles.mobile) & ~(pos[:, 1] - rad < depth)
+    return particles._replace(mobile=mobile)
+
