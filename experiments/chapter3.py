@@ -32,7 +32,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from reporting import RESULTS, OutputExistsError, add_force  # noqa: E402
+from reporting import RESULTS, OutputExistsError, add_force, replace_readme_block  # noqa: E402
 
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
@@ -183,6 +183,76 @@ def part_heights(args, s, pile) -> None:
     _write("heights", out, runs, f"chapter 3 channel, bounce-back wall ({args.setting})")
 
 
+def _fmt(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def _table(parts: dict, fit: dict) -> str:
+    """The README's chapter-3 rows, from the parts' JSON; every verdict is computed."""
+    walls = {_label(r): r for r in parts["walls"]["runs"]}
+    heights = parts["heights"]["runs"]
+    w, hp = parts["walls"], parts["heights"]
+    cmd_w = f"`{w['command']}` ({w['setting']}, t = {w['duration']:g} per run, " \
+            f"{w['wall_s'] / 60:.0f} min)"
+    cmd_h = f"`{hp['command']}` ({hp['setting']}, t = {hp['duration']:g} per run, " \
+            f"{hp['wall_s'] / 60:.0f} min)"
+
+    def accel(r):
+        return r["late"]["acceleration_over_g_sin"]
+
+    def kinetic(r):
+        trend = "steady" if r["kinetic_energy_steady"] else (
+            "rising" if r["kinetic_energy_slope"] > 0 else "falling")
+        return (f"K per disk {_fmt(r['late']['kinetic_energy_per_disk'])} ({trend}: "
+                f"{_fmt(r['kinetic_energy_slope'])} +- {_fmt(r['kinetic_energy_slope_error'])} "
+                f"per unit time over the last {r['late_windows']} windows)")
+
+    free = [r for k, r in walls.items() if not k.startswith("bounce_back")]
+    first = "; ".join(
+        f"{_label(r)}: <v_x> {_fmt(r['late']['V_x'])}, d<v_x>/dt = {_fmt(accel(r))} g "
+        f"sin(theta), floor share {_fmt(r['late']['floor_share'])}" for r in free)
+    slowest = min(accel(r) for r in free)
+    verdict1 = (f"no steady state: every run still accelerates at >= {_fmt(slowest)} g "
+                "sin(theta)" if slowest > 0.05 else
+                f"the slowest run accelerates at {_fmt(slowest)} g sin(theta) only")
+    bb = [r for k, r in walls.items() if k.startswith("bounce_back")]
+    bb_text = "; ".join(f"H = {r['H']:g}: <v_x> {_fmt(r['late']['V_x'])}, d<v_x>/dt = "
+                        f"{_fmt(accel(r))} g sin(theta), {kinetic(r)}" for r in bb)
+    momentum = all(abs(accel(r)) < 0.05 for r in bb)
+    energy = all(r["kinetic_energy_steady"] for r in bb)
+    verdict2 = (f"downhill momentum {'closes' if momentum else 'does not close'} "
+                f"(|d<v_x>/dt| {'<' if momentum else '>='} 0.05 g sin(theta)); kinetic energy "
+                f"{'steady' if energy else 'not steady'}")
+    steady = "; ".join(f"H = {r['H']:g}: {kinetic(r)}, {_fmt(r['ruptures_per_disk'])} ruptures "
+                       "per disk" for r in heights)
+    n_steady = sum(r["kinetic_energy_steady"] for r in heights)
+    vk = ", ".join(f"{_fmt(r['late']['V_from_K'])} (H = {r['H']:g}; thesis "
+                   f"{_fmt(0.58 * (r['H'] - 13))})" for r in heights)
+    v_fit = (f"fit over {fit['V_fit_points']} steady heights: V = {_fmt(fit['V_slope'])} "
+             f"(H - {_fmt(fit['V_offset_H'])})" if fit.get("V_slope") is not None else
+             f"not fitted: {fit.get('V_fit_reason')}")
+    books = ", ".join(f"{_fmt(r['late']['injected_over_dissipated'])} (H = {r['H']:g}; "
+                      f"f_R/N {_fmt(r['late']['rupture_rate'])} against "
+                      f"{_fmt(r['late']['rupture_rate_for_balance'])} needed)" for r in heights)
+    worst = max(r["late"]["injected_over_dissipated"] for r in heights)
+    rows = [
+        "| claim | thesis | ours | deviation | command (setting, wall time, one core) |",
+        "|---|---|---|---|---|",
+        f"| tilted at 30 deg, N = 200 flows to a steady state (soft or specular top wall, "
+        f"controls) | steady after ~5000 ruptures per disk (Fig. 3.1) | {first} | {verdict1} | "
+        f"{cmd_w} |",
+        f"| the same with a bounce-back top wall (v -> -v) | (\"reflective\") | {bb_text} | "
+        f"{verdict2} | {cmd_w} |",
+        f"| steady kinetic energy, bounce-back wall | steady after ~5000 ruptures per disk "
+        f"(Fig. 3.1) | {steady} | {n_steady} of {len(heights)} heights steady | {cmd_h} |",
+        f"| V = (2K/m)^0.5 = 0.58 (H - 13) (eqs. 3.2-3.3) | 0.58 (H - 13) | late V {vk} | "
+        f"{v_fit} | {cmd_h} |",
+        f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
+        f"up to {_fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |",
+    ]
+    return "\n".join(rows)
+
+
 def summary(args) -> dict:
     """figures/channel.json: a view of the parts' JSON (what each measured, against the
     thesis)."""
@@ -199,7 +269,7 @@ def summary(args) -> dict:
                command="python experiments/chapter3.py")
     if "walls" in parts:
         out["walls"] = {_label(r): r["late"] | dict(
-            steady=r["kinetic_energy_steady"], outside=r["outside"], floor=r["floor"])
+            steady=r["kinetic_energy_steady"], outside=r["outside"], floor=r.get("floor"))
             for r in parts["walls"]["runs"]}
     if "heights" in parts:
         out["heights"] = {f"H{r['H']:g}": r["late"] | dict(
@@ -224,6 +294,9 @@ def summary(args) -> dict:
         "the model as written has no steady flow at theta = 30 deg, g = 1 (parts walls, "
         "heights): profiles, P(H), the stress crossover and the hysteresis loops wait for a "
         "steady state (docs/design.md, 'The inclined channel')")
+    if args.readme and {"walls", "heights"} <= set(parts):
+        replace_readme_block("chapter3-table", _table(parts, out),
+                             title="Wet disks down an inclined channel (chapter 3)")
     path = os.path.join(FIGURES, "channel.json")
     RESULTS.regenerate(path)  # a view of the parts' files: redrawn on every run
     RESULTS.write_json(path, out, default=_jsonable)
@@ -238,6 +311,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=FIGURES)
     ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
+    ap.add_argument("--readme", action="store_true",
+                    help="write the claims table into README.md (with --summary)")
     add_force(ap)
     args = ap.parse_args(argv)
     args.setting = "full" if args.full else ("tiny" if args.tiny else "quick")
