@@ -179,3 +179,34 @@ def test_channel_flow_books_of_a_pile_at_rest(walled_pile):
     assert ch.balance_needed(0.8, 1.0, math.radians(30), 2.0) == pytest.approx(80.0)
     with pytest.raises(InvalidInputError, match="top wall"):
         ch.scene(wj.Channel(9.0))
+
+
+def test_gradient_through_a_kinematic_wall():
+    """Reverse mode goes through the reflection (the split layout of the Gear stack): the
+    gradient of the final height of a disk bounced off a specular wall with respect to gravity
+    matches a central finite difference."""
+    import jax
+
+    floor = np.stack([np.arange(6) + 0.5, np.full(6, 0.5)], -1)
+    pos = np.concatenate([floor, [[3.0, 5.0], [1.0, 3.0]]])
+    radius = np.array([0.5] * 6 + [0.4, 0.4])
+    mobile = np.arange(8) >= 6
+    velocity = np.zeros((8, 2))
+    velocity[6] = [1.0, 6.0]
+    particles = wj.Particles(pos, radius, np.zeros(8, int), mobile, velocity)
+    scene = wj.Scene(wj.Channel(6.0, top_wall=7.0, wall="specular"), repulsion="hertz",
+                     body_forces="gravity")
+    params = wj.Params(dt=1e-3, gravity=1.0)
+    state = wj.initial_state(scene, particles, params)
+    record = wj.Record(("center_of_mass",), every=400)
+
+    def height(g):
+        _, rec = wj.simulate(scene, state, params.replace(gravity=g), 400, record)
+        return rec["center_of_mass"][-1, 1]
+
+    grad = float(jax.grad(height)(1.0))
+    h = 1e-4
+    fd = (float(height(1.0 + h)) - float(height(1.0 - h))) / (2 * h)
+    assert grad == pytest.approx(fd, rel=1e-5)
+    # the disk did bounce: it went up at 6, and the wall turned it
+    assert float(height(1.0)) < 5.0
