@@ -41,7 +41,7 @@ wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
 PARTS = ("walls", "heights")
 SETTINGS = {
-    "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 27.0, 36.0),
+    "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
     "full": dict(duration=5000.0, heights_duration=5000.0, dt=1e-4,
                  heights=tuple(range(18, 41, 2)), window=50.0),
