@@ -39,7 +39,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
-PARTS = ("walls", "heights")
+PARTS = ("walls", "heights", "damped")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -253,6 +253,21 @@ def _table(parts: dict, fit: dict) -> str:
     return "\n".join(rows)
 
 
+def part_damped(args, s, pile) -> None:
+    """A control off the thesis's model: the bounce-back wall with eq. 4.3's viscous damping in
+    every contact, at three heights (does a sink in every collision give a steady V(H)?)."""
+    t0 = time.time()
+    particles, prepared = pile
+    runs = []
+    heights = (s["heights"][0], 0.5 * (s["heights"][0] + s["heights"][-1]), s["heights"][-1])
+    for height in heights:
+        _log(f"damped: bounce_back H={height}")
+        runs.append(_run(particles, prepared.width, height, "bounce_back", s, damping=True))
+    out = _header(args, "damped", s, t0) | dict(runs=runs)
+    _write("damped", out, runs, f"chapter 3 channel, bounce-back wall + eq. 4.3 damping "
+           f"({args.setting})")
+
+
 def summary(args) -> dict:
     """figures/channel.json: a view of the parts' JSON (what each measured, against the
     thesis)."""
@@ -287,6 +302,17 @@ def summary(args) -> dict:
         else:
             out.update(V_slope=None, V_offset_H=None, V_fit_points=len(steady),
                        V_fit_reason="fewer than two heights reached a steady kinetic energy")
+    if "damped" in parts:
+        runs = parts["damped"]["runs"]
+        out["damped"] = {f"H{r['H']:g}": r["late"] | dict(
+            steady=r["kinetic_energy_steady"], slope=r["kinetic_energy_slope"],
+            slope_error=r["kinetic_energy_slope_error"]) for r in runs}
+        if all(r["kinetic_energy_steady"] for r in runs) and len(runs) >= 3:
+            h = np.array([r["H"] for r in runs])
+            v = np.array([r["late"]["V_from_K"] for r in runs])
+            coef, cov = np.polyfit(h, v, 1, cov=True)
+            out["damped_V_fit"] = dict(slope=float(coef[0]), slope_error=float(cov[0, 0] ** 0.5),
+                                       offset_H=float(-coef[1] / coef[0]), points=len(runs))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
