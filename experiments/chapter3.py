@@ -268,6 +268,32 @@ def part_damped(args, s, pile) -> None:
            f"({args.setting})")
 
 
+def _line_fit(runs: list[dict]) -> dict:
+    """V = (2K/m)^0.5 against H, weighted by each point's error (the scatter of its late
+    window means over sqrt(windows), propagated to V): slope, offset H_0 (V = slope (H - H_0))
+    and their standard errors, over how many points."""
+    h = np.array([r["H"] for r in runs])
+    v = np.array([r["late"]["V_from_K"] for r in runs])
+    err = []
+    for r in runs:
+        late = np.asarray(r["kinetic_energy_per_disk"])[-r["late_windows"]:]
+        sigma_k = np.std(late, ddof=1) / np.sqrt(len(late))
+        err.append(sigma_k / (r["mean_mass"] * r["late"]["V_from_K"]))
+    w = 1 / np.asarray(err) ** 2
+    sw, sx, sy = w.sum(), (w * h).sum(), (w * v).sum()
+    sxx, sxy = (w * h * h).sum(), (w * h * v).sum()
+    det = sw * sxx - sx * sx
+    slope, intercept = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
+    var_slope, var_icpt, cov = sw / det, sxx / det, -sx / det
+    offset = -intercept / slope
+    # H_0 = -b/a: first-order propagation
+    var_offset = (var_icpt / slope**2 + intercept**2 * var_slope / slope**4
+                  - 2 * intercept * cov / slope**3)
+    return dict(slope=float(slope), slope_error=float(var_slope**0.5), offset_H=float(offset),
+                offset_H_error=float(max(var_offset, 0.0) ** 0.5), points=len(runs),
+                V=v.tolist(), V_error=[float(e) for e in err])
+
+
 def summary(args) -> dict:
     """figures/channel.json: a view of the parts' JSON (what each measured, against the
     thesis)."""
@@ -308,11 +334,7 @@ def summary(args) -> dict:
             steady=r["kinetic_energy_steady"], slope=r["kinetic_energy_slope"],
             slope_error=r["kinetic_energy_slope_error"]) for r in runs}
         if all(r["kinetic_energy_steady"] for r in runs) and len(runs) >= 3:
-            h = np.array([r["H"] for r in runs])
-            v = np.array([r["late"]["V_from_K"] for r in runs])
-            coef, cov = np.polyfit(h, v, 1, cov=True)
-            out["damped_V_fit"] = dict(slope=float(coef[0]), slope_error=float(cov[0, 0] ** 0.5),
-                                       offset_H=float(-coef[1] / coef[0]), points=len(runs))
+            out["damped_V_fit"] = _line_fit(runs)
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
