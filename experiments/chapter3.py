@@ -98,6 +98,7 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
                   kinetic_energy_per_disk=float(np.mean(ke[late])),
                   V_from_K=float(np.sqrt(2 * np.mean(ke[late]) / mass)),
                   floor_share=float(np.mean(f.floor_share[late])),
+                  T_G=float(np.mean(f.mean["granular_temperature"][late])),
                   acceleration_over_g_sin=float(np.mean(f.acceleration[-(last - 1):])),
                   injected_over_dissipated=float(np.mean(f.mean["power_injected"][late])
                                                  / np.mean(f.mean["power_dissipated"][late])),
@@ -250,6 +251,23 @@ def _table(parts: dict, fit: dict) -> str:
         f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
         f"up to {_fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |",
     ]
+    if "damped" in parts:
+        dp = parts["damped"]
+        cmd_d = f"`{dp['command']}` ({dp['setting']}, t = {dp['duration']:g} per run, " \
+                f"{dp['wall_s'] / 60:.0f} min)"
+        runs = dp["runs"]
+        text = "; ".join(f"H = {r['H']:g}: <v_x> {_fmt(r['late']['V_x'])}, V = (2K/m)^0.5 "
+                         f"{_fmt(r['late']['V_from_K'])}, T_G {_fmt(r['late'].get('T_G', np.nan))}"
+                         f", {kinetic(r)}, injected/dissipated "
+                         f"{_fmt(r['late']['injected_over_dissipated'])}" for r in runs)
+        fitd = fit.get("damped_V_fit")
+        verdict = (f"V = {_fmt(fitd['slope'])} +- {_fmt(fitd['slope_error'])} (H - "
+                   f"{_fmt(fitd['offset_H'])} +- {_fmt(fitd['offset_H_error'])}), "
+                   f"{fitd['points']} points (thesis 0.58 (H - 13))" if fitd else
+                   f"{sum(r['kinetic_energy_steady'] for r in runs)} of {len(runs)} heights "
+                   "steady: no fit")
+        rows.append(f"| control off the thesis's model: bounce-back wall + eq. 4.3 damping | "
+                    f"V = 0.58 (H - 13), T_G ~ 60 at H = 36 | {text} | {verdict} | {cmd_d} |")
     return "\n".join(rows)
 
 
