@@ -257,7 +257,8 @@ def _table(parts: dict, fit: dict) -> str:
                 f"{dp['wall_s'] / 60:.0f} min)"
         runs = dp["runs"]
         text = "; ".join(f"H = {r['H']:g}: <v_x> {_fmt(r['late']['V_x'])}, V = (2K/m)^0.5 "
-                         f"{_fmt(r['late']['V_from_K'])}, T_G {_fmt(r['late'].get('T_G', np.nan))}"
+                         f"{_fmt(r['late']['V_from_K'])}, T_G "
+                         f"{_fmt(np.mean(r['granular_temperature'][-r['late_windows']:]))}"
                          f", {kinetic(r)}, injected/dissipated "
                          f"{_fmt(r['late']['injected_over_dissipated'])}" for r in runs)
         fitd = fit.get("damped_V_fit")
