@@ -90,6 +90,8 @@ _PUBLIC = {
     "yielding": ("studies.yielding", None),
     "ramps": ("studies.ramps", None),
     "driven_box": ("studies.driven_box", None),
+    "channel": ("studies.channel", None),
+    "calibration": ("studies.calibration", None),
     "steady_states": ("studies.steady", None),
     "averaging": ("sim.averaging", None),
 }

@@ -1,0 +1,62 @@
+"""Calibration of model parameters against yield thresholds (optax, implicit derivatives)."""
+
+import math
+
+import numpy as np
+import optax
+import pytest
+
+import wetjax as wj
+from wetjax.errors import InvalidInputError
+from wetjax.studies import calibration as cal
+
+
+def _power_law(values):
+    """Thresholds g_k = c_k f_LB S_c^q_k with their exact derivatives."""
+    c, q = np.array([1.3, 0.7]), np.array([0.2, 0.5])
+    f, s = values.get("capillary_force", 1.0), values.get("rupture_separation", 0.01)
+    g = c * f * s**q
+    return g, {"capillary_force": g / f, "rupture_separation": g * q / s}
+
+
+def test_fit_recovers_known_parameters_of_a_model_with_exact_derivatives():
+    targets, _ = _power_law({"capillary_force": 1.0, "rupture_separation": 0.01})
+    both = cal.fit_thresholds(_power_law, targets,
+                              {"capillary_force": 0.5, "rupture_separation": 0.03},
+                              tolerance=1e-8)
+    assert both.converged and both.evaluations <= 8
+    assert both.values["capillary_force"] == pytest.approx(1.0, rel=1e-6)
+    assert both.values["rupture_separation"] == pytest.approx(0.01, rel=1e-6)
+    # a first-order optax optimizer works through the same interface, with more evaluations
+    adam = cal.fit_thresholds(_power_law, targets, {"capillary_force": 0.5},
+                              optimizer=optax.adam(0.1), tolerance=1e-3, max_evaluations=300)
+    assert adam.converged and adam.evaluations > both.evaluations
+    assert adam.values["capillary_force"] == pytest.approx(1.0, rel=2e-3)
+    with pytest.raises(InvalidInputError, match="targets"):
+        cal.fit_thresholds(_power_law, [1.0, -2.0], {"capillary_force": 1.0})
+    with pytest.raises(InvalidInputError, match="start"):
+        cal.fit_thresholds(_power_law, targets, {"capillary_force": 0.0})
+
+
+def test_calibration_recovers_the_bridge_force_of_a_pile_from_its_thresholds():
+    """Synthetic target: the dynamic yield threshold (gravity) of a one-layer wet pile at 75 deg
+    with f_LB = 1; the calibration starts at f_LB = 0.7 and finds f_LB = 1 again, with the
+    gradient from the threshold's implicit derivative through the dynamics (one tilt keeps the
+    test short: several tilts and parameters run through the same code, tested above)."""
+    particles, channel = wj.configurations.regular_pile(1, per_layer=4)
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal_smooth", drag=True,
+                     body_forces="gravity")
+    params = wj.Params(dt=5e-4, drag=0.5, rupture_separation=0.01, rupture_width=1e-3,
+                       gravity=3.0)
+    tilts = [math.radians(75.0)]
+    kw = dict(t_end=3.0, tolerance=1e-3)
+    truth = cal.pile_thresholds(scene, particles, params, tilts, ("capillary_force",), **kw)
+    targets, _ = truth({"capillary_force": 1.0})
+    fit = cal.pile_thresholds(scene, particles, params, tilts, ("capillary_force",),
+                              guess=0.7 * targets, **kw)
+    result = cal.fit_thresholds(fit, targets, {"capillary_force": 0.7}, tolerance=5e-3,
+                                max_evaluations=6)
+    assert result.converged, result.history
+    assert result.values["capillary_force"] == pytest.approx(1.0, rel=1e-2)
+    with pytest.raises(InvalidInputError, match="cannot fit"):
+        cal.pile_thresholds(scene, particles, params, tilts, ("dt",), **kw)

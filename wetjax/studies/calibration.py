@@ -1,0 +1,166 @@
+"""Calibration: model parameters fitted so that computed yield thresholds match measured ones.
+
+The fit minimises half the sum of squared relative residuals r_k = (g_k(p) - target_k) /
+target_k over parameters p (S_c, f_LB, ...), in log p (they are positive and the thresholds
+scale roughly as powers of them). The gradient J^T r comes from the thresholds' implicit
+derivatives (:func:`wetjax.studies.yielding.gradient_threshold`'s ``sensitivity_to``: the
+implicit function theorem on the runaway criterion), and an optax optimizer turns it into a
+step. The default optimizer is :func:`gauss_newton` chained with ``optax.scale(-1)``: with a
+handful of thresholds, each a run of Newton iterations through the dynamics, a step that uses
+the Jacobian (the residuals' curvature) converges in a few evaluations where a first-order
+optimizer (``optax.adam``, also accepted) needs tens.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+import optax
+
+from ..errors import InvalidInputError
+from ..model.parameters import Params
+from ..model.particles import Particles
+from ..model.scene import Scene
+
+
+class GaussNewtonState(NamedTuple):
+    pass
+
+
+def gauss_newton(damping: float = 1e-9) -> optax.GradientTransformationExtraArgs:
+    """An optax transformation that turns the gradient ``J^T r`` of 0.5 |r|^2 into the
+    Gauss-Newton step ``(J^T J + mu I)^-1 J^T r`` (mu = ``damping`` times the trace of J^T J
+    over the parameter count: Levenberg's regularisation, for directions the data do not
+    constrain). The Jacobian (residuals x parameters, in the order of the flattened
+    parameters) is the extra argument ``jacobian``. Chain it with ``optax.scale(-1.0)``."""
+
+    def init(params):
+        return GaussNewtonState()
+
+    def update(updates, state, params=None, *, jacobian=None, **extra):
+        if jacobian is None:
+            raise InvalidInputError("gauss_newton needs the residuals' Jacobian: "
+                                    "optimizer.update(grads, state, params, jacobian=J)")
+        leaves, tree = _flatten(updates)
+        j = np.asarray(jacobian, float)
+        normal = j.T @ j
+        mu = damping * max(np.trace(normal) / max(len(leaves), 1), 1e-300)
+        step = np.linalg.solve(normal + mu * np.eye(len(leaves)), np.asarray(leaves, float))
+        return _unflatten(tree, step), state
+
+    return optax.GradientTransformationExtraArgs(init, update)
+
+
+def _flatten(tree: dict):
+    keys = sorted(tree)
+    return [float(tree[k]) for k in keys], keys
+
+
+def _unflatten(keys, values) -> dict:
+    return {k: float(v) for k, v in zip(keys, values, strict=True)}
+
+
+class Calibration(NamedTuple):
+    """``values``: the fitted parameters; ``thresholds`` and ``residuals`` (relative) there;
+    ``loss`` = 0.5 sum r^2; ``converged``: every |r_k| below the tolerance; ``history``: per
+    evaluation the values, thresholds and loss; ``evaluations``: threshold sets computed."""
+
+    values: dict
+    thresholds: np.ndarray
+    residuals: np.ndarray
+    loss: float
+    converged: bool
+    evaluations: int
+    history: list
+
+
+ThresholdsFn = Callable[[dict], tuple[np.ndarray, dict]]
+"""``fn(values) -> (thresholds (K,), {parameter: d thresholds / d parameter (K,)})``."""
+
+
+def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: dict, *,
+                   optimizer: optax.GradientTransformation | None = None,
+                   tolerance: float = 1e-3, max_evaluations: int = 20) -> Calibration:
+    """Fit the parameters in ``start`` (positive floats, fitted in log space) so that
+    ``thresholds(values)`` matches ``targets`` (relative least squares). ``optimizer``: any optax
+    transformation of the gradient in log space (default: :func:`gauss_newton` then
+    ``scale(-1)``); it receives ``jacobian=`` as an extra argument, which plain transformations
+    ignore. Stops when every relative residual is below ``tolerance``."""
+    targets = np.asarray(targets, float)
+    if targets.ndim != 1 or not len(targets) or not np.all(np.isfinite(targets)) or np.any(
+            targets <= 0):
+        raise InvalidInputError("targets must be a non-empty list of finite thresholds > 0")
+    if not start or any(not (isinstance(v, int | float) and math.isfinite(v) and v > 0)
+                        for v in start.values()):
+        raise InvalidInputError(f"start must map parameter names to positive numbers, got "
+                                f"{start!r}")
+    if not (tolerance > 0 and max_evaluations >= 1):
+        raise InvalidInputError("tolerance must be > 0 and max_evaluations >= 1")
+    if optimizer is None:
+        optimizer = optax.chain(gauss_newton(), optax.scale(-1.0))
+    optimizer = optax.with_extra_args_support(optimizer)
+    log_values = {k: math.log(float(v)) for k, v in start.items()}
+    state = optimizer.init(log_values)
+    history = []
+    for evaluation in range(1, max_evaluations + 1):
+        values = {k: math.exp(v) for k, v in log_values.items()}
+        g, derivatives = thresholds(values)
+        g = np.asarray(g, float)
+        if g.shape != targets.shape:
+            raise InvalidInputError(f"thresholds returned shape {g.shape}, targets are "
+                                    f"{targets.shape}")
+        r = (g - targets) / targets
+        loss = 0.5 * float(r @ r)
+        history.append(dict(values=values, thresholds=g.tolist(), loss=loss))
+        converged = bool(np.all(np.abs(r) < tolerance))
+        if converged or evaluation == max_evaluations:
+            break
+        keys = sorted(log_values)
+        # d r_k / d log p = (d g_k / d p) p / target_k
+        jac = np.stack([np.asarray(derivatives[k], float) * values[k] / targets for k in keys],
+                       axis=1)
+        if not np.all(np.isfinite(jac)):
+            raise InvalidInputError(f"non-finite threshold derivatives at {values}: {jac}")
+        grads = {k: float(jac[:, i] @ r) for i, k in enumerate(keys)}
+        updates, state = optimizer.update(grads, state, log_values, jacobian=jac)
+        log_values = {k: log_values[k] + float(updates[k]) for k in keys}
+    return Calibration(values, g, r, loss, converged, evaluation, history)
+
+
+def pile_thresholds(scene: Scene, particles: Particles, params: Params, tilts: Sequence[float],
+                    fit: Sequence[str], *, load: str = "gravity", t_end: float,
+                    tolerance: float = 1e-3, guess: Sequence[float] | None = None,
+                    **threshold_kwargs) -> ThresholdsFn:
+    """The :data:`ThresholdsFn` of a pile: its yield threshold of ``load`` at each tilt of
+    ``tilts`` (radians), by :func:`~wetjax.studies.yielding.gradient_threshold` (smooth bridges:
+    ``bridges="minimal_smooth"``), with the implicit derivatives of each threshold with respect
+    to the ``fit`` parameters. Each evaluation starts from the previous thresholds (the first
+    from ``guess``, default ``params``'s value of ``load``)."""
+    from .yielding import gradient_threshold
+
+    fit = tuple(fit)
+    for name in fit:
+        if name not in Params._fields or name in ("dt", load, "tilt"):
+            raise InvalidInputError(f"cannot fit {name!r}: choose Params fields other than dt, "
+                                    f"the load ({load}) and the tilt")
+    previous = list(guess) if guess is not None else [float(getattr(params, load))] * len(tilts)
+    if len(previous) != len(tilts):
+        raise InvalidInputError("guess needs one value per tilt")
+
+    def thresholds(values: dict):
+        out, derivatives = [], {k: [] for k in fit}
+        for k, tilt in enumerate(tilts):
+            p = params.replace(tilt=float(tilt), **values)
+            res = gradient_threshold(scene, particles, p, load, previous[k], t_end=t_end,
+                                     tolerance=tolerance, sensitivity_to=fit,
+                                     **threshold_kwargs)
+            out.append(res.value)
+            for name in fit:
+                derivatives[name].append(res.sensitivities[name])
+        previous[:] = out
+        return np.asarray(out), {k: np.asarray(v) for k, v in derivatives.items()}
+
+    return thresholds
