@@ -39,7 +39,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
-PARTS = ("walls", "heights", "damped")
+PARTS = ("walls", "heights", "damped", "tilt_ramp")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -68,13 +68,13 @@ def _pile(setting: str):
 
 
 def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
-         duration=None) -> dict:
+         duration=None, ramp_time=0.0) -> dict:
     if floor_depth is not None:
         particles = ch.thicker_floor(particles, floor_depth)
     channel = wj.Channel(width, top_wall=height, bottom_wall=True, wall=wall)
     params = wj.Params(dt=dt or s["dt"], gravity=GRAVITY, tilt=TILT, rupture_separation=0.01)
     f = ch.flow(ch.scene(channel, damping=damping), particles, params,
-                duration or s["duration"], window_time=s["window"])
+                duration or s["duration"], window_time=s["window"], ramp_time=ramp_time)
     mobile = np.asarray(particles.mobile)
     mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
     ke = f.mean["kinetic_energy"]
@@ -85,7 +85,7 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
     late = slice(-last, None)
     needed = ch.balance_needed(mass, GRAVITY, TILT, float(np.mean(v[late])))
     return dict(
-        wall=wall, H=height, dt=params.dt, damping=damping, mean_mass=mass,
+        wall=wall, H=height, dt=params.dt, damping=damping, mean_mass=mass, ramp_time=ramp_time,
         floor=ch.floor(particles, width)._asdict(), floor_depth=floor_depth,
         time=f.time, downhill_velocity=v, kinetic_energy_per_disk=ke,
         granular_temperature=f.mean["granular_temperature"],
@@ -270,6 +270,21 @@ def _table(parts: dict, fit: dict) -> str:
         rows.append(f"| control off the thesis's model: bounce-back wall + eq. 4.3 damping | "
                     f"V = 0.58 (H - 13), T_G ~ 60 at H = 36 | {text} | {verdict} | {cmd_d} |")
     return "\n".join(rows)
+
+
+def part_tilt_ramp(args, s, pile) -> None:
+    """The tilt protocol as a suspect: the soft wall at the largest H with the tilt stepped up
+    to 30 deg in 10 plateaus over t = 100 before the averaged run (the walls part tilts at
+    once)."""
+    t0 = time.time()
+    particles, prepared = pile
+    height = s["heights"][-1]
+    ramp = 100.0 if args.setting != "tiny" else 1.0
+    _log(f"tilt_ramp: soft H={height}, ramp over t = {ramp:g}")
+    runs = [_run(particles, prepared.width, height, "soft", s, ramp_time=ramp)]
+    out = _header(args, "tilt_ramp", s, t0) | dict(runs=runs, ramp_time=ramp)
+    _write("tilt_ramp", out, runs, f"chapter 3 channel, tilt ramped over t = {ramp:g} "
+           f"({args.setting})")
 
 
 def part_damped(args, s, pile) -> None:

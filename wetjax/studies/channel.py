@@ -66,13 +66,17 @@ class Flow(NamedTuple):
 
 def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
          window_time: float = 10.0, sample_time: float = 5e-3, blocks: int = 5,
-         progress: bool = False) -> Flow:
+         ramp_time: float = 0.0, ramp_plateaus: int = 10, progress: bool = False) -> Flow:
     """Tilt the resting pile at t = 0 (``params``: gravity, tilt, dt) and run ``duration``,
-    averaging :data:`QUANTITIES` over windows of ``window_time``."""
+    averaging :data:`QUANTITIES` over windows of ``window_time``. With ``ramp_time`` > 0 the
+    tilt is first stepped up in ``ramp_plateaus`` equal steps over ``ramp_time`` (Table 2.1's
+    "inclination" done gradually), and the averaged run starts at the full tilt."""
     import time as _time
 
     if params.tilt <= 0 or params.gravity <= 0:
         raise InvalidInputError("a channel flow needs gravity > 0 and tilt > 0")
+    if ramp_time < 0 or ramp_plateaus < 1:
+        raise InvalidInputError("ramp_time must be >= 0 and ramp_plateaus >= 1")
     run = _runner()
     window = steps_for(window_time, params.dt)
     sample = max(1, int(round(sample_time / params.dt)))
@@ -81,6 +85,11 @@ def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
     steps = steps_for(duration, params.dt, window)
     state = run.initial_state(scene, particles, params)
     t0 = _time.perf_counter()
+    if ramp_time > 0:
+        plateau = steps_for(ramp_time / ramp_plateaus, params.dt)
+        for k in range(1, ramp_plateaus + 1):
+            state = run.run(scene, state, params.replace(tilt=params.tilt * k / ramp_plateaus),
+                            plateau).state
     res = run.run(scene, state, params, steps, average=average, progress=progress)
     wall_s = _time.perf_counter() - t0
     a = res.averages
