@@ -251,6 +251,18 @@ def _table(parts: dict, fit: dict) -> str:
         f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
         f"up to {_fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |",
     ]
+    if "tilt_ramp" in parts:
+        tp = parts["tilt_ramp"]
+        r = tp["runs"][0]
+        cmd_t = f"`{tp['command']}` ({tp['setting']}, ramp t = {tp['ramp_time']:g} then " \
+                f"t = {tp['duration']:g}, {tp['wall_s'] / 60:.0f} min)"
+        sudden = walls.get(f"soft_dt{r['dt']:g}")
+        compare = (f"; tilted at once: {_fmt(accel(sudden))} g sin(theta)" if sudden else "")
+        rows.append(f"| the tilt protocol: 30 deg reached in 10 steps over t = "
+                    f"{tp['ramp_time']:g} (soft wall, H = {r['H']:g}) | tilt after Table 2.1 "
+                    f"| <v_x> {_fmt(r['late']['V_x'])}, d<v_x>/dt = {_fmt(accel(r))} g "
+                    f"sin(theta), floor share {_fmt(r['late']['floor_share'])}{compare} | "
+                    f"{'runs away as well' if accel(r) > 0.05 else 'no runaway'} | {cmd_t} |")
     if "damped" in parts:
         dp = parts["damped"]
         cmd_d = f"`{dp['command']}` ({dp['setting']}, t = {dp['duration']:g} per run, " \
@@ -362,6 +374,10 @@ def summary(args) -> dict:
         else:
             out.update(V_slope=None, V_offset_H=None, V_fit_points=len(steady),
                        V_fit_reason="fewer than two heights reached a steady kinetic energy")
+    if "tilt_ramp" in parts:
+        r = parts["tilt_ramp"]["runs"][0]
+        out["tilt_ramp"] = r["late"] | dict(ramp_time=parts["tilt_ramp"]["ramp_time"],
+                                            steady=r["kinetic_energy_steady"])
     if "damped" in parts:
         runs = parts["damped"]["runs"]
         out["damped"] = {f"H{r['H']:g}": r["late"] | dict(
