@@ -32,7 +32,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from reporting import RESULTS, OutputExistsError, add_force, replace_readme_block  # noqa: E402
+from reporting import RESULTS, add_force, exit_code, replace_readme_block  # noqa: E402
 
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
@@ -401,7 +401,7 @@ def summary(args) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     global FIGURES
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--full", action="store_true")
@@ -418,23 +418,23 @@ def main(argv=None) -> int:
     FIGURES = args.out
     RESULTS.force = args.force
     os.makedirs(FIGURES, exist_ok=True)
-    try:
-        if not args.summary:
-            parts = args.parts.split(",")
-            for part in parts:
-                if part not in PARTS:
-                    ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
-                RESULTS.check(_files(part))
-            _log("preparing the pile (Table 2.1)")
-            pile = _pile(args.setting)
-            for part in parts:
-                _log(f"part {part} ({args.setting})")
-                globals()[f"part_{part}"](args, s, pile)
-        summary(args)
-    except OutputExistsError as err:
-        print(f"chapter3.py: error: {err}", file=sys.stderr)
-        return 1
+    if not args.summary:
+        parts = args.parts.split(",")
+        for part in parts:
+            if part not in PARTS:
+                ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
+            RESULTS.check(_files(part))
+        _log("preparing the pile (Table 2.1)")
+        pile = _pile(args.setting)
+        for part in parts:
+            _log(f"part {part} ({args.setting})")
+            globals()[f"part_{part}"](args, s, pile)
+    summary(args)
     return 0
+
+
+def main(argv=None) -> int:
+    return exit_code(lambda: _main(argv), "chapter3.py")
 
 
 if __name__ == "__main__":

@@ -26,10 +26,6 @@ from ..model.particles import Particles
 from ..model.scene import Scene
 
 
-class GaussNewtonState(NamedTuple):
-    pass
-
-
 def gauss_newton(damping: float = 1e-9) -> optax.GradientTransformationExtraArgs:
     """An optax transformation that turns the gradient ``J^T r`` of 0.5 |r|^2 into the
     Gauss-Newton step ``(J^T J + mu I)^-1 J^T r`` (mu = ``damping`` times the trace of J^T J
@@ -38,7 +34,7 @@ def gauss_newton(damping: float = 1e-9) -> optax.GradientTransformationExtraArgs
     parameters) is the extra argument ``jacobian``. Chain it with ``optax.scale(-1.0)``."""
 
     def init(params):
-        return GaussNewtonState()
+        return optax.EmptyState()
 
     def update(updates, state, params=None, *, jacobian=None, **extra):
         if jacobian is None:
