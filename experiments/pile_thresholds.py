@@ -1,7 +1,7 @@
 """Figs. 2.7-2.12: yield thresholds g_c of regular wet piles against eq. 2.6/2.7.
 
-    python experiments/pile_thresholds.py          # quick: 2-3 tilts a pile, 3% brackets
-    python experiments/pile_thresholds.py --full   # theta_c + 10 .. 90 deg, 1% brackets
+    python experiments/pile_thresholds.py          # quick: 2-3 tilts a pile, 0.2% brackets
+    python experiments/pile_thresholds.py --full   # theta_c + 10 .. 90 deg, 0.1% brackets
     python experiments/pile_thresholds.py --figures 2.7,2.8   # a subset
 
 Fig. 2.7 isostatic 1-3 layers; 2.8 three layers + one disk (expected on the 1/4 line); 2.9 six
@@ -14,8 +14,11 @@ spring A = 1e3, minimal bridges f_LB = 1, S_c = 0.01. Quasi-static loading
 then the tilt rises to theta in 10 steps over t = 2 with b = 0 (as in the thesis's tilt stage),
 then a hold of t_end at theta, b = 0; yield = centre-of-mass runaway by more than half a
 diameter (the bridges between floor and first layer are counted alongside). Thresholds by
-batched bisection on g. ``--loading sudden`` switches the tilted gravity on at t = 0 instead:
-that dynamic loading overshoots and lowers thresholds by up to 13 % near theta_c with b = 0.
+batched bisection on g, starting from [0.62, 1.41] x the theory value: its first grid
+(0.8175, 1.015, 1.2125) and every later one miss the theory value, so where the theory lies in
+the final bracket is a measurement, not a grid point. ``--loading sudden`` switches the tilted
+gravity on at t = 0 instead: that dynamic loading overshoots and lowers thresholds by up to
+13 % near theta_c with b = 0.
 Writes figures/pile_thresholds.png and figures/pile_thresholds.json.
 """
 
@@ -42,6 +45,9 @@ from wetjax import configurations as scenes  # noqa: E402
 from wetjax import theory, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the initial bracket as multiples of the theory's g_c: wide, and chosen so that no bisection
+# grid (3 points an iteration, a factor 4 per iteration) contains the theory value itself
+BRACKET = (0.62, 1.41)
 
 
 # (figure, label, builder arguments, gap, S_c, theory line 1/l_eff)
@@ -96,7 +102,7 @@ def _main(argv=None) -> int:
     reporting.RESULTS.check([os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.{ext}")
                              for ext in ("png", "json")])
     wanted = set(args.figures.split(","))
-    tol = 0.01 if args.full else 0.02
+    tol = 0.001 if args.full else 0.002
     t_end = 20.0 if args.full else 8.0
     mass = math.pi * 0.25
     loading = (yielding.Loading(settle_time=10.0, ramp_time=2.0, ramp_stages=10)
@@ -105,6 +111,7 @@ def _main(argv=None) -> int:
         "setting": "full" if args.full else "quick",
         "t_end": t_end,
         "tolerance": tol,
+        "initial_bracket": list(BRACKET),
         "points": [],
         "tilt_drag": args.tilt_drag,
         "loading": loading._asdict(),
@@ -122,7 +129,9 @@ def _main(argv=None) -> int:
         if args.full:
             tilts = np.arange(math.degrees(theta_c) + 10, 91, 5)
         else:
-            tilts = np.array([50.0, 70.0, 90.0]) if fig_id == "2.7" else np.array([60.0, 90.0])
+            # Fig. 2.12 at the Fig. 2.7 tilts, so every S_c = 0.1 point has its S_c = 0.01 pair
+            tilts = (np.array([50.0, 70.0, 90.0]) if fig_id in ("2.7", "2.12")
+                     else np.array([60.0, 90.0]))
         particles, channel = scenes.regular_pile(gap=gap, **build)
         scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
         tilt = np.radians(tilts.astype(float))
@@ -138,8 +147,8 @@ def _main(argv=None) -> int:
             particles,
             params,
             "gravity",
-            0.7 * g_theory,
-            1.3 * g_theory,
+            BRACKET[0] * g_theory,
+            BRACKET[1] * g_theory,
             t_end=t_end,
             tolerance=tol,
             points=3,
@@ -147,6 +156,10 @@ def _main(argv=None) -> int:
         )
         for k, th in enumerate(found):
             measured = theory.normalized_threshold(th.value, float(tilt[k]), theta_c, mass)
+            # eq. 2.7 is linear in g: the bracket's ends give the deviation's error bar
+            dev_low, dev_high = (
+                theory.normalized_threshold(g, float(tilt[k]), theta_c, mass) * l_eff - 1.0
+                for g in (th.low, th.high))
             row = {
                 "figure": fig_id,
                 "case": label,
@@ -162,11 +175,15 @@ def _main(argv=None) -> int:
                 "normalized": measured,
                 "normalized_theory": 1.0 / l_eff,
                 "deviation": measured * l_eff - 1.0,
+                "deviation_low": dev_low,
+                "deviation_high": dev_high,
+                # the theory value strictly inside the final bracket: no deviation resolved
+                "theory_in_bracket": bool(dev_low < 0.0 < dev_high),
                 "runs": th.runs,
                 "dt": dt,
                 # a threshold at the edge of the initial bracket is not a measurement
-                "bracket_edge": bool(th.low <= 0.7 * g_theory[k] * (1 + 1e-12)
-                                     or th.high >= 1.3 * g_theory[k] * (1 - 1e-12)),
+                "bracket_edge": bool(th.low <= BRACKET[0] * g_theory[k] * (1 + 1e-12)
+                                     or th.high >= BRACKET[1] * g_theory[k] * (1 - 1e-12)),
             }
             out["points"].append(row)
             print(
@@ -220,16 +237,25 @@ def _loading_text(out) -> str:
             f"ramped over {load['ramp_time']:g} in {load['ramp_stages']} steps")
 
 
+def _deviation_text(p) -> str:
+    if "deviation_low" not in p:
+        return f"{100 * p['deviation']:+.1f}%"
+    half = 50 * (p["deviation_high"] - p["deviation_low"])
+    return (f"{100 * p['deviation']:+.2f} +- {half:.2f}%"
+            + (" (theory inside)" if p["theory_in_bracket"] else ""))
+
+
 def write_readme(out) -> None:
     """The Fig. 2.7 rows of the README results table (between the pile-results markers)."""
 
     lines = [
-        f"Generated by `{out['command']}` ({out['setting']} setting, bracket "
-        f"{100 * out['tolerance']:.0f}%, hold t_end = {out['t_end']:g}, drag during tilt and "
+        f"Generated by `{out['command']}` ({out['setting']} setting, bisection from "
+        f"{out.get('initial_bracket', [0.7, 1.3])} x theory to a relative bracket of "
+        f"{100 * out['tolerance']:.1f}%, hold t_end = {out['t_end']:g}, drag during tilt and "
         f"hold b = {out.get('tilt_drag', 0.5):g}, loading: {_loading_text(out)}):",
         "",
         "| figure | pile | tilt | thesis line 1/l | ours: m g_c sin(theta - theta_c)/"
-        "sin 2theta_c | deviation | runs |",
+        "sin 2theta_c | deviation (half bracket) | runs |",
         "|---|---|---|---|---|---|---|",
     ]
     for p in out["points"]:
@@ -237,7 +263,7 @@ def write_readme(out) -> None:
             f"| {p['figure']} | {p['case']} | {p['tilt_deg']:.0f} | "
             f"1/{p['layers_line']} = {p['normalized_theory']:.4f} | "
             f"{p['normalized']:.4f}{' (bracket edge)' if p.get('bracket_edge') else ''} | "
-            f"{100 * p['deviation']:+.1f}% | {p['runs']} |"
+            f"{_deviation_text(p)} | {p['runs']} |"
         )
     reporting.replace_readme_block("pile-results", "\n".join(lines),
                                    title="Wet pile thresholds (chapter 2)")

@@ -129,6 +129,8 @@ def _run(args, sweep: dict | None = None) -> int:
     from .io import job
     out = args.out or os.path.join("runs", spec.name)
     t0 = time.perf_counter()
+    if getattr(args, "cluster", None):
+        return _run_on_cluster(args, spec, out, t0)
     notes: list[str] = []
     try:
         res = job.run_job(spec, out, resume=args.resume or args.extend, force=args.force,
@@ -141,6 +143,33 @@ def _run(args, sweep: dict | None = None) -> int:
         print(f"{spec.name}: {len(spec.sweep_points())} replica(s), t = "
               f"{float(np.max(np.asarray(res.state.time))):.4g} in {wall:.1f} s; outputs in {out}/"
               f" (run.h5, snapshots*.xyz, checkpoint.npz, scene.toml)")
+    return 0
+
+
+def _run_on_cluster(args, spec, out: str, t0: float) -> int:
+    """Every sweep point as a task of a Dask cluster (``--cluster ADDRESS`` or ``local``)."""
+    if args.extend:
+        raise InvalidInputError("--extend is not available with --cluster: extend each "
+                                "replica's folder with `wetjax run --extend`")
+    from .parallel import cluster
+
+    local = None
+    try:
+        if args.cluster == "local":
+            local = cluster.local_cluster()
+            target = local.scheduler_address  # a client of run_sweep's own, closed first
+        else:
+            target = args.cluster
+        done = cluster.run_sweep(spec, out, target, resume=args.resume, force=args.force)
+    finally:
+        if local is not None:
+            local.close()
+    if not args.quiet:
+        resumed = sum(d["resumed"] for d in done)
+        print(f"{spec.name}: {len(done)} replica(s) on the cluster ({resumed} resumed from a "
+              f"checkpoint), up to t = {max(d['time'] for d in done):.4g} in "
+              f"{time.perf_counter() - t0:.1f} s; outputs in {out}/replica-*/ (index: "
+              f"{out}/sweep.json)")
     return 0
 
 
@@ -258,6 +287,10 @@ def main(argv: list[str] | None = None) -> int:
                        help="continue a run whose scene file now has a longer last stage")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
         p.add_argument("--cores", default="one", help=cores_help)
+        p.add_argument("--cluster", metavar="ADDRESS",
+                       help="run every sweep point as a task of a Dask cluster: a scheduler "
+                       "address (tcp://host:8786) or 'local' (one worker per core); outputs in "
+                       "OUT/replica-<k>/ (needs pip install -e \".[cluster]\")")
     p_v = sub.add_parser("validate", help="check a scene file completely without running it",
                          parents=[common])
     p_v.add_argument("scene", help="scene file (.toml) or built-in example name")
@@ -275,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     p_r.add_argument("--replica", type=int, default=0, help="which replica of a sweep")
     args = parser.parse_args(argv)
     try:
-        _use_cores(getattr(args, "cores", "all"))
+        # with --cluster the workers are the cluster's (local ones get a core each)
+        _use_cores("all" if getattr(args, "cluster", None) else getattr(args, "cores", "all"))
         if args.command == "run":
             return _run(args)
         if args.command == "sweep":

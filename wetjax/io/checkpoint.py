@@ -55,6 +55,14 @@ def pack(state: SimState, metadata: dict | None = None) -> dict:
     return arrays
 
 
+def saved_step(path: str) -> int:
+    """The step a checkpoint file was written at, read without rebuilding the state (cheap
+    enough to watch a running ensemble's progress); the largest for a batch."""
+    with np.load(path) as data:
+        paths = [str(p) for p in data["paths"]]
+        return int(np.max(data[f"leaf{paths.index('.step')}"]))
+
+
 def previous_path(path: str) -> str:
     """Where :func:`save` keeps the checkpoint it replaces (``checkpoint.npz`` ->
     ``checkpoint.prev.npz``)."""

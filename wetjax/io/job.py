@@ -75,9 +75,10 @@ def stage_parameters(spec: SceneSpec, points: list[dict]) -> list[Params]:
                 continue
             name = "tilt" if key == "tilt_deg" else key
             if not any(s.sets(key) for s in spec.stages[:k + 1]):
-                values = [p[key] for p in points]
-                fields[name] = np.radians(values) if key == "tilt_deg" else np.asarray(
-                    values, float)
+                values = np.asarray([p[key] for p in points], float)
+                if len(points) == 1:  # one point runs unbatched: scalar parameters
+                    values = values[0]
+                fields[name] = np.radians(values) if key == "tilt_deg" else values
         out.append(Params(**fields))
     return out
 
@@ -189,7 +190,7 @@ SCALAR_OBSERVABLES = ("kinetic_energy", "potential_energy", "total_energy", "ene
                       "bridges_ruptured", "rupture_clock")
 
 
-def _check_folder(out_dir: str, resume: bool, force: bool) -> None:
+def check_folder(out_dir: str, resume: bool, force: bool) -> None:
     """Refuse to write into a folder that holds anything, unless resuming or told to."""
     if resume or not os.path.exists(out_dir):
         return
@@ -267,7 +268,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     points, boundary, particles, scene, params_by_stage, chunk, stage_steps = _checked(spec)
     max_sc = max(float(np.max(np.asarray(p.rupture_separation))) for p in params_by_stage)
     batch = len(points)
-    _check_folder(out_dir, resume, force)
+    check_folder(out_dir, resume, force)
     ckpt_path = os.path.join(out_dir, "checkpoint.npz")
     h5_path = os.path.join(out_dir, "run.h5")
     xyz_paths = ([os.path.join(out_dir, "snapshots.xyz")] if batch == 1 else

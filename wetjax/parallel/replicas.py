@@ -32,35 +32,46 @@ def _take(params, i: int, batch: int):
                           for v in params))
 
 
+def _run_replica(scene, job, steps, state_kw, run_kw, folder):
+    """One replica as a single system on this core, checkpointed after every chunk when a
+    folder is given and resumed from a checkpoint found there. Returns (index, packed final
+    state, records, the step this attempt started from)."""
+    index, particles, params = job
+    record = run_kw["record"]
+    path = None if folder is None else _replica_path(folder, index)
+    identity = _check_identity(path, index, params)
+    records: list[dict] = []
+    if path is not None and os.path.exists(path):
+        state = checkpoint.load(path, scene)
+        kept = checkpoint.load_extra(path)
+        if kept:
+            records.append(kept)
+    else:
+        state = runner.initial_state(scene, particles, params, **state_kw)
+    start = int(state.step)
+
+    def keep(state, recs):
+        records.append({k: np.asarray(v) for k, v in recs.items()})
+        if path is not None:
+            checkpoint.save(path, state, identity, extra=concat(records, False))
+
+    res = runner.run(scene, state, params, steps - start, record,
+                     chunk_steps=run_kw["chunk_steps"], on_chunk=keep)
+    return index, checkpoint.pack(res.state), concat(records, False), start
+
+
 def _worker(task):
     """One process (confined to its core by ``WETJAX_CORES``): run its replicas one after the
-    other, checkpointing each replica after every chunk when a folder is given (and resuming
-    from a checkpoint found there)."""
+    other."""
     _core, scene, jobs, steps, state_kw, run_kw, folder, x64 = task
     jax.config.update("jax_enable_x64", x64)  # as in the parent (spawned: a fresh JAX)
-    record = run_kw["record"]
-    out = []
-    for index, particles, params in jobs:
-        path = None if folder is None else _replica_path(folder, index)
-        identity = _check_identity(path, index, params)
-        records: list[dict] = []
-        if path is not None and os.path.exists(path):
-            state = checkpoint.load(path, scene)
-            kept = checkpoint.load_extra(path)
-            if kept:
-                records.append(kept)
-        else:
-            state = runner.initial_state(scene, particles, params, **state_kw)
+    return [_run_replica(scene, job, steps, state_kw, run_kw, folder) for job in jobs]
 
-        def keep(state, recs, path=path, records=records, identity=identity):
-            records.append({k: np.asarray(v) for k, v in recs.items()})
-            if path is not None:
-                checkpoint.save(path, state, identity, extra=concat(records, False))
 
-        res = runner.run(scene, state, params, steps - int(state.step), record,
-                         chunk_steps=run_kw["chunk_steps"], on_chunk=keep)
-        out.append((index, checkpoint.pack(res.state), concat(records, False)))
-    return out
+def _cluster_task(scene, job, steps, state_kw, run_kw, folder, x64):
+    """One replica as one task of a cluster engine (a worker process of its own)."""
+    jax.config.update("jax_enable_x64", x64)
+    return _run_replica(scene, job, steps, state_kw, run_kw, folder)
 
 
 def _replica_path(folder: str, index: int) -> str:
@@ -103,13 +114,15 @@ def run_replicas(
     skin: float | None = None,
     check_dt: bool = True,
     checkpoint_dir: str | None = None,
-) -> list:
+    cluster=None,
+) -> Ensemble:
     """Run independent replicas, spread over worker processes, one per core.
 
     particles: one ``Particles`` for all replicas, or a sequence (one per replica).
     params: a ``Params`` whose leaves may be 1-D arrays with one value per replica (as for
     ``initial_states``). ``record``: what each replica records (a :class:`wetjax.Record`).
-    Returns one :class:`wetjax.RunResult` per replica, in order.
+    Returns one :class:`wetjax.RunResult` per replica, in order (an :class:`Ensemble`, a list
+    that also says where each replica's last attempt started: ``resumed_from``).
 
     Every replica is run as a single system, with its own neighbour-rebuild decisions, by the
     same compiled program on one core, so its result does not depend on how many processes
@@ -122,6 +135,15 @@ def run_replicas(
     it stopped (an interrupted ensemble loses at most a chunk per replica) and continues to
     ``steps``: the result equals an uninterrupted run bit for bit (tested). A checkpoint written
     for another replica or other parameters is refused.
+
+    cluster: run every replica as one task of a Dask cluster instead of local processes (a
+    ``distributed.Client``, or a scheduler address such as ``"tcp://head:8786"``; needs
+    ``pip install -e ".[cluster]"``). The replicas are the same single-system runs, so their
+    results equal the local ones bit for bit. With ``checkpoint_dir`` on a file system all
+    workers see, a replica whose worker is lost is restarted by Dask on another worker from its
+    last checkpoint (tested by killing a local worker mid-sweep). ``processes`` and ``cores``
+    are the cluster's business then (start workers with one thread each:
+    ``dask worker --nthreads 1 --nworkers <cores>``).
     """
     seq = [particles] if isinstance(particles, Particles) else list(particles)
     if not isinstance(params, Params):
@@ -153,6 +175,13 @@ def run_replicas(
         for index, _, p in jobs:  # refuse a foreign checkpoint before any process starts
             _check_identity(_replica_path(checkpoint_dir, index), index, p)
     x64 = bool(jax.config.read("jax_enable_x64"))
+    if cluster is not None:
+        from . import cluster as engine
+
+        found = engine.map_replicas(cluster, _cluster_task,
+                                    [(scene, job, steps, state_kw, run_kw, checkpoint_dir, x64)
+                                     for job in jobs])
+        return _ensemble(scene, found, batch)
     tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw,
               checkpoint_dir, x64) for k in range(processes)]
     # spawn, not fork: a forked child would inherit this process's already-started XLA runtime.
@@ -183,8 +212,21 @@ def run_replicas(
         if not ok:
             raise RuntimeError(f"a run_replicas worker failed: {payload}")
         parts.append(payload)
-    results = [None] * batch
-    for part in parts:
-        for index, packed, records in part:
-            results[index] = RunResult(checkpoint.unpack(packed, scene), records)
+    return _ensemble(scene, [found for part in parts for found in part], batch)
+
+
+class Ensemble(list):
+    """The replicas' :class:`wetjax.RunResult` in order, and ``resumed_from``: the step each
+    replica's last attempt started from (0: from its initial state; more: from its checkpoint,
+    after an interruption or a lost worker)."""
+
+    resumed_from: list[int]
+
+
+def _ensemble(scene, found, batch: int) -> Ensemble:
+    results = Ensemble([None] * batch)
+    results.resumed_from = [0] * batch
+    for index, packed, records, start in found:
+        results[index] = RunResult(checkpoint.unpack(packed, scene), records)
+        results.resumed_from[index] = start
     return results

@@ -75,6 +75,8 @@ class Evaluation(NamedTuple):
     pair_magnitude: (K, N) total central pair force magnitude along e_ij (for the stress).
     pair_energy: total pair + bridge + wall potential energy.
     force_columns: the x and y columns of ``force``.
+    potential_energy_size: the sum of the sizes |u| of the terms of ``potential_energy`` (the
+    scale of the energy-growth check).
     """
 
     force: jax.Array
@@ -89,6 +91,7 @@ class Evaluation(NamedTuple):
     potential_energy: jax.Array
     ruptured_per_disk: jax.Array | None
     force_columns: tuple[jax.Array, jax.Array]
+    potential_energy_size: jax.Array
 
 
 class PairMagnitudes(NamedTuple):
@@ -222,9 +225,13 @@ def evaluate(
                             g.radius_i, g.radius_j, g.active, new_bridges)
     magnitude = pair.magnitude
     energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0))
+    # the sum of the terms' sizes: repulsion and (negative, in overlap) bridge energies cancel
+    # in a resting wet pile, so |energy| is no measure of the energies involved
+    energy_size = jnp.sum(jnp.where(g.active, jnp.abs(pair.repulsion_energy), 0.0))
     if scene.bridges is not None:
         u_cap = pair.bridge_energy
         energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
+        energy_size = energy_size + jnp.sum(jnp.where(new_bridges, jnp.abs(u_cap), 0.0))
         formed, ruptured_per_disk, ruptured = _bridge_events(old_bridges, new_bridges)
         each = law.rupture_energy(params)
         if each is not None:  # one product instead of a second pass over the slots
@@ -250,6 +257,7 @@ def evaluate(
     force_x, force_y = sums[:2]
     damping_force = jnp.stack(sums[2:], -1) if scene.damping else None
     energy = 0.5 * energy
+    energy_size = 0.5 * energy_size
 
     def add(columns, extra):
         return columns[0] + extra[:, 0], columns[1] + extra[:, 1]
@@ -266,6 +274,7 @@ def evaluate(
         )
         force_x, force_y = add((force_x, force_y), wall_force)
         energy = energy + jnp.sum(jnp.where(mobile, wall_energy, 0.0))
+        energy_size = energy_size + jnp.sum(jnp.where(mobile, jnp.abs(wall_energy), 0.0))
 
     keep = mobile[:, None]
     force_columns = (jnp.where(mobile, force_x, 0.0), jnp.where(mobile, force_y, 0.0))
@@ -287,6 +296,7 @@ def evaluate(
         energy,
         ruptured_per_disk,
         force_columns,
+        energy_size,
     )
 
 

@@ -41,6 +41,10 @@ from .averaging import Average, Averager, Averages
 from .recording import NOTHING, Record, concat, observe, up_to
 from .state import Books, SimState
 
+# host values of state arrays: a plain np.asarray, or a gather when the batch is split over
+# several processes (wetjax.parallel.distributed)
+_host = sharding.to_host
+
 DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate trade-off
 # the largest overlap two disks may start with, as a fraction of the smaller radius: a pile
 # under load overlaps by ~1e-3, a compressed packing by a few tenths; coincident disks feel no
@@ -381,9 +385,11 @@ def _averaged_chunk_fn(scene: Scene, record: Record, average: Average, n_records
 
 
 def _energies(scene: Scene, state: SimState, params):
-    """(kinetic, potential) energy of a state: what the energy-growth check compares."""
-    return (observables.kinetic_energy(scene, state, params),
-            observables.potential_energy(scene, state, params))
+    """(kinetic energy, potential energy, the sum of the potential's terms' sizes) of a state:
+    what the energy-growth check compares."""
+    evaluation = evaluate.evaluate_state(scene, state, params)
+    return (observables.kinetic_energy(scene, state, params), evaluation.potential_energy,
+            evaluation.potential_energy_size)
 
 
 def _with_energies(scene: Scene, chunk):
@@ -478,9 +484,10 @@ def check_run(state: SimState) -> None:
         )
     if bool(jnp.any(state.books.lost_bridges > 0)):
         raise LostBridgeError("a bridged pair left the neighbour list before it ruptured")
-    failed = np.asarray(state.failed_step)
+    failed = _host(state.failed_step)
     if np.any(failed >= 0):
-        raise UnstableRunError(int(failed[failed >= 0].min()), float(np.max(state.time)), state)
+        raise UnstableRunError(int(failed[failed >= 0].min()), float(np.max(_host(state.time))),
+                               state)
 
 
 class RunResult(NamedTuple):
@@ -547,7 +554,7 @@ def replicate(scene: Scene, state: SimState | Sequence[SimState],
 
 def _check_cutoff(scene, state, params):
     """Raise if ``params`` need a longer interaction range than the state's list cutoff."""
-    r_max = float(np.max(np.asarray(state.radius)))
+    r_max = float(np.max(_host(state.radius)))
     needed = interaction_range(scene, r_max, params)
     if needed > state.cutoff * (1 + 1e-12):
         raise InvalidInputError(
@@ -633,7 +640,7 @@ _SPREAD = {False: jax.jit(_spread), True: jax.jit(jax.vmap(_spread))}
 
 def _relative_speed_bound(state: SimState) -> float:
     """The largest relative speed two disks of any replica can have (host float)."""
-    return float(np.max(np.asarray(_SPREAD[state.batched](state))))
+    return float(np.max(_host(_SPREAD[state.batched](state))))
 
 
 def run(
@@ -708,7 +715,7 @@ def run(
                                                       checked)(state, cparams)
                 return new, recs, None, None, energies
         else:
-            taken, first_block = averager.chunk_arguments(int(np.max(np.asarray(state.step))))
+            taken, first_block = averager.chunk_arguments(int(np.max(_host(state.step))))
             n_slots = averaging.slots_in_chunk(averager.average, n // averager.average.sample_every)
 
             def attempt(checked, n_rec=n_rec, k=k, n_slots=n_slots, taken=taken,
@@ -719,7 +726,7 @@ def run(
 
         new, recs, sums, ring, energies = attempt(False)
         overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
-        if not overflow and np.any(np.asarray(new.failed_step) >= 0):
+        if not overflow and np.any(_host(new.failed_step) >= 0):
             # a block looked bad: re-run the chunk with every step checked (compiled only now),
             # which finds the exact step, or shows that the block was fine after all
             new, recs, sums, ring, energies = attempt(True)
@@ -729,25 +736,27 @@ def run(
             # headroom: a quarter more slots than the list had, so that a densifying or
             # flowing run reallocates (and recompiles) rarely
             grow = max(2 * extra + 2, state.neighbors.idx.shape[-1] // 4)
+            if mesh is not None and not state.derivatives.is_fully_addressable:
+                state = sharding.tree_to_host(state)  # split over processes: whole batch here
             state, extra = reallocate(scene, state, grow)
             bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
                      "recompiling")
             if mesh is not None:  # keep a split batch split
                 state = sharding.shard_batch(state, mesh)
             continue  # re-run this chunk with the larger list: no step is lost
-        recs = jax.device_get(recs)
-        failed = np.asarray(new.failed_step)
+        recs = sharding.tree_to_host(recs)
+        failed = _host(new.failed_step)
         if np.any(failed >= 0):
-            start = int(np.max(np.asarray(state.step)))
+            start = int(np.max(_host(state.step)))
             records.append(up_to(recs, start, k, batched))
             first = int(failed[failed >= 0].min())
             raise UnstableRunError(
-                first, float(np.max(np.asarray(new.time))), new, concat(records, batched)
+                first, float(np.max(_host(new.time))), new, concat(records, batched)
             )
         if bool(jnp.any(new.books.lost_bridges > 0)):
             raise LostBridgeError(
                 f"a bridged pair left the neighbour list before it ruptured, between steps "
-                f"{int(np.max(np.asarray(state.step)))} and {int(np.max(np.asarray(new.step)))}: "
+                f"{int(np.max(_host(state.step)))} and {int(np.max(_host(new.step)))}: "
                 "a disk moved further than the list's skin in one step, so the time step is too "
                 "large for the speeds reached; the state at the start of that chunk is attached",
                 state, concat(records, batched))
@@ -766,13 +775,13 @@ def run(
         dt = max_value(params.dt)
         if speed * dt > FLOW_SKIN_FRACTION * new.skin:
             records.append(recs)
-            raise FlowTooFastError(int(np.max(np.asarray(new.step))),
-                                   float(np.max(np.asarray(new.time))), new,
+            raise FlowTooFastError(int(np.max(_host(new.step))),
+                                   float(np.max(_host(new.time))), new,
                                    concat(records, batched), speed, dt, new.skin)
         records.append(recs)
         state = new
         done += n
-        bar.update(n, float(np.max(np.asarray(state.time))))
+        bar.update(n, float(np.max(_host(state.time))))
         if on_chunk is not None and on_chunk(state, recs):
             break
     return RunResult(state, concat(records, batched),
@@ -790,19 +799,21 @@ ENERGY_GROWTH_FRACTION = 0.1
 def _check_energy_growth(start: SimState, end: SimState, energies, records) -> None:
     """Raise :class:`EnergyGrowthError` if the chunk from ``start`` to ``end`` created energy
     (``records()``: the records up to ``start``, for the error)."""
-    (ke0, u0), (ke1, u1) = (tuple(np.asarray(x, float) for x in e) for e in energies)
+    (ke0, u0, size0), (ke1, u1, size1) = (tuple(_host(x, float) for x in e) for e in energies)
     b0, b1 = start.books, end.books
-    injected = np.asarray(b1.injected, float) - np.asarray(b0.injected, float)
-    dissipated = np.asarray(b1.dissipated, float) - np.asarray(b0.dissipated, float)
+    injected = _host(b1.injected, float) - _host(b0.injected, float)
+    dissipated = _host(b1.dissipated, float) - _host(b0.dissipated, float)
     created = (ke1 + u1) - (ke0 + u0) - (injected - dissipated)
-    scale = ke0 + np.abs(u0) + ke1 + np.abs(u1) + np.abs(injected) + np.abs(dissipated)
+    # the energies involved: the potential's terms by size (repulsion and bridge energies
+    # cancel in a resting wet pile, where |u| would make integration noise look like growth)
+    scale = ke0 + size0 + ke1 + size1 + np.abs(injected) + np.abs(dissipated)
     bad = created > ENERGY_GROWTH_FRACTION * scale + 1e-12 * start.n
     if np.any(bad):
         k = int(np.argmax(np.where(bad, created / np.maximum(scale, 1e-300), -np.inf)))
         pick = (lambda x: float(np.ravel(x)[k])) if np.ndim(created) else float
         raise EnergyGrowthError(
-            int(np.max(np.asarray(start.step))), int(np.max(np.asarray(end.step))),
-            float(np.max(np.asarray(start.time))), start, records(), pick(created),
+            int(np.max(_host(start.step))), int(np.max(_host(end.step))),
+            float(np.max(_host(start.time))), start, records(), pick(created),
             pick(ke1), pick(ke0), k if np.ndim(created) else None)
 
 
@@ -817,8 +828,8 @@ def averager_for(scene, state, params, steps, record, average) -> Averager | Non
     elif isinstance(average, Average):
         average.check(scene, steps)
         batch = state.derivatives.shape[0] if state.batched else None
-        averager = Averager(scene, average, int(np.max(np.asarray(state.step))),
-                            np.asarray(state.time), np.asarray(params.dt), batch)
+        averager = Averager(scene, average, int(np.max(_host(state.step))),
+                            _host(state.time), _host(params.dt), batch)
     else:
         raise InvalidInputError(f"average must be a wetjax.Average, got {type(average).__name__}")
     spec = averager.average

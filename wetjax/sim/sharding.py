@@ -7,8 +7,11 @@ depend on the split, so results are bit-identical to one device.
 
 On a CPU host, XLA exposes one device unless told otherwise: start Python with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (before jax is imported) to get one device
-per core. On a GPU node every GPU is a device; across hosts call ``jax.distributed.initialize()``
-first and pass ``jax.devices()`` (all processes' devices).
+per core. On a GPU node every GPU is a device. Across processes (hosts, or one process per GPU)
+start every process with :func:`wetjax.parallel.distributed.initialize` first; the default mesh
+then spans all processes' devices and every process runs the same script on the same batch (one
+SPMD program: each process advances the replicas on its own devices, and the host-side checks
+of :func:`wetjax.run` see the whole batch through :func:`to_host`).
 """
 
 from __future__ import annotations
@@ -49,6 +52,22 @@ def shard_batch(state, mesh: Mesh | None = None):
         return jax.device_put(x, whole) if hasattr(x, "shape") else x
 
     return jax.tree_util.tree_map(place, state)
+
+
+def to_host(x, dtype=None) -> np.ndarray:
+    """The whole value of an array as a host numpy array. For an array split over the devices
+    of several processes this gathers the other processes' shards, a collective: every process
+    must call it at the same point of the same script (the SPMD discipline)."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable and not x.is_fully_replicated:
+        from jax.experimental import multihost_utils
+
+        x = multihost_utils.process_allgather(x, tiled=True)
+    return np.asarray(x, dtype)
+
+
+def tree_to_host(tree):
+    """:func:`to_host` on every array leaf of a pytree (records, a state)."""
+    return jax.tree_util.tree_map(lambda x: to_host(x) if hasattr(x, "shape") else x, tree)
 
 
 def mesh_of(state) -> Mesh | None:
