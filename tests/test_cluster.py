@@ -1,6 +1,7 @@
 """Beyond one process: an SPMD batch over two jax.distributed processes, and replica sweeps as
 tasks of a local Dask cluster that survive a killed worker."""
 
+import json
 import os
 import signal
 import sys
@@ -154,3 +155,45 @@ def test_cluster_sweep_survives_a_killed_worker(tmp_path, monkeypatch):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         np.testing.assert_array_equal(res["kinetic_energy"], alone["kinetic_energy"])
         assert len(res["kinetic_energy"]) == steps // record.every
+
+
+def test_scene_file_sweep_on_a_local_cluster_matches_single_runs(tmp_path, monkeypatch):
+    """`wetjax sweep --cluster`: every point is the job `wetjax run` runs for that point alone,
+    in OUT/replica-<k>/, whichever worker ran it; a resumed sweep keeps finished points as they
+    are; a second sweep into the folder is refused."""
+    from wetjax.cli import examples
+    from wetjax.io import job, outputs, scenefile
+    from wetjax.parallel import cluster
+
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/tmp/wetjax-test-jax-cache")
+    spec = scenefile.load(examples()["tilt_sweep"])
+    data = spec.to_dict()
+    data["sweep"] = {"tilt_deg": [50.0, 90.0], "gravity": [3.0]}
+    data["stages"][0]["duration"] = 1.0
+    spec = scenefile.from_dict(data)
+    out = tmp_path / "sweep"
+    with cluster.local_cluster(2) as local:
+        done = cluster.run_sweep(spec, str(out), local.scheduler_address)
+        assert [d["resumed"] for d in done] == [False, False]
+        again = cluster.run_sweep(spec, str(out), local.scheduler_address, resume=True)
+        assert [d["resumed"] for d in again] == [True, True]
+        with pytest.raises(wj.InvalidInputError, match="not empty"):
+            cluster.run_sweep(spec, str(out), local.scheduler_address)
+    index = json.loads((out / "sweep.json").read_text())
+    assert [p["values"]["tilt_deg"] for p in index["points"]] == [50.0, 90.0]
+    for k, point in enumerate(spec.sweep_points()):
+        job.run_job(cluster.point_spec(spec, point), str(tmp_path / f"alone-{k}"),
+                    progress=False)
+        frames, records = outputs.read_h5md(str(out / f"replica-{k}" / "run.h5"))
+        ref_frames, ref_records = outputs.read_h5md(str(tmp_path / f"alone-{k}" / "run.h5"))
+        assert records.keys() == ref_records.keys() and len(frames) == len(ref_frames) > 0
+        for name in records:
+            np.testing.assert_array_equal(records[name], ref_records[name])
+        np.testing.assert_array_equal(frames[-1]["position"], ref_frames[-1]["position"])
+    # the points really got their own tilts: at g = 3 the 90 deg pile yields (g_c = 1.43), the
+    # 50 deg one holds (g_c = 4.36)
+    shift = []
+    for k in range(2):
+        com = outputs.read_h5md(str(out / f"replica-{k}" / "run.h5"))[1]["center_of_mass"]
+        shift.append(abs(float(com[-1, 0] - com[0, 0])))
+    assert shift[1] > 10 * shift[0]
