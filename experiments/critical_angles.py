@@ -4,6 +4,8 @@ program per bisection step (seeds x bracket points).
     python experiments/critical_angles.py          # quick: N = 200, 300, 20 seeds, short protocol
     python experiments/critical_angles.py --full   # N = 200 and 300, 20 seeds, Table 2.1 times
     python experiments/critical_angles.py --seeds 4 --sizes 200   # a smoke run (~5 min)
+    python experiments/critical_angles.py --observation 40,300,1000 --seeds 6 --sizes 200
+        # the same quick piles on a tilt grid, watched for t = 40, 300 and 1000 in one run
 
 Protocol (section 2.4, Table 2.1): RSA of N bidisperse disks (ratio 1.4) in an L = 18 channel,
 equilibration, sedimentation under g_sed = 0.3 with drag b = 0.5 on a flat bottom, disks touching
@@ -46,8 +48,16 @@ def _main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=20, help="configurations per size (thesis 20)")
     ap.add_argument("--sizes", default="200,300", help="comma-separated numbers of disks")
     ap.add_argument("--tag", default="", help="suffix of the output files")
+    ap.add_argument("--observation", default="",
+                    help="comma-separated hold times: instead of the bisection, watch the piles "
+                    "on a tilt grid and read the critical angle at each time "
+                    "(figures/critical_angles_observation.*)")
+    ap.add_argument("--grid", default="3.5,9.5,0.5", help="tilt grid low,high,step in degrees "
+                    "for --observation")
     args = ap.parse_args(argv)
     reporting.RESULTS.force = args.force
+    if args.observation:
+        return _observation(args)
     files = [os.path.join(ROOT, "figures", f"critical_angles{args.tag}.{ext}")
              for ext in ("png", "json")]
     reporting.RESULTS.check(files)
@@ -55,7 +65,7 @@ def _main(argv=None) -> int:
     if args.full:
         times, t_end, tol = (67.0, 133.0, 200.0), 300.0, 0.03
     else:
-        times, t_end, tol = (5.0, 35.0, 50.0), 40.0, 0.06
+        times, t_end, tol = QUICK_TIMES, 40.0, 0.06
     out = {"setting": "full" if args.full else "quick", "t_end": t_end, "times": times,
            "tolerance_relative": tol, "gravity": 0.15, "sedimentation_gravity": 0.3,
            "seeds": seeds,
@@ -92,6 +102,73 @@ def _main(argv=None) -> int:
     ax.set_ylabel("cumulative probability")
     ax.set_title(f"Fig. 2.14, dry bidisperse piles ({out['setting']})")
     ax.legend(fontsize=7)
+    fig.tight_layout()
+    reporting.RESULTS.save_figure(fig, files[0], dpi=120)
+    reporting.RESULTS.write_json(files[1], out)
+    return 0
+
+
+QUICK_TIMES = (5.0, 35.0, 50.0)  # the quick setting's preparation (Table 2.1 shortened)
+
+
+def _observation(args) -> int:
+    """Fig. 2.14's observation time as a suspect: the quick piles (same seeds, same
+    preparation) tilted on a grid and watched once to the longest time; theta_c(t) per pile is
+    the smallest grid tilt that has run away by t (bracket: the grid step below it)."""
+    files = [os.path.join(ROOT, "figures", f"critical_angles_observation{args.tag}.{ext}")
+             for ext in ("png", "json")]
+    reporting.RESULTS.check(files)
+    watch = sorted(float(t) for t in args.observation.split(","))
+    low, high, step = (float(v) for v in args.grid.split(","))
+    grid = np.arange(low, high + 0.5 * step, step)
+    sizes, seeds = tuple(int(n) for n in args.sizes.split(",")), args.seeds
+    out = {"setting": "quick piles", "times": QUICK_TIMES, "observation_times": watch,
+           "grid_deg": grid.tolist(), "gravity": 0.15, "tilt_drag": args.tilt_drag,
+           "seeds": seeds, "dt": 5e-4,
+           "command": f"python experiments/critical_angles.py --observation {args.observation}"
+           f" --seeds {seeds} --sizes {args.sizes} --grid {args.grid}"
+           + (f" --tag {args.tag}" if args.tag else ""), "ensembles": {}}
+    for n in sizes:
+        t0 = time.perf_counter()
+        piles = [protocols.sedimented_pile(n, seed=k, bridges=False, times=QUICK_TIMES)
+                 for k in range(seeds)]
+        scene = wetjax.Scene(yielding.common_channel(piles), drag=True, body_forces="gravity")
+        tilts = np.tile(np.radians(grid), seeds)
+        configs = [p for p, _ in piles for _ in grid]
+        params = wetjax.Params(dt=5e-4, gravity=0.15, drag=args.tilt_drag, tilt=tilts)
+        seen = yielding.observed_yields(scene, configs, params, watch)
+        ens = {"runs": len(configs), "seconds": time.perf_counter() - t0, "by_time": {}}
+        for k, t in enumerate(watch):
+            moved = seen.yielded[k].reshape(seeds, grid.size)
+            angles, brackets = [], []
+            for row in moved:
+                first = int(np.argmax(row)) if row.any() else None
+                # a pile that yields at one tilt and holds at a steeper one is reported as is
+                angles.append(None if first is None else float(grid[first]))
+                brackets.append(None if first is None else
+                                [float(grid[first] - step) if first else None,
+                                 float(grid[first])])
+            found = [a for a in angles if a is not None]
+            ens["by_time"][f"{t:g}"] = {
+                "critical_angles_deg": angles, "brackets_deg": brackets,
+                "median_deg": float(np.median(found)) if found else None,
+                "not_monotonic": int(sum(bool(np.any(np.diff(r.astype(int)) < 0))
+                                         for r in moved)),
+                "yielded": moved.tolist()}
+            print(f"N={n}, watched t = {t:g}: theta_c {angles} (median "
+                  f"{ens['by_time'][f'{t:g}']['median_deg']})", flush=True)
+        out["ensembles"][str(n)] = ens
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for n, ens in out["ensembles"].items():
+        for t, row in ens["by_time"].items():
+            a = np.sort([v for v in row["critical_angles_deg"] if v is not None])
+            ax.step(a, np.arange(1, len(a) + 1) / max(len(a), 1), where="post",
+                    label=f"N = {n}, watched t = {t}")
+    ax.axvline(5.8, color="gray", ls="--", label="thesis median")
+    ax.set_xlabel("critical angle (deg)")
+    ax.set_ylabel("cumulative probability")
+    ax.set_title("Fig. 2.14: the same piles watched longer", fontsize=9)
+    ax.legend(fontsize=6)
     fig.tight_layout()
     reporting.RESULTS.save_figure(fig, files[0], dpi=120)
     reporting.RESULTS.write_json(files[1], out)

@@ -48,15 +48,21 @@ def _pile_rows(data) -> list[str]:
         dev = np.array([p["deviation"] for p in pts])
         lines = sorted({f"1/{p['layers_line']}" for p in pts})
         edge = any(p.get("bracket_edge") for p in pts)
-        ours = (f"{dev.min() * 100:+.1f} .. {dev.max() * 100:+.1f}% from {', '.join(lines)} "
+        ours = (f"{dev.min() * 100:+.2f} .. {dev.max() * 100:+.2f}% from {', '.join(lines)} "
                 f"({len(pts)} points)" + (", some at the bracket edge" if edge else ""))
+        if all("deviation_low" in p for p in pts):
+            half = max(50 * (p["deviation_high"] - p["deviation_low"]) for p in pts)
+            inside = sum(p["theory_in_bracket"] for p in pts)
+            ours += (f", each +- <= {half:.2f}% (half its final bracket); the theory inside the "
+                     f"bracket at {inside} of {len(pts)}")
         if fig == "2.12":
             ref = {(p["case"].split(",")[1].strip(), p["tilt_deg"]): p["g_c"]
                    for p in data["points"] if p["figure"] == "2.7"}
             ratios = [p["g_c"] / ref[(p["case"].split(",")[1].strip(), p["tilt_deg"])]
                       for p in pts if (p["case"].split(",")[1].strip(), p["tilt_deg"]) in ref]
             if ratios:
-                ours += (f"; g_c(0.1)/g_c(0.01) = {min(ratios):.3f} .. {max(ratios):.3f}")
+                ours += (f"; g_c(0.1)/g_c(0.01) = {min(ratios):.4f} .. {max(ratios):.4f} over "
+                         f"{len(ratios)} pairs")
         worst = float(np.max(np.abs(dev)))
         rows.append(f"| Fig. {fig}: {claim} | deviation 0 | {ours} | max {100 * worst:.1f}% | "
                     f"{_cmd(data)} |")

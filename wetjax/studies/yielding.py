@@ -133,6 +133,45 @@ def yields(scene: Scene, particles, params: Params, t_end: float, *,
                        end_bridges if end_bridges is not None else zeros)
 
 
+class ObservedYields(NamedTuple):
+    """Which replicas had yielded by each observation time (one run watched several times)."""
+
+    times: np.ndarray  # (T,) observation times into the hold
+    yielded: np.ndarray  # (T, B) downhill displacement beyond the runaway length by then
+    displacement: np.ndarray  # (T, B) downhill displacement of the centre of mass then
+
+
+def observed_yields(scene: Scene, particles, params: Params, times, *,
+                    runaway: float = 0.5, loading: Loading = SUDDEN) -> ObservedYields:
+    """:func:`yields` read at several hold times from one run: the batch goes through
+    ``loading`` and a hold of max(``times``), and at each time of ``times`` (into the hold)
+    every replica's centre-of-mass displacement is compared with ``runaway``. Tells how a
+    threshold depends on how long the tilted pile is watched (Fig. 2.14's t > 1000 against a
+    quick setting's t = 40) at the cost of the longest watch alone."""
+    times = np.sort(np.asarray(times, float))
+    if times.ndim != 1 or not times.size or times[0] <= 0 or not np.all(np.isfinite(times)):
+        raise InvalidInputError(f"times must be positive hold times, got {times!r}")
+    dt = float(np.max(np.asarray(params.dt)))
+    states = initial_states(scene, particles, params, batch_size=params.batch_size() or 1)
+    stages = loading.stages(params, dt, float(times[-1]))
+    settle = loading.settle_count()
+    states = run_stages(scene, states, stages[:settle], chunk_steps=5000).state
+    com0 = _com(states)
+    *ramp, (hold_steps, hold_params) = stages[settle:]
+    states = run_stages(scene, states, ramp, chunk_steps=5000).state
+    # the hold as in Loading.stages (its first part is the ramp's last step), cut at the times
+    last_ramp = loading.ramp_time / max(1, loading.ramp_stages) if loading.ramp_time > 0 else 0.
+    ends = np.minimum(np.round((times + last_ramp) / dt).astype(int), hold_steps)
+    done, disp = 0, []
+    for end in ends:
+        states = run_stages(scene, states, [(int(end - done), hold_params)],
+                            chunk_steps=5000).state
+        done = int(end)
+        disp.append(_com(states) - com0)
+    disp = np.asarray(disp)
+    return ObservedYields(times, disp > runaway, disp)
+
+
 def _com(states) -> np.ndarray:
     """Downhill (x) centre of mass of the mobile disks of every replica (host side)."""
     pos = np.asarray(states.position)[..., 0]
