@@ -69,6 +69,26 @@ def test_one_layer_pile_holds_below_and_yields_above_g_c():
     assert res.floor_bridges_end[1] < res.floor_bridges_start[1] // 2
 
 
+def test_observed_yields_reads_one_run_at_several_times():
+    """observed_yields(times) is yields() at each time from one run: its last reading equals
+    yields(t_end = max(times)) to round-off (the chunks are cut elsewhere), and a yielding pile
+    has run further later."""
+    particles, scene = one_layer()
+    tilt = math.radians(70.0)
+    tc = theory.critical_angle(0.5, 0.125)
+    g_c = theory.critical_gravity(1, tilt, tc, math.pi / 4)
+    params = wj.Params(dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=0.01,
+                       gravity=np.array([0.9 * g_c, 1.1 * g_c]))
+    seen = yielding.observed_yields(scene, particles, params, [6.0, 1.0])
+    once = yielding.yields(scene, particles, params, t_end=6.0)
+    assert seen.times.tolist() == [1.0, 6.0]
+    np.testing.assert_allclose(seen.displacement[-1], once.displacement, rtol=1e-11, atol=1e-13)
+    assert seen.yielded[-1].tolist() == once.yielded.tolist() == [False, True]
+    assert seen.displacement[1, 1] > seen.displacement[0, 1] > 0
+    with pytest.raises(wj.InvalidInputError, match="positive"):
+        yielding.observed_yields(scene, particles, params, [0.0, 1.0])
+
+
 def test_batched_threshold_search_equals_one_by_one():
     particles, scene = one_layer()
     tc = theory.critical_angle(0.5, 0.125)
