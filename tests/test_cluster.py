@@ -197,3 +197,17 @@ def test_scene_file_sweep_on_a_local_cluster_matches_single_runs(tmp_path, monke
         com = outputs.read_h5md(str(out / f"replica-{k}" / "run.h5"))[1]["center_of_mass"]
         shift.append(abs(float(com[-1, 0] - com[0, 0])))
     assert shift[1] > 10 * shift[0]
+
+
+def test_cli_cluster_errors_are_one_line_before_any_work(tmp_path, monkeypatch, capsys):
+    from wetjax.cli import main
+
+    out = str(tmp_path / "run")
+    assert main(["sweep", "tilt_sweep", "gravity=1,3", "--cluster", "local", "--extend",
+                 "--out", out]) == 2
+    assert "--extend is not available with --cluster" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    assert main(["sweep", "tilt_sweep", "gravity=1,3", "--cluster", "tcp://127.0.0.1:1",
+                 "--out", out]) == 2
+    assert '.[cluster]' in capsys.readouterr().err
+    assert not os.path.exists(out)

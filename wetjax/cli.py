@@ -151,8 +151,10 @@ def _run_on_cluster(args, spec, out: str, t0: float) -> int:
     if args.extend:
         raise InvalidInputError("--extend is not available with --cluster: extend each "
                                 "replica's folder with `wetjax run --extend`")
+    from .io import job
     from .parallel import cluster
 
+    job.check_folder(out, args.resume, args.force)  # refuse before starting any cluster
     local = None
     try:
         if args.cluster == "local":

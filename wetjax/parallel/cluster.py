@@ -114,17 +114,23 @@ def run_sweep(spec, out_dir: str, cluster, *, resume: bool = False,
 
     points = spec.sweep_points()
     job.check_folder(out_dir, resume, force)
-    os.makedirs(out_dir, exist_ok=True)
-    folders = [os.path.join(os.path.abspath(out_dir), f"replica-{k}") for k in range(len(points))]
-    index = {"scene": spec.name, "points": [
-        {"replica": k, "values": point, "folder": os.path.basename(folder)}
-        for k, (point, folder) in enumerate(zip(points, folders, strict=True))]}
-    with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
-        json.dump(index, fh, indent=1)
-    x64 = bool(jax.config.read("jax_enable_x64"))
-    return map_replicas(cluster, _sweep_task,
-                        [(point_spec(spec, point), folder, force, x64)
-                         for point, folder in zip(points, folders, strict=True)])
+    client = client_for(cluster)  # before anything is written: no folder for a failed connect
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        folders = [os.path.join(os.path.abspath(out_dir), f"replica-{k}")
+                   for k in range(len(points))]
+        index = {"scene": spec.name, "points": [
+            {"replica": k, "values": point, "folder": os.path.basename(folder)}
+            for k, (point, folder) in enumerate(zip(points, folders, strict=True))]}
+        with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
+            json.dump(index, fh, indent=1)
+        x64 = bool(jax.config.read("jax_enable_x64"))
+        return map_replicas(client, _sweep_task,
+                            [(point_spec(spec, point), folder, force, x64)
+                             for point, folder in zip(points, folders, strict=True)])
+    finally:
+        if client is not cluster:
+            client.close()
 
 
 def local_cluster(workers: int | None = None):
