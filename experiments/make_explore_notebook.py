@@ -9,9 +9,8 @@ md, code = nbf.v4.new_markdown_cell, nbf.v4.new_code_cell
 nb.cells = [
 md("""# Exploring wetjax: a wet pile on an incline
 
-Build a wet pile, sweep its tilt as one batched (vmapped) program, bisect the critical angles of
-several dry piles at once, find a yield threshold with a gradient, calibrate the bridge force
-against thresholds, and look at it. Sizes are small so that this runs top to bottom in CI in about a minute;
+Build a wet pile, sweep its tilt as one batched (vmapped) program, find its yield threshold with a
+gradient, and look at it. Sizes are small so that this runs top to bottom in CI in about a minute;
 raise `LAYERS` and `T_HOLD` for real work. Units: length = mean disk diameter, force = f_LB
 (thesis section 1.2.4)."""),
 code("""import math
@@ -45,13 +44,6 @@ for t, y, d in zip(tilts, result.yielded, result.displacement, strict=True):
     g_c = theory.critical_gravity(LAYERS, t, theta_c, mass)
     print(f"tilt {math.degrees(t):4.0f} deg: yielded={bool(y)!s:5}  displacement {d:7.3f}"
           f"   theory g_c = {g_c:.3f}")"""),
-md("## 2b. Critical angles over seeds, one batched program\nSmall dry bidisperse piles (Table 2.1, shortened) of three seeds; `yielding.critical_angles` bisects all of them at once, each bisection step one vmapped program of seeds x tilts (Fig. 2.14 does this with 20 piles of 200 disks)."),
-code("""piles = [wj.protocols.sedimented_pile(40, width=9.0, seed=k, bridges=False,
-                                     times=(2.0, 10.0, 15.0)) for k in range(3)]
-angles = yielding.critical_angles(piles, t_end=10.0, tolerance=0.1)
-for k, a in enumerate(angles):
-    print(f"seed {k}: theta_c in [{math.degrees(a.low):.2f}, {math.degrees(a.high):.2f}] deg"
-          f" ({a.runs} runs)")"""),
 md("## 3. The threshold from a gradient\nNewton on the smooth runaway criterion, with `jax.grad` through the run (Hertz contacts and the smoothed bridge keep the run differentiable), plus dg_c/dS_c by implicit differentiation. The load is applied quasi-statically (settle untilted, then ramp the tilt): switching a tilted gravity on at once makes soft Hertz piles bounce past S_c and roughly halves their threshold."),
 code("""smooth = scene.with_(repulsion="hertz", bridges="minimal_smooth")
 tilt = math.radians(70.0)
@@ -67,21 +59,6 @@ print(f"g_c = {found.value:.4f} from {found.runs} gradient runs; eq. 2.6: {g_the
 # (bridges stretch while it creeps); experiments/threshold_gradients.py measures a 2-layer,
 # 16-disk pile, where dg_c/dS_c is ~0 as in Fig. 2.12
 print(f"dg_c/dS_c = {found.sensitivities['rupture_separation']:.3g}")"""),
-md("## 3b. Calibration\nFit a model parameter so that computed thresholds match measured ones: here synthetic targets made with f_LB = 1 at two tilts, recovered from a start at f_LB = 0.7 by `calibration.fit_thresholds` (relative least squares in log f_LB, an optax Gauss-Newton step fed the thresholds' implicit derivatives). Any optax optimizer can be passed instead (`optimizer=optax.adam(0.1)`); real targets would be a measured g_c(theta) curve."),
-code("""from wetjax import calibration
-
-tilts_fit = [math.radians(70.0), math.radians(85.0)]
-kw = dict(t_end=T_HOLD, tolerance=1e-3, loading=loading)
-start = [theory.critical_gravity(LAYERS, t, theta_c, mass) for t in tilts_fit]  # eq. 2.6
-truth = calibration.pile_thresholds(smooth, particles, p, tilts_fit, ("capillary_force",),
-                                    guess=start, **kw)
-targets, _ = truth({"capillary_force": 1.0})  # the "measurement"
-model = calibration.pile_thresholds(smooth, particles, p, tilts_fit, ("capillary_force",),
-                                    guess=0.7 * np.asarray(targets), **kw)
-fit = calibration.fit_thresholds(model, targets, {"capillary_force": 0.7}, tolerance=5e-3,
-                                 max_evaluations=8)
-print(f"targets g_c = {np.round(targets, 4)}; recovered f_LB = {fit.values['capillary_force']:.4f}"
-      f" (truth 1) in {fit.evaluations} evaluations, converged: {fit.converged}")"""),
 md("## 4. Watch it fail\nAbove the threshold the layer slides off its floor: a snapshot and a GIF."),
 code("""params = wj.Params(dt=5e-4, gravity=1.5 * g_theory, tilt=tilt, rupture_separation=0.01)
 state = wj.initial_state(scene, particles, params)

@@ -1,7 +1,6 @@
 """experiments/explore.ipynb runs top to bottom (small sizes), so it never rots."""
 
 import os
-import re
 
 import nbformat
 from nbclient import NotebookClient
@@ -16,9 +15,6 @@ def test_explore_notebook_executes(tmp_path):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     text = "".join(o.get("text", "") for o in outputs)
     assert "g_c =" in text and "yielded=True" in text and "yielded=False" in text
-    assert text.count("theta_c in [") == 3  # critical angles of three seeds at once
-    recovered = float(re.search(r"recovered f_LB = ([0-9.]+)", text).group(1))
-    assert abs(recovered - 1.0) < 0.01 and "converged: True" in text
     assert (tmp_path / "explore.gif").exists()
     # the figures are shown inline (Jupyter's non-interactive inline backend), not swallowed
     assert sum("image/png" in o.get("data", {}) for o in outputs) >= 2
