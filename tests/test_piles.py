@@ -55,13 +55,19 @@ def one_layer():
     return particles, scene
 
 
-def test_one_layer_pile_holds_below_and_yields_above_g_c():
+def one_layer_around_g_c():
+    """The one-layer pile at 70 deg with gravity 0.9 and 1.1 x its eq. 2.6 threshold."""
     particles, scene = one_layer()
     tilt = math.radians(70.0)
     tc = theory.critical_angle(0.5, 0.125)
     g_c = theory.critical_gravity(1, tilt, tc, math.pi / 4)
     params = wj.Params(dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=0.01,
                        gravity=np.array([0.9 * g_c, 1.1 * g_c]))
+    return particles, scene, params
+
+
+def test_one_layer_pile_holds_below_and_yields_above_g_c():
+    particles, scene, params = one_layer_around_g_c()
     res = yielding.yields(scene, particles, params, t_end=6.0)
     assert res.yielded.tolist() == [False, True]
     # the two criteria agree: the holding pile keeps its floor bridges, the failing one lost them
@@ -73,12 +79,7 @@ def test_observed_yields_reads_one_run_at_several_times():
     """observed_yields(times) is yields() at each time from one run: its last reading equals
     yields(t_end = max(times)) to round-off (the chunks are cut elsewhere), and a yielding pile
     has run further later."""
-    particles, scene = one_layer()
-    tilt = math.radians(70.0)
-    tc = theory.critical_angle(0.5, 0.125)
-    g_c = theory.critical_gravity(1, tilt, tc, math.pi / 4)
-    params = wj.Params(dt=1e-3, drag=0.5, tilt=tilt, rupture_separation=0.01,
-                       gravity=np.array([0.9 * g_c, 1.1 * g_c]))
+    particles, scene, params = one_layer_around_g_c()
     seen = yielding.observed_yields(scene, particles, params, [6.0, 1.0])
     once = yielding.yields(scene, particles, params, t_end=6.0)
     assert seen.times.tolist() == [1.0, 6.0]

@@ -58,6 +58,10 @@ class Loading(NamedTuple):
             return 0
         return int(self.settle_ramp_stages) + 1 if self.settle_ramp_stages > 0 else 1
 
+    def last_ramp_time(self) -> float:
+        """The ramp's last step, which :meth:`stages` runs as the first part of the hold."""
+        return self.ramp_time / max(1, self.ramp_stages) if self.ramp_time > 0 else 0.0
+
     def stages(self, params: Params, dt: float, hold_time: float):
         """[(steps, params)] for settle, ramp and hold; stages of zero length are kept (they run
         no step) so that the first :meth:`settle_count` entries are always the settling."""
@@ -82,8 +86,7 @@ class Loading(NamedTuple):
             for k in range(1, n):  # the last ramp stage is the first part of the hold
                 out.append((steps(self.ramp_time / n),
                             params.replace(tilt=jnp.asarray(params.tilt) * (k / n))))
-        last_ramp = self.ramp_time / max(1, self.ramp_stages) if self.ramp_time > 0 else 0.0
-        out.append((max(1, steps(hold_time + last_ramp)), params))
+        out.append((max(1, steps(hold_time + self.last_ramp_time())), params))
         return out
 
 
@@ -160,8 +163,7 @@ def observed_yields(scene: Scene, particles, params: Params, times, *,
     *ramp, (hold_steps, hold_params) = stages[settle:]
     states = run_stages(scene, states, ramp, chunk_steps=5000).state
     # the hold as in Loading.stages (its first part is the ramp's last step), cut at the times
-    last_ramp = loading.ramp_time / max(1, loading.ramp_stages) if loading.ramp_time > 0 else 0.
-    ends = np.minimum(np.round((times + last_ramp) / dt).astype(int), hold_steps)
+    ends = np.minimum(np.round((times + loading.last_ramp_time()) / dt).astype(int), hold_steps)
     done, disp = 0, []
     for end in ends:
         states = run_stages(scene, states, [(int(end - done), hold_params)],
