@@ -1,14 +1,20 @@
 """Gradients of yield thresholds with respect to the rupture separation S_c (Figs. 2.12, 2.15),
 validated against finite differences of bisection thresholds.
 
-    python experiments/threshold_gradients.py          # quick: 2-layer regular pile, N=200 pile
-    python experiments/threshold_gradients.py --full   # 3-layer regular pile, N=300 piles x 3
+    python experiments/threshold_gradients.py          # quick: 2-layer regular pile, N=200 x 5
+    python experiments/threshold_gradients.py --full   # 3-layer regular pile, N=300 piles x 9
 
 Regular pile (dynamic, smooth relaxation): g_c(S_c) at S_c = 0.05 by safeguarded Newton on the
 smooth runaway criterion D(g, S_c) = 0.5 (``yielding.gradient_threshold``: ``jax.grad`` through
 the whole run, Hertz contacts, smoothed bridge w = 1e-3, quasi-static loading, b = 0.5 hold),
 which also returns dg_c/dS_c = -(dD/dS_c)/(dD/dg); reference: batched bisection at S_c = 0.025,
-0.05, 0.075 and its central difference. Thesis: ~0 (Fig. 2.12).
+0.05, 0.075 to 2e-4 relative and its central difference (error bar: the brackets' half widths
+over 2h, ~0.004, so 0 and 0.1 are told apart). Thesis: ~0 (Fig. 2.12).
+
+Regular pile (quasi-static, the thesis's laws: sharp minimal bridge, alpha = 0.5 spring): the
+end of the equilibrium branch under slowly raised g on a grid of S_c (bisection to 1e-6), its
+mechanism (fold: dg_c/dS_c = 0 exactly; rupture: 1/(ds_k/dg)) and the central difference at
+S_c = 0.05 with h = 0.01.
 
 Wet bidisperse pile (quasi-static, ``wetjax.statics``): reverse mode through the dynamics of a
 creeping disordered pile is chaotic (its tangent diverged to ~1e118 in session 2), so here the
@@ -18,7 +24,10 @@ Each S_c of a grid gets its threshold (bisection to 1 %, then Newton on s_k(x*(g
 the critical bridge k) and the implicit derivative dg_c/dS_c = 1/(ds_k/dg) (0 where the branch
 ends in a fold). Validation: central differences (h = 5e-4) of thresholds at the rupture-type
 points, and the count of minimisations against a bisection to 1e-6. Thesis: larger S_c more
-stable (Fig. 2.15); the grid's least-squares slope is the macroscopic dg_c/dS_c.
+stable (Fig. 2.15); the grid's least-squares slope is the macroscopic dg_c/dS_c. Over the
+seeds: the seed average of the implicit derivatives (over seeds and grid) against the slope of
+the seed-averaged g_c(S_c), each with the standard error over seeds (the finite-difference checks
+and the bisection-only count are made on the first seed).
 Writes figures/threshold_gradients.json and figures/threshold_gradients.png.
 """
 
@@ -48,6 +57,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE = 0.05
 STEP = 0.025
 QS_STEP = 5e-4  # finite-difference step of the quasi-static thresholds
+TIGHT = 2e-4  # relative bracket of the dynamic bisection: FD error ~0.004 at STEP = 0.025
+QS_REGULAR_STEP = 0.01  # FD step of the regular pile's quasi-static thresholds
+QS_REGULAR_GRID = (0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.075, 0.1)
 LOADING = yielding.Loading(settle_time=5.0, ramp_time=2.0, ramp_stages=10, settle_drag=0.5,
                            settle_ramp_stages=10)
 
@@ -74,7 +86,7 @@ def dynamic_regular(full: bool, t_end: float) -> dict:
     bis = yielding.bisect_thresholds(
         scene, particles, params.replace(rupture_separation=scs, tilt=np.full(3, tilt),
                                          gravity=np.zeros(3)),
-        "gravity", bracket[0], bracket[1], t_end=t_end, tolerance=0.01, points=3,
+        "gravity", bracket[0], bracket[1], t_end=t_end, tolerance=TIGHT, points=3,
         loading=LOADING, runaway=0.5)
     bis_seconds = time.perf_counter() - t0
     g_minus, g_mid, g_plus = (b.value for b in bis)
@@ -94,6 +106,10 @@ def dynamic_regular(full: bool, t_end: float) -> dict:
            "gradient": {"g_c": grad.value, "dg_dSc": derivative, "runs": grad.runs,
                         "history": grad.history, "seconds": time.perf_counter() - t0},
            "tangent_max": max(abs(h[2]) for h in grad.history),
+           "bisection_tolerance": TIGHT,
+           # the error bar tells 0 from 0.1 when 0.1 is at least four of them
+           "discriminates_0_from_0.1": bool(fd_err <= 0.025),
+           "finite_difference_nonzero": bool(abs(fd) > 2 * fd_err),
            "agree": bool(abs(derivative - fd) <= 2 * fd_err + 0.1 * abs(fd))}
     print(f"{label}: bisection g_c(S_c) = {np.round([b.value for b in bis], 4)} "
           f"({sum(b.runs for b in bis)} runs), FD dg/dS_c = {fd:.3f} +- {fd_err:.3f}; "
@@ -102,9 +118,52 @@ def dynamic_regular(full: bool, t_end: float) -> dict:
     return row
 
 
+def quasistatic_regular(full: bool) -> dict:
+    """The regular pile's quasi-static threshold over a grid of S_c, with the thesis's laws."""
+    layers = 3 if full else 2
+    particles, channel = scenes.regular_pile(layers)
+    scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
+                     body_forces="gravity")
+    tilt = math.radians(70.0)
+    g_theory = theory.critical_gravity(layers, tilt, theory.critical_angle(0.5, 0.125),
+                                       math.pi / 4)
+
+    def threshold(sc):
+        return statics.quasistatic_threshold(
+            scene, particles, wj.Params(tilt=tilt, rupture_separation=float(sc)),
+            start=0.3 * g_theory, growth=1.1, tolerance=1e-6)
+
+    t0 = time.perf_counter()
+    points = []
+    for sc in QS_REGULAR_GRID:
+        r = threshold(sc)
+        points.append({"S_c": sc, "g_c": r.value, "bracket": [r.low, r.high],
+                       "mechanism": r.mechanism, "critical_pair": r.critical_pair,
+                       "dg_dSc": r.dload_dSc,
+                       "minimisations": r.minimisations + r.newton_minimisations})
+        print(f"  regular quasi-static S_c = {sc:g}: g_c = {r.value:.7f} ({r.mechanism}), "
+              f"dg/dS_c = {r.dload_dSc:.4g}", flush=True)
+    lo, mid, hi = (threshold(RUPTURE + d) for d in (-QS_REGULAR_STEP, 0.0, QS_REGULAR_STEP))
+    fd = (hi.value - lo.value) / (2 * QS_REGULAR_STEP)
+    fd_err = 0.5 * ((hi.high - hi.low) + (lo.high - lo.low)) / (2 * QS_REGULAR_STEP)
+    print(f"  regular quasi-static FD at S_c = {RUPTURE}: {fd:.3g} +- {fd_err:.2g} "
+          f"(implicit {mid.dload_dSc:.3g}, {mid.mechanism})", flush=True)
+    return {"case": f"isostatic regular pile, {layers} layers, theta = 70 deg",
+            "method": "quasi-static regular", "tilt_deg": 70.0, "g_c_theory": g_theory,
+            "laws": "nonlinear_spring_smooth (alpha = 0.5), minimal (sharp)",
+            "bisection_tolerance": 1e-6, "points": points,
+            "finite_difference": {"S_c": RUPTURE, "step": QS_REGULAR_STEP, "dg_dSc": fd,
+                                  "uncertainty": fd_err, "implicit": mid.dload_dSc,
+                                  "mechanism": mid.mechanism, "g_c": mid.value,
+                                  "bracket": [mid.low, mid.high]},
+            "deviation_from_theory": mid.value / g_theory - 1,
+            "discriminates_0_from_0.1": bool(fd_err <= 0.025),
+            "seconds": time.perf_counter() - t0}
+
+
 def quasistatic_bidisperse(full: bool) -> dict:
     n = 300 if full else 200
-    seeds = (0, 1, 2) if full else (0,)
+    seeds = tuple(range(9)) if full else tuple(range(5))
     grid = np.round(np.linspace(0.01, 0.1, 19 if full else 10), 4)
     times = (67.0, 133.0, 200.0) if full else (5.0, 35.0, 50.0)
     tilt = math.radians(20.0)
@@ -136,7 +195,8 @@ def quasistatic_bidisperse(full: bool) -> dict:
                   f"dg/dS_c = {r.dload_dSc:.4g}", flush=True)
         checks = []
         ruptures = [p for p in points if p["mechanism"] == "rupture"]
-        for p in ruptures[:: max(1, len(ruptures) // 3)][:3]:
+        first = seed == seeds[0]  # the checks and the run count, on the first seed only
+        for p in ruptures[:: max(1, len(ruptures) // 3)][:3] if first else ():
             # g_c(S_c) is piecewise: the difference is taken inside the piece (same critical
             # bridge on both sides), shrinking the step until it is
             for h in (QS_STEP, QS_STEP / 5, QS_STEP / 25):
@@ -151,25 +211,52 @@ def quasistatic_bidisperse(full: bool) -> dict:
                            "relative_difference": abs(fd - p["dg_dSc"]) / abs(fd)})
             print(f"  check S_c = {p['S_c']:.4f} (h = {h:g}, same piece: {same}): implicit "
                   f"{p['dg_dSc']:.5g}, FD {fd:.5g}", flush=True)
-        # run count: the same threshold by bisection alone (no rupture location), to 1e-6
-        mid = (ruptures or points)[0]
-        tight = threshold(mid["S_c"], tolerance=1e-6, locate_ruptures=False)
         scs = np.array([p["S_c"] for p in points])
         gcs = np.array([p["g_c"] for p in points])
         slope = float(np.polyfit(scs, gcs, 1)[0])
-        row["piles"].append({
-            "seed": seed, "points": points, "fd_checks": checks,
-            "bisection_only": {"S_c": mid["S_c"], "g_c": tight.bisection_value,
-                               "minimisations": tight.minimisations,
-                               "newton_value": tight.value},
-            "newton": {"S_c": mid["S_c"], "g_c": mid["g_c"],
-                       "minimisations": mid["minimisations"]},
-            "least_squares_slope": slope,
-            "mean_local_derivative": float(np.mean([p["dg_dSc"] for p in points])),
-            "seconds": time.perf_counter() - t0})
-        print(f"  seed {seed}: slope of g_c(S_c) {slope:.3f}; Newton {mid['minimisations']} "
-              f"vs bisection-only {tight.minimisations} minimisations", flush=True)
+        pile = {"seed": seed, "points": points, "fd_checks": checks,
+                "least_squares_slope": slope,
+                "mean_local_derivative": float(np.mean([p["dg_dSc"] for p in points]))}
+        if first:
+            # run count: the same threshold by bisection alone (no rupture location), to 1e-6
+            mid = (ruptures or points)[0]
+            tight = threshold(mid["S_c"], tolerance=1e-6, locate_ruptures=False)
+            pile["bisection_only"] = {"S_c": mid["S_c"], "g_c": tight.bisection_value,
+                                      "minimisations": tight.minimisations,
+                                      "newton_value": tight.value}
+            pile["newton"] = {"S_c": mid["S_c"], "g_c": mid["g_c"],
+                              "minimisations": mid["minimisations"]}
+        pile["seconds"] = time.perf_counter() - t0
+        row["piles"].append(pile)
+        print(f"  seed {seed}: slope of g_c(S_c) {slope:.3f}, mean local derivative "
+              f"{pile['mean_local_derivative']:.3f}", flush=True)
+    row["seed_average"] = seed_average(row["piles"])
     return row
+
+
+def seed_average(piles: list[dict]) -> dict:
+    """The seed-averaged g_c(S_c), its slope, and the seed average of the implicit derivatives,
+    each with its standard error over the seeds (the slope of the mean is the mean of the
+    per-seed slopes, since a least-squares slope is linear in the data)."""
+    scs = np.array([p["S_c"] for p in piles[0]["points"]])
+    g = np.array([[p["g_c"] for p in pile["points"]] for pile in piles])
+    slopes = np.array([pile["least_squares_slope"] for pile in piles])
+    local = np.array([pile["mean_local_derivative"] for pile in piles])
+    n = len(piles)
+
+    def sem(v):
+        return float(np.std(v, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+
+    folds = sum(p["mechanism"] == "fold" for pile in piles for p in pile["points"])
+    out = {"seeds": n, "S_c": scs.tolist(), "mean_g_c": g.mean(axis=0).tolist(),
+           "sem_g_c": (g.std(axis=0, ddof=1) / math.sqrt(n)).tolist() if n > 1 else None,
+           "slope_of_mean": float(np.polyfit(scs, g.mean(axis=0), 1)[0]),
+           "slope_sem": sem(slopes), "mean_implicit": float(local.mean()),
+           "implicit_sem": sem(local), "folds": int(folds), "thresholds": int(g.size)}
+    difference = out["slope_of_mean"] - out["mean_implicit"]
+    out["difference"] = difference
+    out["difference_sem"] = math.hypot(out["slope_sem"], out["implicit_sem"])
+    return out
 
 
 def _main(argv=None) -> int:
@@ -186,13 +273,16 @@ def _main(argv=None) -> int:
             plot(json.load(f))
         return 0
     reporting.RESULTS.check(files)
+    start = time.perf_counter()
     t_end = 8.0 if args.full else 5.0
     out = {"setting": "full" if args.full else "quick", "t_end": t_end,
            "rupture_separation": RUPTURE, "finite_difference_step": STEP,
            "loading": LOADING._asdict(), "hold_drag": 0.5, "rupture_width": 1e-3,
            "command": "python experiments/threshold_gradients.py"
            + (" --full" if args.full else ""),
-           "cases": [dynamic_regular(args.full, t_end), quasistatic_bidisperse(args.full)]}
+           "cases": [dynamic_regular(args.full, t_end), quasistatic_regular(args.full),
+                     quasistatic_bidisperse(args.full)]}
+    out["seconds"] = time.perf_counter() - start
     plot(out)
     reporting.RESULTS.write_json(files[1], out)
     return 0
@@ -222,6 +312,24 @@ def plot(out) -> None:
                         lw=0.8, label=f"slope {pile['least_squares_slope']:.2f}")
             ax.plot([], [], "-", color="k", label="implicit dg_c/dS_c (rupture)")
             ax.plot([], [], ":", color="k", label="fold: dg_c/dS_c = 0")
+            avg = case.get("seed_average")
+            if avg and avg["seeds"] > 1:
+                ax.errorbar(avg["S_c"], avg["mean_g_c"], yerr=avg["sem_g_c"], fmt="s-",
+                            color="k", ms=4, lw=1.5,
+                            label=f"mean of {avg['seeds']} seeds: slope "
+                                  f"{avg['slope_of_mean']:.2f} +- {avg['slope_sem']:.2f}; "
+                                  f"mean implicit {avg['mean_implicit']:.2f} +- "
+                                  f"{avg['implicit_sem']:.2f}")
+        elif case.get("method") == "quasi-static regular":
+            sc = np.array([p["S_c"] for p in case["points"]])
+            g = np.array([p["g_c"] for p in case["points"]])
+            fold = np.array([p["mechanism"] == "fold" for p in case["points"]])
+            ax.semilogx(sc[fold], g[fold], "o", label="fold (dg_c/dS_c = 0)")
+            ax.semilogx(sc[~fold], g[~fold], "^", label="rupture-triggered")
+            ax.axhline(case["g_c_theory"], color="gray", ls="--", lw=0.8, label="eq. 2.7")
+            fd = case["finite_difference"]
+            ax.plot([], [], " ", label=f"FD at S_c = {fd['S_c']:g}: {fd['dg_dSc']:.1e} +- "
+                                       f"{fd['uncertainty']:.1e}")
         else:
             b = case["bisection"]
             sc = np.array(b["rupture_separations"])
