@@ -60,3 +60,37 @@ def test_calibration_recovers_the_bridge_force_of_a_pile_from_its_thresholds():
     assert result.values["capillary_force"] == pytest.approx(1.0, rel=1e-2)
     with pytest.raises(InvalidInputError, match="cannot fit"):
         cal.pile_thresholds(scene, particles, params, tilts, ("dt",), **kw)
+
+
+def test_quasistatic_calibration_recovers_the_rupture_separation_of_a_disordered_pile():
+    """Synthetic target: the quasi-static threshold of the stored 60-disk wet pile at 20 deg with
+    S_c = 0.03 (a rupture-triggered piece of g_c(S_c), see tests/test_statics.py); the fit starts
+    0.5 % below it on the same piece and lands on S_c = 0.03 again. A regular pile fails by a fold
+    at every S_c: its thresholds carry no information on S_c and the fit says so after one
+    evaluation instead of repeating it."""
+    from test_statics import stored_pile
+
+    particles, channel = stored_pile()
+    scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
+                     body_forces="gravity")
+    kw = dict(start=0.05, tolerance=1e-3)
+    tilts = [math.radians(20.0)]
+    truth = cal.quasistatic_thresholds(scene, particles, wj.Params(), tilts, **kw)
+    targets, slope = truth({"rupture_separation": 0.03})
+    assert truth.results[0][0].mechanism == "rupture" and slope["rupture_separation"][0] > 0
+    fn = cal.quasistatic_thresholds(scene, particles, wj.Params(), tilts, **kw)
+    fit = cal.fit_thresholds(fn, targets, {"rupture_separation": 0.03 * 0.995}, tolerance=1e-5,
+                             max_evaluations=5)
+    assert fit.converged and fit.stopped == "converged", fit.history
+    assert fit.values["rupture_separation"] == pytest.approx(0.03, rel=1e-3)
+    assert all(row[0].critical_pair == truth.results[0][0].critical_pair for row in fn.results)
+
+    regular, box = wj.configurations.regular_pile(2)
+    scene = wj.Scene(box, repulsion="nonlinear_spring_smooth", bridges="minimal",
+                     body_forces="gravity")
+    fold = cal.quasistatic_thresholds(scene, regular, wj.Params(), [math.radians(70.0)],
+                                      start=0.3)
+    flat = cal.fit_thresholds(fold, [1.1], {"rupture_separation": 0.05})
+    assert flat.stopped == "no_sensitivity" and flat.evaluations == 1 and not flat.converged
+    with pytest.raises(InvalidInputError, match="rupture_separation only"):
+        fold({"capillary_force": 1.0})

@@ -62,7 +62,9 @@ def _unflatten(keys, values) -> dict:
 class Calibration(NamedTuple):
     """``values``: the fitted parameters; ``thresholds`` and ``residuals`` (relative) there;
     ``loss`` = 0.5 sum r^2; ``converged``: every |r_k| below the tolerance; ``history``: per
-    evaluation the values, thresholds and loss; ``evaluations``: threshold sets computed."""
+    evaluation the values, thresholds and loss; ``evaluations``: threshold sets computed;
+    ``stopped``: why the fit ended ("converged", "max_evaluations", or "no_sensitivity": no
+    threshold depends on the parameters where the fit stands, e.g. every pile fails by a fold)."""
 
     values: dict
     thresholds: np.ndarray
@@ -71,6 +73,7 @@ class Calibration(NamedTuple):
     converged: bool
     evaluations: int
     history: list
+    stopped: str = "converged"
 
 
 ThresholdsFn = Callable[[dict], tuple[np.ndarray, dict]]
@@ -113,6 +116,7 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
         history.append(dict(values=values, thresholds=g.tolist(), loss=loss))
         converged = bool(np.all(np.abs(r) < tolerance))
         if converged or evaluation == max_evaluations:
+            stopped = "converged" if converged else "max_evaluations"
             break
         keys = sorted(log_values)
         # d r_k / d log p = (d g_k / d p) p / target_k
@@ -120,10 +124,14 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
                        axis=1)
         if not np.all(np.isfinite(jac)):
             raise InvalidInputError(f"non-finite threshold derivatives at {values}: {jac}")
+        if not np.any(jac):
+            # a zero gradient would repeat the same evaluation until max_evaluations
+            stopped = "no_sensitivity"
+            break
         grads = {k: float(jac[:, i] @ r) for i, k in enumerate(keys)}
         updates, state = optimizer.update(grads, state, log_values, jacobian=jac)
         log_values = {k: log_values[k] + float(updates[k]) for k in keys}
-    return Calibration(values, g, r, loss, converged, evaluation, history)
+    return Calibration(values, g, r, loss, converged, evaluation, history, stopped)
 
 
 def pile_thresholds(scene: Scene, particles: Particles, params: Params, tilts: Sequence[float],
@@ -159,4 +167,35 @@ def pile_thresholds(scene: Scene, particles: Particles, params: Params, tilts: S
         previous[:] = out
         return np.asarray(out), {k: np.asarray(v) for k, v in derivatives.items()}
 
+    return thresholds
+
+
+def quasistatic_thresholds(scene: Scene, particles: Particles, params: Params,
+                           tilts: Sequence[float], *, start: float,
+                           **threshold_kwargs) -> ThresholdsFn:
+    """The :data:`ThresholdsFn` of a pile's quasi-static yield thresholds in gravity at each
+    tilt of ``tilts`` (radians): :func:`~wetjax.studies.statics.quasistatic_threshold` from
+    ``start`` (the thesis's laws: sharp bridges, any repulsion), with its implicit
+    dg_c/dS_c (1/(ds_k/dg) where a bridge reaching S_c ends the branch, 0 at a fold). Fits
+    ``rupture_separation`` only. Each evaluation's :class:`QuasiStaticThreshold` results are
+    appended to the function's ``results`` list (mechanism and critical bridge per tilt)."""
+    from .statics import quasistatic_threshold
+
+    tilts = [float(t) for t in tilts]
+    if not tilts:
+        raise InvalidInputError("tilts must name at least one tilt")
+    results: list = []
+
+    def thresholds(values: dict):
+        if set(values) != {"rupture_separation"}:
+            raise InvalidInputError(f"quasi-static thresholds fit rupture_separation only, got "
+                                    f"{sorted(values)}")
+        row = [quasistatic_threshold(scene, particles,
+                                     params.replace(tilt=t, **values), start=start,
+                                     **threshold_kwargs) for t in tilts]
+        results.append(row)
+        return (np.array([r.value for r in row]),
+                {"rupture_separation": np.array([r.dload_dSc for r in row])})
+
+    thresholds.results = results
     return thresholds
