@@ -6,6 +6,7 @@ program per bisection step (seeds x bracket points).
     python experiments/critical_angles.py --seeds 4 --sizes 200   # a smoke run (~5 min)
     python experiments/critical_angles.py --observation 40,300,1000 --seeds 6 --sizes 200
         # the same quick piles on a tilt grid, watched for t = 40, 300 and 1000 in one run
+    python experiments/critical_angles.py --com-path    # Fig. 2.13: the centre of mass's path
 
 Protocol (section 2.4, Table 2.1): RSA of N bidisperse disks (ratio 1.4) in an L = 18 channel,
 equilibration, sedimentation under g_sed = 0.3 with drag b = 0.5 on a flat bottom, disks touching
@@ -54,10 +55,16 @@ def _main(argv=None) -> int:
                     "(figures/critical_angles_observation.*)")
     ap.add_argument("--grid", default="3.5,9.5,0.5", help="tilt grid low,high,step in degrees "
                     "for --observation")
+    ap.add_argument("--com-path", action="store_true",
+                    help="Fig. 2.13: the centre of mass through the preparation and the tilt "
+                    "(figures/critical_angles_com_path.*)")
+    ap.add_argument("--path-tilts", default="4,10", help="tilts (deg) for --com-path")
     args = ap.parse_args(argv)
     reporting.RESULTS.force = args.force
     if args.observation:
         return _observation(args)
+    if args.com_path:
+        return _com_path(args)
     files = [os.path.join(ROOT, "figures", f"critical_angles{args.tag}.{ext}")
              for ext in ("png", "json")]
     reporting.RESULTS.check(files)
@@ -173,6 +180,98 @@ def _observation(args) -> int:
     reporting.RESULTS.save_figure(fig, files[0], dpi=120)
     reporting.RESULTS.write_json(files[1], out)
     return 0
+
+
+def _com_path(args) -> int:
+    """Fig. 2.13: the centre of mass of one N = 200 pile (seed 0) through the preparation
+    (RSA, equilibration, sedimentation under g_sed = 0.3) and then under g = 0.15 tilted by each
+    of ``--path-tilts`` (b = 0), watched for t_hold. A pile below its critical angle creeps a
+    little and jiggles in place; above it the centre of mass runs away."""
+    files = [os.path.join(ROOT, "figures", f"critical_angles_com_path{args.tag}.{ext}")
+             for ext in ("png", "json")]
+    reporting.RESULTS.check(files)
+    t0 = time.perf_counter()
+    times, hold = ((67.0, 133.0, 200.0), 1000.0) if args.full else (QUICK_TIMES, 200.0)
+    tilts_deg = [float(t) for t in args.path_tilts.split(",")]
+    trace = []
+    pile, channel = protocols.sedimented_pile(200, seed=0, bridges=False, times=times,
+                                              trace=trace)
+    scene = wetjax.Scene(channel, drag=True, body_forces="gravity")
+    dt = 5e-4
+    params = wetjax.Params(dt=dt, gravity=0.15, drag=args.tilt_drag,
+                           tilt=np.radians(tilts_deg))
+    states = wetjax.initial_states(scene, [pile] * len(tilts_deg), params)
+    result = wetjax.run(scene, states, params, int(round(hold / dt)),
+                        wetjax.Record(("center_of_mass",), every=int(round(0.5 / dt))))
+    com = np.asarray(result["center_of_mass"])  # (tilts, records, 2)
+    offset = float(trace[-1][1]["time"][-1])  # the tilted run's clock starts at 0
+    out = {"setting": "full" if args.full else "quick", "n": 200, "seed": 0, "times": times,
+           "gravity": 0.15, "sedimentation_gravity": 0.3, "tilt_drag": args.tilt_drag,
+           "hold_time": hold, "dt": dt,
+           "command": "python experiments/critical_angles.py --com-path"
+           + (" --full" if args.full else "")
+           + (f" --path-tilts {args.path_tilts}" if args.path_tilts != "4,10" else ""),
+           "note": "centre of mass of the mobile disks (unwrapped x); the floor disks are "
+           "immobilized at the end of the preparation, so the tilted path starts from the "
+           "mobile disks' centre",
+           "preparation": [{"stage": name, "time": np.asarray(rec["time"]).tolist(),
+                            "center_of_mass": np.asarray(rec["center_of_mass"]).tolist()}
+                           for name, rec in trace],
+           "tilted": []}
+    for k, tilt in enumerate(tilts_deg):
+        path = com[k]
+        late = path[len(path) // 2:]
+        moved = float(path[-1, 0] - path[0, 0])
+        out["tilted"].append({
+            "tilt_deg": tilt, "time": (offset + np.asarray(result["time"])[k]).tolist()
+            if np.ndim(result["time"]) > 1 else (offset + np.asarray(result["time"])).tolist(),
+            "center_of_mass": path.tolist(), "downhill_displacement": moved,
+            "late_range": (late.max(axis=0) - late.min(axis=0)).tolist(),
+            "ran_away": bool(moved > 0.5)})
+        print(f"theta = {tilt:g} deg: centre of mass moved {moved:.4g} downhill; over the "
+              f"second half it stays within {np.round(late.max(0) - late.min(0), 5)}",
+              flush=True)
+    out["seconds"] = time.perf_counter() - t0
+    _plot_com_path(out, files[0])
+    reporting.RESULTS.write_json(files[1], out)
+    return 0
+
+
+def _plot_com_path(out: dict, path: str) -> None:
+    fig, (ax, right) = plt.subplots(1, 2, figsize=(10, 4.2))
+    prep = np.concatenate([np.asarray(p["center_of_mass"]) for p in out["preparation"]])
+    ax.plot(prep[:, 0], prep[:, 1], "-", color="tab:red", lw=1, label="preparation")
+    ax.plot(prep[0, 0], prep[0, 1], "o", color="tab:red", ms=4)
+    held = [r for r in out["tilted"] if not r["ran_away"]]
+    for row in held:
+        p = np.asarray(row["center_of_mass"])
+        ax.plot(p[:, 0], p[:, 1], "-", lw=1, label=f"theta = {row['tilt_deg']:g} deg, "
+                f"g = 0.15 (held for t = {out['hold_time']:g})")
+    ax.set_xlabel("X (centre of mass)")
+    ax.set_ylabel("Y (centre of mass)")
+    ax.set_title(f"Fig. 2.13: N = 200, L = 18, f_LB = 0 ({out['setting']})", fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    if held:
+        inset = ax.inset_axes([0.55, 0.5, 0.4, 0.38])
+        p = np.asarray(held[0]["center_of_mass"])
+        late = p[len(p) // 2:]
+        inset.plot(late[:, 0] - late[0, 0], late[:, 1] - late[0, 1], "-", lw=0.5)
+        inset.set_xlabel("dX, second half of the hold", fontsize=6)
+        inset.set_ylabel("dY", fontsize=6)
+        inset.tick_params(labelsize=5)
+    for row in out["tilted"]:
+        p = np.asarray(row["center_of_mass"])
+        t = np.asarray(row["time"])
+        right.semilogy(t - t[0], np.maximum(np.abs(p[:, 0] - p[0, 0]), 1e-6), "-", lw=1,
+                       label=f"theta = {row['tilt_deg']:g} deg"
+                             + (" (runs away)" if row["ran_away"] else " (holds)"))
+    right.axhline(0.5, color="gray", ls="--", lw=0.8, label="runaway criterion")
+    right.set_xlabel("time since the tilt")
+    right.set_ylabel("|downhill displacement| of the centre of mass")
+    right.legend(fontsize=7)
+    fig.tight_layout()
+    reporting.RESULTS.save_figure(fig, path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:

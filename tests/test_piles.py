@@ -107,8 +107,9 @@ def test_batched_threshold_search_equals_one_by_one():
 
 
 def test_sedimented_bidisperse_pile_protocol():
+    trace = []  # Fig. 2.13's trace: the centre of mass stage by stage
     particles, channel = wj.protocols.sedimented_pile(
-        30, width=9.0, seed=1, times=(2.0, 12.0, 16.0), dt=5e-4
+        30, width=9.0, seed=1, times=(2.0, 12.0, 16.0), dt=5e-4, trace=trace
     )
     mobile = np.asarray(particles.mobile)
     assert 3 <= int((~mobile).sum()) <= 12  # the disks that touch the floor are now the floor
@@ -119,6 +120,13 @@ def test_sedimented_bidisperse_pile_protocol():
     scene = wj.Scene(channel, body_forces="gravity", drag=True)
     res = yielding.yields(scene, particles, wj.Params(dt=5e-4, gravity=0.3, drag=0.5), t_end=1.0)
     assert not res.yielded[0]
+    names = [name for name, _ in trace]
+    assert names[:3] == ["equilibration", "sedimentation", "bridges"]
+    assert set(names[3:]) <= {"rest"}
+    t = np.concatenate([r["time"] for _, r in trace])
+    com = np.concatenate([r["center_of_mass"] for _, r in trace])
+    assert np.all(np.diff(t) > 0) and t[-1] >= 16.0 and com.shape == (t.size, 2)
+    assert com[-1, 1] < com[0, 1] - 1.0  # the column has settled
 
 
 def test_gradient_threshold_lands_on_the_bisection_threshold():

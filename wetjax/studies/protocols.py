@@ -92,7 +92,8 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                     floor_tolerance: float = 0.02,
                     repulsion: str = "nonlinear_spring", rest_speed: float = 1e-3,
                     max_extra_time: float = 400.0, top_wall: float | None = None,
-                    bottom_wall: bool = False, wall: str = "soft") -> tuple[Particles, object]:
+                    bottom_wall: bool = False, wall: str = "soft",
+                    trace: list | None = None) -> tuple[Particles, object]:
     """A bidisperse pile prepared as in section 2.4 / Table 2.1.
 
     Random sequential addition of n disks (half small, half large, ratio 1.4) into a
@@ -112,6 +113,10 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     y = 0 under the immobilized floor, which catches disks that tunnel between floor disks;
     ``wall`` is the top wall's kind (:class:`~wetjax.model.boundaries.Channel`: "soft",
     "specular" or "bounce_back"; docs/design.md, "The inclined channel").
+
+    ``trace``: a list that receives, stage by stage, ``(stage, records)`` with the time and the
+    centre of mass of the disks every t = 0.5 (Fig. 2.13's path; stages "equilibration",
+    "sedimentation", "bridges" or "sedimentation, dry" and "rest" for each extension).
     """
     if top_wall is not None and not (isinstance(top_wall, int | float)
                                      and 0 < top_wall < float("inf")):
@@ -140,13 +145,25 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                   drag=True, body_forces="gravity")
     params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
     initial_state, run = _runner()
+    record = None
+    if trace is not None:
+        from ..sim.recording import Record
+
+        record = Record(("center_of_mass",), every=max(1, int(round(0.5 / dt))))
+
+    def stage(name, state, params, duration):
+        result = run(scene, state, params, int(round(duration / dt)), record)
+        if trace is not None:
+            trace.append((name, result.records))
+        return result.state
+
     state = initial_state(scene, particles, params)
     t1, t2, t3 = times
-    state = run(scene, state, params, int(round(t1 / dt))).state
+    state = stage("equilibration", state, params, t1)
     params = params.replace(gravity=gravity, drag=0.5)
-    state = run(scene, state, params, int(round((t2 - t1) / dt))).state
+    state = stage("sedimentation", state, params, t2 - t1)
     params = params.replace(capillary_force=1.0 if bridges else 0.0)
-    state = run(scene, state, params, int(round((t3 - t2) / dt))).state
+    state = stage("bridges" if bridges else "sedimentation, dry", state, params, t3 - t2)
     # the pile must be at rest before its floor is fixed: a tall RSA column falls at the drag's
     # terminal speed (~g/b), so short protocols are extended (same conditions) until it is
     extra, step = 0.0, 5.0
@@ -155,7 +172,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
             raise InvalidInputError(
                 f"the pile is still moving (max speed {_max_speed(state):.3g} > {rest_speed:g}) "
                 f"after t = {t3 + extra:g}: lengthen the sedimentation times")
-        state = run(scene, state, params, int(round(step / dt))).state
+        state = stage("rest", state, params, step)
         extra += step
     pos = np.asarray(state.position)
     r = np.asarray(state.radius)
