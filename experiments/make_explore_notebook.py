@@ -9,8 +9,9 @@ md, code = nbf.v4.new_markdown_cell, nbf.v4.new_code_cell
 nb.cells = [
 md("""# Exploring wetjax: a wet pile on an incline
 
-Build a wet pile, sweep its tilt as one batched (vmapped) program, find its yield threshold with a
-gradient, and look at it. Sizes are small so that this runs top to bottom in CI in about a minute;
+Build a wet pile, sweep its tilt as one batched (vmapped) program, find the critical angles of
+several dry piles in one vmapped program, find a yield threshold with a gradient, calibrate the
+bridge force against it, and look at it. Sizes are small so that this runs top to bottom in CI;
 raise `LAYERS` and `T_HOLD` for real work. Units: length = mean disk diameter, force = f_LB
 (thesis section 1.2.4)."""),
 code("""import math
@@ -44,6 +45,20 @@ for t, y, d in zip(tilts, result.yielded, result.displacement, strict=True):
     g_c = theory.critical_gravity(LAYERS, t, theta_c, mass)
     print(f"tilt {math.degrees(t):4.0f} deg: yielded={bool(y)!s:5}  displacement {d:7.3f}"
           f"   theory g_c = {g_c:.3f}")"""),
+md("## 2b. Critical angles over seeds, one vmapped program\nSmall dry bidisperse piles of three seeds (Table 2.1's protocol, shortened; 30 disks, about five layers, hold steeper than the thesis's 200-disk piles), each tilted to every angle of a grid under g = 0.15 with b = 0: seeds x tilts replicas run as one compiled program, and each pile's critical angle lies between its last holding and first yielding tilt (Fig. 2.14 does this with 20 piles of 200 disks, `experiments/critical_angles.py`)."),
+code("""piles = [wj.protocols.sedimented_pile(30, width=6.0, seed=k, bridges=False,
+                                     times=(5.0, 15.0, 20.0)) for k in range(3)]
+grid = np.arange(2.0, 30.1, 2.0)  # degrees
+channel_all = yielding.common_channel(piles)  # one channel that fits every pile
+dry = wj.Scene(channel_all, drag=True, body_forces="gravity")
+sweep = wj.Params(dt=5e-4, gravity=0.15, drag=0.0, tilt=np.tile(np.radians(grid), len(piles)))
+seen = yielding.yields(dry, [pile for pile, _ in piles for _ in grid], sweep, t_end=20.0)
+moved = np.asarray(seen.yielded).reshape(len(piles), grid.size)
+for k, row in enumerate(moved):
+    first = int(np.argmax(row)) if row.any() else None
+    where = (f"between {grid[first - 1]:g} and {grid[first]:g} deg" if first else
+             "below the grid" if first == 0 else "above the grid")
+    print(f"seed {k}: critical angle {where}  (yielded: {''.join('x' if y else '.' for y in row)})")"""),
 md("## 3. The threshold from a gradient\nNewton on the smooth runaway criterion, with `jax.grad` through the run (Hertz contacts and the smoothed bridge keep the run differentiable), plus dg_c/dS_c by implicit differentiation. The load is applied quasi-statically (settle untilted, then ramp the tilt): switching a tilted gravity on at once makes soft Hertz piles bounce past S_c and roughly halves their threshold."),
 code("""smooth = scene.with_(repulsion="hertz", bridges="minimal_smooth")
 tilt = math.radians(70.0)
@@ -59,6 +74,16 @@ print(f"g_c = {found.value:.4f} from {found.runs} gradient runs; eq. 2.6: {g_the
 # (bridges stretch while it creeps); experiments/threshold_gradients.py measures a 2-layer,
 # 16-disk pile, where dg_c/dS_c is ~0 as in Fig. 2.12
 print(f"dg_c/dS_c = {found.sensitivities['rupture_separation']:.3g}")"""),
+md("## 3b. Calibration\nFit a model parameter so that computed thresholds match measured ones. The \"measurement\" here is the threshold just found (made with f_LB = 1); `calibration.fit_thresholds` starts at f_LB = 0.7 and fits log f_LB by relative least squares, each step an optax Gauss-Newton transformation fed the threshold's implicit derivative d g_c / d f_LB. Any optax optimizer can be passed instead (`optimizer=optax.adam(0.1)`); real targets would be a measured g_c(theta) curve at several tilts (`experiments/calibrate_rupture.py` recovers S_c of a bidisperse pile that way)."),
+code("""from wetjax import calibration
+
+model = calibration.pile_thresholds(smooth, particles, p, [tilt], ("capillary_force",),
+                                    guess=[0.7 * found.value], t_end=T_HOLD, tolerance=0.02,
+                                    bracket=(0.3 * g_theory, 2.0 * g_theory), loading=loading)
+fit = calibration.fit_thresholds(model, [found.value], {"capillary_force": 0.7},
+                                 tolerance=0.02, max_evaluations=5)
+print(f"target g_c = {found.value:.4f} (f_LB = 1); recovered f_LB = "
+      f"{fit.values['capillary_force']:.3f} in {fit.evaluations} evaluations ({fit.stopped})")"""),
 md("## 4. Watch it fail\nAbove the threshold the layer slides off its floor: a snapshot and a GIF."),
 code("""params = wj.Params(dt=5e-4, gravity=1.5 * g_theory, tilt=tilt, rupture_separation=0.01)
 state = wj.initial_state(scene, particles, params)

@@ -8,8 +8,10 @@ Regular pile (dynamic, smooth relaxation): g_c(S_c) at S_c = 0.05 by safeguarded
 smooth runaway criterion D(g, S_c) = 0.5 (``yielding.gradient_threshold``: ``jax.grad`` through
 the whole run, Hertz contacts, smoothed bridge w = 1e-3, quasi-static loading, b = 0.5 hold),
 which also returns dg_c/dS_c = -(dD/dS_c)/(dD/dg); reference: batched bisection at S_c = 0.025,
-0.05, 0.075 to 2e-4 relative and its central difference (error bar: the brackets' half widths
-over 2h, ~0.004, so 0 and 0.1 are told apart). Thesis: ~0 (Fig. 2.12).
+0.05 +- (0.005, 0.01, 0.025) to 2e-5 relative, central differences at each step (error bar: the
+brackets' half widths over 2h) and their Richardson extrapolation from h = 0.005 and 0.01 (g_c(S_c)
+is curved: the slopes left and right of 0.05 differ by ~0.1 over 0.025), ~0.002, so 0 and 0.1 are
+told apart. Thesis: ~0 (Fig. 2.12).
 
 Regular pile (quasi-static, the thesis's laws: sharp minimal bridge, alpha = 0.5 spring): the
 end of the equilibrium branch under slowly raised g on a grid of S_c (bisection to 1e-6), its
@@ -55,9 +57,12 @@ from wetjax import protocols, statics, theory, yielding  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE = 0.05
-STEP = 0.025
 QS_STEP = 5e-4  # finite-difference step of the quasi-static thresholds
-TIGHT = 2e-4  # relative bracket of the dynamic bisection: FD error ~0.004 at STEP = 0.025
+TIGHT = 2e-5  # relative bracket of the dynamic bisection: FD error ~0.002 at h = 0.005
+FD_STEPS = (0.005, 0.01, 0.025)  # central-difference steps of the dynamic thresholds
+NEWTON_TOLERANCE = 2e-3
+CASE_OF_METHOD = {"dynamic": "dynamic", "quasi-static regular": "quasistatic_regular",
+                  "quasi-static": "bidisperse"}
 QS_REGULAR_STEP = 0.01  # FD step of the regular pile's quasi-static thresholds
 QS_REGULAR_GRID = (0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.075, 0.1)
 LOADING = yielding.Loading(settle_time=5.0, ramp_time=2.0, ramp_stages=10, settle_drag=0.5,
@@ -81,40 +86,56 @@ def dynamic_regular(full: bool, t_end: float) -> dict:
     label, particles, scene, tilt, bracket, g_theory = regular_case(full)
     params = wj.Params(dt=5e-4, drag=0.5, tilt=tilt, rupture_separation=RUPTURE,
                        rupture_width=1e-3, gravity=bracket[0])
-    scs = np.array([RUPTURE - STEP, RUPTURE, RUPTURE + STEP])
+    scs = RUPTURE + np.array([-s for s in FD_STEPS[::-1]] + [0.0] + list(FD_STEPS))
     t0 = time.perf_counter()
     bis = yielding.bisect_thresholds(
-        scene, particles, params.replace(rupture_separation=scs, tilt=np.full(3, tilt),
-                                         gravity=np.zeros(3)),
+        scene, particles, params.replace(rupture_separation=scs, tilt=np.full(scs.size, tilt),
+                                         gravity=np.zeros(scs.size)),
         "gravity", bracket[0], bracket[1], t_end=t_end, tolerance=TIGHT, points=3,
         loading=LOADING, runaway=0.5)
     bis_seconds = time.perf_counter() - t0
-    g_minus, g_mid, g_plus = (b.value for b in bis)
-    fd = (g_plus - g_minus) / (2 * STEP)
-    fd_err = 0.5 * ((bis[2].high - bis[2].low) + (bis[0].high - bis[0].low)) / (2 * STEP)
+    by_sc = dict(zip(np.round(scs, 6), bis, strict=True))
+    differences = []
+    for h in FD_STEPS:
+        lo, hi = by_sc[round(RUPTURE - h, 6)], by_sc[round(RUPTURE + h, 6)]
+        differences.append({"step": h, "dg_dSc": (hi.value - lo.value) / (2 * h),
+                            "uncertainty": 0.5 * ((hi.high - hi.low) + (lo.high - lo.low))
+                            / (2 * h)})
+    # Richardson: D(h) = D0 + c h^2 from the two smallest steps (h and 2h)
+    small, double = differences[0], differences[1]
+    assert abs(double["step"] - 2 * small["step"]) < 1e-12
+    fd = (4 * small["dg_dSc"] - double["dg_dSc"]) / 3
+    fd_err = math.hypot(4 * small["uncertainty"], double["uncertainty"]) / 3
     t0 = time.perf_counter()
     grad = yielding.gradient_threshold(
-        scene, particles, params, "gravity", 0.5 * sum(bracket), t_end=t_end, tolerance=0.01,
-        bracket=bracket, runaway=0.5, sensitivity_to=("rupture_separation",), loading=LOADING)
+        scene, particles, params, "gravity", 0.5 * sum(bracket), t_end=t_end,
+        tolerance=NEWTON_TOLERANCE, bracket=bracket, runaway=0.5,
+        sensitivity_to=("rupture_separation",), loading=LOADING)
     derivative = grad.sensitivities["rupture_separation"]
     row = {"case": label, "method": "dynamic", "tilt_deg": math.degrees(tilt),
            "g_c_theory": g_theory, "runaway": 0.5,
            "bisection": {"rupture_separations": scs.tolist(), "g_c": [b.value for b in bis],
                          "brackets": [[b.low, b.high] for b in bis],
                          "runs": [b.runs for b in bis], "seconds": bis_seconds},
+           "central_differences": differences,
            "finite_difference_dg_dSc": fd, "finite_difference_uncertainty": fd_err,
+           "finite_difference_method": f"Richardson from h = {small['step']:g} and "
+                                       f"{double['step']:g}",
            "gradient": {"g_c": grad.value, "dg_dSc": derivative, "runs": grad.runs,
-                        "history": grad.history, "seconds": time.perf_counter() - t0},
+                        "tolerance": NEWTON_TOLERANCE, "history": grad.history,
+                        "seconds": time.perf_counter() - t0},
            "tangent_max": max(abs(h[2]) for h in grad.history),
            "bisection_tolerance": TIGHT,
            # the error bar tells 0 from 0.1 when 0.1 is at least four of them
            "discriminates_0_from_0.1": bool(fd_err <= 0.025),
            "finite_difference_nonzero": bool(abs(fd) > 2 * fd_err),
            "agree": bool(abs(derivative - fd) <= 2 * fd_err + 0.1 * abs(fd))}
-    print(f"{label}: bisection g_c(S_c) = {np.round([b.value for b in bis], 4)} "
-          f"({sum(b.runs for b in bis)} runs), FD dg/dS_c = {fd:.3f} +- {fd_err:.3f}; "
-          f"Newton g_c = {grad.value:.4f} ({grad.runs} forward+reverse runs), "
-          f"dg/dS_c = {derivative:.3f}", flush=True)
+    print(f"{label}: bisection g_c(S_c) = {np.round([b.value for b in bis], 5)} "
+          f"({sum(b.runs for b in bis)} runs); central differences "
+          + ", ".join(f"h = {d['step']:g}: {d['dg_dSc']:.3f} +- {d['uncertainty']:.3f}"
+                      for d in differences)
+          + f"; Richardson {fd:.3f} +- {fd_err:.3f}; Newton g_c = {grad.value:.5f} "
+          f"({grad.runs} forward+reverse runs), dg/dS_c = {derivative:.3f}", flush=True)
     return row
 
 
@@ -264,6 +285,9 @@ def _main(argv=None) -> int:
     ap.add_argument("--full", action="store_true")
     reporting.add_force(ap)
     ap.add_argument("--replot", action="store_true", help="redraw from the existing JSON")
+    ap.add_argument("--cases", default="", help="comma-separated cases to rerun (dynamic, "
+                    "quasistatic_regular, bidisperse); the others are kept from the existing "
+                    "JSON (needs --force)")
     args = ap.parse_args(argv)
     reporting.RESULTS.force = args.force
     files = [os.path.join(ROOT, "figures", f"threshold_gradients.{ext}") for ext in ("png", "json")]
@@ -276,12 +300,38 @@ def _main(argv=None) -> int:
     start = time.perf_counter()
     t_end = 8.0 if args.full else 5.0
     out = {"setting": "full" if args.full else "quick", "t_end": t_end,
-           "rupture_separation": RUPTURE, "finite_difference_step": STEP,
+           "rupture_separation": RUPTURE, "finite_difference_steps": FD_STEPS,
            "loading": LOADING._asdict(), "hold_drag": 0.5, "rupture_width": 1e-3,
            "command": "python experiments/threshold_gradients.py"
            + (" --full" if args.full else ""),
-           "cases": [dynamic_regular(args.full, t_end), quasistatic_regular(args.full),
-                     quasistatic_bidisperse(args.full)]}
+           "cases": []}
+    runs = {"dynamic": lambda: dynamic_regular(args.full, t_end),
+            "quasistatic_regular": lambda: quasistatic_regular(args.full),
+            "bidisperse": lambda: quasistatic_bidisperse(args.full)}
+    chosen = args.cases.split(",") if args.cases else list(runs)
+    unknown = sorted(set(chosen) - set(runs))
+    if unknown:
+        raise SystemExit(f"threshold_gradients.py: error: unknown case(s) {unknown}; choose "
+                         f"from {sorted(runs)}")
+    kept = {}
+    if args.cases:  # the other cases come from the existing JSON (same setting)
+        with open(files[1]) as f:
+            earlier = json.load(f)
+        if earlier["setting"] != out["setting"]:
+            raise SystemExit("threshold_gradients.py: error: --cases keeps the other cases of "
+                             f"figures/threshold_gradients.json, which is a {earlier['setting']}"
+                             " run")
+        kept = {CASE_OF_METHOD[c["method"]]: c for c in earlier["cases"]}
+        out["rerun"] = {"cases": chosen, "earlier_seconds": earlier.get("seconds")}
+    for key, make in runs.items():
+        if key in chosen:
+            case = make()
+        elif key in kept:
+            case = kept[key]
+        else:
+            raise SystemExit(f"threshold_gradients.py: error: no earlier result for case "
+                             f"{key!r}: run it too")
+        out["cases"].append(case)
     out["seconds"] = time.perf_counter() - start
     plot(out)
     reporting.RESULTS.write_json(files[1], out)

@@ -15,6 +15,11 @@ def test_explore_notebook_executes(tmp_path):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     text = "".join(o.get("text", "") for o in outputs)
     assert "g_c =" in text and "yielded=True" in text and "yielded=False" in text
+    # the three uses: critical angles over seeds in one vmapped program, a threshold from a
+    # gradient, a calibration that recovers the bridge force it was made with
+    assert text.count("critical angle between") >= 2
+    recovered = float(text.split("recovered f_LB = ")[1].split()[0])
+    assert abs(recovered - 1.0) < 0.05 and "(converged)" in text
     assert (tmp_path / "explore.gif").exists()
     # the figures are shown inline (Jupyter's non-interactive inline backend), not swallowed
     assert sum("image/png" in o.get("data", {}) for o in outputs) >= 2
@@ -25,3 +30,5 @@ def test_explore_notebook_is_stored_with_its_outputs():
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert all(c.get("execution_count") for c in code)
     assert sum("image/png" in o.get("data", {}) for c in code for o in c.get("outputs", [])) >= 2
+    text = "".join(o.get("text", "") for c in code for o in c.get("outputs", []))
+    assert "recovered f_LB" in text and "critical angle between" in text

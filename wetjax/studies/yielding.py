@@ -14,6 +14,7 @@ settle under untilted gravity with drag, then raise the tilt in small steps, the
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -263,6 +264,35 @@ class GradientThreshold(NamedTuple):
     sensitivities: dict  # d(threshold)/d(other parameter) by implicit differentiation
 
 
+@functools.lru_cache(maxsize=16)
+def _displacement_and_gradient(scene: Scene, names: tuple[str, ...], loading: Loading,
+                               dt: float, t_end: float, record_every: int):
+    """The compiled value and gradient of the downhill centre-of-mass displacement at t_end
+    with respect to the ``names`` parameters, kept across calls: the state and the other
+    parameters are arguments, not constants of the trace, so a calibration's repeated
+    threshold searches on one pile compile once (each call compiled anew before: ~50 s)."""
+
+    def displacement(values, state, params):
+        p = params.replace(**dict(zip(names, values, strict=True)))
+        # exact stage lengths; each stage's record interval divides it (memory: one state
+        # per interval in reverse mode)
+        stages = loading.stages(p, dt, t_end)
+        s = state
+
+        def interval(steps):
+            return Record(("center_of_mass",), every=math.gcd(steps, record_every) or 1)
+
+        for steps, settle in stages[:loading.settle_count()]:
+            s, _ = simulate(scene, s, settle, steps, interval(steps))
+        stages = stages[loading.settle_count():]
+        com0 = observables.center_of_mass(scene, s, p)[0]
+        for steps, stage in stages:
+            s, records = simulate(scene, s, stage, steps, interval(steps))
+        return records["center_of_mass"][-1, 0] - com0
+
+    return jax.jit(jax.value_and_grad(displacement))
+
+
 def gradient_threshold(scene: Scene, particles: Particles, params: Params, name: str,
                        guess: float, *, t_end: float, runaway: float = 0.5,
                        tolerance: float = 0.01, max_iterations: int = 12,
@@ -292,25 +322,12 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
     state = initial_state(scene, particles, probe,
                           max_rupture_separation=float(params.rupture_separation) * 2.0)
     names = (name,) + tuple(sensitivity_to)
+    compiled = _displacement_and_gradient(scene, names, loading, dt, float(t_end),
+                                          int(record_every))
 
-    def displacement(values):
-        p = params.replace(**dict(zip(names, values, strict=True)))
-        # exact stage lengths; each stage's record interval divides it (memory: one state
-        # per interval in reverse mode)
-        stages = loading.stages(p, dt, t_end)
-        s = state
-        def interval(steps):
-            return Record(("center_of_mass",), every=math.gcd(steps, record_every) or 1)
+    def value_and_grad(values):
+        return compiled(values, state, params)
 
-        for steps, settle in stages[:loading.settle_count()]:
-            s, _ = simulate(scene, s, settle, steps, interval(steps))
-        stages = stages[loading.settle_count():]
-        com0 = observables.center_of_mass(scene, s, p)[0]
-        for steps, stage in stages:
-            s, records = simulate(scene, s, stage, steps, interval(steps))
-        return records["center_of_mass"][-1, 0] - com0
-
-    value_and_grad = jax.jit(jax.value_and_grad(displacement))
     others = [float(getattr(params, n)) for n in sensitivity_to]
     limit_lo, limit_hi = (0.0, math.inf) if bracket is None else bracket
     held: tuple[float, float] | None = None  # (x, D) of the largest value that held
