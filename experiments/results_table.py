@@ -102,6 +102,36 @@ def rows() -> list[str]:
                 f" {a.min():.2f}-{a.max():.2f} deg, median {np.median(a):.2f} ({a.size} seeds, "
                 f"{100 * inside:.0f}% inside 4.2-8.6) | median {np.median(a) - 5.8:+.2f} deg |"
                 f" {_cmd(crit)} |")
+    path = _load("critical_angles_com_path.json")
+    if path:
+        parts = [f"{r['tilt_deg']:g} deg: moved {r['downhill_displacement']:.3g} downhill, "
+                 + ("ran away" if r["ran_away"] else
+                    f"then jiggled within {max(r['late_range']):.1e} over the hold's second "
+                    "half") for r in path["tilted"]]
+        held = [r for r in path["tilted"] if r["tilt_deg"] == 4.0]
+        dev = (f"creep {held[0]['downhill_displacement']:.3g} vs the thesis's ~3"
+               if held and not held[0]["ran_away"] else "see figure")
+        out.append(
+            f"| Fig. 2.13: the centre of mass of a dry N = 200 pile (g = 0.15) creeps and then "
+            f"jiggles in place below theta_c (4 deg) | from (9, 5) after sedimentation to "
+            f"(6.07, 9.8), then jiggles | {'; '.join(parts)} (held for t = {path['hold_time']:g}) | {dev} | "
+            f"{_cmd(path)} |")
+    seen_at = _load("critical_angles_observation.json")
+    if seen_at:
+        for n, ens in seen_at["ensembles"].items():
+            by = ens["by_time"]
+            medians = ", ".join(f"t = {t}: {row['median_deg']:g}" for t, row in by.items())
+            first, last = list(by.values())[0], list(by.values())[-1]
+            lower = sum(a is not None and b is not None and b < a for a, b in
+                        zip(first["critical_angles_deg"], last["critical_angles_deg"],
+                            strict=True))
+            step = seen_at["grid_deg"][1] - seen_at["grid_deg"][0]
+            out.append(
+                f"| Fig. 2.14's observation time: the same N = {n} piles watched longer | "
+                f"thesis watches t > 1000 | median theta_c (grid step {step:g} deg) {medians}; "
+                f"{lower} of {len(first['critical_angles_deg'])} piles yield at a lower tilt "
+                f"by t = {list(by)[-1]} than by t = {list(by)[0]} | median shift "
+                f"{last['median_deg'] - first['median_deg']:+.2f} deg | {_cmd(seen_at)} |")
     wet = _load("wet_bidisperse.json")
     if wet:
         worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
@@ -118,21 +148,61 @@ def rows() -> list[str]:
             f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
             f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "
             f"(median) over seeds | as claimed if > 1 | {_cmd(wet)} |")
+    fit = _load("calibrate_rupture.json")
+    if fit:
+        for pile in fit["piles"]:
+            runs = "; ".join(f"from {f['start']:g}: {f['found']:.5g} ({f['stopped']}, "
+                             f"{f['evaluations']} evaluations)" for f in pile["fits"])
+            good = [f for f in pile["fits"] if f["converged"]]
+            worst = max((abs(f["relative_error"]) for f in good), default=float("nan"))
+            out.append(
+                f"| calibration: S_c of a wet bidisperse pile (N = {pile['n']}, seed "
+                f"{pile['seed']}) from its quasi-static g_c(theta) at "
+                f"{len(fit['tilts_deg'])} tilts | (not in the thesis) | true S_c "
+                f"{fit['truth']:g}; {runs} | {len(good)} of {len(pile['fits'])} starts "
+                f"recovered it" + (f", within {100 * worst:.2g}%" if good else "")
+                + f" | {_cmd(fit)} |")
     grad = _load("threshold_gradients.json")
     if grad:
         for case in grad["cases"]:
             if case.get("method") == "quasi-static":
                 out.extend(_quasistatic_rows(case, grad))
-                continue
-            out.append(
-                f"| dg_c/dS_c, {case['case']} | ~0 (Fig. 2.12) | gradient "
-                f"{case['gradient']['dg_dSc']:.3f}, finite differences of bisection "
-                f"{case['finite_difference_dg_dSc']:.3f} +- "
-                f"{case['finite_difference_uncertainty']:.3f} (g_c = {case['gradient']['g_c']:.4f}"
-                f"; {case['gradient']['runs']} gradient runs vs "
-                f"{case['bisection']['runs'][1]} bisection runs) | "
-                + ("agree" if case["agree"] else "DISAGREE") + f" | {_cmd(grad)} |")
+            elif case.get("method") == "quasi-static regular":
+                out.append(_quasistatic_regular_row(case, grad))
+            else:
+                out.append(_dynamic_gradient_row(case, grad))
     return out
+
+
+def _dynamic_gradient_row(case, grad) -> str:
+    fd, err = case["finite_difference_dg_dSc"], case["finite_difference_uncertainty"]
+    steps = "; ".join(f"h = {d['step']:g}: {d['dg_dSc']:.3f} +- {d['uncertainty']:.3f}"
+                      for d in case.get("central_differences", []))
+    how = case.get("finite_difference_method", "central difference")
+    verdict = ("gradient and FD " + ("agree" if case["agree"] else "DISAGREE")
+               + f"; FD {abs(fd) / err:.0f} error bars from 0" if err > 0 else "")
+    return (f"| dg_c/dS_c, {case['case']} (dynamic creep criterion: Hertz, smoothed bridge) | "
+            f"~0 (Fig. 2.12) | gradient {case['gradient']['dg_dSc']:.3f} (Newton g_c = "
+            f"{case['gradient']['g_c']:.4f}, {case['gradient']['runs']} gradient runs); finite "
+            f"differences of bisection thresholds (to "
+            f"{case.get('bisection_tolerance', 0.01):g} relative) {fd:.3f} +- {err:.3f} ({how}"
+            + (f"; {steps}" if steps else "") + f") | {verdict} | {_cmd(grad)} |")
+
+
+def _quasistatic_regular_row(case, grad) -> str:
+    pts = case["points"]
+    folds = sum(p["mechanism"] == "fold" for p in pts)
+    fd = case["finite_difference"]
+    g = [p["g_c"] for p in pts]
+    return (f"| dg_c/dS_c, {case['case']} (quasi-static, the thesis's laws) | ~0 (Fig. 2.12) | "
+            f"{folds} of {len(pts)} thresholds at S_c = {pts[0]['S_c']:g} .. {pts[-1]['S_c']:g} "
+            f"end in a fold (dg_c/dS_c = 0 exactly), g_c = {min(g):.7f} .. {max(g):.7f} "
+            f"(eq. 2.7: {case['g_c_theory']:.7f}, {100 * case['deviation_from_theory']:+.4f}%,"
+            f" bracket +- {0.5 * (fd['bracket'][1] - fd['bracket'][0]):.1e}); central "
+            f"difference at S_c = {fd['S_c']:g}, h = {fd['step']:g}: {fd['dg_dSc']:.2g} +- "
+            f"{fd['uncertainty']:.1g} | "
+            + ("0 as claimed" if abs(fd["dg_dSc"]) <= 2 * fd["uncertainty"] else "NOT 0")
+            + f" | {_cmd(grad)} |")
 
 
 def _quasistatic_rows(case, grad) -> list[str]:
@@ -141,6 +211,8 @@ def _quasistatic_rows(case, grad) -> list[str]:
         pts = pile["points"]
         kinds = [p["mechanism"] for p in pts]
         checks = pile["fd_checks"]
+        if not checks:
+            continue
         inside = [c for c in checks if c.get("same_critical_bridge", True)]
         worst = max((c["relative_difference"] for c in inside), default=float("nan"))
         check_text = "; ".join(f"S_c = {c['S_c']:g}: {c['implicit']:.4g} vs FD "
@@ -156,7 +228,24 @@ def _quasistatic_rows(case, grad) -> list[str]:
             f"derivative > 0), {kinds.count('fold')} folds (local derivative 0); implicit vs "
             f"central differences: {check_text} | "
             + ("positive as claimed" if pile["least_squares_slope"] > 0 else "NOT positive")
-            + f"; implicit = FD within {100 * worst:.2g}% | {_cmd(grad)} |")
+            + f"; implicit = FD within {100 * worst:.2g}% where the piece is wider than h | "
+            f"{_cmd(grad)} |")
+    avg = case.get("seed_average")
+    if avg and avg["seeds"] > 1:
+        rows.append(
+            f"| dg_c/dS_c, {case['case']}, {avg['seeds']} seeds (quasi-static) | > 0 (Fig. 2.15)"
+            f" | slope of the seed-averaged g_c(S_c) {avg['slope_of_mean']:.2f} +- "
+            f"{avg['slope_sem']:.2f}; seed average of the implicit derivatives (over seeds and "
+            f"the {len(avg['S_c'])} S_c) {avg['mean_implicit']:.2f} +- {avg['implicit_sem']:.2f}"
+            f" ({avg['thresholds'] - avg['folds']} of {avg['thresholds']} thresholds "
+            f"rupture-triggered; +- one standard error over seeds) | "
+            + ("positive as claimed" if avg["slope_of_mean"] > 2 * avg["slope_sem"]
+               else "NOT resolved from 0")
+            + f"; slope - implicit = {avg['difference']:+.2f} +- {avg['difference_sem']:.2f} | "
+            f"{_cmd(grad)} |")
+    for pile in case["piles"]:
+        if "bisection_only" not in pile:
+            continue
         b, n = pile["bisection_only"], pile["newton"]
         rows.append(
             f"| gradient threshold finding, {case['case']}, seed {pile['seed']} | fewer runs "
