@@ -114,8 +114,8 @@ def rows() -> list[str]:
         out.append(
             f"| Fig. 2.13: the centre of mass of a dry N = 200 pile (g = 0.15) creeps and then "
             f"jiggles in place below theta_c (4 deg) | from (9, 5) after sedimentation to "
-            f"(6.07, 9.8), then jiggles | {'; '.join(parts)} (held for t = {path['hold_time']:g}) | {dev} | "
-            f"{_cmd(path)} |")
+            f"(6.07, 9.8), then jiggles | {'; '.join(parts)} (held for t = "
+            f"{path['hold_time']:g}) | {dev} | {_cmd(path)} |")
     seen_at = _load("critical_angles_observation.json")
     if seen_at:
         for n, ens in seen_at["ensembles"].items():
