@@ -3,6 +3,8 @@ for S_c = 0.01 and 0.1, one critical angle theta_c per configuration.
 
     python experiments/wet_bidisperse.py          # quick: 4 seeds, 3 tilts, shortened protocol
     python experiments/wet_bidisperse.py --full   # 9 seeds (thesis), 6 tilts, Table 2.1 times
+    python experiments/wet_bidisperse.py --seeds 9 --offsets 2,4,8,16,36   # quick protocol,
+        # the thesis's 9 seeds at 5 tilts (~3 h on one core)
 
 Protocol (section 2.4, Table 2.1): each seed's pile is prepared with
 ``protocols.sedimented_pile`` (RSA, equilibration, sedimentation under g = 0.3 with b = 0.5,
@@ -49,6 +51,10 @@ def _main(argv=None) -> int:
     reporting.add_force(ap)
     ap.add_argument("--replot", action="store_true",
                     help="recompute the fits and redraw from figures/wet_bidisperse.json")
+    ap.add_argument("--seeds", type=int, default=None,
+                    help="piles (quick 4, full 9 as in the thesis)")
+    ap.add_argument("--offsets", default="",
+                    help="comma-separated tilts above theta_c in degrees (quick 4,12,36)")
     args = ap.parse_args(argv)
     reporting.RESULTS.force = args.force
     files = [os.path.join(ROOT, "figures", f"wet_bidisperse.{ext}") for ext in ("png", "json")]
@@ -68,10 +74,19 @@ def _main(argv=None) -> int:
     else:
         n, seeds, times, offsets_deg = 200, 4, (5.0, 35.0, 50.0), (4, 12, 36)
         t_tilt, t_end, tol_angle, tol_g = 40.0, 20.0, 0.06, 0.06
+    if args.seeds is not None:
+        if args.seeds < 1:
+            raise SystemExit("wet_bidisperse.py: error: --seeds must be >= 1")
+        seeds = args.seeds
+    if args.offsets:
+        offsets_deg = tuple(float(v) for v in args.offsets.split(","))
     out = {"setting": "full" if args.full else "quick", "n": n, "seeds": seeds,
+           "offsets_deg": list(offsets_deg),
            "preparation_times": times, "t_end_tilt": t_tilt, "t_end": t_end,
            "tolerance_angle": tol_angle, "tolerance_gravity": tol_g,
-           "command": "python experiments/wet_bidisperse.py" + (" --full" if args.full else ""),
+           "command": "python experiments/wet_bidisperse.py" + (" --full" if args.full else "")
+           + (f" --seeds {args.seeds}" if args.seeds is not None else "")
+           + (f" --offsets {args.offsets}" if args.offsets else ""),
            "configurations": [], "points": []}
     t0 = time.perf_counter()
     piles = [protocols.sedimented_pile(n, seed=k, bridges=True, times=times)
