@@ -41,10 +41,10 @@ from wetjax import calibration, protocols  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRUTH = 0.01
 TILTS_DEG = (20.0, 25.0, 30.0, 35.0, 40.0)
-STARTS = (0.007, 0.009, 0.0105, 0.013)
-SCAN = tuple(np.round(np.linspace(0.006, 0.014, 9), 4))
-THRESHOLD = dict(start=0.05, growth=1.1, tolerance=1e-4)
-FIT_TOLERANCE = 1e-3  # relative residual per tilt; the folds' bisection is 1e-4
+STARTS = (0.008, 0.0105, 0.013)
+SCAN = (0.006, 0.008, 0.012, 0.014)  # besides the truth
+THRESHOLD = dict(start=0.05, growth=1.1, tolerance=1e-3)
+FIT_TOLERANCE = 2e-3  # relative residual per tilt; the folds' bisection is 1e-3
 
 
 def _pile_case(n: int, seed: int, times) -> dict:
@@ -58,7 +58,8 @@ def _pile_case(n: int, seed: int, times) -> dict:
     targets, slopes = truth({"rupture_separation": TRUTH})
     kinds = [r.mechanism for r in truth.results[0]]
     print(f"seed {seed}: targets {np.round(targets, 5)} ({kinds})", flush=True)
-    scan = []
+    scan = [{"S_c": TRUTH, "g_c": targets.tolist(), "dg_dSc": slopes["rupture_separation"]
+              .tolist(), "mechanisms": kinds}]
     for sc in SCAN:
         g, d = truth({"rupture_separation": float(sc)})
         scan.append({"S_c": float(sc), "g_c": g.tolist(), "dg_dSc": d["rupture_separation"]
@@ -70,7 +71,7 @@ def _pile_case(n: int, seed: int, times) -> dict:
         optimizer = optax.chain(calibration.gauss_newton(), optax.clip(0.3), optax.scale(-1.0))
         res = calibration.fit_thresholds(fn, targets, {"rupture_separation": s0},
                                          optimizer=optimizer, tolerance=FIT_TOLERANCE,
-                                         max_evaluations=8)
+                                         max_evaluations=6)
         found = res.values["rupture_separation"]
         fits.append({"start": s0, "found": found, "relative_error": found / TRUTH - 1,
                      "converged": res.converged, "stopped": res.stopped,
@@ -81,6 +82,7 @@ def _pile_case(n: int, seed: int, times) -> dict:
                      "mechanisms": [[r.mechanism for r in row] for row in fn.results]})
         print(f"  start {s0:g}: S_c = {found:.6g} ({res.stopped}, {res.evaluations} "
               f"evaluations, loss {res.loss:.2e})", flush=True)
+    scan.sort(key=lambda row: row["S_c"])
     return {"seed": seed, "n": n, "targets": targets.tolist(),
             "target_mechanisms": kinds, "target_dg_dSc": slopes["rupture_separation"].tolist(),
             "scan": scan, "fits": fits, "seconds": time.perf_counter() - t0}
