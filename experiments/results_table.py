@@ -69,6 +69,14 @@ def _pile_rows(data) -> list[str]:
     return rows
 
 
+def _bootstrap_median(values, resamples: int = 4000) -> tuple[float, float]:
+    """95 % range of the median of ``values`` over bootstrap resamples (numpy seed 0)."""
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, len(values), size=(resamples, len(values)))
+    medians = np.median(np.asarray(values)[picks], axis=1)
+    return float(np.percentile(medians, 2.5)), float(np.percentile(medians, 97.5))
+
+
 def rows() -> list[str]:
     out = []
     demo = _load("demo_pile.json")
@@ -97,10 +105,12 @@ def rows() -> list[str]:
             seen.add(n)
             a = np.asarray(ens["critical_angles_deg"])
             inside = float(np.mean((a >= 4.2) & (a <= 8.6)))
+            lo, hi = _bootstrap_median(a)
             out.append(
                 f"| Fig. 2.14: dry bidisperse critical angles, N = {n} | 4.2-8.6 deg, median 5.8 |"
-                f" {a.min():.2f}-{a.max():.2f} deg, median {np.median(a):.2f} ({a.size} seeds, "
-                f"{100 * inside:.0f}% inside 4.2-8.6) | median {np.median(a) - 5.8:+.2f} deg |"
+                f" {a.min():.2f}-{a.max():.2f} deg, median {np.median(a):.2f} (bootstrap 95 %: "
+                f"{lo:.2f}-{hi:.2f}; {a.size} seeds, {100 * inside:.0f}% inside 4.2-8.6) | "
+                f"median {np.median(a) - 5.8:+.2f} deg ({lo - 5.8:+.2f} .. {hi - 5.8:+.2f}) |"
                 f" {_cmd(crit)} |")
     path = _load("critical_angles_com_path.json")
     if path:
@@ -137,13 +147,21 @@ def rows() -> list[str]:
         worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
                  for sc in ("0.01", "0.1")}
         k01, k1 = wet.get("exponent_range_0.01"), wet.get("exponent_range_0.1")
+        mean = {}
+        for sc in ("0.01", "0.1"):
+            k = np.array([f[f"exponent_{sc}"] for f in wet["fits"]])
+            mean[sc] = (k.mean(), k.std(ddof=1) / np.sqrt(k.size) if k.size > 1 else np.nan)
+        tilts = len(wet.get("offsets_deg", [])) or len(wet["points"]) // (2 * wet["seeds"])
         out.append(
             f"| Fig. 2.15: wet bidisperse g_c ~ 1/sin(theta - theta_c) | exponent 1 (eq. 2.8) | "
             f"fitted exponents {k01[0]:.2f}-{k01[1]:.2f} (S_c = 0.01), {k1[0]:.2f}-{k1[1]:.2f} "
-            f"(S_c = 0.1); points within {100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}%"
-            f" of C/sin per configuration ({wet['seeds']} seeds; scatter largest near theta_c, "
-            f"as in the thesis) | exponent {min(k01[0], k1[0]) - 1:+.2f} .. "
-            f"{max(k01[1], k1[1]) - 1:+.2f} | {_cmd(wet)} |")
+            f"(S_c = 0.1), each a fit to {tilts} tilts of one pile; mean over the "
+            f"{wet['seeds']} piles {mean['0.01'][0]:.2f} +- {mean['0.01'][1]:.2f} and "
+            f"{mean['0.1'][0]:.2f} +- {mean['0.1'][1]:.2f} (standard errors); points within "
+            f"{100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}% of C/sin per configuration"
+            f" (scatter largest near theta_c, as in the thesis) | mean exponent "
+            f"{mean['0.01'][0] - 1:+.2f} +- {mean['0.01'][1]:.2f} / {mean['0.1'][0] - 1:+.2f} "
+            f"+- {mean['0.1'][1]:.2f} | {_cmd(wet)} |")
         out.append(
             f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
             f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "
