@@ -143,7 +143,13 @@ def _observation(args) -> int:
         tilts = np.tile(np.radians(grid), seeds)
         configs = [p for p, _ in piles for _ in grid]
         params = wetjax.Params(dt=5e-4, gravity=0.15, drag=args.tilt_drag, tilt=tilts)
-        seen = yielding.observed_yields(scene, configs, params, watch)
+        def reading(t, displacement, n=n, t0=t0):
+            moved = (displacement > 0.5).reshape(seeds, grid.size)
+            print(f"N={n}, t = {t:g} ({time.perf_counter() - t0:.0f} s): yielded per pile "
+                  + " ".join("".join("x" if y else "." for y in row) for row in moved),
+                  flush=True)
+
+        seen = yielding.observed_yields(scene, configs, params, watch, on_reading=reading)
         ens = {"runs": len(configs), "seconds": time.perf_counter() - t0, "by_time": {}}
         for k, t in enumerate(watch):
             moved = seen.yielded[k].reshape(seeds, grid.size)

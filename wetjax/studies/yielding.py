@@ -146,12 +146,15 @@ class ObservedYields(NamedTuple):
 
 
 def observed_yields(scene: Scene, particles, params: Params, times, *,
-                    runaway: float = 0.5, loading: Loading = SUDDEN) -> ObservedYields:
+                    runaway: float = 0.5, loading: Loading = SUDDEN,
+                    on_reading=None) -> ObservedYields:
     """:func:`yields` read at several hold times from one run: the batch goes through
     ``loading`` and a hold of max(``times``), and at each time of ``times`` (into the hold)
     every replica's centre-of-mass displacement is compared with ``runaway``. Tells how a
     threshold depends on how long the tilted pile is watched (Fig. 2.14's t > 1000 against a
-    quick setting's t = 40) at the cost of the longest watch alone."""
+    quick setting's t = 40) at the cost of the longest watch alone. ``on_reading(time,
+    displacement)`` is called on the host at each reading (report or save a long run's early
+    readings before it ends)."""
     times = np.sort(np.asarray(times, float))
     if times.ndim != 1 or not times.size or times[0] <= 0 or not np.all(np.isfinite(times)):
         raise InvalidInputError(f"times must be positive hold times, got {times!r}")
@@ -171,6 +174,8 @@ def observed_yields(scene: Scene, particles, params: Params, times, *,
                             chunk_steps=5000).state
         done = int(end)
         disp.append(_com(states) - com0)
+        if on_reading is not None:
+            on_reading(float(times[len(disp) - 1]), disp[-1])
     disp = np.asarray(disp)
     return ObservedYields(times, disp > runaway, disp)
 
