@@ -80,9 +80,12 @@ def test_observed_yields_reads_one_run_at_several_times():
     yields(t_end = max(times)) to round-off (the chunks are cut elsewhere), and a yielding pile
     has run further later."""
     particles, scene, params = one_layer_around_g_c()
-    seen = yielding.observed_yields(scene, particles, params, [6.0, 1.0])
+    readings = []
+    seen = yielding.observed_yields(scene, particles, params, [6.0, 1.0],
+                                    on_reading=lambda t, d: readings.append((t, d.copy())))
     once = yielding.yields(scene, particles, params, t_end=6.0)
-    assert seen.times.tolist() == [1.0, 6.0]
+    assert seen.times.tolist() == [1.0, 6.0] == [t for t, _ in readings]
+    np.testing.assert_array_equal(np.stack([d for _, d in readings]), seen.displacement)
     np.testing.assert_allclose(seen.displacement[-1], once.displacement, rtol=1e-11, atol=1e-13)
     assert seen.yielded[-1].tolist() == once.yielded.tolist() == [False, True]
     assert seen.displacement[1, 1] > seen.displacement[0, 1] > 0
