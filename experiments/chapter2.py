@@ -1,11 +1,13 @@
 """Every chapter-2 figure from one command, then the README's claims table.
 
-    python experiments/chapter2.py          # quick settings (about 1.5 h on 2 CPU cores)
+    python experiments/chapter2.py          # quick settings (about 3 h on one core)
     python experiments/chapter2.py --full   # full settings (for bigger machines)
 
-Runs, in order: Figs. 2.1-2.2 (``wetjax demo``), 2.7-2.12 (pile_thresholds.py), 2.14
-(critical_angles.py), 2.15 (wet_bidisperse.py), the S_c-gradients (threshold_gradients.py) and
-results_table.py. Each writes its PNG + JSON to figures/ with the setting that made it.
+Runs, in order: Figs. 2.1-2.2 (``wetjax demo``), 2.7-2.12 (pile_thresholds.py), 2.13 and 2.14
+(critical_angles.py --com-path, critical_angles.py), 2.15 (wet_bidisperse.py), the S_c-gradients
+(threshold_gradients.py), the S_c calibration (calibrate_rupture.py) and results_table.py. Each
+writes its PNG + JSON to figures/ with the setting that made it. Not included (hours on one
+core): ``critical_angles.py --observation`` and ``wet_bidisperse.py --seeds 9 --offsets ...``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import calibrate_rupture  # noqa: E402
 import critical_angles  # noqa: E402
 import pile_thresholds  # noqa: E402
 import reporting  # noqa: E402
@@ -43,13 +46,16 @@ def main(argv=None) -> int:
     try:
         reporting.RESULTS.check([os.path.join(figures, f"{name}.{ext}") for ext in ("png", "json")
                                  for name in ("demo_pile", "pile_thresholds", "critical_angles",
-                                              "wet_bidisperse", "threshold_gradients")])
+                                              "critical_angles_com_path", "wet_bidisperse",
+                                              "threshold_gradients", "calibrate_rupture")])
         demo(figures, quick=not args.full, force=args.force)
     except reporting.OutputExistsError as err:
         return reporting.refused("chapter2.py", err)
-    for module in (pile_thresholds, critical_angles, wet_bidisperse, threshold_gradients):
-        print(f"== {module.__name__} {' '.join(flag)}", flush=True)
-        code = module.main(flag)
+    for module, extra in ((pile_thresholds, []), (critical_angles, ["--com-path"]),
+                          (critical_angles, []), (wet_bidisperse, []),
+                          (threshold_gradients, []), (calibrate_rupture, [])):
+        print(f"== {module.__name__} {' '.join(extra + flag)}", flush=True)
+        code = module.main(extra + flag)
         if code:
             return code
     return results_table.main()
