@@ -58,6 +58,12 @@ def test_calibration_recovers_the_bridge_force_of_a_pile_from_its_thresholds():
                                 max_evaluations=6)
     assert result.converged, result.history
     assert result.values["capillary_force"] == pytest.approx(1.0, rel=1e-2)
+    # every threshold search on this pile ran the one compiled value-and-gradient program
+    from wetjax.studies import yielding
+
+    cached = yielding._displacement_and_gradient(
+        scene, ("gravity", "capillary_force"), yielding.SUDDEN, 5e-4, 3.0, 500)
+    assert cached._cache_size() == 1
     with pytest.raises(InvalidInputError, match="cannot fit"):
         cal.pile_thresholds(scene, particles, params, tilts, ("dt",), **kw)
 
