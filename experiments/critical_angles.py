@@ -209,7 +209,7 @@ def _com_path(args) -> int:
     states = wetjax.initial_states(scene, [pile] * len(tilts_deg), params)
     result = wetjax.run(scene, states, params, int(round(hold / dt)),
                         wetjax.Record(("center_of_mass",), every=int(round(0.5 / dt))))
-    com = np.asarray(result["center_of_mass"])  # (tilts, records, 2)
+    com = np.asarray(result["center_of_mass"])  # (tilts, records, 2): a batch, even of one
     offset = float(trace[-1][1]["time"][-1])  # the tilted run's clock starts at 0
     out = {"setting": "full" if args.full else "quick", "n": 200, "seed": 0, "times": times,
            "gravity": 0.15, "sedimentation_gravity": 0.3, "tilt_drag": args.tilt_drag,
@@ -229,8 +229,7 @@ def _com_path(args) -> int:
         late = path[len(path) // 2:]
         moved = float(path[-1, 0] - path[0, 0])
         out["tilted"].append({
-            "tilt_deg": tilt, "time": (offset + np.asarray(result["time"])[k]).tolist()
-            if np.ndim(result["time"]) > 1 else (offset + np.asarray(result["time"])).tolist(),
+            "tilt_deg": tilt, "time": (offset + np.asarray(result["time"])[k]).tolist(),
             "center_of_mass": path.tolist(), "downhill_displacement": moved,
             "late_range": (late.max(axis=0) - late.min(axis=0)).tolist(),
             "ran_away": bool(moved > 0.5)})
