@@ -76,14 +76,14 @@ def test_one_layer_pile_holds_below_and_yields_above_g_c():
 
 
 def test_observed_yields_reads_one_run_at_several_times():
-    """observed_yields(times) is yields() at each time from one run: its last reading equals
-    yields(t_end = max(times)) to round-off (the chunks are cut elsewhere), and a yielding pile
-    has run further later."""
+    """observed_yields(times) is yields() at each time from one run: without retirement its last
+    reading equals yields(t_end = max(times)) to round-off (the chunks are cut elsewhere), and a
+    yielding pile has run further later."""
     particles, scene, params = one_layer_around_g_c()
     readings = []
-    seen = yielding.observed_yields(scene, particles, params, [6.0, 1.0],
+    seen = yielding.observed_yields(scene, particles, params, [6.0, 1.0], retire=math.inf,
                                     on_reading=lambda t, d: readings.append((t, d.copy())))
-    once = yielding.yields(scene, particles, params, t_end=6.0)
+    once = yielding.yields(scene, particles, params, t_end=6.0, retire=math.inf)
     assert seen.times.tolist() == [1.0, 6.0] == [t for t, _ in readings]
     np.testing.assert_array_equal(np.stack([d for _, d in readings]), seen.displacement)
     np.testing.assert_allclose(seen.displacement[-1], once.displacement, rtol=1e-11, atol=1e-13)
@@ -91,6 +91,26 @@ def test_observed_yields_reads_one_run_at_several_times():
     assert seen.displacement[1, 1] > seen.displacement[0, 1] > 0
     with pytest.raises(wj.InvalidInputError, match="positive"):
         yielding.observed_yields(scene, particles, params, [0.0, 1.0])
+    with pytest.raises(wj.InvalidInputError, match="retire must exceed"):
+        yielding.yields(scene, particles, params, t_end=1.0, retire=0.5)
+
+
+def test_a_runaway_replica_leaves_the_batch_and_the_others_are_unchanged():
+    """The yielding replica passes twice the runaway length and leaves the batch: it is reported
+    yielded with its displacement then (beyond 1.0, below where it would have run by the end);
+    the holding replica, run on alone, ends where it ends in the full batch to round-off."""
+    particles, scene, params = one_layer_around_g_c()
+    full = yielding.yields(scene, particles, params, t_end=6.0, retire=math.inf)
+    part = yielding.yields(scene, particles, params, t_end=6.0)
+    assert part.yielded.tolist() == full.yielded.tolist() == [False, True]
+    assert 1.0 < part.displacement[1] < full.displacement[1]
+    assert part.floor_bridges_end[0] == full.floor_bridges_end[0] == 32
+    assert part.floor_bridges_end[1] < part.floor_bridges_start[1] // 2
+    assert part.displacement[0] == pytest.approx(full.displacement[0], rel=1e-6, abs=1e-9)
+    seen = yielding.observed_yields(scene, particles, params, [1.0, 3.0, 6.0])
+    assert seen.yielded.tolist() == [[False, False], [False, True], [False, True]]
+    # after it left, the runaway keeps the displacement it had then
+    assert seen.displacement[2, 1] == seen.displacement[1, 1] > 1.0
 
 
 def test_batched_threshold_search_equals_one_by_one():

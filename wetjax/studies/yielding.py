@@ -29,7 +29,7 @@ from ..model.particles import Particles
 from ..model.scene import Scene
 from ..sim import observables
 from ..sim.recording import Record
-from ..sim.runner import initial_state, initial_states, run_stages, simulate
+from ..sim.runner import initial_state, initial_states, reallocate, run, run_stages, simulate
 
 
 class Loading(NamedTuple):
@@ -117,9 +117,15 @@ def floor_bridge_count(state) -> np.ndarray:
 
 
 def yields(scene: Scene, particles, params: Params, t_end: float, *,
-           runaway: float = 0.5, loading: Loading = SUDDEN) -> YieldResult:
+           runaway: float = 0.5, loading: Loading = SUDDEN,
+           retire: float | None = None) -> YieldResult:
     """Run a batch (params may hold 1-D arrays; particles one configuration or one per replica)
-    through ``loading`` and a hold of ~t_end and report which replicas yielded."""
+    through ``loading`` and a hold of ~t_end and report which replicas yielded.
+
+    A replica whose centre of mass has moved more than ``retire`` (default twice ``runaway``)
+    before the hold ends has yielded beyond doubt and leaves the batch (see :func:`_hold`): its
+    ``displacement`` and ``floor_bridges_end`` are those at that moment. ``retire=math.inf``
+    keeps every replica to the end."""
     dt = float(np.max(np.asarray(params.dt)))
     states = initial_states(scene, particles, params,
                             batch_size=params.batch_size() or 1)
@@ -128,13 +134,97 @@ def yields(scene: Scene, particles, params: Params, t_end: float, *,
     states = run_stages(scene, states, stages[:settle], chunk_steps=5000).state
     start_bridges = floor_bridge_count(states) if scene.wet else None
     com0 = _com(states)
-    states = run_stages(scene, states, stages[settle:], chunk_steps=5000).state
-    disp = _com(states) - com0
-    end_bridges = floor_bridge_count(states) if scene.wet else None
+    *ramp, (hold_steps, hold_params) = stages[settle:]
+    states = run_stages(scene, states, ramp, chunk_steps=5000).state
+    held = _hold(scene, states, hold_params, [hold_steps], com0,
+                 _retire_length(runaway, retire), floor_bridges=scene.wet)
+    disp = held.displacement[0]
     zeros = np.zeros_like(disp, dtype=int)
     return YieldResult(disp > runaway, disp,
                        start_bridges if start_bridges is not None else zeros,
-                       end_bridges if end_bridges is not None else zeros)
+                       held.floor_bridges if scene.wet else zeros)
+
+
+def _retire_length(runaway: float, retire: float | None) -> float:
+    retire = 2.0 * runaway if retire is None else float(retire)
+    if not retire > runaway:
+        raise InvalidInputError(f"retire must exceed the runaway length {runaway:g}, got "
+                                f"{retire!r}")
+    return retire
+
+
+class _Held(NamedTuple):
+    displacement: np.ndarray  # (readings, B)
+    floor_bridges: np.ndarray | None  # (B,) at the end or at retirement
+    retired: np.ndarray  # (B,) step of the hold at which a replica left the batch, -1: never
+
+
+def _subset(tree, keep: np.ndarray):
+    """The replicas ``keep`` of a batched pytree (a state, or params whose 1-D fields are
+    per replica)."""
+    idx = np.flatnonzero(keep)
+    return jax.tree_util.tree_map(lambda x: x[idx] if np.ndim(x) >= 1 else x, tree)
+
+
+def _hold(scene: Scene, states, params: Params, ends, com0, retire: float, *,
+          floor_bridges: bool = False, on_reading=None) -> _Held:
+    """The hold of a yield test: run ``states`` (batched) with ``params`` and read the
+    centre-of-mass displacement from ``com0`` after each step count of ``ends`` (increasing).
+
+    A replica that has moved more than ``retire`` has yielded beyond doubt, and running it on
+    is not only wasted: a runaway pile speeds up without bound, so it forces the shared
+    neighbour rebuilds ever more often, and its disks thrown above the cell list's height
+    crowd its top row and inflate the common list's width (a dry N = 200 pile at 12 deg took
+    the width from 10 to 64 slots by t = 400, 8x the cost per step for the whole batch).
+    After any chunk in which a quarter of the batch (or any replica, once the list has grown
+    during the hold) has passed ``retire``, those replicas leave the batch: their later
+    readings keep the displacement they had then, and the others continue with a list
+    reallocated for them alone (new batch shapes compile once each). The survivors'
+    trajectories change only at round-off (the batch's shared rebuild decisions)."""
+    b = int(np.asarray(com0).size)
+    alive = np.arange(b)
+    readings = np.full((len(ends), b), np.nan)
+    bridges = np.zeros(b, int) if floor_bridges else None
+    retired = np.full(b, -1)
+    start_step = int(np.max(np.asarray(states.step)))
+    width = [states.neighbors.idx.shape[-1]]
+
+    def moved(state):
+        return _com(state) - com0[alive]
+
+    def worth_stopping(state, records):
+        passed = int(np.sum(moved(state) > retire))
+        return bool(passed and (4 * passed >= alive.size
+                                or state.neighbors.idx.shape[-1] > width[0]))
+
+    done = 0
+    ends = [int(e) for e in ends]
+    for r, end in enumerate(ends):
+        while alive.size and done < end:
+            states = run(scene, states, _subset(params, np.isin(np.arange(b), alive))
+                         if params.batch_size() else params, end - done, chunk_steps=5000,
+                         on_chunk=worth_stopping).state
+            done = int(np.max(np.asarray(states.step))) - start_step
+            if not worth_stopping(states, None):
+                continue  # the run went to `end` (the loop ends) without a retirement due
+            d = moved(states)
+            gone = d > retire
+            if floor_bridges:
+                bridges[alive[gone]] = floor_bridge_count(states)[gone]
+            retired[alive[gone]] = done
+            readings[r:, alive[gone]] = d[gone][None, :]
+            alive = alive[~gone]
+            states = _subset(states, ~gone)
+            if alive.size and done < ends[-1]:
+                states, _ = reallocate(scene, states, 0)  # the width the survivors need
+                width[0] = states.neighbors.idx.shape[-1]
+        if alive.size:
+            readings[r, alive] = moved(states)
+        if on_reading is not None:
+            on_reading(r, readings[r])
+    if floor_bridges and alive.size:
+        bridges[alive] = floor_bridge_count(states)
+    return _Held(readings, bridges, retired)
 
 
 class ObservedYields(NamedTuple):
@@ -147,17 +237,19 @@ class ObservedYields(NamedTuple):
 
 def observed_yields(scene: Scene, particles, params: Params, times, *,
                     runaway: float = 0.5, loading: Loading = SUDDEN,
-                    on_reading=None) -> ObservedYields:
+                    on_reading=None, retire: float | None = None) -> ObservedYields:
     """:func:`yields` read at several hold times from one run: the batch goes through
     ``loading`` and a hold of max(``times``), and at each time of ``times`` (into the hold)
     every replica's centre-of-mass displacement is compared with ``runaway``. Tells how a
     threshold depends on how long the tilted pile is watched (Fig. 2.14's t > 1000 against a
     quick setting's t = 40) at the cost of the longest watch alone. ``on_reading(time,
     displacement)`` is called on the host at each reading (report or save a long run's early
-    readings before it ends)."""
+    readings before it ends). ``retire`` as for :func:`yields`: a replica that has run away
+    leaves the batch, and its later readings keep its displacement then."""
     times = np.sort(np.asarray(times, float))
     if times.ndim != 1 or not times.size or times[0] <= 0 or not np.all(np.isfinite(times)):
         raise InvalidInputError(f"times must be positive hold times, got {times!r}")
+    retire = _retire_length(runaway, retire)
     dt = float(np.max(np.asarray(params.dt)))
     states = initial_states(scene, particles, params, batch_size=params.batch_size() or 1)
     stages = loading.stages(params, dt, float(times[-1]))
@@ -168,16 +260,9 @@ def observed_yields(scene: Scene, particles, params: Params, times, *,
     states = run_stages(scene, states, ramp, chunk_steps=5000).state
     # the hold as in Loading.stages (its first part is the ramp's last step), cut at the times
     ends = np.minimum(np.round((times + loading.last_ramp_time()) / dt).astype(int), hold_steps)
-    done, disp = 0, []
-    for end in ends:
-        states = run_stages(scene, states, [(int(end - done), hold_params)],
-                            chunk_steps=5000).state
-        done = int(end)
-        disp.append(_com(states) - com0)
-        if on_reading is not None:
-            on_reading(float(times[len(disp) - 1]), disp[-1])
-    disp = np.asarray(disp)
-    return ObservedYields(times, disp > runaway, disp)
+    report = None if on_reading is None else (lambda r, d: on_reading(float(times[r]), d))
+    held = _hold(scene, states, hold_params, ends, com0, retire, on_reading=report)
+    return ObservedYields(times, held.displacement > runaway, held.displacement)
 
 
 def _com(states) -> np.ndarray:
