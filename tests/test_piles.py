@@ -95,10 +95,13 @@ def test_observed_yields_reads_one_run_at_several_times():
         yielding.yields(scene, particles, params, t_end=1.0, retire=0.5)
 
 
-def test_a_runaway_replica_leaves_the_batch_and_the_others_are_unchanged():
-    """The yielding replica passes twice the runaway length and leaves the batch: it is reported
-    yielded with its displacement then (beyond 1.0, below where it would have run by the end);
-    the holding replica, run on alone, ends where it ends in the full batch to round-off."""
+@pytest.mark.parametrize("drop", [False, True])
+def test_a_runaway_replica_leaves_the_batch_and_the_others_are_unchanged(drop, monkeypatch):
+    """The yielding replica passes twice the runaway length and is parked (``drop``: then it
+    also leaves the batch, which here needs half the batch parked and any steps left): it is
+    reported yielded with its displacement then (beyond 1.0, below where it would have run by
+    the end); the holding replica ends where it ends in the full batch to round-off."""
+    monkeypatch.setattr(yielding, "DROP_MIN_STEPS", 0 if drop else 10**9)
     particles, scene, params = one_layer_around_g_c()
     full = yielding.yields(scene, particles, params, t_end=6.0, retire=math.inf)
     part = yielding.yields(scene, particles, params, t_end=6.0)
@@ -107,6 +110,8 @@ def test_a_runaway_replica_leaves_the_batch_and_the_others_are_unchanged():
     assert part.floor_bridges_end[0] == full.floor_bridges_end[0] == 32
     assert part.floor_bridges_end[1] < part.floor_bridges_start[1] // 2
     assert part.displacement[0] == pytest.approx(full.displacement[0], rel=1e-6, abs=1e-9)
+    if drop:
+        return
     seen = yielding.observed_yields(scene, particles, params, [1.0, 3.0, 6.0])
     assert seen.yielded.tolist() == [[False, False], [False, True], [False, True]]
     # after it left, the runaway keeps the displacement it had then

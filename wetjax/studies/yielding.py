@@ -175,56 +175,81 @@ def _hold(scene: Scene, states, params: Params, ends, com0, retire: float, *,
     is not only wasted: a runaway pile speeds up without bound, so it forces the shared
     neighbour rebuilds ever more often, and its disks thrown above the cell list's height
     crowd its top row and inflate the common list's width (a dry N = 200 pile at 12 deg took
-    the width from 10 to 64 slots by t = 400, 8x the cost per step for the whole batch).
-    After any chunk in which a quarter of the batch (or any replica, once the list has grown
-    during the hold) has passed ``retire``, those replicas leave the batch: their later
-    readings keep the displacement they had then, and the others continue with a list
-    reallocated for them alone (new batch shapes compile once each). The survivors'
-    trajectories change only at round-off (the batch's shared rebuild decisions)."""
+    the width from 10 to 64 slots by t = 400, 8x the cost per step for the whole batch). So
+    after the chunk in which it passes ``retire`` a replica is parked (all its disks immobile
+    and at rest: no force, no motion, no rebuild; same shapes, nothing recompiles) and its
+    later readings keep the displacement it had then. Once half of the batch is parked and at
+    least :data:`DROP_MIN_STEPS` steps remain, the parked replicas leave the batch and the others
+    continue with a list reallocated for them (a new batch shape compiles once). The other
+    replicas' trajectories change only at round-off (the batch's shared rebuild decisions)."""
     b = int(np.asarray(com0).size)
-    alive = np.arange(b)
+    alive = np.arange(b)  # the original replicas in the batch now
+    parked = np.zeros(b, bool)  # per replica in the batch now
     readings = np.full((len(ends), b), np.nan)
     bridges = np.zeros(b, int) if floor_bridges else None
     retired = np.full(b, -1)
     start_step = int(np.max(np.asarray(states.step)))
-    width = [states.neighbors.idx.shape[-1]]
+    ends = [int(e) for e in ends]
 
     def moved(state):
-        return _com(state) - com0[alive]
+        pos = np.asarray(state.position)[..., 0]
+        w = np.asarray(state.mass) * np.asarray(state.mobile)  # parked: all immobile
+        com = np.sum(w * pos, axis=-1) / np.maximum(np.sum(w, axis=-1), 1e-300)
+        return np.where(parked, np.nan, com - com0[alive])
 
-    def worth_stopping(state, records):
-        passed = int(np.sum(moved(state) > retire))
-        return bool(passed and (4 * passed >= alive.size
-                                or state.neighbors.idx.shape[-1] > width[0]))
+    def passed(state, records=None):
+        return bool(np.any(moved(state) > retire))
 
     done = 0
-    ends = [int(e) for e in ends]
     for r, end in enumerate(ends):
-        while alive.size and done < end:
-            states = run(scene, states, _subset(params, np.isin(np.arange(b), alive))
-                         if params.batch_size() else params, end - done, chunk_steps=5000,
-                         on_chunk=worth_stopping).state
+        while done < end and not parked.all():
+            batch_params = (_subset(params, np.isin(np.arange(b), alive))
+                            if params.batch_size() else params)
+            states = run(scene, states, batch_params, end - done, chunk_steps=5000,
+                         on_chunk=passed).state
             done = int(np.max(np.asarray(states.step))) - start_step
-            if not worth_stopping(states, None):
-                continue  # the run went to `end` (the loop ends) without a retirement due
             d = moved(states)
             gone = d > retire
+            if not gone.any():
+                continue  # the run went to `end` (the loop ends)
             if floor_bridges:
                 bridges[alive[gone]] = floor_bridge_count(states)[gone]
             retired[alive[gone]] = done
             readings[r:, alive[gone]] = d[gone][None, :]
-            alive = alive[~gone]
-            states = _subset(states, ~gone)
-            if alive.size and done < ends[-1]:
-                states, _ = reallocate(scene, states, 0)  # the width the survivors need
-                width[0] = states.neighbors.idx.shape[-1]
-        if alive.size:
-            readings[r, alive] = moved(states)
+            parked |= gone
+            states = _park(states, gone)
+            if 2 * parked.sum() >= parked.size and not parked.all() \
+                    and ends[-1] - done >= DROP_MIN_STEPS:
+                states, _ = reallocate(scene, _subset(states, ~parked), 0)
+                alive, parked = alive[~parked], parked[~parked]
+        live = ~parked
+        readings[r, alive[live]] = moved(states)[live]
         if on_reading is not None:
             on_reading(r, readings[r])
-    if floor_bridges and alive.size:
-        bridges[alive] = floor_bridge_count(states)
+    if floor_bridges and (~parked).any():
+        bridges[alive[~parked]] = floor_bridge_count(states)[~parked]
     return _Held(readings, bridges, retired)
+
+
+# parked replicas leave the batch only if at least this many steps remain (a new batch shape
+# costs a compilation, ~5-10 s for N = 200 on one core, about 10 chunks of a small batch)
+DROP_MIN_STEPS = 50_000
+
+
+def _park(states, which: np.ndarray):
+    """Replicas ``which`` of a batched state with every disk immobile and at rest, without
+    bridges (pairs of immobile disks do not act) and with the books' powers at zero (the books
+    integrate power over a step from its last value, which would book work of the motion the
+    parking stopped: the energy check would read it as energy created)."""
+    idx = np.flatnonzero(which)
+    books = states.books
+    powers = {f: getattr(books, f).at[idx].set(0.0) for f in books._fields
+              if f.startswith("power_")}
+    changes = {"derivatives": states.derivatives.at[idx, 1:].set(0.0),
+               "mobile": states.mobile.at[idx].set(False), "books": books._replace(**powers)}
+    if states.bridges is not None:
+        changes["bridges"] = states.bridges.at[idx].set(False)
+    return states.replace(**changes)
 
 
 class ObservedYields(NamedTuple):
