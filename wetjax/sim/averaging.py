@@ -269,9 +269,10 @@ class Sample:
     @property
     def static_stress_per_disk(self):
         """(N, 2, 2) as :func:`wetjax.sim.observables.static_stress_per_disk` (eq. 1.2), its
-        three distinct components as unrolled slot sums: faster than the records' reductions
-        over the slot axis (11 against 17 us at N = 506), equal to them to round-off (the
-        records keep theirs, which the reference trajectories pin bit for bit)."""
+        three distinct components as unrolled slot sums: XLA's CPU reductions over the slot axis
+        made the stress most of what averaging cost (issue 17's case 1.26x the plain run with
+        them, 1.11x with these; docs/design.md). Equal to the records' to round-off (the
+        records keep their reductions, which the reference trajectories pin bit for bit)."""
         def make():
             from .neighbors import slot_sum
             ev = self.evaluation
