@@ -69,9 +69,11 @@ def _pile_case(n: int, seed: int, times) -> dict:
     for s0 in STARTS:
         fn = calibration.quasistatic_thresholds(scene, particles, params, tilts, **THRESHOLD)
         optimizer = optax.chain(calibration.gauss_newton(), optax.clip(0.3), optax.scale(-1.0))
+        # backtracking: a step across a jump of the piecewise g_c(S_c) that raises the loss
+        # is halved from the best point (without it the start 0.008 cycled between pieces)
         res = calibration.fit_thresholds(fn, targets, {"rupture_separation": s0},
                                          optimizer=optimizer, tolerance=FIT_TOLERANCE,
-                                         max_evaluations=6)
+                                         max_evaluations=8, backtrack=True)
         found = res.values["rupture_separation"]
         fits.append({"start": s0, "found": found, "relative_error": found / TRUTH - 1,
                      "converged": res.converged, "stopped": res.stopped,
@@ -107,7 +109,7 @@ def _main(argv=None) -> int:
     times = (67.0, 133.0, 200.0) if args.full else (5.0, 35.0, 50.0)
     out = {"setting": "full" if args.full else "quick", "truth": TRUTH, "tilts_deg": TILTS_DEG,
            "starts": STARTS, "threshold": THRESHOLD, "fit_tolerance": FIT_TOLERANCE,
-           "preparation_times": times, "optimizer": "gauss_newton + clip(0.3) + scale(-1)",
+           "preparation_times": times, "optimizer": "gauss_newton + clip(0.3) + scale(-1), backtracking",
            "command": "python experiments/calibrate_rupture.py" + (" --full" if args.full
                                                                      else ""),
            "piles": [_pile_case(n, seed, times) for seed in seeds]}

@@ -38,6 +38,38 @@ def test_fit_recovers_known_parameters_of_a_model_with_exact_derivatives():
         cal.fit_thresholds(_power_law, targets, {"capillary_force": 0.0})
 
 
+def test_backtracking_keeps_gauss_newton_from_diverging():
+    """r = arctan(log p - log p*): a full Gauss-Newton (Newton) step from 2 away overshoots and
+    diverges (-3.5, 13.9, ...); halving the steps that do not lower the loss converges, and the
+    loss of the accepted points falls monotonically."""
+    truth = 0.01
+
+    def model(values):
+        u = math.log(values["rupture_separation"] / truth)
+        g = np.array([1.0 + math.atan(u)])
+        return g, {"rupture_separation": np.array([1.0 / (1.0 + u * u)
+                                                    / values["rupture_separation"]])}
+
+    start = {"rupture_separation": truth * math.exp(2.0)}
+    fit = cal.fit_thresholds(model, [1.0], start, tolerance=1e-8, max_evaluations=40)
+    assert fit.converged and fit.stopped == "converged"
+    assert fit.values["rupture_separation"] == pytest.approx(truth, rel=1e-6)
+    accepted = [h["loss"] for h in fit.history if not h.get("rejected")]
+    assert any(h.get("rejected") for h in fit.history)
+    assert all(b < a for a, b in zip(accepted, accepted[1:], strict=False))
+    plain = cal.fit_thresholds(model, [1.0], start, tolerance=1e-8, max_evaluations=3,
+                               backtrack=False)
+    assert not plain.converged and abs(math.log(plain.values["rupture_separation"] / truth)) > 2
+    # no step can help: halvings run out and the fit says so, keeping the best point
+    flat = cal.fit_thresholds(lambda v: (np.array([2.0 + 0.1 * (v["capillary_force"] - 1) ** 2]),
+                                         {"capillary_force": np.array([
+                                             0.2 * (v["capillary_force"] - 1) - 1.0])}),
+                              [1.0], {"capillary_force": 1.0}, max_halvings=2)
+    assert flat.stopped == "no_descent" and flat.values == {"capillary_force": 1.0}
+    with pytest.raises(InvalidInputError, match="max_halvings"):
+        cal.fit_thresholds(model, [1.0], start, max_halvings=-1)
+
+
 def test_calibration_recovers_the_bridge_force_of_a_pile_from_its_thresholds():
     """Synthetic target: the dynamic yield threshold (gravity) of a one-layer wet pile at 75 deg
     with f_LB = 1; the calibration starts at f_LB = 0.7 and finds f_LB = 1 again, with the

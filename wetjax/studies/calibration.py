@@ -63,8 +63,9 @@ class Calibration(NamedTuple):
     """``values``: the fitted parameters; ``thresholds`` and ``residuals`` (relative) there;
     ``loss`` = 0.5 sum r^2; ``converged``: every |r_k| below the tolerance; ``history``: per
     evaluation the values, thresholds and loss; ``evaluations``: threshold sets computed;
-    ``stopped``: why the fit ended ("converged", "max_evaluations", or "no_sensitivity": no
-    threshold depends on the parameters where the fit stands, e.g. every pile fails by a fold)."""
+    ``stopped``: why the fit ended ("converged", "max_evaluations", "no_sensitivity": no
+    threshold depends on the parameters where the fit stands, e.g. every pile fails by a fold,
+    or "no_descent": halved steps from the best point did not lower the loss)."""
 
     values: dict
     thresholds: np.ndarray
@@ -82,12 +83,21 @@ ThresholdsFn = Callable[[dict], tuple[np.ndarray, dict]]
 
 def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: dict, *,
                    optimizer: optax.GradientTransformation | None = None,
-                   tolerance: float = 1e-3, max_evaluations: int = 20) -> Calibration:
+                   tolerance: float = 1e-3, max_evaluations: int = 20,
+                   backtrack: bool | None = None, max_halvings: int = 4) -> Calibration:
     """Fit the parameters in ``start`` (positive floats, fitted in log space) so that
     ``thresholds(values)`` matches ``targets`` (relative least squares). ``optimizer``: any optax
     transformation of the gradient in log space (default: :func:`gauss_newton` then
     ``scale(-1)``); it receives ``jacobian=`` as an extra argument, which plain transformations
-    ignore. Stops when every relative residual is below ``tolerance``."""
+    ignore. Stops when every relative residual is below ``tolerance``.
+
+    ``backtrack`` (default: on for the default optimizer, off for one passed in, whose own
+    schedule may raise the loss on purpose): a step that does not lower the loss is halved
+    from the best point so far, up to ``max_halvings`` times, and then the fit stops with
+    ``stopped="no_descent"``. Thresholds of disordered piles are piecewise in S_c (rupture
+    pieces and folds), and an undamped Gauss-Newton step across a jump can cycle (measured:
+    S_c 0.0080 -> 0.0089 -> 0.0104 -> 0.0077 -> ... from 0.008, ``calibrate_rupture.py``).
+    The result is always the best point evaluated."""
     targets = np.asarray(targets, float)
     if targets.ndim != 1 or not len(targets) or not np.all(np.isfinite(targets)) or np.any(
             targets <= 0):
@@ -98,12 +108,19 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
                                 f"{start!r}")
     if not (tolerance > 0 and max_evaluations >= 1):
         raise InvalidInputError("tolerance must be > 0 and max_evaluations >= 1")
+    if isinstance(max_halvings, bool) or not isinstance(max_halvings, int) or max_halvings < 0:
+        raise InvalidInputError(f"max_halvings must be an integer >= 0, got {max_halvings!r}")
+    if backtrack is None:
+        backtrack = optimizer is None
     if optimizer is None:
         optimizer = optax.chain(gauss_newton(), optax.scale(-1.0))
     optimizer = optax.with_extra_args_support(optimizer)
     log_values = {k: math.log(float(v)) for k, v in start.items()}
+    keys = sorted(log_values)
     state = optimizer.init(log_values)
     history = []
+    best = None  # (loss, log values, values, thresholds, residuals) of the best point
+    step, halvings, stopped = None, 0, "max_evaluations"
     for evaluation in range(1, max_evaluations + 1):
         values = {k: math.exp(v) for k, v in log_values.items()}
         g, derivatives = thresholds(values)
@@ -114,11 +131,21 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
         r = (g - targets) / targets
         loss = 0.5 * float(r @ r)
         history.append(dict(values=values, thresholds=g.tolist(), loss=loss))
-        converged = bool(np.all(np.abs(r) < tolerance))
-        if converged or evaluation == max_evaluations:
-            stopped = "converged" if converged else "max_evaluations"
+        if backtrack and best is not None and not loss < best[0]:
+            history[-1]["rejected"] = True
+            if halvings == max_halvings:
+                stopped = "no_descent"
+                break
+            halvings += 1
+            step = {k: 0.5 * v for k, v in step.items()}
+            log_values = {k: best[1][k] + step[k] for k in keys}
+            continue
+        best, halvings = (loss, log_values, values, g, r), 0
+        if bool(np.all(np.abs(r) < tolerance)):
+            stopped = "converged"
             break
-        keys = sorted(log_values)
+        if evaluation == max_evaluations:
+            break
         # d r_k / d log p = (d g_k / d p) p / target_k
         jac = np.stack([np.asarray(derivatives[k], float) * values[k] / targets for k in keys],
                        axis=1)
@@ -130,7 +157,12 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
             break
         grads = {k: float(jac[:, i] @ r) for i, k in enumerate(keys)}
         updates, state = optimizer.update(grads, state, log_values, jacobian=jac)
-        log_values = {k: log_values[k] + float(updates[k]) for k in keys}
+        step = {k: float(updates[k]) for k in keys}
+        log_values = {k: log_values[k] + step[k] for k in keys}
+    if not backtrack:  # the last point evaluated, as a plain optimizer loop ends
+        best = (loss, log_values, values, g, r)
+    loss, _, values, g, r = best
+    converged = bool(np.all(np.abs(r) < tolerance))
     return Calibration(values, g, r, loss, converged, evaluation, history, stopped)
 
 
