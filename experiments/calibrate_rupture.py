@@ -109,7 +109,8 @@ def _main(argv=None) -> int:
     times = (67.0, 133.0, 200.0) if args.full else (5.0, 35.0, 50.0)
     out = {"setting": "full" if args.full else "quick", "truth": TRUTH, "tilts_deg": TILTS_DEG,
            "starts": STARTS, "threshold": THRESHOLD, "fit_tolerance": FIT_TOLERANCE,
-           "preparation_times": times, "optimizer": "gauss_newton + clip(0.3) + scale(-1), backtracking",
+           "preparation_times": times,
+           "optimizer": "gauss_newton + clip(0.3) + scale(-1), backtracking",
            "command": "python experiments/calibrate_rupture.py" + (" --full" if args.full
                                                                      else ""),
            "piles": [_pile_case(n, seed, times) for seed in seeds]}
