@@ -153,20 +153,15 @@ def _observation(args) -> int:
         ens = {"runs": len(configs), "seconds": time.perf_counter() - t0, "by_time": {}}
         for k, t in enumerate(watch):
             moved = seen.yielded[k].reshape(seeds, grid.size)
-            angles, brackets = [], []
-            for row in moved:
-                first = int(np.argmax(row)) if row.any() else None
-                # a pile that yields at one tilt and holds at a steeper one is reported as is
-                angles.append(None if first is None else float(grid[first]))
-                brackets.append(None if first is None else
-                                [float(grid[first] - step) if first else None,
-                                 float(grid[first])])
+            # a pile that yields at one tilt and holds at a steeper one is reported as is
+            brackets = yielding.grid_brackets(grid, moved)
+            angles = [b.high for b in brackets]
             found = [a for a in angles if a is not None]
             ens["by_time"][f"{t:g}"] = {
-                "critical_angles_deg": angles, "brackets_deg": brackets,
+                "critical_angles_deg": angles,
+                "brackets_deg": [None if b.high is None else [b.low, b.high] for b in brackets],
                 "median_deg": float(np.median(found)) if found else None,
-                "not_monotonic": int(sum(bool(np.any(np.diff(r.astype(int)) < 0))
-                                         for r in moved)),
+                "not_monotonic": sum(not b.monotone for b in brackets),
                 "yielded": moved.tolist()}
             print(f"N={n}, watched t = {t:g}: theta_c {angles} (median "
                   f"{ens['by_time'][f'{t:g}']['median_deg']})", flush=True)

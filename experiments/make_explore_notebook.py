@@ -54,10 +54,9 @@ dry = wj.Scene(channel_all, drag=True, body_forces="gravity")
 sweep = wj.Params(dt=5e-4, gravity=0.15, drag=0.0, tilt=np.tile(np.radians(grid), len(piles)))
 seen = yielding.yields(dry, [pile for pile, _ in piles for _ in grid], sweep, t_end=20.0)
 moved = np.asarray(seen.yielded).reshape(len(piles), grid.size)
-for k, row in enumerate(moved):
-    first = int(np.argmax(row)) if row.any() else None
-    where = (f"between {grid[first - 1]:g} and {grid[first]:g} deg" if first else
-             "below the grid" if first == 0 else "above the grid")
+for k, (row, b) in enumerate(zip(moved, yielding.grid_brackets(grid, moved), strict=True)):
+    where = (f"between {b.low:g} and {b.high:g} deg" if b.low is not None and b.high else
+             "below the grid" if b.high else "above the grid")
     print(f"seed {k}: critical angle {where}  (yielded: {''.join('x' if y else '.' for y in row)})")"""),
 md("## 3. The threshold from a gradient\nNewton on the smooth runaway criterion, with `jax.grad` through the run (Hertz contacts and the smoothed bridge keep the run differentiable), plus dg_c/dS_c by implicit differentiation. The load is applied quasi-statically (settle untilted, then ramp the tilt): switching a tilted gravity on at once makes soft Hertz piles bounce past S_c and roughly halves their threshold."),
 code("""smooth = scene.with_(repulsion="hertz", bridges="minimal_smooth")

@@ -213,3 +213,16 @@ def test_quasi_static_loading_removes_the_sudden_overshoot():
     assert quasi.yielded.tolist() == [False, True]
     sudden = yielding.yields(scene, particles, params, t_end=8.0)
     assert sudden.yielded.tolist() == [True, True]
+
+
+def test_grid_brackets_read_thresholds_off_a_grid():
+    grid = [2.0, 4.0, 6.0, 8.0]
+    rows = [[False, False, True, True], [True, True, True, True], [False] * 4,
+            [False, True, False, True]]
+    b = yielding.grid_brackets(grid, rows)
+    assert b[0] == yielding.GridBracket(4.0, 6.0, True)
+    assert b[1] == yielding.GridBracket(None, 2.0, True)  # below the grid
+    assert b[2] == yielding.GridBracket(8.0, None, True)  # above the grid
+    assert b[3] == yielding.GridBracket(2.0, 4.0, False)  # held again at 6 deg
+    with pytest.raises(wj.InvalidInputError, match="increasing"):
+        yielding.grid_brackets([2.0, 1.0], [[True, True]])

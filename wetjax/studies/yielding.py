@@ -290,6 +290,36 @@ def observed_yields(scene: Scene, particles, params: Params, times, *,
     return ObservedYields(times, held.displacement > runaway, held.displacement)
 
 
+class GridBracket(NamedTuple):
+    """A threshold read off an increasing grid of loads (tilts, gravities) each run once."""
+
+    low: float | None  # the grid value below the first that yielded (None: the first yielded)
+    high: float | None  # the first grid value that yielded (None: none yielded)
+    monotone: bool  # no grid value above ``high`` held
+
+
+def grid_brackets(grid, yielded) -> list[GridBracket]:
+    """Per row of ``yielded`` ((piles, grid values) bools, e.g. ``YieldResult.yielded`` or one
+    time of ``ObservedYields.yielded`` reshaped), the bracket of its threshold on the increasing
+    ``grid``: between the last value below the first one that yielded and that one. A row that
+    yields at one value and holds at a larger one is reported with ``monotone=False`` (its
+    bracket is still the one below the first yield)."""
+    grid = np.asarray(grid, float)
+    rows = np.atleast_2d(np.asarray(yielded, bool))
+    if grid.ndim != 1 or rows.shape[-1] != grid.size or np.any(np.diff(grid) <= 0):
+        raise InvalidInputError(f"grid must be increasing and match yielded's last axis, got "
+                                f"{grid.size} values for shape {rows.shape}")
+    out = []
+    for row in rows:
+        if not row.any():
+            out.append(GridBracket(float(grid[-1]), None, True))
+            continue
+        first = int(np.argmax(row))
+        out.append(GridBracket(float(grid[first - 1]) if first else None, float(grid[first]),
+                               bool(row[first:].all())))
+    return out
+
+
 def _com(states) -> np.ndarray:
     """Downhill (x) centre of mass of the mobile disks of every replica (host side)."""
     pos = np.asarray(states.position)[..., 0]
