@@ -136,12 +136,18 @@ def rows() -> list[str]:
                         zip(first["critical_angles_deg"], last["critical_angles_deg"],
                             strict=True))
             step = seen_at["grid_deg"][1] - seen_at["grid_deg"][0]
+            shifts = np.array([b - a for a, b in zip(first["critical_angles_deg"],
+                                                     last["critical_angles_deg"], strict=True)
+                               if a is not None and b is not None], float)
+            sem = shifts.std(ddof=1) / np.sqrt(shifts.size) if shifts.size > 1 else np.nan
             out.append(
                 f"| Fig. 2.14's observation time: the same N = {n} piles watched longer | "
                 f"thesis watches t > 1000 | median theta_c (grid step {step:g} deg) {medians}; "
                 f"{lower} of {len(first['critical_angles_deg'])} piles yield at a lower tilt "
                 f"by t = {list(by)[-1]} than by t = {list(by)[0]} | median shift "
-                f"{last['median_deg'] - first['median_deg']:+.2f} deg | {_cmd(seen_at)} |")
+                f"{last['median_deg'] - first['median_deg']:+.2f} deg; per-pile shift "
+                f"{shifts.mean():+.2f} +- {sem:.2f} deg (mean, standard error over "
+                f"{shifts.size} piles) | {_cmd(seen_at)} |")
     wet = _load("wet_bidisperse.json")
     if wet:
         worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
@@ -157,7 +163,13 @@ def rows() -> list[str]:
             f"fitted exponents {k01[0]:.2f}-{k01[1]:.2f} (S_c = 0.01), {k1[0]:.2f}-{k1[1]:.2f} "
             f"(S_c = 0.1), each a fit to {tilts} tilts of one pile; mean over the "
             f"{wet['seeds']} piles {mean['0.01'][0]:.2f} +- {mean['0.01'][1]:.2f} and "
-            f"{mean['0.1'][0]:.2f} +- {mean['0.1'][1]:.2f} (standard errors); points within "
+            f"{mean['0.1'][0]:.2f} +- {mean['0.1'][1]:.2f} (standard errors)"
+            + (f", without each pile's tilt closest to theta_c "
+               f"{wet['exponent_mean_0.01_without_closest'][0]:.2f} +- "
+               f"{wet['exponent_mean_0.01_without_closest'][1]:.2f} and "
+               f"{wet['exponent_mean_0.1_without_closest'][0]:.2f} +- "
+               f"{wet['exponent_mean_0.1_without_closest'][1]:.2f}"
+               if "exponent_mean_0.1_without_closest" in wet else "") + "; points within "
             f"{100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}% of C/sin per configuration"
             f" (scatter largest near theta_c, as in the thesis) | mean exponent "
             f"{mean['0.01'][0] - 1:+.2f} +- {mean['0.01'][1]:.2f} / {mean['0.1'][0] - 1:+.2f} "

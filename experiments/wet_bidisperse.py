@@ -160,6 +160,11 @@ def summarize(out) -> None:
             x = np.log([p["sin_reduced"] for p in pts])
             y = np.log([p["g_c"] for p in pts])
             row[f"exponent_{sc:g}"] = float(-np.polyfit(x, y, 1)[0])
+            # the same fit without the tilt closest to theta_c, where an error of theta_c
+            # weighs most on sin(theta - theta_c): how much the exponent owes to that point
+            far = x > x.min()
+            row[f"exponent_{sc:g}_without_closest"] = (
+                float(-np.polyfit(x[far], y[far], 1)[0]) if far.sum() >= 2 else None)
         row["stability_ratio"] = row["C_0.1"] / row["C_0.01"]
         fits.append(row)
     out["fits"] = fits
@@ -169,6 +174,10 @@ def summarize(out) -> None:
     for sc in RUPTURE_SEPARATIONS:
         k = [f[f"exponent_{sc:g}"] for f in fits]
         out[f"exponent_range_{sc:g}"] = [float(np.min(k)), float(np.max(k))]
+        far = [f[f"exponent_{sc:g}_without_closest"] for f in fits]
+        if None not in far and len(far) > 1:
+            out[f"exponent_mean_{sc:g}_without_closest"] = [
+                float(np.mean(far)), float(np.std(far, ddof=1) / np.sqrt(len(far)))]
         print(f"S_c = {sc:g}: fitted exponents k of g_c ~ sin^-k: {np.round(k, 2)}")
     print("C(S_c=0.1)/C(S_c=0.01) per seed:", np.round(ratios, 2), flush=True)
 
