@@ -96,7 +96,8 @@ SUDDEN = Loading()
 
 class YieldResult(NamedTuple):
     yielded: np.ndarray  # (B,) bool: centre-of-mass runaway
-    displacement: np.ndarray  # (B,) downhill displacement of the centre of mass
+    # (B,) downhill displacement of the centre of mass (a runaway: when it was retired)
+    displacement: np.ndarray
     floor_bridges_start: np.ndarray  # (B,) bridges between the floor and mobile disks
     floor_bridges_end: np.ndarray
 
@@ -257,7 +258,9 @@ class ObservedYields(NamedTuple):
 
     times: np.ndarray  # (T,) observation times into the hold
     yielded: np.ndarray  # (T, B) downhill displacement beyond the runaway length by then
-    displacement: np.ndarray  # (T, B) downhill displacement of the centre of mass then
+    # (T, B) downhill displacement of the centre of mass then (a runaway keeps the one it
+    # had when it was retired)
+    displacement: np.ndarray
 
 
 def observed_yields(scene: Scene, particles, params: Params, times, *,
