@@ -124,8 +124,9 @@ def yields(scene: Scene, particles, params: Params, t_end: float, *,
     through ``loading`` and a hold of ~t_end and report which replicas yielded.
 
     A replica whose centre of mass has moved more than ``retire`` (default twice ``runaway``)
-    before the hold ends has yielded beyond doubt and leaves the batch (see :func:`_hold`): its
-    ``displacement`` and ``floor_bridges_end`` are those at that moment. ``retire=math.inf``
+    before the hold ends has yielded beyond doubt and is retired (parked, later dropped from the
+    batch: see :func:`_hold`): its ``displacement`` and ``floor_bridges_end`` are those at that
+    moment. ``retire=math.inf``
     keeps every replica to the end."""
     dt = float(np.max(np.asarray(params.dt)))
     states = initial_states(scene, particles, params,
@@ -157,7 +158,7 @@ def _retire_length(runaway: float, retire: float | None) -> float:
 class _Held(NamedTuple):
     displacement: np.ndarray  # (readings, B)
     floor_bridges: np.ndarray | None  # (B,) at the end or at retirement
-    retired: np.ndarray  # (B,) step of the hold at which a replica left the batch, -1: never
+    retired: np.ndarray  # (B,) step of the hold at which a replica was parked, -1: never
 
 
 def _subset(tree, keep: np.ndarray):
