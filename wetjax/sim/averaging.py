@@ -268,19 +268,10 @@ class Sample:
 
     @property
     def static_stress_per_disk(self):
-        """(N, 2, 2) as :func:`wetjax.sim.observables.static_stress_per_disk` (eq. 1.2), its
-        three distinct components as unrolled slot sums: XLA's CPU reductions over the slot axis
-        made the stress most of what averaging cost (issue 17's case 1.26x the plain run with
-        them, 1.11x with these; docs/design.md). Equal to the records' to round-off (the
-        records keep their reductions, which the reference trajectories pin bit for bit)."""
+        """(N, 2, 2), eq. 1.2, as unrolled slot sums (see
+        :func:`wetjax.sim.observables.static_stress_per_disk`)."""
         def make():
-            from .neighbors import slot_sum
-            ev = self.evaluation
-            g = ev.geometry
-            f = jnp.where(g.active, ev.pair_magnitude / g.r, 0.0)  # F_ij = f d, d = r_i - r_j
-            fx, fy = 0.5 * f * g.dx, 0.5 * f * g.dy
-            xx, xy, yy = slot_sum(fx * g.dx), slot_sum(fx * g.dy), slot_sum(fy * g.dy)
-            return jnp.stack([jnp.stack([xx, xy], -1), jnp.stack([xy, yy], -1)], -2)
+            return observables.static_stress_per_disk(self.evaluation, unrolled=True)
         return self._cached("static_stress", make)
 
 

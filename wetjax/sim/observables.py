@@ -86,11 +86,22 @@ def _static_stress_per_disk(scene, state, params):
     return static_stress_per_disk(evaluate_state(scene, state, params))
 
 
-def static_stress_per_disk(ev):
+def static_stress_per_disk(ev, *, unrolled: bool = False):
     """(N, 2, 2): half of each pair's r_ij (x) F_ij for each of its two disks (eq. 1.2), from a
-    force evaluation (:class:`wetjax.sim.evaluate.Evaluation`)."""
+    force evaluation (:class:`wetjax.sim.evaluate.Evaluation`).
+
+    ``unrolled``: the three distinct components as unrolled slot sums
+    (:func:`wetjax.sim.neighbors.slot_sum`) instead of reductions over the slot axis; equal to
+    round-off and, on XLA's CPU backend, much cheaper (the averaged stress profile of issue 17
+    cost 1.26x the plain run with the reductions, 1.11x with these; docs/design.md). The records
+    keep the reductions, whose round-off the reference trajectories pin bit for bit."""
     g = ev.geometry
     f = jnp.where(g.active, ev.pair_magnitude / g.r, 0.0)  # F_ij = f d, d = r_i - r_j
+    if unrolled:
+        from .neighbors import slot_sum
+        fx, fy = 0.5 * f * g.dx, 0.5 * f * g.dy
+        xx, xy, yy = slot_sum(fx * g.dx), slot_sum(fx * g.dy), slot_sum(fy * g.dy)
+        return jnp.stack([jnp.stack([xx, xy], -1), jnp.stack([xy, yy], -1)], -2)
     d = (g.dx, g.dy)
     comp = [[0.5 * jnp.sum(f * d[a] * d[b], axis=0) for b in range(2)] for a in range(2)]
     return jnp.stack([jnp.stack(row, -1) for row in comp], -2)

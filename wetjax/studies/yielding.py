@@ -126,8 +126,7 @@ def yields(scene: Scene, particles, params: Params, t_end: float, *,
     A replica whose centre of mass has moved more than ``retire`` (default twice ``runaway``)
     before the hold ends has yielded beyond doubt and is retired (parked, later dropped from the
     batch: see :func:`_hold`): its ``displacement`` and ``floor_bridges_end`` are those at that
-    moment. ``retire=math.inf``
-    keeps every replica to the end."""
+    moment. ``retire=math.inf`` keeps every replica to the end."""
     dt = float(np.max(np.asarray(params.dt)))
     states = initial_states(scene, particles, params,
                             batch_size=params.batch_size() or 1)
@@ -158,7 +157,6 @@ def _retire_length(runaway: float, retire: float | None) -> float:
 class _Held(NamedTuple):
     displacement: np.ndarray  # (readings, B)
     floor_bridges: np.ndarray | None  # (B,) at the end or at retirement
-    retired: np.ndarray  # (B,) step of the hold at which a replica was parked, -1: never
 
 
 def _subset(tree, keep: np.ndarray):
@@ -189,15 +187,11 @@ def _hold(scene: Scene, states, params: Params, ends, com0, retire: float, *,
     parked = np.zeros(b, bool)  # per replica in the batch now
     readings = np.full((len(ends), b), np.nan)
     bridges = np.zeros(b, int) if floor_bridges else None
-    retired = np.full(b, -1)
     start_step = int(np.max(np.asarray(states.step)))
     ends = [int(e) for e in ends]
 
     def moved(state):
-        pos = np.asarray(state.position)[..., 0]
-        w = np.asarray(state.mass) * np.asarray(state.mobile)  # parked: all immobile
-        com = np.sum(w * pos, axis=-1) / np.maximum(np.sum(w, axis=-1), 1e-300)
-        return np.where(parked, np.nan, com - com0[alive])
+        return _com(state) - com0[alive]  # NaN where parked (all immobile)
 
     def passed(state, records=None):
         return bool(np.any(moved(state) > retire))
@@ -205,10 +199,8 @@ def _hold(scene: Scene, states, params: Params, ends, com0, retire: float, *,
     done = 0
     for r, end in enumerate(ends):
         while done < end and not parked.all():
-            batch_params = (_subset(params, np.isin(np.arange(b), alive))
-                            if params.batch_size() else params)
-            states = run(scene, states, batch_params, end - done, chunk_steps=5000,
-                         on_chunk=passed).state
+            states = run(scene, states, _subset(params, np.isin(np.arange(b), alive)),
+                         end - done, chunk_steps=5000, on_chunk=passed).state
             done = int(np.max(np.asarray(states.step))) - start_step
             d = moved(states)
             gone = d > retire
@@ -216,7 +208,6 @@ def _hold(scene: Scene, states, params: Params, ends, com0, retire: float, *,
                 continue  # the run went to `end` (the loop ends)
             if floor_bridges:
                 bridges[alive[gone]] = floor_bridge_count(states)[gone]
-            retired[alive[gone]] = done
             readings[r:, alive[gone]] = d[gone][None, :]
             parked |= gone
             states = _park(states, gone)
@@ -230,7 +221,7 @@ def _hold(scene: Scene, states, params: Params, ends, com0, retire: float, *,
             on_reading(r, readings[r])
     if floor_bridges and (~parked).any():
         bridges[alive[~parked]] = floor_bridge_count(states)[~parked]
-    return _Held(readings, bridges, retired)
+    return _Held(readings, bridges)
 
 
 # parked replicas leave the batch only if at least this many steps remain (a new batch shape
@@ -274,7 +265,7 @@ def observed_yields(scene: Scene, particles, params: Params, times, *,
     quick setting's t = 40) at the cost of the longest watch alone. ``on_reading(time,
     displacement)`` is called on the host at each reading (report or save a long run's early
     readings before it ends). ``retire`` as for :func:`yields`: a replica that has run away
-    leaves the batch, and its later readings keep its displacement then."""
+    is retired, and its later readings keep its displacement then."""
     times = np.sort(np.asarray(times, float))
     if times.ndim != 1 or not times.size or times[0] <= 0 or not np.all(np.isfinite(times)):
         raise InvalidInputError(f"times must be positive hold times, got {times!r}")
@@ -325,10 +316,13 @@ def grid_brackets(grid, yielded) -> list[GridBracket]:
 
 
 def _com(states) -> np.ndarray:
-    """Downhill (x) centre of mass of the mobile disks of every replica (host side)."""
+    """Downhill (x) centre of mass of the mobile disks of every replica (host side); NaN for a
+    replica without mobile disks (a parked one)."""
     pos = np.asarray(states.position)[..., 0]
     w = np.asarray(states.mass) * np.asarray(states.mobile)
-    return np.sum(w * pos, axis=-1) / np.sum(w, axis=-1)
+    total = np.sum(w, axis=-1)
+    return np.where(total > 0, np.sum(w * pos, axis=-1) / np.where(total > 0, total, 1.0),
+                    np.nan)
 
 
 class Threshold(NamedTuple):
