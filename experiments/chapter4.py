@@ -69,8 +69,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
-         "freeze_dwell", "thesis_ramp_dwell", "statics", "vibration", "profiles", "sizes",
-         "rupture", "phase")
+         "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "energy", "statics", "vibration",
+         "profiles", "sizes", "rupture", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -99,7 +99,10 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [5e-4, 1e-4], "jump_dt_dwell": 1000.0,
         "freeze_dwell": 1000.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
-        "freeze_dwell_jump_dwell": 1000.0,
+        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_dwell": 1000.0,
+        "thesis_n_lowest": 3e-3,
+        "energy_amplitudes": [1.3e-2, 1.8e-2], "energy_seeds": 2, "energy_duration": 3000.0,
+        "energy_from": 500.0,
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
         "statics_L": 12.0,
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
@@ -127,7 +130,10 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 10.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [0.2], "jump_dt_dts": [2.5e-4], "jump_dt_dwell": 5.0,
         "freeze_dwell": 20.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [0.2],
-        "freeze_dwell_jump_dwell": 5.0,
+        "freeze_dwell_jump_dwell": 5.0, "thesis_n_seeds": 1, "thesis_n_dwell": 10.0,
+        "thesis_n_lowest": 1e-3,
+        "energy_amplitudes": [5e-2], "energy_seeds": 1, "energy_duration": 20.0,
+        "energy_from": 5.0,
         "statics_seeds": 1, "statics_rupture_separations": [0.01], "statics_growth": 1.5,
         "statics_L": 8.0,
         "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
@@ -160,7 +166,10 @@ SETTINGS = {
         "jump_dt_amplitudes": [1.3e-2, 1.5e-2], "jump_dt_dts": [5e-4, 2.5e-4, 1e-4],
         "jump_dt_dwell": 1000.0,
         "freeze_dwell": 3000.0, "freeze_dwell_seeds": 3, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
-        "freeze_dwell_jump_dwell": 1000.0,
+        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 3, "thesis_n_dwell": 1000.0,
+        "thesis_n_lowest": 3e-3,
+        "energy_amplitudes": [1.1e-2, 1.3e-2, 1.8e-2, 2.5e-2], "energy_seeds": 3,
+        "energy_duration": 2e4, "energy_from": 1000.0,
         "statics_seeds": 5, "statics_L": 18.0,
         "statics_rupture_separations": [0.005, 0.007, 0.0085, 0.01, 0.012, 0.014, 0.02],
         "statics_growth": 1.05, "vibration_dts": [5e-4, 2.5e-4, 1e-4, 5e-5],
@@ -477,18 +486,20 @@ def _dry_fit(out: dict) -> None:
     out["fit"] = box.power_law(amp[steady], dv[steady], err[steady])._asdict()
 
 
-def _scaled(prepared, scale: float):
+def _scaled(prepared, scale: float, wet: bool = False):
     """A prepared box with every length multiplied by ``scale`` (mass ~ scale^2): the same
-    packing with smaller disks in the thesis's L."""
+    packing with smaller disks in the thesis's L. Dry (``box.dry_scene``, no bridges) unless
+    ``wet``: then Table 4.1's scene, with bridges between the disks in contact (S_c, f_LB and
+    the spring's A are not scaled: they are the thesis's numbers)."""
     st = prepared.state
     width = float(prepared.scene.boundary.width) * scale
-    scene = box.dry_scene(width)
+    scene = _box_scene(width) if wet else box.dry_scene(width)
     particles = wj.Particles(np.asarray(st.position) * scale, np.asarray(st.radius) * scale,
                              np.asarray(st.species), np.asarray(st.mobile), None)
-    params = prepared.params
-    state = wj.initial_state(scene, particles, params.replace(capillary_force=0.0))
+    params = prepared.params if wet else prepared.params.replace(capillary_force=0.0)
+    state = wj.initial_state(scene, particles, params)
     state = state.replace(time=st.time)
-    return prepared._replace(scene=scene, state=state)
+    return prepared._replace(scene=scene, state=state, params=params)
 
 
 def _plot_dry(out) -> plt.Figure:
@@ -780,6 +791,90 @@ def part_thesis_ramp_dwell(args, s) -> dict:
     return part_thesis_ramp(args, s, "thesis_ramp_dwell", f"_dwell{s['freeze_dwell']:g}")
 
 
+def part_thesis_n(args, s) -> dict:
+    """Are F_s and F_f the disks' size? The thesis's N = 506 in L = 18 at phi = 0.70 needs
+    disks of mean diameter 0.75 (the unit-disk packing of N = 506, L = 24.1, scaled down, as
+    the dry part does): fluidize, the loop's down ramp with the thesis's dwell until every seed
+    is solid (F_s), then the thesis's up leg from there (F_f). A, S_c and f_LB keep the
+    thesis's values, so the bridges are relatively longer and the drive per area larger."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "thesis_n")}
+    n_th = 506 * (s["L"] / 18.0) ** 2
+    n_unit = protocols.disks_for(s["phi"], s["L"], 1.4)
+    scale = math.sqrt(n_unit / n_th)
+    big = _prepare(s, range(s["thesis_n_seeds"]), width=s["L"] / scale)
+    prepared = [_scaled(p, scale, wet=True) for p in big]
+    scene = prepared[0].scene
+    params = prepared[0].params.replace(dt=s["dt"])
+    state = wj.replicate(scene, [p.state for p in prepared])
+    dwell = s["thesis_n_dwell"]
+    average = box.box_average(s["dt"], dwell / 2,
+                              quantities=box.SCALARS + ("granular_temperature",))
+    dwell_steps = box.steps_for(dwell, s["dt"], average.window)
+    out.update({"phi": prepared[0].area_fraction, "L": float(scene.boundary.width),
+                "N": prepared[0].n, "mean_diameter": scale, "dt": s["dt"], "dwell": dwell,
+                "seeds": s["thesis_n_seeds"], "down_step": s["loop_down_step"]})
+    state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
+                   box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
+    legs = {}
+
+    def log(leg):
+        def on_plateau(k, partial):
+            legs[leg] = {
+                "values": np.asarray(partial.values[:k + 1]),
+                "fluid": np.asarray(partial.fluid[:k + 1]),
+                "delta_vy": [a.mean["delta_vy"][..., -1] for a in partial.averages[:k + 1]],
+                "rupture_rate": [a.mean["rupture_rate"][..., -1]
+                                 for a in partial.averages[:k + 1]],
+                "bridges_per_disk": [a.mean["bridges_per_disk"][..., -1]
+                                     for a in partial.averages[:k + 1]]}
+            out[leg] = legs[leg]
+            _log(f"N = {out['N']} {leg} F0 = {partial.values[k]:.4g}: fluid "
+                 f"{np.asarray(partial.fluid[k])}")
+            _write("thesis_n", out)
+        return on_plateau
+
+    down = box.ramp_until(scene, state, params,
+                          wj.ramp_values(s["loop_start"], s["thesis_n_lowest"],
+                                         -s["loop_down_step"]),
+                          dwell_steps, average, fluid=False, progress=args.progress,
+                          on_plateau=log("down"))
+    if np.any(np.asarray(down.fluid)[-1]):
+        out["error"] = "the down ramp did not freeze every seed"
+        return _finish("thesis_n", out, t0, _plot_thesis_n)
+    solid_at = float(down.values[-1])
+    fs = [b for b in box.first_flips(down, to_fluid=False) if b is not None]
+    out["solid_at"] = solid_at
+    out["F_s"] = _combine(fs)
+    up = box.ramp_until(scene, down.state, params.replace(drive_amplitude=solid_at),
+                        thesis_up_values(solid_at, s["thesis_ramp_top"]), dwell_steps, average,
+                        fluid=True, progress=args.progress, on_plateau=log("up"))
+    ff = [b for b in box.first_flips(up, to_fluid=True, before=solid_at) if b is not None]
+    if ff:
+        out["F_f"] = _combine(ff)
+        out["F_f_over_F_s"] = out["F_f"]["value"] / out["F_s"]["value"]
+    return _finish("thesis_n", out, t0, _plot_thesis_n)
+
+
+def _plot_thesis_n(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for leg, mark in (("down", "v-"), ("up", "^-")):
+        if leg not in out:
+            continue
+        v = np.asarray(out[leg]["values"], float)
+        d = np.abs(np.asarray(out[leg]["delta_vy"], float).reshape(len(v), -1))
+        for r in range(d.shape[1]):
+            ax.plot(v, d[:, r], mark, label=f"{leg}, seed {r}")
+    for key, ls in (("F_s", "--"), ("F_f", ":")):
+        ax.axvline(THESIS[key], color="k", ls=ls, label=f"thesis {key}")
+    ax.set(xlabel="F0", ylabel="|Delta v_y| (last window)",
+           title=f"N = {out.get('N', '?')} in L = {out.get('L', 0):g} (mean diameter "
+                 f"{out.get('mean_diameter', 0):.2f}), dwell {out.get('dwell', 0):g}")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def _plot_thesis_ramp(out) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     if "values" in out:
@@ -920,6 +1015,67 @@ def _solids(args, s, out: dict, part: str, seeds: int, width: float | None = Non
     if _freeze(args, s, range(seeds), out, part, width=width) is None:
         return None
     return _stored_solids(s, args, width)
+
+
+def part_energy(args, s) -> dict:
+    """Claim 10 (App. B) over long fluid runs: the relative difference of the energy injected
+    and dissipated from ``energy_from`` after switch-on to the end, (W_in - W_out) / W_in
+    (the thesis's eq. B.1), its decay with the integration time (the change of stored energy is
+    bounded, so a steady state's difference falls as 1 / T), and the books' residual
+    (E - E_a - (W_in - W_out), the integration error alone)."""
+    t0 = time.time()
+    prepared = _prepare(s, range(s["energy_seeds"]))
+    t2 = float(prepared[0].state.time)
+    every = box.steps_for(s["window"], s["dt"])
+    average = box.box_average(s["dt"], s["window"])
+    record = wj.Record(("total_energy", "energy_injected", "energy_dissipated"), every=every)
+    t_from = t2 + s["energy_from"]
+    ens = box.drive_ensemble(prepared, s["energy_amplitudes"], s["energy_duration"], average,
+                             t_from=t_from, params=prepared[0].params.replace(dt=s["dt"]),
+                             record=record, progress=args.progress)
+    rec = ens.records
+    t = np.asarray(rec["time"])
+    t = t if t.ndim == 1 else t[0]
+    e, w_in, w_out = (np.asarray(rec[k]).reshape(t.size, -1) if np.asarray(rec[k]).shape[0]
+                      == t.size else np.asarray(rec[k]).T for k in
+                      ("total_energy", "energy_injected", "energy_dissipated"))
+    a = int(np.nonzero(t >= t_from - 1e-9)[0][0])
+    injected = w_in[a:] - w_in[a]
+    dissipated = w_out[a:] - w_out[a]
+    span = t[a:] - t[a]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        relative = (injected - dissipated) / injected
+    stored = (e[a:] - e[a]) / injected[-1]
+    out = {**_base(s, prepared[0]), "setting": args.setting, "command": _command(args, "energy"),
+           "amplitude": ens.amplitude, "seed": ens.seed, "fluid": ens.fluid,
+           "t_drive_on": t2, "t_from": t_from, "duration": s["energy_duration"],
+           "relative_difference": relative[-1], "stored_change_over_injected": stored[-1],
+           "books_residual": box.books_residual(rec, t_from),
+           "span": span[1:], "relative_difference_by_span": relative[1:],
+           "thesis": THESIS["energy_balance"]}
+    fl = np.asarray(ens.fluid, bool)
+    if fl.any():
+        r = np.abs(np.asarray(relative[-1]))[fl]
+        out["fluid_replicas"] = int(fl.sum())
+        out["relative_difference_fluid_median"] = float(np.median(r))
+        out["relative_difference_fluid_max"] = float(np.max(r))
+        out["books_residual_fluid_max"] = float(np.max(np.asarray(out["books_residual"])[fl]))
+    return _finish("energy", out, t0, _plot_energy)
+
+
+def _plot_energy(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    span = np.asarray(out["span"], float)
+    rel = np.abs(np.asarray(out["relative_difference_by_span"], float)).reshape(span.size, -1)
+    for r in range(rel.shape[1]):
+        ax.plot(span, rel[:, r], lw=0.8, label=f"F0 = {out['amplitude'][r]:g}, seed "
+                                               f"{out['seed'][r]}")
+    ax.axhline(out["thesis"], color="k", ls=":", label="thesis eq. B.1")
+    ax.set(xscale="log", yscale="log", xlabel="integration time T",
+           ylabel="|W_in - W_out| / W_in", title="App. B: energy balance of fluid states")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def part_statics(args, s) -> dict:
