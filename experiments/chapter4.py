@@ -109,7 +109,7 @@ SETTINGS = {
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
-        "sizes_dwell_check": [24.0, 400.0, 1.3],
+        "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3]],
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9,
         "phase_fractions": [0.60, 0.70, 0.80], "phase_L": 12.0, "phase_dwell": 200.0,
@@ -140,7 +140,7 @@ SETTINGS = {
         "profiles_L": 8.0, "profiles_amplitudes": [1e-3, 5e-2], "profiles_duration": 10.0,
         "profiles_window": 5.0,
         "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
-        "sizes_dwell_check": [10.0, 20.0, 1.3],
+        "sizes_dwell_checks": [[10.0, 20.0, 1.3]],
         "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
         "rupture_factor": 0.5,
         "phase_fractions": [0.65], "phase_L": 8.0, "phase_dwell": 10.0, "phase_factor": 0.5,
@@ -177,7 +177,7 @@ SETTINGS = {
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 3000.0,
         "profiles_window": 1000.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
-        "sizes_dwell_check": [30.0, 3000.0, 1.3],
+        "sizes_dwell_checks": [[30.0, 3000.0, 1.3]],
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
         "rupture_dwell": 1000.0, "rupture_factor": 0.95,
         "phase_fractions": [0.525, 0.60, 0.65, 0.70, 0.75, 0.80, 0.84], "phase_L": 18.0,
@@ -1413,9 +1413,10 @@ def _down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, plate
 
 
 def part_sizes(args, s) -> dict:
-    """F_s L at each L by one protocol (a geometric down ramp, one seed), then one L again with
-    a longer dwell: does F_s L depend on the dwell? A run continues the part's JSON where the
-    protocol is the same (sizes it measured are kept, not redone)."""
+    """F_s L at each L by one protocol (a geometric down ramp, one seed), then some L again
+    with longer dwells (``sizes_dwell_checks``: [L, dwell, start over the thesis's F_s]): does
+    F_s L depend on the dwell? A run continues the part's JSON where the protocol is the same
+    (sizes and checks it measured are kept, not redone)."""
     out = {"setting": args.setting, "command": _command(args, "sizes"), "phi": s["phi"],
            "dt": s["dt"], "factor": s["sizes_factor"], "dwell": s["sizes_dwell"], "sizes": []}
     path = os.path.join(FIGURES, "isochoric_sizes.json")
@@ -1423,8 +1424,8 @@ def part_sizes(args, s) -> dict:
         old = json.load(open(path))
         if all(old.get(k) == out[k] for k in ("setting", "phi", "dt", "factor", "dwell")):
             out["sizes"] = [e for e in old.get("sizes", []) if e["L"] in s["sizes"]]
-            if "dwell_check" in old:
-                out["dwell_check"] = old["dwell_check"]
+            out["dwell_checks"] = old.get("dwell_checks", []) + (
+                [old["dwell_check"]] if "dwell_check" in old else [])
     t0 = time.time()
     done = {e["L"] for e in out["sizes"]}
     for L in s["sizes"]:
@@ -1434,10 +1435,12 @@ def part_sizes(args, s) -> dict:
         out["sizes"].append(_size_entry(args, s, L, s["sizes_dwell"], 1.8))
         out["sizes"].sort(key=lambda e: e["L"])
         _write("sizes", out)
-    check = s.get("sizes_dwell_check")
-    if check and "dwell_check" not in out:
-        L, dwell, above = check
-        out["dwell_check"] = _size_entry(args, s, L, dwell, above)
+    out.setdefault("dwell_checks", [])
+    for L, dwell, above in s.get("sizes_dwell_checks", []):
+        if any(c["L"] == L and c["dwell"] == dwell for c in out["dwell_checks"]):
+            _log(f"size L = {L}, dwell {dwell:g}: kept from {path}")
+            continue
+        out["dwell_checks"].append(_size_entry(args, s, L, dwell, above))
         _write("sizes", out)
     return _finish("sizes", out, t0, _plot_sizes)
 
@@ -1465,10 +1468,10 @@ def _plot_sizes(out) -> plt.Figure:
     ax.errorbar([r["L"] for r in rows], [r["FsL"] for r in rows],
                 [r["FsL_error"] for r in rows], fmt="o",
                 label=f"F_s L (down ramp, dwell {out['dwell']:g})")
-    c = out.get("dwell_check")
-    if c and "FsL" in c:
-        ax.errorbar([c["L"]], [c["FsL"]], [c["FsL_error"]], fmt="s", color="tab:red",
-                    label=f"dwell {c['dwell']:g}")
+    for k, c in enumerate(out.get("dwell_checks", [])):
+        if "FsL" in c:
+            ax.errorbar([c["L"]], [c["FsL"]], [c["FsL_error"]], fmt="s", color=f"C{k + 1}",
+                        label=f"L = {c['L']:g}, dwell {c['dwell']:g}")
     ax.axhline(THESIS["FsL_070"], color="k", ls=":", label="thesis 0.148")
     ax.set(xlabel="L", ylabel="F_s L", title="Table 4.3 / Fig. 4.28")
     ax.legend()
@@ -1657,10 +1660,10 @@ def summary(args) -> dict:
                        "protocol": f"hysteresis loop, steps {loop['down_step']:g}, dwell "
                                    f"{loop['dwell']:g}"})
     out["FsL_by_L"] = fsl
-    if "FsL" in sizes.get("dwell_check", {}):
-        c = sizes["dwell_check"]
-        out["FsL_dwell_check"] = {"L": c["L"], "dwell": c["dwell"], "FsL": c["FsL"],
-                                  "error": c["FsL_error"]}
+    checks = sizes.get("dwell_checks", []) + (
+        [sizes["dwell_check"]] if "dwell_check" in sizes else [])
+    out["FsL_dwell_checks"] = [{"L": c["L"], "dwell": c["dwell"], "FsL": c["FsL"],
+                                "error": c["FsL_error"]} for c in checks if "FsL" in c]
     out["energy_balance"] = ens.get("energy_balance")
     prof = parts["profiles"] or {}
     if prof:
@@ -2029,10 +2032,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
         rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
                     + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])} ({r['protocol']})"
                                 for r in fsl)
-                    + (f"; again at L = {out['FsL_dwell_check']['L']:g} with dwell "
-                       f"{out['FsL_dwell_check']['dwell']:g}: "
-                       f"{_pm(out['FsL_dwell_check']['FsL'], out['FsL_dwell_check']['error'])}"
-                       if out.get("FsL_dwell_check") else "")
+                    + "".join(f"; again at L = {c['L']:g} with dwell {c['dwell']:g}: "
+                              f"{_pm(c['FsL'], c['error'])}"
+                              for c in out.get("FsL_dwell_checks", []))
                     + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
                     + f" | {cmd('sizes')} |")
     # claim order; no cell may hold a "|" (it would split the Markdown cell)
