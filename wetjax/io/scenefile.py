@@ -3,7 +3,8 @@ outputs, an optional sweep) as a TOML file or the equivalent Python dict.
 
 Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
 
-    [scene]            name, description, integrator ("gear5"|"verlet"), dtype ("float64"|...)
+    [scene]            name, description, integrator ("gear5"|"verlet"),
+                       dtype ("float64"|"float32"|"mixed")
     [geometry]         builder = "regular_pile" | "random_box" | "sedimented_pile" |
                        "isochoric_packing" (Table 4.1: area_fraction, width, seed) |
                        "dense_packing" | "from_xyz" (a frame of an extended XYZ file: path,

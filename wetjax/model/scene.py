@@ -30,7 +30,10 @@ class Scene:
       body_forces: tuple of body forces or names ("gravity", "cosine_drive").
       integrator: an integrator of :mod:`wetjax.model.integrators` or its name: "gear5"
         (default) or "verlet".
-      dtype: "float64" (accuracy; needs ``jax_enable_x64``) or "float32" (speed).
+      dtype: "float64" (accuracy; needs ``jax_enable_x64``), "float32" (speed) or "mixed"
+        (a float64 state whose pair laws run in float32 on float64 differences, sums in
+        float64: float64's long-time positions at most of float32's speed; needs
+        ``jax_enable_x64``; gradients through the hand-written reverse mode stay float64).
     """
 
     boundary: PeriodicBox | Channel
@@ -62,6 +65,11 @@ class Scene:
         check_dtype(self.dtype)
 
     @property
+    def state_dtype(self) -> str:
+        """The floating point type of the state: "float64" for "float64" and "mixed"."""
+        return "float32" if self.dtype == "float32" else "float64"
+
+    @property
     def wet(self) -> bool:
         return self.bridges is not None
 
@@ -70,10 +78,10 @@ class Scene:
         return replace(self, **changes)
 
 
-DTYPES = ("float64", "float32")
+DTYPES = ("float64", "float32", "mixed")
 
 
 def check_dtype(dtype) -> None:
     """Raise unless ``dtype`` names a floating point type a scene can run in."""
     if dtype not in DTYPES:
-        raise InvalidInputError(f"dtype must be 'float64' or 'float32', got {dtype!r}")
+        raise InvalidInputError(f"dtype must be 'float64', 'float32' or 'mixed', got {dtype!r}")

@@ -1145,7 +1145,7 @@ class Averager:
             (self.done_blocks if v["done"] else self.open)[int(k)] = entry
         ring = packed["ring"]
         if ring is not None:
-            dtype = jnp.float64 if self.scene.dtype == "float64" else jnp.float32
+            dtype = jnp.float64 if self.scene.state_dtype == "float64" else jnp.float32
             self.ring = (jnp.asarray(ring[0], dtype), jnp.asarray(ring[1], jnp.int32))
         self.origin_step = int(packed["origin_step"])
         self.origin_time = np.asarray(packed["origin_time"], float)

@@ -64,6 +64,21 @@ def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeo
                         radius[None, :], gather(radius, j))
 
 
+def _single_geometry(g: PairGeometry) -> PairGeometry:
+    """The pair geometry in float32 for the mixed precision mode: differences computed in float64
+    (minimum image included) and then rounded, so a disk's position is never rounded, only the
+    short vector to its partner (relative error 6e-8 of a distance ~1)."""
+    f32 = jnp.float32
+    dx, dy = g.dx.astype(f32), g.dy.astype(f32)
+
+    def cast(a):
+        return None if a is None else a.astype(f32)
+
+    return g._replace(dx=dx, dy=dy, r=slot_distance(dx, dy), contact=cast(g.contact),
+                      reduced_radius=cast(g.reduced_radius), radius_i=cast(g.radius_i),
+                      radius_j=cast(g.radius_j))
+
+
 class Evaluation(NamedTuple):
     """Everything one force evaluation produces. Fields a caller does not use are removed by XLA.
 
@@ -201,15 +216,20 @@ def evaluate(
     :mod:`wetjax.sim.pair_adjoint` (same values; reverse mode only, no forward mode)."""
     g = pair_geometry(scene.boundary, position if columns is None else columns, radius, slots)
     zero = jnp.zeros((), position.dtype)
+    # mixed precision: the pair laws in float32 on float64 differences (the periodic wrap and
+    # the state stay float64), per-slot terms summed in float64; the hand-written reverse mode
+    # keeps float64 throughout (gradients are accuracy work)
+    single = scene.dtype == "mixed" and not adjoint
+    gp, pp = (_single_geometry(g), params.astype(jnp.float32)) if single else (g, params)
 
     new_bridges, formed, ruptured, rupture_loss = None, 0, 0, zero
     ruptured_per_disk = None
     if scene.bridges is not None:
         law = scene.bridges
-        s = g.r - g.contact
+        s = gp.r - gp.contact
         if hysteresis:
             new_bridges = bridge_ops.update_mask(
-                old_bridges, s, g.active, law.rupture_limit(params)
+                old_bridges, s, g.active, law.rupture_limit(pp)
             )
         else:
             new_bridges = old_bridges & g.active
@@ -219,26 +239,31 @@ def evaluate(
     if scene.damping:
         dvx = velocity[:, 0][None, :] - gather(velocity[:, 0], j)
         dvy = velocity[:, 1][None, :] - gather(velocity[:, 1], j)
+        if single:
+            dvx, dvy = dvx.astype(jnp.float32), dvy.astype(jnp.float32)
         # (v_i - v_j) . e_ij as slot_coefficients computes it, so both paths agree bit for bit
-        normal_velocity = (dvx * g.dx + dvy * g.dy) / g.r
-    pair = _pair_magnitudes(scene, params, g.r, normal_velocity, g.contact, g.reduced_radius,
-                            g.radius_i, g.radius_j, g.active, new_bridges)
-    magnitude = pair.magnitude
-    energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0))
+        normal_velocity = (dvx * gp.dx + dvy * gp.dy) / gp.r
+    pair = _pair_magnitudes(scene, pp, gp.r, normal_velocity, gp.contact, gp.reduced_radius,
+                            gp.radius_i, gp.radius_j, g.active, new_bridges)
+    wide = position.dtype  # energies are summed in the state's precision
+    magnitude = pair.magnitude.astype(wide)
+    energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0), dtype=wide)
     # the sum of the terms' sizes: repulsion and (negative, in overlap) bridge energies cancel
     # in a resting wet pile, so |energy| is no measure of the energies involved
-    energy_size = jnp.sum(jnp.where(g.active, jnp.abs(pair.repulsion_energy), 0.0))
+    energy_size = jnp.sum(jnp.where(g.active, jnp.abs(pair.repulsion_energy), 0.0), dtype=wide)
     if scene.bridges is not None:
         u_cap = pair.bridge_energy
-        energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0))
-        energy_size = energy_size + jnp.sum(jnp.where(new_bridges, jnp.abs(u_cap), 0.0))
+        energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0), dtype=wide)
+        energy_size = energy_size + jnp.sum(jnp.where(new_bridges, jnp.abs(u_cap), 0.0),
+                                            dtype=wide)
         formed, ruptured_per_disk, ruptured = _bridge_events(old_bridges, new_bridges)
         each = law.rupture_energy(params)
         if each is not None:  # one product instead of a second pass over the slots
             rupture_loss = each * ruptured.astype(position.dtype)
         else:
             ruptured_mask = old_bridges & ~new_bridges
-            rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)))
+            rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)),
+                                         dtype=wide)
 
     if adjoint:
         # the same sums with the hand-written reverse mode of pair_adjoint (no scatter)
@@ -251,7 +276,8 @@ def evaluate(
             scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
     else:
         # XLA materialises each per-slot coefficient (it holds a division) once for both sums
-        sums = pair_adjoint.coefficient_sums(_coefficients(pair, g.r), g.dx, g.dy)
+        sums = pair_adjoint.coefficient_sums(_coefficients(pair, gp.r), gp.dx, gp.dy,
+                                             accumulate=wide if single else None)
     # the total force is summed as x and y columns (what the fast path's corrector reads; an
     # (N, 2) stack sliced back into columns was two more passes per step)
     force_x, force_y = sums[:2]

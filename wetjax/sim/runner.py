@@ -54,13 +54,14 @@ BATCH_AXIS = "batch"
 
 
 def _dtype(scene: Scene):
-    return jnp.float64 if scene.dtype == "float64" else jnp.float32
+    return jnp.float64 if scene.state_dtype == "float64" else jnp.float32
 
 
 def _check_x64(scene: Scene):
-    if scene.dtype == "float64" and not jax.config.read("jax_enable_x64"):
+    if scene.state_dtype == "float64" and not jax.config.read("jax_enable_x64"):
         raise InvalidInputError(
-            "this scene is float64 but JAX runs in 32-bit mode (jax_enable_x64 is off): call "
+            f"this scene is {scene.dtype} (a float64 state) but JAX runs in 32-bit mode "
+            "(jax_enable_x64 is off): call "
             "wetjax.enable_float64() (or set JAX_ENABLE_X64=1) before creating any JAX array, "
             "or use Scene(..., dtype='float32')"
         )
