@@ -1665,6 +1665,14 @@ def summary(args) -> dict:
     out["FsL_dwell_checks"] = [{"L": c["L"], "dwell": c["dwell"], "FsL": c["FsL"],
                                 "error": c["FsL_error"]} for c in checks if "FsL" in c]
     out["energy_balance"] = ens.get("energy_balance")
+    long = parts.get("energy") or {}
+    if long.get("fluid_replicas"):
+        out["energy_balance"] = {**(out["energy_balance"] or {}), "long_runs": {
+            k: long[k] for k in ("fluid_replicas", "duration", "relative_difference_fluid_median",
+                                 "relative_difference_fluid_max", "books_residual_fluid_max",
+                                 "relative_difference", "stored_change_over_injected")}}
+        out["energy_balance"]["long_runs"]["integration_time"] = (
+            long["t_drive_on"] + long["duration"] - long["t_from"])
     prof = parts["profiles"] or {}
     if prof:
         out["profiles_checks"] = prof["checks"]
@@ -1890,17 +1898,32 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                        if half else "")
                     + " | " + (_verdict(fc["value"], fc["error"], THESIS["F_c"]) if fc else "-")
                     + f" | {cmd('ensemble')} |")
-        eb = ens.get("energy_balance")
-        if eb:
+        eb = out.get("energy_balance")
+        if eb and "power_mismatch_fluid_median" in eb:
+            lr = eb.get("long_runs")
+            long_text = "" if not lr else (
+                f"; long runs (T = {lr['integration_time']:.0f}, {lr['fluid_replicas']} fluid "
+                f"replicas): (W_in - W_out) / W_in median "
+                f"{lr['relative_difference_fluid_median']:.2g}, max "
+                f"{lr['relative_difference_fluid_max']:.2g}, equal to the change of stored "
+                f"energy over W_in within the books residual <= "
+                f"{lr['books_residual_fluid_max']:.2g}")
+            verdict = ("books residual (integration error) "
+                       f"{lr['books_residual_fluid_max'] / THESIS['energy_balance']:.2f}x the "
+                       "thesis's figure over long runs; the integrated mismatch is the change "
+                       "of stored energy (bounded, so it falls as 1 / T: eq. B.1's value needs "
+                       "longer runs or includes it)" if lr else
+                       "books residual "
+                       f"{eb['books_residual_fluid_max'] / THESIS['energy_balance']:.1f}x "
+                       "the thesis's figure; the power mismatch is not a steady-state quantity "
+                       "over windows this short")
             rows.append("| 10. energy balance of fluid states (App. B) | 5.4e-4 | power "
                         f"injected vs dissipated: median {eb['power_mismatch_fluid_median']:.2g}"
                         f", max {eb['power_mismatch_fluid_max']:.2g} over {eb['replicas']} "
-                        "fluid replicas (late windows; includes the change of stored energy); "
-                        f"books residual (integration error) <= "
-                        f"{eb['books_residual_fluid_max']:.2g} | books residual "
-                        f"{eb['books_residual_fluid_max'] / THESIS['energy_balance']:.1f}x the "
-                        "thesis's figure; the power mismatch is not a steady-state quantity "
-                        f"over windows this short | {cmd('ensemble')} |")
+                        "fluid replicas (late windows of the ensemble; includes the change of "
+                        "stored energy); books residual (integration error) <= "
+                        f"{eb['books_residual_fluid_max']:.2g}{long_text} | {verdict} | "
+                        f"{cmd('ensemble')}" + (f", {cmd('energy')}" if lr else "") + " |")
     dry = parts.get("dry")
     if dry:
         f = dry["fit"]

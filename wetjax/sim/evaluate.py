@@ -276,8 +276,9 @@ def evaluate(
             scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
     else:
         # XLA materialises each per-slot coefficient (it holds a division) once for both sums
-        sums = pair_adjoint.coefficient_sums(_coefficients(pair, gp.r), gp.dx, gp.dy,
-                                             accumulate=wide if single else None)
+        sums = pair_adjoint.coefficient_sums(_coefficients(pair, gp.r), gp.dx, gp.dy)
+        if single:
+            sums = tuple(a.astype(wide) for a in sums)
     # the total force is summed as x and y columns (what the fast path's corrector reads; an
     # (N, 2) stack sliced back into columns was two more passes per step)
     force_x, force_y = sums[:2]
