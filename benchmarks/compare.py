@@ -1,5 +1,5 @@
-"""Side-by-side speed: wetjax (dry, wet, float64/32, one system and a 32-replica ensemble on all
-cores), jax-md used the plain way, and LAMMPS, on the same 2D soft-disk system.
+"""Side-by-side speed: wetjax (dry, wet, float64/32/mixed, one system and a 32-replica ensemble
+on all cores), jax-md used the plain way, and LAMMPS, on the same 2D soft-disk system.
 
     python benchmarks/compare.py                 # N = 506, all peers, writes compare.json + README
     python benchmarks/compare.py --sizes 506,5060,50600,202400 --only wetjax_dry   # cost growth
@@ -363,7 +363,12 @@ def main(argv=None) -> int:
             ("wetjax_dry_all_threads", ["--n", str(n), "--steps", str(steps)], None),
             ("wetjax_dry_f32", ["--n", str(n), "--steps", str(steps), "--dtype", "float32",
                                 *one], None),
+            # the mixed mode: float64 state, float32 pair arithmetic (Scene dtype "mixed")
+            ("wetjax_dry_mixed", ["--n", str(n), "--steps", str(steps), "--dtype", "mixed",
+                                  *one], None),
             ("wetjax_wet", ["--n", str(n), "--steps", str(steps), "--wet", "1", *one], None),
+            ("wetjax_wet_mixed", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",
+                                  "mixed", *one], None),
             ("wetjax_wet_averaged", ["--n", str(n), "--steps", str(steps // 20 * 20), "--wet",
                                      "1", "--averaged", "1", *one], None),
             ("wetjax_wet_f32", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",
@@ -374,6 +379,9 @@ def main(argv=None) -> int:
             ("wetjax_dry_32_replicas_2_processes", ["--n", str(n), "--steps", str(steps),
                                                     "--replicas", "16", "--chunks", "3"],
              "processes"),
+            ("wetjax_dry_mixed_32_replicas_2_processes", ["--n", str(n), "--steps", str(steps),
+                                                          "--replicas", "16", "--chunks", "3",
+                                                          "--dtype", "mixed"], "processes"),
             # float32 keeps the accuracy study's error bounds for this law (README, accuracy)
             ("wetjax_dry_f32_32_replicas_2_processes", ["--n", str(n), "--steps", str(steps),
                                                         "--replicas", "16", "--chunks", "3",
