@@ -1606,6 +1606,12 @@ def summary(args) -> dict:
     flu = parts["fluidization"] or {}
     out["F_f_by_protocol"] = _fluidization_protocols(
         loop, flu, [parts["thesis_ramp"] or {}, parts["thesis_ramp_dwell"] or {}])
+    tn = parts["thesis_n"] or {}
+    if tn.get("F_s"):
+        out["thesis_N"] = {k: tn.get(k) for k in ("N", "L", "mean_diameter", "dwell", "seeds",
+                                                  "F_s", "F_f", "F_f_over_F_s")}
+        if not tn.get("F_f") and tn.get("up"):
+            out["thesis_N"]["solid_up_to"] = float(np.max(tn["up"]["values"]))
     jd = parts["jump_dt"] or {}
     if jd.get("runs"):
         # the time-step check of F_f: per dt, how many solids each jump melted
@@ -1984,6 +1990,29 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     f"{cmd('freeze_dwell')}"
                     + (f", {cmd('thesis_ramp_dwell')}" if parts.get("thesis_ramp_dwell") else "")
                     + " |")
+    tn = out.get("thesis_N")
+    if tn:
+        fd = parts.get("freeze_dwell") or {}
+        trd = (parts.get("thesis_ramp_dwell") or {}).get("F_f")
+        unit = ""
+        if fd.get("solidify") and fd["solidify"][0]:
+            b = _as_bracket(fd["solidify"][0])
+            unit = (f"; unit disks (N = {fd.get('N')}), same protocol: F_s = "
+                    f"{_pm(b['value'], b['error'])}"
+                    + (f", F_f = {_pm(trd['value'], trd['error'])}" if trd else ""))
+        fs, ff = tn["F_s"], tn.get("F_f")
+        rows.append(
+            "| 4c. the thesis's N (disk size) | N = 506 in L = 18: F_s = (8.1 +- 0.1)e-3, F_f = "
+            f"(1.25 +- 0.05)e-2 | N = {tn['N']} in L = {tn['L']:g} (mean diameter "
+            f"{tn['mean_diameter']:.2f}; A, S_c, f_LB unscaled), down ramp by 2e-4 and the "
+            f"thesis's up leg, dwell {tn['dwell']:g}, {tn['seeds']} seed(s): F_s = "
+            f"{_pm(fs['value'], fs['error'])}, "
+            + (f"F_f = {_pm(ff['value'], ff['error'])} (ratio {tn['F_f_over_F_s']:.2f})" if ff
+               else f"solid up to {tn.get('solid_up_to', float('nan')):.4g}")
+            + unit + " | F_s " + _verdict(fs["value"], fs["error"], THESIS["F_s"],
+                                           THESIS["F_s_error"])
+            + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"], THESIS["F_f_error"])
+               if ff else "") + f" | {cmd('thesis_n')} |")
     prof = parts.get("profiles")
     if prof:
         c = prof["checks"]["replicas"]
