@@ -1755,8 +1755,9 @@ def _fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
 def _wall_s(part: dict) -> float:
     """A part's wall time: its last run's, or the sum over its points or runs where a resumed
     run kept those of an earlier one."""
-    kept = [sum(e.get("wall_s", 0.0) for e in part.get(k, []) if isinstance(e, dict))
-            for k in ("points", "runs")]
+    kept = [sum(e.get("wall_s", 0.0) for k in keys for e in part.get(k, [])
+                if isinstance(e, dict))
+            for keys in (("points",), ("runs",), ("sizes", "dwell_checks"))]
     return max([part.get("wall_s", float("nan"))] + kept) if part else float("nan")
 
 
@@ -2088,6 +2089,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                               f"{_pm(c['FsL'], c['error'])}"
                               for c in out.get("FsL_dwell_checks", []))
                     + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
+                    + "".join(f"; dwell {c['dwell']:g} at L = {c['L']:g}: "
+                              f"{_verdict(c['FsL'], c['error'], 0.148)}"
+                              for c in out.get("FsL_dwell_checks", []))
                     + f" | {cmd('sizes')} |")
     # claim order; no cell may hold a "|" (it would split the Markdown cell)
     def order(row):
