@@ -3,7 +3,10 @@ float64, mixed (float64 state, float32 pair arithmetic) and float32, chunks of t
 alternating in one process on one core (this VM's speed drifts by tens of percent within
 minutes, so separate runs cannot resolve the ratios). Writes benchmarks/precision_ab.json.
 
-    python benchmarks/precision_ab.py [--repeats 20] [--n 506] [--core 0]
+    python benchmarks/precision_ab.py [--repeats 20] [--n 506] [--core 0] [--replicas 16]
+
+``--replicas R``: a vmapped batch of R copies of the system per mode (the ensemble case of
+compare.py's two-process rows, one process's share), written to precision_ab_R<R>.json.
 """
 
 from __future__ import annotations
@@ -26,12 +29,16 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--n", type=int, default=506)
     ap.add_argument("--core", type=int, default=0, help="the one core to run on (default 0)")
-    ap.add_argument("--out", default=os.path.join(HERE, "precision_ab.json"))
+    ap.add_argument("--replicas", type=int, default=1)
+    ap.add_argument("--out")
     ap.add_argument("--force", action="store_true",
                     help="replace the JSON an earlier run wrote (else the run refuses)")
     args = ap.parse_args(argv)
     from wetjax.io.results import ResultFiles
 
+    if args.out is None:
+        args.out = os.path.join(HERE, "precision_ab.json" if args.replicas == 1 else
+                                f"precision_ab_R{args.replicas}.json")
     results = ResultFiles(args.force)
     results.check(args.out)  # before the measurement, not after it
     import compare
@@ -56,7 +63,8 @@ def main(argv=None) -> int:
             scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring",
                              bridges="minimal" if wet else None, dtype=mode)
             t0 = time.perf_counter()
-            st = wj.initial_state(scene, particles, params)
+            st = (wj.initial_state(scene, particles, params) if args.replicas == 1 else
+                  wj.initial_states(scene, particles, params, batch_size=args.replicas))
             for _ in range(2):  # compile, then absorb a neighbour-list growth
                 st = wj.run(scene, st, params, steps, chunk_steps=steps).state
             jax.block_until_ready(st.derivatives)
@@ -72,15 +80,18 @@ def main(argv=None) -> int:
             case["state"] = res.state
     out = {"command": "python benchmarks/precision_ab.py" + (
                f" --repeats {args.repeats}" if args.repeats != 20 else "")
-               + (f" --n {n}" if n != 506 else "") + (f" --core {args.core}" if args.core else ""),
+               + (f" --n {n}" if n != 506 else "") + (f" --core {args.core}" if args.core else "")
+               + (f" --replicas {args.replicas}" if args.replicas != 1 else ""),
            "date": time.strftime("%Y-%m-%d"),
            "machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} CPU",
-           "n": n, "steps_per_chunk": steps, "repeats": args.repeats, "rows": []}
+           "n": n, "replicas": args.replicas, "steps_per_chunk": steps, "repeats": args.repeats,
+           "rows": []}
     for (kind, mode), case in cases.items():
         base = cases[(kind, "float64")]["times"]
         med = float(np.median(case["times"]))
         out["rows"].append({
-            "scene": kind, "dtype": mode, "ns_per_disk_step": med / steps / n * 1e9,
+            "scene": kind, "dtype": mode,
+            "ns_per_disk_step": med / steps / (n * args.replicas) * 1e9,
             "time_over_float64": med / float(np.median(base)),
             "time_over_float64_95ci": bootstrap_ci(base, case["times"]),
             "first_two_chunks_s": case["first_two_chunks_s"], "chunk_seconds": case["times"]})
