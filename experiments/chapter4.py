@@ -70,7 +70,7 @@ FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
          "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "energy", "statics", "vibration",
-         "profiles", "sizes", "rupture", "phase")
+         "profiles", "sizes", "rupture", "rupture_dwell", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -111,7 +111,7 @@ SETTINGS = {
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3]],
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
-        "rupture_factor": 0.9,
+        "rupture_factor": 0.9, "rupture_check_dwell": 450.0, "rupture_check_start": 1.5,
         "phase_fractions": [0.60, 0.70, 0.80], "phase_L": 12.0, "phase_dwell": 200.0,
         "phase_factor": 0.88, "phase_wide_rupture": 0.05, "phase_up_plateaus": 15,
     },
@@ -142,7 +142,7 @@ SETTINGS = {
         "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
         "sizes_dwell_checks": [[10.0, 20.0, 1.3]],
         "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
-        "rupture_factor": 0.5,
+        "rupture_factor": 0.5, "rupture_check_dwell": 20.0, "rupture_check_start": 1.3,
         "phase_fractions": [0.65], "phase_L": 8.0, "phase_dwell": 10.0, "phase_factor": 0.5,
         "phase_wide_rupture": 0.05, "phase_up_plateaus": 3,
     },
@@ -179,7 +179,8 @@ SETTINGS = {
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
         "sizes_dwell_checks": [[30.0, 3000.0, 1.3]],
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
-        "rupture_dwell": 1000.0, "rupture_factor": 0.95,
+        "rupture_dwell": 1000.0, "rupture_factor": 0.95, "rupture_check_dwell": 3000.0,
+        "rupture_check_start": 1.2,
         "phase_fractions": [0.525, 0.60, 0.65, 0.70, 0.75, 0.80, 0.84], "phase_L": 18.0,
         "phase_dwell": 1000.0, "phase_factor": 0.95, "phase_wide_rupture": 0.05,
         "phase_up_plateaus": 40,
@@ -1497,6 +1498,42 @@ def part_rupture(args, s) -> dict:
                             [flips[k].error for k in ok])
         out["xi_sweep"] = fit._asdict()
     _write("rupture", out, _plot_rupture(out))
+    return out
+
+
+def part_rupture_dwell(args, s) -> dict:
+    """Does the S_c scaling of F_s depend on the dwell? The rupture part's ramp again with a
+    longer dwell (``rupture_check_dwell``), each S_c starting at ``rupture_check_start`` x the
+    F_s the rupture part found (same seed, same factor): xi from both."""
+    path = os.path.join(FIGURES, "isochoric_rupture.json")
+    if not os.path.exists(path):
+        raise OutputExistsError(f"no {path}: run --parts rupture first")
+    first = json.load(open(path))
+    if first.get("setting") != args.setting:
+        raise OutputExistsError(f"{path} is of the {first.get('setting')} setting: run --parts "
+                                "rupture at this setting first")
+    sc = np.asarray(first["rupture_separation"], float)
+    found = [b for b in first["F_s"]]
+    if any(b is None for b in found):
+        raise OutputExistsError(f"{path} has S_c values without F_s: nothing to start from")
+    start = s["rupture_check_start"] * np.array([b["high"] for b in found])
+    prepared = _prepare(s, [0], rupture_separation=float(sc.max()))
+    t0 = time.time()
+    res, flips = _down_ramp(args, s, [prepared[0]] * len(sc), start, s["rupture_factor"],
+                            s["rupture_check_dwell"], extra_params={"rupture_separation": sc})
+    out = {**_base(s, prepared[0]), "setting": args.setting,
+           "command": _command(args, "rupture_dwell"), "wall_s": time.time() - t0,
+           "rupture_separation": sc, "dwell": s["rupture_check_dwell"],
+           "first_dwell": first.get("dwell", s["rupture_dwell"]), "start": start,
+           "values": res.values, "fluid": res.fluid, "F_s": _brackets(flips),
+           "first_F_s": found, "first_xi_sweep": first.get("xi_sweep")}
+    # a replica solid on the first plateau: its F_s lies above the start (a lower bound only)
+    out["started_solid"] = [bool(b is not None and b.low == b.high) for b in flips]
+    ok = [k for k, b in enumerate(flips) if b is not None and b.low != b.high]
+    if len(ok) >= 3:
+        out["xi_sweep"] = box.power_law(sc[ok], [flips[k].value for k in ok],
+                                        [flips[k].error for k in ok])._asdict()
+    _write("rupture_dwell", out, _plot_rupture(out))
     return out
 
 
