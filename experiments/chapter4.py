@@ -1674,6 +1674,9 @@ def summary(args) -> dict:
                                 "error": dry["fit"]["prefactor_error"]}
     rup = parts["rupture"] or {}
     out["xi_sweep"] = rup.get("xi_sweep")
+    if (parts["rupture_dwell"] or {}).get("xi_sweep"):
+        out["xi_sweep_longer_dwell"] = dict(parts["rupture_dwell"]["xi_sweep"],
+                                            dwell=parts["rupture_dwell"]["dwell"])
     stat = parts["statics"] or {}
     if "rows" in stat and "points" not in stat:
         # a file of per-seed rows (every S_c of a seed at once): the same numbers as points
@@ -2109,14 +2112,30 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     rup = parts.get("rupture")
     if rup:
         xi = rup.get("xi_sweep")
+        rd = parts.get("rupture_dwell") or {}
+        xi2 = rd.get("xi_sweep")
+        dwell_text = dwell_verdict = ""
+        if rd.get("F_s"):
+            ratios = [f"{b['value'] / a['value']:.2f}" + (" (a lower bound)" if up else "")
+                      for a, b, up in zip(rd["first_F_s"], rd["F_s"], rd["started_solid"],
+                                          strict=True) if a and b]
+            dwell_text = (f"; again with dwell {rd['dwell']:g} (dwell "
+                          f"{rd['first_dwell']:g} above): F_s x " + ", ".join(ratios)
+                          + (f", xi = {_pm(xi2['exponent'], xi2['exponent_error'])}" if xi2
+                             else ""))
+            if xi2:
+                dwell_verdict = (f"; dwell {rd['dwell']:g}: " + _verdict(
+                    xi2["exponent"], xi2["exponent_error"], 0.74, 0.03))
         rows.append("| 8. F_s ~ S_c^xi (Fig. 4.27) | xi = 0.74 +- 0.03 | "
                     + (f"xi = {_pm(xi['exponent'], xi['exponent_error'])} ({xi['points']} S_c "
                        "values, one batched ramp)" if xi else "fewer than 3 brackets")
-                    + _statics_text(parts.get("statics"))
+                    + dwell_text + _statics_text(parts.get("statics"))
                     + " | " + (_verdict(xi["exponent"], xi["exponent_error"], 0.74, 0.03)
-                               if xi else "-") + _statics_verdict(parts.get("statics"))
-                    + f" | {cmd('rupture')}" + (f", {cmd('statics')}" if parts.get("statics")
-                                                else "") + " |")
+                               if xi else "-") + dwell_verdict
+                    + _statics_verdict(parts.get("statics"))
+                    + f" | {cmd('rupture')}"
+                    + (f", {cmd('rupture_dwell')}" if rd else "")
+                    + (f", {cmd('statics')}" if parts.get("statics") else "") + " |")
     fsl = out.get("FsL_by_L") or []
     if fsl:
         rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
