@@ -36,9 +36,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from wetjax.io.results import ResultFiles
 
+    default_name = ("precision_ab.json" if args.replicas == 1 else
+                    f"precision_ab_R{args.replicas}.json")
     if args.out is None:
-        args.out = os.path.join(HERE, "precision_ab.json" if args.replicas == 1 else
-                                f"precision_ab_R{args.replicas}.json")
+        args.out = os.path.join(HERE, default_name)
     results = ResultFiles(args.force)
     results.check(args.out)  # before the measurement, not after it
     import compare
@@ -81,7 +82,10 @@ def main(argv=None) -> int:
     out = {"command": "python benchmarks/precision_ab.py" + (
                f" --repeats {args.repeats}" if args.repeats != 20 else "")
                + (f" --n {n}" if n != 506 else "") + (f" --core {args.core}" if args.core else "")
-               + (f" --replicas {args.replicas}" if args.replicas != 1 else ""),
+               + (f" --replicas {args.replicas}" if args.replicas != 1 else "")
+               + (f" --steps {steps}" if steps != 4000 else "")
+               + (f" --out {os.path.relpath(args.out, os.path.dirname(HERE))}"
+                  if os.path.basename(args.out) != default_name else ""),
            "date": time.strftime("%Y-%m-%d"),
            "machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} CPU",
            "n": n, "replicas": args.replicas, "steps_per_chunk": steps, "repeats": args.repeats,
