@@ -739,6 +739,16 @@ def thesis_up_values(solid_at: float, top: float) -> np.ndarray:
     return np.concatenate([fine, coarse])
 
 
+def _plateaus(k: int, partial) -> dict:
+    """A ramp's plateaus 0..k so far: values, phases and the last window's Delta v_y, rupture
+    rate and bridges per disk (what the up-leg parts write as they go)."""
+    done = partial.averages[:k + 1]
+    return {"values": np.asarray(partial.values[:k + 1]),
+            "fluid": np.asarray(partial.fluid[:k + 1]),
+            **{q: [a.mean[q][..., -1] for a in done]
+               for q in ("delta_vy", "rupture_rate", "bridges_per_disk")}}
+
+
 def part_thesis_ramp(args, s, name: str = "thesis_ramp", tag: str = "") -> dict:
     """Claim 4's up leg with the thesis's own protocol: the down ramp's solids (as the
     fluidization part froze them) stepped up by 2e-4 to 9e-3, then by 1e-3, dwell 1e3 (quick
@@ -766,13 +776,7 @@ def part_thesis_ramp(args, s, name: str = "thesis_ramp", tag: str = "") -> dict:
                 "seeds": s["thesis_ramp_seeds"]})
 
     def log(k, partial):
-        out["values"] = np.asarray(partial.values[:k + 1])
-        out["fluid"] = np.asarray(partial.fluid[:k + 1])
-        out["delta_vy"] = [a.mean["delta_vy"][..., -1] for a in partial.averages[:k + 1]]
-        out["rupture_rate"] = [a.mean["rupture_rate"][..., -1]
-                               for a in partial.averages[:k + 1]]
-        out["bridges_per_disk"] = [a.mean["bridges_per_disk"][..., -1]
-                                   for a in partial.averages[:k + 1]]
+        out.update(_plateaus(k, partial))
         _log(f"thesis ramp F0 = {values[k]:.4g}: fluid {out['fluid'][-1]}")
         _write(name, out)
 
@@ -817,19 +821,9 @@ def part_thesis_n(args, s) -> dict:
                 "seeds": s["thesis_n_seeds"], "down_step": s["loop_down_step"]})
     state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
                    box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
-    legs = {}
-
     def log(leg):
         def on_plateau(k, partial):
-            legs[leg] = {
-                "values": np.asarray(partial.values[:k + 1]),
-                "fluid": np.asarray(partial.fluid[:k + 1]),
-                "delta_vy": [a.mean["delta_vy"][..., -1] for a in partial.averages[:k + 1]],
-                "rupture_rate": [a.mean["rupture_rate"][..., -1]
-                                 for a in partial.averages[:k + 1]],
-                "bridges_per_disk": [a.mean["bridges_per_disk"][..., -1]
-                                     for a in partial.averages[:k + 1]]}
-            out[leg] = legs[leg]
+            out[leg] = _plateaus(k, partial)
             _log(f"N = {out['N']} {leg} F0 = {partial.values[k]:.4g}: fluid "
                  f"{np.asarray(partial.fluid[k])}")
             _write("thesis_n", out)
@@ -1035,11 +1029,8 @@ def part_energy(args, s) -> dict:
                              t_from=t_from, params=prepared[0].params.replace(dt=s["dt"]),
                              record=record, progress=args.progress)
     rec = ens.records
-    t = np.asarray(rec["time"])
-    t = t if t.ndim == 1 else t[0]
-    e, w_in, w_out = (np.asarray(rec[k]).reshape(t.size, -1) if np.asarray(rec[k]).shape[0]
-                      == t.size else np.asarray(rec[k]).T for k in
-                      ("total_energy", "energy_injected", "energy_dissipated"))
+    t, *series = box.energy_records(rec)
+    e, w_in, w_out = (x.reshape(t.size, -1) for x in series)  # (T, replicas)
     a = int(np.nonzero(t >= t_from - 1e-9)[0][0])
     injected = w_in[a:] - w_in[a]
     dissipated = w_out[a:] - w_out[a]
@@ -1425,8 +1416,7 @@ def part_sizes(args, s) -> dict:
         old = json.load(open(path))
         if all(old.get(k) == out[k] for k in ("setting", "phi", "dt", "factor", "dwell")):
             out["sizes"] = [e for e in old.get("sizes", []) if e["L"] in s["sizes"]]
-            out["dwell_checks"] = old.get("dwell_checks", []) + (
-                [old["dwell_check"]] if "dwell_check" in old else [])
+            out["dwell_checks"] = old.get("dwell_checks", [])
     t0 = time.time()
     done = {e["L"] for e in out["sizes"]}
     for L in s["sizes"]:
@@ -1513,7 +1503,7 @@ def part_rupture_dwell(args, s) -> dict:
         raise OutputExistsError(f"{path} is of the {first.get('setting')} setting: run --parts "
                                 "rupture at this setting first")
     sc = np.asarray(first["rupture_separation"], float)
-    found = [b for b in first["F_s"]]
+    found = list(first["F_s"])
     if any(b is None for b in found):
         raise OutputExistsError(f"{path} has S_c values without F_s: nothing to start from")
     start = s["rupture_check_start"] * np.array([b["high"] for b in found])
@@ -1706,10 +1696,9 @@ def summary(args) -> dict:
                        "protocol": f"hysteresis loop, steps {loop['down_step']:g}, dwell "
                                    f"{loop['dwell']:g}"})
     out["FsL_by_L"] = fsl
-    checks = sizes.get("dwell_checks", []) + (
-        [sizes["dwell_check"]] if "dwell_check" in sizes else [])
     out["FsL_dwell_checks"] = [{"L": c["L"], "dwell": c["dwell"], "FsL": c["FsL"],
-                                "error": c["FsL_error"]} for c in checks if "FsL" in c]
+                                "error": c["FsL_error"]}
+                               for c in sizes.get("dwell_checks", []) if "FsL" in c]
     out["energy_balance"] = ens.get("energy_balance")
     long = parts.get("energy") or {}
     if long.get("fluid_replicas"):

@@ -31,8 +31,9 @@ class Scene:
       integrator: an integrator of :mod:`wetjax.model.integrators` or its name: "gear5"
         (default) or "verlet".
       dtype: "float64" (accuracy; needs ``jax_enable_x64``), "float32" (speed) or "mixed"
-        (a float64 state whose pair laws run in float32 on float64 differences, sums in
-        float64: float64's long-time positions at most of float32's speed; needs
+        (a float64 state whose pair laws run in float32 on float64 differences, each disk's
+        force converted back to float64: float64's long-time positions at most of float32's
+        speed; needs
         ``jax_enable_x64``; gradients through the hand-written reverse mode stay float64).
     """
 

@@ -217,8 +217,9 @@ def evaluate(
     g = pair_geometry(scene.boundary, position if columns is None else columns, radius, slots)
     zero = jnp.zeros((), position.dtype)
     # mixed precision: the pair laws in float32 on float64 differences (the periodic wrap and
-    # the state stay float64), per-slot terms summed in float64; the hand-written reverse mode
-    # keeps float64 throughout (gradients are accuracy work)
+    # the state stay float64), each disk's slot sum converted to float64 once (a conversion
+    # per slot cost more than it saved); the hand-written reverse mode keeps float64 throughout
+    # (gradients are accuracy work)
     single = scene.dtype == "mixed" and not adjoint
     gp, pp = (_single_geometry(g), params.astype(jnp.float32)) if single else (g, params)
 

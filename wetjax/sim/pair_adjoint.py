@@ -48,17 +48,13 @@ def _differences(boundary, x, y, vx, vy, partner):
     return dx, dy, vx[None, :] - gather(vx, partner), vy[None, :] - gather(vy, partner)
 
 
-def coefficient_sums(coefs, dx, dy, accumulate=None) -> tuple:
+def coefficient_sums(coefs, dx, dy) -> tuple:
     """Per-disk sums ``(sum_k c dx, sum_k c dy)`` of every per-slot coefficient array in
     ``coefs``, flattened: (x of the first, y of the first, x of the second, ...). The forward
-    of :func:`slot_force_sums`, and the force sums of the plain path. ``accumulate``: the dtype
-    the products are summed in (mixed precision: float32 products, float64 sums)."""
-    def term(a):
-        return a if accumulate is None else a.astype(accumulate)
-
+    of :func:`slot_force_sums`, and the force sums of the plain path."""
     out = []
     for c in coefs:
-        out += [slot_sum(term(c * dx)), slot_sum(term(c * dy))]
+        out += [slot_sum(c * dx), slot_sum(c * dy)]
     return tuple(out)
 
 

@@ -144,18 +144,25 @@ def drive_ensemble(prepared: Sequence, amplitudes, duration: float, average: Ave
                     is_fluid(late.mean, late.error), t_from, res.state, dict(res.records))
 
 
+def energy_records(records: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(time (T,), total energy, work injected, work dissipated) from the records of
+    ``total_energy``, ``energy_injected`` and ``energy_dissipated``, the energies time-first:
+    (T,) for one replica, (T, R) for a batch (whichever axis the records put time on)."""
+    time = np.asarray(records["time"])
+    e, w_in, w_out = (np.asarray(records[k]) for k in
+                      ("total_energy", "energy_injected", "energy_dissipated"))
+    t = time if time.ndim == 1 else time[0]
+    ax = 0 if e.ndim == 1 or e.shape[0] == t.size else 1
+    return (t, *(np.moveaxis(x, ax, 0) for x in (e, w_in, w_out)))
+
+
 def books_residual(records: dict, t_from: float) -> np.ndarray:
     """App. B's check from recorded ``total_energy``, ``energy_injected`` and
     ``energy_dissipated``: the largest |E(t) - E(t_a) - (W_in - W_out)(t_a..t)| over the records
     from t_a = the first record at or after ``t_from``, relative to the work injected from t_a
     to the last record (per replica). Zero up to integration error: the books count every
     joule the drive puts in and drag, damping and ruptures take out."""
-    time = np.asarray(records["time"])
-    e, w_in, w_out = (np.asarray(records[k]) for k in
-                      ("total_energy", "energy_injected", "energy_dissipated"))
-    t = time if time.ndim == 1 else time[0]
-    ax = 0 if e.ndim == 1 or e.shape[0] == t.size else 1
-    e, w_in, w_out = (np.moveaxis(x, ax, 0) for x in (e, w_in, w_out))
+    t, e, w_in, w_out = energy_records(records)
     late = np.nonzero(t >= t_from - 1e-9)[0]
     if late.size < 2:
         raise InvalidInputError(f"fewer than 2 records after t = {t_from:g}")
