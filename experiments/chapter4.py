@@ -69,8 +69,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
-         "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "energy", "statics", "vibration",
-         "profiles", "sizes", "rupture", "rupture_dwell", "phase")
+         "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "thesis_n_more", "energy", "statics",
+         "vibration", "profiles", "sizes", "rupture", "rupture_dwell",
+         "rupture_dwell_thesis", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
 THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
@@ -99,7 +100,8 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [5e-4, 1e-4], "jump_dt_dwell": 1000.0,
         "freeze_dwell": 1000.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
-        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_dwell": 1000.0,
+        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 1,
+        "thesis_n_dwell": 1000.0,
         "thesis_n_lowest": 3e-3,
         "energy_amplitudes": [1.3e-2, 1.8e-2], "energy_seeds": 2, "energy_duration": 3000.0,
         "energy_from": 500.0,
@@ -109,9 +111,11 @@ SETTINGS = {
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
         "profiles_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
-        "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3]],
+        "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3],
+                               [30.0, 2000.0, 1.3]],
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9, "rupture_check_dwell": 450.0, "rupture_check_start": 1.5,
+        "rupture_thesis_dwell": 1000.0,
         "phase_fractions": [0.60, 0.70, 0.80], "phase_L": 12.0, "phase_dwell": 200.0,
         "phase_factor": 0.88, "phase_wide_rupture": 0.05, "phase_up_plateaus": 15,
     },
@@ -130,7 +134,8 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 10.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [0.2], "jump_dt_dts": [2.5e-4], "jump_dt_dwell": 5.0,
         "freeze_dwell": 20.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [0.2],
-        "freeze_dwell_jump_dwell": 5.0, "thesis_n_seeds": 1, "thesis_n_dwell": 10.0,
+        "freeze_dwell_jump_dwell": 5.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 1,
+        "thesis_n_dwell": 10.0,
         "thesis_n_lowest": 1e-3,
         "energy_amplitudes": [5e-2], "energy_seeds": 1, "energy_duration": 20.0,
         "energy_from": 5.0,
@@ -143,6 +148,7 @@ SETTINGS = {
         "sizes_dwell_checks": [[10.0, 20.0, 1.3]],
         "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
         "rupture_factor": 0.5, "rupture_check_dwell": 20.0, "rupture_check_start": 1.3,
+        "rupture_thesis_dwell": 40.0,
         "phase_fractions": [0.65], "phase_L": 8.0, "phase_dwell": 10.0, "phase_factor": 0.5,
         "phase_wide_rupture": 0.05, "phase_up_plateaus": 3,
     },
@@ -166,7 +172,8 @@ SETTINGS = {
         "jump_dt_amplitudes": [1.3e-2, 1.5e-2], "jump_dt_dts": [5e-4, 2.5e-4, 1e-4],
         "jump_dt_dwell": 1000.0,
         "freeze_dwell": 3000.0, "freeze_dwell_seeds": 3, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
-        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 3, "thesis_n_dwell": 1000.0,
+        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 3, "thesis_n_more_seeds": 2,
+        "thesis_n_dwell": 1000.0,
         "thesis_n_lowest": 3e-3,
         "energy_amplitudes": [1.1e-2, 1.3e-2, 1.8e-2, 2.5e-2], "energy_seeds": 3,
         "energy_duration": 2e4, "energy_from": 1000.0,
@@ -180,7 +187,7 @@ SETTINGS = {
         "sizes_dwell_checks": [[30.0, 3000.0, 1.3]],
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
         "rupture_dwell": 1000.0, "rupture_factor": 0.95, "rupture_check_dwell": 3000.0,
-        "rupture_check_start": 1.2,
+        "rupture_check_start": 1.2, "rupture_thesis_dwell": 1000.0,
         "phase_fractions": [0.525, 0.60, 0.65, 0.70, 0.75, 0.80, 0.84], "phase_L": 18.0,
         "phase_dwell": 1000.0, "phase_factor": 0.95, "phase_wide_rupture": 0.05,
         "phase_up_plateaus": 40,
@@ -802,12 +809,25 @@ def part_thesis_n(args, s) -> dict:
     the dry part does): fluidize, the loop's down ramp with the thesis's dwell until every seed
     is solid (F_s), then the thesis's up leg from there (F_f). A, S_c and f_LB keep the
     thesis's values, so the bridges are relatively longer and the drive per area larger."""
+    return _thesis_n(args, s, range(s["thesis_n_seeds"]), "thesis_n")
+
+
+def part_thesis_n_more(args, s) -> dict:
+    """``thesis_n`` for further seeds (``thesis_n_more_seeds``, numbered after thesis_n's), in
+    their own file: the summary pools every seed's brackets, so the seed spread of F_s and F_f
+    at the thesis's N is measured without repeating the first run."""
+    first = s["thesis_n_seeds"]
+    return _thesis_n(args, s, range(first, first + s["thesis_n_more_seeds"]), "thesis_n_more")
+
+
+def _thesis_n(args, s, seeds, name: str) -> dict:
     t0 = time.time()
-    out = {"setting": args.setting, "command": _command(args, "thesis_n")}
+    out = {"setting": args.setting, "command": _command(args, name)}
     n_th = 506 * (s["L"] / 18.0) ** 2
     n_unit = protocols.disks_for(s["phi"], s["L"], 1.4)
     scale = math.sqrt(n_unit / n_th)
-    big = _prepare(s, range(s["thesis_n_seeds"]), width=s["L"] / scale)
+    seeds = list(seeds)
+    big = _prepare(s, seeds, width=s["L"] / scale)
     prepared = [_scaled(p, scale, wet=True) for p in big]
     scene = prepared[0].scene
     params = prepared[0].params.replace(dt=s["dt"])
@@ -818,7 +838,7 @@ def part_thesis_n(args, s) -> dict:
     dwell_steps = box.steps_for(dwell, s["dt"], average.window)
     out.update({"phi": prepared[0].area_fraction, "L": float(scene.boundary.width),
                 "N": prepared[0].n, "mean_diameter": scale, "dt": s["dt"], "dwell": dwell,
-                "seeds": s["thesis_n_seeds"], "down_step": s["loop_down_step"]})
+                "seeds": len(seeds), "seed_numbers": seeds, "down_step": s["loop_down_step"]})
     state = wj.run(scene, state, params.replace(drive_amplitude=s["loop_fluidize"]),
                    box.steps_for(s["loop_fluidize_time"], s["dt"]), progress=args.progress).state
     def log(leg):
@@ -826,7 +846,7 @@ def part_thesis_n(args, s) -> dict:
             out[leg] = _plateaus(k, partial)
             _log(f"N = {out['N']} {leg} F0 = {partial.values[k]:.4g}: fluid "
                  f"{np.asarray(partial.fluid[k])}")
-            _write("thesis_n", out)
+            _write(name, out)
         return on_plateau
 
     down = box.ramp_until(scene, state, params,
@@ -836,7 +856,7 @@ def part_thesis_n(args, s) -> dict:
                           on_plateau=log("down"))
     if np.any(np.asarray(down.fluid)[-1]):
         out["error"] = "the down ramp did not freeze every seed"
-        return _finish("thesis_n", out, t0, _plot_thesis_n)
+        return _finish(name, out, t0, _plot_thesis_n)
     solid_at = float(down.values[-1])
     fs = [b for b in box.first_flips(down, to_fluid=False) if b is not None]
     out["solid_at"] = solid_at
@@ -848,7 +868,29 @@ def part_thesis_n(args, s) -> dict:
     if ff:
         out["F_f"] = _combine(ff)
         out["F_f_over_F_s"] = out["F_f"]["value"] / out["F_s"]["value"]
-    return _finish("thesis_n", out, t0, _plot_thesis_n)
+    return _finish(name, out, t0, _plot_thesis_n)
+
+
+def _pooled_thesis_n(runs: list[dict]) -> dict:
+    """thesis_n and thesis_n_more as one measurement: every seed's F_s and F_f bracket pooled
+    by ``_combine`` (runs of another N, L or dwell are not pooled: the first run's count)."""
+    runs = [r for r in runs if r.get("F_s")]
+    if not runs:
+        return {}
+    first = runs[0]
+    same = [r for r in runs if all(r.get(k) == first.get(k) for k in ("N", "L", "dwell"))]
+    pooled = dict(first)
+    fs = [box.Bracket(b["low"], b["high"]) for r in same for b in r["F_s"]["brackets"]]
+    pooled["F_s"] = _combine(fs)
+    pooled["seeds"] = len(fs)
+    if all(r.get("F_f") for r in same):
+        ff = [box.Bracket(b["low"], b["high"]) for r in same for b in r["F_f"]["brackets"]]
+        pooled["F_f"] = _combine(ff)
+        pooled["F_f_over_F_s"] = pooled["F_f"]["value"] / pooled["F_s"]["value"]
+    else:
+        pooled.pop("F_f", None)
+        pooled.pop("F_f_over_F_s", None)
+    return pooled
 
 
 def _plot_thesis_n(out) -> plt.Figure:
@@ -1495,13 +1537,25 @@ def part_rupture_dwell(args, s) -> dict:
     """Does the S_c scaling of F_s depend on the dwell? The rupture part's ramp again with a
     longer dwell (``rupture_check_dwell``), each S_c starting at ``rupture_check_start`` x the
     F_s the rupture part found (same seed, same factor): xi from both."""
-    path = os.path.join(FIGURES, "isochoric_rupture.json")
+    return _rupture_dwell(args, s, s["rupture_check_dwell"], "rupture_dwell")
+
+
+def part_rupture_dwell_thesis(args, s) -> dict:
+    """``rupture_dwell`` with the thesis's dwell (``rupture_thesis_dwell``, 1e3 time units per
+    plateau): is xi = 0.74 the long-dwell limit of the sweep? It starts from rupture_dwell's
+    F_s where that part has run (the closer dwell: fewer plateaus), else from rupture's."""
+    base = "rupture_dwell" if os.path.exists(_part_files("rupture_dwell")[0]) else "rupture"
+    return _rupture_dwell(args, s, s["rupture_thesis_dwell"], "rupture_dwell_thesis", base)
+
+
+def _rupture_dwell(args, s, dwell: float, name: str, base: str = "rupture") -> dict:
+    path = _part_files(base)[0]
     if not os.path.exists(path):
-        raise OutputExistsError(f"no {path}: run --parts rupture first")
+        raise OutputExistsError(f"no {path}: run --parts {base} first")
     first = json.load(open(path))
     if first.get("setting") != args.setting:
         raise OutputExistsError(f"{path} is of the {first.get('setting')} setting: run --parts "
-                                "rupture at this setting first")
+                                f"{base} at this setting first")
     sc = np.asarray(first["rupture_separation"], float)
     found = list(first["F_s"])
     if any(b is None for b in found):
@@ -1510,11 +1564,12 @@ def part_rupture_dwell(args, s) -> dict:
     prepared = _prepare(s, [0], rupture_separation=float(sc.max()))
     t0 = time.time()
     res, flips = _down_ramp(args, s, [prepared[0]] * len(sc), start, s["rupture_factor"],
-                            s["rupture_check_dwell"], extra_params={"rupture_separation": sc})
+                            dwell, extra_params={"rupture_separation": sc})
     out = {**_base(s, prepared[0]), "setting": args.setting,
-           "command": _command(args, "rupture_dwell"), "wall_s": time.time() - t0,
-           "rupture_separation": sc, "dwell": s["rupture_check_dwell"],
-           "first_dwell": first.get("dwell", s["rupture_dwell"]), "start": start,
+           "command": _command(args, name), "wall_s": time.time() - t0,
+           "rupture_separation": sc, "dwell": dwell,
+           "first_part": base, "first_dwell": first.get("dwell", s["rupture_dwell"]),
+           "start": start,
            "values": res.values, "fluid": res.fluid, "F_s": _brackets(flips),
            "first_F_s": found, "first_xi_sweep": first.get("xi_sweep")}
     # a replica solid on the first plateau: its F_s lies above the start (a lower bound only)
@@ -1523,7 +1578,7 @@ def part_rupture_dwell(args, s) -> dict:
     if len(ok) >= 3:
         out["xi_sweep"] = box.power_law(sc[ok], [flips[k].value for k in ok],
                                         [flips[k].error for k in ok])._asdict()
-    _write("rupture_dwell", out, _plot_rupture(out))
+    _write(name, out, _plot_rupture(out))
     return out
 
 
@@ -1633,7 +1688,7 @@ def summary(args) -> dict:
     flu = parts["fluidization"] or {}
     out["F_f_by_protocol"] = _fluidization_protocols(
         loop, flu, [parts["thesis_ramp"] or {}, parts["thesis_ramp_dwell"] or {}])
-    tn = parts["thesis_n"] or {}
+    tn = _pooled_thesis_n([parts["thesis_n"] or {}, parts["thesis_n_more"] or {}])
     if tn.get("F_s"):
         out["thesis_N"] = {k: tn.get(k) for k in ("N", "L", "mean_diameter", "dwell", "seeds",
                                                   "F_s", "F_f", "F_f_over_F_s")}
@@ -1667,6 +1722,9 @@ def summary(args) -> dict:
     if (parts["rupture_dwell"] or {}).get("xi_sweep"):
         out["xi_sweep_longer_dwell"] = dict(parts["rupture_dwell"]["xi_sweep"],
                                             dwell=parts["rupture_dwell"]["dwell"])
+    if (parts["rupture_dwell_thesis"] or {}).get("xi_sweep"):
+        out["xi_sweep_thesis_dwell"] = dict(parts["rupture_dwell_thesis"]["xi_sweep"],
+                                            dwell=parts["rupture_dwell_thesis"]["dwell"])
     stat = parts["statics"] or {}
     if "rows" in stat and "points" not in stat:
         # a file of per-seed rows (every S_c of a seed at once): the same numbers as points
@@ -2042,7 +2100,8 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
             + unit + " | F_s " + _verdict(fs["value"], fs["error"], THESIS["F_s"],
                                            THESIS["F_s_error"])
             + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"], THESIS["F_f_error"])
-               if ff else "") + f" | {cmd('thesis_n')} |")
+               if ff else "") + f" | {cmd('thesis_n')}"
+            + (f", {cmd('thesis_n_more')}" if parts.get("thesis_n_more") else "") + " |")
     prof = parts.get("profiles")
     if prof:
         c = prof["checks"]["replicas"]
@@ -2101,19 +2160,20 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     rup = parts.get("rupture")
     if rup:
         xi = rup.get("xi_sweep")
-        rd = parts.get("rupture_dwell") or {}
-        xi2 = rd.get("xi_sweep")
         dwell_text = dwell_verdict = ""
-        if rd.get("F_s"):
+        for rd in (parts.get("rupture_dwell") or {}, parts.get("rupture_dwell_thesis") or {}):
+            xi2 = rd.get("xi_sweep")
+            if not rd.get("F_s"):
+                continue
             ratios = [f"{b['value'] / a['value']:.2f}" + (" (a lower bound)" if up else "")
                       for a, b, up in zip(rd["first_F_s"], rd["F_s"], rd["started_solid"],
                                           strict=True) if a and b]
-            dwell_text = (f"; again with dwell {rd['dwell']:g} (dwell "
-                          f"{rd['first_dwell']:g} above): F_s x " + ", ".join(ratios)
-                          + (f", xi = {_pm(xi2['exponent'], xi2['exponent_error'])}" if xi2
-                             else ""))
+            dwell_text += (f"; again with dwell {rd['dwell']:g} (against dwell "
+                           f"{rd['first_dwell']:g}): F_s x " + ", ".join(ratios)
+                           + (f", xi = {_pm(xi2['exponent'], xi2['exponent_error'])}" if xi2
+                              else ""))
             if xi2:
-                dwell_verdict = (f"; dwell {rd['dwell']:g}: " + _verdict(
+                dwell_verdict += (f"; dwell {rd['dwell']:g}: " + _verdict(
                     xi2["exponent"], xi2["exponent_error"], 0.74, 0.03))
         rows.append("| 8. F_s ~ S_c^xi (Fig. 4.27) | xi = 0.74 +- 0.03 | "
                     + (f"xi = {_pm(xi['exponent'], xi['exponent_error'])} ({xi['points']} S_c "
@@ -2123,7 +2183,9 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                                if xi else "-") + dwell_verdict
                     + _statics_verdict(parts.get("statics"))
                     + f" | {cmd('rupture')}"
-                    + (f", {cmd('rupture_dwell')}" if rd else "")
+                    + (f", {cmd('rupture_dwell')}" if parts.get("rupture_dwell") else "")
+                    + (f", {cmd('rupture_dwell_thesis')}" if parts.get("rupture_dwell_thesis")
+                       else "")
                     + (f", {cmd('statics')}" if parts.get("statics") else "") + " |")
     fsl = out.get("FsL_by_L") or []
     if fsl:
