@@ -108,7 +108,7 @@ SETTINGS = {
         "statics_seeds": 2, "statics_rupture_separations": [0.007, 0.01, 0.014],
         "statics_L": 12.0,
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
-        "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 300.0,
+        "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 600.0,
         "profiles_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3],
@@ -1346,14 +1346,25 @@ def part_profiles(args, s) -> dict:
     # the last window's mean counts per sample, per replica
     out["distributions"] = {h.quantity: {"counts": a.mean[h.name][:, -1],
                                          "edges": a.edges[h.name]} for h in hist}
-    out["checks"] = _stress_checks(prof, centers, L, n, amps, fluid)
+    # the momentum density per bin and window (mass = area, so phi U_y), for the balance's
+    # d(rho U_y)/dt term: a flow still speeding up stores part of the drive's momentum
+    momentum = np.asarray(a.mean["profile_area_fraction"])[..., 0] * np.asarray(
+        a.mean["profile_velocity"])[..., 1]
+    mid = 0.5 * (np.asarray(a.time_start[0]) + np.asarray(a.time_end[0]))
+    out["by_window"] = {"time": mid, "delta_vy": a.mean["delta_vy"],
+                        "delta_vy_error": a.error["delta_vy"], "momentum_y": momentum}
+    rate = ((momentum[:, -1] - momentum[:, -2]) / (mid[-1] - mid[-2]) if len(mid) > 1
+            else None)
+    out["checks"] = _stress_checks(prof, centers, L, n, amps, fluid, rate)
     _write("profiles", out, _plot_profiles(out))
     return out
 
 
-def _stress_checks(prof, x, L, n, amps, fluid) -> dict:
+def _stress_checks(prof, x, L, n, amps, fluid, momentum_rate=None) -> dict:
     """Eq. 4.6 in the solid, S_xy(x) = n L F0 / (2 pi) sin(2 pi x / L), and the momentum balance
-    dS_xy/dx = n(x) F_y(x) in either state: the measured amplitude of the sine against the
+    dS_xy/dx = n(x) F_y(x) - d(rho U_y)/dt in either state (the rate from the last two
+    windows, ``momentum_rate``, (replicas, bins); the integrand's mean, the net force that
+    moves the centre of mass, removed): the measured amplitude of the sine against the
     prediction, and the fluid's viscosity eta = |S_xy| / |shear rate| against area fraction."""
     st = np.asarray(prof["profile_stress"])  # (replicas, bins, part, a, b)
     sxy = st[..., 0, 1].sum(-1)  # kinetic + static, (replicas, bins)
@@ -1365,15 +1376,25 @@ def _stress_checks(prof, x, L, n, amps, fluid) -> dict:
     for k, f0 in enumerate(amps):
         amp_meas = float(np.sum(sxy[k] * sine) / np.sum(sine * sine))
         predicted = rho * L * f0 / (2 * np.pi)
-        # momentum balance: integrate n(x) F0 cos(2 pi x / L) over x, mean removed
         local_n = count[k] / (width * L)
-        integral = np.cumsum(local_n * f0 * np.cos(2 * np.pi * x / L)) * width
-        integral -= integral.mean()
-        amp_int = float(np.sum(integral * sine) / np.sum(sine * sine))
+
+        def balance(integrand):
+            # integrate over x to the bin centres (midpoint rule), the periodic part only
+            integrand = integrand - integrand.mean()
+            integral = (np.cumsum(integrand) - 0.5 * integrand) * width
+            integral -= integral.mean()
+            return float(np.sum(integral * sine) / np.sum(sine * sine))
+
+        force = local_n * f0 * np.cos(2 * np.pi * x / L)
+        amp_int = balance(force)
         entry = {"F0": float(f0), "fluid": bool(fluid[k]), "Sxy_sine_amplitude": amp_meas,
                  "eq_4_6_amplitude": predicted, "ratio_to_eq_4_6": amp_meas / predicted,
                  "momentum_balance_amplitude": amp_int,
                  "ratio_to_momentum_balance": amp_meas / amp_int,
+                 **({} if momentum_rate is None else {
+                     "momentum_balance_with_rate_amplitude": balance(force - momentum_rate[k]),
+                     "ratio_to_momentum_balance_with_rate":
+                         amp_meas / balance(force - momentum_rate[k])}),
                  "Sxx_relative_spread": float(np.std(st[k, :, :, 0, 0].sum(-1))
                                               / abs(np.mean(st[k, :, :, 0, 0].sum(-1))))}
         rate = np.asarray(prof["profile_shear_rate"])[k]
@@ -2109,7 +2130,14 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
         fluid = [r for r in c if r["fluid"]]
         bits = [f"{'fluid' if r['fluid'] else 'solid'} F0 = {r['F0']:g}: S_xy sine amplitude "
                 f"{r['ratio_to_eq_4_6']:.3f} x eq. 4.6, {r['ratio_to_momentum_balance']:.3f} x "
-                "the integral of n F_y" for r in c]
+                "the integral of n F_y"
+                + (f" ({r['ratio_to_momentum_balance_with_rate']:.3f} x that of n F_y - "
+                   "d(rho U_y)/dt)" if "ratio_to_momentum_balance_with_rate" in r else "")
+                for r in c]
+        dv = (prof.get("by_window") or {}).get("delta_vy")
+        if dv is not None:
+            bits.append("Delta v_y by window " + "; ".join(
+                ", ".join(f"{v:.3g}" for v in row) for row in dv))
         visc = [r["viscosity"].get("fit_vs_0.84_minus_phi") for r in fluid
                 if "viscosity" in r]
         nb = [prof["bridges_per_disk"][k] for k, fl in enumerate(prof["fluid"]) if not fl]
@@ -2123,7 +2151,11 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + " | solid S_xy "
                     + ", ".join(f"{r['ratio_to_eq_4_6'] - 1:+.0%}" for r in solid)
                     + " from eq. 4.6; fluid S_xy "
-                    + ", ".join(f"{r['ratio_to_momentum_balance'] - 1:+.0%}" for r in fluid)
+                    + ", ".join(f"{r['ratio_to_momentum_balance'] - 1:+.0%}"
+                                + (f" ({r['ratio_to_momentum_balance_with_rate'] - 1:+.0%} with"
+                                   " d(rho U_y)/dt)"
+                                   if "ratio_to_momentum_balance_with_rate" in r else "")
+                                for r in fluid)
                     + " from the momentum balance"
                     + (f"; viscosity exponent {visc[0]['exponent'] + 1:+.2f} from -1"
                        if visc and visc[0] else "")
