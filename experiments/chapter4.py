@@ -883,13 +883,16 @@ def _pooled_thesis_n(runs: list[dict]) -> dict:
     fs = [box.Bracket(b["low"], b["high"]) for r in same for b in r["F_s"]["brackets"]]
     pooled["F_s"] = _combine(fs)
     pooled["seeds"] = len(fs)
-    if all(r.get("F_f") for r in same):
-        ff = [box.Bracket(b["low"], b["high"]) for r in same for b in r["F_f"]["brackets"]]
+    ff = [box.Bracket(b["low"], b["high"]) for r in same if r.get("F_f")
+          for b in r["F_f"]["brackets"]]
+    # a run whose up leg ended solid: its top plateau is a lower bound of that seed's F_f
+    pooled["solid_up_to"] = [float(np.max(r["up"]["values"])) for r in same
+                             if not r.get("F_f") and r.get("up")]
+    pooled.pop("F_f", None)
+    pooled.pop("F_f_over_F_s", None)
+    if ff:
         pooled["F_f"] = _combine(ff)
         pooled["F_f_over_F_s"] = pooled["F_f"]["value"] / pooled["F_s"]["value"]
-    else:
-        pooled.pop("F_f", None)
-        pooled.pop("F_f_over_F_s", None)
     return pooled
 
 
@@ -1712,9 +1715,7 @@ def summary(args) -> dict:
     tn = _pooled_thesis_n([parts["thesis_n"] or {}, parts["thesis_n_more"] or {}])
     if tn.get("F_s"):
         out["thesis_N"] = {k: tn.get(k) for k in ("N", "L", "mean_diameter", "dwell", "seeds",
-                                                  "F_s", "F_f", "F_f_over_F_s")}
-        if not tn.get("F_f") and tn.get("up"):
-            out["thesis_N"]["solid_up_to"] = float(np.max(tn["up"]["values"]))
+                                                  "F_s", "F_f", "F_f_over_F_s", "solid_up_to")}
     jd = parts["jump_dt"] or {}
     if jd.get("runs"):
         # the time-step check of F_f: per dt, how many solids each jump melted
@@ -2116,8 +2117,10 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
             f"{tn['mean_diameter']:.2f}; A, S_c, f_LB unscaled), down ramp by 2e-4 and the "
             f"thesis's up leg, dwell {tn['dwell']:g}, {tn['seeds']} seed(s): F_s = "
             f"{_pm(fs['value'], fs['error'])}, "
-            + (f"F_f = {_pm(ff['value'], ff['error'])} (ratio {tn['F_f_over_F_s']:.2f})" if ff
-               else f"solid up to {tn.get('solid_up_to', float('nan')):.4g}")
+            + (f"F_f = {_pm(ff['value'], ff['error'])} (ratio {tn['F_f_over_F_s']:.2f}"
+               + (f", {ff['seeds']} seed(s) melted" if tn.get("solid_up_to") else "") + ")"
+               if ff else "no seed melted")
+            + "".join(f"; a seed solid up to {v:.4g}" for v in tn.get("solid_up_to") or [])
             + unit + " | F_s " + _verdict(fs["value"], fs["error"], THESIS["F_s"],
                                            THESIS["F_s_error"])
             + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"], THESIS["F_f_error"])
