@@ -79,6 +79,20 @@ def read_data(path: str):
     return pos, radius, kind - 1, box
 
 
+def benchmark_system(n: int):
+    """(particles, box length) of the benchmark system every script here times: the peer's
+    packing of n disks (``prepare_data``), all mobile, Gaussian velocities at temperature 1
+    (seed 0)."""
+    import numpy as np
+
+    import wetjax as wj
+
+    pos, radius, species, box = read_data(prepare_data(n))
+    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(len(radius), bool),
+                             gaussian_velocities(radius, 1.0, seed=0))
+    return particles, box
+
+
 def gaussian_velocities(radius, temperature: float, seed: int):
     import numpy as np
 
@@ -118,9 +132,7 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     if cores:
         wj.cores.use_cores(int(c) for c in cores.split(","))
 
-    pos, radius, species, box = read_data(prepare_data(n))
-    vel = gaussian_velocities(radius, 1.0, seed=0)
-    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(n, bool), vel)
+    particles, box = benchmark_system(n)
     scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring",
                      bridges="minimal" if wet else None, dtype=dtype)
     params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)

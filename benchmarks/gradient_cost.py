@@ -29,7 +29,7 @@ def case(mode: str, steps: int, every: int, cores: str) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from compare import gaussian_velocities, peak_mib, prepare_data, read_data
+    from compare import benchmark_system, peak_mib
 
     import wetjax as wj
 
@@ -39,9 +39,7 @@ def case(mode: str, steps: int, every: int, cores: str) -> dict:
     if cores != "all":
         wj.cores.use_cores(int(c) for c in cores.split(","))
 
-    pos, radius, species, box = read_data(prepare_data(506))
-    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(pos.shape[0], bool),
-                             gaussian_velocities(radius, 1.0, seed=0))
+    particles, box = benchmark_system(506)
     scene = wj.Scene(wj.PeriodicBox(box), bridges="minimal", drag=True)
     record = wj.Record(("kinetic_energy",), every=every)
     base = wj.Params(dt=1e-4, rupture_separation=0.1, drag=0.5)

@@ -54,9 +54,7 @@ def main(argv=None) -> int:
 
     wj.cores.use_cores([args.core])
     n, steps = args.n, args.steps
-    pos, radius, species, box = compare.read_data(compare.prepare_data(n))
-    vel = compare.gaussian_velocities(radius, 1.0, seed=0)
-    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(n, bool), vel)
+    particles, box = compare.benchmark_system(n)
     params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
     cases = {}
     for wet in (False, True):

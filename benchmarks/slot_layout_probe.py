@@ -79,9 +79,7 @@ def measure(n: int, args) -> dict:
     from wetjax.sim.evaluate import evaluate, pair_geometry
 
     params = wj.Params(dt=1e-4, stiffness=1e3)
-    pos, radius, species, box = compare.read_data(compare.prepare_data(n))
-    vel = compare.gaussian_velocities(radius, 1.0, seed=0)
-    particles = wj.Particles(pos, radius, species.astype(np.int32), np.ones(n, bool), vel)
+    particles, box = compare.benchmark_system(n)
     scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring")
     st = wj.initial_state(scene, particles, params)
     st = wj.run(scene, st, params, args.steps, chunk_steps=args.steps).state
