@@ -1331,7 +1331,6 @@ def part_profiles(args, s) -> dict:
                  average=average, chunk_steps=20_000, progress=args.progress)
     wall = time.time() - t0
     a = res.averages
-    L, n = float(scene.boundary.width), prepared.n
     centers = np.asarray(a.centers)
     fluid = wj.phase(a, box.CRITERION)
     out = {**_base(s, prepared), "setting": args.setting, "command": _command(args, "profiles"),
@@ -1356,11 +1355,22 @@ def part_profiles(args, s) -> dict:
     mid = 0.5 * (np.asarray(a.time_start[0]) + np.asarray(a.time_end[0]))
     out["by_window"] = {"time": mid, "delta_vy": a.mean["delta_vy"],
                         "delta_vy_error": a.error["delta_vy"], "momentum_y": momentum}
-    rate = ((momentum[:, -1] - momentum[:, -2]) / (mid[-1] - mid[-2]) if len(mid) > 1
-            else None)
-    out["checks"] = _stress_checks(prof, centers, L, n, amps, fluid, rate)
+    out["checks"] = _profile_checks(out)
     _write("profiles", out, _plot_profiles(out))
     return out
+
+
+def _profile_checks(prof: dict) -> dict:
+    """The stress checks of a profiles run (its JSON or the dict it writes), with d(rho U_y)/dt
+    from its last two windows: the summary recomputes them from the stored profiles, so the
+    rules below apply to a stored run too (in memory only)."""
+    bw = prof.get("by_window") or {}
+    rate = None
+    if len(bw.get("time", [])) > 1:
+        momentum, mid = np.asarray(bw["momentum_y"]), np.asarray(bw["time"])
+        rate = (momentum[:, -1] - momentum[:, -2]) / (mid[-1] - mid[-2])
+    return _stress_checks(prof["profiles"], np.asarray(prof["x"]), prof["L"], prof["N"],
+                          np.asarray(prof["amplitude"]), prof["fluid"], rate)
 
 
 def _stress_checks(prof, x, L, n, amps, fluid, momentum_rate=None) -> dict:
@@ -1368,9 +1378,11 @@ def _stress_checks(prof, x, L, n, amps, fluid, momentum_rate=None) -> dict:
     dS_xy/dx = n(x) F_y(x) - d(rho U_y)/dt in either state (the rate from the last two
     windows, ``momentum_rate``, (replicas, bins); the integrand's mean, the net force that
     moves the centre of mass, removed): the measured amplitude of the sine against the
-    prediction, and the fluid's viscosity eta = |S_xy| / |shear rate| against area fraction."""
+    prediction (its error from the bins' errors, taken as independent), and the fluid's
+    viscosity eta = |S_xy| / |shear rate| against area fraction."""
     st = np.asarray(prof["profile_stress"])  # (replicas, bins, part, a, b)
     sxy = st[..., 0, 1].sum(-1)  # kinetic + static, (replicas, bins)
+    sxy_error = np.sqrt((np.asarray(prof["profile_stress_error"])[..., 0, 1] ** 2).sum(-1))
     sine = np.sin(2 * np.pi * x / L)
     out = {"replicas": []}
     rho = n / L**2
@@ -1378,6 +1390,7 @@ def _stress_checks(prof, x, L, n, amps, fluid, momentum_rate=None) -> dict:
     width = x[1] - x[0]
     for k, f0 in enumerate(amps):
         amp_meas = float(np.sum(sxy[k] * sine) / np.sum(sine * sine))
+        amp_error = float(np.sqrt(np.sum((sine * sxy_error[k]) ** 2)) / np.sum(sine * sine))
         predicted = rho * L * f0 / (2 * np.pi)
         local_n = count[k] / (width * L)
 
@@ -1391,15 +1404,16 @@ def _stress_checks(prof, x, L, n, amps, fluid, momentum_rate=None) -> dict:
         force = local_n * f0 * np.cos(2 * np.pi * x / L)
         amp_int = balance(force)
         entry = {"F0": float(f0), "fluid": bool(fluid[k]), "Sxy_sine_amplitude": amp_meas,
+                 "Sxy_sine_amplitude_error": amp_error, "relative_error": amp_error / amp_meas,
                  "eq_4_6_amplitude": predicted, "ratio_to_eq_4_6": amp_meas / predicted,
                  "momentum_balance_amplitude": amp_int,
                  "ratio_to_momentum_balance": amp_meas / amp_int,
-                 **({} if momentum_rate is None else {
-                     "momentum_balance_with_rate_amplitude": balance(force - momentum_rate[k]),
-                     "ratio_to_momentum_balance_with_rate":
-                         amp_meas / balance(force - momentum_rate[k])}),
                  "Sxx_relative_spread": float(np.std(st[k, :, :, 0, 0].sum(-1))
                                               / abs(np.mean(st[k, :, :, 0, 0].sum(-1))))}
+        if momentum_rate is not None:
+            with_rate = balance(force - momentum_rate[k])
+            entry["momentum_balance_with_rate_amplitude"] = with_rate
+            entry["ratio_to_momentum_balance_with_rate"] = amp_meas / with_rate
         rate = np.asarray(prof["profile_shear_rate"])[k]
         phi = np.asarray(prof["profile_area_fraction"])[k][:, 0]
         big = np.abs(rate) > 0.3 * np.max(np.abs(rate))
@@ -1790,6 +1804,7 @@ def summary(args) -> dict:
             long["t_drive_on"] + long["duration"] - long["t_from"])
     prof = parts["profiles"] or {}
     if prof:
+        prof["checks"] = _profile_checks(prof)  # the current rules on the stored profiles
         out["profiles_checks"] = prof["checks"]
         out["stretched_bridge_fraction"] = {
             "F0": prof["amplitude"], "fluid": prof["fluid"],
@@ -2132,6 +2147,7 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
         solid = [r for r in c if not r["fluid"]]
         fluid = [r for r in c if r["fluid"]]
         bits = [f"{'fluid' if r['fluid'] else 'solid'} F0 = {r['F0']:g}: S_xy sine amplitude "
+                f"(+- {r['relative_error']:.1%}) "
                 f"{r['ratio_to_eq_4_6']:.3f} x eq. 4.6, {r['ratio_to_momentum_balance']:.3f} x "
                 "the integral of n F_y"
                 + (f" ({r['ratio_to_momentum_balance_with_rate']:.3f} x that of n F_y - "
@@ -2152,11 +2168,15 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                        f"{visc[0]['exponent_error']:.2f}) over {visc[0]['points']} bins"
                        if visc and visc[0] else "")
                     + " | solid S_xy "
-                    + ", ".join(f"{r['ratio_to_eq_4_6'] - 1:+.0%}" for r in solid)
+                    + ", ".join(_verdict(r["ratio_to_eq_4_6"],
+                                         r["ratio_to_eq_4_6"] * r["relative_error"], 1.0)
+                                for r in solid)
                     + " from eq. 4.6; fluid S_xy "
                     + ", ".join(f"{r['ratio_to_momentum_balance'] - 1:+.0%}"
-                                + (f" ({r['ratio_to_momentum_balance_with_rate'] - 1:+.0%} with"
-                                   " d(rho U_y)/dt)"
+                                + (" (" + _verdict(r["ratio_to_momentum_balance_with_rate"],
+                                                   r["ratio_to_momentum_balance_with_rate"]
+                                                   * r["relative_error"], 1.0)
+                                   + " with d(rho U_y)/dt)"
                                    if "ratio_to_momentum_balance_with_rate" in r else "")
                                 for r in fluid)
                     + " from the momentum balance"
