@@ -30,6 +30,8 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
 - ``vibration``: does the integrator heat or cool the undamped solid, at several dt?
 - ``profiles``: L = 40, solid (F0 = 1e-3) and fluid (6.6e-3): profiles along x, eq. 4.6, the
   fluid's momentum balance, viscosity against area fraction, force distributions (Figs. 4.9-4.23);
+- ``viscosity``: the collapse of Fig. 4.20: the steady fluid's local viscosity at L = 40 over
+  several phi and amplitudes (multiples of each phi's F_s), against rho_c - rho and T_G;
 - ``sizes``: F_s L at L = 18, 24, 30 (Table 4.3, Fig. 4.28);
 - ``rupture``: F_s against S_c = 1e-4 .. 0.1 as one batched ramp (Fig. 4.27);
 - ``phase``: F_s and F_f against phi, and the S_c = 0.05 solidification line (Fig. 4.26).
@@ -70,7 +72,7 @@ FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
          "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "thesis_n_more", "energy", "statics",
-         "vibration", "profiles", "sizes", "rupture", "rupture_dwell",
+         "vibration", "profiles", "viscosity", "sizes", "rupture", "rupture_dwell",
          "rupture_dwell_thesis", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
@@ -110,6 +112,8 @@ SETTINGS = {
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 600.0,
         "profiles_window": 150.0,
+        "viscosity_L": 40.0, "viscosity_fractions": [0.62, 0.70, 0.78],
+        "viscosity_multiples": [2.0, 3.0], "viscosity_duration": 600.0, "viscosity_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3],
                                [30.0, 2000.0, 1.3]],
@@ -144,6 +148,8 @@ SETTINGS = {
         "vibration_dts": [5e-4, 2.5e-4], "vibration_time": 2.0,
         "profiles_L": 8.0, "profiles_amplitudes": [1e-3, 5e-2], "profiles_duration": 10.0,
         "profiles_window": 5.0,
+        "viscosity_L": 8.0, "viscosity_fractions": [0.70], "viscosity_multiples": [3.0, 6.0],
+        "viscosity_duration": 10.0, "viscosity_window": 5.0,
         "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
         "sizes_dwell_checks": [[10.0, 20.0, 1.3]],
         "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
@@ -183,6 +189,9 @@ SETTINGS = {
         "vibration_time": 500.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 3000.0,
         "profiles_window": 1000.0,
+        "viscosity_L": 40.0, "viscosity_fractions": [0.62, 0.66, 0.70, 0.74, 0.78, 0.82],
+        "viscosity_multiples": [1.5, 2.0, 3.0], "viscosity_duration": 3000.0,
+        "viscosity_window": 1000.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
         "sizes_dwell_checks": [[30.0, 3000.0, 1.3]],
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
@@ -1310,34 +1319,34 @@ def _plot_fluidization(out) -> plt.Figure:
 
 
 # ---------------------------------------------------------------------------------------------
-def part_profiles(args, s) -> dict:
-    prepared = _prepare(s, [0], width=s["profiles_L"])[0]
+PROFILE_QUANTITIES = (*box.SCALARS, "profile_velocity", "profile_area_fraction",
+                      "profile_temperature", "profile_bridges", "profile_rupture_rate",
+                      "profile_stress", "profile_shear_rate", "profile_count",
+                      "profile_contacts")
+
+
+def _profile_run(args, s, prepared, amps, duration: float, window: float,
+                 histograms=()) -> dict:
+    """Replicas of one prepared box driven at the amplitudes ``amps`` (one batched run), the
+    profiles of its last averaging window, Delta v_y and the momentum per bin by window (for the
+    balance's d(rho U_y)/dt and to see whether the flow is steady), and the stress checks."""
     scene = prepared.scene
-    amps = np.asarray(s["profiles_amplitudes"], float)
+    amps = np.asarray(amps, float)
     state = wj.replicate(scene, prepared.state, len(amps))
-    hist = (wj.Histogram("bridges_per_disk"), wj.Histogram("repulsive_force", 40, (0.0, 4.0)),
-            wj.Histogram("bridge_force", 20, (0.0, 1.0)),
-            wj.Histogram("bridge_separation", 20, (0.0, 0.01)),
-            wj.Histogram("bridges_vs_area_fraction", 20, (0.4, 0.9)),
-            wj.Histogram("strongest_force_position"))
-    quantities = (*box.SCALARS, "profile_velocity", "profile_area_fraction",
-                  "profile_temperature", "profile_bridges", "profile_rupture_rate",
-                  "profile_stress", "profile_shear_rate", "profile_count", "profile_contacts")
-    average = box.box_average(s["dt"], s["profiles_window"], quantities=quantities,
-                              histograms=hist)
-    steps = box.steps_for(s["profiles_duration"], s["dt"], average.window)
+    average = box.box_average(s["dt"], window, quantities=PROFILE_QUANTITIES,
+                              histograms=histograms)
+    steps = box.steps_for(duration, s["dt"], average.window)
     t0 = time.time()
     res = wj.run(scene, state, prepared.params.replace(dt=s["dt"], drive_amplitude=amps), steps,
                  average=average, chunk_steps=20_000, progress=args.progress)
     wall = time.time() - t0
     a = res.averages
-    centers = np.asarray(a.centers)
     fluid = wj.phase(a, box.CRITERION)
-    out = {**_base(s, prepared), "setting": args.setting, "command": _command(args, "profiles"),
-           "wall_s": wall, "amplitude": amps, "fluid": fluid, "x": centers,
+    out = {**_base(s, prepared), "wall_s": wall, "amplitude": amps, "fluid": fluid,
+           "x": np.asarray(a.centers),
            "window": [float(a.time_start[0, -1]), float(a.time_end[0, -1])]}
     prof = {}
-    for q in quantities:
+    for q in PROFILE_QUANTITIES:
         if q.startswith("profile_"):
             prof[q] = a.mean[q][:, -1]
             prof[q + "_error"] = a.error[q][:, -1]
@@ -1347,7 +1356,7 @@ def part_profiles(args, s) -> dict:
         out[q + "_error"] = a.error[q][:, -1]
     # the last window's mean counts per sample, per replica
     out["distributions"] = {h.quantity: {"counts": a.mean[h.name][:, -1],
-                                         "edges": a.edges[h.name]} for h in hist}
+                                         "edges": a.edges[h.name]} for h in histograms}
     # the momentum density per bin and window (mass = area, so phi U_y), for the balance's
     # d(rho U_y)/dt term: a flow still speeding up stores part of the drive's momentum
     momentum = np.asarray(a.mean["profile_area_fraction"])[..., 0] * np.asarray(
@@ -1356,8 +1365,112 @@ def part_profiles(args, s) -> dict:
     out["by_window"] = {"time": mid, "delta_vy": a.mean["delta_vy"],
                         "delta_vy_error": a.error["delta_vy"], "momentum_y": momentum}
     out["checks"] = _profile_checks(out)
+    return out
+
+
+def part_profiles(args, s) -> dict:
+    prepared = _prepare(s, [0], width=s["profiles_L"])[0]
+    hist = (wj.Histogram("bridges_per_disk"), wj.Histogram("repulsive_force", 40, (0.0, 4.0)),
+            wj.Histogram("bridge_force", 20, (0.0, 1.0)),
+            wj.Histogram("bridge_separation", 20, (0.0, 0.01)),
+            wj.Histogram("bridges_vs_area_fraction", 20, (0.4, 0.9)),
+            wj.Histogram("strongest_force_position"))
+    run = _profile_run(args, s, prepared, s["profiles_amplitudes"], s["profiles_duration"],
+                       s["profiles_window"], hist)
+    out = {"setting": args.setting, "command": _command(args, "profiles"), **run}
     _write("profiles", out, _plot_profiles(out))
     return out
+
+
+def part_viscosity(args, s) -> dict:
+    """Fig. 4.20: the local viscosity of the steady fluid, eta = |S_xy| / |dv_y/dx| per bin,
+    collapsed over several total area fractions and amplitudes (multiples of each phi's F_s at
+    this L, from the phase diagram's F_s L), against rho_c - rho with rho_c = 0.84; the thesis
+    draws eta ~ (rho_c - rho)^-1 as a guide line. Each phi is one batched run of its amplitudes;
+    the file is written after each phi (a stopped run keeps what it measured)."""
+    L = s["viscosity_L"]
+    out = {"setting": args.setting, "command": _command(args, "viscosity"), "L": L, "dt": s["dt"],
+           "rho_c": 0.84, "fs_multiples": s["viscosity_multiples"],
+           "duration": s["viscosity_duration"], "window": s["viscosity_window"], "runs": []}
+    t0 = time.time()
+    for phi in s["viscosity_fractions"]:
+        prepared = _prepare(s, [0], width=L, phi=phi)[0]
+        fs = _fs_guess(phi) / L
+        amps = fs * np.asarray(s["viscosity_multiples"], float)
+        run = _profile_run(args, s, prepared, amps, s["viscosity_duration"],
+                           s["viscosity_window"])
+        _log(f"viscosity phi {phi}: fluid {run['fluid']}, Delta v_y by window "
+             f"{np.round(np.asarray(run['by_window']['delta_vy']), 3).tolist()} "
+             f"({run['wall_s']:.0f} s)")
+        keep = {k: run[k] for k in ("phi", "N", "amplitude", "fluid", "wall_s", "window",
+                                    "by_window", "checks", "delta_vy", "delta_vy_error")}
+        keep["F_s_estimate"] = fs
+        out["runs"].append(keep)
+        out["collapse"] = _viscosity_collapse(out)
+        _write("viscosity", out)
+    return _finish("viscosity", out, t0, _plot_viscosity)
+
+
+def _viscosity_points(out: dict):
+    """(area fraction, eta, T_G, run index) of every fluid bin where the profiles check measured
+    eta (shear rate above 0.3x its run's largest), over all runs and amplitudes."""
+    pts = []
+    for k, run in enumerate(out["runs"]):
+        for r, entry in enumerate(run["checks"]["replicas"]):
+            v = entry.get("viscosity")
+            if v:
+                for p, e, t in zip(v["area_fraction"], v["eta"], v["temperature"], strict=True):
+                    pts.append((p, e, t, k * 10 + r))
+    return np.asarray(pts, float).reshape(-1, 4)
+
+
+def _viscosity_collapse(out: dict) -> dict | None:
+    pts = _viscosity_points(out)
+    sel = pts[:, 0] < out["rho_c"]
+    if sel.sum() < 3:
+        return None
+    fit = box.power_law(out["rho_c"] - pts[sel, 0], pts[sel, 1])
+    # the same with T_G as a second variable: eta ~ (rho_c - rho)^a T_G^b, least squares in logs
+    a = np.column_stack([np.ones(sel.sum()), np.log(out["rho_c"] - pts[sel, 0]),
+                         np.log(pts[sel, 2])])
+    coef, res, *_ = np.linalg.lstsq(a, np.log(pts[sel, 1]), rcond=None)
+    resid = np.log(pts[sel, 1]) - a @ coef
+    cov = np.linalg.inv(a.T @ a) * np.sum(resid**2) / max(sel.sum() - 3, 1)
+    one = np.log(pts[sel, 1]) - np.log(fit.prefactor) - fit.exponent * a[:, 1]
+    return {"fit_vs_rho_c_minus_rho": fit._asdict(), "points": int(sel.sum()),
+            "runs": len({int(v) for v in pts[sel, 3]}),
+            "with_temperature": {"exponent_rho": float(coef[1]),
+                                 "exponent_rho_error": float(np.sqrt(cov[1, 1])),
+                                 "exponent_temperature": float(coef[2]),
+                                 "exponent_temperature_error": float(np.sqrt(cov[2, 2])),
+                                 "log_scatter": float(np.std(resid))},
+            "log_scatter_rho_only": float(np.std(one))}
+
+
+def _plot_viscosity(out) -> plt.Figure:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    pts = _viscosity_points(out)
+    if len(pts):
+        sc = axes[0].scatter(out["rho_c"] - pts[:, 0], pts[:, 1], c=np.log10(pts[:, 2]), s=12)
+        fig.colorbar(sc, ax=axes[0], label="log10 T_G")
+        sc = axes[1].scatter(pts[:, 2], pts[:, 1], c=pts[:, 0], s=12)
+        fig.colorbar(sc, ax=axes[1], label="local area fraction")
+        c = out.get("collapse")
+        if c:
+            f = c["fit_vs_rho_c_minus_rho"]
+            below = out["rho_c"] - pts[pts[:, 0] < out["rho_c"], 0]
+            xs = np.geomspace(below.min(), below.max())
+            axes[0].plot(xs, f["prefactor"] * xs ** f["exponent"], "r-",
+                         label=f"fit: exponent {f['exponent']:.2f} +- {f['exponent_error']:.2f}")
+            axes[0].plot(xs, f["prefactor"] * xs[len(xs) // 2] ** (f["exponent"] + 1) / xs,
+                         "k--", label="thesis guide: exponent -1")
+            axes[0].legend(fontsize=8)
+    axes[0].set(xscale="log", yscale="log", xlabel="rho_c - rho (rho_c = 0.84)", ylabel="eta",
+                title=f"Fig. 4.20 (top), L = {out['L']:g}")
+    axes[1].set(xscale="log", yscale="log", xlabel="T_G", ylabel="eta",
+                title="Fig. 4.20 (bottom)")
+    fig.tight_layout()
+    return fig
 
 
 def _profile_checks(prof: dict) -> dict:
@@ -1419,8 +1532,9 @@ def _stress_checks(prof, x, L, n, amps, fluid, momentum_rate=None) -> dict:
         big = np.abs(rate) > 0.3 * np.max(np.abs(rate))
         if fluid[k] and big.sum() >= 3:
             eta = np.abs(sxy[k][big] / rate[big])
+            temperature = np.asarray(prof["profile_temperature"])[k]
             entry["viscosity"] = {"area_fraction": phi[big], "eta": eta,
-                                  "bins": int(big.sum())}
+                                  "temperature": temperature[big], "bins": int(big.sum())}
             sel = phi[big] < 0.84
             if sel.sum() >= 3:
                 fit = box.power_law(0.84 - phi[big][sel], eta[sel])
