@@ -135,8 +135,8 @@ def test_bridge_set_matches_dense_reference_through_rebuilds():
 
 @pytest.mark.parametrize("x64", [True, False])
 def test_bridge_event_counts_match_the_masks(x64):
-    """Formed, ruptured and per-disk rupture counts of one evaluation equal a direct count of the
-    two masks, with the packed int64 reduction (x64 on, wetjax's default) and with the int32
+    """Formed, ruptured (per slot: the caller halves them) and per-column rupture counts of one
+    evaluation equal a direct count of the two masks, with the packed int64 reduction (x64 on, wetjax's default) and with the int32
     fallback (a user who turned x64 off)."""
     rng = np.random.default_rng(3)
     old = rng.random((9, 40)) < 0.3
@@ -144,6 +144,6 @@ def test_bridge_event_counts_match_the_masks(x64):
     with jax.enable_x64(x64):
         formed, per_disk, ruptured = jax.jit(evaluate._bridge_events)(jnp.asarray(old),
                                                                     jnp.asarray(new))
-    assert int(formed) == int(np.sum(new & ~old)) // 2
-    assert int(ruptured) == int(np.sum(old & ~new)) // 2
+    assert int(formed) == int(np.sum(new & ~old))
+    assert int(ruptured) == int(np.sum(old & ~new))
     np.testing.assert_array_equal(np.asarray(per_disk), np.sum(old & ~new, axis=0))

@@ -198,7 +198,39 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
     return step
 
 
-def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None):
+def _to_two_level(state: SimState, levels: tuple[int, int]) -> SimState:
+    """A by-column loop state with its slots and mask in two levels (W, M = ``levels``), the list
+    flagged where they overflow."""
+    tl, over = neighbors.two_level(state.radius, state.mobile, state.neighbors.idx, state.slots,
+                                   *levels)
+    mask = None if state.bridges is None else neighbors.split_mask(state.bridges, tl)
+    return state.replace(slots=tl, bridges=mask,
+                         neighbors=neighbors.flag_two_level_overflow(state.neighbors, over))
+
+
+def _from_two_level(state: SimState) -> SimState:
+    """The inverse of :func:`_to_two_level` (the dense slots and the (K, N) slot-major mask)."""
+    tl = state.slots
+    mask = None if state.bridges is None else neighbors.join_mask(state.bridges, tl)
+    return state.replace(slots=tl.dense, bridges=mask)
+
+
+def enter_loop(state: SimState, levels: tuple[int, int] | None = None) -> SimState:
+    """A stacked state in the fast path's loop layout (by column, and in two levels with
+    ``levels``)."""
+    state = layouts.to_loop(state, layouts.BY_COLUMN)
+    return state if levels is None else _to_two_level(state, levels)
+
+
+def leave_loop(state: SimState) -> SimState:
+    """The inverse of :func:`enter_loop`."""
+    if isinstance(state.slots, neighbors.TwoLevelSlots):
+        state = _from_two_level(state)
+    return layouts.to_stacked(state)
+
+
+def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None,
+                         levels: tuple[int, int] | None = None, in_loop_layout: bool = False):
     """``steps(state, params, n)``: n unchecked steps, the forward runner's fast path.
 
     ``sample`` (optional): ``(period, hook)``; the loop then also carries ``extra`` (whatever
@@ -214,22 +246,31 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
     carry (two contiguous columns), so the force evaluation gathers from buffers instead of
     recomputing the predictor per slot (docs/design.md, "The forward fast path").
 
+    ``levels`` (W, M): the loop carries the slots and the mask in two levels
+    (:class:`~wetjax.sim.neighbors.TwoLevelSlots`, main width W, M overflow columns; the
+    runner's :func:`~wetjax.sim.neighbors.choose_levels`): the same forces with fewer slots.
+    ``in_loop_layout``: ``steps`` takes and returns states in the loop layout
+    (:func:`enter_loop`), so that a caller running many blocks converts once, not per block
+    (the conversions cost ~7 % of the step at 5060 disks with blocks of 32 steps).
+
     Not reverse-differentiable (``while_loop``); reverse mode uses :func:`make_step`. Under vmap
     with ``axis_name`` the batch shares every rebuild decision, so the loops stay unbatched.
     """
     integrator = scene.integrator
+    plain = _from_two_level if levels is not None else (lambda s: s)
 
     def need_rebuild(state, position):
         return _needs_rebuild(scene, state, position, axis_name)
 
     def rebuilt(state, columns):
         position = jnp.stack(columns, -1)
-        nbrs, slots, mask, lost = _rebuilt_list(scene, state, position)
+        nbrs, slots, mask, lost = _rebuilt_list(scene, plain(state), position)
         books = state.books._replace(rebuilds=state.books.rebuilds + 1)
         if mask is not None:
             books = books._replace(lost_bridges=books.lost_bridges + lost)
-        return state.replace(neighbors=nbrs, slots=slots, bridges=mask,
-                             reference_position=position, books=books)
+        new = state.replace(neighbors=nbrs, slots=slots, bridges=mask,
+                            reference_position=position, books=books)
+        return new if levels is None else _to_two_level(new, levels)
 
     def steps(state: SimState, params, n: int, extra=None):
         dt = params.dt
@@ -245,7 +286,7 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
             if sample is None:
                 return extra
             return _maybe_sample(sample, extra, lambda: layouts.to_stacked(
-                new.replace(step=start_step + k + 1)), params)
+                plain(new).replace(step=start_step + k + 1)), params)
 
         def one_step(carry):
             state, columns, k, _, extra = carry
@@ -263,14 +304,15 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
             return jax.lax.while_loop(lambda c: (c[2] < n) & ~c[3], one_step,
                                       (state, columns, k, jnp.asarray(False), extra))
 
-        state = layouts.to_loop(state, layouts.BY_COLUMN)
+        if not in_loop_layout:
+            state = enter_loop(state, levels)
         columns, need = next_columns(state)
         carry = (state, columns, jnp.int32(0), need, extra)
         state, _, _, _, extra = jax.lax.while_loop(lambda c: c[2] < n, segment, carry)
         state = state.replace(step=state.step + n)
-        if sample is None:
-            return layouts.to_stacked(state)
-        return layouts.to_stacked(state), extra
+        if not in_loop_layout:
+            state = leave_loop(state)
+        return state if sample is None else (state, extra)
 
     return steps
 
@@ -306,9 +348,10 @@ def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) 
     no disk moved more than its radius over the whole block, no earlier failure. Under vmap with
     ``axis_name`` the answer is shared by the batch (one replica's doubt rejects the block for
     all, and the host re-runs the chunk for all)."""
-    moved = jnp.sum((end.derivatives[0] - start.derivatives[0]) ** 2, axis=-1)
-    ok = (jnp.all(jnp.isfinite(end.derivatives)) & jnp.all(moved < start.radius**2)
-          & (start.failed_step < 0))
+    moved = jnp.sum((end.position - start.position) ** 2, axis=-1)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(d))
+                                for d in jax.tree_util.tree_leaves(end.derivatives)]))
+    ok = finite & jnp.all(moved < start.radius**2) & (start.failed_step < 0)
     if axis_name is not None:
         ok = jax.lax.psum((~ok).astype(jnp.int32), axis_name) == 0
     return ok
@@ -320,7 +363,8 @@ def _block_length(steps: int) -> int:
 
 
 def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
-                 checked: bool = False, reverse_rules: bool = True, sample=None):
+                 checked: bool = False, reverse_rules: bool = True, sample=None,
+                 levels: tuple[int, int] | None = None):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
     that fails :func:`block_is_sane` is rejected with a select: the state stays at the block's
     start (the last good state known) and ``failed_step`` is the block's first step. The host
@@ -338,7 +382,10 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
 
     ``sample`` (forward only): ``(period, hook)`` as for :func:`make_unchecked_steps`;
     ``advance(state, params, steps, extra) -> (state, extra)``, and a rejected block rolls
-    ``extra`` back with the state (its samples were of steps that did not happen)."""
+    ``extra`` back with the state (its samples were of steps that did not happen).
+
+    ``levels``: the two-level slots of the forward fast path (see :func:`make_unchecked_steps`;
+    ignored by the checked and the differentiated paths, which keep the dense slots)."""
     if checked:
         safe = make_step(scene, axis_name, checked=True)
         if sample is not None:
@@ -363,7 +410,8 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     if sample is not None:
         if differentiated:
             raise ValueError("sampled advance is forward only")
-        sampled_steps = make_unchecked_steps(scene, axis_name, sample)
+        sampled_steps = make_unchecked_steps(scene, axis_name, sample, levels,
+                                             in_loop_layout=True)
 
         def sampled_advance(state, params, steps, extra):
             block = _block_length(steps)
@@ -376,7 +424,9 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
                 e = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), e_trial, e)
                 return (_keep_if(good, trial, s), e), None
 
-            return jax.lax.scan(one_block, (state, extra), None, length=steps // block)[0]
+            state, extra = jax.lax.scan(one_block, (enter_loop(state, levels), extra), None,
+                                        length=steps // block)[0]
+            return leave_loop(state), extra
 
         return sampled_advance
 
@@ -392,16 +442,21 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
             return _scan_steps(step, state, params, n,
                                layouts.SPLIT if reverse_rules else layouts.SLOT_MAJOR)
     else:
-        trial_steps = make_unchecked_steps(scene, axis_name)
+        fast = make_unchecked_steps(scene, axis_name, levels=levels, in_loop_layout=True)
 
     def select_advance(state, params, steps):
         block = _block_length(steps)
 
         def one_block(s, _):
-            trial = trial_steps(s, params, block)
+            trial = trial_steps(s, params, block) if differentiated else fast(s, params, block)
             return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
 
-        return jax.lax.scan(one_block, state, None, length=steps // block)[0]
+        if differentiated:
+            return jax.lax.scan(one_block, state, None, length=steps // block)[0]
+        # the fast path converts to its loop layout once for all blocks
+        state = jax.lax.scan(one_block, enter_loop(state, levels), None,
+                             length=steps // block)[0]
+        return leave_loop(state)
 
     return select_advance
 

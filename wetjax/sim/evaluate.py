@@ -45,8 +45,10 @@ class PairGeometry(NamedTuple):
     radius_j: jax.Array
 
 
-def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeometry:
+def pair_geometry(boundary, position, radius, slots: neighbors.Slots, owner=None) -> PairGeometry:
     """Geometry of every neighbour slot. ``position`` is (N, 2) or a pair of columns (x, y).
+    ``owner``: the disk of each column where the columns are not the disks themselves (the
+    overflow block of :class:`~wetjax.sim.neighbors.TwoLevelSlots`).
 
     Per step only the partner's x and y are gathered (the contact distance, reduced radius and
     pairability are the list's :class:`~wetjax.sim.neighbors.Slots`), as separate 1-D arrays: on
@@ -56,12 +58,18 @@ def pair_geometry(boundary, position, radius, slots: neighbors.Slots) -> PairGeo
     a stride-2 column of an (N, 2) array are slower."""
     x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
     j = slots.partner
-    dx, dy = slot_differences(boundary, x, y, j)
+    if owner is None:
+        dx, dy = slot_differences(boundary, x, y, j)
+        radius_i = radius[None, :]
+    else:
+        dx, dy = boundary.displacement_xy(gather(x, owner)[None, :] - gather(x, j),
+                                          gather(y, owner)[None, :] - gather(y, j))
+        radius_i = gather(radius, owner)[None, :]
     r = slot_distance(dx, dy)
     active = slots.pairable
     # radius_j is a gather XLA removes unless a bridge law uses it (Soulie)
     return PairGeometry(j, active, dx, dy, r, slots.contact, slots.reduced_radius,
-                        radius[None, :], gather(radius, j))
+                        radius_i, gather(radius, j))
 
 
 def _single_geometry(g: PairGeometry) -> PairGeometry:
@@ -174,24 +182,86 @@ def slot_constants(scene: Scene, radius, partner):
 
 
 def _bridge_events(old_bridges, new_bridges):
-    """(bridges formed, ruptures per disk, bridges ruptured) between two slot-major masks.
+    """(slots with a bridge formed, ruptures per column, slots with a bridge ruptured) between
+    two slot-major masks; each pair counts at both its slots (the caller halves the totals).
 
-    Per-disk row sums first (elementwise fusions), then one short reduction: with 64-bit
-    integers both counts travel packed in one int64 per disk (formed + ruptured << 32; a disk
-    has fewer than 2**31 slots), one reduction instead of two, and int32 per-disk sums instead
+    Per-column row sums first (elementwise fusions), then one short reduction: with 64-bit
+    integers both counts travel packed in one int64 per column (formed + ruptured << 32; a disk
+    has fewer than 2**31 slots), one reduction instead of two, and int32 per-column sums instead
     of the int64 that ``jnp.sum`` promotes to."""
     formed_mask = new_bridges & ~old_bridges
     ruptured_mask = old_bridges & ~new_bridges
-    ruptured_per_disk = slot_sum(ruptured_mask.astype(jnp.int32))
+    ruptured_per_column = slot_sum(ruptured_mask.astype(jnp.int32))
     if not jax.config.read("jax_enable_x64"):
         formed = jnp.sum(slot_sum(formed_mask.astype(jnp.int32)), dtype=jnp.int32)
-        return formed // 2, ruptured_per_disk, jnp.sum(ruptured_per_disk, dtype=jnp.int32) // 2
+        return formed, ruptured_per_column, jnp.sum(ruptured_per_column, dtype=jnp.int32)
     wide = jnp.int64
     packed = slot_sum(formed_mask.astype(wide) + (ruptured_mask.astype(wide) << 32))
     total = jnp.sum(packed, dtype=wide)
-    formed = (total & 0xFFFFFFFF) // 2
-    ruptured = (total >> 32) // 2
-    return formed, ruptured_per_disk, ruptured
+    return total & 0xFFFFFFFF, ruptured_per_column, total >> 32
+
+
+class _Block(NamedTuple):
+    """What the force laws give on one block of slots (see :func:`_slot_block`)."""
+
+    geometry: PairGeometry
+    bridges: jax.Array | None
+    pair: PairMagnitudes
+    coefficients: tuple
+    dx: jax.Array
+    dy: jax.Array
+    energy: jax.Array
+    energy_size: jax.Array
+    formed: jax.Array
+    ruptured_per_column: jax.Array | None
+    ruptured: jax.Array
+    rupture_loss: jax.Array
+
+
+def _slot_block(scene: Scene, params, g: PairGeometry, velocity, old_bridges, hysteresis: bool,
+                single: bool, owner=None) -> _Block:
+    """The bridge update and the force laws on one block of slots with geometry ``g``: the new
+    mask, the per-slot magnitudes and coefficients, and the block's energies and bridge events
+    (counted per slot: halved by the caller). ``owner``: as for :func:`pair_geometry`."""
+    wide = g.dx.dtype  # energies are summed in the state's precision
+    gp, pp = (_single_geometry(g), params.astype(jnp.float32)) if single else (g, params)
+    new_bridges = None
+    if scene.bridges is not None:
+        if hysteresis:
+            new_bridges = bridge_ops.update_mask(old_bridges, gp.r - gp.contact, g.active,
+                                                 scene.bridges.rupture_limit(pp))
+        else:
+            new_bridges = old_bridges & g.active
+    normal_velocity = None
+    if scene.damping:
+        vx, vy = velocity[:, 0], velocity[:, 1]
+        vxi, vyi = (vx, vy) if owner is None else (gather(vx, owner), gather(vy, owner))
+        dvx = vxi[None, :] - gather(vx, g.partner)
+        dvy = vyi[None, :] - gather(vy, g.partner)
+        if single:
+            dvx, dvy = dvx.astype(jnp.float32), dvy.astype(jnp.float32)
+        # (v_i - v_j) . e_ij as slot_coefficients computes it, so both paths agree bit for bit
+        normal_velocity = (dvx * gp.dx + dvy * gp.dy) / gp.r
+    pair = _pair_magnitudes(scene, pp, gp.r, normal_velocity, gp.contact, gp.reduced_radius,
+                            gp.radius_i, gp.radius_j, g.active, new_bridges)
+    energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0), dtype=wide)
+    # the sum of the terms' sizes: repulsion and (negative, in overlap) bridge energies cancel
+    # in a resting wet pile, so |energy| is no measure of the energies involved
+    energy_size = jnp.sum(jnp.where(g.active, jnp.abs(pair.repulsion_energy), 0.0), dtype=wide)
+    zero = jnp.zeros((), wide)
+    formed = ruptured = jnp.int32(0)
+    ruptured_per_column, rupture_loss = None, zero
+    if scene.bridges is not None:
+        u_cap = pair.bridge_energy
+        energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0), dtype=wide)
+        energy_size = energy_size + jnp.sum(jnp.where(new_bridges, jnp.abs(u_cap), 0.0),
+                                            dtype=wide)
+        formed, ruptured_per_column, ruptured = _bridge_events(old_bridges, new_bridges)
+        if scene.bridges.rupture_energy(params) is None:
+            ruptured_mask = old_bridges & ~new_bridges
+            rupture_loss = jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)), dtype=wide)
+    return _Block(g, new_bridges, pair, _coefficients(pair, gp.r), gp.dx, gp.dy, energy,
+                  energy_size, formed, ruptured_per_column, ruptured, rupture_loss)
 
 
 def evaluate(
@@ -209,63 +279,57 @@ def evaluate(
     adjoint: bool = False,
 ) -> Evaluation:
     """Forces on all disks at (position, velocity). ``old_bridges`` is slot-major (K, N), like
-    ``slots``. With ``hysteresis`` the bridge mask is first updated from this geometry
-    (formation on contact, rupture beyond S_c); without, the given mask is used as it is.
+    ``slots``; with :class:`~wetjax.sim.neighbors.TwoLevelSlots` (the forward fast path) it is
+    their (main, overflow) pair, and so are the returned ``bridges`` (``geometry`` and
+    ``pair_magnitude`` are then the main block's). With ``hysteresis`` the bridge mask is first
+    updated from this geometry (formation on contact, rupture beyond S_c); without, the given
+    mask is used as it is.
     ``columns``: the same positions as materialised (x, y) columns, for the pair geometry.
     ``adjoint``: the pair-force sums carry the hand-written reverse mode of
     :mod:`wetjax.sim.pair_adjoint` (same values; reverse mode only, no forward mode)."""
-    g = pair_geometry(scene.boundary, position if columns is None else columns, radius, slots)
+    two_level = isinstance(slots, neighbors.TwoLevelSlots)
+    if two_level and adjoint:
+        raise ValueError("the two-level slots are for the forward fast path only")
+    at = position if columns is None else columns
     zero = jnp.zeros((), position.dtype)
+    wide = position.dtype
     # mixed precision: the pair laws in float32 on float64 differences (the periodic wrap and
     # the state stay float64), each disk's slot sum converted to float64 once (a conversion
     # per slot cost more than it saved); the hand-written reverse mode keeps float64 throughout
     # (gradients are accuracy work)
     single = scene.dtype == "mixed" and not adjoint
-    gp, pp = (_single_geometry(g), params.astype(jnp.float32)) if single else (g, params)
-
+    if two_level:
+        main_bridges, over_bridges = (None, None) if old_bridges is None else old_bridges
+        blocks = (_slot_block(scene, params, pair_geometry(scene.boundary, at, radius,
+                                                           slots.main),
+                              velocity, main_bridges, hysteresis, single),
+                  _slot_block(scene, params, pair_geometry(scene.boundary, at, radius,
+                                                           slots.overflow, slots.owner),
+                              velocity, over_bridges, hysteresis, single, slots.owner))
+    else:
+        blocks = (_slot_block(scene, params, pair_geometry(scene.boundary, at, radius, slots),
+                              velocity, old_bridges, hysteresis, single),)
+    block = blocks[0]
+    g = block.geometry
+    energy = sum(b.energy for b in blocks)
+    energy_size = sum(b.energy_size for b in blocks)
     new_bridges, formed, ruptured, rupture_loss = None, 0, 0, zero
     ruptured_per_disk = None
     if scene.bridges is not None:
-        law = scene.bridges
-        s = gp.r - gp.contact
-        if hysteresis:
-            new_bridges = bridge_ops.update_mask(
-                old_bridges, s, g.active, law.rupture_limit(pp)
-            )
-        else:
-            new_bridges = old_bridges & g.active
-
-    j = g.partner
-    normal_velocity = None
-    if scene.damping:
-        dvx = velocity[:, 0][None, :] - gather(velocity[:, 0], j)
-        dvy = velocity[:, 1][None, :] - gather(velocity[:, 1], j)
-        if single:
-            dvx, dvy = dvx.astype(jnp.float32), dvy.astype(jnp.float32)
-        # (v_i - v_j) . e_ij as slot_coefficients computes it, so both paths agree bit for bit
-        normal_velocity = (dvx * gp.dx + dvy * gp.dy) / gp.r
-    pair = _pair_magnitudes(scene, pp, gp.r, normal_velocity, gp.contact, gp.reduced_radius,
-                            gp.radius_i, gp.radius_j, g.active, new_bridges)
-    wide = position.dtype  # energies are summed in the state's precision
-    magnitude = pair.magnitude.astype(wide)
-    energy = jnp.sum(jnp.where(g.active, pair.repulsion_energy, 0.0), dtype=wide)
-    # the sum of the terms' sizes: repulsion and (negative, in overlap) bridge energies cancel
-    # in a resting wet pile, so |energy| is no measure of the energies involved
-    energy_size = jnp.sum(jnp.where(g.active, jnp.abs(pair.repulsion_energy), 0.0), dtype=wide)
-    if scene.bridges is not None:
-        u_cap = pair.bridge_energy
-        energy = energy + jnp.sum(jnp.where(new_bridges, u_cap, 0.0), dtype=wide)
-        energy_size = energy_size + jnp.sum(jnp.where(new_bridges, jnp.abs(u_cap), 0.0),
-                                            dtype=wide)
-        formed, ruptured_per_disk, ruptured = _bridge_events(old_bridges, new_bridges)
-        each = law.rupture_energy(params)
+        new_bridges = block.bridges if not two_level else (block.bridges, blocks[1].bridges)
+        formed = sum(b.formed for b in blocks) // 2
+        ruptured = sum(b.ruptured for b in blocks) // 2
+        ruptured_per_disk = block.ruptured_per_column
+        if two_level:
+            ruptured_per_disk = ruptured_per_disk + _folded(blocks[1].ruptured_per_column,
+                                                            slots.fold)
+        each = scene.bridges.rupture_energy(params)
         if each is not None:  # one product instead of a second pass over the slots
             rupture_loss = each * ruptured.astype(position.dtype)
         else:
-            ruptured_mask = old_bridges & ~new_bridges
-            rupture_loss = 0.5 * jnp.sum(slot_sum(jnp.where(ruptured_mask, u_cap, 0.0)),
-                                         dtype=wide)
+            rupture_loss = 0.5 * sum(b.rupture_loss for b in blocks)
 
+    j = g.partner
     if adjoint:
         # the same sums with the hand-written reverse mode of pair_adjoint (no scatter)
         x, y = columns if columns is not None else (position[:, 0], position[:, 1])
@@ -277,9 +341,20 @@ def evaluate(
             scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
     else:
         # XLA materialises each per-slot coefficient (it holds a division) once for both sums
-        sums = pair_adjoint.coefficient_sums(_coefficients(pair, gp.r), gp.dx, gp.dy)
+        sums = pair_adjoint.coefficient_sums(block.coefficients, block.dx, block.dy)
+        if two_level:
+            # each overflow column continues its disk's main sum in slot order: the same
+            # additions as the dense (K, N) sum
+            over = blocks[1]
+            cont = []
+            for s, c, d in zip(sums, [c for c in over.coefficients for _ in (0, 1)],
+                               [over.dx, over.dy] * len(over.coefficients), strict=True):
+                tail = neighbors.continued_slot_sum(gather(s, slots.owner), c * d)
+                cont.append(jnp.where(slots.fold < tail.shape[0], _folded(tail, slots.fold), s))
+            sums = tuple(cont)
         if single:
             sums = tuple(a.astype(wide) for a in sums)
+    magnitude = block.pair.magnitude.astype(wide)
     # the total force is summed as x and y columns (what the fast path's corrector reads; an
     # (N, 2) stack sliced back into columns was two more passes per step)
     force_x, force_y = sums[:2]
@@ -326,6 +401,13 @@ def evaluate(
         force_columns,
         energy_size,
     )
+
+
+def _folded(per_column, fold):
+    """Each disk's entry of a per-overflow-column array (M,), zero for a disk without an overflow
+    column (``fold`` = M)."""
+    padded = jnp.concatenate([per_column, jnp.zeros((1,), per_column.dtype)])
+    return gather(padded, fold)
 
 
 def evaluate_state(scene: Scene, state: SimState, params) -> Evaluation:

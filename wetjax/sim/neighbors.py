@@ -12,6 +12,7 @@ reallocates on the host and re-runs the chunk.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -82,10 +83,23 @@ def rebuild(boundary, cutoff: float, skin: float, position, neighbors):
     return fns.update(boundary.cell_positions(position), neighbors)
 
 
+TWO_LEVEL_OVERFLOW = 64
+"""A bit of the list's error code (free in jax-md's ``PartitionErrorCode``) set when more disks
+had more than W neighbours than a :class:`TwoLevelSlots` has overflow columns (or one had more
+than 2 W): the runner then reallocates and chooses the levels again, like any overflow."""
+
+
 def overflowed(neighbors) -> jax.Array:
-    """True where the list (or its cell list) ran out of capacity; jax-md's error code is a sticky
-    uint8 bitmask, so this stays set until the list is reallocated."""
-    return neighbors.did_buffer_overflow != 0
+    """True where the list (or its cell list, or the fast path's two-level slots) ran out of
+    capacity; jax-md's error code is a sticky uint8 bitmask, so this stays set until the list is
+    reallocated."""
+    return (neighbors.error.code & (1 | 2 | TWO_LEVEL_OVERFLOW)) != 0
+
+
+def only_two_level_overflowed(neighbors) -> bool:
+    """Whether the two-level slots overflowed and the list itself did not (host)."""
+    code = np.asarray(neighbors.error.code)
+    return bool(np.all((code & 3) == 0) and np.any(code & TWO_LEVEL_OVERFLOW))
 
 
 @functools.cache
@@ -215,3 +229,127 @@ def pair_constants(radius, partner):
     rj = gather(radius, partner)
     contact = ri + rj
     return contact, ri * rj / contact
+
+
+class TwoLevelSlots(NamedTuple):
+    """The slots of a Dense list in two levels, for the forward fast path: every disk's first W
+    slots in a main block (W, N), and one more column of W slots (its slots W .. 2W - 1) for each
+    disk with more than W neighbours, in an overflow block (W, M). The list's width K is 1.25x
+    the largest occupancy, while most disks have about the mean: with W near the mean the two
+    blocks hold 0.67-0.92x the slots of the (K, N) block (benchmarks/slot_layout_probe.json).
+
+    main, overflow: :class:`Slots` of the two blocks (empty overflow columns point at disk 0, or 1
+    for disk 0's own, like empty slots); owner: (M,) the disk of each overflow column (0 where
+    unused); fold: (N,) each disk's overflow column, M for none; dense: the (K, N) slots of the
+    same list (what the stacked state carries).
+
+    A disk's force is its main block's slot sum continued over its overflow column, in slot
+    order: the same additions as the (K, N) sum (the empty slots' zeros aside), so the two layouts
+    give the same forces bit for bit."""
+
+    main: Slots
+    overflow: Slots
+    owner: jax.Array
+    fold: jax.Array
+    dense: Slots
+
+
+TWO_LEVEL_MIN_DISKS = 2000
+"""Below this many disks the fast path keeps the dense slots: the overflow block's own kernels
+cost more than its saving (N = 506: 1.05x the dense step's time with 0.88x its slots; 5060:
+0.87-0.93x; benchmarks/compare.py)."""
+
+
+def choose_levels(idx, headroom: float = 1.5,
+                  min_disks: int = TWO_LEVEL_MIN_DISKS) -> tuple[int, int] | None:
+    """(W, M) for the two-level slots of the (host) list ``idx`` ((N, K) or (B, N, K), empty
+    slots holding N): the main width W (at least K / 2, so that one overflow column holds the rest
+    of any disk) with the fewest slots W (N + M), where M is ``headroom`` times the most disks
+    over W neighbours in any replica, plus 16. None (the dense slots) where that saves less than
+    a tenth of the K N slots or there are fewer than ``min_disks`` disks."""
+    idx = np.asarray(idx)
+    idx = idx.reshape((-1, *idx.shape[-2:]))
+    n, k = idx.shape[-2:]
+    count = (idx < n).sum(-1)  # (B, N)
+    if k < 2 or n < min_disks:
+        return None
+    best = None
+    for w in range((k + 1) // 2, k):
+        if count.max() > 2 * w:
+            continue
+        m = min(n, int(math.ceil(headroom * (count > w).sum(-1).max())) + 16)
+        if best is None or w * (n + m) < best[0]:
+            best = (w * (n + m), w, m)
+    if best is None or best[0] > 0.9 * k * n:
+        return None
+    return best[1], best[2]
+
+
+def two_level(radius, mobile, idx, dense: Slots, width: int, columns: int
+              ) -> tuple[TwoLevelSlots, jax.Array]:
+    """The :class:`TwoLevelSlots` (W = ``width``, M = ``columns``) of list ``idx`` (N, K; jax-md
+    holds each row's neighbours first), and whether they overflowed (traceable; at every
+    rebuild of the fast path)."""
+    n, k = idx.shape
+    count = jnp.sum(idx < n, axis=1, dtype=jnp.int32)
+    over = count > width
+    rank = jnp.cumsum(over.astype(jnp.int32)) - 1
+    overflowed_ = (jnp.sum(over, dtype=jnp.int32) > columns) | jnp.any(count > 2 * width)
+    slot_of = jnp.where(over, rank, columns)  # columns: out of range, dropped
+    owner = jnp.zeros(columns, jnp.int32).at[slot_of].set(jnp.arange(n, dtype=jnp.int32),
+                                                          mode="drop")
+    used = jnp.arange(columns) < jnp.sum(over, dtype=jnp.int32)
+    rest = idx[:, width:2 * width]
+    if rest.shape[1] < width:
+        rest = jnp.concatenate([rest, jnp.full((n, width - rest.shape[1]), n, idx.dtype)], 1)
+    tail = jnp.where(used[:, None], rest[owner], n).T  # (W, M)
+    main = slots(radius, mobile, idx[:, :width])
+    empty = jnp.where(owner == 0, min(1, n - 1), 0)
+    valid = tail < n
+    partner = jnp.where(valid, tail, empty[None, :]).astype(jnp.uint32)
+    rj = gather(radius, partner)
+    ri = gather(radius, owner)[None, :]
+    contact = ri + rj
+    pairable = valid & (gather(mobile, owner)[None, :] | gather(mobile, partner))
+    overflow = Slots(partner, pairable, contact, ri * rj / contact)
+    fold = jnp.minimum(slot_of, columns).astype(jnp.int32)
+    return TwoLevelSlots(main, overflow, owner.astype(jnp.uint32), fold, dense), overflowed_
+
+
+def split_mask(mask, levels: TwoLevelSlots):
+    """A slot-major (K, N) bridge mask as the (main (W, N), overflow (W, M)) pair of
+    :class:`TwoLevelSlots`."""
+    width, columns = levels.overflow.partner.shape
+    k, n = mask.shape
+    rest = mask[width:2 * width]
+    if rest.shape[0] < width:
+        rest = jnp.concatenate([rest, jnp.zeros((width - rest.shape[0], n), bool)])
+    tail = gather(rest.T, levels.owner).T & levels.overflow.pairable
+    return mask[:width], tail
+
+
+def join_mask(masks, levels: TwoLevelSlots):
+    """The inverse of :func:`split_mask`: the slot-major (K, N) mask of the dense slots."""
+    main, tail = masks
+    width, n = main.shape
+    k = levels.dense.partner.shape[0]
+    padded = jnp.concatenate([tail, jnp.zeros((width, 1), bool)], 1)  # column M: none
+    rest = gather(padded.T, levels.fold).T  # (W, N)
+    full = jnp.concatenate([main, rest])
+    if full.shape[0] < k:
+        full = jnp.concatenate([full, jnp.zeros((k - full.shape[0], n), bool)])
+    return full[:k]
+
+
+def flag_two_level_overflow(nbrs, overflowed_):
+    """The list with :data:`TWO_LEVEL_OVERFLOW` set where ``overflowed_``."""
+    return dataclasses.replace(nbrs, error=nbrs.error.update(TWO_LEVEL_OVERFLOW, overflowed_))
+
+
+def continued_slot_sum(start: jax.Array, a: jax.Array) -> jax.Array:
+    """``start`` plus the rows of the slot-major ``a`` added in order: a sum over slots that
+    continues one begun elsewhere (a disk's overflow column after its main block)."""
+    out = start
+    for k in range(a.shape[0]):
+        out = out + a[k]
+    return out

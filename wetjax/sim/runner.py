@@ -330,9 +330,10 @@ def initial_states(
 
 
 def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_name, remat: bool,
-              checked: bool = False, reverse_rules: bool = True):
+              checked: bool = False, reverse_rules: bool = True, levels=None):
     advance_fn = advance.make_advance(scene, axis_name=axis_name, differentiated=remat,
-                                      checked=checked, reverse_rules=reverse_rules)
+                                      checked=checked, reverse_rules=reverse_rules,
+                                      levels=levels)
 
     def interval(state, params):
         state = advance_fn(state, params, every)
@@ -348,7 +349,7 @@ def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_nam
 
 
 def _averaged_chunk_fn(scene: Scene, record: Record, average: Average, n_records: int,
-                       every: int, n_slots: int, axis_name, checked: bool = False):
+                       every: int, n_slots: int, axis_name, checked: bool = False, levels=None):
     """A chunk of ``n_records`` record intervals of ``every`` steps that also samples
     ``average`` every ``average.sample_every`` steps into per-block sums, inside the steps'
     own loop (:func:`wetjax.sim.advance.make_unchecked_steps`' sample hook: the blocks keep
@@ -371,7 +372,7 @@ def _averaged_chunk_fn(scene: Scene, record: Record, average: Average, n_records
                     "samples": extra["samples"] + 1}
 
         advance_fn = advance.make_advance(scene, axis_name=axis_name, checked=checked,
-                                          sample=(average.sample_every, hook))
+                                          sample=(average.sample_every, hook), levels=levels)
         extra = {"acc": acc, "ring": ring, "clock": averaging.clock_of(state),
                  "samples": jnp.int32(0), "steps": jnp.int32(0)}
 
@@ -406,26 +407,28 @@ def _with_energies(scene: Scene, chunk):
 
 @functools.lru_cache(maxsize=64)
 def _compiled_averaged_chunk(scene: Scene, record: Record, average: Average, n_records: int,
-                             every: int, n_slots: int, param_axes, checked: bool = False):
+                             every: int, n_slots: int, param_axes, checked: bool = False,
+                             levels=None):
     if param_axes is None:
         return jax.jit(_with_energies(scene, _averaged_chunk_fn(
-            scene, record, average, n_records, every, n_slots, None, checked)))
+            scene, record, average, n_records, every, n_slots, None, checked, levels)))
     chunk = _with_energies(scene, _averaged_chunk_fn(scene, record, average, n_records, every,
-                                                     n_slots, BATCH_AXIS, checked))
+                                                     n_slots, BATCH_AXIS, checked, levels))
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes, 0, None, None),
                             axis_name=BATCH_AXIS))
 
 
 @functools.lru_cache(maxsize=128)
 def _compiled_chunk(scene: Scene, record: Record, n_records: int, every: int, param_axes,
-                    checked: bool = False):
+                    checked: bool = False, levels=None):
     """The jitted chunk; ``checked``: every step checked (the re-run of a chunk in which a block
-    failed its sanity check, compiled only then)."""
+    failed its sanity check, compiled only then); ``levels``: the fast path's two-level slots
+    (:func:`wetjax.sim.neighbors.choose_levels`)."""
     if param_axes is None:
         return jax.jit(_with_energies(scene, _chunk_fn(scene, record, n_records, every, None,
-                                                       False, checked)))
+                                                       False, checked, levels=levels)))
     chunk = _with_energies(scene, _chunk_fn(scene, record, n_records, every, BATCH_AXIS, False,
-                                            checked))
+                                            checked, levels=levels))
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
 
 
@@ -644,6 +647,24 @@ def _relative_speed_bound(state: SimState) -> float:
     return float(np.max(_host(_SPREAD[state.batched](state))))
 
 
+TWO_LEVEL_SLOTS = True
+"""Whether ``run``'s fast path may carry the slots in two levels (set False to time or compare
+against the dense slots: benchmarks/compare.py)."""
+
+LEVELS_HEADROOM = 1.5
+"""Overflow columns of the two-level slots per disk over the main width at the start of a run
+(plus 16): a flowing run's occupancies fluctuate, and an overflow costs a re-run and a
+recompilation."""
+
+
+def _levels(state: SimState, headroom: float):
+    """The two-level slots (W, M) the fast path uses for this state's list, or None (the dense
+    slots)."""
+    if not TWO_LEVEL_SLOTS:
+        return None
+    return neighbors.choose_levels(_host(state.neighbors.idx), headroom)
+
+
 def run(
     scene: Scene,
     state: SimState,
@@ -703,6 +724,8 @@ def run(
         chunk = max(unit, (chunk_steps // unit) * unit)
     records: list[dict] = []
     extra = 0
+    headroom = LEVELS_HEADROOM
+    levels = _levels(state, headroom)
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
@@ -711,18 +734,18 @@ def run(
         n = min(chunk, steps - done)
         n_rec, k = (1, n) if every is None else (n // every, every)
         if averager is None:
-            def attempt(checked, n_rec=n_rec, k=k, state=state):
+            def attempt(checked, n_rec=n_rec, k=k, state=state, levels=levels):
                 new, recs, energies = _compiled_chunk(scene, record, n_rec, k, axes,
-                                                      checked)(state, cparams)
+                                                      checked, levels)(state, cparams)
                 return new, recs, None, None, energies
         else:
             taken, first_block = averager.chunk_arguments(int(np.max(_host(state.step))))
             n_slots = averaging.slots_in_chunk(averager.average, n // averager.average.sample_every)
 
             def attempt(checked, n_rec=n_rec, k=k, n_slots=n_slots, taken=taken,
-                        first_block=first_block, state=state):
+                        first_block=first_block, state=state, levels=levels):
                 fn = _compiled_averaged_chunk(scene, record, averager.average, n_rec, k, n_slots,
-                                              axes, checked)
+                                              axes, checked, levels)
                 return fn(state, cparams, averager.ring, taken, first_block)
 
         new, recs, sums, ring, energies = attempt(False)
@@ -734,14 +757,22 @@ def run(
             overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if overflow:
             mesh = sharding.mesh_of(state)
-            # headroom: a quarter more slots than the list had, so that a densifying or
-            # flowing run reallocates (and recompiles) rarely
-            grow = max(2 * extra + 2, state.neighbors.idx.shape[-1] // 4)
+            if neighbors.only_two_level_overflowed(new.neighbors):
+                # the list had room, its overflow block did not: the same capacity, twice the
+                # headroom for the disks beyond the main width
+                headroom *= 2.0
+                grow = extra
+                note = "more overflow columns for the two-level slots"
+            else:
+                # headroom: a quarter more slots than the list had, so that a densifying or
+                # flowing run reallocates (and recompiles) rarely
+                grow = max(2 * extra + 2, state.neighbors.idx.shape[-1] // 4)
+                note = "neighbour list grown to {} slots per disk"
             if mesh is not None and not state.derivatives.is_fully_addressable:
                 state = sharding.tree_to_host(state)  # split over processes: whole batch here
             state, extra = reallocate(scene, state, grow)
-            bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
-                     "recompiling")
+            levels = _levels(state, headroom)
+            bar.note(note.format(state.neighbors.idx.shape[-1]) + ": recompiling")
             if mesh is not None:  # keep a split batch split
                 state = sharding.shard_batch(state, mesh)
             continue  # re-run this chunk with the larger list: no step is lost
