@@ -120,7 +120,7 @@ def timed_chunks(advance, chunks: int):
 
 def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas: int,
                 skin: float | None, cores: str | None = None, sequential: bool = False,
-                averaged: bool = False) -> dict:
+                averaged: bool = False, dense_slots: bool = False) -> dict:
     import jax
     import numpy as np
 
@@ -128,6 +128,9 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
 
     wj.enable_float64()  # as the benchmarks always ran (float32 scenes run in float32 anyway)
     import wetjax.sim.runner  # noqa: F401  -- load the engine (jax-md) before any timing
+
+    if dense_slots:  # the fast path without its two-level slots (the A/B of the layout)
+        wetjax.sim.runner.TWO_LEVEL_SLOTS = False
 
     if cores:
         wj.cores.use_cores(int(c) for c in cores.split(","))
@@ -328,6 +331,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cores", help="confine the case to these cores (comma-separated)")
     ap.add_argument("--averaged", type=int, default=0,
                     help="1: also average profiles and a histogram in the loop (issue 17)")
+    ap.add_argument("--dense-slots", type=int, default=0,
+                    help="1: keep the dense (K, N) slots (no two-level slots in the fast path)")
     ap.add_argument("--sequential", type=int, default=0,
                     help="run the replicas one after another instead of vmapped")
     ap.add_argument("--sizes", default="506")
@@ -340,7 +345,8 @@ def main(argv=None) -> int:
     if args.case == "wetjax":
         print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
                                      args.chunks, args.replicas, args.skin, args.cores,
-                                     bool(args.sequential), bool(args.averaged))))
+                                     bool(args.sequential), bool(args.averaged),
+                                     bool(args.dense_slots))))
         return 0
     if args.case == "jaxmd":
         print(json.dumps(case_jaxmd(args.n, args.dtype, args.steps, args.chunks)))
@@ -381,6 +387,11 @@ def main(argv=None) -> int:
             ("wetjax_wet", ["--n", str(n), "--steps", str(steps), "--wet", "1", *one], None),
             ("wetjax_wet_mixed", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",
                                   "mixed", *one], None),
+            # the same two without the fast path's two-level slots (they start at 2000 disks)
+            ("wetjax_dry_dense_slots", ["--n", str(n), "--steps", str(steps), "--dense-slots",
+                                        "1", *one], None),
+            ("wetjax_wet_dense_slots", ["--n", str(n), "--steps", str(steps), "--wet", "1",
+                                        "--dense-slots", "1", *one], None),
             ("wetjax_wet_averaged", ["--n", str(n), "--steps", str(steps // 20 * 20), "--wet",
                                      "1", "--averaged", "1", *one], None),
             ("wetjax_wet_f32", ["--n", str(n), "--steps", str(steps), "--wet", "1", "--dtype",

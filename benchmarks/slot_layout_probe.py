@@ -66,40 +66,6 @@ def half_list(idx, n):
     return partner, mask, inverse
 
 
-def two_level(idx, n, width):
-    """(partner (W, N + M), pairable (W, N + M), overflow owners (M,), fold (N,)) of a Dense list
-    ``idx`` (N, K; neighbours first, empty slots hold n) in two levels: every disk's first W
-    slots in a main block, and one more column of W slots for each of the M disks with more
-    than W neighbours; ``fold[i]`` is disk i's overflow column (M: none, a zero appended)."""
-    import numpy as np
-
-    count = (idx < n).sum(1)
-    over = np.flatnonzero(count > width)
-    m = len(over)
-    k = idx.shape[1]
-    tail = np.full((m, width), n, idx.dtype)
-    tail[:, : min(width, k - width)] = idx[over, width: 2 * width]
-    cols = np.concatenate([idx[:, :width], tail]).T  # (W, N + M)
-    owner = np.concatenate([np.arange(n), over])
-    valid = cols < n
-    empty = np.where(owner == 0, 1, 0)
-    partner = np.where(valid, cols, empty[None, :]).astype(np.uint32)
-    fold = np.full(n, m, np.int32)
-    fold[over] = np.arange(m)
-    return partner, valid, over.astype(np.uint32), fold
-
-
-def best_width(idx, n) -> tuple[int, int]:
-    """The main width W (K/2 <= W <= K) with the fewest slots W (N + M), and that M."""
-    import numpy as np
-
-    count = (idx < n).sum(1)
-    k = idx.shape[1]
-    options = [(w * (n + int((count > w).sum())), w) for w in range((k + 1) // 2, k + 1)]
-    w = min(options)[1]
-    return w, int((count > w).sum())
-
-
 def measure(n: int, args) -> dict:
     """One system's kernels and step, alternating (see the module docstring)."""
     import compare
@@ -153,37 +119,12 @@ def measure(n: int, args) -> dict:
             sums.append(neighbors.slot_sum(part) - neighbors.slot_sum(back))
         return tuple(sums)
 
-    width, m_over = best_width(idx, n)
-    tl_partner, tl_valid, tl_owner, tl_fold = (jnp.asarray(a) for a in two_level(idx, n, width))
-    owner_all = jnp.concatenate([jnp.arange(n, dtype=jnp.uint32), tl_owner])
-    tl_contact = st.radius[owner_all][None, :] + st.radius[tl_partner]
-    tl_reduced = st.radius[owner_all][None, :] * st.radius[tl_partner] / tl_contact
-
-    def two(x, y, partner, valid, contact, reduced, owner, fold):
-        xe = jnp.concatenate([x, neighbors.gather(x, owner)])
-        ye = jnp.concatenate([y, neighbors.gather(y, owner)])
-        dx, dy = scene.boundary.displacement_xy(xe[None, :] - neighbors.gather(x, partner),
-                                                ye[None, :] - neighbors.gather(y, partner))
-        r = neighbors.slot_distance(dx, dy)
-        f, _ = scene.repulsion.pair(r, contact, reduced, params)
-        c = jnp.where(valid, f, 0.0) / r
-        zero = jnp.zeros((1,), x.dtype)
-        out = []
-        for part in (c * dx, c * dy):
-            s = neighbors.slot_sum(part)
-            out.append(s[:n] + neighbors.gather(jnp.concatenate([s[n:], zero]), fold))
-        return tuple(out)
-
-    two_data = (tl_partner, tl_valid, tl_contact, tl_reduced, tl_owner, tl_fold)
     kernels = {"dense": (looped(dense), (slots,)), "mean_width": (looped(dense), (trimmed,)),
-               "half_gather": (looped(half), (half_slots, inverse)),
-               "two_level": (looped(two), two_data)}
+               "half_gather": (looped(half), (half_slots, inverse))}
     # the half list's forces equal the dense list's (one evaluation)
     f_dense = np.asarray(dense(x0, y0, slots)[0])
     f_half = np.asarray(half(x0, y0, half_slots, inverse)[0])
     agree = float(np.max(np.abs(f_half - f_dense)) / np.max(np.abs(f_dense)))
-    f_two = np.asarray(two(x0, y0, *two_data)[0])
-    agree_two = float(np.max(np.abs(f_two - f_dense)) / np.max(np.abs(f_dense)))
     for fn, data in kernels.values():
         jax.block_until_ready(fn(x0, y0, *data))
     times = {k: [] for k in kernels}
@@ -200,12 +141,11 @@ def measure(n: int, args) -> dict:
     entry = {"N": n, "K": int(idx.shape[1]), "K_mean_width": k_mean,
              "occupancy_mean": float(occupancy.mean()), "occupancy_max": int(occupancy.max()),
              "K_half_owned": int(partner.shape[0]), "K_half_reaction": int(inverse.shape[0]),
-             "half_force_relative_error": agree, "two_level_width": width,
-             "two_level_overflow_columns": m_over, "two_level_force_relative_error": agree_two,
+             "half_force_relative_error": agree,
              "step_ns_per_disk": float(np.median(step_times))}
     for name, tm in times.items():
         entry[f"{name}_ns_per_disk"] = float(np.median(tm))
-    for name in ("mean_width", "half_gather", "two_level"):
+    for name in ("mean_width", "half_gather"):
         lo, hi = bootstrap_ci(times["dense"], times[name])
         entry[f"{name}_over_dense"] = {
             "median": float(np.median(times[name]) / np.median(times["dense"])), "ci95": [lo, hi]}

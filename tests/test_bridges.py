@@ -136,8 +136,8 @@ def test_bridge_set_matches_dense_reference_through_rebuilds():
 @pytest.mark.parametrize("x64", [True, False])
 def test_bridge_event_counts_match_the_masks(x64):
     """Formed, ruptured (per slot: the caller halves them) and per-column rupture counts of one
-    evaluation equal a direct count of the two masks, with the packed int64 reduction (x64 on, wetjax's default) and with the int32
-    fallback (a user who turned x64 off)."""
+    evaluation equal a direct count of the two masks, with the packed int64 reduction (x64 on,
+    wetjax's default) and with the int32 fallback (a user who turned x64 off)."""
     rng = np.random.default_rng(3)
     old = rng.random((9, 40)) < 0.3
     new = rng.random((9, 40)) < 0.3
