@@ -1175,7 +1175,7 @@ def part_statics(args, s) -> dict:
     return _finish("statics", out, t0, _plot_statics)
 
 
-RESUMABLE = ("statics", "jump_dt")
+RESUMABLE = ("statics", "jump_dt", "viscosity")
 
 
 def _resumable(part: str, args, width: float) -> dict | None:
@@ -1387,13 +1387,24 @@ def part_viscosity(args, s) -> dict:
     collapsed over several total area fractions and amplitudes (multiples of each phi's F_s at
     this L, from the phase diagram's F_s L), against rho_c - rho with rho_c = 0.84; the thesis
     draws eta ~ (rho_c - rho)^-1 as a guide line. Each phi is one batched run of its amplitudes;
-    the file is written after each phi (a stopped run keeps what it measured)."""
+    the file is written after each phi (a stopped run keeps what it measured; ``--resume`` keeps
+    the stored phi values and runs the settings' others)."""
     L = s["viscosity_L"]
+    earlier = _resumable("viscosity", args, L) if args.resume else None
     out = {"setting": args.setting, "command": _command(args, "viscosity"), "L": L, "dt": s["dt"],
            "rho_c": 0.84, "fs_multiples": s["viscosity_multiples"],
            "duration": s["viscosity_duration"], "window": s["viscosity_window"], "runs": []}
+    if earlier is not None:
+        if (earlier["fs_multiples"] != out["fs_multiples"]
+                or earlier["duration"] != out["duration"]):
+            raise OutputExistsError("the stored viscosity runs used other amplitudes or "
+                                    "durations: --force to start again")
+        out["runs"] = earlier["runs"]
     t0 = time.time()
     for phi in s["viscosity_fractions"]:
+        # (runs stored before target_phi was kept: the prepared phi is within 0.005 of it)
+        if any(abs(r.get("target_phi", r["phi"]) - phi) < 5e-3 for r in out["runs"]):
+            continue  # kept from the run this one resumes
         prepared = _prepare(s, [0], width=L, phi=phi)[0]
         fs = _fs_guess(phi) / L
         amps = fs * np.asarray(s["viscosity_multiples"], float)
@@ -1405,6 +1416,7 @@ def part_viscosity(args, s) -> dict:
         keep = {k: run[k] for k in ("phi", "N", "amplitude", "fluid", "wall_s", "window",
                                     "by_window", "checks", "delta_vy", "delta_vy_error")}
         keep["F_s_estimate"] = fs
+        keep["target_phi"] = phi
         out["runs"].append(keep)
         out["collapse"] = _viscosity_collapse(out)
         _write("viscosity", out)
@@ -1437,7 +1449,16 @@ def _viscosity_collapse(out: dict) -> dict | None:
     resid = np.log(pts[sel, 1]) - a @ coef
     cov = np.linalg.inv(a.T @ a) * np.sum(resid**2) / max(sel.sum() - 3, 1)
     one = np.log(pts[sel, 1]) - np.log(fit.prefactor) - fit.exponent * a[:, 1]
+    # neighbouring bins of one run are correlated, so the pooled fit's error (points taken as
+    # independent) is too small: the spread of the runs' own exponents is the honest one
+    each = []
+    for k in sorted({int(v) for v in pts[sel, 3]}):
+        mine = sel & (pts[:, 3] == k)
+        if mine.sum() >= 3:
+            each.append(box.power_law(out["rho_c"] - pts[mine, 0], pts[mine, 1]).exponent)
+    spread = (float(np.std(each, ddof=1) / np.sqrt(len(each))) if len(each) > 1 else None)
     return {"fit_vs_rho_c_minus_rho": fit._asdict(), "points": int(sel.sum()),
+            "exponent_by_run": each, "exponent_error_from_runs": spread,
             "runs": len({int(v) for v in pts[sel, 3]}),
             "with_temperature": {"exponent_rho": float(coef[1]),
                                  "exponent_rho_error": float(np.sqrt(cov[1, 1])),
@@ -1445,6 +1466,16 @@ def _viscosity_collapse(out: dict) -> dict | None:
                                  "exponent_temperature_error": float(np.sqrt(cov[2, 2])),
                                  "log_scatter": float(np.std(resid))},
             "log_scatter_rho_only": float(np.std(one))}
+
+
+def _steadiness(visc: dict) -> float:
+    """The largest relative change of Delta v_y between the last two windows of any run."""
+    worst = 0.0
+    for run in visc["runs"]:
+        dv = np.asarray(run["by_window"]["delta_vy"])
+        if dv.shape[-1] > 1:
+            worst = max(worst, float(np.max(np.abs(dv[:, -1] - dv[:, -2]) / np.abs(dv[:, -1]))))
+    return worst
 
 
 def _plot_viscosity(out) -> plt.Figure:
@@ -1460,8 +1491,9 @@ def _plot_viscosity(out) -> plt.Figure:
             f = c["fit_vs_rho_c_minus_rho"]
             below = out["rho_c"] - pts[pts[:, 0] < out["rho_c"], 0]
             xs = np.geomspace(below.min(), below.max())
+            err = max(f["exponent_error"], c.get("exponent_error_from_runs") or 0.0)
             axes[0].plot(xs, f["prefactor"] * xs ** f["exponent"], "r-",
-                         label=f"fit: exponent {f['exponent']:.2f} +- {f['exponent_error']:.2f}")
+                         label=f"pooled fit: exponent {f['exponent']:.2f} +- {err:.2f}")
             axes[0].plot(xs, f["prefactor"] * xs[len(xs) // 2] ** (f["exponent"] + 1) / xs,
                          "k--", label="thesis guide: exponent -1")
             axes[0].legend(fontsize=8)
@@ -1926,6 +1958,13 @@ def summary(args) -> dict:
             "error": prof["stretched_bridge_fraction_error"]}
     if prof:
         out["stretched_bridge_fraction"]["beyond_tolerance"] = _stretched_beyond(prof)
+    visc = parts["viscosity"] or {}
+    if visc.get("runs"):
+        visc["collapse"] = _viscosity_collapse(visc)  # the current fit on the stored points
+        out["viscosity_collapse"] = {**(visc["collapse"] or {}), "L": visc["L"],
+                                     "phi": [r["phi"] for r in visc["runs"]],
+                                     "fs_multiples": visc["fs_multiples"],
+                                     "steadiness": _steadiness(visc)}
     if parts["phase"]:
         out["phase_diagram"] = parts["phase"]["rows"]
     rows = readme_rows(out, parts)
@@ -2309,6 +2348,28 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + " | fluid > solid as claimed; the magnitudes depend on the contact "
                     "tolerance (0 in ours)"
                     f" | {cmd('profiles')} |")
+    vc = out.get("viscosity_collapse")
+    if vc and vc.get("fit_vs_rho_c_minus_rho"):
+        f, wt = vc["fit_vs_rho_c_minus_rho"], vc["with_temperature"]
+        # the pooled fit's own error takes correlated neighbouring bins as independent: the
+        # runs' spread is the larger, honest one
+        err = max(f["exponent_error"], vc.get("exponent_error_from_runs") or 0.0)
+        rows.append(
+            f"| 5b. viscosity collapse at L = {vc['L']:g} (Fig. 4.20) | eta ~ (rho_c - rho)^-1 "
+            "(a guide line), the local density dominating over T_G | pooled over "
+            f"{vc['runs']} runs (phi = {', '.join(f'{p:.2f}' for p in vc['phi'])}; F0 = "
+            f"{', '.join(f'{m:g}' for m in vc['fs_multiples'])} x F_s): exponent "
+            f"{f['exponent']:.2f} +- {err:.2f} over {vc['points']} bins (runs alone: "
+            + ", ".join(f"{e:.2f}" for e in vc["exponent_by_run"])
+            + f"; mean {np.mean(vc['exponent_by_run']):.2f} +- "
+            f"{vc['exponent_error_from_runs'] or 0.0:.2f}: within one run the slope is "
+            "shallower, the runs' offsets steepen the pooled one"
+            + f"); with T_G as a second variable eta ~ (rho_c - rho)^({wt['exponent_rho']:.2f}"
+            f" +- {wt['exponent_rho_error']:.2f}) T_G^({wt['exponent_temperature']:.2f} +- "
+            f"{wt['exponent_temperature_error']:.2f}), log scatter {wt['log_scatter']:.2f} "
+            f"against {vc['log_scatter_rho_only']:.2f} with the density alone; Delta v_y "
+            f"changed by <= {vc['steadiness']:.0%} between the last two windows | "
+            + _verdict(f["exponent"], err, -1.0) + f" | {cmd('viscosity')} |")
     ph = parts.get("phase")
     if ph:
         bits = []
