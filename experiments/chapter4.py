@@ -112,11 +112,11 @@ SETTINGS = {
         "statics_growth": 1.1, "vibration_dts": [5e-4, 2.5e-4, 1e-4], "vibration_time": 50.0,
         "profiles_L": 40.0, "profiles_amplitudes": [1e-3, 6.6e-3], "profiles_duration": 600.0,
         "profiles_window": 150.0,
-        "viscosity_L": 40.0, "viscosity_fractions": [0.62, 0.70, 0.78],
+        "viscosity_L": 40.0, "viscosity_fractions": [0.62, 0.66, 0.70, 0.74, 0.78],
         "viscosity_multiples": [2.0, 3.0], "viscosity_duration": 600.0, "viscosity_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3],
-                               [30.0, 2000.0, 1.3]],
+                               [30.0, 2000.0, 1.3], [30.0, 1000.0, 1.3, 1]],
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9, "rupture_check_dwell": 450.0, "rupture_check_start": 1.5,
         "rupture_thesis_dwell": 1000.0,
@@ -1632,9 +1632,9 @@ def _down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, plate
 
 def part_sizes(args, s) -> dict:
     """F_s L at each L by one protocol (a geometric down ramp, one seed), then some L again
-    with longer dwells (``sizes_dwell_checks``: [L, dwell, start over the thesis's F_s]): does
-    F_s L depend on the dwell? A run continues the part's JSON where the protocol is the same
-    (sizes and checks it measured are kept, not redone)."""
+    with longer dwells (``sizes_dwell_checks``: [L, dwell, start over the thesis's F_s[, seed]]):
+    does F_s L depend on the dwell, or on the seed? A run continues the part's JSON where the
+    protocol is the same (sizes and checks it measured are kept, not redone)."""
     out = {"setting": args.setting, "command": _command(args, "sizes"), "phi": s["phi"],
            "dt": s["dt"], "factor": s["sizes_factor"], "dwell": s["sizes_dwell"], "sizes": []}
     path = os.path.join(FIGURES, "isochoric_sizes.json")
@@ -1653,24 +1653,26 @@ def part_sizes(args, s) -> dict:
         out["sizes"].sort(key=lambda e: e["L"])
         _write("sizes", out)
     out.setdefault("dwell_checks", [])
-    for L, dwell, above in s.get("sizes_dwell_checks", []):
-        if any(c["L"] == L and c["dwell"] == dwell for c in out["dwell_checks"]):
-            _log(f"size L = {L}, dwell {dwell:g}: kept from {path}")
+    for L, dwell, above, *seed in s.get("sizes_dwell_checks", []):
+        seed = int(seed[0]) if seed else 0
+        if any(c["L"] == L and c["dwell"] == dwell and c.get("seed", 0) == seed
+               for c in out["dwell_checks"]):
+            _log(f"size L = {L}, dwell {dwell:g}, seed {seed}: kept from {path}")
             continue
-        out["dwell_checks"].append(_size_entry(args, s, L, dwell, above))
+        out["dwell_checks"].append(_size_entry(args, s, L, dwell, above, seed))
         _write("sizes", out)
     return _finish("sizes", out, t0, _plot_sizes)
 
 
-def _size_entry(args, s, L: float, dwell: float, above: float) -> dict:
-    """One down ramp at box size L from ``above`` x the thesis's F_s = 0.148 / L."""
+def _size_entry(args, s, L: float, dwell: float, above: float, seed: int = 0) -> dict:
+    """One down ramp at box size L from ``above`` x the thesis's F_s = 0.148 / L (one seed)."""
     t1 = time.time()
-    prepared = _prepare(s, [0], width=L)
+    prepared = _prepare(s, [seed], width=L)
     res, flips = _down_ramp(args, s, prepared, above * THESIS["FsL_070"] / L,
                             s["sizes_factor"], dwell)
     b = flips[0]
     entry = {"L": L, "N": prepared[0].n, "phi": prepared[0].area_fraction, "dwell": dwell,
-             "start_over_thesis": above, "values": res.values, "fluid": res.fluid,
+             "seed": seed, "start_over_thesis": above, "values": res.values, "fluid": res.fluid,
              "started_fluid": bool(np.all(np.asarray(res.fluid)[0])),
              "wall_s": time.time() - t1}
     if b is not None:
@@ -1688,7 +1690,8 @@ def _plot_sizes(out) -> plt.Figure:
     for k, c in enumerate(out.get("dwell_checks", [])):
         if "FsL" in c:
             ax.errorbar([c["L"]], [c["FsL"]], [c["FsL_error"]], fmt="s", color=f"C{k + 1}",
-                        label=f"L = {c['L']:g}, dwell {c['dwell']:g}")
+                        label=f"L = {c['L']:g}, dwell {c['dwell']:g}"
+                              + (f", seed {c['seed']}" if c.get("seed") else ""))
     ax.axhline(THESIS["FsL_070"], color="k", ls=":", label="thesis 0.148")
     ax.set(xlabel="L", ylabel="F_s L", title="Table 4.3 / Fig. 4.28")
     ax.legend()
@@ -1936,8 +1939,8 @@ def summary(args) -> dict:
                        "protocol": f"hysteresis loop, steps {loop['down_step']:g}, dwell "
                                    f"{loop['dwell']:g}"})
     out["FsL_by_L"] = fsl
-    out["FsL_dwell_checks"] = [{"L": c["L"], "dwell": c["dwell"], "FsL": c["FsL"],
-                                "error": c["FsL_error"]}
+    out["FsL_dwell_checks"] = [{"L": c["L"], "dwell": c["dwell"], "seed": c.get("seed", 0),
+                                "FsL": c["FsL"], "error": c["FsL_error"]}
                                for c in sizes.get("dwell_checks", []) if "FsL" in c]
     out["energy_balance"] = ens.get("energy_balance")
     long = parts.get("energy") or {}
@@ -2422,11 +2425,14 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
         rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
                     + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])} ({r['protocol']})"
                                 for r in fsl)
-                    + "".join(f"; again at L = {c['L']:g} with dwell {c['dwell']:g}: "
-                              f"{_pm(c['FsL'], c['error'])}"
+                    + "".join(f"; again at L = {c['L']:g} with dwell {c['dwell']:g}"
+                              + (f" (seed {c['seed']})" if c.get("seed") else "")
+                              + f": {_pm(c['FsL'], c['error'])}"
                               for c in out.get("FsL_dwell_checks", []))
                     + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
-                    + "".join(f"; dwell {c['dwell']:g} at L = {c['L']:g}: "
+                    + "".join(f"; dwell {c['dwell']:g}"
+                              + (f" (seed {c['seed']})" if c.get("seed") else "")
+                              + f" at L = {c['L']:g}: "
                               f"{_verdict(c['FsL'], c['error'], 0.148)}"
                               for c in out.get("FsL_dwell_checks", []))
                     + f" | {cmd('sizes')} |")

@@ -358,8 +358,17 @@ def block_is_sane(start: SimState, end: SimState, axis_name: str | None = None) 
 
 
 def _block_length(steps: int) -> int:
-    """The longest block of at most BLOCK_STEPS steps that divides ``steps``."""
+    """The longest block of at most BLOCK_STEPS steps that divides ``steps`` (the
+    differentiated path's scans need one static length)."""
     return max(b for b in range(1, min(steps, BLOCK_STEPS) + 1) if steps % b == 0)
+
+
+def _block_lengths(steps: int) -> jax.Array:
+    """Blocks of BLOCK_STEPS steps and one shorter remainder, as the traced lengths the fast
+    path's while loops take: a step count such as 395 = 5 x 79 no longer runs as 79 blocks of 5
+    (the per-block check and select then cost 1.3x the step at 5060 disks)."""
+    full, rest = divmod(steps, BLOCK_STEPS)
+    return jnp.asarray([BLOCK_STEPS] * full + ([rest] if rest else []), jnp.int32)
 
 
 def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
@@ -414,9 +423,7 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
                                              in_loop_layout=True)
 
         def sampled_advance(state, params, steps, extra):
-            block = _block_length(steps)
-
-            def one_block(carry, _):
+            def one_block(carry, block):
                 s, e = carry
                 trial, e_trial = sampled_steps(s, params, block, e)
                 good = block_is_sane(s, trial, axis_name)
@@ -424,8 +431,8 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
                 e = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), e_trial, e)
                 return (_keep_if(good, trial, s), e), None
 
-            state, extra = jax.lax.scan(one_block, (enter_loop(state, levels), extra), None,
-                                        length=steps // block)[0]
+            state, extra = jax.lax.scan(one_block, (enter_loop(state, levels), extra),
+                                        _block_lengths(steps))[0]
             return leave_loop(state), extra
 
         return sampled_advance
@@ -445,17 +452,21 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
         fast = make_unchecked_steps(scene, axis_name, levels=levels, in_loop_layout=True)
 
     def select_advance(state, params, steps):
-        block = _block_length(steps)
+        if differentiated:
+            block = _block_length(steps)
 
-        def one_block(s, _):
-            trial = trial_steps(s, params, block) if differentiated else fast(s, params, block)
+            def one_block(s, _):
+                trial = trial_steps(s, params, block)
+                return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
+
+            return jax.lax.scan(one_block, state, None, length=steps // block)[0]
+
+        def one_fast_block(s, block):
+            trial = fast(s, params, block)
             return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
 
-        if differentiated:
-            return jax.lax.scan(one_block, state, None, length=steps // block)[0]
         # the fast path converts to its loop layout once for all blocks
-        state = jax.lax.scan(one_block, enter_loop(state, levels), None,
-                             length=steps // block)[0]
+        state = jax.lax.scan(one_fast_block, enter_loop(state, levels), _block_lengths(steps))[0]
         return leave_loop(state)
 
     return select_advance

@@ -285,6 +285,17 @@ def choose_levels(idx, headroom: float = 1.5,
     return best[1], best[2]
 
 
+def levels_fit(idx, width: int, columns: int, spare: float = 0.2) -> bool:
+    """Whether the host list ``idx`` fits two-level slots (``width``, ``columns``) with a fraction
+    ``spare`` of the columns unused."""
+    idx = np.asarray(idx)
+    idx = idx.reshape((-1, *idx.shape[-2:]))
+    n = idx.shape[-2]
+    count = (idx < n).sum(-1)
+    return bool(count.max() <= 2 * width
+                and (count > width).sum(-1).max() <= (1.0 - spare) * columns)
+
+
 def two_level(radius, mobile, idx, dense: Slots, width: int, columns: int
               ) -> tuple[TwoLevelSlots, jax.Array]:
     """The :class:`TwoLevelSlots` (W = ``width``, M = ``columns``) of list ``idx`` (N, K; jax-md

@@ -657,12 +657,25 @@ LEVELS_HEADROOM = 1.5
 recompilation."""
 
 
+_LEVELS_USED: dict = {}
+
+
 def _levels(state: SimState, headroom: float):
     """The two-level slots (W, M) the fast path uses for this state's list, or None (the dense
-    slots)."""
+    slots). The levels last used for lists of this shape are kept while they still fit with a
+    fifth of their columns to spare: (W, M) is part of the compiled chunk's key, and a run
+    continued chunk by chunk (a benchmark, a ramp's plateaus) would otherwise recompile
+    whenever the occupancies moved a little (seconds each)."""
     if not TWO_LEVEL_SLOTS:
         return None
-    return neighbors.choose_levels(_host(state.neighbors.idx), headroom)
+    idx = _host(state.neighbors.idx)
+    key = idx.shape[-2:]
+    kept = _LEVELS_USED.get(key)
+    if kept is not None and headroom == LEVELS_HEADROOM and neighbors.levels_fit(idx, *kept):
+        return kept
+    levels = neighbors.choose_levels(idx, headroom)
+    _LEVELS_USED[key] = levels
+    return levels
 
 
 def run(
