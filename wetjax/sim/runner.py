@@ -660,13 +660,15 @@ recompilation."""
 _LEVELS_USED: dict = {}
 
 
-def _levels(state: SimState, headroom: float):
+def _levels(scene: Scene, state: SimState, headroom: float):
     """The two-level slots (W, M) the fast path uses for this state's list, or None (the dense
-    slots). The levels last used for lists of this shape are kept while they still fit with a
+    slots). Float64 scenes only: with float32 pair arithmetic (``float32``, ``mixed``) the slots
+    are cheap and the overflow block's own kernels ate the saving (5060 disks, alternating in
+    one process: float32 dry 1.08x, wet 0.99x; mixed 1.23x, 1.08x of the dense slots' time). The levels last used for lists of this shape are kept while they still fit with a
     fifth of their columns to spare: (W, M) is part of the compiled chunk's key, and a run
     continued chunk by chunk (a benchmark, a ramp's plateaus) would otherwise recompile
     whenever the occupancies moved a little (seconds each)."""
-    if not TWO_LEVEL_SLOTS:
+    if not TWO_LEVEL_SLOTS or scene.dtype != "float64":
         return None
     idx = _host(state.neighbors.idx)
     key = idx.shape[-2:]
@@ -738,7 +740,7 @@ def run(
     records: list[dict] = []
     extra = 0
     headroom = LEVELS_HEADROOM
-    levels = _levels(state, headroom)
+    levels = _levels(scene, state, headroom)
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
@@ -784,7 +786,7 @@ def run(
             if mesh is not None and not state.derivatives.is_fully_addressable:
                 state = sharding.tree_to_host(state)  # split over processes: whole batch here
             state, extra = reallocate(scene, state, grow)
-            levels = _levels(state, headroom)
+            levels = _levels(scene, state, headroom)
             bar.note(note.format(state.neighbors.idx.shape[-1]) + ": recompiling")
             if mesh is not None:  # keep a split batch split
                 state = sharding.shard_batch(state, mesh)
