@@ -664,8 +664,9 @@ def _levels(scene: Scene, state: SimState, headroom: float):
     """The two-level slots (W, M) the fast path uses for this state's list, or None (the dense
     slots). Float64 scenes only: with float32 pair arithmetic (``float32``, ``mixed``) the slots
     are cheap and the overflow block's own kernels ate the saving (5060 disks, alternating in
-    one process: float32 dry 1.08x, wet 0.99x; mixed 1.23x, 1.08x of the dense slots' time). The levels last used for lists of this shape are kept while they still fit with a
-    fifth of their columns to spare: (W, M) is part of the compiled chunk's key, and a run
+    one process: float32 dry 1.08x, wet 0.99x; mixed 1.23x, 1.08x of the dense slots' time).
+    The levels last used for lists of this shape are kept while they still fit with a fifth of
+    their columns to spare: (W, M) is part of the compiled chunk's key, and a run
     continued chunk by chunk (a benchmark, a ramp's plateaus) would otherwise recompile
     whenever the occupancies moved a little (seconds each)."""
     if not TWO_LEVEL_SLOTS or scene.dtype != "float64":
