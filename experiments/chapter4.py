@@ -1418,6 +1418,7 @@ def part_viscosity(args, s) -> dict:
         keep["F_s_estimate"] = fs
         keep["target_phi"] = phi
         out["runs"].append(keep)
+        out["runs"].sort(key=lambda r: r["phi"])
         out["collapse"] = _viscosity_collapse(out)
         _write("viscosity", out)
     return _finish("viscosity", out, t0, _plot_viscosity)
@@ -1963,6 +1964,7 @@ def summary(args) -> dict:
         out["stretched_bridge_fraction"]["beyond_tolerance"] = _stretched_beyond(prof)
     visc = parts["viscosity"] or {}
     if visc.get("runs"):
+        visc["runs"].sort(key=lambda r: r["phi"])  # a resumed run appended its phi values
         visc["collapse"] = _viscosity_collapse(visc)  # the current fit on the stored points
         out["viscosity_collapse"] = {**(visc["collapse"] or {}), "L": visc["L"],
                                      "phi": [r["phi"] for r in visc["runs"]],

@@ -1,0 +1,95 @@
+"""The fast path's two-level slots against the dense (K, N) slots, chunks alternating in one
+process on one core (this VM drifts by tens of percent between processes): compare.py's system
+(phi = 0.70, nonlinear spring, dt = 1e-4, T = 1), float64, dry and wet (minimal bridges), at each
+N. Both layouts give the same states bit for bit (tests/test_two_level.py); this measures only
+their time. Writes benchmarks/two_level_ab.json.
+
+    python benchmarks/two_level_ab.py [--n 5060 50600] [--repeats 8] [--steps 384] [--core 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+
+def measure(n: int, wet: bool, args) -> dict:
+    import compare
+    import jax
+    import numpy as np
+    from averaging_cost import bootstrap_ci
+
+    import wetjax as wj
+    from wetjax.sim import runner
+
+    params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
+    particles, box = compare.benchmark_system(n)
+    scene = wj.Scene(wj.PeriodicBox(box), repulsion="nonlinear_spring",
+                     bridges="minimal" if wet else None)
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, args.steps, chunk_steps=args.steps).state
+    times = {False: [], True: []}
+
+    def chunk(two_level: bool) -> float:
+        runner.TWO_LEVEL_SLOTS = two_level
+        t0 = time.perf_counter()
+        jax.block_until_ready(wj.run(scene, state, params, args.steps,
+                                     chunk_steps=args.steps).state.derivatives)
+        return (time.perf_counter() - t0) / (args.steps * n) * 1e9
+
+    for two_level in (False, True):
+        chunk(two_level)  # compile
+    for _ in range(args.repeats):
+        for two_level in (False, True):
+            times[two_level].append(chunk(two_level))
+    runner.TWO_LEVEL_SLOTS = True
+    levels = runner._levels(scene, state, runner.LEVELS_HEADROOM)
+    lo, hi = bootstrap_ci(times[False], times[True])
+    return {"N": n, "scene": "wet" if wet else "dry", "K": int(state.neighbors.idx.shape[1]),
+            "levels": list(levels) if levels else None,
+            "dense_ns_per_disk_step": float(np.median(times[False])),
+            "two_level_ns_per_disk_step": float(np.median(times[True])),
+            "two_level_over_dense": {"median": float(np.median(times[True])
+                                                     / np.median(times[False])),
+                                     "ci95": [lo, hi]}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, nargs="+", default=[5060, 50600])
+    ap.add_argument("--repeats", type=int, default=8)
+    ap.add_argument("--steps", type=int, default=384)
+    ap.add_argument("--core", type=int, default=0)
+    ap.add_argument("--out", default=os.path.join(HERE, "two_level_ab.json"))
+    ap.add_argument("--force", action="store_true",
+                    help="replace the JSON an earlier run wrote (else the run refuses)")
+    args = ap.parse_args(argv)
+    from wetjax.io.results import ResultFiles
+
+    results = ResultFiles(args.force)
+    results.check(args.out)
+    import wetjax as wj
+
+    wj.enable_float64()
+    wj.cores.use_cores([args.core])
+    out = {"what": __doc__.split("\n\n")[0], "machine": platform.processor() or platform.machine(),
+           "core": args.core, "repeats": args.repeats, "steps": args.steps,
+           "command": "python benchmarks/two_level_ab.py " + " ".join(argv or sys.argv[1:]),
+           "date": time.strftime("%Y-%m-%d"), "systems": []}
+    for n in args.n:
+        for wet in (False, True):
+            entry = measure(n, wet, args)
+            out["systems"].append(entry)
+            print(entry, flush=True)
+    print("wrote", results.write_json(args.out, out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
