@@ -79,6 +79,32 @@ def read_data(path: str):
     return pos, radius, kind - 1, box
 
 
+def add_one_core_arguments(ap, default_out: str) -> None:
+    """The --core, --out and --force options of the one-core A/B scripts."""
+    ap.add_argument("--core", type=int, default=0)
+    ap.add_argument("--out", default=os.path.join(HERE, default_out))
+    ap.add_argument("--force", action="store_true",
+                    help="replace the JSON an earlier run wrote (else the run refuses)")
+
+
+def one_core_start(args, doc: str, script: str, argv, **fields):
+    """(result files, output dict) of a one-core A/B script: refuses to replace an earlier JSON
+    without --force (checked before the measurement), float64, the process on ``args.core``."""
+    from wetjax.io.results import ResultFiles
+
+    results = ResultFiles(args.force)
+    results.check(args.out)
+    import wetjax as wj
+
+    wj.enable_float64()
+    wj.cores.use_cores([args.core])
+    out = {"what": doc.split("\n\n")[0], "machine": platform.processor() or platform.machine(),
+           "core": args.core, **fields,
+           "command": f"python benchmarks/{script} " + " ".join(argv or sys.argv[1:]),
+           "systems": []}
+    return results, out
+
+
 def benchmark_system(n: int):
     """(particles, box length) of the benchmark system every script here times: the peer's
     packing of n disks (``prepare_data``), all mobile, Gaussian velocities at temperature 1

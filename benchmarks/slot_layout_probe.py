@@ -25,12 +25,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+
+import compare  # noqa: E402
 
 
 def half_list(idx, n):
@@ -68,7 +69,6 @@ def half_list(idx, n):
 
 def measure(n: int, args) -> dict:
     """One system's kernels and step, alternating (see the module docstring)."""
-    import compare
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -160,23 +160,10 @@ def main(argv=None) -> int:
     ap.add_argument("--evaluations", type=int, default=200,
                     help="force evaluations per timed call (a fori_loop)")
     ap.add_argument("--steps", type=int, default=400, help="steps per timed run of the step")
-    ap.add_argument("--core", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(HERE, "slot_layout_probe.json"))
-    ap.add_argument("--force", action="store_true",
-                    help="replace the JSON an earlier run wrote (else the run refuses)")
+    compare.add_one_core_arguments(ap, "slot_layout_probe.json")
     args = ap.parse_args(argv)
-    from wetjax.io.results import ResultFiles
-
-    results = ResultFiles(args.force)
-    results.check(args.out)
-    import wetjax as wj
-
-    wj.enable_float64()
-    wj.cores.use_cores([args.core])
-    out = {"what": __doc__.split("\n\n")[0], "machine": platform.processor() or platform.machine(),
-           "core": args.core, "repeats": args.repeats, "evaluations": args.evaluations,
-           "command": "python benchmarks/slot_layout_probe.py " + " ".join(argv or sys.argv[1:]),
-           "systems": []}
+    results, out = compare.one_core_start(args, __doc__, "slot_layout_probe.py", argv,
+                                          repeats=args.repeats, evaluations=args.evaluations)
     for n in args.n:
         entry = measure(n, args)
         out["systems"].append(entry)

@@ -11,16 +11,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
+import compare  # noqa: E402
+
 
 def measure(n: int, wet: bool, args) -> dict:
-    import compare
     import jax
     import numpy as np
     from averaging_cost import bootstrap_ci
@@ -65,23 +65,11 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, nargs="+", default=[5060, 50600])
     ap.add_argument("--repeats", type=int, default=8)
     ap.add_argument("--steps", type=int, default=384)
-    ap.add_argument("--core", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(HERE, "two_level_ab.json"))
-    ap.add_argument("--force", action="store_true",
-                    help="replace the JSON an earlier run wrote (else the run refuses)")
+    compare.add_one_core_arguments(ap, "two_level_ab.json")
     args = ap.parse_args(argv)
-    from wetjax.io.results import ResultFiles
-
-    results = ResultFiles(args.force)
-    results.check(args.out)
-    import wetjax as wj
-
-    wj.enable_float64()
-    wj.cores.use_cores([args.core])
-    out = {"what": __doc__.split("\n\n")[0], "machine": platform.processor() or platform.machine(),
-           "core": args.core, "repeats": args.repeats, "steps": args.steps,
-           "command": "python benchmarks/two_level_ab.py " + " ".join(argv or sys.argv[1:]),
-           "date": time.strftime("%Y-%m-%d"), "systems": []}
+    results, out = compare.one_core_start(args, __doc__, "two_level_ab.py", argv,
+                                          repeats=args.repeats, steps=args.steps,
+                                          date=time.strftime("%Y-%m-%d"))
     for n in args.n:
         for wet in (False, True):
             entry = measure(n, wet, args)
