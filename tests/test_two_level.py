@@ -125,3 +125,16 @@ def test_averages_with_two_levels_equal_the_dense_ones(wet_gas, monkeypatch):
                                       np.asarray(out[None].averages.mean[q]))
     np.testing.assert_array_equal(np.asarray(out[levels].state.derivatives),
                                   np.asarray(out[None].state.derivatives))
+
+
+def test_levels_fit_keeps_room_for_the_overflow_disks():
+    """The runner keeps the levels it used while the disks over W fill at most 80 % of M and none
+    has more than 2 W partners (a kept (W, M) compiles nothing new)."""
+    n, k = 100, 8
+    idx = np.full((n, k), n)
+    idx[:, :5] = 0
+    idx[:10, 5:7] = 0  # 10 disks with 7 partners
+    assert neighbors.levels_fit(idx, 5, 13)  # 10 <= 0.8 x 13
+    assert not neighbors.levels_fit(idx, 5, 12)  # 10 > 0.8 x 12
+    idx[0, :] = 0  # one disk with 8 partners
+    assert not neighbors.levels_fit(idx, 3, 100)  # 8 > 2 x 3
