@@ -1428,12 +1428,12 @@ def _viscosity_points(out: dict):
     """(area fraction, eta, T_G, run index) of every fluid bin where the profiles check measured
     eta (shear rate above 0.3x its run's largest), over all runs and amplitudes."""
     pts = []
-    for k, run in enumerate(out["runs"]):
-        for r, entry in enumerate(run["checks"]["replicas"]):
-            v = entry.get("viscosity")
-            if v:
-                for p, e, t in zip(v["area_fraction"], v["eta"], v["temperature"], strict=True):
-                    pts.append((p, e, t, k * 10 + r))
+    entries = [e for run in out["runs"] for e in run["checks"]["replicas"]]
+    for k, entry in enumerate(entries):  # k: one (phi, F0) run
+        v = entry.get("viscosity")
+        if v:
+            for p, e, t in zip(v["area_fraction"], v["eta"], v["temperature"], strict=True):
+                pts.append((p, e, t, k))
     return np.asarray(pts, float).reshape(-1, 4)
 
 
@@ -1446,7 +1446,7 @@ def _viscosity_collapse(out: dict) -> dict | None:
     # the same with T_G as a second variable: eta ~ (rho_c - rho)^a T_G^b, least squares in logs
     a = np.column_stack([np.ones(sel.sum()), np.log(out["rho_c"] - pts[sel, 0]),
                          np.log(pts[sel, 2])])
-    coef, res, *_ = np.linalg.lstsq(a, np.log(pts[sel, 1]), rcond=None)
+    coef = np.linalg.lstsq(a, np.log(pts[sel, 1]), rcond=None)[0]
     resid = np.log(pts[sel, 1]) - a @ coef
     cov = np.linalg.inv(a.T @ a) * np.sum(resid**2) / max(sel.sum() - 3, 1)
     one = np.log(pts[sel, 1]) - np.log(fit.prefactor) - fit.exponent * a[:, 1]

@@ -251,7 +251,8 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
     runner's :func:`~wetjax.sim.neighbors.choose_levels`): the same forces with fewer slots.
     ``in_loop_layout``: ``steps`` takes and returns states in the loop layout
     (:func:`enter_loop`), so that a caller running many blocks converts once, not per block
-    (the conversions cost ~7 % of the step at 5060 disks with blocks of 32 steps).
+    (the conversions cost ~7 % of the step at 5060 disks with blocks of 32 steps, a one-off
+    A/B).
 
     Not reverse-differentiable (``while_loop``); reverse mode uses :func:`make_step`. Under vmap
     with ``axis_name`` the batch shares every rebuild decision, so the loops stay unbatched.

@@ -346,12 +346,12 @@ def evaluate(
             # each overflow column continues its disk's main sum in slot order: the same
             # additions as the dense (K, N) sum
             over = blocks[1]
-            cont = []
-            for s, c, d in zip(sums, [c for c in over.coefficients for _ in (0, 1)],
-                               [over.dx, over.dy] * len(over.coefficients), strict=True):
-                tail = neighbors.continued_slot_sum(gather(s, slots.owner), c * d)
-                cont.append(jnp.where(slots.fold < tail.shape[0], _folded(tail, slots.fold), s))
-            sums = tuple(cont)
+            parts = [c * d for c in over.coefficients for d in (over.dx, over.dy)]  # sums' order
+            columns = slots.owner.shape[0]
+            sums = tuple(
+                jnp.where(slots.fold < columns, _folded(neighbors.continued_slot_sum(
+                    gather(s, slots.owner), p), slots.fold), s)
+                for s, p in zip(sums, parts, strict=True))
         if single:
             sums = tuple(a.astype(wide) for a in sums)
     magnitude = block.pair.magnitude.astype(wide)

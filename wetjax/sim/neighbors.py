@@ -83,6 +83,9 @@ def rebuild(boundary, cutoff: float, skin: float, position, neighbors):
     return fns.update(boundary.cell_positions(position), neighbors)
 
 
+LIST_OVERFLOW = 1 | 2
+"""jax-md's overflow bits of the list's error code (neighbour list, cell list)."""
+
 TWO_LEVEL_OVERFLOW = 64
 """A bit of the list's error code (free in jax-md's ``PartitionErrorCode``) set when more disks
 had more than W neighbours than a :class:`TwoLevelSlots` has overflow columns (or one had more
@@ -93,13 +96,13 @@ def overflowed(neighbors) -> jax.Array:
     """True where the list (or its cell list, or the fast path's two-level slots) ran out of
     capacity; jax-md's error code is a sticky uint8 bitmask, so this stays set until the list is
     reallocated."""
-    return (neighbors.error.code & (1 | 2 | TWO_LEVEL_OVERFLOW)) != 0
+    return (neighbors.error.code & (LIST_OVERFLOW | TWO_LEVEL_OVERFLOW)) != 0
 
 
 def only_two_level_overflowed(neighbors) -> bool:
     """Whether the two-level slots overflowed and the list itself did not (host)."""
     code = np.asarray(neighbors.error.code)
-    return bool(np.all((code & 3) == 0) and np.any(code & TWO_LEVEL_OVERFLOW))
+    return bool(np.all((code & LIST_OVERFLOW) == 0) and np.any(code & TWO_LEVEL_OVERFLOW))
 
 
 @functools.cache
@@ -202,30 +205,34 @@ class Slots(NamedTuple):
     reduced_radius: jax.Array
 
 
-def slots(radius, mobile, idx) -> Slots:
+def slots(radius, mobile, idx, owner=None) -> Slots:
     """The :class:`Slots` of list ``idx`` (N, K) for these radii and mobility (any leading batch
-    axes; the result is (..., K, N))."""
+    axes; the result is (..., K, N)). ``owner``: the disk of each row of ``idx`` where the rows
+    are not the disks themselves (the overflow columns of :class:`TwoLevelSlots`)."""
     radius, mobile, idx = jnp.asarray(radius), jnp.asarray(mobile), jnp.asarray(idx)
     if idx.ndim > 2:
         return jax.vmap(slots)(radius, mobile, idx)
     n = radius.shape[0]
+    own = jnp.arange(idx.shape[0]) if owner is None else owner
     idx = idx.T
     valid = idx < n
     # empty slots point at disk 0, and disk 0's own at disk 1: a slot whose partner is its own
     # disk has r = 0, where the second derivative of the distance is inf and 0 * inf = NaN in
     # the initial Gear derivatives (forward mode of second order), which zeroed disk 0's third
     # and fourth derivatives at t = 0
-    empty = jnp.where(jnp.arange(n) == 0, min(1, n - 1), 0)
+    empty = jnp.where(own == 0, min(1, n - 1), 0)
     j = jnp.where(valid, idx, empty[None, :]).astype(jnp.uint32)
-    contact, reduced_radius = pair_constants(radius, j)
-    pairable = valid & (mobile[None, :] | gather(mobile, j))
+    contact, reduced_radius = pair_constants(radius, j, owner)
+    mobile_i = mobile if owner is None else gather(mobile, owner)
+    pairable = valid & (mobile_i[None, :] | gather(mobile, j))
     return Slots(j, pairable, contact, reduced_radius)
 
 
-def pair_constants(radius, partner):
+def pair_constants(radius, partner, owner=None):
     """(contact distance Ri + Rj, reduced radius Ri Rj / (Ri + Rj)) of every slot of the
-    slot-major ``partner`` (K, N): the float fields of :class:`Slots`, bit for bit."""
-    ri = radius[None, :]
+    slot-major ``partner`` (K, N): the float fields of :class:`Slots`, bit for bit. ``owner``:
+    as for :func:`slots`."""
+    ri = (radius if owner is None else gather(radius, owner))[None, :]
     rj = gather(radius, partner)
     contact = ri + rj
     return contact, ri * rj / contact
@@ -256,8 +263,16 @@ class TwoLevelSlots(NamedTuple):
 
 TWO_LEVEL_MIN_DISKS = 2000
 """Below this many disks the fast path keeps the dense slots: the overflow block's own kernels
-cost more than its saving (N = 506: 1.05x the dense step's time with 0.88x its slots; 5060:
-0.87-0.93x; benchmarks/compare.py)."""
+cost more than its saving (N = 506: 1.05x the dense step's time with 0.88x its slots, a one-off
+A/B; 5060: 0.84-0.86x, benchmarks/two_level_ab.json)."""
+
+
+def _occupancies(idx) -> tuple[int, int, np.ndarray]:
+    """(N, K, partners per disk (B, N)) of a host list ((N, K) or (B, N, K))."""
+    idx = np.asarray(idx)
+    idx = idx.reshape((-1, *idx.shape[-2:]))
+    n, k = idx.shape[-2:]
+    return n, k, (idx < n).sum(-1)
 
 
 def choose_levels(idx, headroom: float = 1.5,
@@ -267,10 +282,7 @@ def choose_levels(idx, headroom: float = 1.5,
     of any disk) with the fewest slots W (N + M), where M is ``headroom`` times the most disks
     over W neighbours in any replica, plus 16. None (the dense slots) where that saves less than
     a tenth of the K N slots or there are fewer than ``min_disks`` disks."""
-    idx = np.asarray(idx)
-    idx = idx.reshape((-1, *idx.shape[-2:]))
-    n, k = idx.shape[-2:]
-    count = (idx < n).sum(-1)  # (B, N)
+    n, k, count = _occupancies(idx)
     if k < 2 or n < min_disks:
         return None
     best = None
@@ -288,10 +300,7 @@ def choose_levels(idx, headroom: float = 1.5,
 def levels_fit(idx, width: int, columns: int, spare: float = 0.2) -> bool:
     """Whether the host list ``idx`` fits two-level slots (``width``, ``columns``) with a fraction
     ``spare`` of the columns unused."""
-    idx = np.asarray(idx)
-    idx = idx.reshape((-1, *idx.shape[-2:]))
-    n = idx.shape[-2]
-    count = (idx < n).sum(-1)
+    _, _, count = _occupancies(idx)
     return bool(count.max() <= 2 * width
                 and (count > width).sum(-1).max() <= (1.0 - spare) * columns)
 
@@ -313,16 +322,9 @@ def two_level(radius, mobile, idx, dense: Slots, width: int, columns: int
     rest = idx[:, width:2 * width]
     if rest.shape[1] < width:
         rest = jnp.concatenate([rest, jnp.full((n, width - rest.shape[1]), n, idx.dtype)], 1)
-    tail = jnp.where(used[:, None], rest[owner], n).T  # (W, M)
-    main = slots(radius, mobile, idx[:, :width])
-    empty = jnp.where(owner == 0, min(1, n - 1), 0)
-    valid = tail < n
-    partner = jnp.where(valid, tail, empty[None, :]).astype(jnp.uint32)
-    rj = gather(radius, partner)
-    ri = gather(radius, owner)[None, :]
-    contact = ri + rj
-    pairable = valid & (gather(mobile, owner)[None, :] | gather(mobile, partner))
-    overflow = Slots(partner, pairable, contact, ri * rj / contact)
+    tail = jnp.where(used[:, None], rest[owner], n)  # (M, W)
+    main = Slots(*(a[:width] for a in dense))  # the dense slots' first W rows
+    overflow = slots(radius, mobile, tail, owner)
     fold = jnp.minimum(slot_of, columns).astype(jnp.int32)
     return TwoLevelSlots(main, overflow, owner.astype(jnp.uint32), fold, dense), overflowed_
 
