@@ -270,18 +270,21 @@ def case_jaxmd(n: int, dtype: str, steps: int, chunks: int) -> dict:
 LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 
 
-def case_lammps(n: int, steps: int, processes: int) -> dict | None:
+def case_lammps(n: int, steps: int, processes: int, core: int | None = None) -> dict | None:
+    """LAMMPS's timed run of the benchmark system; its "Loop time" (no set-up). With ``core``
+    (one process only) the process is confined to that core by taskset."""
     lmp = lammps_bin("lmp")
     if lmp is None:
         return None
     prepare_data(n)
     env = dict(os.environ, OMP_NUM_THREADS="1")
+    confine = [] if core is None else ["taskset", "-c", str(core)]
     procs = []
     t0 = time.perf_counter()
     for k in range(processes):
         log = os.path.join(WORK, f"bench.N{n}.p{k}.log")
         procs.append((subprocess.Popen(
-            [lmp, "-in", "in.bench", "-log", log, "-screen", "none", "-var", "N", str(n),
+            [*confine, lmp, "-in", "in.bench", "-log", log, "-screen", "none", "-var", "N", str(n),
              "-var", "pstyle", "table", "-var", "steps", str(steps)],
             cwd=WORK, env=env), log))
     loops = []

@@ -70,7 +70,7 @@ from wetjax.io.results import OutputExistsError, ResultFiles  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
-PARTS = ("ensemble", "dt", "dry", "loop", "fluidization", "thesis_ramp", "jump_dt",
+PARTS = ("ensemble", "dt", "dry", "dry_checks", "loop", "fluidization", "thesis_ramp", "jump_dt",
          "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "thesis_n_more", "energy", "statics",
          "vibration", "profiles", "viscosity", "sizes", "rupture", "rupture_dwell",
          "rupture_dwell_thesis", "phase")
@@ -92,6 +92,8 @@ SETTINGS = {
         "dry_amplitudes": [1e-5, 1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0],
         "dry_duration": 200.0, "dry_late": 100.0, "dry_seeds": 1,
         "dry_thesis_n_amplitudes": [1e-3, 1e-2],
+        "dry_check_amplitudes": [1e-2, 1e-1], "dry_check_seeds": [1, 2],
+        "dry_check_dampings": [0.5, 2.0], "dry_check_long": [600.0, 400.0],
         "loop_seeds": 1, "loop_fluidize": 1.3e-2, "loop_fluidize_time": 100.0,
         "loop_start": 8.8e-3, "loop_down_step": 2e-4, "loop_lowest": 5.0e-3,
         "loop_up_step": 5e-4, "loop_dwell": 250.0, "loop_check_dwell": 750.0,
@@ -102,7 +104,7 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [5e-4, 1e-4], "jump_dt_dwell": 1000.0,
         "freeze_dwell": 1000.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
-        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 1,
+        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 2,
         "thesis_n_dwell": 1000.0,
         "thesis_n_lowest": 3e-3,
         "energy_amplitudes": [1.3e-2, 1.8e-2], "energy_seeds": 2, "energy_duration": 3000.0,
@@ -116,7 +118,9 @@ SETTINGS = {
         "viscosity_multiples": [2.0, 3.0], "viscosity_duration": 600.0, "viscosity_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3],
-                               [30.0, 2000.0, 1.3], [30.0, 1000.0, 1.3, 1]],
+                               [30.0, 2000.0, 1.3], [30.0, 1000.0, 1.3, 1],
+                               [18.0, 1000.0, 1.3], [18.0, 1000.0, 1.3, 1],
+                               [24.0, 1000.0, 1.3, 1]],
         "rupture_separations": [1e-4, 1e-3, 1e-2, 1e-1], "rupture_dwell": 150.0,
         "rupture_factor": 0.9, "rupture_check_dwell": 450.0, "rupture_check_start": 1.5,
         "rupture_thesis_dwell": 1000.0,
@@ -130,6 +134,8 @@ SETTINGS = {
         "window": 1.0, "dt_amplitudes": [2e-3, 5e-2], "dt_seeds": 1,
         "dry_amplitudes": [1e-3, 1e-2, 1e-1], "dry_duration": 10.0, "dry_late": 5.0,
         "dry_seeds": 1, "dry_thesis_n_amplitudes": [1e-2],
+        "dry_check_amplitudes": [1e-1], "dry_check_seeds": [1],
+        "dry_check_dampings": [0.5], "dry_check_long": [20.0, 10.0],
         "loop_seeds": 1, "loop_fluidize": 5e-2, "loop_fluidize_time": 10.0,
         "loop_start": 4e-2, "loop_down_step": 1.3e-2, "loop_lowest": 1e-3,
         "loop_up_step": 2e-2, "loop_dwell": 10.0, "loop_check_dwell": 10.0,
@@ -138,7 +144,7 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 10.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [0.2], "jump_dt_dts": [2.5e-4], "jump_dt_dwell": 5.0,
         "freeze_dwell": 20.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [0.2],
-        "freeze_dwell_jump_dwell": 5.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 1,
+        "freeze_dwell_jump_dwell": 5.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 2,
         "thesis_n_dwell": 10.0,
         "thesis_n_lowest": 1e-3,
         "energy_amplitudes": [5e-2], "energy_seeds": 1, "energy_duration": 20.0,
@@ -167,6 +173,8 @@ SETTINGS = {
         "dry_amplitudes": list(np.logspace(-5, 0, 16)),
         "dry_duration": 900.0, "dry_late": 500.0, "dry_seeds": 3,
         "dry_thesis_n_amplitudes": [1e-4, 1e-3, 1e-2, 1e-1],
+        "dry_check_amplitudes": [1e-3, 1e-2, 1e-1, 1.0], "dry_check_seeds": [3, 4, 5],
+        "dry_check_dampings": [0.25, 0.5, 2.0], "dry_check_long": [3000.0, 2000.0],
         "loop_seeds": 3, "loop_fluidize": 1.3e-2, "loop_fluidize_time": 400.0,
         "loop_start": 8.8e-3, "loop_down_step": 2e-4, "loop_lowest": 5.0e-3,
         "loop_up_step": 2e-4, "loop_dwell": 1000.0, "loop_check_dwell": 3000.0,
@@ -434,10 +442,10 @@ def part_dt(args, s) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-def _dry_run(args, s, prepared, amplitudes, duration, late):
+def _dry_run(args, s, prepared, amplitudes, duration, late, damping: float = 1.0):
     width = float(prepared[0].scene.boundary.width)
     scene = box.dry_scene(width)
-    params = wj.Params(dt=s["dt"], stiffness=1e3, damping=1.0, drive_amplitude=0.0)
+    params = wj.Params(dt=s["dt"], stiffness=1e3, damping=damping, drive_amplitude=0.0)
     states = box.dry_states(prepared, scene, params, len(amplitudes))
     t2 = float(prepared[0].state.time)
     states = states.replace(time=states.time + t2)
@@ -484,6 +492,91 @@ def part_dry(args, s) -> dict:
         "ratio_to_thesis_law": np.abs(lm3.mean) / (9.24 * amp3**0.64)}
     _write("dry", out, _plot_dry(out))
     return out
+
+
+def part_dry_checks(args, s) -> dict:
+    """Why is the dry prefactor not the thesis's 9.24? The causes the issue names, each measured
+    at the steady amplitudes ``dry_check_amplitudes`` against seed 0 run here by the dry part's
+    protocol: other seeds (the packing), a longer run and averaging window (steadiness), and the
+    damping coefficient of eq. 4.3 scaled (its definition: a sum of diameters instead of radii
+    halves it). The damping's log-slope says how much the definition would have to differ to
+    give the thesis's prefactor."""
+    t0 = time.time()
+    amps = list(s["dry_check_amplitudes"])
+    duration, late = s["dry_duration"], s["dry_late"]
+    out = {"setting": args.setting, "command": _command(args, "dry_checks"), "dt": s["dt"],
+           "amplitude": amps, "duration": duration, "late": late, "cases": []}
+    seeds = [0] + list(s["dry_check_seeds"])
+    prepared = _prepare(s, seeds)
+    out.update(_base(s, prepared[0]))
+
+    def case(label, kind, value, p, run_duration, run_late, damping=1.0):
+        amp, lm, p_in, p_out, wall = _dry_run(args, s, [p], amps, run_duration, run_late,
+                                              damping=damping)
+        entry = {"label": label, "kind": kind, "value": value, "duration": run_duration,
+                 "late": run_late, "damping": damping, "delta_vy": lm.mean,
+                 "delta_vy_error": lm.error, "power_injected": p_in.mean,
+                 "power_dissipated": p_out.mean, "wall_s": wall,
+                 "ratio_to_thesis_law": np.abs(lm.mean) / (9.24 * amp**0.64)}
+        out["cases"].append(entry)
+        _log(f"dry check {label}: Delta v_y {np.round(lm.mean, 4).tolist()}")
+        _write("dry_checks", out)
+
+    case("seed 0", "seed", 0, prepared[0], duration, late)
+    for seed, p in zip(seeds[1:], prepared[1:], strict=True):
+        case(f"seed {seed}", "seed", seed, p, duration, late)
+    long_duration, long_late = s["dry_check_long"]
+    case(f"seed 0, run {long_duration:g}, late {long_late:g}", "window", long_duration,
+         prepared[0], long_duration, long_late)
+    for damping in s["dry_check_dampings"]:
+        case(f"seed 0, damping {damping:g}", "damping", damping, prepared[0], duration, late,
+             damping=damping)
+    out["analysis"] = _dry_checks_analysis(out)
+    return _finish("dry_checks", out, t0, _plot_dry_checks)
+
+
+def _dry_checks_analysis(out: dict) -> dict:
+    """Per case, Delta v_y over seed 0's (mean over the amplitudes); the seeds' spread of the
+    prefactor; the log-slope of Delta v_y in the damping and the damping factor it would take
+    to reach 9.24 from seed 0's prefactor."""
+    cases = out["cases"]
+    base = np.abs(np.asarray(cases[0]["delta_vy"], float))
+    amp = np.asarray(out["amplitude"], float)
+    res = {"over_seed_0": {c["label"]: float(np.mean(np.abs(np.asarray(c["delta_vy"])) / base))
+                           for c in cases[1:]}}
+    seeds = [c for c in cases if c["kind"] == "seed"]
+    # each seed's prefactor at the thesis's exponent (mean over the amplitudes)
+    pref = np.array([np.mean(np.abs(np.asarray(c["delta_vy"])) / amp**0.64) for c in seeds])
+    res["prefactor_by_seed"] = pref.tolist()
+    res["prefactor_seed_mean"] = float(pref.mean())
+    res["prefactor_seed_error"] = float(pref.std(ddof=1) / np.sqrt(len(pref))) \
+        if len(pref) > 1 else None
+    damp = [c for c in cases if c["kind"] == "damping"]
+    if damp:
+        x = np.log([1.0] + [c["value"] for c in damp])
+        y = np.log([float(np.mean(base / amp**0.64))]
+                   + [float(np.mean(np.abs(np.asarray(c["delta_vy"])) / amp**0.64))
+                      for c in damp])
+        slope = float(np.polyfit(x, y, 1)[0])
+        res["damping_log_slope"] = slope
+        res["damping_for_thesis_prefactor"] = float(
+            np.exp(np.log(9.24 / np.exp(y[0])) / slope)) if slope != 0 else None
+    return res
+
+
+def _plot_dry_checks(out) -> plt.Figure:
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    amp = np.asarray(out["amplitude"], float)
+    for k, c in enumerate(out["cases"]):
+        ax.errorbar(amp * (1 + 0.03 * k), np.abs(np.asarray(c["delta_vy"], float)),
+                    np.asarray(c["delta_vy_error"], float), fmt="o", label=c["label"])
+    grid = np.logspace(np.log10(amp.min()) - 0.2, np.log10(amp.max()) + 0.2, 20)
+    ax.plot(grid, 9.24 * grid**0.64, "k:", label="thesis 9.24 F0^0.64")
+    ax.set(xscale="log", yscale="log", xlabel="F0", ylabel="Delta v_y",
+           title=f"Dry control: seeds, window, damping (N = {out.get('N', '?')})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 STEADY_POWER = 0.1
@@ -824,14 +917,56 @@ def part_thesis_n(args, s) -> dict:
 def part_thesis_n_more(args, s) -> dict:
     """``thesis_n`` for further seeds (``thesis_n_more_seeds``, numbered after thesis_n's), in
     their own file: the summary pools every seed's brackets, so the seed spread of F_s and F_f
-    at the thesis's N is measured without repeating the first run."""
+    at the thesis's N is measured without repeating the first run. Each seed runs alone and is
+    stored as one entry of ``runs``; a later run (``--force``) keeps the stored seeds of the
+    same setting, L and dwell that finished and runs only the missing ones (a file of one run, as an
+    earlier version wrote, counts as one entry)."""
     first = s["thesis_n_seeds"]
-    return _thesis_n(args, s, range(first, first + s["thesis_n_more_seeds"]), "thesis_n_more")
+    runs = [r for r in _thesis_n_more_runs(load_part(_part_files("thesis_n_more")[0]))
+            if r.get("setting") == args.setting and r.get("dwell") == s["thesis_n_dwell"]
+            and abs(r.get("L", 0.0) - s["L"]) < 1e-9 and "wall_s" in r]
+    done = {seed for r in runs for seed in r.get("seed_numbers", [])}
+    for seed in range(first, first + s["thesis_n_more_seeds"]):
+        if seed in done:
+            _log(f"thesis_n_more: seed {seed} kept from the stored file")
+            continue
+        runs.append(_thesis_n(args, s, [seed], "thesis_n_more", earlier=list(runs)))
+    return _runs_file(args, "thesis_n_more", runs)
 
 
-def _thesis_n(args, s, seeds, name: str) -> dict:
+def load_part(path: str) -> dict | None:
+    return json.load(open(path)) if os.path.exists(path) else None
+
+
+def _thesis_n_more_runs(stored: dict | None) -> list[dict]:
+    """The per-seed runs of a thesis_n_more file (its ``runs``, or the file itself if it is
+    one run)."""
+    if not stored:
+        return []
+    return list(stored["runs"]) if "runs" in stored else [stored]
+
+
+def _runs_file(args, name: str, runs: list[dict]) -> dict:
+    return {"setting": args.setting, "command": _command(args, name), "runs": runs,
+            "wall_s": sum(r.get("wall_s", 0.0) for r in runs)}
+
+
+def _thesis_n(args, s, seeds, name: str, earlier: list[dict] | None = None) -> dict:
+    """One run of the thesis_n protocol over ``seeds`` (batched). With ``earlier`` (runs of
+    other seeds kept in the same file) the file holds those and this one as ``runs``."""
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, name)}
+    if earlier is not None:
+        def write(part, run, fig=None):
+            _write(part, _runs_file(args, part, earlier + [run]), fig)
+
+        def finish(part, run, t_start, plot):
+            run["wall_s"] = time.time() - t_start
+            whole = _runs_file(args, part, earlier + [run])
+            _write(part, whole, plot(whole))
+            return run
+    else:
+        write, finish = _write, _finish
     n_th = 506 * (s["L"] / 18.0) ** 2
     n_unit = protocols.disks_for(s["phi"], s["L"], 1.4)
     scale = math.sqrt(n_unit / n_th)
@@ -855,7 +990,7 @@ def _thesis_n(args, s, seeds, name: str) -> dict:
             out[leg] = _plateaus(k, partial)
             _log(f"N = {out['N']} {leg} F0 = {partial.values[k]:.4g}: fluid "
                  f"{np.asarray(partial.fluid[k])}")
-            _write(name, out)
+            write(name, out)
         return on_plateau
 
     down = box.ramp_until(scene, state, params,
@@ -865,7 +1000,7 @@ def _thesis_n(args, s, seeds, name: str) -> dict:
                           on_plateau=log("down"))
     if np.any(np.asarray(down.fluid)[-1]):
         out["error"] = "the down ramp did not freeze every seed"
-        return _finish(name, out, t0, _plot_thesis_n)
+        return finish(name, out, t0, _plot_thesis_n)
     solid_at = float(down.values[-1])
     fs = [b for b in box.first_flips(down, to_fluid=False) if b is not None]
     out["solid_at"] = solid_at
@@ -877,7 +1012,7 @@ def _thesis_n(args, s, seeds, name: str) -> dict:
     if ff:
         out["F_f"] = _combine(ff)
         out["F_f_over_F_s"] = out["F_f"]["value"] / out["F_s"]["value"]
-    return _finish(name, out, t0, _plot_thesis_n)
+    return finish(name, out, t0, _plot_thesis_n)
 
 
 def _pooled_thesis_n(runs: list[dict]) -> dict:
@@ -907,13 +1042,17 @@ def _pooled_thesis_n(runs: list[dict]) -> dict:
 
 def _plot_thesis_n(out) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for leg, mark in (("down", "v-"), ("up", "^-")):
-        if leg not in out:
-            continue
-        v = np.asarray(out[leg]["values"], float)
-        d = np.abs(np.asarray(out[leg]["delta_vy"], float).reshape(len(v), -1))
-        for r in range(d.shape[1]):
-            ax.plot(v, d[:, r], mark, label=f"{leg}, seed {r}")
+    runs = out.get("runs", [out])
+    for k, run in enumerate(runs):
+        for leg, mark in (("down", "v-"), ("up", "^-")):
+            if leg not in run:
+                continue
+            v = np.asarray(run[leg]["values"], float)
+            d = np.abs(np.asarray(run[leg]["delta_vy"], float).reshape(len(v), -1))
+            numbers = run.get("seed_numbers", range(d.shape[1]))
+            for r, seed in zip(range(d.shape[1]), numbers, strict=False):
+                ax.plot(v, d[:, r], mark, color=f"C{k}", label=f"{leg}, seed {seed}")
+    out = runs[0] if runs else out
     for key, ls in (("F_s", "--"), ("F_f", ":")):
         ax.axvline(THESIS[key], color="k", ls=ls, label=f"thesis {key}")
     ax.set(xlabel="F0", ylabel="|Delta v_y| (last window)",
@@ -1682,6 +1821,17 @@ def _size_entry(args, s, L: float, dwell: float, above: float, seed: int = 0) ->
     return entry
 
 
+THESIS_DWELL = 1000.0  # the thesis's dwell per ramp plateau (section 4.4)
+
+
+def _fsl_fit(points: list[dict]) -> dict:
+    """Table 4.3's quantity over every (L, seed) point of one dwell (``box.inverse_size_fit``)."""
+    L = [c["L"] for c in points]
+    fit = box.inverse_size_fit(L, [c["FsL"] / c["L"] for c in points],
+                               [c["error"] / c["L"] for c in points])
+    return {**fit._asdict(), "L": L, "dwell": points[0]["dwell"]}
+
+
 def _plot_sizes(out) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(5.5, 4))
     rows = [r for r in out["sizes"] if "FsL" in r]
@@ -1876,7 +2026,8 @@ def summary(args) -> dict:
     flu = parts["fluidization"] or {}
     out["F_f_by_protocol"] = _fluidization_protocols(
         loop, flu, [parts["thesis_ramp"] or {}, parts["thesis_ramp_dwell"] or {}])
-    tn = _pooled_thesis_n([parts["thesis_n"] or {}, parts["thesis_n_more"] or {}])
+    tn = _pooled_thesis_n([parts["thesis_n"] or {},
+                           *_thesis_n_more_runs(parts["thesis_n_more"])])
     if tn.get("F_s"):
         out["thesis_N"] = {k: tn.get(k) for k in ("N", "L", "mean_diameter", "dwell", "seeds",
                                                   "F_s", "F_f", "F_f_over_F_s", "solid_up_to")}
@@ -1903,6 +2054,9 @@ def summary(args) -> dict:
                                "points": dry["fit"]["points"]}
         out["dry_prefactor"] = {"value": dry["fit"]["prefactor"],
                                 "error": dry["fit"]["prefactor_error"]}
+    checks = (parts["dry_checks"] or {}).get("analysis")
+    if checks:
+        out["dry_checks"] = {"amplitude": parts["dry_checks"]["amplitude"], **checks}
     rup = parts["rupture"] or {}
     out["xi_sweep"] = rup.get("xi_sweep")
     if (parts["rupture_dwell"] or {}).get("xi_sweep"):
@@ -1943,6 +2097,9 @@ def summary(args) -> dict:
     out["FsL_dwell_checks"] = [{"L": c["L"], "dwell": c["dwell"], "seed": c.get("seed", 0),
                                 "FsL": c["FsL"], "error": c["FsL_error"]}
                                for c in sizes.get("dwell_checks", []) if "FsL" in c]
+    thesis_dwell = [c for c in out["FsL_dwell_checks"] if c["dwell"] == THESIS_DWELL]
+    if len({c["L"] for c in thesis_dwell}) >= 2:
+        out["FsL_fit"] = _fsl_fit(thesis_dwell)
     out["energy_balance"] = ens.get("energy_balance")
     long = parts.get("energy") or {}
     if long.get("fluid_replicas"):
@@ -2150,6 +2307,78 @@ def _statics_verdict(stat: dict | None) -> str:
     return f"; gradients: mechanisms {', '.join(mechanisms)}"
 
 
+def _dry_checks_text(checks: dict | None) -> str:
+    """Row 3's checks of the prefactor: each cause's Delta v_y over seed 0's."""
+    if not checks:
+        return ""
+    ratios = checks["over_seed_0"]
+    text = (f"; checks at F0 = {', '.join(f'{a:g}' for a in checks['amplitude'])}, Delta v_y "
+            "over seed 0's: " + ", ".join(f"{k.replace('seed 0, ', '')} {v:.2f}"
+                                          for k, v in ratios.items()))
+    if checks.get("prefactor_seed_error") is not None:
+        text += (f"; prefactor at the exponent 0.64 over {len(checks['prefactor_by_seed'])} "
+                 f"seeds {_pm(checks['prefactor_seed_mean'], checks['prefactor_seed_error'])}")
+    if checks.get("damping_log_slope") is not None:
+        text += (f"; d ln Delta v_y / d ln damping = {checks['damping_log_slope']:.2f}")
+    return text
+
+
+def _dry_checks_verdict(checks: dict | None) -> str:
+    if not checks or checks.get("prefactor_seed_error") is None:
+        return ""
+    text = ("; prefactor " + _verdict(checks["prefactor_seed_mean"],
+                                      checks["prefactor_seed_error"], 9.24))
+    need = checks.get("damping_for_thesis_prefactor")
+    if need is not None:
+        text += f": the thesis's 9.24 would need the damping x {need:.2g}"
+    return text
+
+
+def _row_sizes(out: dict, fsl: list[dict], command: str) -> str:
+    """Row 9: F_s L by dwell (the thesis's dwell first, seeds of one L merged where they froze
+    on the same plateau), the thesis's quantity (the slope of F = a / L) and the intercept."""
+    checks = out.get("FsL_dwell_checks", [])
+
+    def by_l(points):
+        merged = {}
+        for c in points:
+            merged.setdefault((c["L"], round(c["FsL"], 6)), []).append(c)
+        return ", ".join(f"L = {L:g}: {_pm(cs[0]['FsL'], cs[0]['error'])}"
+                         + (f" ({len(cs)} seeds)" if len(cs) > 1 else "")
+                         for (L, _), cs in sorted(merged.items()))
+
+    thesis_dwell = [c for c in checks if c["dwell"] == THESIS_DWELL]
+    others = [c for c in checks if c["dwell"] != THESIS_DWELL]
+    fit = out.get("FsL_fit")
+    text = []
+    if thesis_dwell:
+        text.append(f"with the thesis's dwell {THESIS_DWELL:g}: " + by_l(thesis_dwell))
+    if fit:
+        text.append(f"fit F_s = a / L over these {fit['points']} points: a = "
+                    f"{_pm(fit['slope'], fit['slope_error'])} (chi2 per dof "
+                    f"{fit['chi2_per_dof']:.1f}; unweighted {fit['slope_unweighted']:.3f})"
+                    + (f", with an intercept F_s = {fit['slope_free']:.3f} / L "
+                       f"{fit['intercept']:+.2g} +- {fit['intercept_error']:.1g}"
+                       if fit.get("intercept") is not None else ""))
+    text.append(f"{fsl[0]['protocol']} (one seed): " + by_l(fsl))
+    if others:
+        text.append("other dwells: " + ", ".join(
+            f"L = {c['L']:g} dwell {c['dwell']:g}: {_pm(c['FsL'], c['error'])}" for c in others))
+    verdict = []
+    if fit:
+        verdict.append("slope a " + _verdict(fit["slope"], fit["slope_error"],
+                                              THESIS["FsL_070"]))
+        if fit.get("intercept") is not None:
+            sig = abs(fit["intercept"]) / fit["intercept_error"]
+            verdict.append(f"intercept {sig:.0f} sigma from 0: F_s L falls with L")
+    largest = max(thesis_dwell or fsl, key=lambda c: c["L"])
+    verdict.append(f"at L = {largest['L']:g}: "
+                   + _verdict(largest["FsL"], largest["error"], THESIS["FsL_070"]))
+    return ("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 (the slope of "
+            "a linear fit F = a / L over L = 18, 24, 30) | " + "; ".join(text) + " | "
+            + "; ".join(verdict) + f" | {command} |")
+
+
 def readme_rows(out: dict, parts: dict) -> list[str]:
     """One row per claim of the issue, from the parts' JSON (missing parts say so)."""
     rows = []
@@ -2229,9 +2458,12 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                        f"{dry['thesis_N_unit_disks']['L']:.1f}): " + ", ".join(
                            f"{r:.2f}" for r in dry["thesis_N_unit_disks"]["ratio_to_thesis_law"])
                        + " x" if "thesis_N_unit_disks" in dry else "")
+                    + _dry_checks_text(out.get("dry_checks"))
                     + " | exponent "
                     + _verdict(f["exponent"], f["exponent_error"], 0.64)
-                    + f" | {cmd('dry')} |")
+                    + _dry_checks_verdict(out.get("dry_checks"))
+                    + f" | {cmd('dry')}"
+                    + (f", {cmd('dry_checks')}" if parts.get("dry_checks") else "") + " |")
     loop = parts.get("loop")
     if loop and loop.get("F_s"):
         fs, ff = loop["F_s"], loop.get("F_f")
@@ -2424,20 +2656,7 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                     + (f", {cmd('statics')}" if parts.get("statics") else "") + " |")
     fsl = out.get("FsL_by_L") or []
     if fsl:
-        rows.append("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 | "
-                    + ", ".join(f"L = {r['L']:g}: {_pm(r['FsL'], r['error'])} ({r['protocol']})"
-                                for r in fsl)
-                    + "".join(f"; again at L = {c['L']:g} with dwell {c['dwell']:g}"
-                              + (f" (seed {c['seed']})" if c.get("seed") else "")
-                              + f": {_pm(c['FsL'], c['error'])}"
-                              for c in out.get("FsL_dwell_checks", []))
-                    + " | " + ", ".join(_verdict(r["FsL"], r["error"], 0.148) for r in fsl)
-                    + "".join(f"; dwell {c['dwell']:g}"
-                              + (f" (seed {c['seed']})" if c.get("seed") else "")
-                              + f" at L = {c['L']:g}: "
-                              f"{_verdict(c['FsL'], c['error'], 0.148)}"
-                              for c in out.get("FsL_dwell_checks", []))
-                    + f" | {cmd('sizes')} |")
+        rows.append(_row_sizes(out, fsl, cmd("sizes")))
     # claim order; no cell may hold a "|" (it would split the Markdown cell)
     def order(row):
         label = row.split(".")[0].lstrip("| ")

@@ -122,6 +122,18 @@ def test_brackets_power_law_and_books():
     fit = box.power_law(x, y, 0.03 * y)
     assert abs(fit.exponent - 0.64) < 3 * fit.exponent_error < 0.02
     assert abs(fit.prefactor - 9.24) < 3 * fit.prefactor_error
+    # Table 4.3's fit in 1/L: F = 0.15 / L exactly gives its slope and no intercept; a
+    # threshold with F L falling with L (F = 0.3 / L - 0.005) shows its intercept
+    sizes = np.array([18.0, 18.0, 24.0, 30.0])
+    exact = box.inverse_size_fit(sizes, 0.15 / sizes, 0.04 * 0.15 / sizes)
+    assert exact.slope == pytest.approx(0.15) and exact.chi2_per_dof < 1e-20
+    assert exact.slope_unweighted == pytest.approx(0.15)
+    assert exact.intercept == pytest.approx(0.0, abs=1e-12) and exact.sizes == 3
+    falling = box.inverse_size_fit(sizes, 0.3 / sizes - 0.005, np.full(4, 2e-4))
+    assert falling.intercept == pytest.approx(-0.005) and falling.slope_free == pytest.approx(0.3)
+    assert falling.chi2_per_dof > 10 and falling.slope < 0.3  # through the origin: a poor fit
+    with pytest.raises(InvalidInputError, match="1/L"):
+        box.inverse_size_fit([18.0, 18.0], [0.01, 0.011], [1e-3, 1e-3])
     # the books: exact conservation gives 0, a leak of 1 % of the injected work gives 0.01
     t = np.arange(10.0)
     w_in, w_out = 2.0 * t, 1.5 * t

@@ -483,6 +483,52 @@ def dry_states(prepared: Sequence, scene: Scene, params: Params, copies: int):
     return runner.initial_states(scene, particles, params)
 
 
+class InverseSizeFit(NamedTuple):
+    """Table 4.3's fit of a threshold against the box size: ``F = slope / L`` (the thesis's
+    "linear fit" in 1/L, no intercept), and ``F = slope_free / L + intercept``, whose intercept
+    says whether F L is constant. Weighted least squares in F; standard errors scaled by the
+    residual scatter where it exceeds the errors (as :func:`power_law`); ``slope_unweighted``
+    is the same fit with equal weights (the thesis does not say which it used); ``points``
+    counts every (L, seed) value, ``sizes`` the distinct L (the intercept needs >= 3)."""
+
+    slope: float
+    slope_error: float
+    chi2_per_dof: float
+    slope_unweighted: float
+    slope_free: float | None
+    slope_free_error: float | None
+    intercept: float | None
+    intercept_error: float | None
+    points: int
+    sizes: int
+
+
+def inverse_size_fit(size, threshold, threshold_error) -> InverseSizeFit:
+    """Fit :class:`InverseSizeFit` to thresholds F (force units) measured at box sizes L
+    (lengths), each with its error (a bracket's half-width)."""
+    L = np.asarray(size, float).ravel()
+    f = np.asarray(threshold, float).ravel()
+    sigma = np.asarray(threshold_error, float).ravel()
+    if L.size < 2 or np.any(L <= 0) or np.any(sigma <= 0) or len(set(L.tolist())) < 2:
+        raise InvalidInputError("a fit in 1/L needs >= 2 sizes L > 0 with errors > 0")
+    x, w = 1.0 / L, 1.0 / sigma**2
+    slope = float(np.sum(w * x * f) / np.sum(w * x * x))
+    chi2 = float(np.sum(w * (f - slope * x) ** 2)) / max(L.size - 1, 1)
+    slope_error = float(math.sqrt(max(chi2, 1.0) / np.sum(w * x * x)))
+    free = (None,) * 4
+    sizes = len(set(L.tolist()))
+    if sizes >= 3:
+        a = np.stack([x, np.ones_like(x)], 1)
+        cov = np.linalg.inv(a.T @ (w[:, None] * a))
+        coef = cov @ (a.T @ (w * f))
+        chi2_free = float(np.sum(w * (f - a @ coef) ** 2)) / max(L.size - 2, 1)
+        cov = cov * max(chi2_free, 1.0)
+        free = (float(coef[0]), float(math.sqrt(cov[0, 0])), float(coef[1]),
+                float(math.sqrt(cov[1, 1])))
+    unweighted = float(np.sum(x * f) / np.sum(x * x))
+    return InverseSizeFit(slope, slope_error, chi2, unweighted, *free, int(L.size), sizes)
+
+
 class PowerLaw(NamedTuple):
     """``y = prefactor * x**exponent``, fitted in log-log space by weighted least squares, with
     standard errors (scaled by the residual scatter where it exceeds the errors) and the number
