@@ -131,7 +131,8 @@ def write_readme(out: dict) -> None:
         lines += ["", f"32-replica float64 ensemble (N = {e['N']}, two one-core processes of 16) "
                   f"over LAMMPS on two processes ({1e9 / lam:.1f} ns per disk-step aggregate, "
                   f"median), time per disk-step: {r['median']:.2f} ({r['ci95'][0]:.2f}-"
-                  f"{r['ci95'][1]:.2f}; {out['repeats']} repeats, both cores)."]
+                  f"{r['ci95'][1]:.2f}; {len(e['disk_steps_per_s']['lammps_2_processes'])} "
+                  "repeats, both cores, the machine otherwise idle)."]
     reporting.replace_readme_block("peer-ratio", "\n".join(lines),
                                    title="wetjax and LAMMPS alternating on one core")
 

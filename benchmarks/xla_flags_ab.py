@@ -4,8 +4,10 @@ on all of them alike: compare.py's wetjax case (one core, float64) per variant, 
 variant's median time over the default's, with a bootstrap interval over the repeats (the
 ratio of each repeat's pair). Writes benchmarks/xla_flags_ab.json.
 
-    python benchmarks/xla_flags_ab.py --flags "--xla_cpu_prefer_vector_width=512" [--n 506]
+    python benchmarks/xla_flags_ab.py --flags xla_cpu_prefer_vector_width=512 [--n 506]
         [--wet 0 1] [--repeats 5] [--core 0]
+
+Each variant is one or more flags without their leading dashes, comma-separated.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from peer_ratio import median_ci  # noqa: E402
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--flags", nargs="+", required=True, help="XLA_FLAGS of each variant")
+    ap.add_argument("--flags", nargs="+", required=True,
+                    help="each variant's XLA flags, comma-separated, without leading dashes")
     ap.add_argument("--n", type=int, nargs="+", default=[506])
     ap.add_argument("--wet", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--repeats", type=int, default=5)
@@ -40,6 +43,7 @@ def main(argv=None) -> int:
 
     results = ResultFiles(args.force)
     results.check(args.out)
+    args.flags = [" ".join("--" + f for f in v.split(",")) for v in args.flags]
     variants = [""] + list(args.flags)
     out = {"what": __doc__.split("\n\n")[0], "core": args.core, "repeats": args.repeats,
            "command": "python benchmarks/xla_flags_ab.py " + " ".join(argv or sys.argv[1:]),
