@@ -34,8 +34,22 @@ def pytest_configure(config):
         cores = wj.cores.available_cores()
         wj.cores.use_cores({cores[int(worker[2:]) % len(cores)]})
     # identical programs built from fresh closures (a new neighbour cutoff, a new scene) hit this
-    # cache instead of recompiling; it only saves time, results are unchanged
+    # cache instead of recompiling; it only saves time, results are unchanged. One folder per
+    # test process, removed at its end: a cache shared across runs once crashed a run in the
+    # deserialisation of an entry an earlier run had written (a segfault in
+    # compilation_cache.get_executable_and_time, not reproducible with that test alone)
+    import tempfile
+
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", "/tmp/wetjax-test-jax-cache")
+    config._wetjax_jax_cache = tempfile.mkdtemp(prefix="wetjax-test-jax-cache-")
+    jax.config.update("jax_compilation_cache_dir", config._wetjax_jax_cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    folder = getattr(config, "_wetjax_jax_cache", None)
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
