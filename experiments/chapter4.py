@@ -2523,7 +2523,8 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
             f"thesis's up leg, dwell {tn['dwell']:g}, {tn['seeds']} seed(s): F_s = "
             f"{_pm(fs['value'], fs['error'])}, "
             + (f"F_f = {_pm(ff['value'], ff['error'])} (ratio {tn['F_f_over_F_s']:.2f}"
-               + (f", {ff['seeds']} seed(s) melted" if tn.get("solid_up_to") else "") + ")"
+               + (f", {ff['seeds']} seed(s) melted" if tn.get("solid_up_to") else "")
+               + "; by seed " + ", ".join(f"{b['value']:.4g}" for b in ff["brackets"]) + ")"
                if ff else "no seed melted")
             + "".join(f"; a seed solid up to {v:.4g}" for v in tn.get("solid_up_to") or [])
             + unit + " | F_s " + _verdict(fs["value"], fs["error"], THESIS["F_s"],
