@@ -33,18 +33,20 @@ def pytest_configure(config):
     if worker.startswith("gw"):
         cores = wj.cores.available_cores()
         wj.cores.use_cores({cores[int(worker[2:]) % len(cores)]})
-    # identical programs built from fresh closures (a new neighbour cutoff, a new scene) hit this
-    # cache instead of recompiling; it only saves time, results are unchanged. One folder per
-    # test process, removed at its end: a cache shared across runs once crashed a run in the
-    # deserialisation of an entry an earlier run had written (a segfault in
-    # compilation_cache.get_executable_and_time, not reproducible with that test alone)
-    import tempfile
+    # WETJAX_TEST_JAX_CACHE=1: identical programs built from fresh closures (a new neighbour
+    # cutoff, a new scene) hit a persistent compilation cache (one folder per test process,
+    # removed at its end) instead of recompiling. Off by default: with it, a run of the whole
+    # suite in one process crashed twice at the same test in JAX's serialisation of an executable
+    # (a segfault in compilation_cache.put/get_executable_and_time, not reproducible with that
+    # test's file alone)
+    if os.environ.get("WETJAX_TEST_JAX_CACHE") == "1":
+        import tempfile
 
-    import jax
+        import jax
 
-    config._wetjax_jax_cache = tempfile.mkdtemp(prefix="wetjax-test-jax-cache-")
-    jax.config.update("jax_compilation_cache_dir", config._wetjax_jax_cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        config._wetjax_jax_cache = tempfile.mkdtemp(prefix="wetjax-test-jax-cache-")
+        jax.config.update("jax_compilation_cache_dir", config._wetjax_jax_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def pytest_unconfigure(config):
