@@ -28,30 +28,24 @@ def pytest_configure(config):
     # runtime is faster on one core than spread over two (wetjax.cores), and the two workers
     # then do not compete for both
     import os
+    import tempfile
 
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")
     if worker.startswith("gw"):
         cores = wj.cores.available_cores()
         wj.cores.use_cores({cores[int(worker[2:]) % len(cores)]})
-    # WETJAX_TEST_JAX_CACHE=1: identical programs built from fresh closures (a new neighbour
-    # cutoff, a new scene) hit a persistent compilation cache (one folder per test process,
-    # removed at its end) instead of recompiling. Off by default: with it, a run of the whole
-    # suite in one process crashed twice at the same test in JAX's serialisation of an executable
-    # (a segfault in compilation_cache.put/get_executable_and_time, not reproducible with that
-    # test's file alone)
-    if os.environ.get("WETJAX_TEST_JAX_CACHE") == "1":
-        import tempfile
-
+    # Under xdist (the README's command) identical programs built from fresh closures (a new
+    # neighbour cutoff, a new scene) hit a persistent compilation cache shared by the workers
+    # instead of recompiling (it only saves time; a run without it had done 29 % of the suite
+    # after 7 minutes). Not in
+    # a single process: there the whole suite crashed twice at the same test in JAX's
+    # serialisation of an executable (a segfault in compilation_cache.put/get_executable_and_time;
+    # that test's file alone passes). WETJAX_TEST_JAX_CACHE=0 or 1 overrides.
+    choice = os.environ.get("WETJAX_TEST_JAX_CACHE", "1" if worker.startswith("gw") else "0")
+    if choice == "1":
         import jax
 
-        config._wetjax_jax_cache = tempfile.mkdtemp(prefix="wetjax-test-jax-cache-")
-        jax.config.update("jax_compilation_cache_dir", config._wetjax_jax_cache)
+        # one folder per JAX version, so that no entry of another version is ever read
+        folder = os.path.join(tempfile.gettempdir(), f"wetjax-test-jax-cache-{jax.__version__}")
+        jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
-def pytest_unconfigure(config):
-    import shutil
-
-    folder = getattr(config, "_wetjax_jax_cache", None)
-    if folder:
-        shutil.rmtree(folder, ignore_errors=True)
