@@ -15,7 +15,8 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
 - ``dt``: the ensemble's amplitudes around F_c again at dt / 2 (the thresholds must not move);
 - ``dry``: the viscoelastic dry control (eq. 4.3), Delta v_y = A F0^eta (Fig. 4.8), and the same
   at the thesis's N = 506 in L = 18 (disks of mean diameter 0.75) to test where the prefactor
-  comes from;
+  comes from; ``dry_checks`` the prefactor's other candidate causes (seeds, averaging window,
+  the damping of eq. 4.3 halved and doubled);
 - ``loop``: the hysteresis loop (Figs. 4.24-4.25): F0 down from a fluid state until solid, then up
   until fluid; F_s, F_f, and a longer dwell at the last fluid and last solid values;
 - ``fluidization``: the down ramp's solids jumped to each F0 and ramped up in steps of several
@@ -25,6 +26,8 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
 - ``jump_dt``: those solids jumped to the thesis's melting load at several dt (the time step's
   part in F_f);
 - ``freeze_dwell``: the down ramp with the thesis's dwell, and jumps of its solids;
+- ``thesis_n``, ``thesis_n_more``: the down ramp and the thesis's up leg at the thesis's N = 506
+  in L = 18 (disks of mean diameter 0.744); ``thesis_n_more`` adds seeds one at a time;
 - ``statics``: claim 8 by gradients, the solids loaded quasi-statically by the cosine drive
   (threshold, mechanism, implicit d ln F / d ln S_c);
 - ``vibration``: does the integrator heat or cool the undamped solid, at several dt?
@@ -32,7 +35,8 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
   fluid's momentum balance, viscosity against area fraction, force distributions (Figs. 4.9-4.23);
 - ``viscosity``: the collapse of Fig. 4.20: the steady fluid's local viscosity at L = 40 over
   several phi and amplitudes (multiples of each phi's F_s), against rho_c - rho and T_G;
-- ``sizes``: F_s L at L = 18, 24, 30 (Table 4.3, Fig. 4.28);
+- ``sizes``: F_s L at L = 18, 24, 30 (Table 4.3, Fig. 4.28), with longer dwells and seeds, and
+  the thesis's quantity, the slope of the fit F_s = a / L (with and without an intercept);
 - ``rupture``: F_s against S_c = 1e-4 .. 0.1 as one batched ramp (Fig. 4.27);
 - ``phase``: F_s and F_f against phi, and the S_c = 0.05 solidification line (Fig. 4.26).
 
