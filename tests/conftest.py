@@ -34,14 +34,14 @@ def pytest_configure(config):
     if worker.startswith("gw"):
         cores = wj.cores.available_cores()
         wj.cores.use_cores({cores[int(worker[2:]) % len(cores)]})
-    # Under xdist (the README's command) identical programs built from fresh closures (a new
-    # neighbour cutoff, a new scene) hit a persistent compilation cache shared by the workers
-    # instead of recompiling (it only saves time; a run without it had done 29 % of the suite
-    # after 7 minutes). Not in
-    # a single process: there the whole suite crashed twice at the same test in JAX's
-    # serialisation of an executable (a segfault in compilation_cache.put/get_executable_and_time;
-    # that test's file alone passes). WETJAX_TEST_JAX_CACHE=0 or 1 overrides.
-    choice = os.environ.get("WETJAX_TEST_JAX_CACHE", "1" if worker.startswith("gw") else "0")
+    # WETJAX_TEST_JAX_CACHE=1: identical programs built from fresh closures (a new neighbour
+    # cutoff, a new scene) hit a persistent compilation cache (one folder per JAX version,
+    # shared by the xdist workers) instead of recompiling. Off by default: with it, 3 of 4 runs
+    # of the whole suite on 2026-12-20 crashed inside JAX's cache (a segfault or abort in
+    # compilation_cache.get/put_executable_and_time, at runner.run's compile, in test_piles and
+    # test_two_level; those files alone pass). It halves the suite's time when warm (518 s
+    # against 1252 s cold), so a fix of the crash is worth it.
+    choice = os.environ.get("WETJAX_TEST_JAX_CACHE", "0")
     if choice == "1":
         import jax
 
