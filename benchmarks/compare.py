@@ -105,6 +105,26 @@ def one_core_start(args, doc: str, script: str, argv, **fields):
     return results, out
 
 
+def one_core_main(argv, doc: str, script: str, default_out: str, default_n: list[int],
+                  default_steps: int, measure) -> int:
+    """The main of a one-core A/B script: --n, --repeats (8), --steps, --core, --out, --force;
+    ``measure(n, args)`` returns the list of entries for one N, each printed and stored."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, nargs="+", default=default_n)
+    ap.add_argument("--repeats", type=int, default=8)
+    ap.add_argument("--steps", type=int, default=default_steps)
+    add_one_core_arguments(ap, default_out)
+    args = ap.parse_args(argv)
+    results, out = one_core_start(args, doc, script, argv, repeats=args.repeats,
+                                  steps=args.steps, date=time.strftime("%Y-%m-%d"))
+    for n in args.n:
+        for entry in measure(n, args):
+            out["systems"].append(entry)
+            print(entry, flush=True)
+    print("wrote", results.write_json(args.out, out))
+    return 0
+
+
 def benchmark_system(n: int):
     """(particles, box length) of the benchmark system every script here times: the peer's
     packing of n disks (``prepare_data``), all mobile, Gaussian velocities at temperature 1

@@ -11,7 +11,6 @@ Writes benchmarks/immobile_ab.json.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -60,21 +59,8 @@ def measure(n: int, args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, nargs="+", default=[200, 300])
-    ap.add_argument("--repeats", type=int, default=8)
-    ap.add_argument("--steps", type=int, default=4000)
-    compare.add_one_core_arguments(ap, "immobile_ab.json")
-    args = ap.parse_args(argv)
-    results, out = compare.one_core_start(args, __doc__, "immobile_ab.py", argv,
-                                          repeats=args.repeats, steps=args.steps,
-                                          date=time.strftime("%Y-%m-%d"))
-    for n in args.n:
-        entry = measure(n, args)
-        out["systems"].append(entry)
-        print(entry, flush=True)
-    print("wrote", results.write_json(args.out, out))
-    return 0
+    return compare.one_core_main(argv, __doc__, "immobile_ab.py", "immobile_ab.json", [200, 300],
+                                 4000, lambda n, args: [measure(n, args)])
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ their time. Writes benchmarks/two_level_ab.json.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -61,22 +60,9 @@ def measure(n: int, wet: bool, args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, nargs="+", default=[5060, 50600])
-    ap.add_argument("--repeats", type=int, default=8)
-    ap.add_argument("--steps", type=int, default=384)
-    compare.add_one_core_arguments(ap, "two_level_ab.json")
-    args = ap.parse_args(argv)
-    results, out = compare.one_core_start(args, __doc__, "two_level_ab.py", argv,
-                                          repeats=args.repeats, steps=args.steps,
-                                          date=time.strftime("%Y-%m-%d"))
-    for n in args.n:
-        for wet in (False, True):
-            entry = measure(n, wet, args)
-            out["systems"].append(entry)
-            print(entry, flush=True)
-    print("wrote", results.write_json(args.out, out))
-    return 0
+    return compare.one_core_main(argv, __doc__, "two_level_ab.py", "two_level_ab.json",
+                                 [5060, 50600], 384,
+                                 lambda n, args: [measure(n, wet, args) for wet in (False, True)])
 
 
 if __name__ == "__main__":
