@@ -30,7 +30,7 @@ def line_fit(n, t) -> dict:
 
     n, t = np.asarray(n, float), np.asarray(t, float)
     a = np.stack([np.ones_like(n), n], 1)
-    coef, res, *_ = np.linalg.lstsq(a, t, rcond=None)
+    coef = np.linalg.lstsq(a, t, rcond=None)[0]
     dof = max(len(n) - 2, 1)
     s2 = float(np.sum((t - a @ coef) ** 2)) / dof
     cov = s2 * np.linalg.inv(a.T @ a)

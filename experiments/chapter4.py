@@ -563,8 +563,9 @@ def _dry_checks_analysis(out: dict) -> dict:
                       for c in damp])
         slope = float(np.polyfit(x, y, 1)[0])
         res["damping_log_slope"] = slope
+        # Delta v_y ~ damping^slope: the factor that takes seed 0's prefactor to 9.24
         res["damping_for_thesis_prefactor"] = float(
-            np.exp(np.log(9.24 / np.exp(y[0])) / slope)) if slope != 0 else None
+            (9.24 / np.exp(y[0])) ** (1.0 / slope)) if slope != 0 else None
     return res
 
 
@@ -926,7 +927,7 @@ def part_thesis_n_more(args, s) -> dict:
     same setting, L and dwell that finished and runs only the missing ones (a file of one run, as an
     earlier version wrote, counts as one entry)."""
     first = s["thesis_n_seeds"]
-    runs = [r for r in _thesis_n_more_runs(load_part(_part_files("thesis_n_more")[0]))
+    runs = [r for r in _thesis_n_more_runs(_load_part("thesis_n_more"))
             if r.get("setting") == args.setting and r.get("dwell") == s["thesis_n_dwell"]
             and abs(r.get("L", 0.0) - s["L"]) < 1e-9 and "wall_s" in r]
     done = {seed for r in runs for seed in r.get("seed_numbers", [])}
@@ -938,7 +939,9 @@ def part_thesis_n_more(args, s) -> dict:
     return _runs_file(args, "thesis_n_more", runs)
 
 
-def load_part(path: str) -> dict | None:
+def _load_part(part: str) -> dict | None:
+    """A part's stored JSON in the output folder, or None."""
+    path = _part_files(part)[0]
     return json.load(open(path)) if os.path.exists(path) else None
 
 
@@ -1781,12 +1784,11 @@ def part_sizes(args, s) -> dict:
     protocol is the same (sizes and checks it measured are kept, not redone)."""
     out = {"setting": args.setting, "command": _command(args, "sizes"), "phi": s["phi"],
            "dt": s["dt"], "factor": s["sizes_factor"], "dwell": s["sizes_dwell"], "sizes": []}
-    path = os.path.join(FIGURES, "isochoric_sizes.json")
-    if os.path.exists(path):
-        old = json.load(open(path))
-        if all(old.get(k) == out[k] for k in ("setting", "phi", "dt", "factor", "dwell")):
-            out["sizes"] = [e for e in old.get("sizes", []) if e["L"] in s["sizes"]]
-            out["dwell_checks"] = old.get("dwell_checks", [])
+    path = _part_files("sizes")[0]
+    old = _load_part("sizes") or {}
+    if old and all(old.get(k) == out[k] for k in ("setting", "phi", "dt", "factor", "dwell")):
+        out["sizes"] = [e for e in old.get("sizes", []) if e["L"] in s["sizes"]]
+        out["dwell_checks"] = old.get("dwell_checks", [])
     t0 = time.time()
     done = {e["L"] for e in out["sizes"]}
     for L in s["sizes"]:
@@ -2011,11 +2013,7 @@ def _plot_phase(out) -> plt.Figure:
 # ---------------------------------------------------------------------------------------------
 def summary(args) -> dict:
     """Merge the parts' JSON into figures/isochoric.json (the issue's keys) and the README."""
-    def load(part):
-        path = os.path.join(FIGURES, f"isochoric_{part}.json")
-        return json.load(open(path)) if os.path.exists(path) else None
-
-    parts = {p: load(p) for p in PARTS}
+    parts = {p: _load_part(p) for p in PARTS}
     ens = parts["ensemble"] or {}
     out = {"phi": ens.get("phi"), "L": ens.get("L"), "N": ens.get("N"), "dt": ens.get("dt"),
            "setting": {p: (v or {}).get("setting") for p, v in parts.items()},
