@@ -52,6 +52,7 @@ table are views regenerated from the parts' files on every run.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
 import os
@@ -108,7 +109,7 @@ SETTINGS = {
         "thesis_ramp_seeds": 1, "thesis_ramp_dwell": 1000.0, "thesis_ramp_top": 3e-2,
         "jump_dt_amplitudes": [1.3e-2], "jump_dt_dts": [5e-4, 1e-4], "jump_dt_dwell": 1000.0,
         "freeze_dwell": 1000.0, "freeze_dwell_seeds": 1, "freeze_dwell_jumps": [1.3e-2, 1.5e-2],
-        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 2,
+        "freeze_dwell_jump_dwell": 1000.0, "thesis_n_seeds": 1, "thesis_n_more_seeds": 4,
         "thesis_n_dwell": 1000.0,
         "thesis_n_lowest": 3e-3,
         "energy_amplitudes": [1.3e-2, 1.8e-2], "energy_seeds": 2, "energy_duration": 3000.0,
@@ -927,16 +928,41 @@ def part_thesis_n_more(args, s) -> dict:
     same setting, L and dwell that finished and runs only the missing ones (a file of one run, as an
     earlier version wrote, counts as one entry)."""
     first = s["thesis_n_seeds"]
+    seeds = args.more_seeds or range(first, first + s["thesis_n_more_seeds"])
+    if any(seed < first for seed in seeds):
+        raise SystemExit(f"chapter4.py: error: --more-seeds: seeds below {first} are thesis_n's")
     runs = [r for r in _thesis_n_more_runs(_load_part("thesis_n_more"))
-            if r.get("setting") == args.setting and r.get("dwell") == s["thesis_n_dwell"]
-            and abs(r.get("L", 0.0) - s["L"]) < 1e-9 and "wall_s" in r]
+            if _same_seed_protocol(r, args, s) and "wall_s" in r]
     done = {seed for r in runs for seed in r.get("seed_numbers", [])}
-    for seed in range(first, first + s["thesis_n_more_seeds"]):
+    for seed in seeds:
         if seed in done:
             _log(f"thesis_n_more: seed {seed} kept from the stored file")
             continue
-        runs.append(_thesis_n(args, s, [seed], "thesis_n_more", earlier=list(runs)))
+        runs.append(_thesis_n(args, s, [seed], "thesis_n_more", per_seed_file=True))
     return _runs_file(args, "thesis_n_more", runs)
+
+
+def _same_seed_protocol(run: dict, args, s) -> bool:
+    """Whether a stored per-seed run was made with this setting, dwell and L."""
+    return (run.get("setting") == args.setting and run.get("dwell") == s["thesis_n_dwell"]
+            and abs(run.get("L", 0.0) - s["L"]) < 1e-9)
+
+
+def _merge_seed_run(args, s, part: str, run: dict, plot=None) -> None:
+    """Write ``run`` as its seeds' entry of the part's ``runs`` file, keeping every stored entry
+    of the same protocol for other seeds, finished or still running. The read-merge-write
+    holds a lock on the file, so processes running different seeds (``--more-seeds``) share
+    one file without losing each other's entries."""
+    path = _part_files(part)[0]
+    mine = set(run["seed_numbers"])
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        kept = [r for r in _thesis_n_more_runs(_load_part(part))
+                if _same_seed_protocol(r, args, s) and not mine & set(r.get("seed_numbers", []))]
+        runs = sorted(kept + [run], key=lambda r: min(r.get("seed_numbers", [0])))
+        whole = _runs_file(args, part, runs)
+        _write(part, whole, plot(whole) if plot is not None else None)
 
 
 def _load_part(part: str) -> dict | None:
@@ -958,19 +984,18 @@ def _runs_file(args, name: str, runs: list[dict]) -> dict:
             "wall_s": sum(r.get("wall_s", 0.0) for r in runs)}
 
 
-def _thesis_n(args, s, seeds, name: str, earlier: list[dict] | None = None) -> dict:
-    """One run of the thesis_n protocol over ``seeds`` (batched). With ``earlier`` (runs of
-    other seeds kept in the same file) the file holds those and this one as ``runs``."""
+def _thesis_n(args, s, seeds, name: str, per_seed_file: bool = False) -> dict:
+    """One run of the thesis_n protocol over ``seeds`` (batched). With ``per_seed_file`` the
+    run is one entry of the part's ``runs`` file, beside the stored entries of other seeds."""
     t0 = time.time()
     out = {"setting": args.setting, "command": _command(args, name)}
-    if earlier is not None:
+    if per_seed_file:
         def write(part, run, fig=None):
-            _write(part, _runs_file(args, part, earlier + [run]), fig)
+            _merge_seed_run(args, s, part, run)
 
         def finish(part, run, t_start, plot):
             run["wall_s"] = time.time() - t_start
-            whole = _runs_file(args, part, earlier + [run])
-            _write(part, whole, plot(whole))
+            _merge_seed_run(args, s, part, run, plot)
             return run
     else:
         write, finish = _write, _finish
@@ -1025,7 +1050,7 @@ def _thesis_n(args, s, seeds, name: str, earlier: list[dict] | None = None) -> d
 def _pooled_thesis_n(runs: list[dict]) -> dict:
     """thesis_n and thesis_n_more as one measurement: every seed's F_s and F_f bracket pooled
     by ``_combine`` (runs of another N, L or dwell are not pooled: the first run's count)."""
-    runs = [r for r in runs if r.get("F_s")]
+    runs = [r for r in runs if r.get("F_s") and "wall_s" in r]  # finished runs only
     if not runs:
         return {}
     first = runs[0]
@@ -2671,6 +2696,17 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     return rows
 
 
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of seeds: {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be integers >= 0, got {text!r}")
+    return seeds
+
+
 def main(argv=None) -> int:
     global FIGURES
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -2686,6 +2722,9 @@ def main(argv=None) -> int:
                     "what it measured")
     ap.add_argument("--force", action="store_true",
                     help="replace the parts' files (JSON, PNG, stored solids) of an earlier run")
+    ap.add_argument("--more-seeds", type=_seed_list, default=None,
+                    help="thesis_n_more: the seed numbers to run, e.g. 3,4 (default: the "
+                    "setting's); processes running different seeds share one file")
     ap.add_argument("--readme", action="store_true",
                     help="write the claims table into README.md (with --summary)")
     args = ap.parse_args(argv)

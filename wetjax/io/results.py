@@ -56,7 +56,7 @@ class ResultFiles:
         (no half-written file is ever left under the final name)."""
         self.claim(path)
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        tmp = path + ".tmp"
+        tmp = f"{path}.{os.getpid()}.tmp"  # per process: two writers never share a temporary
         write(tmp)
         os.replace(tmp, path)
         return path
