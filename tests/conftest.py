@@ -1,7 +1,19 @@
-import numpy as np
-import pytest
+import os
 
-import wetjax as wj
+# Tests are small and short: most of their time is XLA compiling, not running. LLVM at -O0
+# compiles the engine's programs ~1.6x faster (tests/test_engine.py + test_bridges.py on one
+# idle core: 249 s -> 156 s) and runs them ~3x slower, a net win at test sizes. Set before JAX
+# creates its backend, so the xdist workers and every subprocess a test starts inherit it;
+# WETJAX_TEST_XLA_OPT=default compiles as users do (LLVM -O3), for a check of that build.
+if os.environ.get("WETJAX_TEST_XLA_OPT", "0") != "default":
+    _flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in _flags:
+        os.environ["XLA_FLAGS"] = (_flags + " --xla_backend_optimization_level=0").strip()
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import wetjax as wj  # noqa: E402
 
 # the tests run float64 scenes (the default); float32 ones run in single precision regardless
 wj.enable_float64()

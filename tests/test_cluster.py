@@ -48,7 +48,9 @@ def test_two_processes_one_spmd_program_match_one_process(tmp_path):
     script = tmp_path / "spmd.py"
     script.write_text(SPMD_SCRIPT)
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR="/tmp/wetjax-test-jax-cache")
-    env.pop("XLA_FLAGS", None)
+    # conftest's compile settings, without any host device count (one device a process)
+    env["XLA_FLAGS"] = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                                if "device_count" not in f)
     done = distributed.launch_local([str(script), str(tmp_path / "out")], 2, timeout_s=600,
                                     env=env)
     for proc in done:
