@@ -1069,7 +1069,30 @@ def _pooled_thesis_n(runs: list[dict]) -> dict:
     if ff:
         pooled["F_f"] = _combine(ff)
         pooled["F_f_over_F_s"] = pooled["F_f"]["value"] / pooled["F_s"]["value"]
+        if len(ff) >= 3:  # where the thesis's one loop lies in our seeds' spread
+            pooled["F_f_seed_spread"] = box.seed_spread([b.value for b in ff],
+                                                        THESIS["F_f"])._asdict()
     return pooled
+
+
+def _seed_spread_text(spread: dict | None) -> str:
+    if not spread:
+        return ""
+    return (f"; ln F_f over the {spread['n']} seeds: sd {spread['sd_log']:.2f}, the thesis's "
+            f"1.25e-2 {-spread['z']:.1f} sd below their mean, {spread['at_or_below']} of "
+            f"{spread['n']} seeds at or below it, one more seed at or below it with probability "
+            f"{spread['p_below']:.2g} (predictive Student-t)")
+
+
+def _single_seed_verdict(spread: dict | None) -> str:
+    """The thesis's F_f is one loop of one configuration: against the seeds' spread (one more
+    seed's predictive distribution), not against the error of our mean."""
+    if not spread:
+        return ""
+    inside = spread["p_below"] >= 0.025  # two-sided 5 %
+    return (" for our mean; as one seed's value (the thesis ran one loop) "
+            + ("within" if inside else "outside") + " the seed scatter (probability "
+            f"{spread['p_below']:.2g} of one at or below it; two-sided 5 % level)")
 
 
 def _plot_thesis_n(out) -> plt.Figure:
@@ -2057,7 +2080,8 @@ def summary(args) -> dict:
                            *_thesis_n_more_runs(parts["thesis_n_more"])])
     if tn.get("F_s"):
         out["thesis_N"] = {k: tn.get(k) for k in ("N", "L", "mean_diameter", "dwell", "seeds",
-                                                  "F_s", "F_f", "F_f_over_F_s", "solid_up_to")}
+                                                  "F_s", "F_f", "F_f_over_F_s", "solid_up_to",
+                                                  "F_f_seed_spread")}
     jd = parts["jump_dt"] or {}
     if jd.get("runs"):
         # the time-step check of F_f: per dt, how many solids each jump melted
@@ -2552,11 +2576,13 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
             + (f"F_f = {_pm(ff['value'], ff['error'])} (ratio {tn['F_f_over_F_s']:.2f}"
                + (f", {ff['seeds']} seed(s) melted" if tn.get("solid_up_to") else "")
                + "; by seed " + ", ".join(f"{b['value']:.4g}" for b in ff["brackets"]) + ")"
+               + _seed_spread_text(tn.get("F_f_seed_spread"))
                if ff else "no seed melted")
             + "".join(f"; a seed solid up to {v:.4g}" for v in tn.get("solid_up_to") or [])
             + unit + " | F_s " + _verdict(fs["value"], fs["error"], THESIS["F_s"],
                                            THESIS["F_s_error"])
             + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"], THESIS["F_f_error"])
+               + _single_seed_verdict(tn.get("F_f_seed_spread"))
                if ff else "") + f" | {cmd('thesis_n')}"
             + (f", {cmd('thesis_n_more')}" if parts.get("thesis_n_more") else "") + " |")
     prof = parts.get("profiles")

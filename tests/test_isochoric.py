@@ -142,3 +142,19 @@ def test_brackets_power_law_and_books():
     assert box.books_residual(rec, 2.0) == pytest.approx(0.0, abs=1e-15)
     leak = dict(rec, total_energy=e - 0.01 * (w_in - w_in[2]))
     assert box.books_residual(leak, 2.0) == pytest.approx(0.01)
+
+
+def test_seed_spread_places_a_reference_in_the_seeds_log_normal_spread():
+    box = wj.driven_box
+    values = np.exp([0.0, 0.5, 1.0, 1.5, 2.0])  # ln F: mean 1, sample sd 0.7906
+    s = box.seed_spread(values, math.exp(1.0))
+    assert s.n == 5 and abs(s.mean_log - 1.0) < 1e-12 and abs(s.sd_log - 0.790569) < 1e-6
+    assert abs(s.z) < 1e-12 and abs(s.p_below - 0.5) < 1e-9 and s.at_or_below == 3
+    # a reference 2.132 predictive scales below the mean: Student-t (4 dof) 5 % point
+    low = math.exp(1.0 - 2.132 * 0.790569 * math.sqrt(1.2))
+    s = box.seed_spread(values, low)
+    assert abs(s.p_below - 0.05) < 2e-4 and s.at_or_below == 0 and s.z < -2.3
+    with pytest.raises(wj.InvalidInputError, match=">= 3"):
+        box.seed_spread([1.0, 2.0], 1.0)
+    with pytest.raises(wj.InvalidInputError, match="positive"):
+        box.seed_spread([1.0, 2.0, 3.0], -1.0)

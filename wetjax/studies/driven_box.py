@@ -558,3 +558,44 @@ def power_law(x, y, y_error=None) -> PowerLaw:
     pref = math.exp(coef[0])
     return PowerLaw(float(coef[1]), float(math.sqrt(cov[1, 1])), pref,
                     pref * float(math.sqrt(cov[0, 0])), int(x.size))
+
+
+class SeedSpread(NamedTuple):
+    """Where a reference value (the thesis's threshold, measured once) lies in the spread of
+    thresholds measured over seeds, with ln F taken as normal over the seeds (thresholds are
+    positive and their seed spread is multiplicative). ``z``: the reference's distance from the
+    mean of ln F in sample standard deviations; ``p_below``: the probability that one more seed
+    gives a value at or below the reference (the predictive Student-t with n - 1 degrees of
+    freedom and scale ``sd_log sqrt(1 + 1/n)``); ``at_or_below``: how many seeds did."""
+
+    n: int
+    mean_log: float
+    sd_log: float
+    z: float
+    p_below: float
+    at_or_below: int
+
+
+def seed_spread(values, reference: float) -> SeedSpread:
+    """:class:`SeedSpread` of ``reference`` among ``values`` (>= 3 positive thresholds)."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 1 or v.size < 3 or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise InvalidInputError(f"seed_spread needs >= 3 positive finite values, got {values!r}")
+    if not (math.isfinite(reference) and reference > 0):
+        raise InvalidInputError(f"seed_spread: the reference must be positive, got {reference!r}")
+    logs = np.log(v)
+    mean, sd = float(logs.mean()), float(logs.std(ddof=1))
+    if sd == 0.0:
+        raise InvalidInputError("seed_spread: the values do not spread (all equal)")
+    ref = math.log(reference)
+    t = (ref - mean) / (sd * math.sqrt(1.0 + 1.0 / v.size))
+    return SeedSpread(int(v.size), mean, sd, (ref - mean) / sd,
+                      _student_t_cdf(t, v.size - 1), int(np.sum(v <= reference)))
+
+
+def _student_t_cdf(t: float, dof: int) -> float:
+    """The Student-t distribution function, by the regularised incomplete beta function."""
+    from jax.scipy.special import betainc
+
+    tail = 0.5 * float(betainc(0.5 * dof, 0.5, dof / (dof + t * t)))
+    return tail if t < 0 else 1.0 - tail
