@@ -77,7 +77,7 @@ FIGURES = os.path.join(ROOT, "figures")
 RESULTS = ResultFiles()  # main() sets --force
 PARTS = ("ensemble", "dt", "dry", "dry_checks", "loop", "fluidization", "thesis_ramp", "jump_dt",
          "freeze_dwell", "thesis_ramp_dwell", "thesis_n", "thesis_n_more", "energy", "statics",
-         "vibration", "profiles", "viscosity", "sizes", "rupture", "rupture_dwell",
+         "vibration", "profiles", "viscosity", "sizes", "locality", "rupture", "rupture_dwell",
          "rupture_dwell_thesis", "phase")
 
 # Thesis values (chapter 4 and thesis-results.md) the parts compare with.
@@ -121,6 +121,8 @@ SETTINGS = {
         "profiles_window": 150.0,
         "viscosity_L": 40.0, "viscosity_fractions": [0.62, 0.66, 0.70, 0.74, 0.78],
         "viscosity_multiples": [2.0, 3.0], "viscosity_duration": 600.0, "viscosity_window": 150.0,
+        "locality_sizes": [18.0, 30.0], "locality_FL": [0.2, 0.3], "locality_duration": 600.0,
+        "locality_window": 150.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 200.0, "sizes_factor": 0.92,
         "sizes_dwell_checks": [[24.0, 400.0, 1.3], [30.0, 1000.0, 1.3], [24.0, 1000.0, 1.3],
                                [30.0, 2000.0, 1.3], [30.0, 1000.0, 1.3, 1],
@@ -161,6 +163,8 @@ SETTINGS = {
         "profiles_window": 5.0,
         "viscosity_L": 8.0, "viscosity_fractions": [0.70], "viscosity_multiples": [3.0, 6.0],
         "viscosity_duration": 10.0, "viscosity_window": 5.0,
+        "locality_sizes": [6.0, 8.0], "locality_FL": [0.5], "locality_duration": 10.0,
+        "locality_window": 5.0,
         "sizes": [10.0], "sizes_dwell": 10.0, "sizes_factor": 0.5,
         "sizes_dwell_checks": [[10.0, 20.0, 1.3]],
         "rupture_separations": [1e-3, 1e-2, 1e-1], "rupture_dwell": 10.0,
@@ -205,6 +209,8 @@ SETTINGS = {
         "viscosity_L": 40.0, "viscosity_fractions": [0.62, 0.66, 0.70, 0.74, 0.78, 0.82],
         "viscosity_multiples": [1.5, 2.0, 3.0], "viscosity_duration": 3000.0,
         "viscosity_window": 1000.0,
+        "locality_sizes": [18.0, 24.0, 30.0], "locality_FL": [0.2, 0.3, 0.4],
+        "locality_duration": 3000.0, "locality_window": 1000.0,
         "sizes": [18.0, 24.0, 30.0], "sizes_dwell": 1000.0, "sizes_factor": 0.97,
         "sizes_dwell_checks": [[30.0, 3000.0, 1.3]],
         "rupture_separations": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1],
@@ -1825,6 +1831,93 @@ def _down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, plate
     return res, box.first_flips(res, to_fluid=False)
 
 
+LOCALITY_QUANTITIES = {"profile_temperature": "T_G", "profile_shear_rate": "shear rate",
+                       "profile_bridges": "bridges per disk",
+                       "profile_rupture_rate": "rupture rate"}
+
+
+def part_locality(args, s) -> dict:
+    """Section 4.5's argument for F ~ 1/L: at a fixed F0 L every box has the same solid-state
+    stress profile (eq. 4.6), so a local rheology gives the fluid the same temperature, shear
+    rate, bridges and ruptures at the same local stress, whatever L. The steady fluid at the
+    amplitudes ``locality_FL / L`` for each L in ``locality_sizes`` (one seed, one batched run
+    per L, profiles of the last window), each profile averaged over the bins of three classes
+    of local stress (``driven_box.by_local_stress``), and the largest L's class means over the
+    smallest's. A ratio away from 1 is a non-local fluid: F_s L need not be constant."""
+    t0 = time.time()
+    out = {"setting": args.setting, "command": _command(args, "locality"), "dt": s["dt"],
+           "FL": s["locality_FL"], "duration": s["locality_duration"],
+           "window": s["locality_window"], "runs": []}
+    for L in s["locality_sizes"]:
+        prepared = _prepare(s, [0], width=L)[0]
+        amps = np.asarray(s["locality_FL"], float) / L
+        run = _profile_run(args, s, prepared, amps, s["locality_duration"], s["locality_window"])
+        classes = {}
+        for q in LOCALITY_QUANTITIES:
+            # the shear rate's sign follows the sine: its magnitude is the local rheology's
+            values = np.asarray(run["profiles"][q], float)
+            values = np.abs(values) if q == "profile_shear_rate" else values
+            c = [box.by_local_stress(run["x"], L, values[r], run["profiles"][q + "_error"][r])
+                 for r in range(len(amps))]
+            classes[q] = {"mean": [k.mean for k in c], "error": [k.error for k in c]}
+            edges, bins = c[0].edges, c[0].bins
+        out["class_edges"] = edges
+        out["runs"].append({
+            "L": float(prepared.scene.boundary.width), "N": prepared.n,
+            "phi": prepared.area_fraction, "amplitude": amps, "fluid": run["fluid"],
+            "delta_vy": run["delta_vy"], "delta_vy_error": run["delta_vy_error"],
+            "delta_vy_by_window": run["by_window"]["delta_vy"], "x": run["x"],
+            "class_bins": bins, "classes": classes, "wall_s": run["wall_s"],
+            "profiles": {q: run["profiles"][q] for q in LOCALITY_QUANTITIES}})
+        _log(f"locality L = {L:g}: fluid {np.asarray(run['fluid'])}, Delta v_y "
+             f"{np.round(np.asarray(run['delta_vy']), 3).tolist()} ({run['wall_s']:.0f} s)")
+        _write("locality", out)
+    out["comparison"] = _locality_comparison(out)
+    return _finish("locality", out, t0, _plot_locality)
+
+
+def _locality_comparison(out: dict) -> list[dict]:
+    """The largest L's class means over the smallest L's, per F0 L and quantity."""
+    runs = sorted(out["runs"], key=lambda r: r["L"])
+    small, large = runs[0], runs[-1]
+    if small is large:
+        return []
+    rows = []
+    for k, fl in enumerate(out["FL"]):
+        if not (small["fluid"][k] and large["fluid"][k]):
+            rows.append({"FL": fl, "both_fluid": False})
+            continue
+        row = {"FL": fl, "both_fluid": True, "L": [small["L"], large["L"]],
+               "delta_vy_over_L": [abs(small["delta_vy"][k]) / small["L"],
+                                   abs(large["delta_vy"][k]) / large["L"]]}
+        for q in LOCALITY_QUANTITIES:
+            a = np.asarray(small["classes"][q]["mean"][k], float)
+            da = np.asarray(small["classes"][q]["error"][k], float)
+            b = np.asarray(large["classes"][q]["mean"][k], float)
+            db = np.asarray(large["classes"][q]["error"][k], float)
+            ratio = b / a
+            row[q] = {"ratio": ratio, "error": np.abs(ratio) * np.hypot(da / a, db / b)}
+        rows.append(row)
+    return rows
+
+
+def _plot_locality(out) -> plt.Figure:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for run in out["runs"]:
+        x = np.asarray(run["x"], float) / run["L"]
+        for k, fl in enumerate(out["FL"]):
+            style = dict(ls="-" if k == 0 else "--", marker=".",
+                         label=f"L = {run['L']:g}, F0 L = {fl:g}")
+            for ax, q in zip(axes, ("profile_temperature", "profile_shear_rate"), strict=True):
+                ax.plot(x, np.asarray(run["profiles"][q][k], float), **style)
+    for ax, q in zip(axes, ("profile_temperature", "profile_shear_rate"), strict=True):
+        ax.set(xlabel="x / L", ylabel=LOCALITY_QUANTITIES[q],
+               title=f"{LOCALITY_QUANTITIES[q]} at a fixed F0 L (sec. 4.5)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def part_sizes(args, s) -> dict:
     """F_s L at each L by one protocol (a geometric down ramp, one seed), then some L again
     with longer dwells (``sizes_dwell_checks``: [L, dwell, start over the thesis's F_s[, seed]]):
@@ -2151,6 +2244,8 @@ def summary(args) -> dict:
     thesis_dwell = [c for c in out["FsL_dwell_checks"] if c["dwell"] == THESIS_DWELL]
     if len({c["L"] for c in thesis_dwell}) >= 2:
         out["FsL_fit"] = _fsl_fit(thesis_dwell)
+    if (parts.get("locality") or {}).get("comparison"):
+        out["locality"] = parts["locality"]["comparison"]
     out["energy_balance"] = ens.get("energy_balance")
     long = parts.get("energy") or {}
     if long.get("fluid_replicas"):
@@ -2428,6 +2523,38 @@ def _row_sizes(out: dict, fsl: list[dict], command: str) -> str:
     return ("| 9. F_s L against L (Table 4.3, Fig. 4.28) | 0.148 at phi = 0.70 (the slope of "
             "a linear fit F = a / L over L = 18, 24, 30) | " + "; ".join(text) + " | "
             + "; ".join(verdict) + f" | {command} |")
+
+
+def _row_locality(loc: dict, command: str) -> str:
+    """Row 9b: the largest L's fluid over the smallest's at the same F0 L, by stress class."""
+    edges = loc["class_edges"]
+    # (no "|" in a cell: the classes are named by the range of abs(sin 2 pi x / L))
+    names = [f"s {edges[k]:g}-{min(edges[k + 1], 1.0):g}" for k in range(len(edges) - 1)]
+    text, off = [], []
+    for row in loc["comparison"]:
+        if not row["both_fluid"]:
+            text.append(f"F0 L = {row['FL']:g}: not fluid at both sizes")
+            continue
+        bits = []
+        for q, label in LOCALITY_QUANTITIES.items():
+            r, e = row[q]["ratio"], row[q]["error"]
+            cls = [f"{names[k]} {r[k]:.2f} +- {e[k]:.2f}" for k in range(len(r))
+                   if np.isfinite(r[k])]
+            bits.append(f"{label} " + ", ".join(cls))
+            off += [(f"{label} ({names[k]})", row["FL"], r[k], e[k]) for k in range(len(r))
+                    if np.isfinite(r[k]) and abs(r[k] - 1.0) > 2.0 * e[k]]
+        dv = row["delta_vy_over_L"]
+        text.append(f"F0 L = {row['FL']:g}, L = {row['L'][1]:g} over L = {row['L'][0]:g}: "
+                    + "; ".join(bits) + f"; Delta v_y / L {dv[0]:.3g} and {dv[1]:.3g}")
+    verdict = ("every class mean the same within 2 sigma: the fluid is local" if not off else
+               "not local beyond 2 sigma: " + ", ".join(
+                   f"{label} x{r:.2f} at F0 L = {fl:g}" for label, fl, r, _ in off[:6]))
+    return ("| 9b. locality behind F ~ 1/L (sec. 4.5) | at a fixed F0 L the same local stress, "
+            "so (if the rheology is local) the same temperature, shear rate and bridges at every "
+            f"L | {loc['runs'][0]['N']}..{loc['runs'][-1]['N']} disks, one seed, t = "
+            f"{loc['duration']:g}, last window {loc['window']:g}; class means over the bins "
+            "with s = abs(sin 2 pi x / L) in each range; " + "; ".join(text)
+            + f" | {verdict} | {command} |")
 
 
 def readme_rows(out: dict, parts: dict) -> list[str]:
@@ -2711,6 +2838,8 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     fsl = out.get("FsL_by_L") or []
     if fsl:
         rows.append(_row_sizes(out, fsl, cmd("sizes")))
+    if out.get("locality"):
+        rows.append(_row_locality(parts["locality"], cmd("locality")))
     # claim order; no cell may hold a "|" (it would split the Markdown cell)
     def order(row):
         label = row.split(".")[0].lstrip("| ")

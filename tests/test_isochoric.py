@@ -158,3 +158,19 @@ def test_seed_spread_places_a_reference_in_the_seeds_log_normal_spread():
         box.seed_spread([1.0, 2.0], 1.0)
     with pytest.raises(wj.InvalidInputError, match="positive"):
         box.seed_spread([1.0, 2.0, 3.0], -1.0)
+
+
+def test_by_local_stress_classes_bins_by_the_solid_stress_profile():
+    box = wj.driven_box
+    x = np.arange(12) + 0.5  # L = 12: |sin| of the bin centres
+    values = np.abs(np.sin(2 * np.pi * x / 12))
+    c = box.by_local_stress(x, 12.0, values, np.full(12, 0.1))
+    assert c.bins.sum() == 12 and c.bins.tolist() == [4, 0, 8]
+    assert np.isnan(c.mean[1]) and abs(c.mean[0] - np.sin(np.pi / 12)) < 1e-12
+    assert abs(c.error[2] - 0.1 / math.sqrt(8)) < 1e-12
+    # the same profile at twice the size gives the same class means
+    x2 = np.arange(24) + 0.5
+    c2 = box.by_local_stress(x2, 24.0, np.abs(np.sin(2 * np.pi * x2 / 24)))
+    assert abs(c2.mean[2] - c.mean[2]) < 0.1  # (bins resolve the sine more finely)
+    with pytest.raises(wj.InvalidInputError, match="bins"):
+        box.by_local_stress(x, 12.0, values[:5])

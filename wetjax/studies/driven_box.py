@@ -599,3 +599,40 @@ def _student_t_cdf(t: float, dof: int) -> float:
 
     tail = 0.5 * float(betainc(0.5 * dof, 0.5, dof / (dof + t * t)))
     return tail if t < 0 else 1.0 - tail
+
+
+class StressClasses(NamedTuple):
+    """A profile averaged over the bins whose solid-state shear stress, relative to its
+    amplitude, ``|sin(2 pi x / L)|`` (eq. 4.6), falls in each class ``[edges[k], edges[k+1])``:
+    at a fixed F0 L every box size has the same stress in a class, so a local rheology gives
+    every L the same class means. ``error`` from the bins' errors (taken independent);
+    ``bins`` counts the bins in each class."""
+
+    edges: tuple[float, ...]
+    mean: np.ndarray
+    error: np.ndarray
+    bins: np.ndarray
+
+
+def by_local_stress(centers, width: float, values, errors=None,
+                    edges: Sequence[float] = (0.0, 0.3, 0.7, 1.0001)) -> StressClasses:
+    """:class:`StressClasses` of a per-bin profile ``values`` (bins centred at ``centers``
+    along x in a box of ``width`` L)."""
+    x = np.asarray(centers, dtype=float)
+    v = np.asarray(values, dtype=float)
+    e = np.zeros_like(v) if errors is None else np.asarray(errors, dtype=float)
+    if v.shape != x.shape or e.shape != x.shape:
+        raise InvalidInputError(f"by_local_stress: {v.shape} values and {e.shape} errors for "
+                                f"{x.shape} bins")
+    if not (math.isfinite(width) and width > 0):
+        raise InvalidInputError(f"by_local_stress: the box width must be positive, got {width}")
+    stress = np.abs(np.sin(2.0 * np.pi * x / width))
+    means, errs, counts = [], [], []
+    for low, high in zip(edges[:-1], edges[1:], strict=True):
+        inside = (stress >= low) & (stress < high)
+        k = int(inside.sum())
+        counts.append(k)
+        means.append(float(v[inside].mean()) if k else math.nan)
+        errs.append(float(math.sqrt(np.sum(e[inside] ** 2)) / k) if k else math.nan)
+    return StressClasses(tuple(float(b) for b in edges), np.array(means), np.array(errs),
+                         np.array(counts))
