@@ -1,19 +1,27 @@
 import os
 
+import numpy as np
+import pytest
+
+import wetjax as wj
+
 # Tests are small and short: most of their time is XLA compiling, not running. LLVM at -O0
 # compiles the engine's programs ~1.6x faster (tests/test_engine.py + test_bridges.py on one
-# idle core: 249 s -> 156 s) and runs them ~3x slower, a net win at test sizes. Set before JAX
-# creates its backend, so the xdist workers and every subprocess a test starts inherit it;
-# WETJAX_TEST_XLA_OPT=default compiles as users do (LLVM -O3), for a check of that build.
-if os.environ.get("WETJAX_TEST_XLA_OPT", "0") != "default":
-    _flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_backend_optimization_level" not in _flags:
-        os.environ["XLA_FLAGS"] = (_flags + " --xla_backend_optimization_level=0").strip()
+# idle core: 249 s -> 156 s) and runs them ~3x slower, a net win at test sizes. Set in
+# pytest_configure, before collection and before JAX creates its backend (importing wetjax
+# does not create it), so the xdist workers and every subprocess a test starts inherit it,
+# while a script that imports this module is unchanged; WETJAX_TEST_XLA_OPT=default compiles
+# as users do (LLVM -O3). The build changes round-off (-O0 contracts no multiply-add), so the
+# tests of bit-identity with stored states run under users' settings: :func:`users_build`.
+TEST_BUILD_FLAG = "--xla_backend_optimization_level=0"
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
 
-import wetjax as wj  # noqa: E402
+def _use_test_build() -> None:
+    if os.environ.get("WETJAX_TEST_XLA_OPT", "0") != "default":
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "xla_backend_optimization_level" not in flags:
+            os.environ["XLA_FLAGS"] = (flags + " " + TEST_BUILD_FLAG).strip()
+
 
 # the tests run float64 scenes (the default); float32 ones run in single precision regardless
 wj.enable_float64()
@@ -36,6 +44,7 @@ def pair_set(state):
 
 
 def pytest_configure(config):
+    _use_test_build()
     # under pytest-xdist (the README's `-n 2`) each worker runs on its own core: XLA's CPU
     # runtime is faster on one core than spread over two (wetjax.cores), and the two workers
     # then do not compete for both
@@ -61,3 +70,27 @@ def pytest_configure(config):
         folder = os.path.join(tempfile.gettempdir(), f"wetjax-test-jax-cache-{jax.__version__}")
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def users_build(test):
+    """Run ``test`` compiled as users' programs are (LLVM -O3): in this process where the suite
+    already does (``WETJAX_TEST_XLA_OPT=default``), else as a pytest subprocess of that one test
+    with that setting. For tests of bit-identity with states stored by a default build."""
+    import functools
+    import subprocess
+    import sys
+
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        if TEST_BUILD_FLAG not in os.environ.get("XLA_FLAGS", "").split():
+            return test(*args, **kwargs)
+        env = dict(os.environ, WETJAX_TEST_XLA_OPT="default")
+        env["XLA_FLAGS"] = " ".join(f for f in env["XLA_FLAGS"].split() if f != TEST_BUILD_FLAG)
+        env.pop("PYTEST_XDIST_WORKER", None)
+        node = f"{sys.modules[test.__module__].__file__}::{test.__name__}"
+        out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                              node], env=env, capture_output=True, text=True, timeout=1200)
+        assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
+        assert "1 passed" in out.stdout, out.stdout[-2000:]
+
+    return run

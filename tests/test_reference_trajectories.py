@@ -20,6 +20,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import users_build
 
 import wetjax as wj
 
@@ -146,18 +147,21 @@ def _compare(out, reference, prefix):
         assert out[k].dtype == reference[k].dtype, k
 
 
+@users_build
 def test_benchmark_system_is_bit_identical(reference):
     out = {}
     benchmark_system(out, reference)
     _compare(out, reference, "bench_")
 
 
+@users_build
 def test_demo_piles_are_bit_identical(reference):
     out = {}
     demo_piles(out)
     _compare(out, reference, "demo_")
 
 
+@users_build
 def test_stored_pile_and_driven_gas_are_bit_identical(reference):
     out = {}
     stored_pile(out)
@@ -166,6 +170,7 @@ def test_stored_pile_and_driven_gas_are_bit_identical(reference):
         _compare(out, reference, prefix)
 
 
+@users_build
 def test_gradient_and_tangent_are_bit_identical(reference):
     out = {}
     gradient(out)
