@@ -107,8 +107,9 @@ def test_cluster_sweep_survives_a_killed_worker(tmp_path, monkeypatch):
     # spawned workers inherit the environment: reuse the compiled programs of earlier runs
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/tmp/wetjax-test-jax-cache")
     scene, particles, params = _replica_scene()
-    steps, chunk = 600_000, 20_000
-    record = wj.Record(("kinetic_energy",), every=10_000)
+    # 30 chunks: enough for a kill between the first checkpoint and half-way, few steps each
+    steps, chunk = 240_000, 8_000
+    record = wj.Record(("kinetic_energy",), every=4_000)
     folder = tmp_path / "ckpt"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as local, Client(local) as client:

@@ -102,7 +102,13 @@ def test_replicas_checkpoint_and_resume_bit_identically(tmp_path):
     params = wj.Params(dt=5e-4, drag=np.array([0.1, 0.3]), rupture_separation=0.05)
     kw = {"record": wj.Record(("kinetic_energy",), every=100), "chunk_steps": 200,
           "processes": 2}
-    whole = wj.run_replicas(scene, particles, params, 600, **kw)
+    # the uninterrupted runs in this process (test_replicas_over_processes_match_single_runs
+    # shows a worker's replica equals its run alone): one pool fewer to start and compile
+    whole = []
+    for i in range(2):
+        p = params.replace(drag=float(params.drag[i]))
+        whole.append(wj.run(scene, wj.initial_state(scene, particles, p), p, 600, kw["record"],
+                            chunk_steps=kw["chunk_steps"]))
     folder = tmp_path / "ensemble"
     half = wj.run_replicas(scene, particles, params, 200, checkpoint_dir=folder, **kw)
     assert sorted(p.name for p in folder.iterdir()) == ["replica-0.npz", "replica-1.npz"]
