@@ -27,7 +27,9 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
   part in F_f);
 - ``freeze_dwell``: the down ramp with the thesis's dwell, and jumps of its solids;
 - ``thesis_n``, ``thesis_n_more``: the down ramp and the thesis's up leg at the thesis's N = 506
-  in L = 18 (disks of mean diameter 0.744); ``thesis_n_more`` adds seeds one at a time;
+  in L = 18 (disks of mean diameter 0.744); ``thesis_n_more`` adds seeds one at a time
+  (``--more-seeds 3,4`` picks them; processes running different seeds share its file, e.g. one
+  per core: ``--parts thesis_n_more --more-seeds 3 --force`` and ``--more-seeds 4 --force``);
 - ``statics``: claim 8 by gradients, the solids loaded quasi-statically by the cosine drive
   (threshold, mechanism, implicit d ln F / d ln S_c);
 - ``vibration``: does the integrator heat or cool the undamped solid, at several dt?
@@ -37,6 +39,8 @@ Parts (each writes figures/isochoric_<part>.json and .png; the protocols live in
   several phi and amplitudes (multiples of each phi's F_s), against rho_c - rho and T_G;
 - ``sizes``: F_s L at L = 18, 24, 30 (Table 4.3, Fig. 4.28), with longer dwells and seeds, and
   the thesis's quantity, the slope of the fit F_s = a / L (with and without an intercept);
+- ``locality``: the steady fluid at a fixed F0 L in two box sizes, profiles by class of local
+  stress (sec. 4.5's locality argument behind F ~ 1/L);
 - ``rupture``: F_s against S_c = 1e-4 .. 0.1 as one batched ramp (Fig. 4.27);
 - ``phase``: F_s and F_f against phi, and the S_c = 0.05 solidification line (Fig. 4.26).
 
