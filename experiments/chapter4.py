@@ -2691,9 +2691,13 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
     if tn:
         fd = parts.get("freeze_dwell") or {}
         trd = (parts.get("thesis_ramp_dwell") or {}).get("F_f")
-        unit = ""
+        unit, between = "", ""
         if fd.get("solidify") and fd["solidify"][0]:
             b = _as_bracket(fd["solidify"][0])
+            low, high = sorted((b["value"], tn["F_s"]["value"]))
+            if low < THESIS["F_s"] < high:  # the two readings of the thesis's N bracket it
+                between = (f" (unit disks {b['value'] / THESIS['F_s'] - 1:+.0%}: the thesis's "
+                           "F_s lies between the two readings of its N)")
             unit = (f"; unit disks (N = {fd.get('N')}), same protocol: F_s = "
                     f"{_pm(b['value'], b['error'])}"
                     + (f", F_f = {_pm(trd['value'], trd['error'])}" if trd else ""))
@@ -2711,7 +2715,7 @@ def readme_rows(out: dict, parts: dict) -> list[str]:
                if ff else "no seed melted")
             + "".join(f"; a seed solid up to {v:.4g}" for v in tn.get("solid_up_to") or [])
             + unit + " | F_s " + _verdict(fs["value"], fs["error"], THESIS["F_s"],
-                                           THESIS["F_s_error"])
+                                           THESIS["F_s_error"]) + between
             + (", F_f " + _verdict(ff["value"], ff["error"], THESIS["F_f"], THESIS["F_f_error"])
                + _single_seed_verdict(tn.get("F_f_seed_spread"))
                if ff else "") + f" | {cmd('thesis_n')}"
