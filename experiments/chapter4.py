@@ -939,8 +939,6 @@ def part_thesis_n_more(args, s) -> dict:
     earlier version wrote, counts as one entry)."""
     first = s["thesis_n_seeds"]
     seeds = args.more_seeds or range(first, first + s["thesis_n_more_seeds"])
-    if any(seed < first for seed in seeds):
-        raise SystemExit(f"chapter4.py: error: --more-seeds: seeds below {first} are thesis_n's")
     runs = [r for r in _thesis_n_more_runs(_load_part("thesis_n_more"))
             if _same_seed_protocol(r, args, s) and "wall_s" in r]
     done = {seed for r in runs for seed in r.get("seed_numbers", [])}
@@ -2894,6 +2892,8 @@ def main(argv=None) -> int:
     args.setting, s = _setting(args)
     FIGURES = args.out
     RESULTS.force = args.force
+    if args.more_seeds and min(args.more_seeds) < s["thesis_n_seeds"]:  # before any part runs
+        ap.error(f"--more-seeds: seeds below {s['thesis_n_seeds']} are thesis_n's")
     try:
         if not args.summary:
             for part in args.parts.split(","):
