@@ -739,7 +739,6 @@ def run(
         unit = math.lcm(every or averager.average.sample_every, averager.average.sample_every)
         chunk = max(unit, (chunk_steps // unit) * unit)
     records: list[dict] = []
-    extra = 0
     headroom = LEVELS_HEADROOM
     levels = _levels(scene, state, headroom)
     bar = progress if isinstance(progress, Progress) else Progress(
@@ -774,21 +773,24 @@ def run(
         if overflow:
             mesh = sharding.mesh_of(state)
             if neighbors.only_two_level_overflowed(new.neighbors):
-                # the list had room, its overflow block did not: the same capacity, twice the
-                # headroom for the disks beyond the main width
+                # the list had room, its overflow block did not: the same list, twice the
+                # headroom for the disks beyond the main width (the sums are the same for any
+                # levels, so a resumed run that chooses its own still matches bit for bit)
                 headroom *= 2.0
-                grow = extra
-                note = "more overflow columns for the two-level slots"
-            else:
-                # headroom: a quarter more slots than the list had, so that a densifying or
-                # flowing run reallocates (and recompiles) rarely
-                grow = max(2 * extra + 2, state.neighbors.idx.shape[-1] // 4)
-                note = "neighbour list grown to {} slots per disk"
+                levels = _levels(scene, state, headroom)
+                bar.note("more overflow columns for the two-level slots: recompiling")
+                continue
+            # headroom: a quarter more slots than the list had, so that a densifying or
+            # flowing run reallocates (and recompiles) rarely. A function of the state alone:
+            # a run resumed from a checkpoint grows its list exactly as the uninterrupted run
+            # does (the capacity is part of what the checkpoint restores)
+            grow = max(2, state.neighbors.idx.shape[-1] // 4)
             if mesh is not None and not state.derivatives.is_fully_addressable:
                 state = sharding.tree_to_host(state)  # split over processes: whole batch here
-            state, extra = reallocate(scene, state, grow)
+            state, _ = reallocate(scene, state, grow)
             levels = _levels(scene, state, headroom)
-            bar.note(note.format(state.neighbors.idx.shape[-1]) + ": recompiling")
+            bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
+                     "recompiling")
             if mesh is not None:  # keep a split batch split
                 state = sharding.shard_batch(state, mesh)
             continue  # re-run this chunk with the larger list: no step is lost
