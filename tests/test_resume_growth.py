@@ -113,3 +113,20 @@ def test_replicas_resumed_after_list_growth_are_bit_identical(tmp_path):
     resumed = wj.run_replicas(scene, particles, params, STEPS, **kw)
     assert resumed.resumed_from[0] == HALF
     _equal(resumed[0].state, whole)
+
+
+def test_a_list_that_keeps_overflowing_stops_the_run(monkeypatch):
+    """Growth is bounded per chunk: past ``MAX_REGROWTHS`` growths of one chunk the run stops
+    with an UnstableRunError carrying the chunk's start (here the bound is set to 0, so the
+    column's first growth trips it)."""
+    import pytest
+
+    from wetjax.sim import runner
+
+    particles, _, scene, params = column()
+    monkeypatch.setattr(runner, "MAX_REGROWTHS", 0)
+    s0 = wj.initial_state(scene, particles, params)
+    with pytest.raises(wj.UnstableRunError, match="kept overflowing") as err:
+        wj.run(scene, s0, params, HALF, chunk_steps=CHUNK)
+    assert 0 < int(err.value.last_good_state.step) < HALF
+    assert _slots(err.value.last_good_state) == _slots(s0)

@@ -64,3 +64,30 @@ def test_dense_packing_protocol_reaches_target():
     np.fill_diagonal(r, np.inf)
     overlap = (particles.radius[:, None] + particles.radius[None]) - r
     assert overlap.max() < 0.1  # relaxed: no deep overlaps left
+
+
+def test_guard_counts_the_body_force_speed():
+    """A strong gravity gives falling disks impact speeds the guard must resolve (issue 39:
+    dt = 4e-3 passed at g = 300 and blew up at step 119); at g = 1 the same dt is refused by
+    the contact stiffness as before, and the fall speed is named when it decides."""
+    parts, channel = wj.configurations.regular_pile(3)
+    pos = np.array(parts.position)
+    pos[parts.mobile, 1] *= 8.0  # the layers spread up the channel: they fall onto the floor
+    parts = parts._replace(position=pos)
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal", body_forces="gravity")
+    stiff = wj.Params(stiffness=1e5)  # A = 1e5: the column's weight at g = 300 is carried
+    weak = stability.max_stable_time_step(scene, parts, stiff.replace(gravity=1.0))
+    strong = stability.max_stable_time_step(scene, parts, stiff.replace(gravity=300.0))
+    assert strong < weak / 1.5
+    with pytest.raises(wj.UnstableTimeStepError, match="free fall under g = 300"):
+        stability.check_time_step(scene, parts, stiff.replace(dt=strong * 1.5, gravity=300.0))
+
+
+def test_a_law_that_cannot_carry_the_weight_is_refused():
+    """The alpha = 0.5 spring with A = 1e3 pushes 250 at full overlap: a three-layer pile at
+    g = 300 (a column weight of ~1.4e3) would sink through itself at any time step."""
+    parts, channel = wj.configurations.regular_pile(3)
+    scene = wj.Scene(channel, bridges="minimal", body_forces="gravity")
+    with pytest.raises(wj.InvalidInputError, match="cannot carry the weight"):
+        stability.check_time_step(scene, parts, wj.Params(dt=1e-5, gravity=300.0))
+    stability.check_time_step(scene, parts, wj.Params(dt=1e-5, gravity=300.0, stiffness=1e5))

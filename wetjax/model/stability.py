@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ..errors import UnstableTimeStepError
+from ..errors import InvalidInputError, UnstableTimeStepError
 from .parameters import Params, max_value
 
 # Gear-5 on a harmonic oscillator has no sharp stability edge: its amplitude grows by a factor
@@ -59,6 +59,12 @@ def contact_frequency(scene, particles, params: Params) -> tuple[float, str]:
     )
     force_name = max(forces, key=forces.get)
     overlap = law.overlap_for_force(forces[force_name], reduced, p)
+    if overlap > r_small:
+        raise InvalidInputError(
+            f"the {type(law).__name__} repulsion cannot carry the {force_name} "
+            f"({forces[force_name]:.3g}): it would need an overlap of {overlap:.3g}, more than "
+            f"the smallest radius {r_small:.3g}, so the disks would pass through each other at "
+            "any time step; lower the body force or raise the stiffness")
     reason = f"{force_name} {forces[force_name]:.3g}"
     impact = law.overlap_for_energy(0.5 * m_eff * (2.0 * velocity) ** 2, reduced, p)
     if impact > overlap:
@@ -68,6 +74,22 @@ def contact_frequency(scene, particles, params: Params) -> tuple[float, str]:
     omega = math.sqrt(k / m_eff)
     name = type(law).__name__
     reason = f"{name} contact at overlap {overlap:.3g} ({reason})"
+    speed_reason = "initial speed"
+    body = _body_speed(scene, particles, p)
+    if body[0] > velocity:
+        velocity, speed_reason = body
+    if velocity > 0:
+        impact = law.overlap_for_energy(0.5 * m_eff * (2.0 * velocity) ** 2, reduced, p)
+        # an impact must last several steps: the disks close the impact's overlap (at most a
+        # radius: beyond it a soft law's barrier is crossed) at their relative speed. For the
+        # alpha < 1 spring a deeper overlap is softer, so without this a strong body force
+        # (g = 300) would loosen the guard while the disks jump through each other per step
+        depth = max(min(impact, r_small), 1e-12)
+        rate = 2.0 * velocity / depth
+        if rate > omega:
+            omega = rate
+            reason = (f"impact at relative speed {2 * velocity:.3g} ({speed_reason}) closing "
+                      f"an overlap of {depth:.3g}")
     if scene.damping:
         rate = p.damping / (2.0 * r_small * m_eff)
         if rate > omega:
@@ -75,6 +97,29 @@ def contact_frequency(scene, particles, params: Params) -> tuple[float, str]:
     if scene.drag and p.drag / m_small > omega:
         omega, reason = p.drag / m_small, f"drag rate {p.drag / m_small:.3g}"
     return omega, reason
+
+
+def _body_speed(scene, particles, p: Params) -> tuple[float, str]:
+    """The speed a body force can give a disk over the extent of the system: free fall under
+    g over the mobile disks' height (or the box), the drive's work over half the box length."""
+    pos = np.asarray(particles.position, float)
+    mobile = np.asarray(particles.mobile, bool)
+    if not mobile.any():
+        return 0.0, ""
+    best = (0.0, "")
+    names = {type(b).__name__ for b in scene.body_forces}
+    if "TiltedGravity" in names and p.gravity > 0:
+        y = pos[mobile, 1]
+        height = max(float(y.max() - y.min()), 1.0)
+        best = max(best, (math.sqrt(2.0 * p.gravity * height),
+                          f"free fall under g = {p.gravity:.3g} over {height:.3g}"))
+    if "CosineDrive" in names and p.drive_amplitude > 0:
+        radius = np.asarray(particles.radius, float)
+        m_small = math.pi * float(radius[mobile].min()) ** 2
+        length = float(getattr(scene.boundary, "width", 1.0))
+        best = max(best, (math.sqrt(p.drive_amplitude * length / m_small),
+                          f"the drive's work over {length / 2:.3g}"))
+    return best
 
 
 def max_stable_time_step(scene, particles, params: Params) -> float:

@@ -456,6 +456,28 @@ def _dissipated_power(s):
     return lost / s.interval
 
 
+def _deep_contacts(s):
+    """Touching pairs whose centres are closer than half their contact distance (overlap >
+    (R_i + R_j) / 2): a soft law's finite barrier is being crossed (a head-on collision that
+    reaches r = 0 has passed through). Reported as a fraction of the touching pairs."""
+    pairs = s.pairs
+    deep = pairs["touching"] & (pairs["r"] < 0.5 * pairs["geometry"].contact)
+    return {"num": jnp.sum(deep.astype(s.dtype)),
+            "den": jnp.sum(pairs["touching"].astype(s.dtype))}
+
+
+def _disks_outside(s):
+    """Mobile disks whose centre lies below y = 0 (through the floor) or above the top wall:
+    escapes a channel must not have."""
+    y = s.state.position[:, 1]
+    box = s.scene.boundary
+    out = y < 0.0
+    top = getattr(box, "top_wall", None)
+    if top is not None:
+        out = out | (y > top)
+    return jnp.sum(s.mobile * out.astype(s.dtype))
+
+
 def _stretched_fraction(s):
     pairs = s.pairs
     stretched = pairs["bridged"] & (pairs["separation"] > 0)
@@ -498,6 +520,9 @@ QUANTITIES: dict[str, Quantity] = {
     "stretched_bridge_fraction": Quantity("scalar", _stretched_fraction,
                                           _ratio("scalar", None, None).finish, wet_only=True),
     "delta_vy": Quantity("scalar", _delta_vy, _delta_vy_finish),
+    "deep_contact_fraction": Quantity("scalar", _deep_contacts,
+                                      _ratio("scalar", None, None).finish),
+    "disks_outside": _direct("scalar", _disks_outside),
     # profiles
     "profile_count": _direct("profile", lambda s: _moments(s, True)["n"]),
     "profile_area_fraction": Quantity(

@@ -651,6 +651,11 @@ TWO_LEVEL_SLOTS = True
 """Whether ``run``'s fast path may carry the slots in two levels (set False to time or compare
 against the dense slots: benchmarks/compare.py)."""
 
+MAX_REGROWTHS = 6
+"""Growths of the neighbour list for one chunk after which the run is declared unstable: each
+adds a quarter, so six are 3.8x the slots a chunk started with; a chunk that still overflows
+has disks crowding through each other, which no capacity repairs."""
+
 LEVELS_HEADROOM = 1.5
 """Overflow columns of the two-level slots per disk over the main width at the start of a run
 (plus 16): a flowing run's occupancies fluctuate, and an overflow costs a re-run and a
@@ -740,6 +745,7 @@ def run(
         chunk = max(unit, (chunk_steps // unit) * unit)
     records: list[dict] = []
     headroom = LEVELS_HEADROOM
+    regrown = 0  # growths of the list for the chunk at hand
     levels = _levels(scene, state, headroom)
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
@@ -785,6 +791,19 @@ def run(
             # a run resumed from a checkpoint grows its list exactly as the uninterrupted run
             # does (the capacity is part of what the checkpoint restores)
             grow = max(2, state.neighbors.idx.shape[-1] // 4)
+            regrown += 1
+            if state.neighbors.idx.shape[-1] >= state.n or regrown > MAX_REGROWTHS:
+                # a list holding every other disk cannot overflow by capacity: the chunk
+                # itself went wrong (disks jumped through each other, out of the cells)
+                raise UnstableRunError(
+                    int(np.max(_host(state.step))), float(np.max(_host(state.time))), state,
+                    concat(records, batched), message=(
+                        f"the neighbour list kept overflowing ({regrown} times) after growing to "
+                        f"{state.neighbors.idx.shape[-1]} slots per disk for {state.n} disks in "
+                        f"the chunk from step {int(np.max(_host(state.step)))} (t = "
+                        f"{float(np.max(_host(state.time))):.6g}): the disks crowd faster than "
+                        "any list can follow, so the time step is too large for the speeds "
+                        "reached; the state at the start of that chunk is attached"))
             if mesh is not None and not state.derivatives.is_fully_addressable:
                 state = sharding.tree_to_host(state)  # split over processes: whole batch here
             state, _ = reallocate(scene, state, grow)
@@ -794,6 +813,7 @@ def run(
             if mesh is not None:  # keep a split batch split
                 state = sharding.shard_batch(state, mesh)
             continue  # re-run this chunk with the larger list: no step is lost
+        regrown = 0
         recs = sharding.tree_to_host(recs)
         failed = _host(new.failed_step)
         if np.any(failed >= 0):

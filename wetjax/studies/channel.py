@@ -27,8 +27,11 @@ from ..sim.averaging import Average
 from .driven_box import steps_for
 
 QUANTITIES = ("downhill_velocity", "kinetic_energy", "granular_temperature", "power_injected",
-              "power_dissipated", "rupture_rate", "bridges_per_disk", "floor_force")
-"""The global quantities of a channel flow (no profile: one scatter-free sample)."""
+              "power_dissipated", "rupture_rate", "bridges_per_disk", "floor_force",
+              "deep_contact_fraction", "disks_outside")
+"""The global quantities of a channel flow (no profile: one scatter-free sample).
+``deep_contact_fraction`` counts the touching pairs beyond half overlap (a soft law's barrier
+being crossed), ``disks_outside`` the mobile disks below the floor or above the top wall."""
 
 
 def _runner():
