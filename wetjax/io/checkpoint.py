@@ -82,6 +82,12 @@ def fsync_path(path: str) -> None:
 TEMPORARY_PREFIX = ".ckpt-"
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def remove_temporaries(folder: str) -> list[str]:
     """Delete the ``.ckpt-*.npz`` temporaries that runs killed while saving left in ``folder``
     (call it when no run is writing there); returns what was removed."""
@@ -105,6 +111,8 @@ def save(path: str, state: SimState, metadata: dict | None = None,
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=TEMPORARY_PREFIX, suffix=".npz", dir=folder)
+    # mkstemp makes the file private (0600); a checkpoint is an output like the others
+    os.fchmod(fd, 0o666 & ~_umask())
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)

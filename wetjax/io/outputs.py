@@ -183,6 +183,14 @@ def configuration_from_xyz(path: str, frame: int = -1, top_wall: float | None = 
     else:
         raise InvalidInputError(f"{path}: pbc {snap['info'].get('pbc')!r} is neither a "
                                 "periodic box (T T F) nor a channel (T F F)")
+    for name in ("position", "radius", "velocity"):
+        bad = np.flatnonzero(~np.all(np.isfinite(np.reshape(snap[name], (len(snap[name]), -1))),
+                                     axis=1))
+        if len(bad):
+            raise InvalidInputError(
+                f"{path}, frame {frame}: disk {int(bad[0])} (of {len(snap[name])}) has a "
+                f"non-finite {name} {snap[name][bad[0]].tolist()}"
+                + (f" ({len(bad)} disks in all)" if len(bad) > 1 else ""))
     particles = Particles(snap["position"], snap["radius"], snap["species"].astype(np.int32),
                           snap["mobile"], snap["velocity"])
     return particles, boundary

@@ -50,7 +50,15 @@ def neighbor_fns(boundary, cutoff: float, skin: float):
         dr_threshold=0.0,
         capacity_multiplier=CAPACITY_MULTIPLIER,
         format=partition.NeighborListFormat.Dense,
+        # without a cell list (a box under three cells wide) jax-md's candidates are int64
+        # under x64 and are scattered into its int32 list, which JAX warns will become an
+        # error; int32 candidates make both paths agree (a no-op on the cell-list path)
+        custom_mask_function=_int32_candidates,
     )
+
+
+def _int32_candidates(idx):
+    return idx.astype(jnp.int32)
 
 
 _CELL_LIST_FNS: dict = {}
