@@ -41,3 +41,52 @@ def test_a_nan_in_an_xyz_file_names_the_file_and_the_disk(tmp_path):
     with pytest.raises(wj.InvalidInputError, match=r"in\.xyz, frame -1: disk 3 .* position"):
         outputs.configuration_from_xyz(str(path))
     assert np.isfinite(outputs.read_xyz(str(path))[0]["radius"]).all()
+
+
+def _xyz_scene(tmp_path, extra=""):
+    """A from_xyz scene file whose disks 0 and 1 sit 0.05 apart (radius 0.5 each)."""
+    particles, box, scene, params = _gas()
+    pos = np.array(particles.position)
+    pos[1] = pos[0] + [0.05, 0.0]
+    path = tmp_path / "close.xyz"
+    outputs.write_xyz(str(path), box, wj.initial_state(
+        scene, particles._replace(position=pos), params, max_overlap=None))
+    toml = tmp_path / "close.toml"
+    toml.write_text(f"""
+[scene]
+name = "close"
+
+[geometry]
+builder = "from_xyz"
+path = "{path}"
+{extra}
+
+[forces]
+repulsion = "hertz"
+
+[parameters]
+dt = 1e-4
+
+[[stages]]
+name = "run"
+duration = 0.01
+""")
+    return toml
+
+
+def test_validate_refuses_overlapping_disks_as_run_does(tmp_path):
+    """``validate`` makes every start check a run makes: two disks 0.05 apart are refused by
+    both with the same message, which names the scene file's key for the allowance."""
+    from wetjax.io import job, scenefile
+
+    spec = scenefile.load(str(_xyz_scene(tmp_path)))
+    with pytest.raises(wj.InvalidInputError, match=r"disks 0 and 1 start overlapping.*"
+                       r"\[geometry\] max_overlap"):
+        job.validate(spec)
+    with pytest.raises(wj.InvalidInputError, match="disks 0 and 1 start overlapping"):
+        job.run_job(spec, str(tmp_path / "out"), progress=False)
+    allowed = scenefile.load(str(_xyz_scene(tmp_path, 'max_overlap = "any"')))
+    assert "valid" in job.validate(allowed)[0]
+    assert scenefile.loads(scenefile.dumps(allowed)) == allowed
+    with pytest.raises(scenefile.SceneFileError, match="geometry.max_overlap"):
+        scenefile.load(str(_xyz_scene(tmp_path, "max_overlap = -1")))

@@ -129,7 +129,8 @@ def _checked(spec: SceneSpec):
     seq = particles if isinstance(particles, list) else [particles]
     # parameters, configurations and the dt guard of every stage
     _check_stages(spec, params_by_stage,
-                  lambda params: validate_input(scene, seq, params, DEFAULT_SKIN, True))
+                  lambda params: validate_input(scene, seq, params, DEFAULT_SKIN, True,
+                                                spec.max_overlap))
     chunk, stage_steps = plan(spec)
     average, averaged = spec.averaging()
     for k, stage in enumerate(spec.stages):
@@ -314,10 +315,12 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         try:
             if batch == 1:
                 state = initial_state(scene, particles, params_by_stage[0],
-                                      max_rupture_separation=max_sc)
+                                      max_rupture_separation=max_sc,
+                                      max_overlap=spec.max_overlap)
             else:
                 state = initial_states(scene, particles, params_by_stage[0], batch_size=batch,
-                                       max_rupture_separation=max_sc)
+                                       max_rupture_separation=max_sc,
+                                       max_overlap=spec.max_overlap)
         except BaseException:
             if created and not os.listdir(out_dir):
                 os.rmdir(out_dir)  # leave no empty folder behind

@@ -8,7 +8,9 @@ Layout (every table but ``[geometry]`` and ``[[stages]]`` is optional)::
     [geometry]         builder = "regular_pile" | "random_box" | "sedimented_pile" |
                        "isochoric_packing" (Table 4.1: area_fraction, width, seed) |
                        "dense_packing" | "from_xyz" (a frame of an extended XYZ file: path,
-                       frame, top_wall, bottom_wall, wall), plus that builder's keyword arguments
+                       frame, top_wall, bottom_wall, wall), plus that builder's keyword arguments;
+                       max_overlap = the largest start overlap over the smaller radius (0.5;
+                       "any" for a soft start)
     [forces]           repulsion, bridges ("minimal", "minimal_smooth", "soulie" or "none"),
                        drag, damping (booleans), body_forces (list of names)
     [parameters]       any wetjax.Params field (thesis units; ``tilt`` in radians, or
@@ -42,6 +44,7 @@ import tomli_w
 from ..errors import InvalidInputError
 from ..model import forces, integrators
 from ..model.parameters import Params, validate_params
+from ..model.particles import MAX_START_OVERLAP
 from ..model.scene import Scene, check_dtype
 from ..sim.recording import Record
 from ..studies import configurations, protocols
@@ -120,10 +123,17 @@ class SceneSpec:
 
     def build(self, seed: int | None = None):
         """(particles, boundary) from the geometry builder (``seed`` overrides the file's)."""
-        kwargs = {k: v for k, v in self.geometry.items() if k != "builder"}
+        kwargs = {k: v for k, v in self.geometry.items() if k not in ("builder", "max_overlap")}
         if seed is not None:
             kwargs["seed"] = seed
         return BUILDERS[self.geometry["builder"]](**kwargs)
+
+    @property
+    def max_overlap(self) -> float | None:
+        """The largest start overlap allowed, over the smaller radius ([geometry] max_overlap;
+        "any": None, a soft start)."""
+        value = self.geometry.get("max_overlap", MAX_START_OVERLAP)
+        return None if value == "any" else float(value)
 
     def scene(self, boundary) -> Scene:
         """The physics of this file on ``boundary`` (what the geometry builder made)."""
@@ -275,8 +285,15 @@ def from_dict(data: dict) -> SceneSpec:
     if builder not in BUILDERS:
         raise SceneFileError("geometry.builder", f"unknown {builder!r}; choose {sorted(BUILDERS)}")
     accepted = inspect.signature(BUILDERS[builder]).parameters
+    if "max_overlap" in geometry:
+        value = geometry["max_overlap"]
+        if value != "any" and not (isinstance(value, int | float) and not isinstance(value, bool)
+                                   and value >= 0):
+            raise SceneFileError("geometry.max_overlap", f"must be a number >= 0 (the largest "
+                                 f"start overlap over the smaller radius) or \"any\", got "
+                                 f"{value!r}")
     for key in geometry:
-        if key != "builder" and key not in accepted:
+        if key not in ("builder", "max_overlap") and key not in accepted:
             raise SceneFileError(f"geometry.{key}",
                                  f"not an argument of {builder}; allowed: {list(accepted)}")
     required = [n for n, p in accepted.items()

@@ -120,3 +120,86 @@ def _check_walls(pos, mobile, boundary) -> None:
         raise InvalidInputError(
             f"disk {k} is centred at y = {y[k]:.4g}, on or below the bottom wall at y = 0")
 
+
+
+MAX_START_OVERLAP = 0.5
+"""The largest overlap of two disks at the start of a run, over the smaller radius: deeper
+starts explode (coincident disks feel no force at all)."""
+
+
+def worst_overlap(boundary, position, radius) -> tuple[int, int, float, float] | None:
+    """The pair (i, j, overlap over the smaller radius, centre distance) that overlaps most, or
+    None when no two disks touch. Host numpy over a grid of cells one largest diameter wide
+    (O(N)), so a scene file's ``validate`` makes the same start check as a run without
+    building a neighbour list. Periodic directions wrap (``boundary.periodic_x`` / ``_y``)."""
+    pos = np.asarray(position, float)
+    rad = np.asarray(radius, float)
+    n = len(pos)
+    if n < 2:
+        return None
+    reach = 2.0 * float(rad.max())
+    lo = pos.min(0)
+    periods = [getattr(boundary, "width", None), getattr(boundary, "height", None)
+               if type(boundary).__name__ == "PeriodicBox" else None]
+    cells, counts = [], []
+    for axis in range(2):
+        period = periods[axis]
+        if period is not None:
+            count = max(int(float(period) // reach), 1)
+            cells.append(np.floor(np.mod(pos[:, axis], period) / (period / count)).astype(int)
+                         % count)
+        else:
+            count = int((pos[:, axis].max() - lo[axis]) // reach) + 1
+            cells.append(np.floor((pos[:, axis] - lo[axis]) / reach).astype(int))
+        counts.append(count)
+    key = cells[0] * counts[1] + cells[1]
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    starts = np.searchsorted(sorted_key, np.arange(counts[0] * counts[1]))
+    ends = np.searchsorted(sorted_key, np.arange(counts[0] * counts[1]), side="right")
+    cap = int((ends - starts).max())
+    grid = np.full((counts[0] * counts[1], cap), -1)
+    slot = np.arange(n) - starts[sorted_key]
+    grid[sorted_key, slot] = order
+    grid = grid.reshape(counts[0], counts[1], cap)
+    best = None
+    seen = set()
+    for ox in (-1, 0, 1):
+        for oy in (-1, 0, 1):
+            shift = (ox % counts[0] if periods[0] else ox, oy % counts[1] if periods[1] else oy)
+            if shift in seen:
+                continue
+            seen.add(shift)
+            other = np.full_like(grid, -1)
+            if periods[0]:
+                other = np.roll(grid, -ox, axis=0)
+            elif ox:
+                src = slice(1, None) if ox > 0 else slice(None, -1)
+                dst = slice(None, -1) if ox > 0 else slice(1, None)
+                other[dst] = grid[src]
+            else:
+                other = grid.copy()
+            if periods[1]:
+                other = np.roll(other, -oy, axis=1)
+            elif oy:
+                shifted = np.full_like(other, -1)
+                src = slice(1, None) if oy > 0 else slice(None, -1)
+                dst = slice(None, -1) if oy > 0 else slice(1, None)
+                shifted[:, dst] = other[:, src]
+                other = shifted
+            a = np.repeat(grid[..., :, None], cap, axis=-1).ravel()
+            b = np.repeat(other[..., None, :], cap, axis=-2).ravel()
+            keep = (a >= 0) & (b >= 0) & (a < b)
+            i, j = a[keep], b[keep]
+            if not len(i):
+                continue
+            d = pos[i] - pos[j]
+            for axis in range(2):  # minimum image along the periodic directions
+                if periods[axis]:
+                    d[:, axis] -= periods[axis] * np.round(d[:, axis] / periods[axis])
+            dist = np.sqrt(np.sum(d * d, axis=-1))
+            overlap = (rad[i] + rad[j] - dist) / np.minimum(rad[i], rad[j])
+            m = int(np.argmax(overlap))
+            if overlap[m] > 0 and (best is None or overlap[m] > best[2]):
+                best = (int(i[m]), int(j[m]), float(overlap[m]), float(dist[m]))
+    return best

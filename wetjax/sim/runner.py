@@ -34,7 +34,7 @@ from ..errors import (
 from ..model import stability
 from ..model.forces import SMOOTH_CUTOFF_WIDTHS
 from ..model.parameters import Params, max_value, validate_params
-from ..model.particles import Particles, validate_particles
+from ..model.particles import MAX_START_OVERLAP, Particles, validate_particles, worst_overlap
 from ..model.scene import Scene
 from . import advance, averaging, evaluate, layouts, neighbors, observables, sharding
 from .averaging import Average, Averager, Averages
@@ -49,7 +49,6 @@ DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate tr
 # the largest overlap two disks may start with, as a fraction of the smaller radius: a pile
 # under load overlaps by ~1e-3, a compressed packing by a few tenths; coincident disks feel no
 # force (they stay stuck) and an overlap of most of a diameter explodes
-MAX_START_OVERLAP = 0.5
 BATCH_AXIS = "batch"
 
 
@@ -85,9 +84,11 @@ def interaction_range(
     return float(cutoff)
 
 
-def validate_input(scene, particles_seq, params, skin, check_dt) -> None:
+def validate_input(scene, particles_seq, params, skin, check_dt,
+                   max_overlap: float | None = MAX_START_OVERLAP) -> None:
     """Everything about a run's input that can be checked before anything compiles: the scene,
-    the parameters, the skin, every configuration against the boundary, and the time step."""
+    the parameters, the skin, every configuration against the boundary, the start overlaps
+    (``max_overlap``, a fraction of the smaller radius) and the time step."""
     if not isinstance(scene, Scene):
         raise InvalidInputError(f"scene must be a wetjax.Scene, got {type(scene).__name__}")
     _check_x64(scene)
@@ -99,6 +100,10 @@ def validate_input(scene, particles_seq, params, skin, check_dt) -> None:
         validate_particles(p, scene.boundary)
     if len(ns) != 1:
         raise InvalidInputError(f"all replicas need the same number of disks, got {sorted(ns)}")
+    if max_overlap is not None and not (isinstance(max_overlap, int | float)
+                                        and max_overlap >= 0):
+        raise InvalidInputError(f"max_overlap must be a number >= 0 or None, got {max_overlap!r}")
+    check_overlaps(scene, particles_seq, max_overlap)
     if check_dt:
         for p in particles_seq:
             stability.check_time_step(scene, p, params)
@@ -191,28 +196,25 @@ def _assemble(
     return state.replace(books=books)
 
 
-def check_overlaps(scene: Scene, position, radius, idx, limit: float) -> None:
+def check_overlaps(scene: Scene, particles_seq, limit: float | None) -> None:
     """Refuse a start in which two disks overlap by more than ``limit`` times the smaller radius
-    (host side, over the pairs of the freshly allocated lists: O(N K)). ``position``, ``radius``
-    and ``idx`` carry a leading replica axis."""
-    for b in range(position.shape[0]):
-        n = position.shape[1]
-        i, k = np.nonzero(idx[b] < n)
-        j = idx[b][i, k]
-        keep = i < j
-        i, j = i[keep], j[keep]
-        d = np.asarray(scene.boundary.displacement(position[b][i], position[b][j]))
-        dist = np.sqrt(np.sum(d * d, axis=-1))
-        r_i, r_j = radius[b][i], radius[b][j]
-        overlap = (r_i + r_j - dist) / np.minimum(r_i, r_j)
-        if overlap.size and np.max(overlap) > limit:
-            m = int(np.argmax(overlap))
-            where = f" in replica {b}" if position.shape[0] > 1 else ""
-            raise InvalidInputError(
-                f"disks {i[m]} and {j[m]}{where} start overlapping by {overlap[m]:.3g} of the "
-                f"smaller radius (distance {dist[m]:.4g}, radii {r_i[m]:.4g} and {r_j[m]:.4g}); "
-                f"more than {limit:g} is refused (coincident disks feel no force, deep overlaps "
-                "explode): move them apart, or pass max_overlap=None for a soft start")
+    (None: any overlap, a soft start). Host numpy (:func:`wetjax.model.particles.worst_overlap`),
+    so scene-file validation makes the same check without building a list."""
+    if limit is None:
+        return
+    for b, p in enumerate(particles_seq):
+        worst = worst_overlap(scene.boundary, p.position, p.radius)
+        if worst is None or worst[2] <= limit:
+            continue
+        i, j, overlap, dist = worst
+        r = np.asarray(p.radius)
+        where = f" in replica {b}" if len(particles_seq) > 1 else ""
+        raise InvalidInputError(
+            f"disks {i} and {j}{where} start overlapping by {overlap:.3g} of the smaller "
+            f"radius (distance {dist:.4g}, radii {r[i]:.4g} and {r[j]:.4g}); more than "
+            f"{limit:g} is refused (coincident disks feel no force, deep overlaps explode): "
+            "move them apart, or allow it (max_overlap=None in Python, [geometry] "
+            "max_overlap in a scene file)")
 
 
 @functools.lru_cache(maxsize=64)
@@ -284,7 +286,7 @@ def initial_states(
     from the sequence, the parameter arrays or ``batch_size``.
     """
     seq = [particles] if isinstance(particles, Particles) else list(particles)
-    validate_input(scene, seq, params, skin, check_dt)
+    validate_input(scene, seq, params, skin, check_dt, max_overlap)
     sizes = {len(seq)} if len(seq) > 1 else set()
     if params.batch_size() is not None:
         sizes.add(params.batch_size())
@@ -317,9 +319,6 @@ def initial_states(
     spe = jnp.asarray(np.stack([p.species for p in seq]), jnp.int32)
     mob = jnp.asarray(np.stack([p.mobile for p in seq]), bool)
     nbrs, _ = neighbors.allocate_common(scene.boundary, cutoff, skin, pos, extra_capacity)
-    if max_overlap is not None:
-        check_overlaps(scene, np.asarray(pos), np.asarray(rad), np.asarray(nbrs.idx),
-                       float(max_overlap))
     cparams = _cast_params(scene, params)
     state = _compiled_assemble(scene, cutoff, float(skin), _param_axes(params))(
         pos, vel, rad, spe, mob, nbrs, cparams
