@@ -90,3 +90,43 @@ def test_validate_refuses_overlapping_disks_as_run_does(tmp_path):
     assert scenefile.loads(scenefile.dumps(allowed)) == allowed
     with pytest.raises(scenefile.SceneFileError, match="geometry.max_overlap"):
         scenefile.load(str(_xyz_scene(tmp_path, "max_overlap = -1")))
+
+
+def test_ctrl_c_prints_one_line_keeps_the_checkpoint_and_exits_130(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from test_tool import TINY
+
+    scene_path = tmp_path / "tiny.toml"
+    scene_path.write_text(TINY.replace("duration = 0.8", "duration = 60.0"))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "wetjax", "run", str(scene_path), "--out",
+                             str(out), "--quiet"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    ckpt = out / "checkpoint.npz"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.exists() and checkpoint.metadata(str(ckpt))["global_step"] >= 1000:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    assert "interrupted; the last checkpoint at step" in lines[0] and "--resume" in lines[0]
+    assert checkpoint.metadata(str(ckpt))["global_step"] >= 1000
+
+
+def test_ctrl_c_before_the_first_checkpoint_says_force_starts_over(tmp_path):
+    import argparse
+
+    from wetjax import cli
+
+    (tmp_path / "run").mkdir()
+    args = argparse.Namespace(command="run", scene="x.toml", out_dir=str(tmp_path / "run"))
+    assert "--force to start over" in cli._interrupted(args)

@@ -128,6 +128,7 @@ def _run(args, sweep: dict | None = None) -> int:
 
     from .io import job
     out = args.out or os.path.join("runs", spec.name)
+    args.out_dir = out  # for the one line of a Ctrl-C
     t0 = time.perf_counter()
     if getattr(args, "cluster", None):
         return _run_on_cluster(args, spec, out, t0)
@@ -351,12 +352,40 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "demo":
             return _demo(args)
+    except KeyboardInterrupt:
+        if getattr(args, "debug", False):
+            raise
+        print(f"wetjax: {_interrupted(args)}", file=sys.stderr)
+        return 130
     except Exception as err:  # noqa: BLE001 -- one line and an exit code; --debug: traceback
         if getattr(args, "debug", False):
             raise
         print(f"wetjax: error: {_one_line(err)}", file=sys.stderr)
         return _exit_code(err)
     return 0
+
+
+def _interrupted(args) -> str:
+    """The one line of a Ctrl-C: what the run kept and how it continues."""
+    out = getattr(args, "out_dir", None)
+    if args.command not in ("run", "sweep") or out is None:
+        return "interrupted"
+    ckpt = os.path.join(out, "checkpoint.npz")
+    if not os.path.exists(ckpt):
+        if os.path.isdir(out):
+            return (f"interrupted before the first checkpoint: nothing to resume in {out}/; "
+                    "run again with --force to start over")
+        return "interrupted before the run started; nothing was written"
+    from .io import checkpoint
+
+    try:
+        step = checkpoint.metadata(ckpt).get("global_step")
+    except Exception:  # noqa: BLE001 -- a damaged checkpoint: --resume falls back to .prev
+        step = None
+    where = f" at step {step}" if step is not None else ""
+    again = " ".join(["wetjax", args.command, args.scene, *getattr(args, "values", []),
+                      "--out", out, "--resume"])
+    return f"interrupted; the last checkpoint{where} is in {ckpt}: `{again}` continues from it"
 
 
 def _one_line(err: BaseException) -> str:

@@ -281,7 +281,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
 
     if resume:
         if not (os.path.exists(ckpt_path) or os.path.exists(checkpoint.previous_path(ckpt_path))):
-            raise InvalidInputError(f"nothing to resume: {ckpt_path} does not exist")
+            raise InvalidInputError(f"nothing to resume: {ckpt_path} does not exist (the run "
+                                    "stopped before its first checkpoint); --force starts over")
         removed = checkpoint.remove_temporaries(out_dir)
         if removed:
             notes.append(f"removed {len(removed)} temporary file(s) of an interrupted save")
