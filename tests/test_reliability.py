@@ -130,3 +130,26 @@ def test_ctrl_c_before_the_first_checkpoint_says_force_starts_over(tmp_path):
     (tmp_path / "run").mkdir()
     args = argparse.Namespace(command="run", scene="x.toml", out_dir=str(tmp_path / "run"))
     assert "--force to start over" in cli._interrupted(args)
+
+
+def test_two_processes_choosing_one_core_take_different_cores(tmp_path):
+    """``--cores one`` (``cores.parse("one")``) takes a core no other wetjax process holds (a
+    lock per core, held for the process's life)."""
+    import subprocess
+    import sys
+
+    from wetjax.parallel import cores
+
+    if len(cores.available_cores()) < 2:
+        pytest.skip("needs two cores")
+    code = ("import sys, time; from wetjax.parallel import cores; "
+            "print(cores.parse('one')[0], cores.CHOSEN['how'], flush=True); "
+            "sys.stdin.read()")
+    # a lock folder of their own: this test process's other tests may hold the shared one's
+    env = dict(os.environ, WETJAX_CORE_LOCKS=str(tmp_path))
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    chosen = [p.stdout.readline().split()[0] for p in procs]
+    for p in procs:
+        p.communicate("")
+    assert len(set(chosen)) == 2, chosen

@@ -183,6 +183,15 @@ def validate(spec: SceneSpec) -> list[str]:
     return lines
 
 
+def _placement() -> str:
+    """The cores this process runs on, and how a free one was chosen (--cores one)."""
+    from ..parallel import cores
+
+    where = ",".join(str(c) for c in cores.available_cores())
+    chosen = cores.CHOSEN
+    return f"{where} ({chosen['how']})" if chosen.get("core") is not None else where
+
+
 LAST_GOOD = "last_good_state.npz"
 LOG = "log.txt"
 # observables with one number per record, which the log shows
@@ -361,6 +370,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                   "the last record of the chunk (maximum over replicas)\n")
         log.write("# " + " ".join(["step", "time", "stage", "wall_s", "disk_steps_per_s",
                                    *scalars]) + "\n")
+    log.write(f"# cores: {_placement()}\n")
     log.flush()
 
     def write_frame(state):

@@ -35,14 +35,88 @@ def apply_environment() -> None:
 
 
 def parse(choice: str) -> list[int]:
-    """``one`` (the first available core) or a comma-separated list of core numbers."""
+    """``one`` (a free core: :func:`free_core`) or a comma-separated list of core numbers."""
     if choice == "one":
-        return available_cores()[:1]
+        return [free_core()]
     try:
         return [int(c) for c in choice.split(",")]
     except ValueError:
         raise InvalidInputError(
             f"cores must be 'one', 'all' or a list like 0,1; got {choice!r}") from None
+
+
+_HELD: dict[int, int] = {}  # core -> the open lock file's descriptor, held while we live
+CHOSEN: dict = {}
+"""How :func:`free_core` chose (``core``, ``how``), for the run's log."""
+
+
+def lock_folder() -> str:
+    """Where the per-core lock files live: ``WETJAX_CORE_LOCKS``, else one folder per user in
+    the temporary folder, shared by all their jobs."""
+    import tempfile
+
+    return os.environ.get("WETJAX_CORE_LOCKS") or os.path.join(
+        tempfile.gettempdir(), f"wetjax-cores-{os.getuid()}")
+
+
+def free_core() -> int:
+    """A core no other wetjax process holds: each process that chooses takes an exclusive
+    ``flock`` on one lock file per core and keeps it until it exits (the kernel drops it even
+    on SIGKILL), so two jobs started together land on different cores. When every available
+    core is held, the least busy one (by /proc/stat over 0.1 s). Recorded in :data:`CHOSEN`."""
+    import fcntl
+
+    cores = available_cores()
+    if _HELD:
+        core = next(iter(_HELD))
+        if core in cores:
+            return core
+    folder = lock_folder()
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        folder = None
+    # the least busy first: a core a non-wetjax job keeps busy is taken last
+    for core in (sorted(cores, key=_busy_order(cores).index) if folder else ()):
+        try:
+            fd = os.open(os.path.join(folder, f"core-{core}.lock"), os.O_RDWR | os.O_CREAT,
+                         0o666)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _HELD[core] = fd
+        CHOSEN.update(core=core, how="free: no other wetjax process holds it")
+        return core
+    core = _busy_order(cores)[0]
+    CHOSEN.update(core=core, how="every core is held by a wetjax process: the least busy one")
+    return core
+
+
+def _busy_order(cores: list[int]) -> list[int]:
+    """``cores`` from the least to the most busy over 0.1 s (/proc/stat), ties by number."""
+    import time
+
+    def busy():
+        out = {}
+        try:
+            with open("/proc/stat") as f:
+                for line in f:
+                    name, *values = line.split()
+                    if name.startswith("cpu") and name[3:].isdigit():
+                        v = [int(x) for x in values]
+                        out[int(name[3:])] = sum(v) - v[3] - (v[4] if len(v) > 4 else 0)
+        except OSError:
+            pass
+        return out
+
+    before = busy()
+    time.sleep(0.1)
+    after = busy()
+    return sorted(cores, key=lambda c: (after.get(c, 0) - before.get(c, 0), c))
 
 
 def available_cores() -> list[int]:
