@@ -101,7 +101,7 @@ def test_ctrl_c_prints_one_line_keeps_the_checkpoint_and_exits_130(tmp_path):
     from test_tool import TINY
 
     scene_path = tmp_path / "tiny.toml"
-    scene_path.write_text(TINY.replace("duration = 0.8", "duration = 60.0"))
+    scene_path.write_text(TINY.replace("duration = 0.8", "duration = 600.0"))
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "wetjax", "run", str(scene_path), "--out",
                              str(out), "--quiet"], stdout=subprocess.PIPE,
@@ -115,7 +115,7 @@ def test_ctrl_c_prints_one_line_keeps_the_checkpoint_and_exits_130(tmp_path):
     assert proc.poll() is None, "the run ended before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, (proc.returncode, stderr)
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "Traceback" not in stderr, stderr
     assert "interrupted; the last checkpoint at step" in lines[0] and "--resume" in lines[0]

@@ -297,6 +297,14 @@ def test_sweep_runs_as_one_batch(tmp_path):
         assert f["particles/replica_0/velocity/value"].attrs["unit"] == "d t0-1"
         assert f["particles/replica_0/position/time"].attrs["unit"] == "t0"
         assert f["particles/replica_0/position/step"][0] == 0  # the frame at t = 0
+    # --force over the sweep's folder: the sweep's files go (from the folder's manifest),
+    # a file wetjax did not write stays
+    (tmp_path / "notes.txt").write_text("mine")
+    job.run_job(tiny(), str(tmp_path), force=True, progress=False)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert "snapshots_0.xyz" not in names and "snapshots_1.xyz" not in names
+    assert "snapshots.xyz" in names and (tmp_path / "notes.txt").read_text() == "mine"
+    assert set(names) - {"notes.txt"} == set(job.job_files(str(tmp_path)))
 
 
 def test_snapshot_colours_count_the_disks():
@@ -327,11 +335,23 @@ def test_snapshot_colours_count_the_disks():
     plt.close(fig)
 
 
-def test_movie_and_profiles(tmp_path):
+def test_movie_and_profiles(tmp_path, monkeypatch, capsys):
     spec = scenefile.loads(TINY.replace('"kinetic_energy"]',
                                         '"kinetic_energy", "profile_velocity"]'))
     job.run_job(spec, str(tmp_path), progress=False)
+
+    def rebuild(*args):
+        raise AssertionError("render rebuilt the geometry instead of reading boundary.json")
+
+    monkeypatch.setattr(job, "boundary_and_particles", rebuild)
     assert cli.main(["render", str(tmp_path), "--gif", "--profiles"]) == 0
+    # --mp4 without ffmpeg: refused before anything is written
+    before = {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()}
+    monkeypatch.setattr(cli.shutil, "which", lambda name: None)
+    assert cli.main(["render", str(tmp_path), "--mp4"]) == 2
+    assert "ffmpeg" in capsys.readouterr().err
+    assert {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == before
+    assert {"movie.gif", "profiles.png", "snapshot.png"} <= set(job.job_files(str(tmp_path)))
     from PIL import Image
 
     gif = Image.open(tmp_path / "movie.gif")

@@ -39,18 +39,19 @@ def demo(out_dir: str = "demo", quick: bool = True, force: bool = False) -> dict
     """Run the built-in default scene (:mod:`wetjax.studies.demo`), draw its snapshots into
     ``out_dir/demo_pile.png`` and write what it measured to ``out_dir/demo_pile.json``. Files
     of an earlier run there are replaced only with ``force`` (checked before the run)."""
+    from .io.results import ResultFiles
+
+    files = ResultFiles(force)
+    png, js = (os.path.join(out_dir, f"demo_pile.{ext}") for ext in ("png", "json"))
+    files.check(png, js)  # before the engine is imported: a refusal answers at once
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .io import render
-    from .io.results import ResultFiles
     from .studies.demo import SNAPSHOTS, run_demo
 
-    files = ResultFiles(force)
-    png, js = (os.path.join(out_dir, f"demo_pile.{ext}") for ext in ("png", "json"))
-    files.check(png, js)
     _engine()
     results, cases = run_demo(quick)
     fig, axes = plt.subplots(2, SNAPSHOTS, figsize=(3.2 * SNAPSHOTS, 5.0))
@@ -113,11 +114,21 @@ def _parse_sweep(items: list[str]) -> dict:
     return sweep
 
 
+def _prechecked(name: str) -> str:
+    """The scene file's path, after the checks that need no engine (a missing file, broken
+    TOML, an unknown table, key or parameter: answered before JAX is imported)."""
+    from .io import schema
+
+    path = _scene_path(name, _say)
+    schema.precheck(schema.read(path))
+    return path
+
+
 def _run(args, sweep: dict | None = None) -> int:
+    path = _prechecked(args.scene)
     from .io import scenefile
 
     _engine()
-    path = _scene_path(args.scene, _say)
     spec = scenefile.load(path)
     if sweep:
         merged = dict(spec.sweep)
@@ -177,15 +188,21 @@ def _run_on_cluster(args, spec, out: str, t0: float) -> int:
 
 
 def _render(args) -> int:
-
+    # every input check before the engine is imported: they answer at once
+    if not os.path.exists(os.path.join(args.run, "scene.toml")):
+        raise InvalidInputError(f"{args.run} is not a run folder (no scene.toml in it)")
+    if not os.path.exists(os.path.join(args.run, "run.h5")):
+        raise InvalidInputError(f"{args.run} has no run.h5: the run wrote no frames yet")
+    if args.mp4 and shutil.which("ffmpeg") is None:
+        raise InvalidInputError("--mp4 needs ffmpeg on the PATH (nothing was written); use "
+                                "--gif, or install ffmpeg")
     from .io import job, outputs, render, scenefile
 
     _engine()
-    if not os.path.exists(os.path.join(args.run, "scene.toml")):
-        raise InvalidInputError(f"{args.run} is not a run folder (no scene.toml in it)")
     spec = scenefile.load(os.path.join(args.run, "scene.toml"))
     points = spec.sweep_points()
-    boundary, _ = job.boundary_and_particles(spec, points)
+    # the boundary the job stored; a folder from before rebuilds it from the scene file
+    boundary = job.read_boundary(args.run) or job.boundary_and_particles(spec, points)[0]
     if len(points) > 1 and not 0 <= args.replica < len(points):
         raise InvalidInputError(f"--replica {args.replica}: the sweep has replicas "
                                 f"0..{len(points) - 1}")
@@ -236,6 +253,7 @@ def _render(args) -> int:
                 os.path.join(args.run, "averaged_profiles.png"), averaged,
                 replica=args.replica if len(points) > 1 else None,
                 title=f"{spec.name}{label}"))
+    job.record_files(args.run, [os.path.basename(p) for p in written])
     print("wrote " + ", ".join(written))
     return 0
 
@@ -320,10 +338,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "render":
             return _render(args)
         if args.command == "validate":
+            path = _prechecked(args.scene)
             from .io import scenefile
 
             _engine()
-            path = _scene_path(args.scene, _say)
             spec = scenefile.load(path)
             from .io import job
 

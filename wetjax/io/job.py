@@ -17,9 +17,11 @@ field itself (stage overrides accumulate); a sweep the first stage would overrid
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import re
 import time
 from typing import NamedTuple
 
@@ -193,6 +195,70 @@ def _placement() -> str:
 
 
 LAST_GOOD = "last_good_state.npz"
+MANIFEST = "wetjax-files.json"
+"""The names of the files wetjax wrote in a run folder (the job's and render's): what --force
+removes before a new job writes there, and nothing else."""
+BOUNDARY = "boundary.json"
+JOB_FILES = ("run.h5", "checkpoint.npz", "checkpoint.prev.npz", "scene.toml", "log.txt",
+             "summary.json", LAST_GOOD, BOUNDARY, MANIFEST)
+# what a wetjax job or render writes, for folders made before the manifest existed
+_KNOWN = re.compile(r"(snapshots(_\d+)?\.xyz|run\.h5|checkpoint(\.prev)?\.npz|scene\.toml|"
+                    r"log\.txt|summary\.json|last_good_state\.npz|boundary\.json|snapshot\.png|"
+                    r"movie\.(gif|mp4)|profiles\.png|averaged_profiles\.png)")
+
+
+def job_files(out_dir: str) -> list[str]:
+    """The files of ``out_dir`` that wetjax wrote: those its manifest names, or (a folder
+    without one) those whose names only wetjax gives."""
+    path = os.path.join(out_dir, MANIFEST)
+    if os.path.exists(path):
+        with open(path) as f:
+            names = json.load(f)["files"]
+    else:
+        names = [n for n in os.listdir(out_dir) if _KNOWN.fullmatch(n)]
+    return sorted(n for n in set(names) if os.path.isfile(os.path.join(out_dir, n)))
+
+
+def remove_job_files(out_dir: str) -> list[str]:
+    """Remove what a wetjax job (and render) wrote in ``out_dir``; other files stay."""
+    gone = job_files(out_dir) if os.path.isdir(out_dir) else []
+    for name in gone:
+        os.remove(os.path.join(out_dir, name))
+    return gone
+
+
+def record_files(out_dir: str, names: list[str]) -> None:
+    """Add ``names`` to the folder's manifest (atomically)."""
+    path = os.path.join(out_dir, MANIFEST)
+    old = []
+    if os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)["files"]
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as f:
+        json.dump({"files": sorted(set(old) | set(names))}, f, indent=1)
+    os.replace(tmp, path)
+
+
+def write_boundary(out_dir: str, boundary) -> None:
+    """The run's boundary as JSON, so that pictures need not rebuild the geometry (a
+    sedimented pile's preparation is a simulation)."""
+    data = {"kind": type(boundary).__name__, **dataclasses.asdict(boundary)}
+    with open(os.path.join(out_dir, BOUNDARY), "w") as f:
+        json.dump(data, f, indent=1)
+
+
+def read_boundary(out_dir: str):
+    """The boundary :func:`write_boundary` stored, or None (a folder from before)."""
+    path = os.path.join(out_dir, BOUNDARY)
+    if not os.path.exists(path):
+        return None
+    from ..model import boundaries
+
+    with open(path) as f:
+        data = json.load(f)
+    kind = data.pop("kind")
+    return getattr(boundaries, kind)(**data)
 LOG = "log.txt"
 # observables with one number per record, which the log shows
 SCALAR_OBSERVABLES = ("kinetic_energy", "potential_energy", "total_energy", "energy_injected",
@@ -336,10 +402,10 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
                 os.rmdir(out_dir)  # leave no empty folder behind
             raise
         stage, done_in_stage = 0, 0
-        for name in (checkpoint.previous_path("checkpoint.npz"), LAST_GOOD, "summary.json"):
-            if os.path.exists(os.path.join(out_dir, name)):  # --force: of the replaced run
-                os.remove(os.path.join(out_dir, name))
+        remove_job_files(out_dir)  # --force: the replaced job's files, nothing else
         checkpoint.remove_temporaries(out_dir)
+        record_files(out_dir, [os.path.basename(p) for p in xyz_paths] + list(JOB_FILES))
+        write_boundary(out_dir, boundary)
         writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="w",
                                     replica_parameters=points)
         for path in xyz_paths:
@@ -363,14 +429,14 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     scalars = [n for n in spec.record if n in SCALAR_OBSERVABLES]
     if resume:
         log.write(f"# resumed at step {sum(stage_steps[:stage]) + done_in_stage} from {used}; "
-                  "lines after that step above were written before the interruption\n")
+                  "lines after that step above were written before the interruption; cores "
+                  f"{_placement()}\n")
     else:
         log.write(f"# {spec.name}: {batch} replica(s), {n_disks} disks, {total} steps; "
                   "disk-steps/s over each chunk (the first includes compilation); observables: "
-                  "the last record of the chunk (maximum over replicas)\n")
+                  f"the last record of the chunk (maximum over replicas); cores {_placement()}\n")
         log.write("# " + " ".join(["step", "time", "stage", "wall_s", "disk_steps_per_s",
                                    *scalars]) + "\n")
-    log.write(f"# cores: {_placement()}\n")
     log.flush()
 
     def write_frame(state):

@@ -49,15 +49,15 @@ from ..model.scene import Scene, check_dtype
 from ..sim.recording import Record
 from ..studies import configurations, protocols
 from . import outputs
-
-
-class SceneFileError(InvalidInputError):
-    """An invalid scene file: the message starts with the offending key."""
-
-    def __init__(self, key: str, reason: str):
-        super().__init__(f"{key}: {reason}")
-        self.key = key
-
+from .schema import (  # noqa: F401 -- the scene file's shape, re-exported
+    FORCE_KEYS,
+    OUTPUT_KEYS,
+    SCENE_KEYS,
+    TABLES,
+    SceneFileError,
+)
+from .schema import check_table as _check_table
+from .schema import check_types as _check_types
 
 BUILDERS = {
     "regular_pile": configurations.regular_pile,
@@ -67,14 +67,6 @@ BUILDERS = {
     "isochoric_packing": protocols.isochoric_packing,
     "from_xyz": outputs.configuration_from_xyz,
 }
-TABLES = ("scene", "geometry", "forces", "parameters", "stages", "record", "output", "sweep",
-          "average")
-SCENE_KEYS = {"name": str, "description": str, "integrator": str, "dtype": str}
-FORCE_KEYS = {"repulsion": str, "bridges": str, "drag": bool, "damping": bool,
-              "body_forces": list}
-OUTPUT_KEYS = {"h5md": bool, "xyz_every": int, "checkpoint_every": int, "movie": bool}
-
-
 @dataclass(frozen=True)
 class Stage:
     """One protocol stage: run ``duration`` time units with ``parameters`` overriding the
@@ -219,23 +211,6 @@ def _params_fields(values: dict) -> dict:
     if "tilt_deg" in values:
         out["tilt"] = math.radians(values["tilt_deg"])
     return out
-
-
-def _check_table(data: dict, key: str) -> dict:
-    value = data.get(key, {})
-    if not isinstance(value, dict):
-        raise SceneFileError(key, f"must be a table, got {type(value).__name__}")
-    return value
-
-
-def _check_types(table: dict, schema: dict, prefix: str) -> None:
-    for key, value in table.items():
-        if key not in schema:
-            raise SceneFileError(f"{prefix}.{key}", f"unknown key; allowed: {sorted(schema)}")
-        want = schema[key]
-        if want is int and isinstance(value, bool) or not isinstance(value, want):
-            raise SceneFileError(f"{prefix}.{key}",
-                                 f"must be {want.__name__}, got {type(value).__name__}")
 
 
 def _speak(key: str, check, *args):

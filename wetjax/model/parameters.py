@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InvalidInputError
@@ -63,6 +62,8 @@ class Params(NamedTuple):
 
     def astype(self, dtype) -> Params:
         """All fields as jnp arrays of ``dtype`` (float64 keeps jax-md from down-casting)."""
+        import jax.numpy as jnp  # here: the scene file's precheck reads Params without JAX
+
         return Params(*(jnp.asarray(v, dtype=dtype) for v in self))
 
     def batch_size(self) -> int | None:
