@@ -130,3 +130,14 @@ def test_a_list_that_keeps_overflowing_stops_the_run(monkeypatch):
         wj.run(scene, s0, params, HALF, chunk_steps=CHUNK)
     assert 0 < int(err.value.last_good_state.step) < HALF
     assert _slots(err.value.last_good_state) == _slots(s0)
+
+
+def test_a_list_with_spare_capacity_grows_beyond_it():
+    """A list allocated with spare slots that overflows later must grow past its capacity, not
+    to the (smaller) occupancy of the chunk's start plus a margin, which overflowed again at
+    once (a channel flow stopped at t = 3265 that way)."""
+    particles, _, scene, params = column()
+    s0 = wj.initial_state(scene, particles, params, extra_capacity=1)
+    # one chunk: it starts on the loose lattice (two neighbours each) and ends packed
+    end = wj.run(scene, s0, params, STEPS, chunk_steps=STEPS).state
+    assert _slots(end) > _slots(s0)

@@ -507,6 +507,16 @@ class RunResult(NamedTuple):
         return tuple.__getitem__(self, key)
 
 
+def grown(scene: Scene, state: SimState, capacity: int) -> SimState:
+    """The state with its list(s) rebuilt at its positions with at least ``capacity`` slots per
+    disk (the extra capacity over the occupancy there is what it takes: a chunk that
+    overflowed from a sparse start needs more than that start's occupancy)."""
+    new, extra = reallocate(scene, state, 0)
+    while new.neighbors.idx.shape[-1] < capacity:
+        new, extra = reallocate(scene, state, extra + capacity - new.neighbors.idx.shape[-1])
+    return new
+
+
 def reallocate(scene: Scene, state: SimState, extra_capacity: int) -> tuple[SimState, int]:
     """New neighbour list(s) at the state's positions with more capacity, bridges carried over."""
     batched = state.batched
@@ -789,7 +799,8 @@ def run(
             # flowing run reallocates (and recompiles) rarely. A function of the state alone:
             # a run resumed from a checkpoint grows its list exactly as the uninterrupted run
             # does (the capacity is part of what the checkpoint restores)
-            grow = max(2, state.neighbors.idx.shape[-1] // 4)
+            capacity = state.neighbors.idx.shape[-1]
+            target = capacity + max(2, capacity // 4)
             regrown += 1
             if state.neighbors.idx.shape[-1] >= state.n or regrown > MAX_REGROWTHS:
                 # a list holding every other disk cannot overflow by capacity: the chunk
@@ -805,7 +816,7 @@ def run(
                         "reached; the state at the start of that chunk is attached"))
             if mesh is not None and not state.derivatives.is_fully_addressable:
                 state = sharding.tree_to_host(state)  # split over processes: whole batch here
-            state, _ = reallocate(scene, state, grow)
+            state = grown(scene, state, target)
             levels = _levels(scene, state, headroom)
             bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
                      "recompiling")
