@@ -39,7 +39,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
-PARTS = ("walls", "heights", "damped", "tilt_ramp")
+PARTS = ("walls", "heights", "damped", "tilt_ramp", "models")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -47,6 +47,19 @@ SETTINGS = {
                  heights=tuple(range(18, 41, 2)), window=50.0),
     "tiny": dict(duration=4.0, heights_duration=4.0, dt=2e-4, heights=(10.0, 14.0), window=1.0),
 }
+# part models: the candidate models of issue 40 at g = 0.1, H = 36, each at a dt the guard
+# allows (label, repulsion law, A, top wall, dt); the quick setting runs them to t = 4000
+MODELS = (("spring_A1e3_specular", "nonlinear_spring", 1e3, "specular", 2e-4),
+          ("spring_A1e3_soft", "nonlinear_spring", 1e3, "soft", 2e-4),
+          ("spring_A1e4_specular", "nonlinear_spring", 1e4, "specular", 1e-4),
+          ("spring_A1e4_soft", "nonlinear_spring", 1e4, "soft", 1e-4),
+          ("hertz_A1e4_specular", "hertz", 1e4, "specular", 2e-4),
+          ("hertz_A1e5_specular", "hertz", 1e5, "specular", 2e-4),
+          ("schulz_specular", "schulz", 1e3, "specular", 2e-4),
+          ("spring_A1e5_specular", "nonlinear_spring", 1e5, "specular", 1e-5))
+MODEL_SETTINGS = {"quick": dict(duration=4000.0, window=50.0, height=36.0, gravity=0.1),
+                  "full": dict(duration=10000.0, window=50.0, height=36.0, gravity=0.1),
+                  "tiny": dict(duration=2.0, window=0.5, height=12.0, gravity=0.1)}
 THESIS = dict(V_slope=0.58, V_offset_H=13.0, ruptures_per_disk_to_steady=5000.0,
               V_at_36=0.58 * (36 - 13))
 TILT, GRAVITY = math.radians(30.0), 1.0
@@ -68,12 +81,14 @@ def _pile(setting: str):
 
 
 def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
-         duration=None, ramp_time=0.0) -> dict:
+         duration=None, ramp_time=0.0, gravity=GRAVITY, repulsion="nonlinear_spring",
+         stiffness=1e3) -> dict:
     if floor_depth is not None:
         particles = ch.thicker_floor(particles, floor_depth)
     channel = wj.Channel(width, top_wall=height, bottom_wall=True, wall=wall)
-    params = wj.Params(dt=dt or s["dt"], gravity=GRAVITY, tilt=TILT, rupture_separation=0.01)
-    f = ch.flow(ch.scene(channel, damping=damping), particles, params,
+    params = wj.Params(dt=dt or s["dt"], gravity=gravity, tilt=TILT, rupture_separation=0.01,
+                       stiffness=stiffness)
+    f = ch.flow(ch.scene(channel, damping=damping, repulsion=repulsion), particles, params,
                 duration or s["duration"], window_time=s["window"], ramp_time=ramp_time)
     mobile = np.asarray(particles.mobile)
     mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
@@ -83,7 +98,10 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
     verdict = wj.steady_states.drift_test(f.time[-last:], ke[-last:],
                                           f.error["kinetic_energy"][-last:])
     late = slice(-last, None)
-    needed = ch.balance_needed(mass, GRAVITY, TILT, float(np.mean(v[late])))
+    needed = ch.balance_needed(mass, gravity, TILT, float(np.mean(v[late])))
+    injected, dissipated = f.mean["power_injected"], f.mean["power_dissipated"]
+    balance_error = float(np.hypot(np.std(injected[late], ddof=1),
+                                   np.std(dissipated[late], ddof=1)) / np.sqrt(last))
     return dict(
         wall=wall, H=height, dt=params.dt, damping=damping, mean_mass=mass, ramp_time=ramp_time,
         floor=ch.floor(particles, width)._asdict(), floor_depth=floor_depth,
@@ -92,7 +110,9 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
         power_injected_per_disk=f.mean["power_injected"],
         power_dissipated_per_disk=f.mean["power_dissipated"],
         rupture_rate=f.mean["rupture_rate"], floor_share=f.floor_share,
-        acceleration_over_g_sin=f.acceleration,
+        acceleration_over_g_sin=f.acceleration, repulsion=repulsion, stiffness=stiffness,
+        gravity=gravity, deep_contact_fraction=f.mean["deep_contact_fraction"],
+        disks_outside=f.mean["disks_outside"],
         late_windows=last,
         late=dict(V_x=float(np.mean(v[late])),
                   kinetic_energy_per_disk=float(np.mean(ke[late])),
@@ -103,6 +123,10 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
                   injected_over_dissipated=float(np.mean(f.mean["power_injected"][late])
                                                  / np.mean(f.mean["power_dissipated"][late])),
                   rupture_rate=float(np.mean(f.mean["rupture_rate"][late])),
+                  injected_minus_dissipated=float(np.mean(injected[late] - dissipated[late])),
+                  injected_minus_dissipated_error=balance_error,
+                  deep_contact_fraction=float(np.nanmean(
+                      f.mean["deep_contact_fraction"][late])),
                   rupture_rate_for_balance=float(needed)),
         kinetic_energy_slope=float(verdict.slope), kinetic_energy_slope_error=float(
             verdict.slope_error), kinetic_energy_steady=bool(verdict.steady),
@@ -314,6 +338,95 @@ def part_damped(args, s, pile) -> None:
            f"({args.setting})")
 
 
+def _model_verdict(r: dict) -> dict:
+    """Is a candidate model's flow steady? K's drift over the late windows within 2 sigma of
+    zero, injected = dissipated power within 2 sigma, the floor taking the downhill weight
+    (share within 0.1 of 1) and no disk outside the channel at any window."""
+    late = r["late"]
+    balance = abs(late["injected_minus_dissipated"]) <= 2 * late[
+        "injected_minus_dissipated_error"]
+    floor = abs(late["floor_share"] - 1.0) <= 0.1
+    escaped = int(max(r["disks_outside"]))
+    return dict(kinetic_steady=r["kinetic_energy_steady"], balance=bool(balance),
+                floor=bool(floor), escaped=escaped,
+                steady=bool(r["kinetic_energy_steady"] and balance and floor and escaped == 0),
+                V_from_K=late["V_from_K"], V_thesis=0.58 * (r["H"] - 13), T_G=late["T_G"],
+                T_G_thesis=60.0)
+
+
+def part_models(args, s, pile) -> None:
+    """Issue 40's candidate models at g = 0.1, H = 36, theta = 30 deg, one after another:
+    the alpha = 0.5 spring at A = 1e3, 1e4, 1e5 (specular and soft top wall), Hertz and the
+    hard-core Schulz law. Each finished candidate is stored at once; with ``--force`` stored
+    candidates of the same protocol are kept and only the missing ones run (``--models``
+    picks some)."""
+    import json
+
+    t0 = time.time()
+    particles, prepared = pile
+    m = MODEL_SETTINGS[args.setting]
+    path = _files("models")[0]
+    stored = {}
+    if os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        if old.get("setting") == args.setting:
+            stored = {r["label"]: r for r in old["runs"]}
+    wanted = [c for c in MODELS if not args.models or c[0] in args.models.split(",")]
+    runs = dict(stored)
+    for label, law, stiffness, wall, dt in wanted:
+        if label in stored:
+            _log(f"models: {label} stored, kept")
+            continue
+        _log(f"models: {label} ({law}, A = {stiffness:g}, {wall} wall, dt = {dt:g}, "
+             f"t = {m['duration']:g})")
+        r = _run(particles, prepared.width, m["height"], wall, dict(s, window=m["window"]),
+                 dt=dt, duration=m["duration"], gravity=m["gravity"], repulsion=law,
+                 stiffness=stiffness)
+        r["label"] = label
+        r["verdict"] = _model_verdict(r)
+        runs[label] = r
+        _log(f"models: {label}: {r['verdict']}")
+        # read-merge-write: candidates another process stored meanwhile are kept
+        if os.path.exists(path):
+            with open(path) as f:
+                now = json.load(f)
+            if now.get("setting") == args.setting:
+                runs = {x["label"]: x for x in now["runs"]} | {
+                    k: v for k, v in runs.items() if k not in stored or k == label}
+        out = _header(args, "models", s, t0) | dict(
+            duration=m["duration"], window=m["window"], g=m["gravity"], H=m["height"],
+            runs=list(runs.values()))
+        _write("models", out, list(runs.values()),
+               f"chapter 3 channel, candidate models at g = {m['gravity']:g}, H = "
+               f"{m['height']:g} ({args.setting})")
+
+
+def _models_table(mp: dict) -> str:
+    """The README's candidate-model rows (part models), every verdict computed from the JSON."""
+    rows = [f"Candidate models at g = {mp['g']:g}, H = {mp['H']:g}, theta = 30 deg, t = "
+            f"{mp['duration']:g} each (`python experiments/chapter3.py --parts models`, "
+            f"{mp['setting']}); late = the last {mp['runs'][0]['late_windows']} windows of "
+            f"{mp['window']:g}. Steady = K's drift within 2 sigma of 0, injected = dissipated "
+            "within 2 sigma, floor share within 0.1 of 1, no disk outside. Thesis at H = 36: "
+            "V = 0.58 (36 - 13) = 13.3, T_G ~ 60.", "",
+            "| model | dt | V = (2K/m)^0.5 | T_G | dK/dt per disk (late) | injected - dissipated "
+            "per disk | floor share | deep contacts | disks outside (max) | steady | wall "
+            "time |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    order = [m[0] for m in MODELS]
+    for r in sorted(mp["runs"], key=lambda r: order.index(r["label"])
+                    if r["label"] in order else 99):
+        v, late = r["verdict"], r["late"]
+        rows.append(
+            f"| {r['label']} | {r['dt']:g} | {_fmt(v['V_from_K'])} | {_fmt(v['T_G'])} | "
+            f"{_fmt(r['kinetic_energy_slope'])} +- {_fmt(r['kinetic_energy_slope_error'])} | "
+            f"{_fmt(late['injected_minus_dissipated'])} +- "
+            f"{_fmt(late['injected_minus_dissipated_error'])} | {_fmt(late['floor_share'])} | "
+            f"{_fmt(late['deep_contact_fraction'])} | {v['escaped']} | "
+            f"{'yes' if v['steady'] else 'no'} | {r['wall_s'] / 60:.0f} min |")
+    return "\n".join(rows)
+
+
 def _line_fit(runs: list[dict]) -> dict:
     """V = (2K/m)^0.5 against H, weighted by each point's error (the scatter of its late
     window means over sqrt(windows), propagated to V): slope, offset H_0 (V = slope (H - H_0))
@@ -385,6 +498,19 @@ def summary(args) -> dict:
             slope_error=r["kinetic_energy_slope_error"]) for r in runs}
         if all(r["kinetic_energy_steady"] for r in runs) and len(runs) >= 3:
             out["damped_V_fit"] = _line_fit(runs)
+    if "models" in parts:
+        mp = parts["models"]
+        out["models"] = {r["label"]: r["verdict"] | dict(
+            dt=r["dt"], repulsion=r["repulsion"], stiffness=r["stiffness"], wall=r["wall"],
+            deep_contact_fraction=r["late"]["deep_contact_fraction"],
+            floor_share=r["late"]["floor_share"],
+            injected_minus_dissipated=r["late"]["injected_minus_dissipated"],
+            injected_minus_dissipated_error=r["late"]["injected_minus_dissipated_error"],
+            kinetic_energy_slope=r["kinetic_energy_slope"],
+            kinetic_energy_slope_error=r["kinetic_energy_slope_error"], wall_s=r["wall_s"])
+            for r in mp["runs"]}
+        if args.readme:
+            replace_readme_block("chapter3-models", _models_table(mp))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
@@ -409,6 +535,8 @@ def _main(argv=None) -> int:
     ap.add_argument("--out", default=FIGURES)
     ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
+    ap.add_argument("--models", default="",
+                    help="part models: comma-separated candidate labels (default: all)")
     ap.add_argument("--readme", action="store_true",
                     help="write the claims table into README.md (with --summary)")
     add_force(ap)

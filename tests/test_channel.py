@@ -210,3 +210,21 @@ def test_gradient_through_a_kinematic_wall():
     assert grad == pytest.approx(fd, rel=1e-5)
     # the disk did bounce: it went up at 6, and the wall turned it
     assert float(height(1.0)) < 5.0
+
+
+def test_deep_contacts_and_escapes_are_counted():
+    """The barrier-crossing count (touching pairs closer than half their contact distance, over
+    all touching pairs) and the escape counter (mobile disks below y = 0 or above the top wall)
+    on a constructed channel: pair (0, 1) is deep, pair (2, 3) shallow, disk 4 under the floor
+    line (a start above the top wall is refused, so the top is covered by the wall's tests)."""
+    pos = [[2.0, 2.0], [2.4, 2.0], [5.0, 2.0], [5.9, 2.0], [7.5, -1.0]]
+    particles = wj.make_particles(pos, 0.5)
+    box = wj.Channel(10.0, cell_height=6.0)
+    scene = wj.Scene(box, repulsion="hertz")
+    params = wj.Params(dt=1e-7)
+    state = wj.initial_state(scene, particles, params, max_overlap=None, check_dt=False)
+    average = wj.Average(("deep_contact_fraction", "disks_outside"), sample_every=1, window=4,
+                         blocks=2)
+    res = wj.run(scene, state, params, 4, average=average, check_energy=False)
+    assert res.averages.mean["deep_contact_fraction"][0] == pytest.approx(0.5)
+    assert res.averages.mean["disks_outside"][0] == 1.0
