@@ -153,3 +153,33 @@ def test_two_processes_choosing_one_core_take_different_cores(tmp_path):
     for p in procs:
         p.communicate("")
     assert len(set(chosen)) == 2, chosen
+
+
+def test_progress_restarts_its_rate_after_a_recompilation():
+    import io
+
+    from wetjax.sim.runner import Progress
+
+    out = io.StringIO()
+    bar = Progress(True, 1000, 10, stream=out, force=True)
+    bar.begin(100)
+    assert "first chunk (100 of 1000 steps" in out.getvalue()
+    bar.update(100, 0.1)
+    bar.update(100, 0.2)
+    assert "disk-steps/s" in out.getvalue().rsplit(Progress.CLEAR, 1)[-1]
+    bar.note("neighbour list grown to 9 slots per disk: recompiling")
+    bar.update(100, 0.3)
+    assert "compiled; rate from the next chunk on" in out.getvalue().rsplit(Progress.CLEAR, 1)[-1]
+
+
+def test_help_is_plain_and_names_only_each_commands_options(capsys):
+    from wetjax import cli
+
+    for argv in (["--help"], ["run", "--help"], ["sweep", "--help"]):
+        with pytest.raises(SystemExit):
+            cli.main(argv)
+    text = capsys.readouterr().out
+    top, run, sweep = text.split("usage: ")[1:]
+    assert "``" not in top and ":mod:" not in top
+    assert "--cluster" not in run and "--cluster" in sweep
+    assert "checkpoint" in run  # a description, not just the usage line

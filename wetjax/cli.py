@@ -276,14 +276,21 @@ def _version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="wetjax", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="wetjax", description="wetjax: simulate wet granular matter in 2D (soft disks held "
+        "together by capillary bridges). Run the built-in demo, run or sweep a scene file, "
+        "check one, list the examples, or draw a run folder.",
+        epilog="`wetjax COMMAND --help` describes each command; scene files are documented in "
+        "wetjax/io/scenefile.py and the README.")
     parser.add_argument("--version", action="version", version=f"wetjax {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true",
                         help="show the Python traceback of an error instead of one line")
     p_demo = sub.add_parser("demo", help="run the built-in default scene and write a figure",
-                            parents=[common])
+                            parents=[common], description="A dry and a wet three-layer pile "
+                            "tilted to 80 deg (thesis Figs. 2.1-2.2): writes OUT/demo_pile.png "
+                            "and OUT/demo_pile.json, and refuses to replace them without --force.")
     p_demo.add_argument("--out", default="demo", help="output folder (default demo/)")
     p_demo.add_argument("--force", action="store_true",
                         help="replace demo_pile.png and .json of an earlier run in --out")
@@ -293,9 +300,15 @@ def main(argv: list[str] | None = None) -> int:
                   "wetjax.parallel.cores), a comma-separated list, or 'all' (XLA's default "
                   "threading)")
     p_demo.add_argument("--cores", default="one", help=cores_help)
+    descriptions = {
+        "run": "Run a scene file (or a built-in example by name) into an output folder: run.h5, "
+               "snapshots.xyz, checkpoints, log.txt. --resume continues from the last "
+               "checkpoint bit for bit; Ctrl-C keeps it.",
+        "sweep": "Run a scene file over the cartesian product of KEY=V1,V2,... values as one "
+                 "batched program (or, with --cluster, as tasks of a Dask cluster)."}
     for name, text in (("run", "run a scene file (or a built-in example by name)"),
                        ("sweep", "run a scene file over KEY=V1,V2 values as one batched program")):
-        p = sub.add_parser(name, help=text, parents=[common])
+        p = sub.add_parser(name, help=text, parents=[common], description=descriptions[name])
         p.add_argument("scene", help="scene file (.toml) or built-in example name")
         if name == "sweep":
             p.add_argument("values", nargs="+", help="e.g. gravity=0.5,1.0 seed=0,1,2")
@@ -308,19 +321,26 @@ def main(argv: list[str] | None = None) -> int:
                        help="continue a run whose scene file now has a longer last stage")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
         p.add_argument("--cores", default="one", help=cores_help)
-        p.add_argument("--cluster", metavar="ADDRESS",
-                       help="run every sweep point as a task of a Dask cluster: a scheduler "
-                       "address (tcp://host:8786) or 'local' (one worker per core); outputs in "
-                       "OUT/replica-<k>/ (needs pip install -e \".[cluster]\")")
+        if name == "sweep":
+            p.add_argument("--cluster", metavar="ADDRESS",
+                           help="run every sweep point as a task of a Dask cluster: a scheduler "
+                           "address (tcp://host:8786) or 'local' (one worker per core); outputs "
+                           "in OUT/replica-<k>/ (needs pip install -e \".[cluster]\")")
     p_v = sub.add_parser("validate", help="check a scene file completely without running it",
-                         parents=[common])
+                         parents=[common], description="Every check a run makes before it "
+                         "starts (keys, parameters, disks, overlaps, the time-step guard), and "
+                         "what the file would run; nothing is compiled or written.")
     p_v.add_argument("scene", help="scene file (.toml) or built-in example name")
     p_ex = sub.add_parser("examples", help="list the built-in scene files, or print one",
-                          parents=[common])
+                          parents=[common], description="List the built-in scene files, print "
+                          "one, or copy it (--write) to edit.")
     p_ex.add_argument("name", nargs="?")
     p_ex.add_argument("--write", help="copy the example into this folder")
     p_ex.add_argument("--force", action="store_true", help="replace a file of that name")
-    p_r = sub.add_parser("render", help="pictures of a finished run folder", parents=[common])
+    p_r = sub.add_parser("render", help="pictures of a finished run folder", parents=[common],
+                         description="snapshot.png of the last frame (colours: bridged, "
+                         "unbridged, immobile), and on request movie.gif / movie.mp4 and the "
+                         "profiles, from a run folder's files (nothing is re-simulated).")
     p_r.add_argument("run", help="the output folder of `wetjax run`")
     p_r.add_argument("--gif", action="store_true", help="movie.gif of the snapshots")
     p_r.add_argument("--mp4", action="store_true", help="movie.mp4 (needs ffmpeg)")

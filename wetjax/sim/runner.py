@@ -597,21 +597,25 @@ class Progress:
         self.done = done
         self.rate_from: tuple[float, int] | None = None  # (clock, steps done) after chunk 1
         self.message = ""
+        self.recompiling = False
 
     def _write(self, text: str, end: bool = False) -> None:
         if self.enabled:
             self.stream.write(self.CLEAR + text + ("\n" if end else ""))
             self.stream.flush()
 
-    def begin(self) -> None:
-        """Before the first chunk of a run (when it is compiled)."""
+    def begin(self, chunk_steps: int | None = None) -> None:
+        """Before the first chunk of a run (when it is compiled); ``chunk_steps``: its length."""
         if self.rate_from is None:
-            self._write(f"compiling and running the first chunk ({self.total} steps, "
-                        f"{self.n} disks) ...")
+            steps = self.total if chunk_steps is None else min(chunk_steps, self.total)
+            self._write(f"compiling and running the first chunk ({steps} of {self.total} "
+                        f"steps, {self.n} disks) ...")
 
-    def note(self, message: str) -> None:
-        """A message shown with the next update (and now)."""
+    def note(self, message: str, recompiles: bool = True) -> None:
+        """A message shown with the next update (and now). ``recompiles``: the next chunk
+        includes a compilation, so the rate and the time left restart after it."""
         self.message = message
+        self.recompiling = self.recompiling or recompiles
         self._write(message)
 
     def update(self, steps: int, sim_time: float) -> None:
@@ -620,8 +624,9 @@ class Progress:
         frac = self.done / max(self.total, 1)
         bar = "#" * int(30 * min(frac, 1.0))
         head = f"[{bar:<30}] t={sim_time:.4g}"
-        if self.rate_from is None:  # the first chunk included the compilation
+        if self.rate_from is None or self.recompiling:  # this chunk included a compilation
             self.rate_from = (now, self.done)
+            self.recompiling = False
             text = f"{head} (compiled; rate from the next chunk on)"
         else:
             clock, start = self.rate_from
@@ -759,7 +764,7 @@ def run(
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
-    bar.begin()
+    bar.begin(chunk)
     while done < steps:
         n = min(chunk, steps - done)
         n_rec, k = (1, n) if every is None else (n // every, every)
