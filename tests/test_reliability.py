@@ -183,3 +183,25 @@ def test_help_is_plain_and_names_only_each_commands_options(capsys):
     assert "``" not in top and ":mod:" not in top
     assert "--cluster" not in run and "--cluster" in sweep
     assert "checkpoint" in run  # a description, not just the usage line
+
+
+def test_snapshots_from_files_draw_bridges_the_top_wall_and_a_legend():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from wetjax.io import render
+
+    box = wj.Channel(6.0, top_wall=4.0, wall="specular")
+    pos = np.array([[1.0, 1.0], [2.005, 1.0], [4.0, 1.0], [4.0, 0.0]])
+    fig, ax = plt.subplots()
+    render.draw_frame(ax, box, pos, np.full(4, 0.5), np.array([True, True, True, False]),
+                      np.array([1, 1, 0, 0]), rupture_separation=0.01)
+    segments = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert len(segments) == 1 and len(segments[0].get_segments()) == 1
+    assert any(abs(line.get_ydata()[0] - 4.0) < 1e-12 for line in ax.lines)  # the top wall
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["mobile, bridged", "mobile, no bridge", "immobile"]
+    plt.close(fig)

@@ -220,9 +220,12 @@ def _render(args) -> int:
         last = frames[-1]
         label = ("" if len(points) == 1 else
                  f", replica {args.replica} ({outputs.parameter_label(points[args.replica])})")
+        sc = float(spec.stage_params()[-1].rupture_separation) if spec.forces.get(
+            "bridges", "none") != "none" else None
         render.draw_frame(ax, boundary, last["position"], last["radius"], last["mobile"],
                           last["bridges"], velocity=last["velocity"] if args.velocities else None,
-                          title=f"{spec.name}{label}, t = {last['time']:.3g}")
+                          title=f"{spec.name}{label}, t = {last['time']:.3g}",
+                          rupture_separation=sc)
         path = os.path.join(args.run, "snapshot.png")
         fig.savefig(path, dpi=120)
         plt.close(fig)

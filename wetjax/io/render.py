@@ -94,6 +94,11 @@ def _picture(ax, boundary, pos, radius, colors, velocity, top, title):
         ax.quiver(pos[:, 0], pos[:, 1], v[:, 0], v[:, 1], angles="xy", scale_units="xy",
                   scale=fastest if fastest > 0 else 1.0, width=0.003)
         title = f"{title or ''}{'; ' if title else ''}arrow of 1 d = speed {fastest:.3g} d/t0"
+    wall = getattr(boundary, "top_wall", None)
+    if wall is not None:  # the top wall as a thick line at H
+        ax.axhline(wall, color="black", linewidth=2.0)
+        top = max(top, wall + 0.3)
+    _legend(ax, set(colors))
     ax.set_xlim(0, boundary.width)
     ax.set_ylim(0, top)
     ax.set_aspect("equal")
@@ -102,6 +107,20 @@ def _picture(ax, boundary, pos, radius, colors, velocity, top, title):
     if title:
         ax.set_title(title, fontsize=9)
     return ax
+
+
+LABELS = {BRIDGED: "mobile, bridged", UNBRIDGED: "mobile, no bridge", IMMOBILE: "immobile"}
+
+
+def _legend(ax, present) -> None:
+    """A small legend of the disk colours the picture uses."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=c, edgecolor="black", linewidth=0.3, label=label)
+               for c, label in LABELS.items() if c in present]
+    if handles:
+        ax.legend(handles=handles, fontsize=6, loc="upper right", framealpha=0.8,
+                  handlelength=1.0)
 
 
 def draw(ax, scene, state, *, velocities: bool = False, title: str | None = None):
@@ -126,12 +145,43 @@ def draw(ax, scene, state, *, velocities: bool = False, title: str | None = None
 
 
 def draw_frame(ax, boundary, position, radius, mobile, bridges_per_disk, *, velocity=None,
-               title: str | None = None):
+               title: str | None = None, rupture_separation: float | None = None):
     """Draw a snapshot given as arrays (e.g. read back from H5MD or extended XYZ), with the
-    thesis's colours and periodic images; no bridge segments (the pair list is not stored)."""
+    thesis's colours and periodic images. The files keep each disk's bridge count, not the pair
+    list: with ``rupture_separation`` (S_c) a segment joins two disks that both have bridges
+    and lie within S_c of touching, which is every bridge and, rarely, a pair in reach that
+    never touched (the hysteresis is not in the file)."""
+    from matplotlib.collections import LineCollection
+
     pos = _folded(boundary, position)
-    colors = _colors(mobile, np.asarray(bridges_per_disk) > 0)
-    return _picture(ax, boundary, pos, radius, colors, velocity, frame_height(boundary), title)
+    counts = np.asarray(bridges_per_disk)
+    colors = _colors(mobile, counts > 0)
+    _picture(ax, boundary, pos, radius, colors, velocity, frame_height(boundary), title)
+    if rupture_separation is not None:
+        segs = _likely_bridges(boundary, pos, np.asarray(radius, float), counts,
+                               float(rupture_separation), np.asarray(mobile, bool))
+        if len(segs):
+            ax.add_collection(LineCollection(segs, colors="#00bfff", linewidths=1.2))
+    return ax
+
+
+def _likely_bridges(boundary, pos, radius, counts, reach, mobile,
+                    limit: int = 4000) -> np.ndarray:
+    """Segments between disks that both have bridges, at least one of them mobile, and whose
+    gap is below ``reach`` (all pairs of the bridged disks; pictures of more than ``limit``
+    bridged disks skip them)."""
+    k = np.flatnonzero(counts > 0)
+    if len(k) < 2 or len(k) > limit:
+        return np.zeros((0, 2, 2))
+    p, r = pos[k], radius[k]
+    d = p[None, :, :] - p[:, None, :]
+    d[..., 0] -= boundary.width * np.round(d[..., 0] / boundary.width)
+    if not hasattr(boundary, "top_wall"):
+        d[..., 1] -= boundary.height * np.round(d[..., 1] / boundary.height)
+    gap = np.hypot(d[..., 0], d[..., 1]) - r[:, None] - r[None, :]
+    m = mobile[k]
+    i, j = np.nonzero(np.triu((gap < reach) & (m[:, None] | m[None, :]), 1))
+    return np.stack([p[i], p[i] + d[i, j]], axis=1)
 
 
 def movie(path: str, boundary, frames: list[dict], *, fps: int = 10,
