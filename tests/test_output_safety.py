@@ -299,11 +299,12 @@ def test_progress_says_compiling_clears_its_line_and_rates_after_the_first_chunk
     assert "compiling" in term.text
     bar.update(1000, 0.1)   # the chunk that compiled
     assert "compiled" in term.text.split(bar.CLEAR)[-1]
-    bar.note("neighbour list grown")
     bar.update(1000, 0.2)   # 1000 steps of 100 disks in 1 s
     last = term.text.split(bar.CLEAR)[-1]
     assert "1e+05 disk-steps/s" in last and "1 s left" in last
+    bar.note("neighbour list grown", recompiles=False)
     bar.update(1000, 0.3)
+    assert "neighbour list grown" in term.text.split(bar.CLEAR)[-1]
     assert term.text.endswith("\n") and term.text.count(bar.CLEAR) == 5
 
 

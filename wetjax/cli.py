@@ -146,7 +146,8 @@ def _run(args, sweep: dict | None = None) -> int:
     notes: list[str] = []
     try:
         res = job.run_job(spec, out, resume=args.resume or args.extend, force=args.force,
-                          extend=args.extend, progress=not args.quiet, notes=notes)
+                          extend=args.extend, progress=not args.quiet, notes=notes,
+                          placement=cores.CHOSEN.get("how"))
     finally:
         for note in notes:
             print(f"wetjax: {note}", file=sys.stderr)

@@ -185,13 +185,10 @@ def validate(spec: SceneSpec) -> list[str]:
     return lines
 
 
-def _placement() -> str:
-    """The cores this process runs on, and how a free one was chosen (--cores one)."""
-    from ..parallel import cores
-
-    where = ",".join(str(c) for c in cores.available_cores())
-    chosen = cores.CHOSEN
-    return f"{where} ({chosen['how']})" if chosen.get("core") is not None else where
+def _placement(placement: str | None) -> str:
+    """The cores this process runs on, and how they were chosen (the command line says)."""
+    where = ",".join(str(c) for c in sorted(os.sched_getaffinity(0)))
+    return f"{where} ({placement})" if placement else where
 
 
 LAST_GOOD = "last_good_state.npz"
@@ -328,7 +325,7 @@ def _extended(spec: SceneSpec, meta: dict, used: str, stage: int, done_in_stage:
 
 def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool = False,
             extend: bool = False, progress: bool = True, max_chunks: int | None = None,
-            notes=None) -> JobResult:
+            notes=None, placement: str | None = None) -> JobResult:
     """Run ``spec`` writing into ``out_dir``.
 
     A folder that holds anything is refused unless ``resume`` (continue the run there, after
@@ -337,7 +334,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     ``last_good_state.npz`` and the records up to it to ``run.h5``, then :class:`RunFailedError`
     says where. ``max_chunks`` stops after that many chunks (for tests of interrupted runs);
     ``progress`` shows a bar on interactive terminals; ``notes`` (a list) collects what the job
-    wants the user to know (a fallback to the previous checkpoint, removed temporaries).
+    wants the user to know (a fallback to the previous checkpoint, removed temporaries);
+    ``placement`` says how the caller chose its cores (for the log).
     ``extend`` (with ``resume``): ``spec`` may differ from the run's scene file in a longer last
     stage only, and the run continues to its new end (a finished run too)."""
     notes = [] if notes is None else notes
@@ -430,11 +428,12 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     if resume:
         log.write(f"# resumed at step {sum(stage_steps[:stage]) + done_in_stage} from {used}; "
                   "lines after that step above were written before the interruption; cores "
-                  f"{_placement()}\n")
+                  f"{_placement(placement)}\n")
     else:
         log.write(f"# {spec.name}: {batch} replica(s), {n_disks} disks, {total} steps; "
                   "disk-steps/s over each chunk (the first includes compilation); observables: "
-                  f"the last record of the chunk (maximum over replicas); cores {_placement()}\n")
+                  "the last record of the chunk (maximum over replicas); cores "
+                  f"{_placement(placement)}\n")
         log.write("# " + " ".join(["step", "time", "stage", "wall_s", "disk_steps_per_s",
                                    *scalars]) + "\n")
     log.flush()
