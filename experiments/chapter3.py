@@ -338,6 +338,20 @@ def part_damped(args, s, pile) -> None:
            f"({args.setting})")
 
 
+def _half_drift(r: dict) -> dict:
+    """K per disk against t over the run's second half: least-squares slope and its standard
+    error from the residuals (windows taken independent), the relative rise over that half."""
+    t = np.asarray(r["time"], float)
+    k = np.asarray(r["kinetic_energy_per_disk"], float)
+    keep = t > t[-1] / 2
+    t, k = t[keep], k[keep]
+    slope, icpt = np.polyfit(t, k, 1)
+    resid = k - (slope * t + icpt)
+    se = float(np.sqrt(np.sum(resid**2) / (len(t) - 2) / np.sum((t - t.mean()) ** 2)))
+    return dict(slope=float(slope), slope_error=se, windows=int(len(t)),
+                rise=float(slope * (t[-1] - t[0]) / np.mean(k)))
+
+
 def _model_verdict(r: dict) -> dict:
     """Is a candidate model's flow steady? K's drift over the late windows within 2 sigma of
     zero, injected = dissipated power within 2 sigma, the floor taking the downhill weight
@@ -346,10 +360,14 @@ def _model_verdict(r: dict) -> dict:
     balance = abs(late["injected_minus_dissipated"]) <= 2 * late[
         "injected_minus_dissipated_error"]
     floor = abs(late["floor_share"] - 1.0) <= 0.1
-    escaped = int(max(r["disks_outside"]))
+    escaped = int(np.ceil(max(r["disks_outside"])))
+    half = _half_drift(r)
+    slow = abs(half["slope"]) <= 2 * half["slope_error"]
     return dict(kinetic_steady=r["kinetic_energy_steady"], balance=bool(balance),
-                floor=bool(floor), escaped=escaped,
-                steady=bool(r["kinetic_energy_steady"] and balance and floor and escaped == 0),
+                floor=bool(floor), escaped=escaped, second_half_drift=half,
+                second_half_steady=bool(slow),
+                steady=bool(r["kinetic_energy_steady"] and slow and balance and floor
+                            and escaped == 0),
                 V_from_K=late["V_from_K"], V_thesis=0.58 * (r["H"] - 13), T_G=late["T_G"],
                 T_G_thesis=60.0)
 
@@ -408,19 +426,23 @@ def _models_table(mp: dict) -> str:
             f"{mp['duration']:g} each (`python experiments/chapter3.py --parts models`, "
             f"{mp['setting']}); late = the last {mp['runs'][0]['late_windows']} windows of "
             f"{mp['window']:g}. Steady = K's drift within 2 sigma of 0, injected = dissipated "
-            "within 2 sigma, floor share within 0.1 of 1, no disk outside. Thesis at H = 36: "
+            "within 2 sigma, K's drift over the second half within 2 sigma of 0 too, floor share "
+            "within 0.1 of 1, no disk outside. Thesis at H = 36: "
             "V = 0.58 (36 - 13) = 13.3, T_G ~ 60.", "",
-            "| model | dt | V = (2K/m)^0.5 | T_G | dK/dt per disk (late) | injected - dissipated "
-            "per disk | floor share | deep contacts | disks outside (max) | steady | wall "
-            "time |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| model | dt | V = (2K/m)^0.5 | T_G | dK/dt per disk (late) | dK/dt per disk "
+            "(second half) | injected - dissipated per disk | floor share | deep contacts | "
+            "disks outside (max) | steady | wall time |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = [m[0] for m in MODELS]
     for r in sorted(mp["runs"], key=lambda r: order.index(r["label"])
                     if r["label"] in order else 99):
-        v, late = r["verdict"], r["late"]
+        v, late = _model_verdict(r), r["late"]
         rows.append(
             f"| {r['label']} | {r['dt']:g} | {_fmt(v['V_from_K'])} | {_fmt(v['T_G'])} | "
             f"{_fmt(r['kinetic_energy_slope'])} +- {_fmt(r['kinetic_energy_slope_error'])} | "
-            f"{_fmt(late['injected_minus_dissipated'])} +- "
+            f"{_fmt(v['second_half_drift']['slope'])} +- "
+            f"{_fmt(v['second_half_drift']['slope_error'])} ({v['second_half_drift']['rise']:+.0%}"
+            f" over it) | {_fmt(late['injected_minus_dissipated'])} +- "
             f"{_fmt(late['injected_minus_dissipated_error'])} | {_fmt(late['floor_share'])} | "
             f"{_fmt(late['deep_contact_fraction'])} | {v['escaped']} | "
             f"{'yes' if v['steady'] else 'no'} | {r['wall_s'] / 60:.0f} min |")
@@ -500,6 +522,8 @@ def summary(args) -> dict:
             out["damped_V_fit"] = _line_fit(runs)
     if "models" in parts:
         mp = parts["models"]
+        for r in mp["runs"]:  # verdicts recomputed from the stored series
+            r["verdict"] = _model_verdict(r)
         out["models"] = {r["label"]: r["verdict"] | dict(
             dt=r["dt"], repulsion=r["repulsion"], stiffness=r["stiffness"], wall=r["wall"],
             deep_contact_fraction=r["late"]["deep_contact_fraction"],
