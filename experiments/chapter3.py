@@ -149,7 +149,7 @@ def _jsonable(x):
 def _plot(runs: list[dict], title: str):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for r in runs:
-        label = f"H={r['H']:g} " + _label(r)
+        label = r.get("label") or f"H={r['H']:g} " + _label(r)
         axes[0].plot(r["time"], r["downhill_velocity"], label=label)
         axes[1].semilogy(r["time"], r["kinetic_energy_per_disk"], label=label)
         axes[2].semilogy(r["time"], np.asarray(r["power_injected_per_disk"])
