@@ -123,8 +123,9 @@ def _check_walls(pos, mobile, boundary) -> None:
 
 
 MAX_START_OVERLAP = 0.5
-"""The largest overlap of two disks at the start of a run, over the smaller radius: deeper
-starts explode (coincident disks feel no force at all)."""
+"""The largest overlap of two disks at the start of a run, over the smaller radius: a pile under
+load overlaps by ~1e-3, a compressed packing by a few tenths; coincident disks feel no force
+(they stay stuck) and an overlap of most of a diameter explodes."""
 
 
 def worst_overlap(boundary, position, radius) -> tuple[int, int, float, float] | None:

@@ -46,9 +46,6 @@ from .state import Books, SimState
 _host = sharding.to_host
 
 DEFAULT_SKIN = 0.3  # in mean diameters; see benchmarks/ for the rebuild-rate trade-off
-# the largest overlap two disks may start with, as a fraction of the smaller radius: a pile
-# under load overlaps by ~1e-3, a compressed packing by a few tenths; coincident disks feel no
-# force (they stay stuck) and an overlap of most of a diameter explodes
 BATCH_AXIS = "batch"
 
 
