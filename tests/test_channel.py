@@ -228,3 +228,21 @@ def test_deep_contacts_and_escapes_are_counted():
     res = wj.run(scene, state, params, 4, average=average, check_energy=False)
     assert res.averages.mean["deep_contact_fraction"][0] == pytest.approx(0.5)
     assert res.averages.mean["disks_outside"][0] == 1.0
+
+
+@pytest.mark.parametrize("wall", ["specular", "bounce_back"])
+def test_kinematic_wall_makes_no_energy(wall):
+    """A hot dense layer under a kinematic top wall (four layers of six disks, T = 30, the wall
+    0.1 above the top row, A = 1e4): disks rising into the wall are pushed by those beneath, and
+    the total energy stays put (turning a disk back where it is: 6e-4 over t = 2; mirroring it
+    below the wall, as an earlier rule did, deepened its contacts and made +4.5 %)."""
+    pile, channel = wj.configurations.regular_pile(4, per_layer=6, top_wall=4.6)
+    channel = wj.Channel(channel.width, top_wall=4.6, wall=wall)
+    pile = wj.configurations.thermal_velocities(pile, 30.0, seed=3)
+    scene = wj.Scene(channel, repulsion="nonlinear_spring")
+    params = wj.Params(dt=1e-4, stiffness=1e4)
+    state = wj.initial_state(scene, pile, params)
+    e0 = float(wj.observables.total_energy(scene, state, params))
+    res = wj.run(scene, state, params, 20000, wj.Record(("total_energy",), every=1000))
+    e = np.asarray(res["total_energy"])
+    assert abs(e[-1] - e0) / e0 < 3e-3

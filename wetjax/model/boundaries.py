@@ -69,7 +69,7 @@ class Channel:
     The floor is made of immobilized disks (``Particles.mobile == False``). ``top_wall`` is the
     height H of the top wall, or None for a free top. ``wall`` says what the top wall does:
     ``"soft"`` pushes with the disks' repulsion law (a disk against a disk of infinite radius),
-    ``"specular"`` reflects a disk that touches it (y + R > H) moving up, ``v_y -> -v_y``, and
+    ``"specular"`` turns back a disk that touches it (y + R > H) moving up, ``v_y -> -v_y``, and
     ``"bounce_back"`` reverses its whole velocity, ``v -> -v`` (a no-slip reflection; see
     :meth:`reflect`). A soft wall lets a disk's centre pass the wall line when its normal
     kinetic energy exceeds the barrier at full overlap, A R^2.5 / 1.5 (75 for a small disk at
@@ -113,24 +113,27 @@ class Channel:
 
     def reflect(self, x_parts, y_parts, radius):
         """The kinematic top wall applied to a corrected step: each disk whose rim is beyond the
-        wall (y + R > H) and that moves up is mirrored back (y -> 2 (H - R) - y) with
-        ``v_y -> -v_y`` (specular) or ``v -> -v`` (bounce-back). Its higher derivatives along
-        the reversed components restart cold (b = c = 0; the acceleration is kept, it is the
-        force at a point ~v dt away). ``x_parts``, ``y_parts``: the Gear (or Verlet) derivatives
-        of the x and y columns, (k, N) stacks or tuples of k (N,) arrays. Kinetic energy is
+        wall (y + R > H) and that moves up is turned back, ``v_y -> -v_y`` (specular) or
+        ``v -> -v`` (bounce-back), where it is (it overshoots the wall by less than v dt). It is
+        not mirrored back below the wall: a disk rising into the wall is pushed by the disks
+        beneath it, and mirroring it by 2 (y + R - H) deepens those overlaps and creates energy
+        (+4.5 % of a hot dense layer's energy in t = 2 at dt = 1e-4, against +0.06 % turned in
+        place; tests/test_channel.py::test_kinematic_wall_makes_no_energy). Its higher
+        derivatives along the reversed components restart cold (b = c = 0; the acceleration is
+        kept). ``x_parts``, ``y_parts``: the Gear (or Verlet) derivatives of the x and y
+        columns, (k, N) stacks or tuples of k (N,) arrays. Kinetic and potential energy are
         unchanged by either rule."""
         limit = self.top_wall - radius
         hit = (y_parts[0] > limit) & (y_parts[1] > 0)
 
-        def turned(parts, position=None):
+        def turned(parts):
             # parts: a (k, N) stack or a tuple of k (N,) arrays (the loops' by-column layout)
-            out = [parts[0] if position is None else jnp.where(hit, position, parts[0]),
-                   jnp.where(hit, -parts[1], parts[1])]
+            out = [parts[0], jnp.where(hit, -parts[1], parts[1])]
             out += [parts[2]] if len(parts) > 2 else []
             out += [jnp.where(hit, 0.0, p) for p in parts[3:]]
             return tuple(out) if isinstance(parts, tuple) else jnp.stack(out)
 
-        y_parts = turned(y_parts, 2.0 * limit - y_parts[0])
+        y_parts = turned(y_parts)
         if self.wall == "bounce_back":
             x_parts = turned(x_parts)
         return x_parts, y_parts
