@@ -376,8 +376,8 @@ def part_models(args, s, pile) -> None:
     """Issue 40's candidate models at g = 0.1, H = 36, theta = 30 deg, one after another:
     the alpha = 0.5 spring at A = 1e3, 1e4, 1e5 (specular and soft top wall), Hertz and the
     hard-core Schulz law. Each finished candidate is stored at once; with ``--force`` stored
-    candidates of the same protocol are kept and only the missing ones run (``--models``
-    picks some)."""
+    candidates of the same protocol are kept and only the missing ones run, and
+    ``--force --models LABELS`` reruns those labels (the others are kept)."""
     import json
 
     t0 = time.time()
@@ -393,8 +393,8 @@ def part_models(args, s, pile) -> None:
     wanted = [c for c in MODELS if not args.models or c[0] in args.models.split(",")]
     runs = dict(stored)
     for label, law, stiffness, wall, dt in wanted:
-        if label in stored:
-            _log(f"models: {label} stored, kept")
+        if label in stored and not (args.force and args.models):
+            _log(f"models: {label} stored, kept (--force with --models {label} reruns it)")
             continue
         _log(f"models: {label} ({law}, A = {stiffness:g}, {wall} wall, dt = {dt:g}, "
              f"t = {m['duration']:g})")

@@ -113,24 +113,23 @@ def test_ctrl_c_prints_one_line_keeps_the_checkpoint_and_exits_130(tmp_path):
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be interrupted"
-    # an interrupt that lands inside a garbage-collector callback is swallowed by Python
-    # ("Exception ignored in ..."): press Ctrl-C again until the job stops, as a user would
-    for _ in range(60):
-        proc.send_signal(signal.SIGINT)
-        try:
-            stdout, stderr = proc.communicate(timeout=2)
-            break
-        except subprocess.TimeoutExpired:
-            continue
-    else:
+    pressed_at = checkpoint.metadata(str(ckpt))["global_step"]
+    # one press is enough: the handler sets a flag read after each chunk (an interrupt raised
+    # inside a garbage-collector callback used to be swallowed: "Exception ignored in ...")
+    proc.send_signal(signal.SIGINT)
+    try:
+        stdout, stderr = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
         proc.kill()
-        raise AssertionError("the job ignored Ctrl-C")
+        raise AssertionError("the job ignored one Ctrl-C") from None
     assert proc.returncode == 130, (proc.returncode, stderr)
     lines = [line for line in stderr.splitlines() if line.strip().startswith("wetjax:")]
-    assert len(lines) == 1 and "Traceback (most recent call last)" not in stderr.split(
-        "Exception ignored")[0], stderr
+    assert len(lines) == 1 and "Traceback" not in stderr and "Exception ignored" not in stderr, \
+        stderr
     assert "interrupted; the last checkpoint at step" in lines[0] and "--resume" in lines[0]
-    assert checkpoint.metadata(str(ckpt))["global_step"] >= 1000
+    # the stop wrote a checkpoint where it stopped, after the press
+    stopped_at = checkpoint.metadata(str(ckpt))["global_step"]
+    assert stopped_at > pressed_at and f"at step {stopped_at}" in lines[0]
 
 
 def test_ctrl_c_before_the_first_checkpoint_says_force_starts_over(tmp_path):

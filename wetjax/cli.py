@@ -9,8 +9,10 @@ run something, so ``--help``, ``--version`` and ``examples`` answer at once.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
+import signal
 import sys
 import time
 import tomllib
@@ -145,9 +147,10 @@ def _run(args, sweep: dict | None = None) -> int:
         return _run_on_cluster(args, spec, out, t0)
     notes: list[str] = []
     try:
-        res = job.run_job(spec, out, resume=args.resume or args.extend, force=args.force,
-                          extend=args.extend, progress=not args.quiet, notes=notes,
-                          placement=cores.CHOSEN.get("how"))
+        with _stop_on_ctrl_c() as stop:
+            res = job.run_job(spec, out, resume=args.resume or args.extend, force=args.force,
+                              extend=args.extend, progress=not args.quiet, notes=notes,
+                              placement=cores.CHOSEN.get("how"), stop=stop)
     finally:
         for note in notes:
             print(f"wetjax: {note}", file=sys.stderr)
@@ -157,6 +160,31 @@ def _run(args, sweep: dict | None = None) -> int:
               f"{float(np.max(np.asarray(res.state.time))):.4g} in {wall:.1f} s; outputs in {out}/"
               f" (run.h5, snapshots*.xyz, checkpoint.npz, scene.toml)")
     return 0
+
+
+@contextlib.contextmanager
+def _stop_on_ctrl_c():
+    """The first Ctrl-C sets a flag the job reads after each chunk (it then checkpoints and
+    stops: a KeyboardInterrupt raised inside XLA, h5py or a garbage-collector callback can be
+    lost or leave a file half written); a second one interrupts at once."""
+    pressed = []
+
+    def handler(signum, frame):
+        if pressed:
+            raise KeyboardInterrupt
+        pressed.append(True)
+        if sys.stderr.isatty():
+            sys.stderr.write("\n^C: stopping after this chunk (Ctrl-C again stops now)\n")
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread: leave interrupts as they are
+        yield None
+        return
+    try:
+        yield lambda: bool(pressed)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _run_on_cluster(args, spec, out: str, t0: float) -> int:

@@ -325,7 +325,7 @@ def _extended(spec: SceneSpec, meta: dict, used: str, stage: int, done_in_stage:
 
 def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool = False,
             extend: bool = False, progress: bool = True, max_chunks: int | None = None,
-            notes=None, placement: str | None = None) -> JobResult:
+            notes=None, placement: str | None = None, stop=None) -> JobResult:
     """Run ``spec`` writing into ``out_dir``.
 
     A folder that holds anything is refused unless ``resume`` (continue the run there, after
@@ -335,7 +335,11 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     says where. ``max_chunks`` stops after that many chunks (for tests of interrupted runs);
     ``progress`` shows a bar on interactive terminals; ``notes`` (a list) collects what the job
     wants the user to know (a fallback to the previous checkpoint, removed temporaries);
-    ``placement`` says how the caller chose its cores (for the log).
+    ``placement`` says how the caller chose its cores (for the log). ``stop()`` is asked after
+    every chunk; when it says True the job writes a checkpoint there and raises
+    :class:`KeyboardInterrupt` (the command line's Ctrl-C: a flag set by its signal handler, so
+    that the interrupt never lands inside a library call or a garbage-collector callback, where
+    Python swallows it).
     ``extend`` (with ``resume``): ``spec`` may differ from the run's scene file in a longer last
     stage only, and the run continues to its new end (a finished run too)."""
     notes = [] if notes is None else notes
@@ -476,7 +480,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         averager = where.get("averager")
         if averager is not None:
             writer.averages(averager.pop_fresh(), spec.stages[stage].source)
-        if (ckpt_every and global_step % ckpt_every == 0) or last:
+        stopping = where["interrupted"] = stop is not None and bool(stop())
+        if (ckpt_every and global_step % ckpt_every == 0) or last or stopping:
             sync_outputs()
             next_stage, next_done = position(stage, done_in_stage)
             checkpoint.save(ckpt_path, state, {
@@ -498,7 +503,7 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
         log.flush()
         where["clock"], where["logged"] = now, done_in_stage
         where["chunks"] += 1
-        return max_chunks is not None and where["chunks"] >= max_chunks
+        return stopping or (max_chunks is not None and where["chunks"] >= max_chunks)
 
     def failed(err, cause: str):
         """Write what the stopped run had (records up to the failure, the last good state as a
@@ -559,6 +564,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             except LostBridgeError as err:
                 failed(err, "a bridged pair left the neighbour list (a disk moved further than "
                             "the list's skin in one rebuild interval; try a smaller dt)")
+            if where.get("interrupted"):
+                raise KeyboardInterrupt  # after the checkpoint of the chunk that ended
             if max_chunks is not None and where["chunks"] >= max_chunks:
                 return JobResult(state, concat(records, batch > 1), out_dir, files)
             where["stage"], where["done"] = stage + 1, 0
