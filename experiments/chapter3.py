@@ -39,7 +39,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
-PARTS = ("walls", "heights", "damped", "tilt_ramp", "models")
+PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -418,6 +418,58 @@ def part_models(args, s, pile) -> None:
         _write("models", out, list(runs.values()),
                f"chapter 3 channel, candidate models at g = {m['gravity']:g}, H = "
                f"{m['height']:g} ({args.setting})")
+
+
+# part books: (law, A, wall, dt) of a hot start; the energy books' closure per disk
+BOOKS = (("nonlinear_spring", 1e4, "soft", 1e-4), ("nonlinear_spring", 1e4, "specular", 5e-5),
+         ("nonlinear_spring", 1e4, "specular", 1e-4), ("nonlinear_spring", 1e4, "specular", 2e-4),
+         ("hertz", 1e4, "specular", 1e-4), ("hertz", 1e4, "specular", 2e-4),
+         ("nonlinear_spring", 1e3, "specular", 2e-4), ("nonlinear_spring", 1e3, "specular", 1e-4))
+BOOKS_SETTINGS = {"quick": dict(duration=10.0, temperature=150.0, height=36.0),
+                  "full": dict(duration=100.0, temperature=150.0, height=36.0),
+                  "tiny": dict(duration=0.5, temperature=50.0, height=12.0)}
+
+
+def part_books(args, s, pile) -> None:
+    """Do the energy books close in a hot channel (thermal start at T_G = 150, the candidate
+    models' T_G)? The gap rate per disk against the rupture dissipation it competes with, per
+    law, wall and dt: a positive gap heats the flow with no physical source."""
+    t0 = time.time()
+    particles, prepared = pile
+    b = BOOKS_SETTINGS[args.setting]
+    hot = wj.configurations.thermal_velocities(particles, b["temperature"], seed=1)
+    rows = []
+    for law, stiffness, wall, dt in BOOKS:
+        channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
+        params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
+                           stiffness=stiffness)
+        c = ch.books_closure(ch.scene(channel, repulsion=law), hot, params, b["duration"])
+        rows.append(dict(law=law, stiffness=stiffness, wall=wall, dt=dt, **c._asdict()))
+        _log(f"books: {law} A = {stiffness:g} {wall} dt = {dt:g}: gap {c.gap_rate:.4g} +- "
+             f"{c.gap_error:.2g} per disk and unit time (dissipated {c.dissipated_rate:.4g})")
+    out = dict(setting=args.setting, command="python experiments/chapter3.py --parts books"
+               + (" --full" if args.full else ""), duration=b["duration"],
+               temperature=b["temperature"], H=b["height"], g=0.1, theta_deg=30.0, S_c=0.01,
+               wall_s=time.time() - t0, rows=rows)
+    RESULTS.write_json(_files("books")[0], out, default=_jsonable)
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for (law, stiffness, wall), marker in zip(sorted({(r["law"], r["stiffness"], r["wall"])
+                                                      for r in rows}), "osD^v", strict=False):
+        sel = [r for r in rows if (r["law"], r["stiffness"], r["wall"]) == (law, stiffness, wall)]
+        ax.errorbar([r["dt"] for r in sel], [r["gap_rate"] / r["dissipated_rate"] for r in sel],
+                    [r["gap_error"] / r["dissipated_rate"] for r in sel], marker=marker,
+                    capsize=3, label=f"{law} A = {stiffness:g}, {wall} wall")
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("time step dt")
+    ax.set_ylabel("energy-book gap / rupture dissipation")
+    ax.set_title(f"hot channel (T_G = {b['temperature']:g}, H = {b['height']:g}), t = "
+                 f"{b['duration']:g} ({args.setting})", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files("books")[1], dpi=110)
+    plt.close(fig)
+    _log("wrote", _files("books")[0])
 
 
 def _models_table(mp: dict) -> str:

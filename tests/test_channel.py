@@ -246,3 +246,21 @@ def test_kinematic_wall_makes_no_energy(wall):
     res = wj.run(scene, state, params, 20000, wj.Record(("total_energy",), every=1000))
     e = np.asarray(res["total_energy"])
     assert abs(e[-1] - e0) / e0 < 3e-3
+
+
+def test_books_closure_of_a_hot_channel(walled_pile):
+    """studies.channel.books_closure: a hot wet channel (T = 20) under the specular wall closes
+    its energy books to a small fraction of the rupture dissipation, and the closure's rates
+    agree with the run's own books."""
+    from wetjax.studies import channel as ch
+
+    particles, channel = walled_pile
+    hot = wj.configurations.thermal_velocities(particles, 20.0, seed=2)
+    box = wj.Channel(channel.width, top_wall=channel.top_wall, bottom_wall=True, wall="specular")
+    params = wj.Params(dt=1e-4, gravity=0.3, tilt=math.radians(30.0), stiffness=1e4)
+    c = ch.books_closure(ch.scene(box), hot, params, 0.5, records=10)
+    assert c.points == 10 and c.ruptures_rate > 0
+    assert c.dissipated_rate == pytest.approx(0.01 * c.ruptures_rate, rel=1e-9)
+    assert abs(c.gap_rate) < 0.05 * c.dissipated_rate
+    with pytest.raises(InvalidInputError, match="records >= 3"):
+        ch.books_closure(ch.scene(box), hot, params, 0.5, records=2)

@@ -157,3 +157,57 @@ def thicker_floor(particles: Particles, depth: float) -> Particles:
     mobile = np.asarray(particles.mobile) & ~(pos[:, 1] - rad < depth)
     return particles._replace(mobile=mobile)
 
+
+
+class Closure(NamedTuple):
+    """How well the energy books close over a run: ``gap_rate`` is the growth rate of
+    (E - E_0) - (W_injected - W_dissipated) per mobile disk (E = kinetic + pair + bridge + wall
+    energy; App. B's balance, which holds exactly for the model), the mean of its increments
+    between ``points`` records, with their standard error ``gap_error``; ``dissipated_rate`` and
+    ``injected_rate`` (per disk and unit time) give its scale. A gap the size of the
+    dissipation makes a heating that no physical sink balances: integration or wall error."""
+
+    gap_rate: float
+    gap_error: float
+    injected_rate: float
+    dissipated_rate: float
+    ruptures_rate: float
+    kinetic_energy_start: float
+    kinetic_energy_end: float
+    points: int
+    wall_s: float
+
+
+def books_closure(scene: Scene, particles: Particles, params: Params, duration: float, *,
+                  records: int = 20) -> Closure:
+    """Run ``particles`` (with their velocities: a hot start) for ``duration`` and measure
+    the energy books' :class:`Closure`."""
+    import time as _time
+
+    if records < 3:
+        raise InvalidInputError("books_closure needs records >= 3 for a slope and its error")
+    run = _runner()
+    from ..sim.recording import Record
+
+    steps = steps_for(duration, params.dt)
+    every = max(1, steps // records)
+    state = run.initial_state(scene, particles, params)
+    record = Record(("total_energy", "energy_injected", "energy_dissipated", "kinetic_energy",
+                     "bridges_ruptured"), every=every)
+    t0 = _time.perf_counter()
+    res = run.run(scene, state, params, every * records, record, chunk_steps=every)
+    wall_s = _time.perf_counter() - t0
+    r = {k: np.asarray(v, dtype=float) for k, v in res.records.items()}
+    n = int(np.sum(np.asarray(particles.mobile)))
+    t = r["time"]
+    gap = ((r["total_energy"] - r["total_energy"][0])
+           - ((r["energy_injected"] - r["energy_injected"][0])
+              - (r["energy_dissipated"] - r["energy_dissipated"][0]))) / n
+    rates = np.diff(gap) / np.diff(t)
+    span = t[-1] - t[0]
+    return Closure(float(np.mean(rates)), float(np.std(rates, ddof=1) / np.sqrt(len(rates))),
+                   float((r["energy_injected"][-1] - r["energy_injected"][0]) / n / span),
+                   float((r["energy_dissipated"][-1] - r["energy_dissipated"][0]) / n / span),
+                   float((r["bridges_ruptured"][-1] - r["bridges_ruptured"][0]) / n / span),
+                   float(r["kinetic_energy"][0] / n), float(r["kinetic_energy"][-1] / n),
+                   len(t), wall_s)
