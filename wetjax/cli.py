@@ -51,18 +51,32 @@ def demo(out_dir: str = "demo", quick: bool = True, force: bool = False) -> dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    import numpy as np
+
     from .io import render
     from .studies.demo import SNAPSHOTS, run_demo
 
     _engine()
     results, cases = run_demo(quick)
-    fig, axes = plt.subplots(2, SNAPSHOTS, figsize=(3.2 * SNAPSHOTS, 5.0))
-    for row, name in enumerate(("dry", "wet")):
+    # one column per case, one row per time, a common height: panels to scale, no gaps
+    states = [s for name in ("dry", "wet") for s in cases[name].states]
+    top = max(float(np.max(np.asarray(s.position)[:, 1] + np.asarray(s.radius))) for s in states)
+    width = cases["dry"].scene.boundary.width
+    panel = 5.4 * (top + 0.5) / width
+    fig, axes = plt.subplots(SNAPSHOTS, 2, figsize=(11.0, panel * SNAPSHOTS + 1.0),
+                             sharex=True, sharey=True, squeeze=False)
+    for col, name in enumerate(("dry", "wet")):
         case = cases[name]
-        for c, s in enumerate(case.states):
-            render.draw(axes[row, c], case.scene, s, title=f"{name}  t = {float(s.time):.2f}")
-    fig.suptitle("Three-layer isostatic pile at 80 deg, g = 1: dry (top) moves as a whole, "
-                 "wet (bottom) fails at the floor bridges")
+        for row, s in enumerate(case.states):
+            ax = render.draw(axes[row, col], case.scene, s,
+                             title=f"{name}  t = {float(s.time):.2f}")
+            ax.set_ylim(0, top + 0.5)
+            if row and ax.get_legend() is not None:
+                ax.get_legend().remove()  # the colours once per column
+            if row < SNAPSHOTS - 1:
+                ax.set_xlabel("")
+    fig.suptitle("Three-layer isostatic pile at 80 deg, g = 1: dry (left) moves as a whole, "
+                 "wet (right) fails at the floor bridges", fontsize=10)
     fig.tight_layout()
     files.save_figure(fig, png, dpi=110)
     plt.close(fig)
