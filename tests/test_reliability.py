@@ -215,3 +215,17 @@ def test_snapshots_from_files_draw_bridges_the_top_wall_and_a_legend():
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels == ["mobile, bridged", "mobile, no bridge", "immobile"]
     plt.close(fig)
+
+
+def test_profile_pictures_split_the_stress_and_label_units():
+    """The averaged-profile figure draws the stress as a kinetic and a static panel of three
+    components (xx, xy, yy; yx = xy), not eight series in one, and labels values with units."""
+    from wetjax.io import render
+
+    fake = {"profile_stress": {}, "profile_velocity": {}, "profile_temperature": {}}
+    panels = render._panels(fake)
+    titles = [title for _, title, _ in panels]
+    assert titles == ["kinetic stress", "static stress", "velocity", "temperature"]
+    assert [c for _, c in panels[1][2]] == [4, 5, 7]  # static xx, xy, yy of (part, a, b)
+    assert render.value_label("profile_temperature") == "granular temperature T_G [f_LB d]"
+    assert render.value_label("profile_stress").endswith("[f_LB / d]")

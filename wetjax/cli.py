@@ -50,7 +50,6 @@ def demo(out_dir: str = "demo", quick: bool = True, force: bool = False) -> dict
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     import numpy as np
 
     from .io import render

@@ -226,6 +226,22 @@ def movie(path: str, boundary, frames: list[dict], *, fps: int = 10,
 
 PROFILES = ("profile_velocity", "profile_area_fraction", "profile_temperature",
             "profile_bridges", "profile_stress")
+# what a profile's values are, in the thesis's units (section 1.2.4: length d = mean diameter,
+# mass = disk area, force f_LB, time t0 = (m d / f_LB)^0.5)
+VALUE_LABELS = {"profile_velocity": "drift velocity [d / t0]",
+                "profile_area_fraction": "area fraction",
+                "profile_temperature": "granular temperature T_G [f_LB d]",
+                "profile_bridges": "bridges per disk",
+                "profile_contacts": "contacts per disk",
+                "profile_rupture_rate": "ruptures per disk [1 / t0]",
+                "profile_shear_rate": "shear rate [1 / t0]",
+                "profile_count": "disks per bin",
+                "profile_stress": "stress [f_LB / d]"}
+
+
+def value_label(name: str) -> str:
+    """The axis label of a profile's values, with its unit."""
+    return VALUE_LABELS.get(name, name.replace("profile_", "").replace("_", " "))
 
 
 def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str = "y",
@@ -260,7 +276,8 @@ def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str
                 ax.plot(flat[:, c], coord, label=labels[c] if labels else str(c))
             ax.legend(fontsize=6)
         ax.set_title(name.replace("profile_", ""), fontsize=9)
-        ax.set_ylabel(axis_label)
+        ax.set_xlabel(value_label(name), fontsize=8)
+        ax.set_ylabel(f"{axis_label} [d]")
     time = np.asarray(records["time"], float)
     time = time[..., skip:]
     window = (f"averaged over t = {float(np.min(time)):.4g} .. {float(np.max(time)):.4g} "
@@ -273,29 +290,49 @@ def profiles(path: str, records: dict, *, bin_size: float = 1.0, axis_label: str
 
 
 _COMPONENTS = {"profile_velocity": ["v_x", "v_y"],
-               "profile_area_fraction": ["all", "small", "large"],
-               "profile_stress": [f"{part} {ab}" for part in ("kinetic", "static")
-                                  for ab in ("xx", "xy", "yx", "yy")]}
+               "profile_area_fraction": ["all", "small", "large"]}
+_STRESS_PARTS = ("kinetic", "static")
+_STRESS_SHOWN = (("xx", 0), ("xy", 1), ("yy", 3))  # S_yx = S_xy (central forces): not drawn
+
+
+def _panels(averages: dict) -> list[tuple[str, str, list[tuple[str, int]] | None]]:
+    """(profile name, panel title, [(label, component)] or None for all) per panel: the
+    stress gets a kinetic and a static panel of xx, xy, yy, not eight series in one."""
+    panels = []
+    for name in (n for n in averages if n.startswith("profile_")):
+        if name == "profile_stress":
+            panels += [(name, f"{part} stress", [(f"S_{ab}", 4 * k + c) for ab, c in
+                                                 _STRESS_SHOWN])
+                       for k, part in enumerate(_STRESS_PARTS)]
+        else:
+            labels = _COMPONENTS.get(name)
+            panels.append((name, name.replace("profile_", "").replace("_", " "),
+                           list(zip(labels, range(len(labels)), strict=True)) if labels
+                           else None))
+    return panels
 
 
 def averaged_profiles(path: str, averages: dict, *, window: int = -1, replica: int | None = None,
                       title: str | None = None) -> str:
     """One figure with every averaged profile of a run (``averages``: what
     :func:`wetjax.io.outputs.read_averages` returns) in window ``window`` (default the last),
-    each point with its standard error from the block averages as an error bar. Returns the
-    path written."""
+    each point with its standard error from the block averages as an error bar; values
+    labelled with their units, the stress as a kinetic and a static panel. Returns the path
+    written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in averages if n.startswith("profile_")]
-    if not names:
+    panels = _panels(averages)
+    if not panels:
         raise InvalidInputError("the run averaged no profiles ([average] quantities profile_*)")
-    fig, axes = plt.subplots(1, len(names), figsize=(max(3.4 * len(names), 7.0), 3.8),
+    columns = min(len(panels), 4)
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(max(3.4 * columns, 7.0), 3.3 * rows + 0.5),
                              squeeze=False)
     when = ""
-    for ax, name in zip(axes[0], names, strict=True):
+    for ax, (name, heading, shown) in zip(axes.flat, panels, strict=False):
         entry = averages[name]
         mean, err = np.asarray(entry["mean"], float), np.asarray(entry["error"], float)
         mean, err = mean[window], err[window]
@@ -305,17 +342,22 @@ def averaged_profiles(path: str, averages: dict, *, window: int = -1, replica: i
         coord = np.asarray(entry.get("bin_centers", np.arange(mean.shape[0]) + 0.5), float)
         flat_m = mean.reshape(mean.shape[0], -1)
         flat_e = err.reshape(err.shape[0], -1)
-        labels = _COMPONENTS.get(name, [str(c) for c in range(flat_m.shape[1])])
-        for c in range(flat_m.shape[1]):
+        if shown is None:
+            shown = [(None if flat_m.shape[1] == 1 else str(c), c)
+                     for c in range(flat_m.shape[1])]
+        for label, c in shown:
             ax.errorbar(coord, flat_m[:, c], yerr=flat_e[:, c], fmt="o-", ms=2.5, lw=0.8,
-                        capsize=1.5, label=labels[c] if flat_m.shape[1] > 1 else None)
-        if flat_m.shape[1] > 1:
+                        capsize=1.5, label=label)
+        if len(shown) > 1:
             ax.legend(fontsize=6)
-        ax.set_title(name.replace("profile_", ""), fontsize=9)
-        ax.set_xlabel(str(entry.get("bin_axis", "")))
+        ax.set_title(heading, fontsize=9)
+        ax.set_xlabel(f"{entry.get('bin_axis', '')} [d]", fontsize=8)
+        ax.set_ylabel(value_label(name), fontsize=8)
         t_end = float(np.asarray(entry["time"])[window])
         span = float(entry["window_steps"])
         when = f"window ending at t = {t_end:.4g} ({int(span)} steps, {entry['blocks']} blocks)"
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
     head = "averaged profiles" if title is None else title
     fig.suptitle(f"{head}: {when}\nerror bars: standard error of the mean", fontsize=9)
     fig.tight_layout()
