@@ -39,7 +39,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
-PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books")
+PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books", "flows")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -82,14 +82,15 @@ def _pile(setting: str):
 
 def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
          duration=None, ramp_time=0.0, gravity=GRAVITY, repulsion="nonlinear_spring",
-         stiffness=1e3) -> dict:
+         stiffness=1e3, extra=()) -> dict:
     if floor_depth is not None:
         particles = ch.thicker_floor(particles, floor_depth)
     channel = wj.Channel(width, top_wall=height, bottom_wall=True, wall=wall)
     params = wj.Params(dt=dt or s["dt"], gravity=gravity, tilt=TILT, rupture_separation=0.01,
                        stiffness=stiffness)
     f = ch.flow(ch.scene(channel, damping=damping, repulsion=repulsion), particles, params,
-                duration or s["duration"], window_time=s["window"], ramp_time=ramp_time)
+                duration or s["duration"], window_time=s["window"], ramp_time=ramp_time,
+                extra=extra)
     mobile = np.asarray(particles.mobile)
     mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
     ke = f.mean["kinetic_energy"]
@@ -130,7 +131,27 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
                   rupture_rate_for_balance=float(needed)),
         kinetic_energy_slope=float(verdict.slope), kinetic_energy_slope_error=float(
             verdict.slope_error), kinetic_energy_steady=bool(verdict.steady),
-        ruptures_per_disk=f.ruptures_per_disk, outside=f.outside, wall_s=f.wall_s)
+        ruptures_per_disk=f.ruptures_per_disk, outside=f.outside, wall_s=f.wall_s,
+        late_profiles={q: _late_mean(f.mean[q], last) for q in extra if q.startswith("profile")},
+        **{name: _pressure(f.mean[q], last) for name, q in (
+            ("pressure", "stress"), ("kinetic_pressure", "stress_kinetic"),
+            ("static_pressure", "stress_static")) if q in extra})
+
+
+def _pressure(stress_windows, last: int) -> dict:
+    """P = (S_xx + S_yy) / 2 per window (eq. 3.5) and its late mean with its error; S_xx and
+    S_yy late too (the thesis: S_xx = S_yy)."""
+    s = np.asarray(stress_windows, float)
+    p = 0.5 * (s[:, 0, 0] + s[:, 1, 1])
+    return dict(windows=p, late=_late_mean(p, last), xx=_late_mean(s[:, 0, 0], last),
+                yy=_late_mean(s[:, 1, 1], last), xy=_late_mean(s[:, 0, 1], last))
+
+
+def _late_mean(windows, last: int) -> dict:
+    """The mean of a quantity over the last ``last`` windows and its standard error (the
+    scatter of the window means over sqrt(windows))."""
+    w = np.asarray(windows, float)[-last:]
+    return dict(mean=w.mean(0), error=w.std(0, ddof=1) / np.sqrt(len(w)))
 
 
 def _label(r: dict) -> str:
@@ -420,6 +441,64 @@ def part_models(args, s, pile) -> None:
                f"{m['height']:g} ({args.setting})")
 
 
+# part flows: the H-series (Figs. 3.1-3.10) in one candidate model (--model LABEL), each
+# height stored as it finishes
+FLOWS_SETTINGS = {"quick": dict(heights=(18.0, 24.0, 30.0, 36.0), duration=4000.0, window=50.0),
+                  "full": dict(heights=tuple(float(h) for h in range(18, 41, 2)),
+                               duration=10000.0, window=50.0),
+                  "tiny": dict(heights=(10.0, 12.0), duration=2.0, window=0.5)}
+
+
+def part_flows(args, s, pile) -> None:
+    """The thesis's H-series at g = 0.1 in the model ``--model`` names (one of MODELS): per
+    height the steady-state books, profiles (drift, area fraction, T_G, bridges, stress) and
+    the channel's pressure; V(H) and P(H) are fitted over the steady heights in the summary."""
+    import json
+
+    if not args.model:
+        raise SystemExit("part flows needs --model LABEL (one of "
+                         f"{', '.join(m[0] for m in MODELS)})")
+    model = {m[0]: m for m in MODELS}.get(args.model)
+    if model is None:
+        raise SystemExit(f"unknown --model {args.model!r}")
+    label, law, stiffness, wall, dt = model
+    t0 = time.time()
+    particles, prepared = pile
+    f = FLOWS_SETTINGS[args.setting]
+    path = _files("flows")[0]
+    stored = {}
+    if os.path.exists(path):
+        with open(path) as fh:
+            old = json.load(fh)
+        if old.get("setting") == args.setting and old.get("model") == label:
+            stored = {r["label"]: r for r in old["runs"]}
+    runs = dict(stored)
+    for height in f["heights"]:
+        key = f"H{height:g}"
+        if key in stored:
+            _log(f"flows: {label} {key} stored, kept")
+            continue
+        _log(f"flows: {label} {key} (t = {f['duration']:g}, dt = {dt:g})")
+        r = _run(particles, prepared.width, height, wall, dict(s, window=f["window"]), dt=dt,
+                 duration=f["duration"], gravity=0.1, repulsion=law, stiffness=stiffness,
+                 extra=ch.PROFILES)
+        r["label"], r["verdict"] = key, _model_verdict(r)
+        runs[key] = r
+        _log(f"flows: {key}: {r['verdict']}")
+        if os.path.exists(path):  # read-merge-write: heights another process stored are kept
+            with open(path) as fh:
+                now = json.load(fh)
+            if now.get("setting") == args.setting and now.get("model") == label:
+                runs = {x["label"]: x for x in now["runs"]} | {key: r}
+        ordered = sorted(runs.values(), key=lambda x: x["H"])
+        out = dict(setting=args.setting, model=label, law=law, stiffness=stiffness, wall=wall,
+                   dt=dt, g=0.1, theta_deg=30.0, S_c=0.01, duration=f["duration"],
+                   window=f["window"], command="python experiments/chapter3.py --parts flows "
+                   f"--model {label}" + (" --full" if args.full else ""),
+                   wall_s=time.time() - t0, runs=ordered)
+        _write("flows", out, ordered, f"chapter 3 channel, {label} at g = 0.1 ({args.setting})")
+
+
 # part books: (law, A, wall, dt) of a hot start; the energy books' closure per disk
 BOOKS = (("nonlinear_spring", 1e4, "soft", 1e-4), ("nonlinear_spring", 1e4, "specular", 5e-5),
          ("nonlinear_spring", 1e4, "specular", 1e-4), ("nonlinear_spring", 1e4, "specular", 2e-4),
@@ -613,6 +692,8 @@ def _main(argv=None) -> int:
     ap.add_argument("--summary", action="store_true", help="only merge the parts' JSON")
     ap.add_argument("--models", default="",
                     help="part models: comma-separated candidate labels (default: all)")
+    ap.add_argument("--model", default="",
+                    help="part flows: the candidate model (a label of part models)")
     ap.add_argument("--readme", action="store_true",
                     help="write the claims table into README.md (with --summary)")
     add_force(ap)

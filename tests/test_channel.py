@@ -169,8 +169,15 @@ def test_channel_flow_books_of_a_pile_at_rest(walled_pile):
 
     particles, channel = walled_pile
     params = wj.Params(dt=5e-4, gravity=0.3, tilt=math.radians(5.0))
-    f = ch.flow(ch.scene(channel), particles, params, 6.0, window_time=2.0)
+    f = ch.flow(ch.scene(channel), particles, params, 6.0, window_time=2.0, extra=ch.PROFILES)
     assert f.time.shape == (3,) and f.floor_share.shape == (3,) and f.acceleration.shape == (2,)
+    # the profiled flow: one bin per mean diameter up to the top wall, the channel's stress
+    bins = int(round(channel.top_wall))
+    assert f.mean["profile_area_fraction"].shape[:2] == (3, bins)
+    assert f.mean["profile_stress"].shape == (3, bins, 2, 2, 2)
+    s = f.mean["stress"]
+    np.testing.assert_allclose(s, f.mean["stress_kinetic"] + f.mean["stress_static"],
+                               rtol=1e-9, atol=1e-12)
     assert f.outside == 0
     assert np.all(np.abs(f.mean["downhill_velocity"]) < 0.05)
     # the tilt rings the undamped pile: the floor's share oscillates about 1

@@ -33,6 +33,11 @@ QUANTITIES = ("downhill_velocity", "kinetic_energy", "granular_temperature", "po
 ``deep_contact_fraction`` counts the touching pairs beyond half overlap (a soft law's barrier
 being crossed), ``disks_outside`` the mobile disks below the floor or above the top wall."""
 
+PROFILES = ("profile_velocity", "profile_area_fraction", "profile_temperature",
+            "profile_bridges", "profile_stress", "stress", "stress_kinetic", "stress_static")
+"""The extra quantities of a profiled flow (Figs. 3.2-3.10): drift, area fraction, T_G and
+bridges along y, the stress profile and the channel's mean stress (kinetic, static, total)."""
+
 
 def _runner():
     from ..sim import runner  # the step's modules, loaded when a protocol runs
@@ -69,9 +74,12 @@ class Flow(NamedTuple):
 
 def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
          window_time: float = 10.0, sample_time: float = 5e-3, blocks: int = 5,
-         ramp_time: float = 0.0, ramp_plateaus: int = 10, progress: bool = False) -> Flow:
+         ramp_time: float = 0.0, ramp_plateaus: int = 10, progress: bool = False,
+         extra: tuple[str, ...] = ()) -> Flow:
     """Tilt the resting pile at t = 0 (``params``: gravity, tilt, dt) and run ``duration``,
-    averaging :data:`QUANTITIES` over windows of ``window_time``. With ``ramp_time`` > 0 the
+    averaging :data:`QUANTITIES` and the ``extra`` averaging quantities (profiles along y in
+    bins of one mean diameter, the stress of eq. 1.2 over the channel: :data:`PROFILES`)
+    over windows of ``window_time``. With ``ramp_time`` > 0 the
     tilt is first stepped up in ``ramp_plateaus`` equal steps over ``ramp_time`` (Table 2.1's
     "inclination" done gradually), and the averaged run starts at the full tilt."""
     import time as _time
@@ -84,7 +92,8 @@ def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
     window = steps_for(window_time, params.dt)
     sample = max(1, int(round(sample_time / params.dt)))
     window = max(sample * blocks, window - window % (sample * blocks))
-    average = Average(QUANTITIES, sample_every=sample, window=window, blocks=blocks)
+    average = Average(QUANTITIES + tuple(q for q in extra if q not in QUANTITIES),
+                      sample_every=sample, window=window, blocks=blocks)
     steps = steps_for(duration, params.dt, window)
     state = run.initial_state(scene, particles, params)
     t0 = _time.perf_counter()
