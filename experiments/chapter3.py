@@ -580,6 +580,24 @@ def _models_table(mp: dict) -> str:
     return "\n".join(rows)
 
 
+def _weighted_line(x, y, err) -> dict:
+    """y = slope (x - offset) by weighted least squares (weights 1 / err^2): slope, offset and
+    their standard errors (first-order propagation for offset = -intercept / slope)."""
+    x, y, w = np.asarray(x, float), np.asarray(y, float), 1 / np.asarray(err, float) ** 2
+    sw, sx, sy = w.sum(), (w * x).sum(), (w * y).sum()
+    sxx, sxy = (w * x * x).sum(), (w * x * y).sum()
+    det = sw * sxx - sx * sx
+    slope, intercept = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
+    var_slope, var_icpt, cov = sw / det, sxx / det, -sx / det
+    var_offset = (var_icpt / slope**2 + intercept**2 * var_slope / slope**4
+                  - 2 * intercept * cov / slope**3)
+    chi2 = float(np.sum(w * (y - slope * x - intercept) ** 2))
+    return dict(slope=float(slope), slope_error=float(var_slope**0.5),
+                offset_H=float(-intercept / slope),
+                offset_H_error=float(max(var_offset, 0.0) ** 0.5), points=len(x),
+                chi2_per_dof=chi2 / max(len(x) - 2, 1))
+
+
 def _line_fit(runs: list[dict]) -> dict:
     """V = (2K/m)^0.5 against H, weighted by each point's error (the scatter of its late
     window means over sqrt(windows), propagated to V): slope, offset H_0 (V = slope (H - H_0))
@@ -591,19 +609,50 @@ def _line_fit(runs: list[dict]) -> dict:
         late = np.asarray(r["kinetic_energy_per_disk"])[-r["late_windows"]:]
         sigma_k = np.std(late, ddof=1) / np.sqrt(len(late))
         err.append(sigma_k / (r["mean_mass"] * r["late"]["V_from_K"]))
-    w = 1 / np.asarray(err) ** 2
-    sw, sx, sy = w.sum(), (w * h).sum(), (w * v).sum()
-    sxx, sxy = (w * h * h).sum(), (w * h * v).sum()
-    det = sw * sxx - sx * sx
-    slope, intercept = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
-    var_slope, var_icpt, cov = sw / det, sxx / det, -sx / det
-    offset = -intercept / slope
-    # H_0 = -b/a: first-order propagation
-    var_offset = (var_icpt / slope**2 + intercept**2 * var_slope / slope**4
-                  - 2 * intercept * cov / slope**3)
-    return dict(slope=float(slope), slope_error=float(var_slope**0.5), offset_H=float(offset),
-                offset_H_error=float(max(var_offset, 0.0) ** 0.5), points=len(runs),
-                V=v.tolist(), V_error=[float(e) for e in err])
+    return _weighted_line(h, v, err) | dict(V=v.tolist(), V_error=[float(e) for e in err])
+
+
+def _flows_summary(fp: dict) -> dict:
+    """V(H) (eq. 3.3) and P(H) (eq. 3.5) over the steady heights of part flows, and the
+    height where the kinetic pressure overtakes the static one (Fig. 3.3), linearly
+    interpolated between the two heights around the sign change of P_kin - P_static."""
+    runs = sorted(fp["runs"], key=lambda r: r["H"])
+    for r in runs:
+        r["verdict"] = _model_verdict(r)
+    steady = [r for r in runs if r["verdict"]["steady"]]
+    out = dict(model=fp["model"], setting=fp["setting"], heights=[r["H"] for r in runs],
+               steady_heights=[r["H"] for r in steady],
+               per_height={r["label"]: r["verdict"] | dict(
+                   pressure=r["pressure"]["late"], kinetic_pressure=r["kinetic_pressure"]["late"],
+                   static_pressure=r["static_pressure"]["late"],
+                   S_xx=r["pressure"]["xx"], S_yy=r["pressure"]["yy"],
+                   ruptures_per_disk=r["ruptures_per_disk"]) for r in runs})
+    if len(steady) >= 2:
+        v = _line_fit(steady)
+        p = _weighted_line([r["H"] for r in steady],
+                           [r["pressure"]["late"]["mean"] for r in steady],
+                           [r["pressure"]["late"]["error"] for r in steady])
+        out.update(V_fit=v, P_fit=p)
+    else:
+        out.update(V_fit=None, P_fit=None,
+                   fit_reason=f"{len(steady)} of {len(runs)} heights steady (two needed)")
+    diff = [(r["H"], r["kinetic_pressure"]["late"]["mean"] - r["static_pressure"]["late"]["mean"],
+             np.hypot(r["kinetic_pressure"]["late"]["error"],
+                      r["static_pressure"]["late"]["error"])) for r in runs]
+    crossing = None
+    for (h0, d0, e0), (h1, d1, e1) in zip(diff, diff[1:], strict=False):
+        if d0 < 0 <= d1:
+            h = h0 + (h1 - h0) * (-d0) / (d1 - d0)
+            # error: the zero of the line through two uncertain points
+            dh_dd0 = (h1 - h0) * d1 / (d1 - d0) ** 2
+            dh_dd1 = -(h1 - h0) * d0 / (d1 - d0) ** 2
+            crossing = dict(H=float(h), error=float(np.hypot(dh_dd0 * e0, dh_dd1 * e1)),
+                            between=[h0, h1])
+            break
+    out["stress_crossover"] = crossing if crossing else dict(
+        H=None, reason="kinetic minus static pressure does not change sign over the heights: "
+        + ", ".join(f"H = {h:g}: {d:.3g} +- {e:.2g}" for h, d, e in diff))
+    return out
 
 
 def summary(args) -> dict:
@@ -666,6 +715,16 @@ def summary(args) -> dict:
             for r in mp["runs"]}
         if args.readme:
             replace_readme_block("chapter3-models", _models_table(mp))
+    if "flows" in parts:  # the chosen model's H-series: the chapter's numbers
+        out["g1_heights_fit"] = {k: out.pop(k, None) for k in (
+            "V_slope", "V_offset_H", "V_fit_points", "V_fit_reason")}
+        fl = out["flows"] = _flows_summary(parts["flows"])
+        for name, fit in (("V", fl["V_fit"]), ("P", fl["P_fit"])):
+            out[f"{name}_slope"] = None if fit is None else [fit["slope"], fit["slope_error"]]
+            out[f"{name}_offset_H"] = None if fit is None else [fit["offset_H"],
+                                                                fit["offset_H_error"]]
+        c = fl["stress_crossover"]
+        out["stress_crossover_H"] = None if c["H"] is None else [c["H"], c["error"]]
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
