@@ -376,16 +376,19 @@ def _half_drift(r: dict) -> dict:
 def _model_verdict(r: dict) -> dict:
     """Is a candidate model's flow steady? K's drift over the late windows within 2 sigma of
     zero, injected = dissipated power within 2 sigma, the floor taking the downhill weight
-    (share within 0.1 of 1) and no disk outside the channel at any window."""
+    (share within 0.1 of 1) and no disk escaped: none outside at the end, none outside for
+    half a window or more (a disk whose centre dips below the soft wall under the floor for a
+    few samples and comes back is an excursion, reported as the largest window share)."""
     late = r["late"]
     balance = abs(late["injected_minus_dissipated"]) <= 2 * late[
         "injected_minus_dissipated_error"]
     floor = abs(late["floor_share"] - 1.0) <= 0.1
-    escaped = int(np.ceil(max(r["disks_outside"])))
+    escaped = max(int(r["outside"]), int(np.round(max(r["disks_outside"]))))
     half = _half_drift(r)
     slow = abs(half["slope"]) <= 2 * half["slope_error"]
     return dict(kinetic_steady=r["kinetic_energy_steady"], balance=bool(balance),
-                floor=bool(floor), escaped=escaped, second_half_drift=half,
+                floor=bool(floor), escaped=escaped,
+                excursions=float(max(r["disks_outside"])), second_half_drift=half,
                 second_half_steady=bool(slow),
                 steady=bool(r["kinetic_energy_steady"] and slow and balance and floor
                             and escaped == 0),
@@ -558,11 +561,13 @@ def _models_table(mp: dict) -> str:
             f"{mp['setting']}); late = the last {mp['runs'][0]['late_windows']} windows of "
             f"{mp['window']:g}. Steady = K's drift within 2 sigma of 0, injected = dissipated "
             "within 2 sigma, K's drift over the second half within 2 sigma of 0 too, floor share "
-            "within 0.1 of 1, no disk outside. Thesis at H = 36: "
+            "within 0.1 of 1, no disk escaped (outside the channel at the end or for half a "
+            "window; excursion = the largest share of a window a disk spent outside). Thesis at "
+            "H = 36: "
             "V = 0.58 (36 - 13) = 13.3, T_G ~ 60.", "",
             "| model | dt | V = (2K/m)^0.5 | T_G | dK/dt per disk (late) | dK/dt per disk "
             "(second half) | injected - dissipated per disk | floor share | deep contacts | "
-            "disks outside (max) | steady | wall time |",
+            "escaped (excursion) | steady | wall time |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = [m[0] for m in MODELS]
     for r in sorted(mp["runs"], key=lambda r: order.index(r["label"])
@@ -575,7 +580,7 @@ def _models_table(mp: dict) -> str:
             f"{_fmt(v['second_half_drift']['slope_error'])} ({v['second_half_drift']['rise']:+.0%}"
             f" over it) | {_fmt(late['injected_minus_dissipated'])} +- "
             f"{_fmt(late['injected_minus_dissipated_error'])} | {_fmt(late['floor_share'])} | "
-            f"{_fmt(late['deep_contact_fraction'])} | {v['escaped']} | "
+            f"{_fmt(late['deep_contact_fraction'])} | {v['escaped']} ({v['excursions']:.2g}) | "
             f"{'yes' if v['steady'] else 'no'} | {r['wall_s'] / 60:.0f} min |")
     return "\n".join(rows)
 
