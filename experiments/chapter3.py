@@ -476,7 +476,8 @@ def part_flows(args, s, pile) -> None:
         if old.get("setting") == args.setting and old.get("model") == label:
             stored = {r["label"]: r for r in old["runs"]}
     runs = dict(stored)
-    for height in f["heights"]:
+    heights = ([float(h) for h in args.heights.split(",")] if args.heights else f["heights"])
+    for height in heights:
         key = f"H{height:g}"
         if key in stored:
             _log(f"flows: {label} {key} stored, kept")
@@ -758,6 +759,9 @@ def _main(argv=None) -> int:
                     help="part models: comma-separated candidate labels (default: all)")
     ap.add_argument("--model", default="",
                     help="part flows: the candidate model (a label of part models)")
+    ap.add_argument("--heights", default="",
+                    help="part flows: comma-separated heights instead of the setting's (a second "
+                         "process can run other heights into the same file)")
     ap.add_argument("--readme", action="store_true",
                     help="write the claims table into README.md (with --summary)")
     add_force(ap)
