@@ -586,6 +586,67 @@ def _models_table(mp: dict) -> str:
     return "\n".join(rows)
 
 
+def _sigmas(value: float, error: float, thesis: float) -> str:
+    """The deviation from the thesis in units of our error."""
+    return f"{value - thesis:+.3g} ({(value - thesis) / error:+.1f} sigma)" if error else "-"
+
+
+def _flows_table(fl: dict, fp: dict) -> str:
+    """The README's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
+    cmd = (f"`{fp['command']}` ({fp['setting']}, t = {fp['duration']:g} per height, "
+           f"{sum(r['wall_s'] for r in fl['per_height'].values()) / 60:.0f} min in all)")
+    h = fl["per_height"]
+    order = sorted(h, key=lambda k: float(k[1:]))
+    rows = [f"Model {fl['model']} (law {fp['law']}, A = {fp['stiffness']:g}, {fp['wall']} top "
+            f"wall, dt = {fp['dt']:g}) at g = {fp['g']:g}, theta = 30 deg, S_c = 0.01, every "
+            f"row from {cmd}; late = the last fifth of the windows; errors: the scatter of "
+            "window means over sqrt(windows).", "",
+            "| claim | thesis | ours | deviation |", "|---|---|---|---|"]
+    steady = "; ".join(
+        f"H = {k[1:]}: {'steady' if h[k]['steady'] else 'not steady'} (dK/dt late "
+        f"{_fmt(h[k]['kinetic_energy_slope'])} +- {_fmt(h[k]['kinetic_energy_slope_error'])}, "
+        f"second half {_fmt(h[k]['second_half_drift']['slope'])} +- "
+        f"{_fmt(h[k]['second_half_drift']['slope_error'])}; {h[k]['ruptures_per_disk']:.3g} "
+        "ruptures per disk)" for k in order)
+    rows.append(f"| steady state (Fig. 3.1) | after ~5000 ruptures per disk | {steady} | "
+                f"{len(fl['steady_heights'])} of {len(order)} heights steady |")
+    for name, thesis, text in (("V_fit", (0.58, 13.0), "V = (2K/m)^0.5 = 0.58 (H - 13) (eq. 3.3)"),
+                               ("P_fit", (1.36, 12.0), "P = 1.36 (H - 12) (eq. 3.5)")):
+        fit = fl.get(name)
+        if fit is None:
+            rows.append(f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | not fitted: "
+                        f"{fl.get('fit_reason', '')} | - |")
+            continue
+        rows.append(
+            f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | {_fmt(fit['slope'])} +- "
+            f"{_fmt(fit['slope_error'])} (H - {_fmt(fit['offset_H'])} +- "
+            f"{_fmt(fit['offset_H_error'])}), {fit['points']} steady heights, chi2/dof "
+            f"{fit['chi2_per_dof']:.2g} | slope "
+            f"{_sigmas(fit['slope'], fit['slope_error'], thesis[0])}, offset "
+            f"{_sigmas(fit['offset_H'], fit['offset_H_error'], thesis[1])} |")
+    c = fl["stress_crossover"]
+    rows.append("| kinetic stress overtakes static (Fig. 3.3) | H ~ 30 | "
+                + (f"H = {_fmt(c['H'])} +- {_fmt(c['error'])}" if c["H"] is not None
+                   else c["reason"]) + " | - |")
+    iso = "; ".join(f"H = {k[1:]}: S_xx {_fmt(h[k]['S_xx']['mean'])} +- "
+                    f"{_fmt(h[k]['S_xx']['error'])}, S_yy {_fmt(h[k]['S_yy']['mean'])} +- "
+                    f"{_fmt(h[k]['S_yy']['error'])}" for k in order)
+    rows.append(f"| isotropic pressure (Figs. 3.9-3.10) | S_xx = S_yy | {iso} | - |")
+    prof = "; ".join(
+        f"H = {k[1:]}: quadratic chi2/dof {h[k]['profiles']['quadratic']['chi2_per_dof']:.2g}, "
+        f"Bagnold {h[k]['profiles']['bagnold']['chi2_per_dof']:.2g}, mean drift "
+        f"{_fmt(h[k]['profiles']['mean_drift'])}" for k in order)
+    rows.append("| drift profile quadratic, not Bagnold y^1.5 (Fig. 3.2) | 0.2 + 0.155 y - "
+                f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | - |")
+    bulk = "; ".join(f"H = {k[1:]}: {_fmt(h[k]['profiles']['bulk_area_fraction'])} (spread "
+                     f"{h[k]['profiles']['bulk_area_fraction_spread']:.0%}), T_G "
+                     f"{_fmt(h[k]['profiles']['bulk_T_G'])} (spread "
+                     f"{h[k]['profiles']['bulk_T_G_spread']:.0%})" for k in order)
+    rows.append("| bulk area fraction ~0.5 (H = 18), ~0.25 (H = 36), flat; T_G flat, ~60 at "
+                f"H = 36 (Figs. 3.5-3.6) | 0.5, 0.25; T_G ~60 | {bulk} | - |")
+    return "\n".join(rows)
+
+
 def _weighted_line(x, y, err) -> dict:
     """y = slope (x - offset) by weighted least squares (weights 1 / err^2): slope, offset and
     their standard errors (first-order propagation for offset = -intercept / slope)."""
@@ -618,6 +679,37 @@ def _line_fit(runs: list[dict]) -> dict:
     return _weighted_line(h, v, err) | dict(V=v.tolist(), V_error=[float(e) for e in err])
 
 
+def _profile_fits(r: dict) -> dict:
+    """The late drift profile v_x(y) of one height (bins above the floor, y >= 1, with disks)
+    fitted by weighted least squares as a quadratic a + b y + c y^2 (the thesis's Fig. 3.2)
+    and as Bagnold's a + b y^1.5: coefficients and chi^2 per degree of freedom of each; the
+    bulk area fraction and T_G (bins between 2 and H - 2: their mean and relative spread)."""
+    prof = r["late_profiles"]
+    v = np.asarray(prof["profile_velocity"]["mean"], float)[:, 0]
+    ev = np.asarray(prof["profile_velocity"]["error"], float)[:, 0]
+    y = np.arange(len(v)) + 0.5
+    phi = np.asarray(prof["profile_area_fraction"]["mean"], float)
+    phi = phi[:, 0] if phi.ndim > 1 else phi
+    tg = np.asarray(prof["profile_temperature"]["mean"], float)
+    use = (y >= 1.0) & np.isfinite(v) & np.isfinite(ev) & (ev > 0)
+    out = {}
+    for name, columns in (("quadratic", lambda t: [np.ones_like(t), t, t * t]),
+                          ("bagnold", lambda t: [np.ones_like(t), t**1.5])):
+        a = np.stack(columns(y[use]), 1)
+        w = 1 / ev[use] ** 2
+        cov = np.linalg.inv(a.T @ (w[:, None] * a))
+        coef = cov @ (a.T @ (w * v[use]))
+        chi2 = float(np.sum(w * (v[use] - a @ coef) ** 2)) / max(int(use.sum()) - len(coef), 1)
+        out[name] = dict(coefficients=coef.tolist(), errors=np.sqrt(np.diag(cov)).tolist(),
+                         chi2_per_dof=chi2, points=int(use.sum()))
+    bulk = (y > 2.0) & (y < r["H"] - 2.0)
+    out.update(mean_drift=float(np.mean(v[use])), bulk_area_fraction=float(np.nanmean(phi[bulk])),
+               bulk_area_fraction_spread=float(np.nanstd(phi[bulk]) / np.nanmean(phi[bulk])),
+               bulk_T_G=float(np.nanmean(tg[bulk])),
+               bulk_T_G_spread=float(np.nanstd(tg[bulk]) / np.nanmean(tg[bulk])))
+    return out
+
+
 def _flows_summary(fp: dict) -> dict:
     """V(H) (eq. 3.3) and P(H) (eq. 3.5) over the steady heights of part flows, and the
     height where the kinetic pressure overtakes the static one (Fig. 3.3), linearly
@@ -632,7 +724,10 @@ def _flows_summary(fp: dict) -> dict:
                    pressure=r["pressure"]["late"], kinetic_pressure=r["kinetic_pressure"]["late"],
                    static_pressure=r["static_pressure"]["late"],
                    S_xx=r["pressure"]["xx"], S_yy=r["pressure"]["yy"],
-                   ruptures_per_disk=r["ruptures_per_disk"]) for r in runs})
+                   ruptures_per_disk=r["ruptures_per_disk"], profiles=_profile_fits(r),
+                   kinetic_energy_slope=r["kinetic_energy_slope"],
+                   kinetic_energy_slope_error=r["kinetic_energy_slope_error"],
+                   wall_s=r["wall_s"]) for r in runs})
     if len(steady) >= 2:
         v = _line_fit(steady)
         p = _weighted_line([r["H"] for r in steady],
@@ -731,6 +826,8 @@ def summary(args) -> dict:
                                                                 fit["offset_H_error"]]
         c = fl["stress_crossover"]
         out["stress_crossover_H"] = None if c["H"] is None else [c["H"], c["error"]]
+        if args.readme:
+            replace_readme_block("chapter3-flows", _flows_table(fl, parts["flows"]))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
