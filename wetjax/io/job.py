@@ -198,10 +198,13 @@ removes before a new job writes there, and nothing else."""
 BOUNDARY = "boundary.json"
 JOB_FILES = ("run.h5", "checkpoint.npz", "checkpoint.prev.npz", "scene.toml", "log.txt",
              "summary.json", LAST_GOOD, BOUNDARY, MANIFEST)
-# what a wetjax job or render writes, for folders made before the manifest existed
-_KNOWN = re.compile(r"(snapshots(_\d+)?\.xyz|run\.h5|checkpoint(\.prev)?\.npz|scene\.toml|"
-                    r"log\.txt|summary\.json|last_good_state\.npz|boundary\.json|snapshot\.png|"
-                    r"movie\.(gif|mp4)|profiles\.png|averaged_profiles\.png)")
+RENDER_FILES = ("snapshot.png", "movie.gif", "movie.mp4", "profiles.png",
+                "averaged_profiles.png")
+# what a wetjax job or render writes, for folders made before the manifest existed: the names
+# above and the snapshots (one file, or one per replica)
+_KNOWN = re.compile("|".join([r"snapshots(_\d+)?\.xyz",
+                              *(re.escape(n) for n in JOB_FILES + RENDER_FILES
+                                if n != MANIFEST)]))
 
 
 def job_files(out_dir: str) -> list[str]:
