@@ -359,18 +359,18 @@ def part_damped(args, s, pile) -> None:
            f"({args.setting})")
 
 
-def _half_drift(r: dict) -> dict:
-    """K per disk against t over the run's second half: least-squares slope and its standard
-    error from the residuals (windows taken independent), the relative rise over that half."""
+def _drift(r: dict, part: str) -> dict:
+    """K per disk against t over the last fifth (``late``: the run's late windows) or the
+    second half (``half``) of the run: least-squares slope, its standard error from the
+    residuals widened for correlated windows (AR(1), :func:`wetjax.steady_states.drift_test`),
+    and the relative rise over the span."""
     t = np.asarray(r["time"], float)
     k = np.asarray(r["kinetic_energy_per_disk"], float)
-    keep = t > t[-1] / 2
+    keep = (t > t[-1] / 2) if part == "half" else (np.arange(len(t)) >= len(t) - r["late_windows"])
     t, k = t[keep], k[keep]
-    slope, icpt = np.polyfit(t, k, 1)
-    resid = k - (slope * t + icpt)
-    se = float(np.sqrt(np.sum(resid**2) / (len(t) - 2) / np.sum((t - t.mean()) ** 2)))
-    return dict(slope=float(slope), slope_error=se, windows=int(len(t)),
-                rise=float(slope * (t[-1] - t[0]) / np.mean(k)))
+    v = wj.steady_states.drift_test(t, k, np.zeros_like(k), correlated=True)
+    return dict(slope=float(v.slope), slope_error=float(v.slope_error), windows=int(len(t)),
+                rise=float(v.slope * (t[-1] - t[0]) / np.mean(k)), steady=bool(v.steady))
 
 
 def _model_verdict(r: dict) -> dict:
@@ -384,13 +384,13 @@ def _model_verdict(r: dict) -> dict:
         "injected_minus_dissipated_error"]
     floor = abs(late["floor_share"] - 1.0) <= 0.1
     escaped = max(int(r["outside"]), int(np.round(max(r["disks_outside"]))))
-    half = _half_drift(r)
-    slow = abs(half["slope"]) <= 2 * half["slope_error"]
-    return dict(kinetic_steady=r["kinetic_energy_steady"], balance=bool(balance),
+    half, late_drift = _drift(r, "half"), _drift(r, "late")
+    slow = half["steady"]
+    return dict(kinetic_steady=late_drift["steady"], late_drift=late_drift, balance=bool(balance),
                 floor=bool(floor), escaped=escaped,
                 excursions=float(max(r["disks_outside"])), second_half_drift=half,
                 second_half_steady=bool(slow),
-                steady=bool(r["kinetic_energy_steady"] and slow and balance and floor
+                steady=bool(late_drift["steady"] and slow and balance and floor
                             and escaped == 0),
                 V_from_K=late["V_from_K"], V_thesis=0.58 * (r["H"] - 13), T_G=late["T_G"],
                 T_G_thesis=60.0)
@@ -561,7 +561,8 @@ def _models_table(mp: dict) -> str:
             f"{mp['duration']:g} each (`python experiments/chapter3.py --parts models`, "
             f"{mp['setting']}); late = the last {mp['runs'][0]['late_windows']} windows of "
             f"{mp['window']:g}. Steady = K's drift within 2 sigma of 0, injected = dissipated "
-            "within 2 sigma, K's drift over the second half within 2 sigma of 0 too, floor share "
+            "within 2 sigma, K's drift over the second half within 2 sigma of 0 too (slope errors "
+            "from the residuals, widened for correlated windows by the AR(1) factor), floor share "
             "within 0.1 of 1, no disk escaped (outside the channel at the end or for half a "
             "window; excursion = the largest share of a window a disk spent outside). Thesis at "
             "H = 36: "
@@ -576,7 +577,7 @@ def _models_table(mp: dict) -> str:
         v, late = _model_verdict(r), r["late"]
         rows.append(
             f"| {r['label']} | {r['dt']:g} | {_fmt(v['V_from_K'])} | {_fmt(v['T_G'])} | "
-            f"{_fmt(r['kinetic_energy_slope'])} +- {_fmt(r['kinetic_energy_slope_error'])} | "
+            f"{_fmt(v['late_drift']['slope'])} +- {_fmt(v['late_drift']['slope_error'])} | "
             f"{_fmt(v['second_half_drift']['slope'])} +- "
             f"{_fmt(v['second_half_drift']['slope_error'])} ({v['second_half_drift']['rise']:+.0%}"
             f" over it) | {_fmt(late['injected_minus_dissipated'])} +- "
@@ -604,7 +605,7 @@ def _flows_table(fl: dict, fp: dict) -> str:
             "| claim | thesis | ours | deviation |", "|---|---|---|---|"]
     steady = "; ".join(
         f"H = {k[1:]}: {'steady' if h[k]['steady'] else 'not steady'} (dK/dt late "
-        f"{_fmt(h[k]['kinetic_energy_slope'])} +- {_fmt(h[k]['kinetic_energy_slope_error'])}, "
+        f"{_fmt(h[k]['late_drift']['slope'])} +- {_fmt(h[k]['late_drift']['slope_error'])}, "
         f"second half {_fmt(h[k]['second_half_drift']['slope'])} +- "
         f"{_fmt(h[k]['second_half_drift']['slope_error'])}; {h[k]['ruptures_per_disk']:.3g} "
         "ruptures per disk)" for k in order)
@@ -836,7 +837,7 @@ def summary(args) -> dict:
         "heights): profiles, P(H), the stress crossover and the hysteresis loops wait for a "
         "steady state (docs/design.md, 'The inclined channel')")
     if args.readme and {"walls", "heights"} <= set(parts):
-        replace_readme_block("chapter3-table", _table(parts, out),
+        replace_readme_block("chapter3-table", _table(parts, out.get("g1_heights_fit", out)),
                              title="Wet disks down an inclined channel (chapter 3)")
     path = os.path.join(FIGURES, "channel.json")
     RESULTS.regenerate(path)  # a view of the parts' files: redrawn on every run

@@ -421,3 +421,26 @@ def test_batched_ramps_equal_ramps_one_by_one():
                                        one.averages[plateau].mean["delta_vy"], rtol=1e-9,
                                        atol=1e-12)
         np.testing.assert_array_equal(both.fluid[:, k], one.fluid)
+
+
+def test_drift_test_widens_its_error_for_correlated_windows():
+    """drift_test(correlated=True): windows whose fluctuations outlast a window (an AR(1)
+    series, lag-1 correlation 0.8, no trend) get an error widened by ~sqrt((1+r)/(1-r)) = 3,
+    so a trendless slow fluctuation is not read as a drift as often; white noise is left
+    nearly alone."""
+    from wetjax.studies.steady import ar1_inflation, drift_test
+
+    rng = np.random.default_rng(0)
+    t = np.arange(40.0)
+    false_drifts = {False: 0, True: 0}
+    for _ in range(200):
+        x = np.zeros(40)
+        for k in range(1, 40):
+            x[k] = 0.8 * x[k - 1] + rng.normal()
+        for corr in (False, True):
+            false_drifts[corr] += not drift_test(t, 10 + x, np.zeros(40), correlated=corr).steady
+    # independent-window errors call a drift in 83 of 200 trendless series, the AR(1) widening
+    # in 26 (its r, estimated from 40 windows, is biased low: still above the nominal 5 %)
+    assert false_drifts[False] > 60 and false_drifts[True] < 30
+    white = rng.normal(size=(200, 40))
+    assert 0.95 < float(np.median(ar1_inflation(white))) < 1.1

@@ -27,10 +27,14 @@ class SteadyVerdict(NamedTuple):
     windows: int
 
 
-def drift_test(time, mean, error, z: float = 2.0) -> SteadyVerdict:
+def drift_test(time, mean, error, z: float = 2.0, correlated: bool = False) -> SteadyVerdict:
     """Weighted least-squares slope of ``mean`` against ``time`` (last axis: windows), weights
     1/error^2. The slope's standard error is the larger of the propagated window errors and the
-    scatter of the residuals (so underestimated errors cannot make a drift look significant)."""
+    scatter of the residuals (so underestimated errors cannot make a drift look significant).
+    ``correlated``: the windows' fluctuations may outlast a window (a slow flow, a dense layer
+    that rearranges now and then); the error is then inflated by the AR(1) factor
+    sqrt((1 + r) / (1 - r)) with r the lag-1 autocorrelation of the residuals (r > 0 only),
+    the number of independent windows being n (1 - r) / (1 + r)."""
     t = np.asarray(time, float)
     y = np.asarray(mean, float)
     e = np.asarray(error, float)
@@ -48,7 +52,21 @@ def drift_test(time, mean, error, z: float = 2.0) -> SteadyVerdict:
     resid = y - ym - slope[..., None] * (t - tm)
     chi2 = np.sum(w * resid**2, -1) / max(n - 2, 1)
     slope_error = propagated * np.sqrt(np.maximum(chi2, 1.0))
+    if correlated:
+        slope_error = slope_error * ar1_inflation(resid)
     return SteadyVerdict(np.abs(slope) <= z * slope_error, slope, slope_error, n)
+
+
+def ar1_inflation(residuals) -> np.ndarray:
+    """sqrt((1 + r) / (1 - r)) for the lag-1 autocorrelation r of ``residuals`` (last axis),
+    clipped to 0 <= r <= 0.9: the factor by which correlated fluctuations widen the error of a
+    mean or a slope."""
+    x = np.asarray(residuals, float)
+    x = x - x.mean(-1, keepdims=True)
+    den = np.sum(x * x, -1)
+    r = np.where(den > 0, np.sum(x[..., 1:] * x[..., :-1], -1) / np.where(den > 0, den, 1.0), 0.0)
+    r = np.clip(r, 0.0, 0.9)
+    return np.sqrt((1 + r) / (1 - r))
 
 
 def steady(averages: Averages, quantity: str, last: int = 5, z: float = 2.0) -> SteadyVerdict:
