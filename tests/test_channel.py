@@ -271,3 +271,29 @@ def test_books_closure_of_a_hot_channel(walled_pile):
     assert abs(c.gap_rate) < 0.05 * c.dissipated_rate
     with pytest.raises(InvalidInputError, match="records >= 3"):
         ch.books_closure(ch.scene(box), hot, params, 0.5, records=2)
+
+
+def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile):
+    """studies.channel.loop (Fig. 3.14's protocol): the tilt steps up from rest until the
+    channel flows, then down from there until it is solid; the brackets name the plateaus
+    around each flip, V_x is read per plateau. A drag (b = 2) stands in for the long dwell a
+    frictionless flow needs to stop, so the loop closes in t = 12."""
+    from wetjax.studies import channel as ch
+
+    particles, channel = walled_pile
+    box = wj.Channel(channel.width, top_wall=channel.top_wall, bottom_wall=True,
+                     wall="specular")
+    scene = wj.Scene(box, bridges="minimal", drag=True, body_forces=("gravity",))
+    params = wj.Params(dt=5e-4, gravity=3.0, tilt=0.1, rupture_separation=0.01, drag=2.0)
+    seen = []
+    res = ch.loop(scene, particles, params, "tilt_deg", [1.0, 10.0, 50.0], 5.0, 3.0,
+                  window_time=1.0, on_plateau=lambda leg, k, partial: seen.append((leg, k)))
+    assert res.up_values.tolist() == [1.0, 10.0] and res.up_fluid.tolist() == [False, True]
+    assert res.down_values.tolist() == [5.0] and res.down_fluid.tolist() == [False]
+    assert tuple(res.fluidize) == (1.0, 10.0) and tuple(res.solidify) == (5.0, 10.0)
+    assert seen == [("first", 0), ("first", 1), ("back", 0)]
+    # the flowing plateau moves downhill, the solid ones do not (the criterion's 0.05)
+    assert res.up_velocity[1] > 0.05 and abs(res.up_velocity[0]) < 0.05
+    assert abs(res.down_velocity[0]) < 0.05 and res.up_velocity_error[1] > 0
+    with pytest.raises(InvalidInputError, match="down_step must be > 0"):
+        ch.loop(scene, particles, params, "tilt_deg", [1.0], 0.0, 3.0)

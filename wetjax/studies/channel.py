@@ -220,3 +220,72 @@ def books_closure(scene: Scene, particles: Particles, params: Params, duration: 
                    float((r["bridges_ruptured"][-1] - r["bridges_ruptured"][0]) / n / span),
                    float(r["kinetic_energy"][0] / n), float(r["kinetic_energy"][-1] / n),
                    len(t), wall_s)
+
+
+class ChannelLoop(NamedTuple):
+    """A channel's hysteresis loop (:func:`loop`): per plateau of each leg the control value,
+    the phase, and the mean downhill velocity of its last window with its error; the
+    fluidization bracket (on the way up) and the solidification bracket (on the way down),
+    None where the leg never got there. ``loop`` is the :class:`~wetjax.studies.ramps.Loop`."""
+
+    field: str
+    up_values: np.ndarray
+    up_fluid: np.ndarray
+    up_velocity: np.ndarray
+    up_velocity_error: np.ndarray
+    down_values: np.ndarray
+    down_fluid: np.ndarray
+    down_velocity: np.ndarray
+    down_velocity_error: np.ndarray
+    fluidize: object
+    solidify: object
+    loop: object
+
+
+def loop(scene: Scene, particles: Particles, params: Params, field: str, up_values,
+         down_step: float, dwell_time: float, *, window_time: float | None = None,
+         sample_time: float = 5e-3, blocks: int = 5, down_to: float = 0.0,
+         progress: bool = False, on_plateau=None) -> ChannelLoop:
+    """The tilt loop of Fig. 3.14 (``field="tilt_deg"``) or the gravity loop of Figs.
+    3.15-3.17 (``field="gravity"``): from the resting pile, ``field`` steps through
+    ``up_values``, ``dwell_time`` per plateau, until the channel flows (the ``channel``
+    criterion: mean downhill velocity beyond 0.05 and 3 errors, on the plateau's last window
+    of ``window_time``, default the whole dwell); then from that state down by ``down_step``
+    (> 0) to ``down_to`` until it is solid again. V_x per plateau is the last window's mean
+    downhill velocity (Fig. 3.14's V_x against sin(theta) on the way down)."""
+    from . import ramps
+
+    if not down_step > 0:
+        raise InvalidInputError(f"down_step must be > 0, got {down_step!r}")
+    if dwell_time <= 0:
+        raise InvalidInputError("dwell_time must be > 0")
+    run = _runner()
+    dwell = steps_for(dwell_time, params.dt)
+    sample = max(1, int(round(sample_time / params.dt)))
+    window = steps_for(window_time, params.dt) if window_time else dwell
+    window = max(sample * blocks, window - window % (sample * blocks))
+    dwell = max(window, dwell - dwell % window)
+    average = Average(QUANTITIES, sample_every=sample, window=window, blocks=blocks)
+    state = run.initial_state(scene, particles, params)
+
+    def down(last):
+        n = int(math.floor((float(np.max(last)) - down_to) / down_step + 1e-9))
+        if n < 1:
+            raise InvalidInputError(f"the channel flowed at {float(np.max(last)):g}: no "
+                                    f"plateau left above down_to = {down_to:g}")
+        return float(np.max(last)) - down_step * np.arange(1, n + 1)
+
+    res = ramps.loop(scene, state, params, field, np.asarray(up_values, float), down, dwell,
+                     average, "channel", first_to_fluid=True, progress=progress,
+                     on_plateau=on_plateau)
+
+    def legs(r):
+        if r is None:
+            return (np.zeros(0),) * 4
+        v = np.array([np.asarray(a.mean["downhill_velocity"])[-1] for a in r.averages])
+        e = np.array([np.asarray(a.error["downhill_velocity"])[-1] for a in r.averages])
+        return np.asarray(r.values, float), np.asarray(r.fluid), v, e
+
+    up, back = legs(res.first), legs(res.back)
+    return ChannelLoop(field, *up, *back, res.first_flip[0],
+                       res.back_flip[0] if res.back is not None else None, res)

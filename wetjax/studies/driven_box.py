@@ -173,20 +173,7 @@ def books_residual(records: dict, t_from: float) -> np.ndarray:
     return np.max(np.abs(stored - books), axis=0) / np.abs(injected)
 
 
-class Bracket(NamedTuple):
-    """A transition located between two control values: ``low`` (the largest value on the
-    low side) and ``high``; ``value`` the midpoint and ``error`` the half width."""
-
-    low: float
-    high: float
-
-    @property
-    def value(self) -> float:
-        return 0.5 * (self.low + self.high)
-
-    @property
-    def error(self) -> float:
-        return 0.5 * abs(self.high - self.low)
+Bracket = ramps.Bracket
 
 
 def solidification_bracket(amplitude, fluid) -> Bracket:
@@ -227,73 +214,42 @@ def hysteresis_loop(scene: Scene, state, params: Params, down_values, dwell_step
     """Figs. 4.24-4.25: from a (fluid) state step F0 through ``down_values`` (plateaus, or
     (plateaus, replicas) for one column per replica) until every replica is solid, then from
     that state up from the last value, by ``up_step`` (added) or ``up_factor`` (multiplied),
-    at most ``up_plateaus`` plateaus, until every replica is fluid. Each plateau lasts
-    ``dwell_steps``; its phase is :data:`CRITERION` on its last window of ``average``. A
-    batched state runs several seeds (or several S_c) side by side. ``on_plateau(leg, k,
-    partial)`` sees every plateau (``leg``: "down" or "up"; ``partial.state`` its end state)."""
+    at most ``up_plateaus`` plateaus, until every replica is fluid (:func:`ramps.loop`). Each
+    plateau lasts ``dwell_steps``; its phase is :data:`CRITERION` on its last window of
+    ``average``. A batched state runs several seeds (or several S_c) side by side.
+    ``on_plateau(leg, k, partial)`` sees every plateau (``leg``: "down" or "up";
+    ``partial.state`` its end state)."""
     if (up_step is None) == (up_factor is None):
         raise InvalidInputError("give exactly one of up_step and up_factor")
     if up_factor is not None and not up_factor > 1:
         raise InvalidInputError(f"up_factor must be > 1, got {up_factor!r}")
     if up_step is not None and not up_step > 0:
         raise InvalidInputError(f"up_step must be > 0, got {up_step!r}")
-    down = ramp_until(scene, state, params, down_values, dwell_steps, average, fluid=False,
-                      chunk_steps=chunk_steps, progress=progress,
-                      on_plateau=_leg(on_plateau, "down"))
-    solidify = first_flips(down, to_fluid=False)
-    if np.any(np.asarray(down.fluid)[-1]):
-        return Loop(down, None, solidify, [None] * len(solidify))
-    last = np.asarray(down.values[-1], float)
-    k = np.arange(1, up_plateaus + 1).reshape((-1,) + (1,) * last.ndim)
-    up_values = last * up_factor**k if up_factor is not None else last + up_step * k
-    up = ramp_until(scene, down.state, params, up_values, dwell_steps, average, fluid=True,
-                    chunk_steps=chunk_steps, progress=progress,
-                    on_plateau=_leg(on_plateau, "up"))
-    return Loop(down, up, solidify, first_flips(up, to_fluid=True, before=last))
 
+    def up_values(last):
+        k = np.arange(1, up_plateaus + 1).reshape((-1,) + (1,) * last.ndim)
+        return last * up_factor**k if up_factor is not None else last + up_step * k
 
-def _leg(on_plateau, leg: str):
-    return None if on_plateau is None else (lambda k, partial: on_plateau(leg, k, partial))
+    names = {"first": "down", "back": "up"}
+    hook = None if on_plateau is None else (
+        lambda leg, k, partial: on_plateau(names[leg], k, partial))
+    res = ramps.loop(scene, state, params, "drive_amplitude", down_values, up_values,
+                     dwell_steps, average, CRITERION, first_to_fluid=False,
+                     chunk_steps=chunk_steps, progress=progress, on_plateau=hook)
+    return Loop(res.first, res.back, res.first_flip, res.back_flip)
 
 
 def ramp_until(scene: Scene, state, params: Params, values, dwell_steps: int,
                average: Average, *, fluid: bool, chunk_steps: int = 20_000,
                progress: bool = False, on_plateau=None) -> ramps.RampResult:
     """A ramp of F0 through ``values`` that stops once every replica has reached the phase
-    ``fluid`` (True: fluid, False: solid) on some plateau; ``on_plateau(k, partial)`` sees every
-    plateau first."""
-    def stop(k, partial):
-        if on_plateau is not None:
-            on_plateau(k, partial)
-        phases = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
-        return bool(np.all(np.any(phases == fluid, axis=0)))
-
-    return ramps.ramp(scene, state, params, "drive_amplitude", np.asarray(values, float),
-                      dwell_steps, average, CRITERION, chunk_steps=chunk_steps,
-                      progress=progress, on_plateau=stop)
+    ``fluid`` (:func:`ramps.ramp_until` with the box's criterion)."""
+    return ramps.ramp_until(scene, state, params, "drive_amplitude", values, dwell_steps,
+                            average, CRITERION, fluid=fluid, chunk_steps=chunk_steps,
+                            progress=progress, on_plateau=on_plateau)
 
 
-def first_flips(result: ramps.RampResult, to_fluid: bool, before=None) -> list:
-    """Per replica the Bracket of the first plateau in the phase ``to_fluid`` (fluid or
-    solid): between it and the plateau before (for the first plateau: ``before``, the value
-    the ramp started from, per replica; without it the plateau's own value)."""
-    fluid = np.asarray(result.fluid).reshape(len(result.values), -1)
-    values = np.asarray(result.values, float).reshape(len(result.values), -1)
-    values = np.broadcast_to(values, fluid.shape)
-    out = []
-    for r in range(fluid.shape[1]):
-        hit = np.nonzero(fluid[:, r] == to_fluid)[0]
-        if not hit.size:
-            out.append(None)
-            continue
-        k = hit[0]
-        if k:
-            previous = values[k - 1, r]
-        else:
-            previous = values[k, r] if before is None else np.broadcast_to(
-                np.asarray(before, float), (fluid.shape[1],))[r]
-        out.append(Bracket(*sorted((float(previous), float(values[k, r])))))
-    return out
+first_flips = ramps.first_flips
 
 
 def unbatch(state) -> list:

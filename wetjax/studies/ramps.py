@@ -144,3 +144,99 @@ def ramp(scene: Scene, state, params: Params, field: str, values, dwell_steps: i
         if on_plateau is not None and on_plateau(k, partial):
             return partial
     return RampResult(field, vals, np.asarray(fluid), steady, avgs, state)
+
+
+class Bracket(NamedTuple):
+    """A transition located between two control values: ``low`` (the largest value on the
+    low side) and ``high``; ``value`` the midpoint and ``error`` the half width."""
+
+    low: float
+    high: float
+
+    @property
+    def value(self) -> float:
+        return 0.5 * (self.low + self.high)
+
+    @property
+    def error(self) -> float:
+        return 0.5 * abs(self.high - self.low)
+
+
+def ramp_until(scene: Scene, state, params: Params, field: str, values, dwell_steps: int,
+               average: Average, criterion: str | steady_mod.Criterion, *, fluid: bool,
+               chunk_steps: int = 20_000, progress: bool = False,
+               on_plateau: Callable | None = None) -> RampResult:
+    """A :func:`ramp` of ``field`` through ``values`` that stops once every replica has
+    reached the phase ``fluid`` (True: fluid, False: solid) on some plateau;
+    ``on_plateau(k, partial)`` sees every plateau first."""
+    def stop(k, partial):
+        if on_plateau is not None:
+            on_plateau(k, partial)
+        phases = np.asarray(partial.fluid).reshape(len(partial.fluid), -1)
+        return bool(np.all(np.any(phases == fluid, axis=0)))
+
+    return ramp(scene, state, params, field, np.asarray(values, float), dwell_steps, average,
+                criterion, chunk_steps=chunk_steps, progress=progress, on_plateau=stop)
+
+
+def first_flips(result: RampResult, to_fluid: bool, before=None) -> list:
+    """Per replica the :class:`Bracket` of the first plateau in the phase ``to_fluid`` (fluid
+    or solid): between it and the plateau before (for the first plateau: ``before``, the value
+    the ramp started from, per replica; without it the plateau's own value); None where the
+    phase never came."""
+    fluid = np.asarray(result.fluid).reshape(len(result.values), -1)
+    values = np.asarray(result.values, float).reshape(len(result.values), -1)
+    values = np.broadcast_to(values, fluid.shape)
+    out = []
+    for r in range(fluid.shape[1]):
+        hit = np.nonzero(fluid[:, r] == to_fluid)[0]
+        if not hit.size:
+            out.append(None)
+            continue
+        k = hit[0]
+        if k:
+            previous = values[k - 1, r]
+        else:
+            previous = values[k, r] if before is None else np.broadcast_to(
+                np.asarray(before, float), (fluid.shape[1],))[r]
+        out.append(Bracket(*sorted((float(previous), float(values[k, r])))))
+    return out
+
+
+class Loop(NamedTuple):
+    """A hysteresis loop (:func:`loop`): the first leg (toward ``first_to``: the phase it
+    ramps into) and the way back, and per replica the brackets of the two transitions."""
+
+    first: RampResult
+    back: RampResult | None
+    first_to: bool
+    first_flip: list
+    back_flip: list
+
+
+def loop(scene: Scene, state, params: Params, field: str, first_values, back_values,
+         dwell_steps: int, average: Average, criterion: str | steady_mod.Criterion, *,
+         first_to_fluid: bool, chunk_steps: int = 20_000, progress: bool = False,
+         on_plateau: Callable | None = None) -> Loop:
+    """A hysteresis loop in ``field``: step through ``first_values`` until every replica is in
+    the phase ``first_to_fluid`` (a tilt or gravity raised until a channel flows, Figs. 3.14-3.16;
+    a drive lowered until a box freezes, Figs. 4.24-4.25), then from that state through
+    ``back_values(last)`` (a function of the first leg's last value, per replica) until every
+    replica is back in the other phase. ``on_plateau(leg, k, partial)`` sees every plateau
+    (``leg``: "first" or "back")."""
+    def leg(name):
+        return None if on_plateau is None else (lambda k, partial: on_plateau(name, k, partial))
+
+    first = ramp_until(scene, state, params, field, first_values, dwell_steps, average,
+                       criterion, fluid=first_to_fluid, chunk_steps=chunk_steps,
+                       progress=progress, on_plateau=leg("first"))
+    first_flip = first_flips(first, to_fluid=first_to_fluid)
+    phases = np.asarray(first.fluid)[-1]
+    if np.any(phases != first_to_fluid):
+        return Loop(first, None, first_to_fluid, first_flip, [None] * len(first_flip))
+    last = np.asarray(first.values[-1], float)
+    back = ramp_until(scene, first.state, params, field, back_values(last), dwell_steps,
+                      average, criterion, fluid=not first_to_fluid, chunk_steps=chunk_steps,
+                      progress=progress, on_plateau=leg("back"))
+    return Loop(first, back, first_to_fluid, first_flip,
+                first_flips(back, to_fluid=not first_to_fluid, before=last))
