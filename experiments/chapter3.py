@@ -39,7 +39,8 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
-PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books", "flows")
+PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books", "flows", "tilt_loop",
+         "gravity_loop")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -368,6 +369,9 @@ def _drift(r: dict, part: str) -> dict:
     k = np.asarray(r["kinetic_energy_per_disk"], float)
     keep = (t > t[-1] / 2) if part == "half" else (np.arange(len(t)) >= len(t) - r["late_windows"])
     t, k = t[keep], k[keep]
+    if len(t) < 3:  # a smoke run: too few windows to say
+        return dict(slope=float("nan"), slope_error=float("nan"), windows=int(len(t)),
+                    rise=float("nan"), steady=False)
     v = wj.steady_states.drift_test(t, k, np.zeros_like(k), correlated=True)
     return dict(slope=float(v.slope), slope_error=float(v.slope_error), windows=int(len(t)),
                 rise=float(v.slope * (t[-1] - t[0]) / np.mean(k)), steady=bool(v.steady))
@@ -501,6 +505,78 @@ def part_flows(args, s, pile) -> None:
                    f"--model {label}" + (" --full" if args.full else ""),
                    wall_s=time.time() - t0, runs=ordered)
         _write("flows", out, ordered, f"chapter 3 channel, {label} at g = 0.1 ({args.setting})")
+
+
+# parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
+LOOP_SETTINGS = {"quick": dict(dwell=500.0, window=100.0, height=36.0),
+                 "full": dict(dwell=5000.0, window=500.0, height=36.0),
+                 "tiny": dict(dwell=2.0, window=1.0, height=12.0, dt_factor=0.5)}
+LOOPS = {"tilt_loop": dict(field="tilt_deg", up=tuple(float(a) for a in range(0, 61, 5)),
+                           down_step=5.0, fixed=dict(gravity=0.1)),
+         "gravity_loop": dict(field="gravity", up=(0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16,
+                                                   0.32, 0.64),
+                              down_step=None, fixed=dict(tilt=TILT))}
+CHOSEN_MODEL = "spring_A1e4_specular"  # the candidate that passed every test (README)
+
+
+def _loop_part(args, s, pile, part: str) -> None:
+    """Fig. 3.14 (tilt at g = 0.1) or Figs. 3.15-3.17 (g at 30 deg): the control steps up from
+    rest, one dwell per plateau, until the channel flows, then down until it is solid (or to
+    zero). The gravity loop steps down by an eighth of the value it fluidized at. Per plateau:
+    V_x and the books of its last window; the brackets of the two flips."""
+    spec, lp = LOOPS[part], LOOP_SETTINGS[args.setting]
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= lp.get("dt_factor", 1.0)  # the tiny pile's small disks need a shorter step
+    t0 = time.time()
+    particles, prepared = pile
+    channel = wj.Channel(prepared.width, top_wall=lp["height"], bottom_wall=True, wall=wall)
+    params = wj.Params(dt=dt, rupture_separation=0.01, stiffness=stiffness,
+                       **({"tilt": TILT, "gravity": 0.1} | spec["fixed"]))
+    up = spec["up"]
+
+    def plateau(leg, k, partial):
+        v = np.asarray(partial.averages[-1].mean["downhill_velocity"])[-1]
+        _log(f"{part}: {leg} plateau {k} {spec['field']} = {float(partial.values[-1]):g}: "
+             f"fluid {bool(np.asarray(partial.fluid)[-1])}, V_x {float(v):.3g}")
+
+    res = ch.loop(ch.scene(channel, repulsion=law), particles, params, spec["field"], up,
+                  spec["down_step"], lp["dwell"], window_time=lp["window"], on_plateau=plateau,
+                  down_fraction=None if spec["down_step"] else 1 / 8)
+    out = dict(setting=args.setting, model=label, field=spec["field"], dwell=lp["dwell"],
+               window=lp["window"], H=lp["height"], dt=dt, S_c=0.01,
+               command=f"python experiments/chapter3.py --parts {part}"
+               + (" --full" if args.full else ""), wall_s=time.time() - t0,
+               up=dict(values=res.up_values, fluid=res.up_fluid, V_x=res.up_velocity,
+                       V_x_error=res.up_velocity_error),
+               down=dict(values=res.down_values, fluid=res.down_fluid, V_x=res.down_velocity,
+                         V_x_error=res.down_velocity_error),
+               fluidize=None if res.fluidize is None else list(res.fluidize),
+               solidify=None if res.solidify is None else list(res.solidify), **spec["fixed"])
+    RESULTS.write_json(_files(part)[0], out, default=_jsonable)
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    x_up = res.up_values if spec["field"] != "tilt_deg" else np.sin(np.radians(res.up_values))
+    x_dn = (res.down_values if spec["field"] != "tilt_deg"
+            else np.sin(np.radians(res.down_values)))
+    ax.errorbar(x_up, res.up_velocity, res.up_velocity_error, marker="^", label="up")
+    ax.errorbar(x_dn, res.down_velocity, res.down_velocity_error, marker="v", label="down")
+    ax.set_xlabel("sin(theta)" if spec["field"] == "tilt_deg" else "g")
+    ax.set_ylabel("V_x, last window [d / t0]")
+    ax.set_title(f"{part} ({label}, H = {lp['height']:g}, dwell {lp['dwell']:g}, "
+                 f"{args.setting})", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files(part)[1], dpi=110)
+    plt.close(fig)
+    _log("wrote", _files(part)[0])
+
+
+def part_tilt_loop(args, s, pile) -> None:
+    _loop_part(args, s, pile, "tilt_loop")
+
+
+def part_gravity_loop(args, s, pile) -> None:
+    _loop_part(args, s, pile, "gravity_loop")
 
 
 # part books: (law, A, wall, dt) of a hot start; the energy books' closure per disk

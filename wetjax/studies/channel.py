@@ -243,7 +243,8 @@ class ChannelLoop(NamedTuple):
 
 
 def loop(scene: Scene, particles: Particles, params: Params, field: str, up_values,
-         down_step: float, dwell_time: float, *, window_time: float | None = None,
+         down_step: float | None, dwell_time: float, *, down_fraction: float | None = None,
+         window_time: float | None = None,
          sample_time: float = 5e-3, blocks: int = 5, down_to: float = 0.0,
          progress: bool = False, on_plateau=None) -> ChannelLoop:
     """The tilt loop of Fig. 3.14 (``field="tilt_deg"``) or the gravity loop of Figs.
@@ -251,12 +252,17 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
     ``up_values``, ``dwell_time`` per plateau, until the channel flows (the ``channel``
     criterion: mean downhill velocity beyond 0.05 and 3 errors, on the plateau's last window
     of ``window_time``, default the whole dwell); then from that state down by ``down_step``
-    (> 0) to ``down_to`` until it is solid again. V_x per plateau is the last window's mean
+    (> 0; or, with ``down_step=None``, by ``down_fraction`` of the value it flowed at) to
+    ``down_to`` until it is solid again. V_x per plateau is the last window's mean
     downhill velocity (Fig. 3.14's V_x against sin(theta) on the way down)."""
     from . import ramps
 
-    if not down_step > 0:
+    if (down_step is None) == (down_fraction is None):
+        raise InvalidInputError("give exactly one of down_step and down_fraction")
+    if down_step is not None and not down_step > 0:
         raise InvalidInputError(f"down_step must be > 0, got {down_step!r}")
+    if down_fraction is not None and not 0 < down_fraction < 1:
+        raise InvalidInputError(f"down_fraction must lie in (0, 1), got {down_fraction!r}")
     if dwell_time <= 0:
         raise InvalidInputError("dwell_time must be > 0")
     run = _runner()
@@ -269,11 +275,13 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
     state = run.initial_state(scene, particles, params)
 
     def down(last):
-        n = int(math.floor((float(np.max(last)) - down_to) / down_step + 1e-9))
+        top = float(np.max(last))
+        step = down_step if down_step is not None else top * down_fraction
+        n = int(math.floor((top - down_to) / step + 1e-9))
         if n < 1:
-            raise InvalidInputError(f"the channel flowed at {float(np.max(last)):g}: no "
-                                    f"plateau left above down_to = {down_to:g}")
-        return float(np.max(last)) - down_step * np.arange(1, n + 1)
+            raise InvalidInputError(f"the channel flowed at {top:g}: no plateau left above "
+                                    f"down_to = {down_to:g}")
+        return top - step * np.arange(1, n + 1)
 
     res = ramps.loop(scene, state, params, field, np.asarray(up_values, float), down, dwell,
                      average, "channel", first_to_fluid=True, progress=progress,
