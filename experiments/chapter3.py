@@ -724,6 +724,28 @@ def _flows_table(fl: dict, fp: dict) -> str:
     return "\n".join(rows)
 
 
+def _loop_summary(lp: dict, field: str) -> dict:
+    """A loop part's brackets (midpoint and half width) and, over the fluid plateaus of the way
+    down, V_x against sin(theta) (tilt: eq. 3.15's V_x = a (sin(theta) - s_0)) or against
+    g sin(theta) (gravity: eq. 3.19's slope 180), each a weighted line with errors."""
+    def bracket(b):
+        return None if b is None else [0.5 * (b[0] + b[1]), 0.5 * abs(b[1] - b[0])]
+
+    down = lp["down"]
+    values = np.asarray(down["values"], float)
+    fluid = np.asarray(down["fluid"], bool)
+    v, e = np.asarray(down["V_x"], float), np.asarray(down["V_x_error"], float)
+    # the tilt loop stores the tilt in degrees (its field), the gravity loop its fixed tilt
+    # in radians (a Params field)
+    x = (np.sin(np.radians(values)) if field == "tilt_deg"
+         else values * math.sin(lp.get("tilt", TILT)))
+    use = fluid & (e > 0)
+    fit = _weighted_line(x[use], v[use], e[use]) if use.sum() >= 2 else None
+    return dict(fluidize=bracket(lp["fluidize"]), solidify=bracket(lp["solidify"]),
+                solidified=lp["solidify"] is not None, V_fit=fit, dwell=lp["dwell"],
+                setting=lp["setting"], x="sin(theta)" if field == "tilt_deg" else "g sin(theta)")
+
+
 def _weighted_line(x, y, err) -> dict:
     """y = slope (x - offset) by weighted least squares (weights 1 / err^2): slope, offset and
     their standard errors (first-order propagation for offset = -intercept / slope)."""
@@ -905,6 +927,15 @@ def summary(args) -> dict:
         out["stress_crossover_H"] = None if c["H"] is None else [c["H"], c["error"]]
         if args.readme:
             replace_readme_block("chapter3-flows", _flows_table(fl, parts["flows"]))
+    mass = 0.8158455280957012  # the N = 200 seed-0 pile's mean mobile disk mass (part models)
+    if "tilt_loop" in parts:
+        out["tilt_loop"] = tl = _loop_summary(parts["tilt_loop"], "tilt_deg")
+        out["theta_F"], out["theta_S"] = tl["fluidize"], tl["solidify"]
+        fit = tl["V_fit"]
+        out["gamma_drag"] = None if fit is None else [
+            mass * 0.1 / fit["slope"], mass * 0.1 * fit["slope_error"] / fit["slope"] ** 2]
+    if "gravity_loop" in parts:
+        out["gravity_loop"] = _loop_summary(parts["gravity_loop"], "gravity")
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
