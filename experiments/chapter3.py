@@ -746,9 +746,62 @@ def _loop_summary(lp: dict, field: str) -> dict:
                 setting=lp["setting"], x="sin(theta)" if field == "tilt_deg" else "g sin(theta)")
 
 
+def _loops_table(out: dict, parts: dict) -> str:
+    """The README's rows of the tilt and gravity loops, from the summary."""
+    rows = ["| claim | thesis | ours | deviation | command (setting, wall time) |",
+            "|---|---|---|---|---|"]
+
+    def cmd(part):
+        p = parts[part]
+        return (f"`{p['command']}` ({p['setting']}, dwell {p['dwell']:g} per plateau, "
+                f"{p['wall_s'] / 60:.0f} min)")
+
+    def br(b, unit=""):
+        return "not reached" if b is None else f"{b[0]:.4g} +- {b[1]:.2g}{unit} (bracket)"
+
+    if "tilt_loop" in out:
+        tl = out["tilt_loop"]
+        for name, thesis, b in (("fluidizes (theta_F)", 30.0, tl["fluidize"]),
+                                ("solidifies (theta_S)", 5.0, tl["solidify"])):
+            dev = "-" if b is None else (
+                f"{b[0] - thesis:+.3g} deg, beyond the bracket" if abs(b[0] - thesis) > b[1]
+                else "within the bracket")
+            rows.append(f"| tilt loop at g = 0.1, H = 36: {name} (Fig. 3.14) | {thesis:g} deg | "
+                        f"{br(b, ' deg')} | {dev} | {cmd('tilt_loop')} |")
+        fit = tl["V_fit"]
+        text = ("fewer than two fluid plateaus on the way down" if fit is None else
+                f"V_x = {fit['slope']:.3g} +- {fit['slope_error']:.2g} (sin(theta) - "
+                f"{fit['offset_H']:.2g} +- {fit['offset_H_error']:.2g}), {fit['points']} "
+                f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
+        dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 18.0)
+        rows.append("| V_x against sin(theta) on the way down (Fig. 3.14) | 18 (sin(theta) + "
+                    f"0.0002) | {text} | slope {dev} | {cmd('tilt_loop')} |")
+        g = out.get("gamma_drag")
+        rows.append("| gamma = m g sin(theta) / V_x (eq. 3.15) | 0.0044 (eq. 3.16) | "
+                    + ("-" if g is None else f"{g[0]:.3g} +- {g[1]:.2g}") + " | "
+                    + ("-" if g is None else _sigmas(g[0], g[1], 0.0044))
+                    + f" | {cmd('tilt_loop')} |")
+    if "gravity_loop" in out:
+        gl = out["gravity_loop"]
+        fit = gl["V_fit"]
+        text = ("fewer than two fluid plateaus on the way down" if fit is None else
+                f"slope {fit['slope']:.3g} +- {fit['slope_error']:.2g}, {fit['points']} "
+                f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
+        dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 180.0)
+        rows.append(f"| gravity loop at 30 deg: V_x against g sin(theta) on the way down (eq. "
+                    f"3.19) | 180 g sin(theta) | {text} | {dev} | {cmd('gravity_loop')} |")
+        rows.append("| gravity loop: fluidizes at / solidifies on the way down (Figs. 3.15-3.17)"
+                    f" | no solidification, free cooling toward g = 0 | fluid from "
+                    f"{br(gl['fluidize'])}; "
+                    + ("solid again at " + br(gl["solidify"]) if gl["solidified"]
+                       else "fluid down to g = 0") + f" | - | {cmd('gravity_loop')} |")
+    return "\n".join(rows)
+
+
 def _weighted_line(x, y, err) -> dict:
     """y = slope (x - offset) by weighted least squares (weights 1 / err^2): slope, offset and
-    their standard errors (first-order propagation for offset = -intercept / slope)."""
+    their standard errors (first-order propagation for offset = -intercept / slope), scaled by
+    sqrt(chi2 per degree of freedom) where the residuals exceed the errors."""
     x, y, w = np.asarray(x, float), np.asarray(y, float), 1 / np.asarray(err, float) ** 2
     sw, sx, sy = w.sum(), (w * x).sum(), (w * y).sum()
     sxx, sxy = (w * x * x).sum(), (w * x * y).sum()
@@ -757,11 +810,13 @@ def _weighted_line(x, y, err) -> dict:
     var_slope, var_icpt, cov = sw / det, sxx / det, -sx / det
     var_offset = (var_icpt / slope**2 + intercept**2 * var_slope / slope**4
                   - 2 * intercept * cov / slope**3)
-    chi2 = float(np.sum(w * (y - slope * x - intercept) ** 2))
-    return dict(slope=float(slope), slope_error=float(var_slope**0.5),
+    chi2 = float(np.sum(w * (y - slope * x - intercept) ** 2)) / max(len(x) - 2, 1)
+    # errors scaled by the residual scatter where it exceeds the points' errors
+    scale = max(chi2, 1.0) ** 0.5 if len(x) > 2 else 1.0
+    return dict(slope=float(slope), slope_error=float(var_slope**0.5 * scale),
                 offset_H=float(-intercept / slope),
-                offset_H_error=float(max(var_offset, 0.0) ** 0.5), points=len(x),
-                chi2_per_dof=chi2 / max(len(x) - 2, 1))
+                offset_H_error=float(max(var_offset, 0.0) ** 0.5 * scale), points=len(x),
+                chi2_per_dof=chi2)
 
 
 def _line_fit(runs: list[dict]) -> dict:
@@ -936,6 +991,8 @@ def summary(args) -> dict:
             mass * 0.1 / fit["slope"], mass * 0.1 * fit["slope_error"] / fit["slope"] ** 2]
     if "gravity_loop" in parts:
         out["gravity_loop"] = _loop_summary(parts["gravity_loop"], "gravity")
+    if args.readme and ({"tilt_loop", "gravity_loop"} & set(parts)):
+        replace_readme_block("chapter3-loops", _loops_table(out, parts))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
