@@ -40,7 +40,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
 PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books", "flows", "tilt_loop",
-         "gravity_loop")
+         "gravity_loop", "bridges")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -571,6 +571,54 @@ def _loop_part(args, s, pile, part: str) -> None:
     _log("wrote", _files(part)[0])
 
 
+# part bridges (Fig. 3.13): N_LB sampled every step of the chosen model's steady H = 36 flow
+BRIDGE_SETTINGS = {"quick": dict(settle=2000.0, measure=100.0, height=36.0),
+                   "full": dict(settle=5000.0, measure=1000.0, height=36.0),
+                   "tiny": dict(settle=1.0, measure=0.2, height=12.0, dt_factor=0.5)}
+
+
+def part_bridges(args, s, pile) -> None:
+    """Fig. 3.13: the chosen model at g = 0.1, H = 36, tilted at rest and run ``settle`` (the
+    candidate's steady state: part models), then N_LB sampled at every step for ``measure``:
+    its distribution against Poisson, its autocorrelation in steps of dt."""
+    b = BRIDGE_SETTINGS[args.setting]
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= b.get("dt_factor", 1.0)
+    t0 = time.time()
+    particles, prepared = pile
+    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
+    scene = ch.scene(channel, repulsion=law)
+    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
+                       stiffness=stiffness)
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, int(round(b["settle"] / dt))).state
+    _log(f"bridges: settled to t = {float(state.time):g}")
+    st = ch.bridge_statistics(scene, state, params, b["measure"])
+    out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=0.1, S_c=0.01,
+               settle=b["settle"], measure=b["measure"],
+               command="python experiments/chapter3.py --parts bridges"
+               + (" --full" if args.full else ""), wall_s=time.time() - t0, **st._asdict())
+    RESULTS.write_json(_files("bridges")[0], out, default=_jsonable)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    keep = st.counts > 0
+    k = st.values[keep]
+    axes[0].bar(k, st.counts[keep], width=0.9, label="measured")
+    poisson = np.exp(k * math.log(st.mean) - st.mean - np.array([math.lgamma(x + 1) for x in k]))
+    axes[0].plot(k, poisson, "k.-", label=f"Poisson, mean {st.mean:.3g}")
+    axes[0].set(xlabel="N_LB (bridges in the channel)", ylabel="fraction of samples")
+    axes[0].legend(fontsize=8)
+    axes[1].plot(np.arange(len(st.autocorrelation)), st.autocorrelation, "o-", ms=3)
+    axes[1].axhline(math.exp(-1), color="0.5", lw=0.8, ls="--")
+    axes[1].set(xlabel=f"lag [steps of dt = {dt:g}]", ylabel="autocorrelation of N_LB")
+    fig.suptitle(f"Fig. 3.13: {label}, H = {b['height']:g}, g = 0.1, after t = {b['settle']:g}"
+                 f", {st.samples} samples ({args.setting})", fontsize=9)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files("bridges")[1], dpi=110)
+    plt.close(fig)
+    _log("wrote", _files("bridges")[0])
+
+
 def part_tilt_loop(args, s, pile) -> None:
     _loop_part(args, s, pile, "tilt_loop")
 
@@ -795,6 +843,18 @@ def _loops_table(out: dict, parts: dict) -> str:
                     f"{br(gl['fluidize'])}; "
                     + ("solid again at " + br(gl["solidify"]) if gl["solidified"]
                        else "fluid down to g = 0") + f" | - | {cmd('gravity_loop')} |")
+    if "bridges" in parts:
+        bp = parts["bridges"]
+        c = (f"`{bp['command']}` ({bp['setting']}, settle t = {bp['settle']:g}, then "
+             f"{bp['samples']} steps, {bp['wall_s'] / 60:.0f} min)")
+        rows.append(f"| N_LB Poisson distributed (Fig. 3.13) | Poisson | mean {bp['mean']:.4g}, "
+                    f"variance / mean {bp['fano']:.3g} (Poisson: 1), total-variation distance "
+                    f"to Poisson {bp['poisson_distance']:.3g} | - | {c} |")
+        steps = bp["correlation_steps"]
+        rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
+                    "~4 steps | " + ("beyond the measured lags" if steps is None else
+                                     f"below 1/e after {steps} +- 1 steps of dt = {bp['dt']:g}")
+                    + f" | - | {c} |")
     return "\n".join(rows)
 
 
@@ -991,7 +1051,14 @@ def summary(args) -> dict:
             mass * 0.1 / fit["slope"], mass * 0.1 * fit["slope_error"] / fit["slope"] ** 2]
     if "gravity_loop" in parts:
         out["gravity_loop"] = _loop_summary(parts["gravity_loop"], "gravity")
-    if args.readme and ({"tilt_loop", "gravity_loop"} & set(parts)):
+    if "bridges" in parts:
+        bp = parts["bridges"]
+        out["bridge_autocorrelation_steps"] = (
+            None if bp["correlation_steps"] is None else [bp["correlation_steps"], 1])
+        out["bridges"] = dict(mean=bp["mean"], fano=bp["fano"],
+                              poisson_distance=bp["poisson_distance"], samples=bp["samples"],
+                              setting=bp["setting"])
+    if args.readme and ({"tilt_loop", "gravity_loop", "bridges"} & set(parts)):
         replace_readme_block("chapter3-loops", _loops_table(out, parts))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):

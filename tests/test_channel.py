@@ -297,3 +297,25 @@ def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile):
     assert abs(res.down_velocity[0]) < 0.05 and res.up_velocity_error[1] > 0
     with pytest.raises(InvalidInputError, match="down_step must be > 0"):
         ch.loop(scene, particles, params, "tilt_deg", [1.0], 0.0, 3.0)
+
+
+def test_bridge_statistics_of_a_hot_channel(walled_pile):
+    """studies.channel.bridge_statistics (Fig. 3.13): N_LB sampled every step of a hot wet
+    channel -- a normalized distribution whose mean and variance are its moments, an
+    autocorrelation that starts at 1 and decays, a correlation time in steps."""
+    from wetjax.studies import channel as ch
+
+    particles, channel = walled_pile
+    hot = wj.configurations.thermal_velocities(particles, 5.0, seed=2)
+    box = wj.Channel(channel.width, top_wall=channel.top_wall, bottom_wall=True, wall="specular")
+    scene = ch.scene(box)
+    params = wj.Params(dt=2e-4, gravity=0.3, tilt=math.radians(30.0))
+    state = wj.initial_state(scene, hot, params)
+    b = ch.bridge_statistics(scene, state, params, 0.5, max_count=64, max_lag=10)
+    assert b.samples == 2500 and b.counts.sum() == pytest.approx(1.0)
+    assert b.mean == pytest.approx(float(np.sum(b.values * b.counts)))
+    assert b.variance > 0 and b.fano == pytest.approx(b.variance / b.mean)
+    assert b.autocorrelation[0] == pytest.approx(1.0) and b.autocorrelation[-1] < 1.0
+    assert 0.0 <= b.poisson_distance <= 1.0
+    with pytest.raises(InvalidInputError, match="max_count"):
+        ch.bridge_statistics(scene, state, params, 0.05, max_count=2)

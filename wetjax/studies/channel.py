@@ -297,3 +297,56 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
     up, back = legs(res.first), legs(res.back)
     return ChannelLoop(field, *up, *back, res.first_flip[0],
                        res.back_flip[0] if res.back is not None else None, res)
+
+
+class BridgeStatistics(NamedTuple):
+    """The number of capillary bridges N_LB as a random process (Fig. 3.13), sampled every
+    step of a run: its distribution (``counts`` per value ``values``, a fraction of samples),
+    mean and variance, the Fano factor variance / mean (1 for Poisson), the largest gap
+    between the measured and the Poisson distribution of that mean (``poisson_distance``,
+    total variation), the autocorrelation over lags 0..max_lag steps and the correlation
+    time: the first lag (in steps of dt) where it falls below 1/e."""
+
+    values: np.ndarray
+    counts: np.ndarray
+    mean: float
+    variance: float
+    fano: float
+    poisson_distance: float
+    autocorrelation: np.ndarray
+    correlation_steps: int | None
+    samples: int
+
+
+def bridge_statistics(scene: Scene, state, params: Params, duration: float, *,
+                      max_count: int = 200, max_lag: int = 40) -> BridgeStatistics:
+    """Sample N_LB every step for ``duration`` from ``state`` (a flow already steady) into a
+    histogram of 0..``max_count - 1`` and its autocorrelation up to ``max_lag`` steps."""
+    from ..sim.averaging import Autocorrelation, Histogram
+
+    if not scene.wet:
+        raise InvalidInputError("bridge statistics need a wet scene")
+    run = _runner()
+    steps = steps_for(duration, params.dt)
+    blocks = 5
+    window = max(blocks, steps - steps % blocks)
+    average = Average(("bridges",), sample_every=1, window=window, blocks=blocks,
+                      histograms=(Histogram("bridges", bins=max_count,
+                                            range=(-0.5, max_count - 0.5)),),
+                      autocorrelation=Autocorrelation("bridges", max_lag))
+    a = run.run(scene, state, params, window, average=average).averages
+    counts = np.asarray(a.mean["histogram_bridges"])[-1].astype(float)  # per sample
+    if counts.sum() < 1.0 - 1e-9 or counts[-1] > 0:  # samples beyond the histogram's range
+        raise InvalidInputError(f"N_LB reached max_count = {max_count}: raise it")
+    counts = counts / counts.sum()
+    values = np.arange(max_count)
+    mean = float(np.sum(values * counts))
+    variance = float(np.sum((values - mean) ** 2 * counts))
+    log_poisson = values * math.log(max(mean, 1e-300)) - mean - np.array(
+        [math.lgamma(k + 1) for k in values])
+    distance = 0.5 * float(np.sum(np.abs(counts - np.exp(log_poisson))))
+    acf = np.asarray(a.mean["autocorrelation_bridges"])[-1]
+    below = np.nonzero(acf < math.exp(-1))[0]
+    return BridgeStatistics(values, counts, mean, variance, variance / mean if mean else
+                            float("nan"), distance, acf,
+                            int(below[0]) if below.size else None, window)
