@@ -1063,10 +1063,26 @@ def summary(args) -> dict:
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
-    out["not_measured_because"] = (
-        "the model as written has no steady flow at theta = 30 deg, g = 1 (parts walls, "
-        "heights): profiles, P(H), the stress crossover and the hysteresis loops wait for a "
-        "steady state (docs/design.md, 'The inclined channel')")
+    # why a number of the chapter is missing (null), each in words
+    reasons = {
+        "V_slope": "fewer than two heights of part flows steady (or part flows not run)",
+        "V_offset_H": "fewer than two heights of part flows steady (or part flows not run)",
+        "P_slope": "fewer than two heights of part flows steady (or part flows not run)",
+        "P_offset_H": "fewer than two heights of part flows steady (or part flows not run)",
+        "stress_crossover_H": "kinetic minus static pressure does not change sign over the "
+                              "heights of part flows (or part flows not run)",
+        "theta_F": "the tilt loop did not fluidize (or part tilt_loop not run)",
+        "theta_S": "the tilt loop did not solidify on the way down (or part tilt_loop not run)",
+        "gamma_drag": "fewer than two fluid plateaus on the tilt loop's way down",
+        "bridge_autocorrelation_steps": "part bridges not run, or its autocorrelation stayed "
+                                        "above 1/e over the measured lags",
+        "delta_rho_slope": "not built: the longer-bridges part (Figs. 3.11-3.12) is open",
+        "ruptures_per_disk_to_steady": "not measured: needs the t' at which each height's "
+                                       "drift test first passes",
+    }
+    out.setdefault("delta_rho_slope", None)
+    out.setdefault("bridge_autocorrelation_steps", None)
+    out["not_measured_because"] = {k: why for k, why in reasons.items() if out.get(k) is None}
     if args.readme and {"walls", "heights"} <= set(parts):
         replace_readme_block("chapter3-table", _table(parts, out.get("g1_heights_fit", out)),
                              title="Wet disks down an inclined channel (chapter 3)")
