@@ -732,7 +732,10 @@ def _flows_table(fl: dict, fp: dict) -> str:
         f"{_fmt(h[k]['late_drift']['slope'])} +- {_fmt(h[k]['late_drift']['slope_error'])}, "
         f"second half {_fmt(h[k]['second_half_drift']['slope'])} +- "
         f"{_fmt(h[k]['second_half_drift']['slope_error'])}; {h[k]['ruptures_per_disk']:.3g} "
-        "ruptures per disk)" for k in order)
+        "ruptures per disk in all" + ("" if h[k]["steady_from"] is None else
+                                      f", no drift from t = {h[k]['steady_from']['time']:.4g}, "
+                                      f"{h[k]['steady_from']['ruptures_per_disk']:.3g} ruptures "
+                                      "per disk") + ")" for k in order)
     rows.append(f"| steady state (Fig. 3.1) | after ~5000 ruptures per disk | {steady} | "
                 f"{len(fl['steady_heights'])} of {len(order)} heights steady |")
     for name, thesis, text in (("V_fit", (0.58, 13.0), "V = (2K/m)^0.5 = 0.58 (H - 13) (eq. 3.3)"),
@@ -924,6 +927,26 @@ def _profile_fits(r: dict) -> dict:
     return out
 
 
+def _steady_from(r: dict) -> dict | None:
+    """When K per disk reached its steady level: the earliest window after which every window
+    mean stays within 3 standard deviations (of the second half's window means) of the second
+    half's mean, as a time and as ruptures per disk (t' of eq. 3.1, summed over the windows
+    before it); None where the last window is outside that band."""
+    t = np.asarray(r["time"], float)
+    k = np.asarray(r["kinetic_energy_per_disk"], float)
+    rate = np.asarray(r["rupture_rate"], float)
+    width = t[1] - t[0] if len(t) > 1 else 0.0
+    late = k[t > t[-1] / 2]
+    if len(late) < 3:
+        return None
+    inside = np.abs(k - late.mean()) <= 3 * late.std(ddof=1)
+    if not inside[-1]:
+        return None
+    outside = np.nonzero(~inside)[0]
+    i = int(outside[-1]) + 1 if outside.size else 0
+    return dict(time=float(t[i] - width), ruptures_per_disk=float(np.sum(rate[:i]) * width))
+
+
 def _flows_summary(fp: dict) -> dict:
     """V(H) (eq. 3.3) and P(H) (eq. 3.5) over the steady heights of part flows, and the
     height where the kinetic pressure overtakes the static one (Fig. 3.3), linearly
@@ -939,6 +962,7 @@ def _flows_summary(fp: dict) -> dict:
                    static_pressure=r["static_pressure"]["late"],
                    S_xx=r["pressure"]["xx"], S_yy=r["pressure"]["yy"],
                    ruptures_per_disk=r["ruptures_per_disk"], profiles=_profile_fits(r),
+                   steady_from=_steady_from(r),
                    kinetic_energy_slope=r["kinetic_energy_slope"],
                    kinetic_energy_slope_error=r["kinetic_energy_slope_error"],
                    wall_s=r["wall_s"]) for r in runs})
@@ -1040,6 +1064,12 @@ def summary(args) -> dict:
                                                                 fit["offset_H_error"]]
         c = fl["stress_crossover"]
         out["stress_crossover_H"] = None if c["H"] is None else [c["H"], c["error"]]
+        reached = [h["steady_from"]["ruptures_per_disk"] for h in fl["per_height"].values()
+                   if h["steady"] and h["steady_from"] is not None]
+        # the spread over heights as the error (one run per height)
+        out["ruptures_per_disk_to_steady"] = None if not reached else [
+            float(np.mean(reached)), float(np.std(reached, ddof=1) / np.sqrt(len(reached)))
+            if len(reached) > 1 else None]
         if args.readme:
             replace_readme_block("chapter3-flows", _flows_table(fl, parts["flows"]))
     mass = 0.8158455280957012  # the N = 200 seed-0 pile's mean mobile disk mass (part models)
