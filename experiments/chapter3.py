@@ -929,7 +929,7 @@ def _profile_fits(r: dict) -> dict:
 
 def _steady_from(r: dict) -> dict | None:
     """When K per disk reached its steady level: the earliest window after which every window
-    mean stays within 3 standard deviations (of the second half's window means) of the second
+    mean stays within 4 standard deviations (of the second half's window means) of the second
     half's mean, as a time and as ruptures per disk (t' of eq. 3.1, summed over the windows
     before it); None where the last window is outside that band."""
     t = np.asarray(r["time"], float)
@@ -939,7 +939,7 @@ def _steady_from(r: dict) -> dict | None:
     late = k[t > t[-1] / 2]
     if len(late) < 3:
         return None
-    inside = np.abs(k - late.mean()) <= 3 * late.std(ddof=1)
+    inside = np.abs(k - late.mean()) <= 4 * late.std(ddof=1)
     if not inside[-1]:
         return None
     outside = np.nonzero(~inside)[0]

@@ -1,0 +1,84 @@
+"""The analysis helpers of experiments/chapter3.py on synthetic data (no simulation): the
+weighted line of V(H) and P(H), the drift verdicts, when a height reached its steady level,
+the loops' summaries."""
+
+import importlib.util
+import math
+import os
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def c3():
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    spec = importlib.util.spec_from_file_location(
+        "chapter3_analysis", os.path.join(ROOT, "experiments", "chapter3.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_weighted_line_recovers_slope_offset_and_scales_errors(c3):
+    h = np.array([18.0, 24.0, 30.0, 36.0])
+    exact = c3._weighted_line(h, 0.58 * (h - 13.0), np.full(4, 0.1))
+    assert exact["slope"] == pytest.approx(0.58) and exact["offset_H"] == pytest.approx(13.0)
+    assert exact["chi2_per_dof"] == pytest.approx(0.0, abs=1e-20) and exact["points"] == 4
+    # residuals 10x the stated errors: the errors grow with sqrt(chi2)
+    noisy = 0.58 * (h - 13.0) + np.array([1.0, -1.0, -1.0, 1.0])
+    small = c3._weighted_line(h, noisy, np.full(4, 0.1))
+    assert small["chi2_per_dof"] > 100
+    # the scaled error is the residual scatter's: sqrt(chi2 at unit errors = 2) x the error
+    # propagated from unit errors (a tenth of that from errors of 10, which are not scaled)
+    big = c3._weighted_line(h, noisy, np.full(4, 10.0))
+    assert big["chi2_per_dof"] < 1
+    assert small["slope_error"] == pytest.approx(big["slope_error"] / 10 * math.sqrt(2),
+                                                 rel=1e-9)
+
+
+def _run(k, late_windows=16, rate=8.0):
+    t = 50.0 * (np.arange(len(k)) + 1)
+    return dict(time=t, kinetic_energy_per_disk=np.asarray(k, float), late_windows=late_windows,
+                rupture_rate=np.full(len(k), rate), outside=0,
+                disks_outside=np.zeros(len(k)), H=36.0,
+                late=dict(injected_minus_dissipated=0.0, injected_minus_dissipated_error=1.0,
+                          floor_share=1.0, V_from_K=13.0, T_G=60.0))
+
+
+def test_drift_verdicts_and_the_steady_level(c3):
+    rng = np.random.default_rng(1)
+    rise = np.minimum(np.arange(80) / 20.0, 1.0) * 100.0  # settles at window 20
+    flat = _run(rise + rng.normal(0, 1.0, 80))
+    v = c3._model_verdict(flat)
+    assert v["steady"] and v["second_half_steady"] and v["escaped"] == 0
+    reached = c3._steady_from(flat)
+    assert 900.0 <= reached["time"] <= 1100.0  # window 20 of 50 time units
+    assert reached["ruptures_per_disk"] == pytest.approx(8.0 * (reached["time"]))
+    heating = _run(np.arange(80) * 2.0 + rng.normal(0, 1.0, 80))
+    assert not c3._model_verdict(heating)["steady"]
+    # a disk outside for half a window or more is an escape; a brief dip an excursion
+    dip = dict(flat, disks_outside=np.r_[np.zeros(79), 0.3])
+    assert c3._model_verdict(dip)["escaped"] == 0 and c3._model_verdict(dip)["excursions"] == 0.3
+    gone = dict(flat, disks_outside=np.r_[np.zeros(79), 1.0])
+    assert c3._model_verdict(gone)["escaped"] == 1 and not c3._model_verdict(gone)["steady"]
+
+
+def test_loop_summary_fits_the_way_down(c3):
+    down = np.array([25.0, 20.0, 15.0, 10.0, 5.0])
+    v = 18.0 * (np.sin(np.radians(down)) + 0.0002)
+    lp = dict(down=dict(values=down, fluid=[True, True, True, True, False], V_x=v,
+                        V_x_error=np.full(5, 0.01)),
+              fluidize=[25.0, 30.0], solidify=[5.0, 10.0], dwell=500.0, setting="quick")
+    s = c3._loop_summary(lp, "tilt_deg")
+    assert s["fluidize"] == [27.5, 2.5] and s["solidify"] == [7.5, 2.5] and s["solidified"]
+    assert s["V_fit"]["slope"] == pytest.approx(18.0) and s["V_fit"]["points"] == 4
+    assert s["V_fit"]["offset_H"] == pytest.approx(-0.0002, abs=1e-9)
+    g = dict(lp, down=dict(lp["down"], values=np.array([0.08, 0.06, 0.04, 0.02, 0.0]),
+                           V_x=180.0 * np.array([0.08, 0.06, 0.04, 0.02, 0.0]) * 0.5),
+             tilt=math.radians(30.0))
+    assert c3._loop_summary(g, "gravity")["V_fit"]["slope"] == pytest.approx(180.0)
