@@ -928,10 +928,10 @@ def _profile_fits(r: dict) -> dict:
 
 
 def _steady_from(r: dict) -> dict | None:
-    """When K per disk reached its steady level: the earliest window after which every window
-    mean stays within 4 standard deviations (of the second half's window means) of the second
-    half's mean, as a time and as ruptures per disk (t' of eq. 3.1, summed over the windows
-    before it); None where the last window is outside that band."""
+    """When K per disk reached its steady level: the end of the first window whose mean
+    reaches the second half's mean (first passage from below: the flow starts at rest), as a
+    time and as ruptures per disk (t' of eq. 3.1, summed over the windows up to it); None
+    where it never does."""
     t = np.asarray(r["time"], float)
     k = np.asarray(r["kinetic_energy_per_disk"], float)
     rate = np.asarray(r["rupture_rate"], float)
@@ -939,12 +939,11 @@ def _steady_from(r: dict) -> dict | None:
     late = k[t > t[-1] / 2]
     if len(late) < 3:
         return None
-    inside = np.abs(k - late.mean()) <= 4 * late.std(ddof=1)
-    if not inside[-1]:
+    reached = np.nonzero(k >= late.mean())[0]
+    if not reached.size:
         return None
-    outside = np.nonzero(~inside)[0]
-    i = int(outside[-1]) + 1 if outside.size else 0
-    return dict(time=float(t[i] - width), ruptures_per_disk=float(np.sum(rate[:i]) * width))
+    i = int(reached[0])
+    return dict(time=float(t[i]), ruptures_per_disk=float(np.sum(rate[:i + 1]) * width))
 
 
 def _flows_summary(fp: dict) -> dict:

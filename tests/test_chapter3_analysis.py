@@ -58,7 +58,7 @@ def test_drift_verdicts_and_the_steady_level(c3):
     assert v["steady"] and v["second_half_steady"] and v["escaped"] == 0
     reached = c3._steady_from(flat)
     assert 900.0 <= reached["time"] <= 1100.0  # window 20 of 50 time units
-    assert reached["ruptures_per_disk"] == pytest.approx(8.0 * (reached["time"]))
+    assert reached["ruptures_per_disk"] == pytest.approx(8.0 * reached["time"])
     heating = _run(np.arange(80) * 2.0 + rng.normal(0, 1.0, 80))
     assert not c3._model_verdict(heating)["steady"]
     # a disk outside for half a window or more is an escape; a brief dip an excursion
