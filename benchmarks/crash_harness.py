@@ -32,7 +32,11 @@ VARIANTS = {
     "o0": "--xla_backend_optimization_level=0",
     # users' build (LLVM -O3)
     "default": "",
+    # the test build with a 64 MiB main-thread stack (a deep LLVM recursion at -O0 is one
+    # candidate trigger; the main thread's stack is sized from RLIMIT_STACK at exec)
+    "o0_bigstack": "--xla_backend_optimization_level=0",
 }
+BIG_STACK = {"o0_bigstack": 64 * 2**20}
 
 
 def _worker(rounds: int) -> int:
@@ -65,7 +69,8 @@ def _worker(rounds: int) -> int:
     return 0
 
 
-def _one_variant(flags: str, minutes: float, processes: int, rounds: int) -> dict:
+def _one_variant(flags: str, minutes: float, processes: int, rounds: int,
+                 stack: int | None = None) -> dict:
     """Keep ``processes`` workers busy for ``minutes``; count rounds and crashed workers."""
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + flags).strip()
@@ -75,10 +80,16 @@ def _one_variant(flags: str, minutes: float, processes: int, rounds: int) -> dic
     done, crashes, workers, errors = 0, [], 0, []
     running: list[subprocess.Popen] = []
 
+    def grow_stack():
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_STACK, (stack, stack))
+
     def start_one():
         return subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker",
                                  str(rounds)], env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True,
+                                preexec_fn=grow_stack if stack else None)
 
     while time.time() < deadline or running:
         while time.time() < deadline and len(running) < processes:
@@ -102,8 +113,8 @@ def _one_variant(flags: str, minutes: float, processes: int, rounds: int) -> dic
     rate = 1000.0 * len(crashes) / done if done else None
     # no crash seen: 3 / rounds is the Poisson 95 % upper bound of the rate
     upper = 1000.0 * 3.0 / done if done and not crashes else None
-    return dict(xla_flags=flags, rounds=done, workers=workers, crashes=len(crashes),
-                signals=crashes, crashes_per_1000_rounds=rate,
+    return dict(xla_flags=flags, stack_bytes=stack, rounds=done, workers=workers,
+                crashes=len(crashes), signals=crashes, crashes_per_1000_rounds=rate,
                 upper_95_per_1000_rounds=upper, wall_s=wall, failures=errors)
 
 
@@ -129,7 +140,8 @@ def main(argv=None) -> int:
 
     results = {}
     for name in args.variants.split(","):
-        results[name] = _one_variant(VARIANTS[name], args.minutes, args.processes, args.rounds)
+        results[name] = _one_variant(VARIANTS[name], args.minutes, args.processes, args.rounds,
+                                     BIG_STACK.get(name))
         print(name, {k: v for k, v in results[name].items() if k != "failures"}, flush=True)
     out = dict(command="python benchmarks/crash_harness.py " + " ".join(argv or sys.argv[1:]),
                date=time.strftime("%Y-%m-%d %H:%M"), machine=platform.node(),
