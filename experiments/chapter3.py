@@ -1121,7 +1121,8 @@ def summary(args) -> dict:
 
 def _main(argv=None) -> int:
     global FIGURES
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description="Chapter 3: wet disks down an inclined channel "
+                                 "(see the module docstring for the parts)")
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--tiny", action="store_true", help="a smoke test (40 disks, t = 4)")
     ap.add_argument("--out", default=FIGURES)
