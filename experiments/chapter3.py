@@ -740,8 +740,17 @@ def _flows_table(fl: dict, fp: dict) -> str:
                                ("P_fit", (1.36, 12.0), "P = 1.36 (H - 12) (eq. 3.5)")):
         fit = fl.get(name)
         if fit is None:
+            every = fl.get(f"{name}_all")
+            guide = "" if every is None else (
+                f"; over all {every['points']} heights, steady or not: {_fmt(every['slope'])} +- "
+                f"{_fmt(every['slope_error'])} (H - {_fmt(every['offset_H'])} +- "
+                f"{_fmt(every['offset_H_error'])}), chi2/dof {every['chi2_per_dof']:.2g}; per "
+                "height: " + ", ".join(
+                    f"H = {k[1:]}: " + (_fmt(h[k]["V_from_K"]) if name == "V_fit" else
+                                        f"{_fmt(h[k]['pressure']['mean'])} +- "
+                                        f"{_fmt(h[k]['pressure']['error'])}") for k in order))
             rows.append(f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | not fitted: "
-                        f"{fl.get('fit_reason', '')} | - |")
+                        f"{fl.get('fit_reason', '')}{guide} | - |")
             continue
         rows.append(
             f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | {_fmt(fit['slope'])} +- "
@@ -963,15 +972,19 @@ def _flows_summary(fp: dict) -> dict:
                    kinetic_energy_slope=r["kinetic_energy_slope"],
                    kinetic_energy_slope_error=r["kinetic_energy_slope_error"],
                    wall_s=r["wall_s"]) for r in runs})
+    def fits(chosen):
+        return (_line_fit(chosen),
+                _weighted_line([r["H"] for r in chosen],
+                               [r["pressure"]["late"]["mean"] for r in chosen],
+                               [r["pressure"]["late"]["error"] for r in chosen]))
+
     if len(steady) >= 2:
-        v = _line_fit(steady)
-        p = _weighted_line([r["H"] for r in steady],
-                           [r["pressure"]["late"]["mean"] for r in steady],
-                           [r["pressure"]["late"]["error"] for r in steady])
-        out.update(V_fit=v, P_fit=p)
+        out["V_fit"], out["P_fit"] = fits(steady)
     else:
         out.update(V_fit=None, P_fit=None,
                    fit_reason=f"{len(steady)} of {len(runs)} heights steady (two needed)")
+    # the same over every height, steady or not: a guide, not the claim's number
+    out["V_fit_all"], out["P_fit_all"] = fits(runs) if len(runs) >= 2 else (None, None)
     diff = [(r["H"], r["kinetic_pressure"]["late"]["mean"] - r["static_pressure"]["late"]["mean"],
              np.hypot(r["kinetic_pressure"]["late"]["error"],
                       r["static_pressure"]["late"]["error"])) for r in runs]
