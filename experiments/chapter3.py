@@ -570,9 +570,10 @@ def _loop_part(args, s, pile, part: str) -> None:
 
 
 # part bridges (Fig. 3.13): N_LB sampled every step of the chosen model's steady H = 36 flow
-BRIDGE_SETTINGS = {"quick": dict(settle=2000.0, measure=100.0, height=36.0),
-                   "full": dict(settle=5000.0, measure=1000.0, height=36.0),
-                   "tiny": dict(settle=1.0, measure=0.2, height=12.0, dt_factor=0.5)}
+BRIDGE_SETTINGS = {"quick": dict(settle=2000.0, measure=100.0, height=36.0, max_lag=400),
+                   "full": dict(settle=5000.0, measure=1000.0, height=36.0, max_lag=1000),
+                   "tiny": dict(settle=1.0, measure=0.2, height=12.0, dt_factor=0.5,
+                                max_lag=40)}
 
 
 def part_bridges(args, s, pile) -> None:
@@ -592,7 +593,7 @@ def part_bridges(args, s, pile) -> None:
     state = wj.initial_state(scene, particles, params)
     state = wj.run(scene, state, params, int(round(b["settle"] / dt))).state
     _log(f"bridges: settled to t = {float(state.time):g}")
-    st = ch.bridge_statistics(scene, state, params, b["measure"])
+    st = ch.bridge_statistics(scene, state, params, b["measure"], max_lag=b["max_lag"])
     out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=0.1, S_c=0.01,
                settle=b["settle"], measure=b["measure"],
                command="python experiments/chapter3.py --parts bridges"
@@ -804,6 +805,23 @@ def _loop_summary(lp: dict, field: str) -> dict:
                 setting=lp["setting"], x="sin(theta)" if field == "tilt_deg" else "g sin(theta)")
 
 
+def _acf_decay(acf) -> dict | None:
+    """The e-folding lag of an autocorrelation from an exponential fitted to lags 1.. where it
+    is positive: log(acf) = -lag / tau, least squares through the origin, with the standard
+    error of tau from the residuals; None with fewer than 3 usable lags."""
+    a = np.asarray(acf, float)
+    lags = np.arange(len(a))
+    use = (lags > 0) & (a > 0)
+    if use.sum() < 3:
+        return None
+    x, y = lags[use], np.log(a[use])
+    rate = -float(np.sum(x * y) / np.sum(x * x))
+    resid = y + rate * x
+    err = float(np.sqrt(np.sum(resid**2) / (len(x) - 1) / np.sum(x * x)))
+    return dict(steps=1 / rate, error=err / rate**2, lags=int(use.sum()),
+                extrapolated=bool(a[-1] > math.exp(-1)))
+
+
 def _loops_table(out: dict, parts: dict) -> str:
     """The README's rows of the tilt and gravity loops, from the summary."""
     rows = ["| claim | thesis | ours | deviation | command (setting, wall time) |",
@@ -860,11 +878,15 @@ def _loops_table(out: dict, parts: dict) -> str:
         rows.append(f"| N_LB Poisson distributed (Fig. 3.13) | Poisson | mean {bp['mean']:.4g}, "
                     f"variance / mean {bp['fano']:.3g} (Poisson: 1), total-variation distance "
                     f"to Poisson {bp['poisson_distance']:.3g} | - | {c} |")
-        steps = bp["correlation_steps"]
+        steps, decay = bp["correlation_steps"], _acf_decay(bp["autocorrelation"])
+        measured = (f"below 1/e after {steps} +- 1 steps of dt = {bp['dt']:g}" if steps is not None
+                    else "above 1/e over all measured lags")
+        if decay is not None:
+            measured += (f"; exponential fit over lags 1-{decay['lags']}: e-folding "
+                         f"{decay['steps']:.3g} +- {decay['error']:.2g} steps"
+                         + (" (extrapolated)" if decay["extrapolated"] else ""))
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
-                    "~4 steps | " + ("beyond the measured lags" if steps is None else
-                                     f"below 1/e after {steps} +- 1 steps of dt = {bp['dt']:g}")
-                    + f" | - | {c} |")
+                    f"~4 steps | {measured} | - | {c} |")
     return "\n".join(rows)
 
 
@@ -1093,8 +1115,11 @@ def summary(args) -> dict:
         out["gravity_loop"] = _loop_summary(parts["gravity_loop"], "gravity")
     if "bridges" in parts:
         bp = parts["bridges"]
+        bp["decay"] = _acf_decay(bp["autocorrelation"])
+        steps = bp["correlation_steps"]
         out["bridge_autocorrelation_steps"] = (
-            None if bp["correlation_steps"] is None else [bp["correlation_steps"], 1])
+            [steps, 1] if steps is not None else
+            None if bp["decay"] is None else [bp["decay"]["steps"], bp["decay"]["error"]])
         out["bridges"] = dict(mean=bp["mean"], fano=bp["fano"],
                               poisson_distance=bp["poisson_distance"], samples=bp["samples"],
                               setting=bp["setting"])

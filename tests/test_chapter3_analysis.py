@@ -82,3 +82,10 @@ def test_loop_summary_fits_the_way_down(c3):
                            V_x=180.0 * np.array([0.08, 0.06, 0.04, 0.02, 0.0]) * 0.5),
              tilt=math.radians(30.0))
     assert c3._loop_summary(g, "gravity")["V_fit"]["slope"] == pytest.approx(180.0)
+
+
+def test_acf_decay_recovers_an_exponential(c3):
+    lags = np.arange(41)
+    d = c3._acf_decay(np.exp(-lags / 160.0))
+    assert d["steps"] == pytest.approx(160.0) and d["lags"] == 40 and d["extrapolated"]
+    assert c3._acf_decay(np.array([1.0, -0.1, -0.2])) is None
