@@ -767,19 +767,32 @@ def _flows_table(fl: dict, fp: dict) -> str:
     iso = "; ".join(f"H = {k[1:]}: S_xx {_fmt(h[k]['S_xx']['mean'])} +- "
                     f"{_fmt(h[k]['S_xx']['error'])}, S_yy {_fmt(h[k]['S_yy']['mean'])} +- "
                     f"{_fmt(h[k]['S_yy']['error'])}" for k in order)
-    rows.append(f"| isotropic pressure (Figs. 3.9-3.10) | S_xx = S_yy | {iso} | - |")
+    gaps = [(h[k]["S_yy"]["mean"] - h[k]["S_xx"]["mean"])
+            / math.hypot(h[k]["S_xx"]["error"], h[k]["S_yy"]["error"]) for k in order]
+    ratio = max(abs(h[k]["S_yy"]["mean"] / h[k]["S_xx"]["mean"] - 1) for k in order)
+    rows.append(f"| isotropic pressure (Figs. 3.9-3.10) | S_xx = S_yy | {iso} | S_yy - S_xx: "
+                + ", ".join(f"{g:+.1f}" for g in gaps) + f" sigma; at most {ratio:.1%} |")
     prof = "; ".join(
         f"H = {k[1:]}: quadratic chi2/dof {h[k]['profiles']['quadratic']['chi2_per_dof']:.2g}, "
         f"Bagnold {h[k]['profiles']['bagnold']['chi2_per_dof']:.2g}, mean drift "
         f"{_fmt(h[k]['profiles']['mean_drift'])}" for k in order)
+    better = sum(h[k]["profiles"]["quadratic"]["chi2_per_dof"]
+                 < h[k]["profiles"]["bagnold"]["chi2_per_dof"] for k in order)
     rows.append("| drift profile quadratic, not Bagnold y^1.5 (Fig. 3.2) | 0.2 + 0.155 y - "
-                f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | - |")
+                f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | the quadratic fits better at "
+                f"{better} of {len(order)} heights; the mean drift is Fig. 3.2's (~1.9), not "
+                "Fig. 3.14's V_x = 9 at 30 deg |")
     bulk = "; ".join(f"H = {k[1:]}: {_fmt(h[k]['profiles']['bulk_area_fraction'])} (spread "
                      f"{h[k]['profiles']['bulk_area_fraction_spread']:.0%}), T_G "
                      f"{_fmt(h[k]['profiles']['bulk_T_G'])} (spread "
                      f"{h[k]['profiles']['bulk_T_G_spread']:.0%})" for k in order)
+    dev = "; ".join(f"H = {k[1:]}: area fraction "
+                    f"{h[k]['profiles']['bulk_area_fraction'] - ref:+.3f}"
+                    for k, ref in (("H18", 0.5), ("H36", 0.25)) if k in h)
+    if "H36" in h:
+        dev += f"; T_G at H = 36 x{h['H36']['profiles']['bulk_T_G'] / 60.0:.2g}"
     rows.append("| bulk area fraction ~0.5 (H = 18), ~0.25 (H = 36), flat; T_G flat, ~60 at "
-                f"H = 36 (Figs. 3.5-3.6) | 0.5, 0.25; T_G ~60 | {bulk} | - |")
+                f"H = 36 (Figs. 3.5-3.6) | 0.5, 0.25; T_G ~60 | {bulk} | {dev or '-'} |")
     return "\n".join(rows)
 
 
