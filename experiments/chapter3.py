@@ -776,12 +776,17 @@ def _flows_table(fl: dict, fp: dict) -> str:
         f"H = {k[1:]}: quadratic chi2/dof {h[k]['profiles']['quadratic']['chi2_per_dof']:.2g}, "
         f"Bagnold {h[k]['profiles']['bagnold']['chi2_per_dof']:.2g}, mean drift "
         f"{_fmt(h[k]['profiles']['mean_drift'])}" for k in order)
+    closer = ""
+    if "H36" in h:  # the thesis's two drifts at H = 36, 30 deg: Fig. 3.2's ~1.9, Fig. 3.14's 9
+        d = h["H36"]["profiles"]["mean_drift"]
+        closer = (f"; the mean drift at H = 36 ({d:.3g}) is "
+                  + ("Fig. 3.2's (~1.9), not Fig. 3.14's V_x = 9" if abs(d - 1.9) < abs(d - 9.0)
+                     else "Fig. 3.14's V_x = 9, not Fig. 3.2's ~1.9"))
     better = sum(h[k]["profiles"]["quadratic"]["chi2_per_dof"]
                  < h[k]["profiles"]["bagnold"]["chi2_per_dof"] for k in order)
     rows.append("| drift profile quadratic, not Bagnold y^1.5 (Fig. 3.2) | 0.2 + 0.155 y - "
                 f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | the quadratic fits better at "
-                f"{better} of {len(order)} heights; the mean drift is Fig. 3.2's (~1.9), not "
-                "Fig. 3.14's V_x = 9 at 30 deg |")
+                f"{better} of {len(order)} heights{closer} |")
     bulk = "; ".join(f"H = {k[1:]}: {_fmt(h[k]['profiles']['bulk_area_fraction'])} (spread "
                      f"{h[k]['profiles']['bulk_area_fraction_spread']:.0%}), T_G "
                      f"{_fmt(h[k]['profiles']['bulk_T_G'])} (spread "
