@@ -974,6 +974,35 @@ def _profile_fits(r: dict) -> dict:
     return out
 
 
+def _plot_profiles(fp: dict) -> None:
+    """figures/channel_flows_profiles.png (Figs. 3.2, 3.5, 3.6, 3.8, 3.9): the late profiles of
+    every height of part flows along y -- drift, area fraction, T_G, bridges, S_xx, S_yy, S_xy
+    -- a view redrawn from the JSON."""
+    panels = (("profile_velocity", lambda m: m[:, 0], "drift v_x [d / t0]"),
+              ("profile_area_fraction", lambda m: m[:, 0] if m.ndim > 1 else m, "area fraction"),
+              ("profile_temperature", lambda m: m, "T_G [f_LB d]"),
+              ("profile_bridges", lambda m: m, "bridges per disk"),
+              ("profile_stress", lambda m: m[:, 0, 0, 0] + m[:, 1, 0, 0], "S_xx [f_LB / d]"),
+              ("profile_stress", lambda m: m[:, 0, 1, 1] + m[:, 1, 1, 1], "S_yy [f_LB / d]"),
+              ("profile_stress", lambda m: m[:, 0, 0, 1] + m[:, 1, 0, 1], "S_xy [f_LB / d]"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 3.6), sharey=True)
+    for r in sorted(fp["runs"], key=lambda r: r["H"]):
+        for ax, (name, pick, label) in zip(axes, panels, strict=True):
+            m = np.asarray(r["late_profiles"][name]["mean"], float)
+            y = np.arange(m.shape[0]) + 0.5
+            ax.plot(pick(m), y, label=f"H = {r['H']:g}")
+            ax.set_xlabel(label, fontsize=8)
+    axes[0].set_ylabel("y [d]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"chapter 3 profiles, {fp['model']} at g = 0.1, last fifth of t = "
+                 f"{fp['duration']:g} ({fp['setting']})", fontsize=9)
+    fig.tight_layout()
+    path = os.path.join(FIGURES, "channel_flows_profiles.png")
+    RESULTS.regenerate(path)
+    RESULTS.save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
 def _steady_from(r: dict) -> dict | None:
     """When K per disk reached its steady level: the end of the first window whose mean
     reaches the second half's mean (first passage from below: the flow starts at rest), as a
@@ -1108,6 +1137,7 @@ def summary(args) -> dict:
         out["g1_heights_fit"] = {k: out.pop(k, None) for k in (
             "V_slope", "V_offset_H", "V_fit_points", "V_fit_reason")}
         fl = out["flows"] = _flows_summary(parts["flows"])
+        _plot_profiles(parts["flows"])
         for name, fit in (("V", fl["V_fit"]), ("P", fl["P_fit"])):
             out[f"{name}_slope"] = None if fit is None else [fit["slope"], fit["slope_error"]]
             out[f"{name}_offset_H"] = None if fit is None else [fit["offset_H"],
