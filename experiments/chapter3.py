@@ -389,7 +389,7 @@ def _model_verdict(r: dict) -> dict:
     balance = abs(late["injected_minus_dissipated"]) <= 2 * late[
         "injected_minus_dissipated_error"]
     floor = abs(late["floor_share"] - 1.0) <= 0.1
-    escaped = max(int(r["outside"]), int(np.round(max(r["disks_outside"]))))
+    escaped = max(int(r["outside"]), int(np.floor(max(r["disks_outside"]) + 0.5)))
     half, late_drift = _drift(r, "half"), _drift(r, "late")
     slow = half["steady"]
     return dict(kinetic_steady=late_drift["steady"], late_drift=late_drift, balance=bool(balance),
@@ -829,7 +829,10 @@ def _acf_decay(acf) -> dict | None:
     error of tau from the residuals; None with fewer than 3 usable lags."""
     a = np.asarray(acf, float)
     lags = np.arange(len(a))
-    use = (lags > 0) & (a > 0)
+    # only the lags before the first non-positive value (the noise after a zero crossing would
+    # pull tau down); the error treats neighbouring lags as independent, so it is a lower bound
+    stop = int(np.argmax(a <= 0)) if np.any(a <= 0) else len(a)
+    use = (lags > 0) & (lags < stop)
     if use.sum() < 3:
         return None
     x, y = lags[use], np.log(a[use])
@@ -1186,12 +1189,13 @@ def summary(args) -> dict:
                               "heights of part flows (or part flows not run)",
         "theta_F": "the tilt loop did not fluidize (or part tilt_loop not run)",
         "theta_S": "the tilt loop did not solidify on the way down (or part tilt_loop not run)",
-        "gamma_drag": "fewer than two fluid plateaus on the tilt loop's way down",
+        "gamma_drag": "fewer than two fluid plateaus on the tilt loop's way down (or part "
+                      "tilt_loop not run)",
         "bridge_autocorrelation_steps": "part bridges not run, or its autocorrelation stayed "
                                         "above 1/e over the measured lags",
         "delta_rho_slope": "not built: the longer-bridges part (Figs. 3.11-3.12) is open",
-        "ruptures_per_disk_to_steady": "not measured: needs the t' at which each height's "
-                                       "drift test first passes",
+        "ruptures_per_disk_to_steady": "no height of part flows steady (or part flows not "
+                                       "run)",
     }
     out.setdefault("delta_rho_slope", None)
     out.setdefault("bridge_autocorrelation_steps", None)

@@ -196,8 +196,8 @@ def _stop_on_ctrl_c():
         return
     try:
         yield lambda: bool(pressed)
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    finally:  # None: the previous handler was not installed from Python
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
 
 
 def _run_on_cluster(args, spec, out: str, t0: float) -> int:

@@ -567,7 +567,8 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
             except LostBridgeError as err:
                 failed(err, "a bridged pair left the neighbour list (a disk moved further than "
                             "the list's skin in one rebuild interval; try a smaller dt)")
-            if where.get("interrupted"):
+            finished = stage == len(stage_steps) - 1 and where["done"] >= stage_steps[stage]
+            if where.get("interrupted") and not finished:
                 raise KeyboardInterrupt  # after the checkpoint of the chunk that ended
             if max_chunks is not None and where["chunks"] >= max_chunks:
                 return JobResult(state, concat(records, batch > 1), out_dir, files)

@@ -281,7 +281,8 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
         if n < 1:
             raise InvalidInputError(f"the channel flowed at {top:g}: no plateau left above "
                                     f"down_to = {down_to:g}")
-        return top - step * np.arange(1, n + 1)
+        # rounding must not carry the last plateau below down_to (a gravity of -1e-16)
+        return np.maximum(top - step * np.arange(1, n + 1), down_to)
 
     res = ramps.loop(scene, state, params, field, np.asarray(up_values, float), down, dwell,
                      average, "channel", first_to_fluid=True, progress=progress,
