@@ -867,8 +867,9 @@ def _loops_table(out: dict, parts: dict) -> str:
                         f"{br(b, ' deg')} | {dev} | {cmd('tilt_loop')} |")
         fit = tl["V_fit"]
         text = ("fewer than two fluid plateaus on the way down" if fit is None else
-                f"V_x = {fit['slope']:.3g} +- {fit['slope_error']:.2g} (sin(theta) - "
-                f"{fit['offset_H']:.2g} +- {fit['offset_H_error']:.2g}), {fit['points']} "
+                f"V_x = {fit['slope']:.3g} +- {fit['slope_error']:.2g} (sin(theta) "
+                f"{'-' if fit['offset_H'] >= 0 else '+'} {abs(fit['offset_H']):.2g} +- "
+                f"{fit['offset_H_error']:.2g}), {fit['points']} "
                 f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
         dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 18.0)
         rows.append("| V_x against sin(theta) on the way down (Fig. 3.14) | 18 (sin(theta) + "
