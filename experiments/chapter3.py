@@ -1051,11 +1051,13 @@ def _flows_summary(fp: dict) -> dict:
                                [r["pressure"]["late"]["mean"] for r in chosen],
                                [r["pressure"]["late"]["error"] for r in chosen]))
 
-    if len(steady) >= 2:
+    # three points at least: a line through two has no residual to test it by
+    if len(steady) >= 3:
         out["V_fit"], out["P_fit"] = fits(steady)
     else:
         out.update(V_fit=None, P_fit=None,
-                   fit_reason=f"{len(steady)} of {len(runs)} heights steady (two needed)")
+                   fit_reason=f"{len(steady)} of {len(runs)} heights steady (three needed for "
+                              "a line with a residual test)")
     # the same over every height, steady or not: a guide, not the claim's number
     out["V_fit_all"], out["P_fit_all"] = fits(runs) if len(runs) >= 2 else (None, None)
     diff = [(r["H"], r["kinetic_pressure"]["late"]["mean"] - r["static_pressure"]["late"]["mean"],
@@ -1182,10 +1184,10 @@ def summary(args) -> dict:
         out.setdefault(key, None)
     # why a number of the chapter is missing (null), each in words
     reasons = {
-        "V_slope": "fewer than two heights of part flows steady (or part flows not run)",
-        "V_offset_H": "fewer than two heights of part flows steady (or part flows not run)",
-        "P_slope": "fewer than two heights of part flows steady (or part flows not run)",
-        "P_offset_H": "fewer than two heights of part flows steady (or part flows not run)",
+        "V_slope": "fewer than three heights of part flows steady (or part flows not run)",
+        "V_offset_H": "fewer than three heights of part flows steady (or part flows not run)",
+        "P_slope": "fewer than three heights of part flows steady (or part flows not run)",
+        "P_offset_H": "fewer than three heights of part flows steady (or part flows not run)",
         "stress_crossover_H": "kinetic minus static pressure does not change sign over the "
                               "heights of part flows (or part flows not run)",
         "theta_F": "the tilt loop did not fluidize (or part tilt_loop not run)",
