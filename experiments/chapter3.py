@@ -402,24 +402,32 @@ def _model_verdict(r: dict) -> dict:
                 T_G_thesis=60.0)
 
 
+def _stored_runs(path: str, **protocol) -> dict:
+    """The runs (by label) of a part's JSON at ``path`` written by the same protocol (its
+    top-level ``protocol`` keys equal, e.g. setting and model); {} for none or another one."""
+    import json
+
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        old = json.load(f)
+    if any(old.get(k) != v for k, v in protocol.items()):
+        return {}
+    return {r["label"]: r for r in old["runs"]}
+
+
 def part_models(args, s, pile) -> None:
     """Issue 40's candidate models at g = 0.1, H = 36, theta = 30 deg, one after another:
     the alpha = 0.5 spring at A = 1e3, 1e4, 1e5 (specular and soft top wall), Hertz and the
     hard-core Schulz law. Each finished candidate is stored at once; with ``--force`` stored
     candidates of the same protocol are kept and only the missing ones run, and
     ``--force --models LABELS`` reruns those labels (the others are kept)."""
-    import json
 
     t0 = time.time()
     particles, prepared = pile
     m = MODEL_SETTINGS[args.setting]
     path = _files("models")[0]
-    stored = {}
-    if os.path.exists(path):
-        with open(path) as f:
-            old = json.load(f)
-        if old.get("setting") == args.setting:
-            stored = {r["label"]: r for r in old["runs"]}
+    stored = _stored_runs(path, setting=args.setting)
     wanted = [c for c in MODELS if not args.models or c[0] in args.models.split(",")]
     runs = dict(stored)
     for label, law, stiffness, wall, dt in wanted:
@@ -436,12 +444,9 @@ def part_models(args, s, pile) -> None:
         runs[label] = r
         _log(f"models: {label}: {r['verdict']}")
         # read-merge-write: candidates another process stored meanwhile are kept
-        if os.path.exists(path):
-            with open(path) as f:
-                now = json.load(f)
-            if now.get("setting") == args.setting:
-                runs = {x["label"]: x for x in now["runs"]} | {
-                    k: v for k, v in runs.items() if k not in stored or k == label}
+        now = _stored_runs(path, setting=args.setting)
+        if now:
+            runs = now | {k: v for k, v in runs.items() if k not in stored or k == label}
         out = _header(args, "models", s, t0) | dict(
             duration=m["duration"], window=m["window"], g=m["gravity"], H=m["height"],
             runs=list(runs.values()))
@@ -462,7 +467,6 @@ def part_flows(args, s, pile) -> None:
     """The thesis's H-series at g = 0.1 in the model ``--model`` names (one of MODELS): per
     height the steady-state books, profiles (drift, area fraction, T_G, bridges, stress) and
     the channel's pressure; V(H) and P(H) are fitted over the steady heights in the summary."""
-    import json
 
     model = {m[0]: m for m in MODELS}.get(args.model or CHOSEN_MODEL)
     if model is None:
@@ -472,12 +476,7 @@ def part_flows(args, s, pile) -> None:
     particles, prepared = pile
     f = FLOWS_SETTINGS[args.setting]
     path = _files("flows")[0]
-    stored = {}
-    if os.path.exists(path):
-        with open(path) as fh:
-            old = json.load(fh)
-        if old.get("setting") == args.setting and old.get("model") == label:
-            stored = {r["label"]: r for r in old["runs"]}
+    stored = _stored_runs(path, setting=args.setting, model=label)
     runs = dict(stored)
     heights = ([float(h) for h in args.heights.split(",")] if args.heights else f["heights"])
     for height in heights:
@@ -492,11 +491,10 @@ def part_flows(args, s, pile) -> None:
         r["label"], r["verdict"] = key, _model_verdict(r)
         runs[key] = r
         _log(f"flows: {key}: {r['verdict']}")
-        if os.path.exists(path):  # read-merge-write: heights another process stored are kept
-            with open(path) as fh:
-                now = json.load(fh)
-            if now.get("setting") == args.setting and now.get("model") == label:
-                runs = {x["label"]: x for x in now["runs"]} | {key: r}
+        # read-merge-write: heights another process stored meanwhile are kept
+        now = _stored_runs(path, setting=args.setting, model=label)
+        if now:
+            runs = now | {key: r}
         ordered = sorted(runs.values(), key=lambda x: x["H"])
         out = dict(setting=args.setting, model=label, law=law, stiffness=stiffness, wall=wall,
                    dt=dt, g=0.1, theta_deg=30.0, S_c=0.01, duration=f["duration"],
