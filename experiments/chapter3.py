@@ -41,7 +41,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 wj.enable_float64()
 FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
 PARTS = ("walls", "heights", "damped", "tilt_ramp", "models", "books", "flows", "tilt_loop",
-         "gravity_loop", "bridges")
+         "gravity_loop", "bridges", "longer_bridges", "leidenfrost")
 SETTINGS = {
     "quick": dict(duration=300.0, heights_duration=1000.0, dt=2e-4, heights=(18.0, 36.0),
                   window=10.0),
@@ -85,12 +85,12 @@ def _pile(setting: str):
 
 def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
          duration=None, ramp_time=0.0, gravity=GRAVITY, repulsion="nonlinear_spring",
-         stiffness=1e3, extra=()) -> dict:
+         stiffness=1e3, extra=(), rupture_separation=0.01) -> dict:
     if floor_depth is not None:
         particles = ch.thicker_floor(particles, floor_depth)
     channel = wj.Channel(width, top_wall=height, bottom_wall=True, wall=wall)
-    params = wj.Params(dt=dt or s["dt"], gravity=gravity, tilt=TILT, rupture_separation=0.01,
-                       stiffness=stiffness)
+    params = wj.Params(dt=dt or s["dt"], gravity=gravity, tilt=TILT,
+                       rupture_separation=rupture_separation, stiffness=stiffness)
     f = ch.flow(ch.scene(channel, damping=damping, repulsion=repulsion), particles, params,
                 duration or s["duration"], window_time=s["window"], ramp_time=ramp_time,
                 extra=extra)
@@ -102,7 +102,8 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
     verdict = wj.steady_states.drift_test(f.time[-last:], ke[-last:],
                                           f.error["kinetic_energy"][-last:])
     late = slice(-last, None)
-    needed = ch.balance_needed(mass, gravity, TILT, float(np.mean(v[late])))
+    needed = ch.balance_needed(mass, gravity, TILT, float(np.mean(v[late])),
+                               rupture_separation=rupture_separation)
     injected, dissipated = f.mean["power_injected"], f.mean["power_dissipated"]
     balance_error = float(np.hypot(np.std(injected[late], ddof=1),
                                    np.std(dissipated[late], ddof=1)) / np.sqrt(last))
@@ -135,6 +136,9 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
         kinetic_energy_slope=float(verdict.slope), kinetic_energy_slope_error=float(
             verdict.slope_error), kinetic_energy_steady=bool(verdict.steady),
         ruptures_per_disk=f.ruptures_per_disk, outside=f.outside, wall_s=f.wall_s,
+        S_c=rupture_separation,
+        **(_heterogeneity(f.mean["profile_area_fraction"], height, last)
+           if "profile_area_fraction" in extra else {}),
         late_profiles={q: _late_mean(f.mean[q], last) for q in extra if q.startswith("profile")},
         **{name: _pressure(f.mean[q], last) for name, q in (
             ("pressure", "stress"), ("kinetic_pressure", "stress_kinetic"),
@@ -155,6 +159,22 @@ def _late_mean(windows, last: int) -> dict:
     scatter of the window means over sqrt(windows))."""
     w = np.asarray(windows, float)[-last:]
     return dict(mean=w.mean(0), error=w.std(0, ddof=1) / np.sqrt(len(w)))
+
+
+def _heterogeneity(profiles, height: float, last: int) -> dict:
+    """Eq. 3.6's Delta rho per window and of the late mean profile (the last ``last`` windows),
+    with a jackknife error over those windows (the max and min of a noisy profile are biased
+    up; the jackknife measures the scatter, the gas state's small value shows the bias)."""
+    phi = np.asarray(profiles, float)
+    phi = phi[..., 0] if phi.ndim == 3 else phi
+    late = phi[-last:]
+    whole = float(ch.heterogeneity(late.mean(0), height))
+    leave_one_out = np.array([ch.heterogeneity(np.delete(late, k, 0).mean(0), height)
+                              for k in range(len(late))])
+    n = len(late)
+    error = float(np.sqrt((n - 1) / n * np.sum((leave_one_out - leave_one_out.mean()) ** 2)))
+    return dict(delta_rho=ch.heterogeneity(phi, height),
+                late_delta_rho=dict(mean=whole, error=error, windows=n))
 
 
 def _label(r: dict) -> str:
@@ -616,6 +636,210 @@ def part_bridges(args, s, pile) -> None:
     _log("wrote", _files("bridges")[0])
 
 
+# part longer_bridges (Figs. 3.11-3.12): the chosen model's H = 36 flow at g = 0.1 for longer
+# rupture separations; each S_c stored as it finishes
+LONGER_SETTINGS = {"quick": dict(separations=(0.01, 0.05, 0.09, 0.12, 0.15), duration=2000.0,
+                                 window=50.0, height=36.0),
+                   "full": dict(separations=tuple(round(0.01 * k, 2) for k in range(1, 16)),
+                                duration=10000.0, window=50.0, height=36.0),
+                   "tiny": dict(separations=(0.01, 0.1), duration=2.0, window=0.5, height=12.0,
+                                dt_factor=0.5)}
+
+
+def part_longer_bridges(args, s, pile) -> None:
+    """Figs. 3.11-3.12: the H = 36 flow of the chosen model at g = 0.1, theta = 30 deg from rest
+    for each rupture separation S_c: the late area-fraction (and T_G, drift) profiles and eq.
+    3.6's Delta rho with its jackknife error; the summary fits Delta rho = a (S_c - S_0) over
+    the separations beyond the gas state."""
+    b = LONGER_SETTINGS[args.setting]
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= b.get("dt_factor", 1.0)
+    t0 = time.time()
+    particles, prepared = pile
+    path = _files("longer_bridges")[0]
+    protocol = dict(setting=args.setting, model=label)
+    runs = _stored_runs(path, **protocol)
+    for sc in b["separations"]:
+        key = f"S_c{sc:g}"
+        if key in runs:
+            _log(f"longer_bridges: {key} stored, kept")
+            continue
+        _log(f"longer_bridges: {label} {key} (t = {b['duration']:g}, dt = {dt:g})")
+        r = _run(particles, prepared.width, b["height"], wall, dict(s, window=b["window"]),
+                 dt=dt, duration=b["duration"], gravity=0.1, repulsion=law,
+                 stiffness=stiffness, extra=ch.PROFILES[:4], rupture_separation=sc)
+        r["label"], r["verdict"] = key, _model_verdict(r)
+        _log(f"longer_bridges: {key}: Delta rho {r['late_delta_rho']['mean']:.3g} +- "
+             f"{r['late_delta_rho']['error']:.2g}, {r['verdict']}")
+        runs = _stored_runs(path, **protocol) | {key: r}
+        ordered = sorted(runs.values(), key=lambda x: x["S_c"])
+        out = dict(protocol, law=law, stiffness=stiffness, wall=wall, dt=dt, g=0.1,
+                   theta_deg=30.0, H=b["height"], duration=b["duration"], window=b["window"],
+                   command="python experiments/chapter3.py --parts longer_bridges"
+                   + (" --full" if args.full else ""), wall_s=time.time() - t0, runs=ordered)
+        RESULTS.write_json(path, out, default=_jsonable)
+        _plot_longer_bridges(out)
+        _log("wrote", path)
+
+
+def _plot_longer_bridges(out: dict) -> None:
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    for r in out["runs"]:
+        phi = np.asarray(r["late_profiles"]["profile_area_fraction"]["mean"], float)
+        phi = phi[:, 0] if phi.ndim > 1 else phi
+        y = np.arange(len(phi)) + 0.5
+        axes[0].plot(phi, y, label=f"S_c = {r['S_c']:g}")
+        axes[1].plot(r["time"], r["delta_rho"], lw=0.8, label=f"S_c = {r['S_c']:g}")
+    sc = [r["S_c"] for r in out["runs"]]
+    axes[2].errorbar(sc, [r["late_delta_rho"]["mean"] for r in out["runs"]],
+                     [r["late_delta_rho"]["error"] for r in out["runs"]], marker="o", ls="")
+    x = np.linspace(0.085, max(sc + [0.15]), 20)
+    axes[2].plot(x, 0.87 * (x - 0.085), "k--", lw=0.8, label="thesis 0.87 (S_c - 0.085)")
+    axes[0].set(xlabel="area fraction (last fifth)", ylabel="y [d]")
+    axes[1].set(xlabel="t [t0]", ylabel="Delta rho per window")
+    axes[2].set(xlabel="rupture separation S_c [d]", ylabel="Delta rho (eq. 3.6)")
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+    fig.suptitle(f"Figs. 3.11-3.12: {out['model']}, H = {out['H']:g}, g = 0.1, t = "
+                 f"{out['duration']:g} ({out['setting']})", fontsize=9)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files("longer_bridges")[1], dpi=110)
+    plt.close(fig)
+
+
+# part leidenfrost (Figs. 3.18-3.20): the chosen model's H = 36 flow prepared at g = 0.1, then
+# run at g = 0.005; snapshots kept every snapshot_every for the plug's pictures
+LEIDENFROST_SETTINGS = {"quick": dict(prepare=1000.0, duration=3000.0, window=10.0,
+                                      gravity=0.005, snapshot_every=20.0, height=36.0),
+                        "full": dict(prepare=5000.0, duration=20000.0, window=10.0,
+                                     gravity=0.005, snapshot_every=50.0, height=36.0),
+                        "tiny": dict(prepare=1.0, duration=2.0, window=0.2, gravity=0.005,
+                                     snapshot_every=0.5, height=12.0, dt_factor=0.5)}
+
+
+def _stratification(profiles, height: float, margin: float = 2.0) -> np.ndarray:
+    """The plug's sign: the mean area fraction of the bulk's top third minus its bottom third
+    (positive: dense on top of dilute, the Leidenfrost ordering), per profile."""
+    phi = np.asarray(profiles, float)
+    phi = phi[..., 0] if phi.ndim == 3 else phi
+    y = np.arange(phi.shape[-1]) + 0.5
+    lo, hi = margin, height - margin
+    third = (hi - lo) / 3
+    top, bottom = (y > hi - third) & (y < hi), (y > lo) & (y < lo + third)
+    return np.nanmean(phi[..., top], -1) - np.nanmean(phi[..., bottom], -1)
+
+
+def part_leidenfrost(args, s, pile) -> None:
+    """Figs. 3.18-3.20: the H = 36 channel of the chosen model at theta = 30 deg flows from rest
+    at g = 0.1 for ``prepare`` (fluidized), then runs ``duration`` at g = 0.005 (a quench: the
+    thesis reached it at the end of its gravity loop). Per window: K, V_x, T_G, Delta rho and
+    the stratification (top third minus bottom third of the bulk area fraction); the plug's
+    switching between its quartiles (dwell times and their coefficient of variation: about 1
+    for random switching, near 0 for an oscillation); profiles with and without the plug;
+    snapshots (Fig. 3.19's colours: bridged, unbridged, immobile) at the most and least
+    stratified windows."""
+    from wetjax.io import render
+
+    b = LEIDENFROST_SETTINGS[args.setting]
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= b.get("dt_factor", 1.0)
+    t0 = time.time()
+    particles, prepared = pile
+    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
+    scene = ch.scene(channel, repulsion=law)
+    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
+                       stiffness=stiffness)
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
+    _log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")
+    kept, start = [], float(state.time)
+
+    def keep(st, _records):
+        if not kept or float(st.time) >= kept[-1][0] + b["snapshot_every"] - 1e-9:
+            kept.append((float(st.time), st))
+        return False
+
+    f = ch.flow(scene, particles, params.replace(gravity=b["gravity"]), b["duration"],
+                window_time=b["window"], extra=ch.PROFILES[:4], start=state, on_chunk=keep)
+    t = np.asarray(f.time)  # absolute: the run continues the prepared state's clock
+    phi = np.asarray(f.mean["profile_area_fraction"], float)
+    phi = phi[..., 0] if phi.ndim == 3 else phi
+    strat = _stratification(phi, b["height"])
+    drho = ch.heterogeneity(phi, b["height"])
+    settled = t >= start + 0.2 * b["duration"]  # the quench's first fifth is its transient
+    lo, hi = np.percentile(strat[settled], [25, 75])
+    # a series that never moves (a frozen channel) has no quartile band and no switching
+    sw = (ch.switching(t[settled], strat[settled], low=float(lo), high=float(hi))
+          if hi > lo else None)
+    k = f.mean["kinetic_energy"]
+    corr = float(np.corrcoef(strat[settled], k[settled])[0, 1])
+    high, low = settled & (strat > hi), settled & (strat < lo)
+    tg = np.asarray(f.mean["profile_temperature"], float)
+    prof = {name: dict(area_fraction=np.nanmean(phi[sel], 0).tolist(),
+                       T_G=np.nanmean(tg[sel], 0).tolist())
+            for name, sel in (("plug", high), ("no_plug", low), ("all", settled))}
+    out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=b["gravity"],
+               g_prepare=0.1, prepare=b["prepare"], theta_deg=30.0, S_c=0.01,
+               duration=b["duration"], window=b["window"],
+               command="python experiments/chapter3.py --parts leidenfrost"
+               + (" --full" if args.full else ""), wall_s=time.time() - t0,
+               time=t, kinetic_energy_per_disk=k, downhill_velocity=f.mean["downhill_velocity"],
+               granular_temperature=f.mean["granular_temperature"],
+               rupture_rate=f.mean["rupture_rate"], delta_rho=drho, stratification=strat,
+               switching=None if sw is None else sw._asdict(),
+               switches=0 if sw is None else len(sw.switches),
+               stratification_kinetic_energy_correlation=corr, profiles=prof,
+               late=dict(V_x=float(np.mean(f.mean["downhill_velocity"][settled])),
+                         kinetic_energy_per_disk=float(np.mean(k[settled])),
+                         delta_rho=float(np.mean(drho[settled])),
+                         delta_rho_spread=float(np.std(drho[settled], ddof=1)),
+                         stratification=float(np.mean(strat[settled])),
+                         plug_share=float(np.mean(strat[settled] > 0))),
+               outside=f.outside, disks_outside=f.mean["disks_outside"])
+    RESULTS.write_json(_files("leidenfrost")[0], out, default=_jsonable)
+    # Fig. 3.19: the most and least stratified windows' nearest kept states, and the K(t)
+    # of Fig. 3.20 with their times marked
+    times = np.array([x[0] for x in kept])
+    picks = [int(np.argmax(np.where(settled, strat, -np.inf))),
+             int(np.argmin(np.where(settled, strat, np.inf)))]
+    fig = plt.figure(figsize=(13, 7))
+    grid = fig.add_gridspec(2, 3, height_ratios=(1.4, 1))
+    marks = []
+    for col, w in enumerate(picks):
+        j = int(np.argmin(np.abs(times - t[w])))
+        marks.append(times[j])
+        ax = fig.add_subplot(grid[0, col])
+        render.draw(ax, scene, kept[j][1],
+                    title=f"t = {times[j]:.0f}, stratification {strat[w]:+.2f}")
+    ax = fig.add_subplot(grid[0, 2])
+    y = np.arange(phi.shape[1]) + 0.5
+    for name in ("plug", "no_plug"):
+        ax.plot(prof[name]["area_fraction"], y, label=f"area fraction, {name}")
+    ax.set(xlabel="area fraction", ylabel="y [d]")
+    ax.legend(fontsize=7)
+    ax = fig.add_subplot(grid[1, :2])
+    ax.plot(t, k, lw=0.8)
+    for m in marks:
+        ax.axvline(m, color="r", lw=0.8)
+    ax.set(xlabel="t [t0]", ylabel="K per disk [f_LB d]")
+    ax2 = ax.twinx()
+    ax2.plot(t, strat, color="0.5", lw=0.6)
+    ax2.set_ylabel("stratification (grey)")
+    ax = fig.add_subplot(grid[1, 2])
+    for name in ("plug", "no_plug"):
+        ax.plot(prof[name]["T_G"], y, label=f"T_G, {name}")
+    ax.set(xlabel="T_G [f_LB d]", ylabel="y [d]")
+    ax.legend(fontsize=7)
+    fig.suptitle(f"Figs. 3.18-3.20: {label}, H = {b['height']:g}, g = {b['gravity']:g} after "
+                 f"t = {b['prepare']:g} at g = 0.1 ({args.setting})", fontsize=9)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files("leidenfrost")[1], dpi=100)
+    plt.close(fig)
+    _log("wrote", _files("leidenfrost")[0])
+
+
 def part_tilt_loop(args, s, pile) -> None:
     _loop_part(args, s, pile, "tilt_loop")
 
@@ -907,7 +1131,72 @@ def _loops_table(out: dict, parts: dict) -> str:
                          + (" (extrapolated)" if decay["extrapolated"] else ""))
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
                     f"~4 steps | {measured} | - | {c} |")
-    return "\n".join(rows)
+    return "\n".join(rows + _bridges_rows(out, parts))
+
+
+def _longer_summary(lb: dict) -> dict:
+    """Figs. 3.11-3.12 from part longer_bridges: Delta rho per S_c; the gas level is the
+    smallest S_c's; the separations whose Delta rho exceeds it by three combined errors are
+    the heterogeneous (bistable) ones, and Delta rho = slope (S_c - S_0) is fitted over them
+    (weighted; at least two points)."""
+    runs = sorted(lb["runs"], key=lambda r: r["S_c"])
+    sc = np.array([r["S_c"] for r in runs])
+    d = np.array([r["late_delta_rho"]["mean"] for r in runs])
+    e = np.array([max(r["late_delta_rho"]["error"], 1e-6) for r in runs])
+    above = (d - d[0]) > 3 * np.hypot(e, e[0])
+    above[0] = False
+    fit = _weighted_line(sc[above], d[above], e[above]) if above.sum() >= 2 else None
+    return dict(S_c=sc.tolist(), delta_rho=d.tolist(), delta_rho_error=e.tolist(),
+                gas_level=[float(d[0]), float(e[0])], heterogeneous=above.tolist(),
+                steady=[bool(r["verdict"]["steady"]) for r in runs],
+                outside=[int(r["outside"]) for r in runs], fit=fit)
+
+
+def _leidenfrost_summary(lf: dict) -> dict:
+    """Figs. 3.18-3.20 from part leidenfrost: the late state's numbers and its switching."""
+    sw = lf["switching"]
+    return dict(lf["late"], switches=lf["switches"],
+                dwell_cv=None if sw is None else sw["dwell_cv"],
+                high_fraction=None if sw is None else sw["high_fraction"],
+                stratification_kinetic_energy_correlation=lf[
+                    "stratification_kinetic_energy_correlation"], outside=lf["outside"],
+                g=lf["g"], duration=lf["duration"], setting=lf["setting"])
+
+
+def _bridges_rows(out: dict, parts: dict) -> list[str]:
+    """README rows of the longer bridges (Figs. 3.11-3.12) and the Leidenfrost state."""
+    rows = []
+    if "longer_bridges" in out:
+        lb, p = out["longer_bridges"], parts["longer_bridges"]
+        c = (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} per S_c, "
+             f"{p['wall_s'] / 60:.0f} min)")
+        pts = ", ".join(f"{x:g}: {v:.3f} +- {err:.3f}" for x, v, err in
+                        zip(lb["S_c"], lb["delta_rho"], lb["delta_rho_error"], strict=True))
+        fit = lb["fit"]
+        text = ("fewer than two separations beyond the gas level" if fit is None else
+                f"{fit['slope']:.3g} +- {fit['slope_error']:.2g} (S_c - {fit['offset_H']:.3g} "
+                f"+- {fit['offset_H_error']:.2g}), {fit['points']} points")
+        dev = ("-" if fit is None else
+               f"slope {_sigmas(fit['slope'], fit['slope_error'], 0.87)}, onset "
+               f"{_sigmas(fit['offset_H'], fit['offset_H_error'], 0.085)}")
+        rows.append(f"| Delta rho (eq. 3.6) against S_c at H = 36, g = 0.1 (Figs. 3.11-3.12) | "
+                    f"gas below ~0.085, then 0.87 (S_c - 0.085) | per S_c: {pts}; fit {text} | "
+                    f"{dev} | {c} |")
+    if "leidenfrost" in out:
+        lf, p = out["leidenfrost"], parts["leidenfrost"]
+        c = (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} at g = {p['g']:g} after "
+             f"{p['prepare']:g} at g = 0.1, {p['wall_s'] / 60:.0f} min)")
+        cv = "-" if lf["dwell_cv"] is None else f"{lf['dwell_cv']:.2g}"
+        rows.append(f"| Leidenfrost state at g = {lf['g']:g} (Figs. 3.18-3.20): a dense plug over "
+                    "a hot gas, coming and going irregularly | plug on top, switching not "
+                    f"periodic | V_x {lf['V_x']:.3g}, K {lf['kinetic_energy_per_disk']:.3g} per "
+                    f"disk, Delta rho {lf['delta_rho']:.3g} (spread {lf['delta_rho_spread']:.2g}"
+                    f"), dense on top in {lf['plug_share']:.0%} of windows, {lf['switches']} "
+                    f"switches between the stratification's quartiles, dwell-time CV {cv} "
+                    "(random: ~1, periodic: ~0), correlation of stratification with K "
+                    f"{lf['stratification_kinetic_energy_correlation']:+.2f}; "
+                    f"{lf['outside']} disks outside | - | {c} |")
+    return rows
 
 
 def _weighted_line(x, y, err) -> dict:
@@ -1175,7 +1464,16 @@ def summary(args) -> dict:
         out["bridges"] = dict(mean=bp["mean"], fano=bp["fano"],
                               poisson_distance=bp["poisson_distance"], samples=bp["samples"],
                               setting=bp["setting"])
-    if args.readme and ({"tilt_loop", "gravity_loop", "bridges"} & set(parts)):
+    if "longer_bridges" in parts:
+        lb = out["longer_bridges"] = _longer_summary(parts["longer_bridges"])
+        out["delta_rho_slope"] = (None if lb["fit"] is None
+                                  else [lb["fit"]["slope"], lb["fit"]["slope_error"]])
+        out["delta_rho_onset"] = (None if lb["fit"] is None
+                                  else [lb["fit"]["offset_H"], lb["fit"]["offset_H_error"]])
+    if "leidenfrost" in parts:
+        out["leidenfrost"] = _leidenfrost_summary(parts["leidenfrost"])
+    if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
+                         "leidenfrost"} & set(parts)):
         replace_readme_block("chapter3-loops", _loops_table(out, parts))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
@@ -1194,7 +1492,8 @@ def summary(args) -> dict:
                       "tilt_loop not run)",
         "bridge_autocorrelation_steps": "part bridges not run, or its autocorrelation stayed "
                                         "above 1/e over the measured lags",
-        "delta_rho_slope": "not built: the longer-bridges part (Figs. 3.11-3.12) is open",
+        "delta_rho_slope": "fewer than two rupture separations of part longer_bridges beyond "
+                           "the gas level (or part longer_bridges not run)",
         "ruptures_per_disk_to_steady": "no height of part flows steady (or part flows not "
                                        "run)",
     }

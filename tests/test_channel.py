@@ -319,3 +319,53 @@ def test_bridge_statistics_of_a_hot_channel(walled_pile):
     assert 0.0 <= b.poisson_distance <= 1.0
     with pytest.raises(InvalidInputError, match="max_count"):
         ch.bridge_statistics(scene, state, params, 0.05, max_count=2)
+
+
+def test_heterogeneity_and_switching_on_synthetic_series():
+    """Eq. 3.6's Delta rho counts only the bulk (not the layering at a wall); the plug's
+    switching: a square wave switches at its edges with equal stays (coefficient of variation
+    0), a telegraph signal with random stays has a coefficient of variation near 1."""
+    from wetjax.studies import channel as ch
+
+    phi = np.full(12, 0.3)
+    phi[0], phi[-1] = 0.9, 0.0  # wall layers, ignored with the default margin of 2
+    phi[5] = 0.5
+    assert ch.heterogeneity(phi, 12.0) == pytest.approx(0.2)
+    assert ch.heterogeneity(phi, 12.0, margin=0.0) == pytest.approx(0.9)
+    assert ch.heterogeneity(np.stack([phi, phi]), 12.0).shape == (2,)
+    with pytest.raises(InvalidInputError, match="bulk bins"):
+        ch.heterogeneity(phi, 4.0)
+    t = np.arange(400.0)
+    square = np.where((t // 50) % 2 == 0, 1.0, -1.0)
+    sw = ch.switching(t, square, low=-0.5, high=0.5)
+    assert sw.switches.tolist() == [50.0 * k for k in range(1, 8)]
+    assert sw.dwell_cv == pytest.approx(0.0) and sw.high_fraction == pytest.approx(0.5, abs=0.01)
+    rng = np.random.default_rng(0)
+    stays = rng.exponential(20.0, 400).round() + 1
+    telegraph = np.repeat(np.where(np.arange(400) % 2 == 0, 1.0, -1.0), stays.astype(int))
+    tel = ch.switching(np.arange(len(telegraph), dtype=float), telegraph, low=-0.5, high=0.5)
+    assert len(tel.switches) == 399 and tel.dwell_cv == pytest.approx(1.0, abs=0.15)
+    with pytest.raises(InvalidInputError, match="low < high"):
+        ch.switching(t, square, low=1.0, high=1.0)
+
+
+def test_flow_continues_from_a_given_state(walled_pile):
+    """studies.channel.flow(start=...) runs from the state it is given: from the resting
+    pile's own initial state it is the default run bit for bit; on_chunk sees every chunk;
+    a continued flow has no tilt ramp."""
+    from wetjax.studies import channel as ch
+
+    particles, channel = walled_pile
+    scene = ch.scene(channel)
+    params = wj.Params(dt=5e-4, gravity=0.3, tilt=math.radians(20.0))
+    seen = []
+    a = ch.flow(scene, particles, params, 2.0, window_time=1.0)
+    b = ch.flow(scene, particles, params, 2.0, window_time=1.0,
+                start=wj.initial_state(scene, particles, params),
+                on_chunk=lambda state, records: seen.append(float(state.time)))
+    for q in a.mean:
+        np.testing.assert_array_equal(a.mean[q], b.mean[q])
+    assert seen and seen[-1] == pytest.approx(2.0)
+    with pytest.raises(InvalidInputError, match="no tilt ramp"):
+        ch.flow(scene, particles, params, 2.0, start=wj.initial_state(scene, particles, params),
+                ramp_time=1.0)

@@ -89,3 +89,21 @@ def test_acf_decay_recovers_an_exponential(c3):
     d = c3._acf_decay(np.exp(-lags / 160.0))
     assert d["steps"] == pytest.approx(160.0) and d["lags"] == 40 and d["extrapolated"]
     assert c3._acf_decay(np.array([1.0, -0.1, -0.2])) is None
+
+
+def test_heterogeneity_series_and_stratification(c3):
+    """Delta rho of the late mean profile with its jackknife error (zero for identical
+    windows, growing with their scatter); the stratification's sign: dense on top is
+    positive (the Leidenfrost ordering)."""
+    y = np.arange(36) + 0.5
+    dense_top = 0.2 + 0.4 * (y > 20)
+    windows = np.tile(dense_top, (10, 1))
+    out = c3._heterogeneity(windows, 36.0, 5)
+    assert out["late_delta_rho"]["mean"] == pytest.approx(0.4)
+    assert out["late_delta_rho"]["error"] == pytest.approx(0.0, abs=1e-12)
+    assert out["delta_rho"].shape == (10,) and out["late_delta_rho"]["windows"] == 5
+    rng = np.random.default_rng(1)
+    noisy = windows + rng.normal(0, 0.05, windows.shape)
+    assert c3._heterogeneity(noisy, 36.0, 5)["late_delta_rho"]["error"] > 0.005
+    assert c3._stratification(dense_top, 36.0) == pytest.approx(0.4)
+    assert c3._stratification(dense_top[::-1], 36.0) == pytest.approx(-0.4)

@@ -75,19 +75,25 @@ class Flow(NamedTuple):
 def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
          window_time: float = 10.0, sample_time: float = 5e-3, blocks: int = 5,
          ramp_time: float = 0.0, ramp_plateaus: int = 10, progress: bool = False,
-         extra: tuple[str, ...] = ()) -> Flow:
+         extra: tuple[str, ...] = (), start=None, on_chunk=None) -> Flow:
     """Tilt the resting pile at t = 0 (``params``: gravity, tilt, dt) and run ``duration``,
     averaging :data:`QUANTITIES` and the ``extra`` averaging quantities (profiles along y in
     bins of one mean diameter, the stress of eq. 1.2 over the channel: :data:`PROFILES`)
     over windows of ``window_time``. With ``ramp_time`` > 0 the
     tilt is first stepped up in ``ramp_plateaus`` equal steps over ``ramp_time`` (Table 2.1's
-    "inclination" done gradually), and the averaged run starts at the full tilt."""
+    "inclination" done gradually), and the averaged run starts at the full tilt.
+
+    ``start``: a state of the same scene to continue from instead of the resting pile (a flow
+    prepared under other parameters, e.g. the Leidenfrost state's quench in g); no ramp then.
+    ``on_chunk(state, records)`` is passed to :func:`wetjax.run` (snapshots hook in here)."""
     import time as _time
 
     if params.tilt <= 0 or params.gravity <= 0:
         raise InvalidInputError("a channel flow needs gravity > 0 and tilt > 0")
     if ramp_time < 0 or ramp_plateaus < 1:
         raise InvalidInputError("ramp_time must be >= 0 and ramp_plateaus >= 1")
+    if start is not None and ramp_time > 0:
+        raise InvalidInputError("a flow continued from a state has no tilt ramp")
     run = _runner()
     window = steps_for(window_time, params.dt)
     sample = max(1, int(round(sample_time / params.dt)))
@@ -95,14 +101,15 @@ def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
     average = Average(QUANTITIES + tuple(q for q in extra if q not in QUANTITIES),
                       sample_every=sample, window=window, blocks=blocks)
     steps = steps_for(duration, params.dt, window)
-    state = run.initial_state(scene, particles, params)
+    state = run.initial_state(scene, particles, params) if start is None else start
     t0 = _time.perf_counter()
     if ramp_time > 0:
         plateau = steps_for(ramp_time / ramp_plateaus, params.dt)
         for k in range(1, ramp_plateaus + 1):
             state = run.run(scene, state, params.replace(tilt=params.tilt * k / ramp_plateaus),
                             plateau).state
-    res = run.run(scene, state, params, steps, average=average, progress=progress)
+    res = run.run(scene, state, params, steps, average=average, progress=progress,
+                  on_chunk=on_chunk)
     wall_s = _time.perf_counter() - t0
     a = res.averages
     mobile = np.asarray(particles.mobile)
@@ -131,6 +138,58 @@ def balance_needed(mass: float, gravity: float, tilt: float, downhill_velocity,
     eq. 3.1's rupture frequency). ``mass``: the mean disk mass."""
     return (mass * gravity * math.sin(tilt) * np.asarray(downhill_velocity)
             / (capillary_force * rupture_separation))
+
+
+def heterogeneity(area_fraction, height: float, *, bin_size: float = 1.0,
+                  margin: float = 2.0) -> np.ndarray:
+    """Eq. 3.6's order parameter Delta rho = rho_> - rho_<: the densest minus the most dilute
+    layer of an area-fraction profile along y (bins of ``bin_size`` from y = 0, the last axis
+    of ``area_fraction``; one profile or one per window). Only the bulk counts, bins whose
+    centres lie more than ``margin`` diameters from the floor (y = 0) and the top wall
+    (``height``): the layering at a wall is not the flow's heterogeneity."""
+    phi = np.asarray(area_fraction, float)
+    y = (np.arange(phi.shape[-1]) + 0.5) * bin_size
+    bulk = (y > margin) & (y < height - margin)
+    if bulk.sum() < 2:
+        raise InvalidInputError(f"a channel of height {height:g} has fewer than two bulk bins")
+    return np.nanmax(phi[..., bulk], -1) - np.nanmin(phi[..., bulk], -1)
+
+
+class Switching(NamedTuple):
+    """Two-state switching of a series (the Leidenfrost plug, Figs. 3.19-3.20) with hysteresis:
+    the series is "high" after it rises above ``high`` and "low" after it falls below ``low``.
+    ``switches``: the times it changed state; ``dwell_times``: the whole stays between them;
+    ``dwell_cv``: their coefficient of variation (about 1 for random, memoryless switching,
+    near 0 for an oscillation with a period); ``high_fraction``: the share of the time high."""
+
+    low: float
+    high: float
+    switches: np.ndarray
+    dwell_times: np.ndarray
+    dwell_cv: float
+    high_fraction: float
+
+
+def switching(time, series, *, low: float, high: float) -> Switching:
+    """The :class:`Switching` of ``series`` sampled at ``time`` between thresholds
+    ``low < high``; samples before the series first leaves the band are not assigned."""
+    t, x = np.asarray(time, float), np.asarray(series, float)
+    if not low < high:
+        raise InvalidInputError("switching needs low < high")
+    state, switches, high_time, assigned = None, [], 0.0, 0.0
+    for k in range(len(x)):
+        new = True if x[k] > high else False if x[k] < low else state
+        if state is not None and new != state:
+            switches.append(t[k])
+        state = new
+        if state is not None and k > 0:
+            assigned += t[k] - t[k - 1]
+            high_time += (t[k] - t[k - 1]) if state else 0.0
+    switches = np.asarray(switches)
+    dwell = np.diff(switches)
+    cv = float(np.std(dwell, ddof=1) / np.mean(dwell)) if len(dwell) > 1 else float("nan")
+    return Switching(low, high, switches, dwell, cv,
+                     high_time / assigned if assigned else float("nan"))
 
 
 class Floor(NamedTuple):
