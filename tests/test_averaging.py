@@ -27,6 +27,13 @@ def driven_box(n=40, phi=0.4, seed=1, F0=0.05):
     return scene, particles, params
 
 
+def highest_disk(scene, state, params):
+    """A quantity the package does not define: the highest disk's x and y (a user's own)."""
+    import jax.numpy as jnp
+
+    return jnp.max(state.position, axis=0)
+
+
 @pytest.fixture(scope="module")
 def wet_run():
     scene, particles, params = driven_box()
@@ -40,9 +47,10 @@ def wet_run():
                                  wj.Histogram("repulsive_force", 10, (0.0, 0.02)),
                                  wj.Histogram("bridge_separation", 5, (-0.01, 0.01)),
                                  wj.Histogram("bridges_vs_area_fraction", 5, (0.0, 1.0)),
-                                 wj.Histogram("strongest_force_position")))
+                                 wj.Histogram("strongest_force_position")),
+                     functions=(wj.Observable("highest", highest_disk),))
     record = wj.Record(("kinetic_energy", "bridges", "position", "velocity", "stress_static"),
-                       every=SE)
+                       every=SE, functions={"highest": highest_disk})
     # chunks of 150 steps: windows of 200 straddle chunk ends, so host block merging is tested
     res = wj.run(scene, state, params, STEPS, record, chunk_steps=150, average=avg)
     return scene, res
@@ -63,7 +71,10 @@ def test_window_averages_equal_host_averages_of_records(wet_run):
     scene, res = wet_run
     a = res.averages
     assert a.windows == 3
-    for name in ("kinetic_energy", "bridges", "stress_static"):
+    # a user's function: recorded per sample, averaged with error and std like a built-in
+    np.testing.assert_array_equal(res.records["highest"],
+                                  np.max(res.records["position"], axis=1))
+    for name in ("kinetic_energy", "bridges", "stress_static", "highest"):
         for w, (mean, err, std) in enumerate(_windows(res.records[name])):
             np.testing.assert_allclose(a.mean[name][w], mean, rtol=1e-11, atol=1e-14)
             np.testing.assert_allclose(a.error[name][w], err, rtol=1e-8, atol=1e-14)
@@ -325,6 +336,28 @@ def test_ramp_stage_in_a_scene_file_resumes_bit_identically(tmp_path):
     from wetjax import cli
     assert cli.main(["render", str(tmp_path / "whole"), "--profiles"]) == 0
     assert (tmp_path / "whole" / "averaged_profiles.png").stat().st_size > 10_000
+
+
+def test_user_functions_are_checked_like_built_in_quantities():
+    """Observable names: identifiers, not a built-in name, not twice; callables only; a
+    function that reads bridges (wet_only) is refused in a dry scene."""
+    with pytest.raises(InvalidInputError, match="built-in"):
+        wj.Average(functions={"kinetic_energy": highest_disk})
+    with pytest.raises(InvalidInputError, match="built-in"):
+        wj.Record(functions={"time": highest_disk})
+    with pytest.raises(InvalidInputError, match="twice"):
+        wj.Average(functions=(highest_disk, wj.Observable("highest_disk", highest_disk)))
+    with pytest.raises(InvalidInputError, match="identifier"):
+        wj.Observable("a b", highest_disk)
+    with pytest.raises(InvalidInputError, match="callable"):
+        wj.Observable("x", 3.0)
+    assert wj.Record(functions=highest_disk).functions[0].name == "highest_disk"
+    dry = wj.Scene(wj.PeriodicBox(5.0, 5.0))
+    wet_only = wj.Observable("bridged", lambda sc, st, p: 0.0, wet_only=True)
+    with pytest.raises(InvalidInputError, match="bridged"):
+        wj.Record(functions=(wet_only,)).check(dry)
+    with pytest.raises(InvalidInputError, match="bridged"):
+        wj.Average(functions=(wet_only,), window=20, blocks=2).check(dry)
 
 
 def test_bad_input_is_refused_before_compiling():

@@ -62,6 +62,7 @@ _PUBLIC = {
     "run_replicas": ("parallel.replicas", "run_replicas"),
     "observables": ("sim.observables", None),
     "sharding": ("sim.sharding", None),
+    "Observable": ("sim.observables", "Observable"),
     "Record": ("sim.recording", "Record"),
     "Average": ("sim.averaging", "Average"),
     "Averages": ("sim.averaging", "Averages"),

@@ -717,6 +717,7 @@ class Average:
     bins: Bins = Bins()
     histograms: tuple[Histogram, ...] = ()
     autocorrelation: Autocorrelation | None = None
+    functions: tuple = ()
 
     def __post_init__(self):
         names = (self.quantities,) if isinstance(self.quantities, str) else tuple(self.quantities)
@@ -727,6 +728,8 @@ class Average:
         if len(set(names)) != len(names):
             raise InvalidInputError(f"Average: a quantity is named twice in {names}")
         object.__setattr__(self, "quantities", names)
+        object.__setattr__(self, "functions", observables.user_observables(
+            self.functions, set(QUANTITIES) | set(names), "Average"))
         se = _positive_int(self.sample_every, "Average.sample_every")
         window = _positive_int(self.window, "Average.window")
         if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or self.blocks < 2:
@@ -748,9 +751,15 @@ class Average:
         if self.autocorrelation is not None and not isinstance(self.autocorrelation,
                                                                Autocorrelation):
             raise InvalidInputError("Average.autocorrelation must be a wetjax.Autocorrelation")
-        if not (names or hist or self.autocorrelation):
-            raise InvalidInputError("Average: name at least one quantity, histogram or "
-                                    "autocorrelation")
+        if not (names or hist or self.autocorrelation or self.functions):
+            raise InvalidInputError("Average: name at least one quantity, function, histogram "
+                                    "or autocorrelation")
+
+    @property
+    def direct(self) -> list[str]:
+        """The names averaged directly (mean, error and sample standard deviation)."""
+        return ([n for n in self.quantities if QUANTITIES[n].direct]
+                + [f.name for f in self.functions])
 
     @property
     def samples_per_block(self) -> int:
@@ -758,7 +767,8 @@ class Average:
 
     @property
     def names(self) -> list[str]:
-        out = list(self.quantities) + [h.name for h in self.histograms]
+        out = (list(self.quantities) + [f.name for f in self.functions]
+               + [h.name for h in self.histograms])
         if self.autocorrelation is not None:
             out.append(self.autocorrelation.name)
         return out
@@ -767,6 +777,7 @@ class Average:
         """Raise where the average does not fit the scene (or a run of ``steps`` steps)."""
         wet = scene.bridges is not None
         need_wet = [n for n in self.quantities if QUANTITIES[n].wet_only]
+        need_wet += [f.name for f in self.functions if f.wet_only]
         need_wet += [h.name for h in self.histograms if HISTOGRAM_QUANTITIES[h.quantity][1]]
         if self.autocorrelation is not None and self.autocorrelation.quantity == "bridges":
             need_wet.append(self.autocorrelation.name)
@@ -809,6 +820,8 @@ def sample_raw(scene: Scene, average: Average, state, params, previous: Clock) -
     s = Sample(scene, state, params, average.bins, previous,
                binned_stress="profile_stress" in average.quantities)
     out = {name: QUANTITIES[name].raw(s) for name in average.quantities}
+    for user in average.functions:
+        out[user.name] = {"value": jnp.asarray(user.fn(scene, state, params), s.dtype)}
     for h in average.histograms:
         out[h.name] = _histogram_raw(h, s)
     return out
@@ -857,13 +870,11 @@ def finish(average: Average, name: str, means: dict, context: dict):
     """The reported value of ``name`` from the mean raw arrays of a window or block."""
     if name in QUANTITIES:
         return QUANTITIES[name].finish(means, context)
+    if any(f.name == name for f in average.functions):
+        return means["value"]
     if average.autocorrelation is not None and name == average.autocorrelation.name:
         return _autocorrelation_finish(means, context)
     return means["counts"]  # a histogram: mean counts per sample
-
-
-def is_direct(name: str) -> bool:
-    return name in QUANTITIES and QUANTITIES[name].direct
 
 
 # --------------------------------------------------------------------------- in the loop
@@ -871,8 +882,7 @@ def is_direct(name: str) -> bool:
 
 def _with_squares(average: Average, raw: dict) -> dict:
     """What a sample adds: the raw arrays and the squares of the directly averaged values."""
-    return {"sums": raw, "squares": {n: raw[n]["value"] ** 2 for n in average.quantities
-                                     if is_direct(n)}}
+    return {"sums": raw, "squares": {n: raw[n]["value"] ** 2 for n in average.direct}}
 
 
 class FlatLayout(NamedTuple):
@@ -1128,7 +1138,7 @@ class Averager:
             res["error"][name] = np.std(values, axis=0, ddof=1) / np.sqrt(nb)
             res["block_values"][name] = np.moveaxis(values, 0, 1 if self.batch is not None
                                                     else 0)
-            if is_direct(name):
+            if name in self.average.direct:
                 sq = sum(b["squares"][name] for b in blocks) / (nb * spb)
                 mean = window_means["value"]
                 res["std"][name] = np.sqrt(np.maximum(sq - mean**2, 0.0))

@@ -14,8 +14,12 @@ an average over disks). Profiles bin disks by centre into bins of one mean diame
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import jax.numpy as jnp
 
+from ..errors import InvalidInputError
 from ..model import bridges as bridge_ops
 
 
@@ -273,6 +277,46 @@ OBSERVABLES = {
 WET_ONLY = {"bridges", "bridges_per_disk", "profile_bridges", "profile_ruptures",
             "rupture_clock"}
 PROFILES = {name for name in OBSERVABLES if name.startswith("profile_")}
+
+
+@dataclass(frozen=True)
+class Observable:
+    """A quantity of the user's own, recorded or averaged beside the built-in ones (like
+    diffrax's ``SaveAt(fn=...)``): ``fn(scene, state, params) -> array`` of a fixed shape,
+    traced on the device (pure jax.numpy), reported under ``name``. ``wet_only``: it reads the
+    bridges (a dry scene is refused). In a :class:`~wetjax.sim.averaging.Average` its window
+    mean, block standard error and sample standard deviation are reported like a built-in
+    scalar's."""
+
+    name: str
+    fn: Callable
+    wet_only: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise InvalidInputError(f"Observable name must be an identifier, got {self.name!r}")
+        if not callable(self.fn):
+            raise InvalidInputError(f"Observable {self.name!r}: fn must be callable "
+                                    "fn(scene, state, params) -> array")
+
+
+def user_observables(functions, taken, owner: str) -> tuple[Observable, ...]:
+    """``functions`` (Observables, bare callables named by ``__name__``, or a mapping name ->
+    callable) as a tuple of :class:`Observable`; a name in ``taken`` (a built-in) or given
+    twice is refused."""
+    if isinstance(functions, dict):
+        items = [Observable(k, v) for k, v in sorted(functions.items())]
+    else:
+        items = [f if isinstance(f, Observable) else Observable(getattr(f, "__name__", ""), f)
+                 for f in ((functions,) if callable(functions) else tuple(functions))]
+    names = [o.name for o in items]
+    clash = sorted(set(names) & set(taken))
+    if clash:
+        raise InvalidInputError(f"{owner}: function name(s) {clash} are built-in names; rename "
+                                "them")
+    if len(set(names)) != len(names):
+        raise InvalidInputError(f"{owner}: a function name is given twice in {names}")
+    return tuple(items)
 
 
 def energy_balance(scene, state, params, initial_energy):

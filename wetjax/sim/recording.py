@@ -25,6 +25,9 @@ class Record:
       observables: names from ``wetjax.sim.observables.OBSERVABLES`` (a single name is accepted).
       every: steps between records; None records once at the end of every chunk.
       profile_axis: the axis profiles are binned along (0: x, 1: y), bins of one mean diameter.
+      functions: quantities of the user's own, recorded under their names: a
+        :class:`wetjax.Observable`, a function ``fn(scene, state, params) -> array`` (named by
+        its ``__name__``), a tuple of these or a dict name -> function.
 
     Every record also holds ``time`` and ``step``.
     """
@@ -32,6 +35,7 @@ class Record:
     observables: tuple[str, ...] = ()
     every: int | None = None
     profile_axis: int = 1
+    functions: tuple = ()
 
     def __post_init__(self):
         names = self.observables
@@ -41,6 +45,8 @@ class Record:
             raise InvalidInputError(f"unknown observable(s) {unknown}; choose from "
                                     f"{sorted(observables.OBSERVABLES)}")
         object.__setattr__(self, "observables", names)
+        object.__setattr__(self, "functions", observables.user_observables(
+            self.functions, set(observables.OBSERVABLES) | {"time", "step"}, "Record"))
         every = self.every
         if every is not None:
             if isinstance(every, bool) or not isinstance(every, int | np.integer) or every <= 0:
@@ -57,6 +63,7 @@ class Record:
     def check_wet(self, wet: bool) -> None:
         """Raise if an observable needs bridges and ``wet`` is False."""
         dry_bad = [n for n in self.observables if n in observables.WET_ONLY and not wet]
+        dry_bad += [o.name for o in self.functions if o.wet_only and not wet]
         if dry_bad:
             raise InvalidInputError(f"observable(s) {dry_bad} need a wet scene (bridges is None)")
 
@@ -73,6 +80,8 @@ def observe(scene: Scene, record: Record, state, params) -> dict:
             out[name] = fn(scene, state, params, axis=record.profile_axis)
         else:
             out[name] = fn(scene, state, params)
+    for user in record.functions:
+        out[user.name] = user.fn(scene, state, params)
     return out
 
 
