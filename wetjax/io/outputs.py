@@ -93,10 +93,8 @@ def snapshot(state, replica: int | None = None) -> dict:
 
 
 def _lattice(boundary) -> tuple[str, str]:
-    if isinstance(boundary, PeriodicBox):
-        lx, ly = boundary.width, boundary.height
-        return f"{lx:.10g} 0 0 0 {ly:.10g} 0 0 0 1", "T T F"
-    return f"{boundary.width:.10g} 0 0 0 {boundary.cell_height:.10g} 0 0 0 1", "T F F"
+    lx, ly = boundary.cell_box
+    return f"{lx:.10g} 0 0 0 {ly:.10g} 0 0 0 1", "T T F" if boundary.periodic_y else "T F F"
 
 
 def xyz_frame(boundary, snap: dict, labels: dict | None = None) -> str:
@@ -267,7 +265,7 @@ class H5MDWriter:
             if "box" not in grp:
                 box = grp.create_group("box")
                 box.attrs["dimension"] = 2
-                periodic = isinstance(self.boundary, PeriodicBox)
+                periodic = self.boundary.periodic_y
                 box.attrs["boundary"] = np.array(
                     [b.encode() for b in ("periodic", "periodic" if periodic else "none")])
                 box.create_dataset("edges", data=np.asarray(

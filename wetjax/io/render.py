@@ -27,9 +27,9 @@ def disk_colors(state) -> list[str]:
 
 def frame_height(boundary) -> float:
     """The height a picture of ``boundary`` shows: the box, the top wall, or the channel's cell."""
-    if not hasattr(boundary, "top_wall"):
+    if boundary.periodic_y:
         return boundary.height
-    return boundary.top_wall or boundary.cell_height
+    return boundary.top_wall or boundary.cell_box[1]
 
 
 def bridge_segments(scene, state) -> np.ndarray:
@@ -50,7 +50,7 @@ def _folded(boundary, position) -> np.ndarray:
     """Positions folded into the periodic cell (x always; y in a periodic box)."""
     pos = np.array(position, dtype=float)
     pos[:, 0] = np.mod(pos[:, 0], boundary.width)
-    if not hasattr(boundary, "top_wall"):
+    if boundary.periodic_y:
         pos[:, 1] = np.mod(pos[:, 1], boundary.height)
     return pos
 
@@ -59,7 +59,7 @@ def periodic_images(boundary, position, radius):
     """(centres, radii, index of the disk) of every disk and of its periodic images that reach
     into the cell: a disk crossing an edge is drawn on both sides."""
     shifts = [(0.0, 0.0)]
-    periodic_y = not hasattr(boundary, "top_wall")
+    periodic_y = boundary.periodic_y
     for sx in (-1, 0, 1):
         for sy in ((-1, 0, 1) if periodic_y else (0,)):
             if (sx, sy) != (0, 0):
@@ -94,7 +94,7 @@ def _picture(ax, boundary, pos, radius, colors, velocity, top, title):
         ax.quiver(pos[:, 0], pos[:, 1], v[:, 0], v[:, 1], angles="xy", scale_units="xy",
                   scale=fastest if fastest > 0 else 1.0, width=0.003)
         title = f"{title or ''}{'; ' if title else ''}arrow of 1 d = speed {fastest:.3g} d/t0"
-    wall = getattr(boundary, "top_wall", None)
+    wall = boundary.top_wall
     if wall is not None:  # the top wall as a thick line at H
         ax.axhline(wall, color="black", linewidth=2.0)
         top = max(top, wall + 0.3)
@@ -135,7 +135,7 @@ def draw(ax, scene, state, *, velocities: bool = False, title: str | None = None
     segs = bridge_segments(
         scene, state.replace(derivatives=state.derivatives.at[..., 0, :, :].set(pos))
     )
-    top = (boundary.height if not hasattr(boundary, "top_wall")
+    top = (boundary.height if boundary.periodic_y
            else (boundary.top_wall or float(pos[:, 1].max() + radius.max() + 0.5)))
     _picture(ax, boundary, pos, radius, disk_colors(state),
              np.asarray(state.velocity) if velocities else None, top, title)
@@ -176,7 +176,7 @@ def _likely_bridges(boundary, pos, radius, counts, reach, mobile,
     p, r = pos[k], radius[k]
     d = p[None, :, :] - p[:, None, :]
     d[..., 0] -= boundary.width * np.round(d[..., 0] / boundary.width)
-    if not hasattr(boundary, "top_wall"):
+    if boundary.periodic_y:
         d[..., 1] -= boundary.height * np.round(d[..., 1] / boundary.height)
     gap = np.hypot(d[..., 0], d[..., 1]) - r[:, None] - r[None, :]
     m = mobile[k]

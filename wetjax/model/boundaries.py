@@ -4,10 +4,14 @@ rough floor made of disks, and a free top or a reflective top wall at height H).
 A boundary supplies the displacement ``r_i - r_j`` (minimum image along periodic axes), the
 positions handed to the cell list, and -- for the channel with a top wall -- the wall force.
 A periodic box has no wall code at all.
+
+:class:`Boundary` names what the engine asks of a boundary; the engine reads only those
+attributes and methods, so a boundary of the user's own is a subclass passed to the Scene.
 """
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -19,8 +23,67 @@ def _minimum_image(d, length):
     return d - length * jnp.round(d / length)
 
 
+class Boundary(abc.ABC):
+    """What the engine asks of a boundary (subclass it as a frozen dataclass with a ``width``
+    and, where y is periodic, a ``height``). Periodic along x always (the cell list's first
+    axis); ``periodic_y`` says whether y wraps too.
+
+    Class-level answers (override as fields or properties): ``has_walls`` -- a wall exerts a
+    force, so :meth:`wall_force` joins every force evaluation; ``reflects`` -- a kinematic
+    wall, so :meth:`reflect` follows every step; ``top_wall`` -- the height of a top wall
+    (profiles bin up to it, disks above it count as escaped) or None; ``bottom_wall`` -- a
+    wall at y = 0."""
+
+    has_walls = False
+    reflects = False
+    top_wall = None
+    bottom_wall = False
+    periodic_y = True
+
+    def periodic(self, axis: int) -> bool:
+        """Whether positions wrap along ``axis`` (0: x, 1: y)."""
+        return axis == 0 or bool(self.periodic_y)
+
+    @property
+    @abc.abstractmethod
+    def area(self) -> float:
+        """The area disks live in (the denominator of the mean stress)."""
+
+    @abc.abstractmethod
+    def displacement_xy(self, dx, dy):
+        """The components of r_i - r_j from raw differences (minimum image where periodic)."""
+
+    def displacement(self, ra, rb):
+        dx, dy = self.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
+        return jnp.stack([dx, dy], axis=-1)
+
+    @abc.abstractmethod
+    def cell_positions(self, position):
+        """Positions inside ``cell_box``, as the cell list expects them."""
+
+    @property
+    @abc.abstractmethod
+    def cell_box(self) -> tuple[float, float]:
+        """The (x, y) extent of the cell list."""
+
+    @property
+    def shortest_periodic_length(self) -> float:
+        """The shortest period (the neighbour cutoff must stay below half of it)."""
+        return float(self.width)
+
+    def wall_force(self, position, radius, law, params):
+        """((N, 2) force on each disk from the walls, wall energy per disk): called when
+        ``has_walls``."""
+        raise NotImplementedError(f"{type(self).__name__} has walls but no wall_force")
+
+    def reflect(self, x_parts, y_parts, radius):
+        """A kinematic wall applied to a corrected step (called when ``reflects``): the
+        x and y columns' derivatives, returned changed."""
+        return x_parts, y_parts
+
+
 @dataclass(frozen=True)
-class PeriodicBox:
+class PeriodicBox(Boundary):
     """Box periodic in x and y, ``width`` x ``height`` (height defaults to width)."""
 
     width: float
@@ -34,8 +97,6 @@ class PeriodicBox:
             if not (isinstance(value, int | float) and value > 0 and value < float("inf")):
                 raise InvalidInputError(f"PeriodicBox.{name} must be a finite number > 0")
 
-    has_walls = False
-
     @property
     def area(self) -> float:
         return float(self.width) * float(self.height)
@@ -43,10 +104,6 @@ class PeriodicBox:
     def displacement_xy(self, dx, dy):
         """Minimum-image components of r_i - r_j."""
         return _minimum_image(dx, self.width), _minimum_image(dy, self.height)
-
-    def displacement(self, ra, rb):
-        dx, dy = self.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
-        return jnp.stack([dx, dy], axis=-1)
 
     def cell_positions(self, position):
         """Positions folded into the box, as the cell list expects them."""
@@ -63,7 +120,7 @@ class PeriodicBox:
 
 
 @dataclass(frozen=True)
-class Channel:
+class Channel(Boundary):
     """Channel periodic in x (``width`` = L), open in y.
 
     The floor is made of immobilized disks (``Particles.mobile == False``). ``top_wall`` is the
@@ -146,12 +203,10 @@ class Channel:
     def height(self) -> float:
         return float(self.top_wall if self.top_wall else self.cell_height)
 
+    periodic_y = False
+
     def displacement_xy(self, dx, dy):
         return _minimum_image(dx, self.width), dy
-
-    def displacement(self, ra, rb):
-        dx, dy = self.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
-        return jnp.stack([dx, dy], axis=-1)
 
     def cell_positions(self, position):
         x = jnp.mod(position[:, 0], self.width)
@@ -162,10 +217,6 @@ class Channel:
     @property
     def cell_box(self):
         return (float(self.width), float(self.cell_height))
-
-    @property
-    def shortest_periodic_length(self) -> float:
-        return float(self.width)
 
     def wall_force(self, position, radius, law, params):
         """Force on each disk from the walls (a disk-wall pair is a disk against a disk of
@@ -184,4 +235,4 @@ class Channel:
 def tallest(boundaries):
     """The boundary with the tallest cell (channels), for one batched program over replicas
     whose preparations made boundaries of different heights (all must share the width)."""
-    return max(boundaries, key=lambda b: getattr(b, "cell_height", 0.0))
+    return max(boundaries, key=lambda b: b.cell_box[1])

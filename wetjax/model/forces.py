@@ -7,10 +7,16 @@ returns the repulsive force magnitude along ``e_ij = (r_i - r_j) / r`` (force on
 energy; a bridge law returns the attractive magnitude and the bridge energy. All laws are frozen
 dataclasses: hashable, so a scene that names them is a static jit argument, and their exponents
 are Python numbers, so integer and half-integer exponents never pay for a general ``pow``.
+
+Each kind of law has an abstract base (:class:`RepulsionLaw`, :class:`BridgeLaw`,
+:class:`BodyForce`) naming the methods the engine calls; the engine dispatches on those methods
+only, so a law of the user's own is a subclass (a frozen dataclass) passed to the Scene, with no
+list to edit here.
 """
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 
@@ -43,8 +49,50 @@ def _safe_positive(x: jax.Array) -> tuple[jax.Array, jax.Array]:
 # --------------------------------------------------------------------------- repulsion laws
 
 
+class RepulsionLaw(abc.ABC):
+    """What the engine asks of a repulsion law (subclass it as a frozen dataclass).
+
+    ``pair`` is traced in the step; the other methods run on the host (the time-step guard, the
+    start checks, the quasi-static solvers)."""
+
+    @property
+    def range_factor(self) -> float:
+        """Interaction range in units of the contact distance Ri + Rj (the neighbour cutoff)."""
+        return 1.0
+
+    @property
+    def singular_at_contact(self) -> bool:
+        """Whether dF/d(delta) diverges at contact onset (gradients and Hessians through new
+        contacts blow up; :meth:`regularized` removes it)."""
+        return False
+
+    def regularized(self) -> RepulsionLaw:
+        """The law with a finite stiffness at contact onset (itself when it has one)."""
+        return self
+
+    @abc.abstractmethod
+    def pair(self, r, contact, reduced_radius, params):
+        """(repulsive force magnitude along e_ij, pair energy) at centre distance ``r``."""
+
+    @abc.abstractmethod
+    def stiffness_at(self, overlap, reduced_radius, params):
+        """dF/d(delta) at an overlap (host floats; the time-step guard)."""
+
+    def onset_stiffness(self, reduced_radius, params):
+        """The stiffness a contact starts with (FIRE's step for laws softer at onset)."""
+        return 0.0
+
+    def overlap_for_force(self, force, reduced_radius, params):
+        """The overlap at which the law pushes with ``force`` (0: not a power law)."""
+        return 0.0
+
+    @abc.abstractmethod
+    def overlap_for_energy(self, energy, reduced_radius, params):
+        """The overlap that stores ``energy`` (the guard's collision depth)."""
+
+
 @dataclass(frozen=True)
-class Spring:
+class Spring(RepulsionLaw):
     """Spring family ``F = eps delta**alpha``, ``eps = A Ri Rj / (Ri + Rj)`` (section 1.2.2).
 
     alpha = 0.5: non-linear spring, 1: linear spring, 1.5: Hertz; any positive float works.
@@ -60,10 +108,24 @@ class Spring:
     alpha: float = 1.5
     onset: float = 0.0
 
+    def __post_init__(self):
+        alpha, onset = self.alpha, self.onset
+        if not (isinstance(alpha, int | float) and math.isfinite(alpha) and alpha > 0):
+            raise InvalidInputError(f"Spring alpha must be a finite number > 0, got {alpha!r}")
+        if not (isinstance(onset, int | float) and math.isfinite(onset) and onset >= 0):
+            raise InvalidInputError(f"Spring onset must be a finite length >= 0, got {onset!r}")
+
     @property
-    def range_factor(self) -> float:
-        """Interaction range in units of the contact distance Ri + Rj."""
-        return 1.0
+    def singular_at_contact(self) -> bool:
+        return self.alpha < 1 and self.onset <= 0
+
+    def regularized(self) -> Spring:
+        """A linear start below an overlap of 1e-6 for alpha < 1 (forces change only there)."""
+        return Spring(self.alpha, onset=1e-6) if self.singular_at_contact else self
+
+    def onset_stiffness(self, reduced_radius, params):
+        """alpha < 1: the stiffness at ``onset`` (the largest the law has); else 0."""
+        return self.stiffness_at(self.onset, reduced_radius, params) if self.alpha < 1 else 0.0
 
     def pair(self, r, contact, reduced_radius, params):
         """(repulsive force magnitude, energy) of a pair at centre distance r."""
@@ -103,7 +165,7 @@ class Spring:
 
 
 @dataclass(frozen=True)
-class Schulz:
+class Schulz(RepulsionLaw):
     """Schulz potential (section 1.2.2, ref. [11]): for ``xi = r/(Ri+Rj) <= xi0``,
     ``U = eps (xi**-13 - (xi - 1) xi0**-13 / (xi0 - 1))``, ``eps = Params.energy_scale``.
 
@@ -144,7 +206,7 @@ class Schulz:
 
 
 @dataclass(frozen=True)
-class LennardJones:
+class LennardJones(RepulsionLaw):
     """Truncated and shifted Lennard-Jones, ``U = 4 eps ((sigma/r)**12 - (sigma/r)**6) - U(rc)``
     with ``sigma = Ri + Rj`` and ``rc = cutoff * sigma`` (used in Fig. 1.7);
     ``eps = Params.energy_scale``. Attractive between 2**(1/6) sigma and rc.
@@ -189,25 +251,15 @@ REPULSION_LAWS = {
     "lennard_jones": LennardJones,
 }
 
-RepulsionLaw = Spring | Schulz | LennardJones
-
-
 def repulsion_law(name_or_law) -> RepulsionLaw:
     """Resolve a repulsion law from its name (see ``REPULSION_LAWS``) or pass a law through."""
-    if isinstance(name_or_law, Spring | Schulz | LennardJones):
-        if isinstance(name_or_law, Spring):
-            alpha = name_or_law.alpha
-            if not (isinstance(alpha, int | float) and math.isfinite(alpha) and alpha > 0):
-                raise InvalidInputError(f"Spring alpha must be a finite number > 0, got {alpha!r}")
-            onset = name_or_law.onset
-            if not (isinstance(onset, int | float) and math.isfinite(onset) and onset >= 0):
-                raise InvalidInputError(f"Spring onset must be a finite length >= 0, got {onset!r}")
+    if isinstance(name_or_law, RepulsionLaw):
         return name_or_law
     if isinstance(name_or_law, str) and name_or_law in REPULSION_LAWS:
         return REPULSION_LAWS[name_or_law]()
     raise InvalidInputError(
         f"unknown repulsion law {name_or_law!r}; choose one of {sorted(REPULSION_LAWS)} "
-        "or pass a Spring/Schulz/LennardJones instance"
+        "or pass a RepulsionLaw (Spring, Schulz, LennardJones or a subclass of your own)"
     )
 
 
@@ -217,8 +269,47 @@ def repulsion_law(name_or_law) -> RepulsionLaw:
 SMOOTH_CUTOFF_WIDTHS = 10.0
 
 
+class BridgeLaw(abc.ABC):
+    """What the engine asks of a capillary-bridge law (subclass it as a frozen dataclass).
+    Formation at contact and rupture beyond :meth:`rupture_limit` are the engine's (the
+    hysteresis of section 1.2.3); the law gives the pull while bridged."""
+
+    @property
+    def uses_radii(self) -> bool:
+        """Whether the pull depends on the two radii (not only on s)."""
+        return False
+
+    @property
+    def smooth(self) -> bool:
+        """Whether outcomes depend smoothly on S_c (a relaxed pull; widens the cutoff)."""
+        return False
+
+    @property
+    def constant_pull(self) -> bool:
+        """Whether the pull is f_LB at every s up to S_c (the minimal bridge): the energy model
+        of the quasi-static thresholds."""
+        return False
+
+    def rupture_limit(self, params):
+        """Largest surface separation a bridge survives."""
+        return params.rupture_separation
+
+    @abc.abstractmethod
+    def pair(self, s, radius_i, radius_j, params):
+        """(attractive force magnitude, bridge energy) of a bridged pair at separation s."""
+
+    @abc.abstractmethod
+    def contact_force(self, params):
+        """The pull at contact (the time-step guard's force scale)."""
+
+    def rupture_energy(self, params):
+        """The energy every rupture removes when it is the same for all bridges, else None (the
+        step then sums each ruptured bridge's energy)."""
+        return None
+
+
 @dataclass(frozen=True)
-class MinimalBridge:
+class MinimalBridge(BridgeLaw):
     """Minimal capillary bridge (section 1.2.3, Fig. 1.5 right).
 
     Forms when two disks touch (s <= 0), pulls with the constant ``f_LB`` while bridged and
@@ -234,9 +325,8 @@ class MinimalBridge:
     smooth: bool = False
 
     @property
-    def uses_radii(self) -> bool:
-        """Whether the pull depends on the two radii (not only on s)."""
-        return False
+    def constant_pull(self) -> bool:
+        return not self.smooth
 
     def rupture_limit(self, params):
         """Largest surface separation a bridge survives."""
@@ -266,7 +356,7 @@ class MinimalBridge:
 
 
 @dataclass(frozen=True)
-class SoulieBridge:
+class SoulieBridge(BridgeLaw):
     """Distance-dependent bridge of Soulie et al. (eq. 1.1):
     ``F = pi gamma sqrt(R1 R2) (exp(a s + b) + c)`` for ``0 <= s <= S_c`` (the contact value
     while overlapping), same formation and rupture rules as the minimal bridge. The energy is the
@@ -300,8 +390,6 @@ class SoulieBridge:
         return None
 
 
-BridgeLaw = MinimalBridge | SoulieBridge
-
 BRIDGE_LAWS = {
     "minimal": MinimalBridge,
     "minimal_smooth": lambda: MinimalBridge(True),
@@ -311,7 +399,7 @@ BRIDGE_LAWS = {
 
 def bridge_law(name_or_law) -> BridgeLaw | None:
     """Resolve a bridge law from its name, pass a law through, or None for a dry scene."""
-    if name_or_law is None or isinstance(name_or_law, MinimalBridge | SoulieBridge):
+    if name_or_law is None or isinstance(name_or_law, BridgeLaw):
         return name_or_law
     if isinstance(name_or_law, str) and name_or_law in BRIDGE_LAWS:
         return BRIDGE_LAWS[name_or_law]()
@@ -337,8 +425,28 @@ def background_drag(velocity, params):
 # --------------------------------------------------------------------------- body forces
 
 
+class BodyForce(abc.ABC):
+    """What the engine asks of a body force (subclass it as a frozen dataclass): the force on
+    every disk, traced in the step, and two host estimates the time-step guard reads."""
+
+    @abc.abstractmethod
+    def force(self, position, mass, params, boundary):
+        """(N, 2) force on each disk."""
+
+    def guard_force(self, layers: float, largest_mass: float, params) -> tuple[str, float]:
+        """The largest force it presses a contact with ("", 0: none): ``layers`` of disks,
+        the largest of mass ``largest_mass``."""
+        return "", 0.0
+
+    def guard_speed(self, height: float, length: float, smallest_mass: float,
+                    params) -> tuple[float, str]:
+        """The largest speed it can give a disk over the system's ``height`` (mobile disks)
+        or ``length`` (the box along x), and how: (0, "") for none."""
+        return 0.0, ""
+
+
 @dataclass(frozen=True)
-class TiltedGravity:
+class TiltedGravity(BodyForce):
     """Gravity tilted by theta: ``F = m g (sin theta, -cos theta)``, downhill along +x
     (chapters 2-3). Reads ``Params.gravity`` and ``Params.tilt`` (radians)."""
 
@@ -346,25 +454,43 @@ class TiltedGravity:
         direction = jnp.stack([jnp.sin(params.tilt), -jnp.cos(params.tilt)])
         return (mass * params.gravity)[:, None] * direction[None, :].astype(position.dtype)
 
+    def guard_force(self, layers, largest_mass, params):
+        return "weight of the column", 2.0 * layers * largest_mass * params.gravity
+
+    def guard_speed(self, height, length, smallest_mass, params):
+        if params.gravity <= 0:
+            return 0.0, ""
+        return (math.sqrt(2.0 * params.gravity * height),
+                f"free fall under g = {params.gravity:.3g} over {height:.3g}")
+
 
 @dataclass(frozen=True)
-class CosineDrive:
+class CosineDrive(BodyForce):
     """Cosine drive of eq. 4.1, ``F = e_y F0 cos(2 pi x / L)`` (``Params.drive_amplitude``)."""
 
     def force(self, position, mass, params, boundary):
         fy = params.drive_amplitude * jnp.cos(2.0 * jnp.pi * position[:, 0] / boundary.width)
         return jnp.stack([jnp.zeros_like(fy), fy], axis=-1)
 
+    def guard_force(self, layers, largest_mass, params):
+        return "drive", params.drive_amplitude * max(layers, 1.0)
 
-BodyForce = TiltedGravity | CosineDrive
+    def guard_speed(self, height, length, smallest_mass, params):
+        if params.drive_amplitude <= 0:
+            return 0.0, ""
+        return (math.sqrt(params.drive_amplitude * length / smallest_mass),
+                f"the drive's work over {length / 2:.3g}")
+
+
 BODY_FORCES = {"gravity": TiltedGravity, "cosine_drive": CosineDrive}
 
 
 def body_force(name_or_force) -> BodyForce:
-    if isinstance(name_or_force, TiltedGravity | CosineDrive):
+    if isinstance(name_or_force, BodyForce):
         return name_or_force
     if isinstance(name_or_force, str) and name_or_force in BODY_FORCES:
         return BODY_FORCES[name_or_force]()
     raise InvalidInputError(
-        f"unknown body force {name_or_force!r}; choose from {sorted(BODY_FORCES)}"
+        f"unknown body force {name_or_force!r}; choose from {sorted(BODY_FORCES)} or pass a "
+        "BodyForce"
     )

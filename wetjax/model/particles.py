@@ -109,13 +109,13 @@ def _check_walls(pos, mobile, boundary) -> None:
     centred beyond the top wall (y >= H) or below the bottom wall (y <= 0) would be driven
     through it, so the start is refused, naming the disk."""
     y = pos[:, 1]
-    top = getattr(boundary, "top_wall", None)
+    top = boundary.top_wall
     if top is not None and np.any(mobile & (y >= top)):
         k = int(np.flatnonzero(mobile & (y >= top))[0])
         raise InvalidInputError(
             f"disk {k} is centred at y = {y[k]:.4g}, on or above the top wall at H = {top:g}: "
             "raise the wall or move the disk below it")
-    if getattr(boundary, "bottom_wall", False) and np.any(mobile & (y <= 0.0)):
+    if boundary.bottom_wall and np.any(mobile & (y <= 0.0)):
         k = int(np.flatnonzero(mobile & (y <= 0.0))[0])
         raise InvalidInputError(
             f"disk {k} is centred at y = {y[k]:.4g}, on or below the bottom wall at y = 0")
@@ -140,8 +140,7 @@ def worst_overlap(boundary, position, radius) -> tuple[int, int, float, float] |
         return None
     reach = 2.0 * float(rad.max())
     lo = pos.min(0)
-    periods = [getattr(boundary, "width", None), getattr(boundary, "height", None)
-               if type(boundary).__name__ == "PeriodicBox" else None]
+    periods = [boundary.width, boundary.height if boundary.periodic_y else None]
     cells, counts = [], []
     for axis in range(2):
         period = periods[axis]

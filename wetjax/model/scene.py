@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 
 from ..errors import InvalidInputError
 from . import forces, integrators
-from .boundaries import Channel, PeriodicBox
+from .boundaries import Boundary
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class Scene:
         ``jax_enable_x64``; gradients through the hand-written reverse mode stay float64).
     """
 
-    boundary: PeriodicBox | Channel
+    boundary: Boundary
     repulsion: forces.RepulsionLaw | str = "nonlinear_spring"
     bridges: forces.BridgeLaw | str | None = None
     damping: bool = False
@@ -47,9 +47,10 @@ class Scene:
     dtype: str = "float64"
 
     def __post_init__(self):
-        if not isinstance(self.boundary, PeriodicBox | Channel):
+        if not isinstance(self.boundary, Boundary):
             raise InvalidInputError(
-                f"boundary must be a PeriodicBox or Channel, got {type(self.boundary).__name__}"
+                "boundary must be a wetjax Boundary (PeriodicBox, Channel or a subclass of your "
+                f"own), got {type(self.boundary).__name__}"
             )
         for flag in ("damping", "drag"):
             if not isinstance(getattr(self, flag), bool):
@@ -59,7 +60,7 @@ class Scene:
         set_("repulsion", forces.repulsion_law(self.repulsion))
         set_("bridges", forces.bridge_law(self.bridges))
         body = self.body_forces
-        if isinstance(body, str | forces.TiltedGravity | forces.CosineDrive):
+        if isinstance(body, str | forces.BodyForce):
             body = (body,)
         set_("body_forces", tuple(forces.body_force(b) for b in body))
         set_("integrator", integrators.integrator(self.integrator))

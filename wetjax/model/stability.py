@@ -48,10 +48,10 @@ def contact_frequency(scene, particles, params: Params) -> tuple[float, str]:
     forces = {"unit force": 1.0}
     if scene.bridges is not None:
         forces["capillary force"] = float(scene.bridges.contact_force(p))
-    if any(type(b).__name__ == "TiltedGravity" for b in scene.body_forces):
-        forces["weight of the column"] = 2.0 * layers * m_large * p.gravity
-    if any(type(b).__name__ == "CosineDrive" for b in scene.body_forces):
-        forces["drive"] = p.drive_amplitude * max(layers, 1.0)
+    for body in scene.body_forces:
+        name, value = body.guard_force(layers, m_large, p)
+        if name:
+            forces[name] = float(value)
     velocity = (
         0.0
         if particles.velocity is None
@@ -106,19 +106,15 @@ def _body_speed(scene, particles, p: Params) -> tuple[float, str]:
     mobile = np.asarray(particles.mobile, bool)
     if not mobile.any():
         return 0.0, ""
+    y = pos[mobile, 1]
+    height = max(float(y.max() - y.min()), 1.0)
+    radius = np.asarray(particles.radius, float)
+    m_small = math.pi * float(radius[mobile].min()) ** 2
+    length = float(scene.boundary.width)
     best = (0.0, "")
-    names = {type(b).__name__ for b in scene.body_forces}
-    if "TiltedGravity" in names and p.gravity > 0:
-        y = pos[mobile, 1]
-        height = max(float(y.max() - y.min()), 1.0)
-        best = max(best, (math.sqrt(2.0 * p.gravity * height),
-                          f"free fall under g = {p.gravity:.3g} over {height:.3g}"))
-    if "CosineDrive" in names and p.drive_amplitude > 0:
-        radius = np.asarray(particles.radius, float)
-        m_small = math.pi * float(radius[mobile].min()) ** 2
-        length = float(getattr(scene.boundary, "width", 1.0))
-        best = max(best, (math.sqrt(p.drive_amplitude * length / m_small),
-                          f"the drive's work over {length / 2:.3g}"))
+    for body in scene.body_forces:
+        speed, how = body.guard_speed(height, length, m_small, p)
+        best = max(best, (float(speed), how))
     return best
 
 

@@ -110,14 +110,14 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
     if by_column:
         derivatives = tuple(integrator.correct(predicted[c], ev.force_columns[c] / state.mass, dt)
                             for c in (0, 1))
-        if getattr(scene.boundary, "reflects", False):
+        if scene.boundary.reflects:
             derivatives = scene.boundary.reflect(*derivatives, state.radius)
         new_velocity = jnp.stack([derivatives[0][1], derivatives[1][1]], -1)
     else:
         # the same expression per column as the fast path (bit-identical steps)
         acceleration = jnp.stack([f / state.mass for f in ev.force_columns], -1)
         derivatives = integrator.correct(predicted, acceleration, dt)
-        if getattr(scene.boundary, "reflects", False):
+        if scene.boundary.reflects:
             derivatives = _reflected(scene.boundary, derivatives, state.radius)
         new_velocity = derivatives[1]
     books = _update_books(scene, state.books, ev, velocity, new_velocity, dt, params, rebuilt,

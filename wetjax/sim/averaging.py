@@ -40,7 +40,6 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..model import bridges as bridge_ops
-from ..model.boundaries import Channel
 from ..model.scene import Scene
 from . import observables
 
@@ -87,7 +86,7 @@ class Bins:
                 raise InvalidInputError(f"Bins.{flag} must be True or False")
 
     def periodic(self, boundary) -> bool:
-        return self.axis == 0 or not hasattr(boundary, "top_wall")
+        return boundary.periodic(self.axis)
 
     def length(self, boundary) -> float:
         """The binned length along the axis; raises where the boundary has none."""
@@ -95,7 +94,7 @@ class Bins:
             return float(boundary.width if self.axis == 0 else boundary.height)
         if self.extent is not None:
             return float(self.extent)
-        if getattr(boundary, "top_wall", None):
+        if boundary.top_wall:
             return float(boundary.top_wall) - self.origin
         raise InvalidInputError(
             "profiles along y of a channel with a free top need Bins(axis=1, extent=...): the "
@@ -472,7 +471,7 @@ def _disks_outside(s):
     y = s.state.position[:, 1]
     box = s.scene.boundary
     out = y < 0.0
-    top = getattr(box, "top_wall", None)
+    top = box.top_wall
     if top is not None:
         out = out | (y > top)
     return jnp.sum(s.mobile * out.astype(s.dtype))
@@ -787,16 +786,15 @@ class Average:
                 h.quantity in ("bridges_vs_area_fraction", "strongest_force_position")
                 for h in self.histograms):
             self.bins.length(scene.boundary)  # raises for an axis without a length
-        if "wall_pressure" in self.quantities and getattr(scene.boundary, "top_wall",
-                                                          None) is None:
+        if "wall_pressure" in self.quantities and scene.boundary.top_wall is None:
             raise InvalidInputError("Average: wall_pressure needs a channel with a top wall")
-        if "wall_pressure" in self.quantities and getattr(scene.boundary, "reflects", False):
+        if "wall_pressure" in self.quantities and scene.boundary.reflects:
             raise InvalidInputError(
                 "Average: wall_pressure reads the soft wall's force; a kinematic wall "
                 f"({scene.boundary.wall!r}) exerts none: read S_yy of profile_stress at the top")
-        if "floor_force" in self.quantities and not isinstance(scene.boundary, Channel):
-            raise InvalidInputError("Average: floor_force needs a channel (a floor of immobile "
-                                    "disks)")
+        if "floor_force" in self.quantities and scene.boundary.periodic_y:
+            raise InvalidInputError("Average: floor_force needs a boundary open in y (a "
+                                    "channel on a floor of immobile disks)")
         if any(n in NEEDS_X_BINS for n in self.quantities) and self.bins.axis != 0:
             raise InvalidInputError("Average: delta_vy (eq. 4.2) compares x-bins: use "
                                     "Bins(axis=0)")

@@ -171,7 +171,7 @@ def profile_bins(scene, axis: int = 1) -> int:
 
 
 def _axis_periodic(scene, axis) -> bool:
-    return axis == 0 or not hasattr(scene.boundary, "top_wall")
+    return scene.boundary.periodic(axis)
 
 
 def _bin_index(scene, state, axis):

@@ -73,7 +73,7 @@ def interaction_range(
     cutoff = scene.repulsion.range_factor * contact
     if scene.bridges is not None:
         reach = max_value(params.rupture_separation)
-        if getattr(scene.bridges, "smooth", False):
+        if scene.bridges.smooth:
             reach += SMOOTH_CUTOFF_WIDTHS * max_value(params.rupture_width)
         if max_rupture_separation is not None:
             reach = max(reach, float(max_rupture_separation))
@@ -104,7 +104,7 @@ def validate_input(scene, particles_seq, params, skin, check_dt,
     if check_dt:
         for p in particles_seq:
             stability.check_time_step(scene, p, params)
-    if scene.bridges is not None and getattr(scene.bridges, "smooth", False):
+    if scene.bridges is not None and scene.bridges.smooth:
         if np.any(np.asarray(params.rupture_width) <= 0):
             raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
 

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..model.boundaries import Channel
+from ..model.boundaries import Boundary, Channel
 from ..model.parameters import Params
 from ..model.particles import Particles
 from ..model.scene import Scene
@@ -49,8 +49,9 @@ def scene(channel: Channel, *, repulsion: str = "nonlinear_spring", damping: boo
           dtype: str = "float64") -> Scene:
     """The chapter-3 scene: wet (minimal bridges), tilted gravity, no drag (b = 0 in the flow,
     Table 2.1); ``damping`` adds eq. 4.3's viscous normal force (a control, not the thesis)."""
-    if not isinstance(channel, Channel) or channel.top_wall is None:
-        raise InvalidInputError("the chapter-3 channel needs a wetjax.Channel with a top wall")
+    if not isinstance(channel, Boundary) or channel.periodic_y or channel.top_wall is None:
+        raise InvalidInputError("the chapter-3 channel needs a wetjax.Channel (a boundary open "
+                                "in y) with a top wall")
     return Scene(channel, repulsion=repulsion, bridges="minimal", damping=damping,
                  body_forces=("gravity",), dtype=dtype)
 

@@ -386,7 +386,6 @@ def quasistatic_yield(scene: Scene, solid, params: Params, rupture_separations, 
     forces at the solid's overlaps (~1e-5 under f_LB) unchanged."""
     import dataclasses
 
-    from ..model.forces import Spring
     from ..model.particles import Particles
     from . import statics
 
@@ -399,8 +398,7 @@ def quasistatic_yield(scene: Scene, solid, params: Params, rupture_separations, 
                               np.asarray(solid.species), np.asarray(solid.mobile), None)
         pairs = bridged_pairs(solid)
     law = scene.repulsion
-    if isinstance(law, Spring) and law.alpha < 1 and law.onset <= 0:
-        law = Spring(law.alpha, onset=1e-6)
+    law = law.regularized()
     static_scene = dataclasses.replace(scene, repulsion=law, damping=False)
     scs = np.asarray(rupture_separations, float).ravel()
     results = []

@@ -43,8 +43,6 @@ from jax_md import minimize
 
 from ..errors import InvalidInputError
 from ..model import bridges as bridge_rule
-from ..model.boundaries import PeriodicBox
-from ..model.forces import MinimalBridge, Spring
 from ..model.parameters import Params, max_value
 from ..model.particles import Particles, validate_particles
 from ..model.scene import Scene
@@ -103,23 +101,21 @@ class QuasiStaticThreshold:
 
 
 def _check_scene(scene: Scene, load: str) -> None:
-    if scene.bridges is not None and not (
-        isinstance(scene.bridges, MinimalBridge) and not scene.bridges.smooth
-    ):
+    if scene.bridges is not None and not scene.bridges.constant_pull:
         raise InvalidInputError(
             "quasi-static thresholds use the exact minimal bridge (bridges='minimal') or a dry "
             f"scene; got {scene.bridges!r}"
         )
     if load not in LOADS:
         raise InvalidInputError(f"load must be one of {LOADS}, got {load!r}")
-    if scene.boundary.has_walls or getattr(scene.boundary, "reflects", False):
+    if scene.boundary.has_walls or scene.boundary.reflects:
         raise InvalidInputError("quasi-static piles sit on immobilized disks: remove the walls")
-    if load == "cosine_drive" and not isinstance(scene.boundary, PeriodicBox):
+    if load == "cosine_drive" and not scene.boundary.periodic_y:
         raise InvalidInputError("the cosine drive (eq. 4.1) loads a periodic box: use PeriodicBox")
     law = scene.repulsion
-    if isinstance(law, Spring) and law.alpha < 1 and law.onset <= 0:
+    if law.singular_at_contact:
         raise InvalidInputError(
-            f"the alpha = {law.alpha} spring has infinite stiffness at contact onset, so the "
+            f"{law!r} has infinite stiffness at contact onset, so the "
             "Hessian of an equilibrium is undefined: use a regularised onset "
             "(repulsion='nonlinear_spring_smooth' or Spring(alpha, onset=1e-6))")
 
@@ -130,12 +126,11 @@ def fire_time_step(scene: Scene, particles: Particles, params: Params) -> float:
     (alpha < 1, linear start below ``onset``) that is the onset stiffness."""
     omega, _ = contact_frequency(scene, particles, params)
     law = scene.repulsion
-    if isinstance(law, Spring) and law.alpha < 1:
-        radius = np.asarray(particles.radius, float)[np.asarray(particles.mobile, bool)]
-        r_small = float(radius.min())
-        m_eff = 0.5 * math.pi * r_small**2
-        k = law.stiffness_at(law.onset, 0.5 * r_small, Params(*(max_value(v) for v in params)))
-        omega = max(omega, math.sqrt(k / m_eff))
+    radius = np.asarray(particles.radius, float)[np.asarray(particles.mobile, bool)]
+    r_small = float(radius.min())
+    k = law.onset_stiffness(0.5 * r_small, Params(*(max_value(v) for v in params)))
+    if k > 0:  # a law softer at onset: its start is its stiffest
+        omega = max(omega, math.sqrt(k / (0.5 * math.pi * r_small**2)))
     return 0.5 / omega
 
 
