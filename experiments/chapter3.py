@@ -1,5 +1,5 @@
 """Chapter 3: wet disks down an inclined channel (N = 200, L = 18, theta = 30 deg, S_c = 0.01,
-b = 0), measured in three steps (README, "Wet disks down an inclined channel"):
+b = 0), measured in three steps (docs/results/chapter3.md):
 
 - at g = 1, the captions' gravity -- parts ``walls`` (each top wall at H = 36, with controls),
   ``heights`` (bounce-back wall, H = 18 and 36), ``damped`` (eq. 4.3 damping, a control) and
@@ -257,7 +257,7 @@ def _fmt(x: float) -> str:
 
 
 def _table(parts: dict, fit: dict) -> str:
-    """The README's chapter-3 rows, from the parts' JSON; every verdict is computed."""
+    """The results page's chapter-3 rows, from the parts' JSON; every verdict is computed."""
     walls = {_label(r): r for r in parts["walls"]["runs"]}
     heights = parts["heights"]["runs"]
     w, hp = parts["walls"], parts["heights"]
@@ -901,7 +901,7 @@ def part_books(args, s, pile) -> None:
 
 
 def _models_table(mp: dict) -> str:
-    """The README's candidate-model rows (part models), every verdict computed from the JSON."""
+    """The results page's candidate-model rows (part models), verdicts from the JSON."""
     rows = [f"Candidate models at g = {mp['g']:g}, H = {mp['H']:g}, theta = 30 deg, t = "
             f"{mp['duration']:g} each (`python experiments/chapter3.py --parts models`, "
             f"{mp['setting']}); late = the last {mp['runs'][0]['late_windows']} windows of "
@@ -938,7 +938,7 @@ def _sigmas(value: float, error: float, thesis: float) -> str:
 
 
 def _flows_table(fl: dict, fp: dict) -> str:
-    """The README's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
+    """The results page's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
     cmd = (f"`{fp['command']}` ({fp['setting']}, t = {fp['duration']:g} per height, "
            f"{sum(r['wall_s'] for r in fl['per_height'].values()) / 60:.0f} min in all)")
     h = fl["per_height"]
@@ -1066,7 +1066,7 @@ def _acf_decay(acf) -> dict | None:
 
 
 def _loops_table(out: dict, parts: dict) -> str:
-    """The README's rows of the tilt and gravity loops, from the summary."""
+    """The results page's rows of the tilt and gravity loops, from the summary."""
     rows = ["| claim | thesis | ours | deviation | command (setting, wall time) |",
             "|---|---|---|---|---|"]
 
@@ -1529,7 +1529,7 @@ def _main(argv=None) -> int:
                     help="part flows: comma-separated heights instead of the setting's (a second "
                          "process can run other heights into the same file)")
     ap.add_argument("--readme", action="store_true",
-                    help="write the claims table into README.md (with --summary)")
+                    help="write the claims tables into docs/results/ (with --summary)")
     add_force(ap)
     args = ap.parse_args(argv)
     args.setting = "full" if args.full else ("tiny" if args.tiny else "quick")

@@ -2887,7 +2887,7 @@ def main(argv=None) -> int:
                     help="thesis_n_more: the seed numbers to run, e.g. 3,4 (default: the "
                     "setting's); processes running different seeds share one file")
     ap.add_argument("--readme", action="store_true",
-                    help="write the claims table into README.md (with --summary)")
+                    help="write the claims tables into docs/results/ (with --summary)")
     args = ap.parse_args(argv)
     args.setting, s = _setting(args)
     FIGURES = args.out

@@ -1,6 +1,7 @@
-"""Writing generated results into README.md: a block between ``<!-- name:start -->`` and
-``<!-- name:end -->`` markers is replaced (or appended under ``title``), so tables in the README
-are always regenerated from the JSON a script wrote, never typed by hand."""
+"""Writing generated results into the documents: a block between ``<!-- name:start -->`` and
+``<!-- name:end -->`` markers is replaced wherever it lives (the README or a results page under
+docs/; appended under ``title`` if absent), so tables are always regenerated from the JSON a
+script wrote, never typed by hand."""
 
 from __future__ import annotations
 
@@ -32,16 +33,32 @@ def refused(prog: str, err: Exception) -> int:
     return 1
 
 
+PAGES = [README] + sorted(
+    os.path.join(root, name) for root, _, names in os.walk(
+        os.path.join(os.path.dirname(README), "docs")) for name in names if name.endswith(".md"))
+"""The documents a generated block may live in: the README, docs/*.md, docs/results/*.md."""
+
+
 def replace_readme_block(name: str, body: str, title: str | None = None,
-                         readme: str = README) -> None:
-    """Put ``body`` between the ``name`` markers of the README (appending them if absent)."""
-    with open(readme) as f:
-        text = f.read()
-    block = f"<!-- {name}:start -->\n{body}\n<!-- {name}:end -->"
+                         readme: str | None = None) -> str:
+    """Put ``body`` between the ``name`` markers of whichever document holds them (the README or
+    a page under docs/: a block lives where its markers are), or append them under ``title``
+    to ``readme`` (default: the README) if no document has them. Returns the path written."""
     pattern = f"<!-- {re.escape(name)}:start -->.*?<!-- {re.escape(name)}:end -->"
-    if re.search(pattern, text, flags=re.S):
-        text = re.sub(pattern, lambda _: block, text, flags=re.S)
+    block = f"<!-- {name}:start -->\n{body}\n<!-- {name}:end -->"
+    for path in ([readme] if readme else PAGES):
+        if not os.path.exists(path):
+            continue
+        with open(path) as f:
+            text = f.read()
+        if re.search(pattern, text, flags=re.S):
+            text = re.sub(pattern, lambda _: block, text, flags=re.S)
+            break
     else:
+        path = readme or README
+        with open(path) as f:
+            text = f.read()
         text += (f"\n## {title}\n\n" if title else "\n") + block + "\n"
-    with open(readme, "w") as f:
+    with open(path, "w") as f:
         f.write(text)
+    return path

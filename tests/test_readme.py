@@ -18,3 +18,20 @@ def test_readme_measurement_example_runs():
     namespace: dict = {}
     exec(compile(block, "README.md", "exec"), namespace)
     assert namespace["a"].windows == 3 and len(namespace["ramp"].fluid) == 2
+
+
+def test_results_pages_and_readme_summary_are_current():
+    """The README's results and performance summaries are regenerated from the results pages'
+    generated tables (experiments/readme_summary.py) and must equal what the README holds;
+    every link from the README to a document resolves."""
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).parents[1]
+    done = subprocess.run([sys.executable, "readme_summary.py", "--check"],
+                          cwd=root / "experiments", capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    text = (root / "README.md").read_text()
+    for link in re.findall(r"\]\(((?:docs|figures)/[^)#]+)", text):
+        assert (root / link).exists(), link
+    assert len(text.splitlines()) <= 360  # "a README a user reads in ten minutes"
