@@ -27,6 +27,7 @@ import math
 import os
 import sys
 import time
+import warnings
 
 import matplotlib
 
@@ -710,7 +711,7 @@ def _plot_longer_bridges(out: dict) -> None:
 
 # part leidenfrost (Figs. 3.18-3.20): the chosen model's H = 36 flow prepared at g = 0.1, then
 # run at g = 0.005; snapshots kept every snapshot_every for the plug's pictures
-LEIDENFROST_SETTINGS = {"quick": dict(prepare=1000.0, duration=3000.0, window=10.0,
+LEIDENFROST_SETTINGS = {"quick": dict(prepare=1000.0, duration=6000.0, window=10.0,
                                       gravity=0.005, snapshot_every=20.0, height=36.0),
                         "full": dict(prepare=5000.0, duration=20000.0, window=10.0,
                                      gravity=0.005, snapshot_every=50.0, height=36.0),
@@ -754,7 +755,7 @@ def part_leidenfrost(args, s, pile) -> None:
     state = wj.initial_state(scene, particles, params)
     state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
     _log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")
-    kept, start = [], float(state.time)
+    kept = []
 
     def keep(st, _records):
         if not kept or float(st.time) >= kept[-1][0] + b["snapshot_every"] - 1e-9:
@@ -768,18 +769,17 @@ def part_leidenfrost(args, s, pile) -> None:
     phi = phi[..., 0] if phi.ndim == 3 else phi
     strat = _stratification(phi, b["height"])
     drho = ch.heterogeneity(phi, b["height"])
-    settled = t >= start + 0.2 * b["duration"]  # the quench's first fifth is its transient
-    lo, hi = np.percentile(strat[settled], [25, 75])
-    # a series that never moves (a frozen channel) has no quartile band and no switching
-    sw = (ch.switching(t[settled], strat[settled], low=float(lo), high=float(hi))
-          if hi > lo else None)
     k = f.mean["kinetic_energy"]
-    corr = float(np.corrcoef(strat[settled], k[settled])[0, 1])
-    high, low = settled & (strat > hi), settled & (strat < lo)
     tg = np.asarray(f.mean["profile_temperature"], float)
-    prof = {name: dict(area_fraction=np.nanmean(phi[sel], 0).tolist(),
-                       T_G=np.nanmean(tg[sel], 0).tolist())
-            for name, sel in (("plug", high), ("no_plug", low), ("all", settled))}
+    # the windows by their ordering (the summary judges steadiness and switching)
+    groups = {"dense_on_top": strat > 0.1, "dense_at_floor": strat < -0.1,
+              "no_ordering": np.abs(strat) <= 0.1}
+    with warnings.catch_warnings():  # bins no disk reached stay NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        prof = {name: dict(windows=int(sel.sum()),
+                           area_fraction=np.nanmean(phi[sel], 0).tolist() if sel.any() else None,
+                           T_G=np.nanmean(tg[sel], 0).tolist() if sel.any() else None)
+                for name, sel in groups.items()}
     out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=b["gravity"],
                g_prepare=0.1, prepare=b["prepare"], theta_deg=30.0, S_c=0.01,
                duration=b["duration"], window=b["window"],
@@ -788,24 +788,18 @@ def part_leidenfrost(args, s, pile) -> None:
                time=t, kinetic_energy_per_disk=k, downhill_velocity=f.mean["downhill_velocity"],
                granular_temperature=f.mean["granular_temperature"],
                rupture_rate=f.mean["rupture_rate"], delta_rho=drho, stratification=strat,
-               switching=None if sw is None else sw._asdict(),
-               switches=0 if sw is None else len(sw.switches),
-               stratification_kinetic_energy_correlation=corr, profiles=prof,
-               late=dict(V_x=float(np.mean(f.mean["downhill_velocity"][settled])),
-                         kinetic_energy_per_disk=float(np.mean(k[settled])),
-                         delta_rho=float(np.mean(drho[settled])),
-                         delta_rho_spread=float(np.std(drho[settled], ddof=1)),
-                         stratification=float(np.mean(strat[settled])),
-                         plug_share=float(np.mean(strat[settled] > 0))),
-               outside=f.outside, disks_outside=f.mean["disks_outside"])
+               area_fraction_profiles=np.round(phi, 5), temperature_profiles=np.round(tg, 5),
+               profiles=prof, outside=f.outside, disks_outside=f.mean["disks_outside"])
     RESULTS.write_json(_files("leidenfrost")[0], out, default=_jsonable)
     # Fig. 3.19: the most and least stratified windows' nearest kept states, and the K(t)
     # of Fig. 3.20 with their times marked
     times = np.array([x[0] for x in kept])
-    picks = [int(np.argmax(np.where(settled, strat, -np.inf))),
-             int(np.argmin(np.where(settled, strat, np.inf)))]
-    fig = plt.figure(figsize=(13, 7))
-    grid = fig.add_gridspec(2, 3, height_ratios=(1.4, 1))
+    # the most stratified window each way, and the least ordered one after the first fifth
+    later = t >= t[0] + 0.2 * (t[-1] - t[0])
+    picks = [int(np.argmax(strat)), int(np.argmin(strat)),
+             int(np.argmin(np.where(later, np.abs(strat), np.inf)))]
+    fig = plt.figure(figsize=(15, 7))
+    grid = fig.add_gridspec(2, 4, height_ratios=(1.4, 1))
     marks = []
     for col, w in enumerate(picks):
         j = int(np.argmin(np.abs(times - t[w])))
@@ -813,25 +807,24 @@ def part_leidenfrost(args, s, pile) -> None:
         ax = fig.add_subplot(grid[0, col])
         render.draw(ax, scene, kept[j][1],
                     title=f"t = {times[j]:.0f}, stratification {strat[w]:+.2f}")
-    ax = fig.add_subplot(grid[0, 2])
     y = np.arange(phi.shape[1]) + 0.5
-    for name in ("plug", "no_plug"):
-        ax.plot(prof[name]["area_fraction"], y, label=f"area fraction, {name}")
-    ax.set(xlabel="area fraction", ylabel="y [d]")
-    ax.legend(fontsize=7)
-    ax = fig.add_subplot(grid[1, :2])
+    for row, (key, xlabel) in enumerate((("area_fraction", "area fraction"),
+                                         ("T_G", "T_G [f_LB d]"))):
+        ax = fig.add_subplot(grid[row, 3])
+        for name, pr in prof.items():
+            if pr[key] is not None:
+                ax.plot(pr[key], y, label=f"{name} ({pr['windows']} windows)")
+        ax.set(xlabel=xlabel, ylabel="y [d]")
+        ax.legend(fontsize=7)
+    ax = fig.add_subplot(grid[1, :3])
     ax.plot(t, k, lw=0.8)
     for m in marks:
         ax.axvline(m, color="r", lw=0.8)
     ax.set(xlabel="t [t0]", ylabel="K per disk [f_LB d]")
+    ax.set_yscale("log")
     ax2 = ax.twinx()
     ax2.plot(t, strat, color="0.5", lw=0.6)
-    ax2.set_ylabel("stratification (grey)")
-    ax = fig.add_subplot(grid[1, 2])
-    for name in ("plug", "no_plug"):
-        ax.plot(prof[name]["T_G"], y, label=f"T_G, {name}")
-    ax.set(xlabel="T_G [f_LB d]", ylabel="y [d]")
-    ax.legend(fontsize=7)
+    ax2.set_ylabel("stratification: top third - bottom third (grey)")
     fig.suptitle(f"Figs. 3.18-3.20: {label}, H = {b['height']:g}, g = {b['gravity']:g} after "
                  f"t = {b['prepare']:g} at g = 0.1 ({args.setting})", fontsize=9)
     fig.tight_layout()
@@ -1153,14 +1146,38 @@ def _longer_summary(lb: dict) -> dict:
 
 
 def _leidenfrost_summary(lf: dict) -> dict:
-    """Figs. 3.18-3.20 from part leidenfrost: the late state's numbers and its switching."""
-    sw = lf["switching"]
-    return dict(lf["late"], switches=lf["switches"],
-                dwell_cv=None if sw is None else sw["dwell_cv"],
-                high_fraction=None if sw is None else sw["high_fraction"],
-                stratification_kinetic_energy_correlation=lf[
-                    "stratification_kinetic_energy_correlation"], outside=lf["outside"],
-                g=lf["g"], duration=lf["duration"], setting=lf["setting"])
+    """Figs. 3.18-3.20 from part leidenfrost, recomputed from the stored series: whether the
+    quenched channel reached a steady state (K's drift over the last fifth of the windows,
+    AR(1)-widened), when K first fell below 1 % of its value at the quench (free cooling), the
+    late stratification (dense on top: the Leidenfrost ordering; dense at the floor: condensed)
+    and, only where K is steady, the plug's switching between the stratification's quartiles."""
+    t = np.asarray(lf["time"], float)
+    k = np.asarray(lf["kinetic_energy_per_disk"], float)
+    strat = np.asarray(lf["stratification"], float)
+    v = np.asarray(lf["downhill_velocity"], float)
+    last = max(3, len(t) // 5)
+    drift = wj.steady_states.drift_test(t[-last:], k[-last:], np.zeros(last), correlated=True)
+    cold = np.flatnonzero(k < 0.01 * k[0])
+    late = float(np.mean(strat[-last:]))
+    ordering = ("dense on top of a dilute layer (Leidenfrost)" if late > 0.1 else
+                "dense at the floor (condensed)" if late < -0.1 else "no ordering")
+    sw = None
+    if drift.steady:
+        lo, hi = np.percentile(strat[-last:], [25, 75])
+        if hi > lo:
+            sw = ch.switching(t[-last:], strat[-last:], low=float(lo), high=float(hi))
+    return dict(steady=bool(drift.steady), kinetic_energy_slope=float(drift.slope),
+                kinetic_energy_slope_error=float(drift.slope_error),
+                kinetic_energy_at_quench=float(k[0]), kinetic_energy_late=float(
+                    np.mean(k[-last:])), cooled_below_1_percent_at=(
+                    None if not cold.size else float(t[cold[0]])),
+                late_stratification=late, late_ordering=ordering,
+                late_V_x=float(np.mean(v[-last:])), late_windows=last,
+                late_delta_rho=float(np.mean(np.asarray(lf["delta_rho"], float)[-last:])),
+                switches=None if sw is None else len(sw.switches),
+                dwell_cv=None if sw is None else sw.dwell_cv,
+                outside=lf["outside"], g=lf["g"], duration=lf["duration"],
+                setting=lf["setting"])
 
 
 def _bridges_rows(out: dict, parts: dict) -> list[str]:
@@ -1186,16 +1203,24 @@ def _bridges_rows(out: dict, parts: dict) -> list[str]:
         lf, p = out["leidenfrost"], parts["leidenfrost"]
         c = (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} at g = {p['g']:g} after "
              f"{p['prepare']:g} at g = 0.1, {p['wall_s'] / 60:.0f} min)")
-        cv = "-" if lf["dwell_cv"] is None else f"{lf['dwell_cv']:.2g}"
+        cooled = ("" if lf["cooled_below_1_percent_at"] is None else
+                  f", below 1 % of it from t = {lf['cooled_below_1_percent_at']:.0f}")
+        state = (f"K per disk {lf['kinetic_energy_at_quench']:.3g} at the quench, "
+                 f"{lf['kinetic_energy_late']:.3g} late{cooled}; late (last "
+                 f"{lf['late_windows']} windows): {lf['late_ordering']}, stratification "
+                 f"{lf['late_stratification']:+.2f}, Delta rho {lf['late_delta_rho']:.2f}, "
+                 f"V_x {lf['late_V_x']:.3g}; K "
+                 + ("steady" if lf["steady"] else
+                    f"not steady (dK/dt {lf['kinetic_energy_slope']:.2g} +- "
+                    f"{lf['kinetic_energy_slope_error']:.2g})")
+                 + ("" if lf["switches"] is None else
+                    f"; {lf['switches']} switches, dwell-time CV {lf['dwell_cv']:.2g} "
+                    "(random ~1, periodic ~0)") + f"; {lf['outside']} disks outside")
+        verdict = ("a Leidenfrost state" if lf["late_ordering"].endswith("(Leidenfrost)")
+                   and lf["steady"] else "no Leidenfrost state in this run")
         rows.append(f"| Leidenfrost state at g = {lf['g']:g} (Figs. 3.18-3.20): a dense plug over "
                     "a hot gas, coming and going irregularly | plug on top, switching not "
-                    f"periodic | V_x {lf['V_x']:.3g}, K {lf['kinetic_energy_per_disk']:.3g} per "
-                    f"disk, Delta rho {lf['delta_rho']:.3g} (spread {lf['delta_rho_spread']:.2g}"
-                    f"), dense on top in {lf['plug_share']:.0%} of windows, {lf['switches']} "
-                    f"switches between the stratification's quartiles, dwell-time CV {cv} "
-                    "(random: ~1, periodic: ~0), correlation of stratification with K "
-                    f"{lf['stratification_kinetic_energy_correlation']:+.2f}; "
-                    f"{lf['outside']} disks outside | - | {c} |")
+                    f"periodic | {state} | {verdict} | {c} |")
     return rows
 
 
