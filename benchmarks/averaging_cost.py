@@ -2,7 +2,7 @@
 and with issue 17's average (velocity, area-fraction, temperature and stress profiles along x,
 a bridge-number histogram, sampled every 10 steps), chunks of the two alternating in one
 process on one core (this VM's speed drifts by tens of percent within minutes, so separate
-runs cannot resolve a 10 % difference). Writes benchmarks/averaging_cost.json.
+runs cannot resolve a 10 % difference). Writes benchmarks/results/averaging_cost.json.
 
     python benchmarks/averaging_cost.py [--repeats 15] [--without-stress]
 
@@ -45,8 +45,8 @@ def main(argv=None) -> int:
     from wetjax.io.results import ResultFiles
 
     results = ResultFiles(args.force)
-    target = os.path.join(HERE, "averaging_cost_without_stress.json" if args.without_stress
-                          else "averaging_cost.json")
+    target = os.path.join(HERE, "results", "averaging_cost_without_stress.json"
+                          if args.without_stress else "averaging_cost.json")
     results.check(target)  # before the measurement, not after it
     import compare
     import jax

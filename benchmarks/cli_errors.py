@@ -1,7 +1,7 @@
 """How fast the command line reports bad input: each case is a fresh `wetjax` process whose
 error must come before JAX is imported (target < 1 s). Median wall time over repeats, and
 whether JAX was imported (``-X importtime`` lists every module a process imported).
-Writes benchmarks/cli_errors.json.
+Writes benchmarks/results/cli_errors.json.
 
     python benchmarks/cli_errors.py [--repeats 5]
 """
@@ -61,7 +61,7 @@ def main() -> int:
     out = dict(rows=rows, repeats=args.repeats, machine=platform.node(), cpus=os.cpu_count(),
                load=os.getloadavg(), date=time.strftime("%Y-%m-%d %H:%M"),
                command="python benchmarks/cli_errors.py")
-    with open(os.path.join(HERE, "cli_errors.json"), "w") as f:
+    with open(os.path.join(HERE, "results", "cli_errors.json"), "w") as f:
         json.dump(out, f, indent=1)
     return 0
 

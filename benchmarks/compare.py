@@ -82,7 +82,7 @@ def read_data(path: str):
 def add_one_core_arguments(ap, default_out: str) -> None:
     """The --core, --out and --force options of the one-core A/B scripts."""
     ap.add_argument("--core", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(HERE, default_out))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", default_out))
     ap.add_argument("--force", action="store_true",
                     help="replace the JSON an earlier run wrote (else the run refuses)")
 
@@ -175,8 +175,8 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     wj.enable_float64()  # as the benchmarks always ran (float32 scenes run in float32 anyway)
     import wetjax.sim.runner  # noqa: F401  -- load the engine (jax-md) before any timing
 
-    if dense_slots:  # the fast path without its two-level slots (the A/B of the layout)
-        wetjax.sim.runner.TWO_LEVEL_SLOTS = False
+    # dense_slots: the fast path without its two-level slots (the A/B of the layout)
+    slots = "dense" if dense_slots else "auto"
 
     if cores:
         wj.cores.use_cores(int(c) for c in cores.split(","))
@@ -208,7 +208,8 @@ def case_wetjax(n: int, wet: bool, dtype: str, steps: int, chunks: int, replicas
     def advance():
         out = []
         for state in holder["states"]:
-            res = wj.run(scene, state, params, steps, chunk_steps=steps, average=average)
+            res = wj.run(scene, state, params, steps, chunk_steps=steps, average=average,
+                         slots=slots)
             jax.block_until_ready(res.state.derivatives)
             out.append(res.state)
         holder["states"] = out
@@ -408,7 +409,7 @@ def main(argv=None) -> int:
 
     results = ResultFiles(args.force)
     if args.out is None:
-        args.out = os.path.join(HERE, "compare.json" if args.sizes == "506" else
+        args.out = os.path.join(HERE, "results", "compare.json" if args.sizes == "506" else
                                 "cost_growth.json")
     results.check(args.out)  # before the measurement, not after it
     rows = []

@@ -11,7 +11,7 @@ variant. Compiles, not steps, are what it measures: the programs are tiny.
     python benchmarks/crash_harness.py --variants o0 --minutes 30 --processes 2
     python benchmarks/crash_harness.py --worker 5            # one worker: 5 compile rounds
 
-Writes benchmarks/crash_harness.json (refusing to replace an earlier file without --force):
+Writes benchmarks/results/crash_harness.json (refusing to replace an earlier file without --force):
 per variant the compile rounds done, the workers that crashed (signal numbers), the wall time,
 and the crash rate per 1000 rounds with its Poisson 95 % upper bound when none crashed.
 """
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0, help="per variant")
     ap.add_argument("--processes", type=int, default=2, help="workers at a time")
     ap.add_argument("--rounds", type=int, default=20, help="compile rounds per worker")
-    ap.add_argument("--out", default=os.path.join(HERE, "crash_harness.json"))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "crash_harness.json"))
     ap.add_argument("--force", action="store_true", help="replace an earlier result file")
     args = ap.parse_args(argv)
     if args.worker:

@@ -155,7 +155,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tiny", action="store_true", help="tiny systems: the code paths in seconds")
     ap.add_argument("--budget", type=float, default=420.0,
                     help="seconds of measurement after which the remaining rows are skipped")
-    ap.add_argument("--out", default=os.path.join(HERE, "gpu.json"))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "gpu.json"))
     args = ap.parse_args(argv)
     if args.cpu:
         os.environ["JAX_PLATFORMS"] = "cpu"

@@ -8,7 +8,7 @@ System: the peer's 506-disk packing at phi = 0.70 (benchmarks/compare.py), minim
 kinetic energy; the gradient is with respect to (S_c, f_LB, b). ``wetjax.simulate`` rematerialises
 every record interval (``--every``), so reverse mode stores one state per interval plus one
 interval's tape. Forward and gradient run in separate processes (peak RSS each) and are timed
-after compilation. Writes benchmarks/gradient_cost.json.
+after compilation. Writes benchmarks/results/gradient_cost.json.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     from wetjax.io.results import ResultFiles
 
     results = ResultFiles(args.force)
-    results.check(os.path.join(HERE, "gradient_cost.json"))  # before the measurement
+    results.check(os.path.join(HERE, "results", "gradient_cost.json"))  # before the measurement
     rows = {}
     for mode in ("forward", "gradient", "run"):
         out = subprocess.run([sys.executable, __file__, "--case", mode, "--steps",
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
               + (f" --cores {args.cores}" if args.cores != "0" else ""),
               "cores": args.cores,
               "time_ratio": ratio, "time_ratio_to_run": ratio_run, **rows}
-    results.write_json(os.path.join(HERE, "gradient_cost.json"), result)
+    results.write_json(os.path.join(HERE, "results", "gradient_cost.json"), result)
     sys.path.insert(0, os.path.dirname(HERE))
     import reporting
 

@@ -4,7 +4,7 @@ width 18, its floor immobilized) timed with its floor and without it (the floor'
 removed, gravity 0 so that both stay at rest), chunks alternating in one process on one core.
 Removing the floor drops its integration, its pairs among themselves and its pairs with the
 mobile disks: the time saved bounds from above what skipping the first two could save.
-Writes benchmarks/immobile_ab.json.
+Writes benchmarks/results/immobile_ab.json.
 
     python benchmarks/immobile_ab.py [--n 200 300] [--repeats 8] [--steps 4000] [--core 0]
 """

@@ -7,7 +7,7 @@ take turns on the same core: per repeat one LAMMPS run ("Loop time", no set-up) 
 each of wetjax dry and wet, all of the same number of steps (float64, compare.py's system:
 phi = 0.70, nonlinear spring, dt = 1e-4, T = 1). Each repeat's ratio uses times measured
 within seconds of each other; the interval is a bootstrap over the repeats of the median
-ratio. Writes benchmarks/peer_ratio.json.
+ratio. Writes benchmarks/results/peer_ratio.json.
 
     python benchmarks/peer_ratio.py [--n 506 5060] [--repeats 10] [--core 0] [--readme]
     python benchmarks/peer_ratio.py --readme-only     # the README block from the stored JSON

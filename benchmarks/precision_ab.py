@@ -1,7 +1,7 @@
 """What each precision mode costs: the N = 506 benchmark system of compare.py, dry and wet, in
 float64, mixed (float64 state, float32 pair arithmetic) and float32, chunks of the modes
 alternating in one process on one core (this VM's speed drifts by tens of percent within
-minutes, so separate runs cannot resolve the ratios). Writes benchmarks/precision_ab.json.
+minutes, so separate runs cannot resolve the ratios). Writes benchmarks/results/precision_ab.json.
 
     python benchmarks/precision_ab.py [--repeats 20] [--n 506] [--core 0] [--replicas 16]
 
@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     default_name = ("precision_ab.json" if args.replicas == 1 else
                     f"precision_ab_R{args.replicas}.json")
     if args.out is None:
-        args.out = os.path.join(HERE, default_name)
+        args.out = os.path.join(HERE, "results", default_name)
     results = ResultFiles(args.force)
     results.check(args.out)  # before the measurement, not after it
     import compare

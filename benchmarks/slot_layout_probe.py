@@ -15,7 +15,7 @@ one process (this VM drifts by tens of percent within minutes).
   force law on K_h slots per disk and a gather of K_r more, no scatter.
 
 Also the whole dry step (``wj.run``), for the share of the step the pair kernel is. Writes
-benchmarks/slot_layout_probe.json.
+benchmarks/results/slot_layout_probe.json.
 
     python benchmarks/slot_layout_probe.py [--n 506 5060 50600] [--repeats 30] [--core 0]
 """

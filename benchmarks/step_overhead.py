@@ -5,7 +5,7 @@ dispatch of its ~30-40 XLA kernels inside the compiled loop; for LAMMPS its loop
 from the cost of the work itself. The ratio to LAMMPS at N = 506 (issue target 1) is
 (fixed + 506 per_disk) over LAMMPS's; the fit says which of the two terms has to shrink.
 compare.py's system (phi = 0.70, nonlinear spring, dt = 1e-4, T = 1; the peer's in.prep
-packings, made for each N). Writes benchmarks/step_overhead.json.
+packings, made for each N). Writes benchmarks/results/step_overhead.json.
 
     python benchmarks/step_overhead.py [--n 64 128 256 506 1012 2024] [--repeats 5] [--core 0]
 """

@@ -2,7 +2,7 @@
 process on one core (this VM drifts by tens of percent between processes): compare.py's system
 (phi = 0.70, nonlinear spring, dt = 1e-4, T = 1), float64, dry and wet (minimal bridges), at each
 N. Both layouts give the same states bit for bit (tests/test_two_level.py); this measures only
-their time. Writes benchmarks/two_level_ab.json.
+their time. Writes benchmarks/results/two_level_ab.json.
 
     python benchmarks/two_level_ab.py [--n 5060 50600] [--repeats 8] [--steps 384] [--core 0]
 """
@@ -25,7 +25,7 @@ def measure(n: int, wet: bool, args) -> dict:
     from averaging_cost import bootstrap_ci
 
     import wetjax as wj
-    from wetjax.sim import runner
+    from wetjax.sim import neighbors, runner
 
     params = wj.Params(dt=1e-4, stiffness=1e3, rupture_separation=0.1)
     particles, box = compare.benchmark_system(n)
@@ -36,10 +36,9 @@ def measure(n: int, wet: bool, args) -> dict:
     times = {False: [], True: []}
 
     def chunk(two_level: bool) -> float:
-        runner.TWO_LEVEL_SLOTS = two_level
         t0 = time.perf_counter()
-        jax.block_until_ready(wj.run(scene, state, params, args.steps,
-                                     chunk_steps=args.steps).state.derivatives)
+        jax.block_until_ready(wj.run(scene, state, params, args.steps, chunk_steps=args.steps,
+                                     slots="auto" if two_level else "dense").state.derivatives)
         return (time.perf_counter() - t0) / (args.steps * n) * 1e9
 
     for two_level in (False, True):
@@ -47,8 +46,7 @@ def measure(n: int, wet: bool, args) -> dict:
     for _ in range(args.repeats):
         for two_level in (False, True):
             times[two_level].append(chunk(two_level))
-    runner.TWO_LEVEL_SLOTS = True
-    levels = runner._levels(scene, state, runner.LEVELS_HEADROOM)
+    levels = neighbors.choose_levels(np.asarray(state.neighbors.idx), runner.LEVELS_HEADROOM)
     lo, hi = bootstrap_ci(times[False], times[True])
     return {"N": n, "scene": "wet" if wet else "dry", "K": int(state.neighbors.idx.shape[1]),
             "levels": list(levels) if levels else None,

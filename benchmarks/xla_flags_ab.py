@@ -2,7 +2,7 @@
 starts), the variants alternating repeat by repeat so the VM's drift between processes falls
 on all of them alike: compare.py's wetjax case (one core, float64) per variant, and each
 variant's median time over the default's, with a bootstrap interval over the repeats (the
-ratio of each repeat's pair). Writes benchmarks/xla_flags_ab.json.
+ratio of each repeat's pair). Writes benchmarks/results/xla_flags_ab.json.
 
     python benchmarks/xla_flags_ab.py --flags xla_cpu_prefer_vector_width=512 [--n 506]
         [--wet 0 1] [--repeats 5] [--core 0]
@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--core", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(HERE, "xla_flags_ab.json"))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "xla_flags_ab.json"))
     ap.add_argument("--force", action="store_true",
                     help="replace the JSON an earlier run wrote (else the run refuses)")
     args = ap.parse_args(argv)

@@ -78,12 +78,11 @@ def test_overflow_block_overflow_is_repaired(wet_gas, monkeypatch):
     width, _ = _levels_for(st)
     calls = []
 
-    def levels(scene, state, headroom):
+    def levels(scene, state, headroom, slots="auto"):
         calls.append(headroom)
         return (width, 1) if len(calls) == 1 else (width, state.n)
 
-    monkeypatch.setattr(runner, "TWO_LEVEL_SLOTS", False)
-    dense = wj.run(scene, st, params, 600, chunk_steps=200).state
+    dense = wj.run(scene, st, params, 600, chunk_steps=200, slots="dense").state
     monkeypatch.setattr(runner, "_levels", levels)
     two = wj.run(scene, st, params, 600, chunk_steps=200).state
     assert len(calls) == 2 and calls[1] == 2 * calls[0]
@@ -118,7 +117,8 @@ def test_averages_with_two_levels_equal_the_dense_ones(wet_gas, monkeypatch):
                      sample_every=5, window=100, blocks=2, bins=wj.Bins(axis=0))
     out = {}
     for lv in (None, levels):
-        monkeypatch.setattr(runner, "_levels", lambda scene, state, headroom, lv=lv: lv)
+        monkeypatch.setattr(runner, "_levels",
+                            lambda scene, state, headroom, slots="auto", lv=lv: lv)
         out[lv] = wj.run(scene, st, params, 400, chunk_steps=200, average=avg)
     for q in ("kinetic_energy", "bridges", "profile_velocity", "profile_stress"):
         np.testing.assert_array_equal(np.asarray(out[levels].averages.mean[q]),

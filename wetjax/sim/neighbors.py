@@ -251,7 +251,7 @@ class TwoLevelSlots(NamedTuple):
     slots in a main block (W, N), and one more column of W slots (its slots W .. 2W - 1) for each
     disk with more than W neighbours, in an overflow block (W, M). The list's width K is 1.25x
     the largest occupancy, while most disks have about the mean: with W near the mean the two
-    blocks hold 0.67-0.92x the slots of the (K, N) block (benchmarks/slot_layout_probe.json).
+    blocks hold 0.67-0.92x the slots of the (K, N) block (benchmarks/results/slot_layout_probe.json).
 
     main, overflow: :class:`Slots` of the two blocks (empty overflow columns point at disk 0, or 1
     for disk 0's own, like empty slots); owner: (M,) the disk of each overflow column (0 where
@@ -272,7 +272,7 @@ class TwoLevelSlots(NamedTuple):
 TWO_LEVEL_MIN_DISKS = 2000
 """Below this many disks the fast path keeps the dense slots: the overflow block's own kernels
 cost more than its saving (N = 506: 1.05x the dense step's time with 0.88x its slots, a one-off
-A/B; 5060: 0.84-0.86x, benchmarks/two_level_ab.json)."""
+A/B; 5060: 0.84-0.86x, benchmarks/results/two_level_ab.json)."""
 
 
 def _occupancies(idx) -> tuple[int, int, np.ndarray]:

@@ -658,9 +658,10 @@ def _relative_speed_bound(state: SimState) -> float:
     return float(np.max(_host(_SPREAD[state.batched](state))))
 
 
-TWO_LEVEL_SLOTS = True
-"""Whether ``run``'s fast path may carry the slots in two levels (set False to time or compare
-against the dense slots: benchmarks/compare.py)."""
+SLOTS = ("auto", "dense")
+"""``run(slots=...)``: "auto" lets the fast path carry float64 neighbour slots in two levels
+where it pays; "dense" keeps one dense block (an A/B of the layout: benchmarks/compare.py,
+benchmarks/two_level_ab.py). Both give the same trajectory bit for bit."""
 
 MAX_REGROWTHS = 6
 """Growths of the neighbour list for one chunk after which the run is declared unstable: each
@@ -676,7 +677,7 @@ recompilation."""
 _LEVELS_USED: dict = {}
 
 
-def _levels(scene: Scene, state: SimState, headroom: float):
+def _levels(scene: Scene, state: SimState, headroom: float, slots: str = "auto"):
     """The two-level slots (W, M) the fast path uses for this state's list, or None (the dense
     slots). Float64 scenes only: with float32 pair arithmetic (``float32``, ``mixed``) the slots
     are cheap and the overflow block's own kernels ate the saving (5060 disks, alternating in
@@ -685,7 +686,7 @@ def _levels(scene: Scene, state: SimState, headroom: float):
     their columns to spare: (W, M) is part of the compiled chunk's key, and a run
     continued chunk by chunk (a benchmark, a ramp's plateaus) would otherwise recompile
     whenever the occupancies moved a little (seconds each)."""
-    if not TWO_LEVEL_SLOTS or scene.dtype != "float64":
+    if slots == "dense" or scene.dtype != "float64":
         return None
     idx = _host(state.neighbors.idx)
     key = idx.shape[-2:]
@@ -710,6 +711,7 @@ def run(
     average: Average | Averager | None = None,
     on_window=None,
     check_energy: bool = True,
+    slots: str = "auto",
 ) -> RunResult:
     """Advance ``state`` by ``steps`` steps, recording ``record`` (a :class:`wetjax.Record`;
     None: only time and step at the end of every chunk) and averaging ``average`` (a
@@ -734,8 +736,13 @@ def run(
     neither the body forces injected nor the books account for (``check_energy``: more than
     ``ENERGY_GROWTH_FRACTION`` of the energies involved; an instability that no single step
     shows as a jump), and :class:`LostBridgeError` if a bridge ever leaves the list.
+
+    ``slots``: the neighbour slots' layout in the loop, "auto" (two levels where they pay) or
+    "dense" (``SLOTS``); the trajectory is the same bit for bit.
     """
     validate_params(params)
+    if slots not in SLOTS:
+        raise InvalidInputError(f"run: slots must be one of {SLOTS}, got {slots!r}")
     record = checked_record(scene, record)
     if not isinstance(steps, int | np.integer) or steps < 0:
         raise InvalidInputError(f"steps must be a non-negative integer, got {steps!r}")
@@ -757,7 +764,7 @@ def run(
     records: list[dict] = []
     headroom = LEVELS_HEADROOM
     regrown = 0  # growths of the list for the chunk at hand
-    levels = _levels(scene, state, headroom)
+    levels = _levels(scene, state, headroom, slots)
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
@@ -794,7 +801,7 @@ def run(
                 # headroom for the disks beyond the main width (the sums are the same for any
                 # levels, so a resumed run that chooses its own still matches bit for bit)
                 headroom *= 2.0
-                levels = _levels(scene, state, headroom)
+                levels = _levels(scene, state, headroom, slots)
                 bar.note("more overflow columns for the two-level slots: recompiling")
                 continue
             # headroom: a quarter more slots than the list had, so that a densifying or
@@ -819,7 +826,7 @@ def run(
             if mesh is not None and not state.derivatives.is_fully_addressable:
                 state = sharding.tree_to_host(state)  # split over processes: whole batch here
             state = grown(scene, state, target)
-            levels = _levels(scene, state, headroom)
+            levels = _levels(scene, state, headroom, slots)
             bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
                      "recompiling")
             if mesh is not None:  # keep a split batch split
