@@ -251,7 +251,8 @@ class TwoLevelSlots(NamedTuple):
     slots in a main block (W, N), and one more column of W slots (its slots W .. 2W - 1) for each
     disk with more than W neighbours, in an overflow block (W, M). The list's width K is 1.25x
     the largest occupancy, while most disks have about the mean: with W near the mean the two
-    blocks hold 0.67-0.92x the slots of the (K, N) block (benchmarks/results/slot_layout_probe.json).
+    blocks hold 0.67-0.92x the slots of the (K, N) block
+    (benchmarks/results/slot_layout_probe.json).
 
     main, overflow: :class:`Slots` of the two blocks (empty overflow columns point at disk 0, or 1
     for disk 0's own, like empty slots); owner: (M,) the disk of each overflow column (0 where
