@@ -1,47 +1,27 @@
-"""Time averages accumulated inside the compiled loop: the measurement layer of the driven steady
-states of chapters 3 and 4.
-
-An :class:`Average` is passed to a run beside the scene, like a
-:class:`~wetjax.sim.recording.Record` (diffrax's ``SaveAt`` beside the problem). Every
-``sample_every`` steps the run samples its quantities on the device and adds them to per-block
-sums; a window of ``window`` steps is ``blocks`` blocks, and each finished window gives one
-average with the standard error of the mean from its block averages (and, for directly averaged
-quantities, the standard deviation of the samples). Sums live on the device for one chunk and on
-the host for the open blocks only, so memory does not grow with the run length.
-
-Conventions (thesis section 1.2.5, chapter 4):
-
-* Profiles bin disk centres in bins of ``Bins.width`` (one mean diameter by default) along
-  ``Bins.axis`` starting at ``Bins.origin`` (``centered=True`` centres bin 0 on the origin, as
-  eq. 4.2 needs at x = 0). Only mobile disks are binned.
-* Ratios are ratios of time averages: the velocity profile of a window is
-  ``<sum m v> / <sum m>`` per bin, not the time average of instantaneous bin means (those are
-  biased in sparse bins). The granular temperature and the kinetic stress are taken relative to
-  the window's local mean flow (eq. 1.3): ``T = [<sum m v^2/2> - |<sum m v>|^2 / (2 <sum m>)] /
-  <n>`` per disk, ``sigma^k_ab = [<sum m v_a v_b> - <sum m v_a><sum m v_b>/<sum m>] / A_bin``.
-* ``subtract_drift``: velocities are taken relative to the instantaneous centre-of-mass velocity
-  of the mobile disks (a disordered solid drifts as a whole under b = 0).
-* Rates (ruptures, dissipated power) are differences since the previous sample divided by the
-  sample interval; the first sample of a run counts from the run's start.
-* Pair histograms count each pair once; disk histograms each mobile disk once; values outside
-  the range are counted in ``outside`` so that every pair or disk is counted.
-"""
+"""What a sample of a time average measures, on the device: the profile bins, one sample's
+lazily evaluated view of the state (:class:`Sample`), the quantities (:data:`QUANTITIES`: raw
+sums per sample and the finish that turns a window's mean sums into the value), histograms and
+the autocorrelation. Conventions: :mod:`wetjax.sim.averaging`."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..model import bridges as bridge_ops
-from ..model.scene import Scene
-from . import observables
+from ...errors import InvalidInputError
+from ...model import bridges as bridge_ops
+from ...model.scene import Scene
+from .. import observables
+
+if TYPE_CHECKING:
+    pass
+
 
 
 def _positive_int(value, name: str) -> int:
@@ -215,7 +195,7 @@ class Sample:
     @property
     def evaluation(self):
         def make():
-            from .evaluate import evaluate_state  # the step's modules, loaded on first use
+            from ..evaluate import evaluate_state  # the step's modules, loaded on first use
             return evaluate_state(self.scene, self.state, self.params)
         return self._cached("evaluation", make)
 
@@ -235,11 +215,11 @@ class Sample:
             out = {"once": once, "touching": touching, "r": g.r, "geometry": g,
                    "repulsion": jnp.where(touching, f_rep, 0.0)}
             if self.state.bridges is not None:
-                from .layouts import slot_major
+                from ..layouts import slot_major
                 bridged = slot_major(self.state.bridges) & once
                 s = g.r - g.contact
                 radius_i = self.state.radius[None, :]
-                from .neighbors import gather
+                from ..neighbors import gather
                 radius_j = gather(self.state.radius, g.partner)
                 f_cap, _ = self.scene.bridges.pair(s, radius_i, radius_j, self.params)
                 out.update(bridged=bridged, separation=s,
@@ -251,7 +231,7 @@ class Sample:
     def contacts_per_disk(self):
         def make():
             g = self.evaluation.geometry
-            from .neighbors import slot_sum
+            from ..neighbors import slot_sum
             touching = g.active & (g.r < g.contact)
             return slot_sum(touching.astype(self.dtype))
         return self._cached("contacts", make)
@@ -678,9 +658,6 @@ def _histogram_raw(h: Histogram, s: Sample):
     return {"counts": counts, "outside": outside}
 
 
-# --------------------------------------------------------------------------- the average
-
-
 @dataclass(frozen=True)
 class Autocorrelation:
     """The autocorrelation over lags 0..``max_lag`` samples of a scalar quantity (``bridges``:
@@ -701,119 +678,7 @@ class Autocorrelation:
         return f"autocorrelation_{self.quantity}"
 
 
-@dataclass(frozen=True)
-class Average:
-    """Time averages of a run, passed beside the scene: ``quantities`` (keys of
-    ``QUANTITIES``) sampled every ``sample_every`` steps, averaged over windows of ``window``
-    steps split into ``blocks`` blocks (the standard error of a window's mean is the standard
-    deviation of its block means over sqrt(blocks)). ``bins``: the profile bins; ``histograms``:
-    :class:`Histogram` distributions; ``autocorrelation``: an :class:`Autocorrelation`."""
-
-    quantities: tuple[str, ...] = ()
-    sample_every: int = 10
-    window: int = 10_000
-    blocks: int = 10
-    bins: Bins = Bins()
-    histograms: tuple[Histogram, ...] = ()
-    autocorrelation: Autocorrelation | None = None
-    functions: tuple = ()
-
-    def __post_init__(self):
-        names = (self.quantities,) if isinstance(self.quantities, str) else tuple(self.quantities)
-        unknown = [n for n in names if n not in QUANTITIES]
-        if unknown:
-            raise InvalidInputError(f"Average: unknown quantity(ies) {unknown}; choose from "
-                                    f"{sorted(QUANTITIES)}")
-        if len(set(names)) != len(names):
-            raise InvalidInputError(f"Average: a quantity is named twice in {names}")
-        object.__setattr__(self, "quantities", names)
-        object.__setattr__(self, "functions", observables.user_observables(
-            self.functions, set(QUANTITIES) | set(names), "Average"))
-        se = _positive_int(self.sample_every, "Average.sample_every")
-        window = _positive_int(self.window, "Average.window")
-        if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or self.blocks < 2:
-            raise InvalidInputError(f"Average.blocks must be an integer >= 2 (the standard error "
-                                    f"needs two blocks), got {self.blocks!r}")
-        if window % (se * self.blocks):
-            raise InvalidInputError(
-                f"Average.window ({window} steps) must be a whole number of blocks of whole "
-                f"samples: a multiple of blocks x sample_every = {self.blocks * se}")
-        if not isinstance(self.bins, Bins):
-            raise InvalidInputError("Average.bins must be a wetjax.Bins")
-        hist = (self.histograms,) if isinstance(self.histograms, Histogram) else tuple(
-            self.histograms)
-        if not all(isinstance(h, Histogram) for h in hist):
-            raise InvalidInputError("Average.histograms must be wetjax.Histogram objects")
-        if len({h.quantity for h in hist}) != len(hist):
-            raise InvalidInputError("Average.histograms: a quantity is histogrammed twice")
-        object.__setattr__(self, "histograms", hist)
-        if self.autocorrelation is not None and not isinstance(self.autocorrelation,
-                                                               Autocorrelation):
-            raise InvalidInputError("Average.autocorrelation must be a wetjax.Autocorrelation")
-        if not (names or hist or self.autocorrelation or self.functions):
-            raise InvalidInputError("Average: name at least one quantity, function, histogram "
-                                    "or autocorrelation")
-
-    @property
-    def direct(self) -> list[str]:
-        """The names averaged directly (mean, error and sample standard deviation)."""
-        return ([n for n in self.quantities if QUANTITIES[n].direct]
-                + [f.name for f in self.functions])
-
-    @property
-    def samples_per_block(self) -> int:
-        return self.window // self.blocks // self.sample_every
-
-    @property
-    def names(self) -> list[str]:
-        out = (list(self.quantities) + [f.name for f in self.functions]
-               + [h.name for h in self.histograms])
-        if self.autocorrelation is not None:
-            out.append(self.autocorrelation.name)
-        return out
-
-    def check(self, scene: Scene, steps: int | None = None) -> None:
-        """Raise where the average does not fit the scene (or a run of ``steps`` steps)."""
-        wet = scene.bridges is not None
-        need_wet = [n for n in self.quantities if QUANTITIES[n].wet_only]
-        need_wet += [f.name for f in self.functions if f.wet_only]
-        need_wet += [h.name for h in self.histograms if HISTOGRAM_QUANTITIES[h.quantity][1]]
-        if self.autocorrelation is not None and self.autocorrelation.quantity == "bridges":
-            need_wet.append(self.autocorrelation.name)
-        if need_wet and not wet:
-            raise InvalidInputError(f"Average: {need_wet} need a wet scene (bridges is None)")
-        if any(n in PROFILES for n in self.quantities) or any(
-                h.quantity in ("bridges_vs_area_fraction", "strongest_force_position")
-                for h in self.histograms):
-            self.bins.length(scene.boundary)  # raises for an axis without a length
-        if "wall_pressure" in self.quantities and scene.boundary.top_wall is None:
-            raise InvalidInputError("Average: wall_pressure needs a channel with a top wall")
-        if "wall_pressure" in self.quantities and scene.boundary.reflects:
-            raise InvalidInputError(
-                "Average: wall_pressure reads the soft wall's force; a kinematic wall "
-                f"({scene.boundary.wall!r}) exerts none: read S_yy of profile_stress at the top")
-        if "floor_force" in self.quantities and scene.boundary.periodic_y:
-            raise InvalidInputError("Average: floor_force needs a boundary open in y (a "
-                                    "channel on a floor of immobile disks)")
-        if any(n in NEEDS_X_BINS for n in self.quantities) and self.bins.axis != 0:
-            raise InvalidInputError("Average: delta_vy (eq. 4.2) compares x-bins: use "
-                                    "Bins(axis=0)")
-        if steps is not None and steps < self.window:
-            raise InvalidInputError(f"Average.window ({self.window} steps) is longer than the run "
-                                    f"({steps} steps): no window would finish")
-
-    def context(self, scene: Scene) -> dict:
-        box = scene.boundary
-        ctx = {"area": box.area, "bins": self.bins}
-        try:
-            ctx.update(bin_area=self.bins.bin_area(box), bin_width=self.bins.bin_width(box),
-                       periodic=self.bins.periodic(box), centers=self.bins.centers(box))
-        except InvalidInputError:
-            pass
-        return ctx
-
-
-def sample_raw(scene: Scene, average: Average, state, params, previous: Clock) -> dict:
+def sample_raw(scene: Scene, average, state, params, previous: Clock) -> dict:
     """The raw arrays of one sample: {name: {part: array}} (on the device)."""
     s = Sample(scene, state, params, average.bins, previous,
                binned_stress="profile_stress" in average.quantities)
@@ -834,7 +699,7 @@ def _scalar_of(name: str, state, scene: Scene, params) -> jax.Array:
     return s.drift[0]
 
 
-def empty_ring(average: Average, dtype, batch: int | None):
+def empty_ring(average, dtype, batch: int | None):
     """The autocorrelation ring at the start of a run: (values, how many are filled)."""
     if average.autocorrelation is None:
         return None
@@ -864,7 +729,7 @@ def _autocorrelation_finish(m, c):
     return cov / np.where(var > 0, var, np.nan)
 
 
-def finish(average: Average, name: str, means: dict, context: dict):
+def finish(average, name: str, means: dict, context: dict):
     """The reported value of ``name`` from the mean raw arrays of a window or block."""
     if name in QUANTITIES:
         return QUANTITIES[name].finish(means, context)
@@ -873,313 +738,3 @@ def finish(average: Average, name: str, means: dict, context: dict):
     if average.autocorrelation is not None and name == average.autocorrelation.name:
         return _autocorrelation_finish(means, context)
     return means["counts"]  # a histogram: mean counts per sample
-
-
-# --------------------------------------------------------------------------- in the loop
-
-
-def _with_squares(average: Average, raw: dict) -> dict:
-    """What a sample adds: the raw arrays and the squares of the directly averaged values."""
-    return {"sums": raw, "squares": {n: raw[n]["value"] ** 2 for n in average.direct}}
-
-
-class FlatLayout(NamedTuple):
-    """How one sample's arrays sit in the flat accumulator row (all of them in one vector, so
-    a sample is one dynamic-slice update instead of a few per array)."""
-
-    treedef: Any
-    shapes: tuple
-    sizes: tuple
-
-    def flatten(self, tree, dtype) -> jax.Array:
-        leaves = jax.tree_util.tree_leaves(tree)
-        return jnp.concatenate([jnp.ravel(jnp.asarray(x, dtype)) for x in leaves]
-                               + [jnp.ones(1, dtype)])  # the last entry counts samples
-
-    def unflatten(self, rows) -> dict:
-        """{"sums", "squares", "count"} with the leading slot axis of ``rows``."""
-        lead = rows.shape[:-1]
-        out, start = [], 0
-        for shape, size in zip(self.shapes, self.sizes, strict=True):
-            out.append(rows[..., start:start + size].reshape(lead + shape))
-            start += size
-        tree = jax.tree_util.tree_unflatten(self.treedef, out)
-        return {**tree, "count": jnp.round(rows[..., start]).astype(jnp.int32)}
-
-
-def _raw_with_ring(scene, average, state, params, previous, ring):
-    raw = sample_raw(scene, average, state, params, previous)
-    if average.autocorrelation is not None:
-        x = _scalar_of(average.autocorrelation.quantity, state, scene, params)
-        raw[average.autocorrelation.name], ring = _autocorrelation_raw(ring, x)
-    return raw, ring
-
-
-def make_sampler(scene: Scene, average: Average, layout: FlatLayout):
-    """``sampler(acc, ring, state, params, previous, slot) -> (acc, ring)``: add one sample of
-    ``state`` to row ``slot`` of the flat accumulators (:func:`empty_accumulators`)."""
-
-    def sampler(acc, ring, state, params, previous, slot):
-        raw, ring = _raw_with_ring(scene, average, state, params, previous, ring)
-        row = layout.flatten(_with_squares(average, raw), acc.dtype)
-        current = jax.lax.dynamic_index_in_dim(acc, slot, 0, keepdims=False)
-        return jax.lax.dynamic_update_index_in_dim(acc, current + row, slot, 0), ring
-
-    return sampler
-
-
-def empty_accumulators(scene: Scene, average: Average, state, params, n_slots: int, ring):
-    """(zero flat accumulators of ``n_slots`` rows, their :class:`FlatLayout`), shaped by
-    tracing one sample of ``state`` (unbatched; XLA drops the unused computation; eval_shape
-    would compare the neighbour list's static fields, one of which jax-md keeps as an array).
-    Counts ride in the rows in floating point: exact up to 2**24 samples per block in float32."""
-    raw, _ = _raw_with_ring(scene, average, state, params, clock_of(state), ring)
-    leaves, treedef = jax.tree_util.tree_flatten(_with_squares(average, raw))
-    shapes = tuple(tuple(jnp.shape(x)) for x in leaves)
-    sizes = tuple(int(np.prod(sh)) for sh in shapes)
-    layout = FlatLayout(treedef, shapes, sizes)
-    return jnp.zeros((n_slots, sum(sizes) + 1), state.time.dtype), layout
-
-
-def slots_in_chunk(average: Average, samples: int) -> int:
-    """How many blocks a chunk of ``samples`` samples can touch (at any alignment)."""
-    spb = average.samples_per_block
-    return min(samples, (samples - 1) // spb + 2)
-
-
-# --------------------------------------------------------------------------- on the host
-
-
-class Averages:
-    """The finished windows of a run (host arrays; leading axes [replica,] window).
-
-    ``mean[name]``, ``error[name]`` (standard error of the mean from the block averages) and,
-    for directly averaged quantities, ``std[name]`` (standard deviation of the samples);
-    ``time_start``/``time_end``/``step_start``/``step_end`` per window; ``centers``: the profile
-    bin centres; ``edges[name]``: histogram bin edges; ``blocks[name]``: the block values
-    (``keep_blocks``)."""
-
-    def __init__(self, average: Average, context: dict, batched: bool):
-        self.average, self.context, self.batched = average, context, batched
-        self.mean: dict[str, np.ndarray] = {}
-        self.error: dict[str, np.ndarray] = {}
-        self.std: dict[str, np.ndarray] = {}
-        self.block_values: dict[str, np.ndarray] = {}
-        self.time_start = self.time_end = np.zeros(0)
-        self.step_start = self.step_end = np.zeros(0, np.int64)
-        self.centers = context.get("centers")
-        self.edges: dict[str, np.ndarray] = {}
-
-    @property
-    def windows(self) -> int:
-        return int(np.shape(self.step_end)[-1]) if np.size(self.step_end) else 0
-
-    def __len__(self) -> int:
-        return self.windows
-
-    def __repr__(self) -> str:
-        return (f"Averages({self.windows} window(s) of {self.average.window} steps: "
-                f"{', '.join(self.mean) or 'nothing'})")
-
-    def _axis(self) -> int:
-        return 1 if self.batched else 0
-
-    def extend(self, other: Averages) -> None:
-        """Append the windows of ``other`` (the same average, later windows)."""
-        ax = self._axis()
-        for field_name in ("time_start", "time_end", "step_start", "step_end"):
-            mine, theirs = getattr(self, field_name), getattr(other, field_name)
-            setattr(self, field_name, theirs if not np.size(mine) else
-                    np.concatenate([mine, theirs], axis=ax))
-        for store in ("mean", "error", "std", "block_values"):
-            mine, theirs = getattr(self, store), getattr(other, store)
-            for k, v in theirs.items():
-                mine[k] = v if k not in mine else np.concatenate([mine[k], v], axis=ax)
-        self.edges.update(other.edges)
-
-    def window(self, k: int) -> dict:
-        """The values of window ``k`` (negative counts from the end): {name: (mean, error)}."""
-        ax = self._axis()
-        return {n: (np.take(self.mean[n], k, axis=ax), np.take(self.error[n], k, axis=ax))
-                for n in self.mean}
-
-    def distribution(self, name: str, k: int = -1) -> tuple[np.ndarray, np.ndarray]:
-        """(probability density, edges) of histogram ``name`` in window ``k`` (normalised over
-        the counted values inside the range)."""
-        counts = np.take(self.mean[name], k, axis=self._axis())
-        edges = self.edges[name]
-        total = np.sum(counts, axis=-1, keepdims=True) if counts.ndim <= 2 else np.sum(counts)
-        width = np.diff(edges)
-        return counts / np.where(total > 0, total, 1.0) / width, edges
-
-    def to_dict(self) -> dict:
-        """JSON-ready lists (NaN becomes None)."""
-        def clean(a):  # NaN (an empty bin) becomes null below
-            return np.asarray(a, float).tolist()
-        out = {"window_steps": self.average.window, "blocks": self.average.blocks,
-               "sample_every": self.average.sample_every,
-               "time_start": clean(self.time_start), "time_end": clean(self.time_end),
-               "mean": {k: clean(v) for k, v in self.mean.items()},
-               "error": {k: clean(v) for k, v in self.error.items()},
-               "std": {k: clean(v) for k, v in self.std.items()}}
-        if self.centers is not None:
-            out["bin_centers"] = clean(self.centers)
-        out["edges"] = {k: clean(v) for k, v in self.edges.items()}
-        import json
-        return json.loads(json.dumps(out).replace("NaN", "null"))
-
-
-class Averager:
-    """Host side of an :class:`Average` during one run: the open blocks' sums, the windows
-    finished so far and the autocorrelation ring. ``origin_step``/``origin_time``: where the
-    averaging began (the run's first step); ``dt``: the time step (scalar or per replica)."""
-
-    def __init__(self, scene: Scene, average: Average, origin_step: int, origin_time,
-                 dt, batch: int | None):
-        self.scene, self.average = scene, average
-        self.origin_step = int(origin_step)
-        self.origin_time = np.asarray(origin_time, float)
-        self.dt = np.asarray(dt, float)
-        self.batch = batch
-        self.context = average.context(scene)
-        self.open: dict[int, dict] = {}  # block -> {"sums", "squares", "count"} (host, float64)
-        self.ring = None
-        self.done_blocks: dict[int, dict] = {}  # finished blocks of the open window
-        self.finished = Averages(average, self.context, batch is not None)
-        self._fresh: list[Averages] = []
-
-    def chunk_arguments(self, step: int) -> tuple[int, int]:
-        """(number of samples before the chunk starting at ``step``, its first block)."""
-        done = (step - self.origin_step) // self.average.sample_every
-        return done, done // self.average.samples_per_block
-
-    def add(self, accumulators: dict, first_block: int) -> Averages | None:
-        """Add a chunk's per-slot sums; returns the windows this chunk finished (or None)."""
-        acc = jax.device_get(accumulators)
-        count = np.asarray(acc["count"])
-        if self.batch is not None:  # the sample count is the same for every replica
-            count = count[0]
-        spb = self.average.samples_per_block
-        ax = 1 if self.batch is not None else 0
-        for k in range(count.shape[0]):
-            if count[k] == 0:
-                continue
-            b = first_block + k
-            take = lambda a, k=k: np.take(np.asarray(a, float), k, axis=ax)  # noqa: E731
-            part = {"sums": jax.tree_util.tree_map(take, acc["sums"]),
-                    "squares": {n: take(v) for n, v in acc["squares"].items()},
-                    "count": int(count[k])}
-            if b in self.open:
-                o = self.open[b]
-                o["sums"] = jax.tree_util.tree_map(np.add, o["sums"], part["sums"])
-                o["squares"] = {n: o["squares"][n] + part["squares"][n] for n in o["squares"]}
-                o["count"] += part["count"]
-            else:
-                self.open[b] = part
-            if self.open[b]["count"] == spb:
-                self.done_blocks[b] = self.open.pop(b)
-        return self._finish_windows()
-
-    def _finish_windows(self) -> Averages | None:
-        nb = self.average.blocks
-        made = []
-        while True:
-            w = min(self.done_blocks) // nb if self.done_blocks else None
-            if w is None or not all(w * nb + j in self.done_blocks for j in range(nb)):
-                break
-            blocks = [self.done_blocks.pop(w * nb + j) for j in range(nb)]
-            made.append((w, blocks))
-        if not made:
-            return None
-        out = Averages(self.average, self.context, self.batch is not None)
-        ax = 1 if self.batch is not None else 0
-        spb = self.average.samples_per_block
-        per_window = [self._window(w, blocks, spb) for w, blocks in made]
-        for store in ("mean", "error", "std", "block_values"):
-            getattr(out, store).update({
-                n: np.stack([pw[store][n] for pw in per_window], axis=ax)
-                for n in per_window[0][store]})
-        steps = self.average.window
-        w_idx = np.asarray([w for w, _ in made])
-        start = self.origin_step + w_idx * steps
-        end = start + steps
-        out.step_start, out.step_end = start, end
-        t0 = self.origin_time[..., None] if self.batch is not None else self.origin_time
-        dt = self.dt[..., None] if (self.batch is not None and self.dt.ndim) else self.dt
-        out.time_start = t0 + (start - self.origin_step) * dt
-        out.time_end = t0 + (end - self.origin_step) * dt
-        if self.batch is not None:
-            out.step_start = np.broadcast_to(start, (self.batch, len(made))).copy()
-            out.step_end = np.broadcast_to(end, (self.batch, len(made))).copy()
-            out.time_start = np.broadcast_to(out.time_start, (self.batch, len(made))).copy()
-            out.time_end = np.broadcast_to(out.time_end, (self.batch, len(made))).copy()
-        for h in self.average.histograms:
-            out.edges[h.name] = h.edges(self.average.bins, self.scene.boundary) \
-                if h.quantity != "strongest_force_position" or "centers" in self.context \
-                else None
-        self.finished.extend(out)
-        self._fresh.append(out)
-        return out
-
-    def _window(self, w: int, blocks: list[dict], spb: int) -> dict:
-        """mean, error, std and block values of one window from its blocks' sums."""
-        ctx = self.context
-        res = {"mean": {}, "error": {}, "std": {}, "block_values": {}}
-        nb = len(blocks)
-        for name in self.average.names:
-            block_means = [jax.tree_util.tree_map(lambda a: a / spb, b["sums"][name])
-                           for b in blocks]
-            window_means = jax.tree_util.tree_map(lambda *a: sum(a) / nb, *block_means)
-            values = np.stack([np.asarray(finish(self.average, name, m, ctx), float)
-                               for m in block_means])
-            res["mean"][name] = np.asarray(finish(self.average, name, window_means, ctx), float)
-            res["error"][name] = np.std(values, axis=0, ddof=1) / np.sqrt(nb)
-            res["block_values"][name] = np.moveaxis(values, 0, 1 if self.batch is not None
-                                                    else 0)
-            if name in self.average.direct:
-                sq = sum(b["squares"][name] for b in blocks) / (nb * spb)
-                mean = window_means["value"]
-                res["std"][name] = np.sqrt(np.maximum(sq - mean**2, 0.0))
-        return res
-
-    def pop_fresh(self) -> Averages | None:
-        """The windows finished since the last call (for streaming outputs), or None."""
-        if not self._fresh:
-            return None
-        out = self._fresh[0]
-        for more in self._fresh[1:]:
-            out.extend(more)
-        self._fresh = []
-        return out
-
-    def pack(self) -> dict:
-        """Everything needed to continue (open blocks, the ring, the origin) as JSON-ready
-        lists; floats round-trip exactly through JSON (shortest repr)."""
-        def block(v, done):
-            return {"count": v["count"], "done": done,
-                    "sums": {n: {k: np.asarray(a).tolist() for k, a in parts.items()}
-                             for n, parts in v["sums"].items()},
-                    "squares": {n: np.asarray(a).tolist() for n, a in v["squares"].items()}}
-        blocks = {str(k): block(v, False) for k, v in self.open.items()}
-        blocks.update({str(k): block(v, True) for k, v in self.done_blocks.items()})
-        ring = None if self.ring is None else [np.asarray(self.ring[0]).tolist(),
-                                               np.asarray(self.ring[1]).tolist()]
-        return {"blocks": blocks, "ring": ring, "origin_step": self.origin_step,
-                "origin_time": self.origin_time.tolist(), "dt": self.dt.tolist()}
-
-    def restore(self, packed: dict) -> None:
-        """Continue from :meth:`pack`'s output (a resumed job)."""
-        self.open, self.done_blocks = {}, {}
-        for k, v in packed["blocks"].items():
-            entry = {"count": int(v["count"]),
-                     "sums": {n: {p: np.asarray(a, float) for p, a in parts.items()}
-                              for n, parts in v["sums"].items()},
-                     "squares": {n: np.asarray(a, float) for n, a in v["squares"].items()}}
-            (self.done_blocks if v["done"] else self.open)[int(k)] = entry
-        ring = packed["ring"]
-        if ring is not None:
-            dtype = jnp.float64 if self.scene.state_dtype == "float64" else jnp.float32
-            self.ring = (jnp.asarray(ring[0], dtype), jnp.asarray(ring[1], jnp.int32))
-        self.origin_step = int(packed["origin_step"])
-        self.origin_time = np.asarray(packed["origin_time"], float)
-        self.dt = np.asarray(packed["dt"], float)
