@@ -86,7 +86,7 @@ def _pile(setting: str):
 
 def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
          duration=None, ramp_time=0.0, gravity=GRAVITY, repulsion="nonlinear_spring",
-         stiffness=1e3, extra=(), rupture_separation=0.01) -> dict:
+         stiffness=1e3, extra=(), rupture_separation=0.01, start=None) -> dict:
     if floor_depth is not None:
         particles = ch.thicker_floor(particles, floor_depth)
     channel = wj.Channel(width, top_wall=height, bottom_wall=True, wall=wall)
@@ -94,7 +94,7 @@ def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=
                        rupture_separation=rupture_separation, stiffness=stiffness)
     f = ch.flow(ch.scene(channel, damping=damping, repulsion=repulsion), particles, params,
                 duration or s["duration"], window_time=s["window"], ramp_time=ramp_time,
-                extra=extra)
+                extra=extra, start=start)
     mobile = np.asarray(particles.mobile)
     mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
     ke = f.mean["kinetic_energy"]
@@ -390,7 +390,10 @@ def _drift(r: dict, part: str) -> dict:
     and the relative rise over the span."""
     t = np.asarray(r["time"], float)
     k = np.asarray(r["kinetic_energy_per_disk"], float)
-    keep = (t > t[-1] / 2) if part == "half" else (np.arange(len(t)) >= len(t) - r["late_windows"])
+    # the run's start: 0 from rest, the prepared state's time for a continued flow
+    origin = t[0] - (t[1] - t[0]) if len(t) > 1 else 0.0
+    keep = ((t > origin + (t[-1] - origin) / 2) if part == "half"
+            else (np.arange(len(t)) >= len(t) - r["late_windows"]))
     t, k = t[keep], k[keep]
     if len(t) < 3:  # a smoke run: too few windows to say
         return dict(slope=float("nan"), slope_error=float("nan"), windows=int(len(t)),
@@ -639,19 +642,22 @@ def part_bridges(args, s, pile) -> None:
 
 # part longer_bridges (Figs. 3.11-3.12): the chosen model's H = 36 flow at g = 0.1 for longer
 # rupture separations; each S_c stored as it finishes
-LONGER_SETTINGS = {"quick": dict(separations=(0.01, 0.05, 0.09, 0.12, 0.15), duration=2000.0,
-                                 window=50.0, height=36.0),
+LONGER_SETTINGS = {"quick": dict(separations=(0.01, 0.05, 0.09, 0.12, 0.15), prepare=1000.0,
+                                 duration=1500.0, window=50.0, height=36.0),
                    "full": dict(separations=tuple(round(0.01 * k, 2) for k in range(1, 16)),
-                                duration=10000.0, window=50.0, height=36.0),
-                   "tiny": dict(separations=(0.01, 0.1), duration=2.0, window=0.5, height=12.0,
-                                dt_factor=0.5)}
+                                prepare=5000.0, duration=10000.0, window=50.0, height=36.0),
+                   "tiny": dict(separations=(0.01, 0.1), prepare=1.0, duration=2.0, window=0.5,
+                                height=12.0, dt_factor=0.5)}
 
 
 def part_longer_bridges(args, s, pile) -> None:
-    """Figs. 3.11-3.12: the H = 36 flow of the chosen model at g = 0.1, theta = 30 deg from rest
-    for each rupture separation S_c: the late area-fraction (and T_G, drift) profiles and eq.
-    3.6's Delta rho with its jackknife error; the summary fits Delta rho = a (S_c - S_0) over
-    the separations beyond the gas state."""
+    """Figs. 3.11-3.12: the H = 36 channel of the chosen model at g = 0.1, theta = 30 deg, first
+    fluidized at S_c = 0.01 for ``prepare`` (a pile at rest with S_c >= 0.05 does not yield at
+    30 deg: figures/channel_longer_bridges_from_rest.json), then run ``duration`` from that
+    flowing state at each rupture separation S_c ("increasing the rupture separation"): the
+    late area-fraction (and T_G, drift) profiles and eq. 3.6's Delta rho with its jackknife
+    error; the summary fits Delta rho = a (S_c - S_0) over the separations beyond the gas
+    state."""
     b = LONGER_SETTINGS[args.setting]
     label = args.model or CHOSEN_MODEL
     _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
@@ -659,17 +665,28 @@ def part_longer_bridges(args, s, pile) -> None:
     t0 = time.time()
     particles, prepared = pile
     path = _files("longer_bridges")[0]
-    protocol = dict(setting=args.setting, model=label)
+    protocol = dict(setting=args.setting, model=label, prepare=b["prepare"])
     runs = _stored_runs(path, **protocol)
+    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
+    scene = ch.scene(channel, repulsion=law)
+    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
+                       stiffness=stiffness)
+    state = None
     for sc in b["separations"]:
         key = f"S_c{sc:g}"
         if key in runs:
             _log(f"longer_bridges: {key} stored, kept")
             continue
+        if state is None:  # the flowing start, with a neighbour cutoff for the longest S_c
+            state = wj.initial_state(scene, particles, params,
+                                     max_rupture_separation=max(b["separations"]))
+            state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
+            _log(f"longer_bridges: fluidized at S_c = 0.01 to t = {float(state.time):g}")
         _log(f"longer_bridges: {label} {key} (t = {b['duration']:g}, dt = {dt:g})")
         r = _run(particles, prepared.width, b["height"], wall, dict(s, window=b["window"]),
                  dt=dt, duration=b["duration"], gravity=0.1, repulsion=law,
-                 stiffness=stiffness, extra=ch.PROFILES[:4], rupture_separation=sc)
+                 stiffness=stiffness, extra=ch.PROFILES[:4], rupture_separation=sc,
+                 start=state)
         r["label"], r["verdict"] = key, _model_verdict(r)
         _log(f"longer_bridges: {key}: Delta rho {r['late_delta_rho']['mean']:.3g} +- "
              f"{r['late_delta_rho']['error']:.2g}, {r['verdict']}")
