@@ -10,7 +10,8 @@ import pytest
 import wetjax as wj
 from wetjax import theory, yielding
 from wetjax.errors import InvalidInputError
-from wetjax.io import job, outputs, scenefile
+from wetjax.io import outputs
+from wetjax.jobs import job, scenefile
 from wetjax.studies import configurations, steady
 from wetjax.studies.configurations import random_box, thermal_velocities
 

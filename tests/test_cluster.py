@@ -165,7 +165,8 @@ def test_scene_file_sweep_on_a_local_cluster_matches_single_runs(tmp_path, monke
     in OUT/replica-<k>/, whichever worker ran it; a resumed sweep keeps finished points as they
     are; a second sweep into the folder is refused."""
     from wetjax.cli import examples
-    from wetjax.io import job, outputs, scenefile
+    from wetjax.io import outputs
+    from wetjax.jobs import job, scenefile
     from wetjax.parallel import cluster
 
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/tmp/wetjax-test-jax-cache")

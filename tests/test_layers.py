@@ -17,7 +17,7 @@ import os
 import pytest
 
 PACKAGE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "wetjax")
-LAYERS = ["errors", "model", "sim", "studies", "io", "parallel", "top"]
+LAYERS = ["errors", "model", "sim", "io", "studies", "jobs", "parallel", "top"]
 
 
 def _modules() -> dict[str, str]:

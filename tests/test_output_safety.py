@@ -292,7 +292,7 @@ class _Terminal:
 
 def test_progress_says_compiling_clears_its_line_and_rates_after_the_first_chunk(monkeypatch):
     clock = iter([30.0, 31.0, 32.0])  # the first chunk ended at 30 s (it compiled)
-    monkeypatch.setattr("wetjax.sim.runner._time.perf_counter", lambda: next(clock))
+    monkeypatch.setattr("wetjax.sim.progress._time.perf_counter", lambda: next(clock))
     term = _Terminal()
     bar = wj.sim.runner.Progress(True, 3000, 100, stream=term)
     bar.begin()

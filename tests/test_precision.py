@@ -65,7 +65,7 @@ def test_mixed_is_a_scene_file_dtype_and_bad_dtypes_name_it():
     with pytest.raises(wj.InvalidInputError, match="'mixed'"):
         wj.Scene(wj.PeriodicBox(10.0), dtype="float16")
     import tomllib
-    path = os.path.join(os.path.dirname(wj.__file__), "io", "examples", "wet_pile.toml")
+    path = os.path.join(os.path.dirname(wj.__file__), "jobs", "examples", "wet_pile.toml")
     data = tomllib.load(open(path, "rb"))
     data.setdefault("scene", {})["dtype"] = "mixed"
     spec = wj.scenefile.from_dict(data)

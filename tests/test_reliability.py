@@ -77,7 +77,7 @@ duration = 0.01
 def test_validate_refuses_overlapping_disks_as_run_does(tmp_path):
     """``validate`` makes every start check a run makes: two disks 0.05 apart are refused by
     both with the same message, which names the scene file's key for the allowance."""
-    from wetjax.io import job, scenefile
+    from wetjax.jobs import job, scenefile
 
     spec = scenefile.load(str(_xyz_scene(tmp_path)))
     with pytest.raises(wj.InvalidInputError, match=r"disks 0 and 1 start overlapping.*"

@@ -12,7 +12,8 @@ import numpy as np
 
 import wetjax as wj
 from wetjax import checkpoint
-from wetjax.io import job, outputs, scenefile
+from wetjax.io import outputs
+from wetjax.jobs import job, scenefile
 
 STEPS, HALF, CHUNK = 2400, 1200, 200
 

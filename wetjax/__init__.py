@@ -2,9 +2,10 @@
 
 Soft frictionless disks repel when they overlap and are held together by hysteretic capillary
 bridges (thesis chapter 1). The package is layered (docs/design.md): ``model`` (the physics),
-``sim`` (state, step, runner, observables), ``studies`` (configurations, protocols, pile
-theory, yield thresholds, statics, accuracy), ``io`` (scene files, jobs, checkpoints, outputs,
-pictures), ``parallel`` (cores and replica ensembles); each imports only from those before it.
+``sim`` (state, step, runner, observables), ``io`` (file formats: outputs, checkpoints, result
+files, pictures), ``studies`` (configurations, protocols, pile theory, yield thresholds,
+statics, accuracy), ``jobs`` (scene files and running them), ``parallel`` (cores and replica
+ensembles); each imports only from those before it.
 The names below are the public API; everything else is internal.
 
 Importing wetjax changes no global JAX setting. Scenes are float64 by default, which needs JAX's
@@ -38,10 +39,10 @@ _PUBLIC = {
     "UnstableTimeStepError": ("errors", "UnstableTimeStepError"),
     "WetjaxError": ("errors", "WetjaxError"),
     "checkpoint": ("io.checkpoint", None),
-    "job": ("io.job", None),
+    "job": ("jobs.job", None),
     "outputs": ("io.outputs", None),
     "render": ("io.render", None),
-    "scenefile": ("io.scenefile", None),
+    "scenefile": ("jobs.scenefile", None),
     "bridges": ("model.bridges", None),
     "forces": ("model.forces", None),
     "integrators": ("model.integrators", None),
@@ -100,7 +101,7 @@ _PUBLIC = {
     "steady_states": ("studies.steady", None),
     "averaging": ("sim.averaging", None),
 }
-_LAYERS = ("model", "sim", "studies", "io", "parallel", "errors", "cli")
+_LAYERS = ("model", "sim", "io", "studies", "jobs", "parallel", "errors", "cli")
 
 
 def __getattr__(name: str):

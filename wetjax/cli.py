@@ -83,7 +83,7 @@ def demo(out_dir: str = "demo", quick: bool = True, force: bool = False) -> dict
     return results
 
 
-EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "io", "examples")
+EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "jobs", "examples")
 
 
 def examples() -> dict[str, str]:
@@ -112,7 +112,7 @@ def _say(line: str) -> None:
 
 
 def _parse_sweep(items: list[str]) -> dict:
-    from .io import scenefile
+    from .jobs import scenefile
 
     sweep = {}
     for item in items:
@@ -132,7 +132,7 @@ def _parse_sweep(items: list[str]) -> dict:
 def _prechecked(name: str) -> str:
     """The scene file's path, after the checks that need no engine (a missing file, broken
     TOML, an unknown table, key or parameter: answered before JAX is imported)."""
-    from .io import schema
+    from .jobs import schema
 
     path = _scene_path(name, _say)
     schema.precheck(schema.read(path))
@@ -141,7 +141,7 @@ def _prechecked(name: str) -> str:
 
 def _run(args, sweep: dict | None = None) -> int:
     path = _prechecked(args.scene)
-    from .io import scenefile
+    from .jobs import scenefile
 
     _engine()
     spec = scenefile.load(path)
@@ -152,7 +152,7 @@ def _run(args, sweep: dict | None = None) -> int:
     # the scene file is valid: now the engine (jax-md) is worth loading
     import numpy as np
 
-    from .io import job
+    from .jobs import job
     out = args.out or os.path.join("runs", spec.name)
     args.out_dir = out  # for the one line of a Ctrl-C
     t0 = time.perf_counter()
@@ -205,7 +205,7 @@ def _run_on_cluster(args, spec, out: str, t0: float) -> int:
     if args.extend:
         raise InvalidInputError("--extend is not available with --cluster: extend each "
                                 "replica's folder with `wetjax run --extend`")
-    from .io import job
+    from .jobs import job
     from .parallel import cluster
 
     job.check_folder(out, args.resume, args.force)  # refuse before starting any cluster
@@ -238,7 +238,8 @@ def _render(args) -> int:
     if args.mp4 and shutil.which("ffmpeg") is None:
         raise InvalidInputError("--mp4 needs ffmpeg on the PATH (nothing was written); use "
                                 "--gif, or install ffmpeg")
-    from .io import job, outputs, render, scenefile
+    from .io import outputs, render
+    from .jobs import job, scenefile
 
     _engine()
     spec = scenefile.load(os.path.join(args.run, "scene.toml"))
@@ -326,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
         "together by capillary bridges). Run the built-in demo, run or sweep a scene file, "
         "check one, list the examples, or draw a run folder.",
         epilog="`wetjax COMMAND --help` describes each command; scene files are documented in "
-        "wetjax/io/scenefile.py and the README.")
+        "wetjax/jobs/scenefile.py and the README.")
     parser.add_argument("--version", action="version", version=f"wetjax {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     common = argparse.ArgumentParser(add_help=False)
@@ -404,11 +405,11 @@ def main(argv: list[str] | None = None) -> int:
             return _render(args)
         if args.command == "validate":
             path = _prechecked(args.scene)
-            from .io import scenefile
+            from .jobs import scenefile
 
             _engine()
             spec = scenefile.load(path)
-            from .io import job
+            from .jobs import job
 
             for line in job.validate(spec):
                 print(line)

@@ -81,7 +81,8 @@ def _sweep_task(spec, folder: str, force: bool, x64: bool) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", x64)
-    from ..io import checkpoint, job
+    from ..io import checkpoint
+    from ..jobs import job
 
     ckpt = os.path.join(folder, "checkpoint.npz")
     again = os.path.exists(ckpt) or os.path.exists(checkpoint.previous_path(ckpt))
@@ -92,7 +93,7 @@ def _sweep_task(spec, folder: str, force: bool, x64: bool) -> dict:
 
 def point_spec(spec, point: dict):
     """The scene file of one sweep point: the sweep reduced to that point's values."""
-    from ..io import scenefile
+    from ..jobs import scenefile
 
     return scenefile.from_dict({**spec.to_dict(), "sweep": {k: [v] for k, v in point.items()}})
 
@@ -110,7 +111,7 @@ def run_sweep(spec, out_dir: str, cluster, *, resume: bool = False,
     ``out_dir`` on a file system every worker sees."""
     import jax
 
-    from ..io import job
+    from ..jobs import job
 
     points = spec.sweep_points()
     job.check_folder(out_dir, resume, force)

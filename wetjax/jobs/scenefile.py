@@ -42,13 +42,13 @@ from typing import Any
 import tomli_w
 
 from ..errors import InvalidInputError
+from ..io import outputs
 from ..model import forces, integrators
 from ..model.parameters import Params, validate_params
 from ..model.particles import MAX_START_OVERLAP
 from ..model.scene import Scene, check_dtype
 from ..sim.recording import Record
 from ..studies import configurations, protocols
-from . import outputs
 from .schema import (  # noqa: F401 -- the scene file's shape, re-exported
     FORCE_KEYS,
     OUTPUT_KEYS,

@@ -36,12 +36,12 @@ from ..errors import (
     RunFailedError,
     UnstableRunError,
 )
+from ..io import checkpoint, outputs
 from ..model.boundaries import tallest
 from ..model.parameters import Params, validate_params
 from ..sim.averaging import Averager
 from ..sim.recording import concat
 from ..sim.runner import DEFAULT_SKIN, Progress, initial_state, initial_states, run, validate_input
-from . import checkpoint, outputs
 from .scenefile import SceneFileError, SceneSpec, dumps, loads
 
 DEFAULT_CHUNK = 10_000

@@ -1,7 +1,7 @@
 """The scene file's shape, checkable without the engine: its tables, the keys and types of the
 simple tables, the builder's name and the parameter names. :func:`precheck` runs these on a file
 before JAX is imported, so the command line reports a missing file, broken TOML or an unknown
-key in well under a second; :mod:`wetjax.io.scenefile` then makes every check (it needs the
+key in well under a second; :mod:`wetjax.jobs.scenefile` then makes every check (it needs the
 force laws, the builders and the observables, which import JAX)."""
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ FORCE_KEYS = {"repulsion": str, "bridges": str, "drag": bool, "damping": bool,
 OUTPUT_KEYS = {"h5md": bool, "xyz_every": int, "checkpoint_every": int, "movie": bool}
 BUILDER_NAMES = ("regular_pile", "random_box", "sedimented_pile", "dense_packing",
                  "isochoric_packing", "from_xyz")
-"""The geometry builders (:data:`wetjax.io.scenefile.BUILDERS` maps them to functions)."""
+"""The geometry builders (:data:`wetjax.jobs.scenefile.BUILDERS` maps them to functions)."""
 
 
 def check_table(data: dict, key: str) -> dict:
