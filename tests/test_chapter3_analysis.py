@@ -2,7 +2,6 @@
 weighted line of V(H) and P(H), the drift verdicts, when a height reached its steady level,
 the loops' summaries."""
 
-import importlib.util
 import math
 import os
 
@@ -14,14 +13,17 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope="module")
 def c3():
+    """The analysis helpers of the chapter-3 experiment's rooms (experiments/channel/)."""
     import sys
+    import types
 
     sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    spec = importlib.util.spec_from_file_location(
-        "chapter3_analysis", os.path.join(ROOT, "experiments", "chapter3.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from channel import analysis, common, loops
+
+    return types.SimpleNamespace(**{name: getattr(module, name) for module, names in (
+        (analysis, ("_acf_decay", "_steady_from", "_weighted_line")),
+        (common, ("_heterogeneity", "_model_verdict", "_stratification")),
+        (loops, ("_loop_summary",))) for name in names})
 
 
 def test_weighted_line_recovers_slope_offset_and_scales_errors(c3):

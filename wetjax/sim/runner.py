@@ -45,6 +45,7 @@ from .initial import (  # noqa: F401  (re-exported)
     _cast_params,
     _check_cutoff,
     _param_axes,
+    check_cutoff,
     check_overlaps,
     grown,
     initial_state,

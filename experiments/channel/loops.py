@@ -1,0 +1,233 @@
+"""Parts tilt_loop (Fig. 3.14), gravity_loop (Figs. 3.15-3.17) and bridges (Fig. 3.13) in the
+chosen model at H = 36; their summaries and results rows."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from reporting import RESULTS  # noqa: E402
+
+import wetjax as wj  # noqa: E402
+from wetjax.studies import channel as ch  # noqa: E402
+
+from .analysis import _acf_decay, _sigmas, _weighted_line
+from .common import CHOSEN_MODEL, MODELS, TILT, _files, _jsonable, _log
+from .heterogeneity import _bridges_rows
+
+# parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
+LOOP_SETTINGS = {"quick": dict(dwell=500.0, window=100.0, height=36.0),
+                 "full": dict(dwell=5000.0, window=500.0, height=36.0),
+                 "tiny": dict(dwell=2.0, window=1.0, height=12.0, dt_factor=0.5)}
+
+
+LOOPS = {"tilt_loop": dict(field="tilt_deg", up=tuple(float(a) for a in range(0, 61, 5)),
+                           down_step=5.0, fixed=dict(gravity=0.1)),
+         "gravity_loop": dict(field="gravity", up=(0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16,
+                                                   0.32, 0.64),
+                              down_step=None, fixed=dict(tilt=TILT))}
+
+
+def _loop_part(args, s, pile, part: str) -> None:
+    """Fig. 3.14 (tilt at g = 0.1) or Figs. 3.15-3.17 (g at 30 deg): the control steps up from
+    rest, one dwell per plateau, until the channel flows, then down until it is solid (or to
+    zero). The gravity loop steps down by an eighth of the value it fluidized at. Per plateau:
+    V_x and the books of its last window; the brackets of the two flips."""
+    spec, lp = LOOPS[part], LOOP_SETTINGS[args.setting]
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= lp.get("dt_factor", 1.0)  # the tiny pile's small disks need a shorter step
+    t0 = time.time()
+    particles, prepared = pile
+    channel = wj.Channel(prepared.width, top_wall=lp["height"], bottom_wall=True, wall=wall)
+    params = wj.Params(dt=dt, rupture_separation=0.01, stiffness=stiffness,
+                       **({"tilt": TILT, "gravity": 0.1} | spec["fixed"]))
+    up = spec["up"]
+
+    def plateau(leg, k, partial):
+        v = np.asarray(partial.averages[-1].mean["downhill_velocity"])[-1]
+        _log(f"{part}: {leg} plateau {k} {spec['field']} = {float(partial.values[-1]):g}: "
+             f"fluid {bool(np.asarray(partial.fluid)[-1])}, V_x {float(v):.3g}")
+
+    res = ch.loop(ch.scene(channel, repulsion=law), particles, params, spec["field"], up,
+                  spec["down_step"], lp["dwell"], window_time=lp["window"], on_plateau=plateau,
+                  down_fraction=None if spec["down_step"] else 1 / 8)
+    out = dict(setting=args.setting, model=label, field=spec["field"], dwell=lp["dwell"],
+               window=lp["window"], H=lp["height"], dt=dt, S_c=0.01,
+               command=f"python experiments/chapter3.py --parts {part}"
+               + (" --full" if args.full else ""), wall_s=time.time() - t0,
+               up=dict(values=res.up_values, fluid=res.up_fluid, V_x=res.up_velocity,
+                       V_x_error=res.up_velocity_error),
+               down=dict(values=res.down_values, fluid=res.down_fluid, V_x=res.down_velocity,
+                         V_x_error=res.down_velocity_error),
+               fluidize=None if res.fluidize is None else list(res.fluidize),
+               solidify=None if res.solidify is None else list(res.solidify), **spec["fixed"])
+    RESULTS.write_json(_files(part)[0], out, default=_jsonable)
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    x_up = res.up_values if spec["field"] != "tilt_deg" else np.sin(np.radians(res.up_values))
+    x_dn = (res.down_values if spec["field"] != "tilt_deg"
+            else np.sin(np.radians(res.down_values)))
+    ax.errorbar(x_up, res.up_velocity, res.up_velocity_error, marker="^", label="up")
+    ax.errorbar(x_dn, res.down_velocity, res.down_velocity_error, marker="v", label="down")
+    ax.set_xlabel("sin(theta)" if spec["field"] == "tilt_deg" else "g")
+    ax.set_ylabel("V_x, last window [d / t0]")
+    ax.set_title(f"{part} ({label}, H = {lp['height']:g}, dwell {lp['dwell']:g}, "
+                 f"{args.setting})", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files(part)[1], dpi=110)
+    plt.close(fig)
+    _log("wrote", _files(part)[0])
+
+
+# part bridges (Fig. 3.13): N_LB sampled every step of the chosen model's steady H = 36 flow
+BRIDGE_SETTINGS = {"quick": dict(settle=2000.0, measure=100.0, height=36.0, max_lag=400),
+                   "full": dict(settle=5000.0, measure=1000.0, height=36.0, max_lag=1000),
+                   "tiny": dict(settle=1.0, measure=0.2, height=12.0, dt_factor=0.5,
+                                max_lag=40)}
+
+
+def part_bridges(args, s, pile) -> None:
+    """Fig. 3.13: the chosen model at g = 0.1, H = 36, tilted at rest and run ``settle`` (the
+    candidate's steady state: part models), then N_LB sampled at every step for ``measure``:
+    its distribution against Poisson, its autocorrelation in steps of dt."""
+    b = BRIDGE_SETTINGS[args.setting]
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= b.get("dt_factor", 1.0)
+    t0 = time.time()
+    particles, prepared = pile
+    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
+    scene = ch.scene(channel, repulsion=law)
+    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
+                       stiffness=stiffness)
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, int(round(b["settle"] / dt))).state
+    _log(f"bridges: settled to t = {float(state.time):g}")
+    st = ch.bridge_statistics(scene, state, params, b["measure"], max_lag=b["max_lag"])
+    out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=0.1, S_c=0.01,
+               settle=b["settle"], measure=b["measure"],
+               command="python experiments/chapter3.py --parts bridges"
+               + (" --full" if args.full else ""), wall_s=time.time() - t0, **st._asdict())
+    RESULTS.write_json(_files("bridges")[0], out, default=_jsonable)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    keep = st.counts > 0
+    k = st.values[keep]
+    axes[0].bar(k, st.counts[keep], width=0.9, label="measured")
+    poisson = np.exp(k * math.log(st.mean) - st.mean - np.array([math.lgamma(x + 1) for x in k]))
+    axes[0].plot(k, poisson, "k.-", label=f"Poisson, mean {st.mean:.3g}")
+    axes[0].set(xlabel="N_LB (bridges in the channel)", ylabel="fraction of samples")
+    axes[0].legend(fontsize=8)
+    axes[1].plot(np.arange(len(st.autocorrelation)), st.autocorrelation, "o-", ms=3)
+    axes[1].axhline(math.exp(-1), color="0.5", lw=0.8, ls="--")
+    axes[1].set(xlabel=f"lag [steps of dt = {dt:g}]", ylabel="autocorrelation of N_LB")
+    fig.suptitle(f"Fig. 3.13: {label}, H = {b['height']:g}, g = 0.1, after t = {b['settle']:g}"
+                 f", {st.samples} samples ({args.setting})", fontsize=9)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, _files("bridges")[1], dpi=110)
+    plt.close(fig)
+    _log("wrote", _files("bridges")[0])
+
+
+def part_tilt_loop(args, s, pile) -> None:
+    _loop_part(args, s, pile, "tilt_loop")
+
+
+def part_gravity_loop(args, s, pile) -> None:
+    _loop_part(args, s, pile, "gravity_loop")
+
+
+def _loop_summary(lp: dict, field: str) -> dict:
+    """A loop part's brackets (midpoint and half width) and, over the fluid plateaus of the way
+    down, V_x against sin(theta) (tilt: eq. 3.15's V_x = a (sin(theta) - s_0)) or against
+    g sin(theta) (gravity: eq. 3.19's slope 180), each a weighted line with errors."""
+    def bracket(b):
+        return None if b is None else [0.5 * (b[0] + b[1]), 0.5 * abs(b[1] - b[0])]
+
+    down = lp["down"]
+    values = np.asarray(down["values"], float)
+    fluid = np.asarray(down["fluid"], bool)
+    v, e = np.asarray(down["V_x"], float), np.asarray(down["V_x_error"], float)
+    # the tilt loop stores the tilt in degrees (its field), the gravity loop its fixed tilt
+    # in radians (a Params field)
+    x = (np.sin(np.radians(values)) if field == "tilt_deg"
+         else values * math.sin(lp.get("tilt", TILT)))
+    use = fluid & (e > 0)
+    fit = _weighted_line(x[use], v[use], e[use]) if use.sum() >= 2 else None
+    return dict(fluidize=bracket(lp["fluidize"]), solidify=bracket(lp["solidify"]),
+                solidified=lp["solidify"] is not None, V_fit=fit, dwell=lp["dwell"],
+                setting=lp["setting"], x="sin(theta)" if field == "tilt_deg" else "g sin(theta)")
+
+
+def _loops_table(out: dict, parts: dict) -> str:
+    """The results page's rows of the tilt and gravity loops, from the summary."""
+    rows = ["| claim | thesis | ours | deviation | command (setting, wall time) |",
+            "|---|---|---|---|---|"]
+
+    def cmd(part):
+        p = parts[part]
+        return (f"`{p['command']}` ({p['setting']}, dwell {p['dwell']:g} per plateau, "
+                f"{p['wall_s'] / 60:.0f} min)")
+
+    def br(b, unit=""):
+        return "not reached" if b is None else f"{b[0]:.4g} +- {b[1]:.2g}{unit} (bracket)"
+
+    if "tilt_loop" in out:
+        tl = out["tilt_loop"]
+        for name, thesis, b in (("fluidizes (theta_F)", 30.0, tl["fluidize"]),
+                                ("solidifies (theta_S)", 5.0, tl["solidify"])):
+            dev = "-" if b is None else (
+                f"{b[0] - thesis:+.3g} deg, beyond the bracket" if abs(b[0] - thesis) > b[1]
+                else "within the bracket")
+            rows.append(f"| tilt loop at g = 0.1, H = 36: {name} (Fig. 3.14) | {thesis:g} deg | "
+                        f"{br(b, ' deg')} | {dev} | {cmd('tilt_loop')} |")
+        fit = tl["V_fit"]
+        text = ("fewer than two fluid plateaus on the way down" if fit is None else
+                f"V_x = {fit['slope']:.3g} +- {fit['slope_error']:.2g} (sin(theta) "
+                f"{'-' if fit['offset_H'] >= 0 else '+'} {abs(fit['offset_H']):.2g} +- "
+                f"{fit['offset_H_error']:.2g}), {fit['points']} "
+                f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
+        dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 18.0)
+        rows.append("| V_x against sin(theta) on the way down (Fig. 3.14) | 18 (sin(theta) + "
+                    f"0.0002) | {text} | slope {dev} | {cmd('tilt_loop')} |")
+        g = out.get("gamma_drag")
+        rows.append("| gamma = m g sin(theta) / V_x (eq. 3.15) | 0.0044 (eq. 3.16) | "
+                    + ("-" if g is None else f"{g[0]:.3g} +- {g[1]:.2g}") + " | "
+                    + ("-" if g is None else _sigmas(g[0], g[1], 0.0044))
+                    + f" | {cmd('tilt_loop')} |")
+    if "gravity_loop" in out:
+        gl = out["gravity_loop"]
+        fit = gl["V_fit"]
+        text = ("fewer than two fluid plateaus on the way down" if fit is None else
+                f"slope {fit['slope']:.3g} +- {fit['slope_error']:.2g}, {fit['points']} "
+                f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
+        dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 180.0)
+        rows.append(f"| gravity loop at 30 deg: V_x against g sin(theta) on the way down (eq. "
+                    f"3.19) | 180 g sin(theta) | {text} | {dev} | {cmd('gravity_loop')} |")
+        rows.append("| gravity loop: fluidizes at / solidifies on the way down (Figs. 3.15-3.17)"
+                    f" | no solidification, free cooling toward g = 0 | fluid from "
+                    f"{br(gl['fluidize'])}; "
+                    + ("solid again at " + br(gl["solidify"]) if gl["solidified"]
+                       else "fluid down to g = 0") + f" | - | {cmd('gravity_loop')} |")
+    if "bridges" in parts:
+        bp = parts["bridges"]
+        c = (f"`{bp['command']}` ({bp['setting']}, settle t = {bp['settle']:g}, then "
+             f"{bp['samples']} steps, {bp['wall_s'] / 60:.0f} min)")
+        rows.append(f"| N_LB Poisson distributed (Fig. 3.13) | Poisson | mean {bp['mean']:.4g}, "
+                    f"variance / mean {bp['fano']:.3g} (Poisson: 1), total-variation distance "
+                    f"to Poisson {bp['poisson_distance']:.3g} | - | {c} |")
+        steps, decay = bp["correlation_steps"], _acf_decay(bp["autocorrelation"])
+        measured = (f"below 1/e after {steps} +- 1 steps of dt = {bp['dt']:g}" if steps is not None
+                    else "above 1/e over all measured lags")
+        if decay is not None:
+            measured += (f"; exponential fit over lags 1-{decay['lags']}: e-folding "
+                         f"{decay['steps']:.3g} +- {decay['error']:.2g} steps"
+                         + (" (extrapolated)" if decay["extrapolated"] else ""))
+        rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
+                    f"~4 steps | {measured} | - | {c} |")
+    return "\n".join(rows + _bridges_rows(out, parts))
