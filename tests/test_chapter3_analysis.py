@@ -109,3 +109,11 @@ def test_heterogeneity_series_and_stratification(c3):
     assert c3._heterogeneity(noisy, 36.0, 5)["late_delta_rho"]["error"] > 0.005
     assert c3._stratification(dense_top, 36.0) == pytest.approx(0.4)
     assert c3._stratification(dense_top[::-1], 36.0) == pytest.approx(-0.4)
+
+
+def test_results_go_to_the_repository_figures(c3):
+    """The experiment's default output folder is the repository's figures/ (not one beside
+    the experiment's modules)."""
+    from channel import common
+
+    assert os.path.samefile(common.FIGURES, os.path.join(ROOT, "figures"))

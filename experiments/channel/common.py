@@ -19,7 +19,8 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 wj.enable_float64()
 
-FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "figures")
+FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                       "figures")
 
 
 SETTINGS = {
