@@ -317,8 +317,10 @@ def _bridges_rows(out: dict, parts: dict) -> list[str]:
                  + ("" if lf["switches"] is None else
                     f"; {lf['switches']} switches, dwell-time CV {lf['dwell_cv']:.2g} "
                     "(random ~1, periodic ~0)") + f"; {lf['outside']} disks outside")
-        verdict = ("a Leidenfrost state" if lf["late_ordering"].endswith("(Leidenfrost)")
-                   and lf["steady"] else "no Leidenfrost state in this run")
+        ordered = lf["late_ordering"].endswith("(Leidenfrost)")
+        verdict = ("a Leidenfrost state" if ordered and lf["steady"] else
+                   "the Leidenfrost ordering, K not yet steady" if ordered else
+                   "no Leidenfrost state in this run")
         rows.append(f"| Leidenfrost state at g = {lf['g']:g} (Figs. 3.18-3.20): a dense plug over "
                     "a hot gas, coming and going irregularly | plug on top, switching not "
                     f"periodic | {state} | {verdict} | {c} |")
