@@ -456,3 +456,16 @@ def test_a_flow_that_outgrows_its_time_step_stops_with_the_speed_named():
     slow = params.replace(dt=e.safe_dt * 0.99)
     wj.run(scene, wj.initial_state(scene, particles, slow, check_dt=False), slow, 20,
            chunk_steps=10)
+
+
+def test_a_closed_pipe_is_not_an_error():
+    """`wetjax examples | head -1`: the reader goes away before the listing is written; the
+    command ends quietly with 0 instead of printing "error: Broken pipe"."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "wetjax", "examples"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    p.stdout.close()  # the reader is gone before anything is written
+    err = p.stderr.read()
+    assert p.wait(timeout=60) == 0 and "error" not in err, err

@@ -441,6 +441,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"wetjax: {_interrupted(args)}", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`wetjax examples | head`): not an error
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 -- the interpreter's flush at exit
+        except OSError:
+            pass
+        return 0
     except Exception as err:  # noqa: BLE001 -- one line and an exit code; --debug: traceback
         if getattr(args, "debug", False):
             raise
