@@ -441,12 +441,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"wetjax: {_interrupted(args)}", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader went away (`wetjax examples | head`): not an error
+    except BrokenPipeError:  # the reader went away (`wetjax examples | head`)
         try:
             sys.stdout = open(os.devnull, "w")  # noqa: SIM115 -- the interpreter's flush at exit
         except OSError:
             pass
-        return 0
+        if getattr(args, "command", None) == "examples":
+            return 0  # a listing cut short is what the reader asked for
+        print("wetjax: the output pipe closed; what the command wrote before is kept (a run: "
+              "its last checkpoint, --resume continues)", file=sys.stderr)
+        return 141  # 128 + SIGPIPE, as a shell pipeline reports it
     except Exception as err:  # noqa: BLE001 -- one line and an exit code; --debug: traceback
         if getattr(args, "debug", False):
             raise
