@@ -306,11 +306,11 @@ def _bridges_rows(out: dict, parts: dict) -> list[str]:
              f"{p['prepare']:g} at g = 0.1, {p['wall_s'] / 60:.0f} min)")
         cooled = ("" if lf["cooled_below_1_percent_at"] is None else
                   f", below 1 % of it from t = {lf['cooled_below_1_percent_at']:.0f}")
-        state = (f"K per disk {lf['kinetic_energy_at_quench']:.3g} at the quench, "
-                 f"{lf['kinetic_energy_late']:.3g} late{cooled}; late (last "
-                 f"{lf['late_windows']} windows): {lf['late_ordering']}, stratification "
-                 f"{lf['late_stratification']:+.2f}, Delta rho {lf['late_delta_rho']:.2f}, "
-                 f"V_x {lf['late_V_x']:.3g}; K "
+        state = (f"late (last {lf['late_windows']} windows): {lf['late_ordering']}, "
+                 f"stratification {lf['late_stratification']:+.2f}, Delta rho "
+                 f"{lf['late_delta_rho']:.2f}, V_x {lf['late_V_x']:.3g}; K per disk "
+                 f"{lf['kinetic_energy_at_quench']:.3g} at the quench, "
+                 f"{lf['kinetic_energy_late']:.3g} late{cooled}; K "
                  + ("steady" if lf["steady"] else
                     f"not steady (dK/dt {lf['kinetic_energy_slope']:.2g} +- "
                     f"{lf['kinetic_energy_slope_error']:.2g})")
