@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from typing import NamedTuple
 
 import matplotlib
 
@@ -281,3 +282,29 @@ def _stratification(profiles, height: float, margin: float = 2.0) -> np.ndarray:
     third = (hi - lo) / 3
     top, bottom = (y > hi - third) & (y < hi), (y > lo) & (y < lo + third)
     return np.nanmean(phi[..., top], -1) - np.nanmean(phi[..., bottom], -1)
+
+
+class Setup(NamedTuple):
+    """A part's channel in one candidate model: its label and laws, the scene and parameters."""
+
+    label: str
+    law: str
+    stiffness: float
+    wall: str
+    scene: object
+    params: object
+
+
+def model_setup(args, settings: dict, pile, **params) -> Setup:
+    """The candidate ``--model`` names (default ``CHOSEN_MODEL``) in the part's channel of
+    height ``settings["height"]`` on the pile's floor: theta = 30 deg, g = 0.1, S_c = 0.01
+    unless ``params`` say otherwise; dt the candidate's, times ``settings["dt_factor"]`` (the
+    tiny pile's small disks need a shorter step)."""
+    label = args.model or CHOSEN_MODEL
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    channel = wj.Channel(pile[1].width, top_wall=settings["height"], bottom_wall=True,
+                         wall=wall)
+    values = dict(tilt=TILT, gravity=0.1, rupture_separation=0.01) | params
+    return Setup(label, law, stiffness, wall, ch.scene(channel, repulsion=law),
+                 wj.Params(dt=dt * settings.get("dt_factor", 1.0), stiffness=stiffness,
+                           **values))

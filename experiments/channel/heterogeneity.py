@@ -18,9 +18,6 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 from .analysis import _sigmas, _weighted_line
 from .common import (
-    CHOSEN_MODEL,
-    MODELS,
-    TILT,
     _files,
     _jsonable,
     _log,
@@ -28,6 +25,7 @@ from .common import (
     _run,
     _stored_runs,
     _stratification,
+    model_setup,
 )
 
 # part longer_bridges (Figs. 3.11-3.12): the chosen model's H = 36 flow at g = 0.1 for longer
@@ -49,18 +47,13 @@ def part_longer_bridges(args, s, pile) -> None:
     error; the summary fits Delta rho = a (S_c - S_0) over the separations beyond the gas
     state."""
     b = LONGER_SETTINGS[args.setting]
-    label = args.model or CHOSEN_MODEL
-    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
-    dt *= b.get("dt_factor", 1.0)
+    label, law, stiffness, wall, scene, params = model_setup(args, b, pile)
+    dt = params.dt
     t0 = time.time()
     particles, prepared = pile
     path = _files("longer_bridges")[0]
     protocol = dict(setting=args.setting, model=label, prepare=b["prepare"])
     runs = _stored_runs(path, **protocol)
-    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
-    scene = ch.scene(channel, repulsion=law)
-    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
-                       stiffness=stiffness)
     state = None
     for sc in b["separations"]:
         key = f"S_c{sc:g}"
@@ -138,15 +131,10 @@ def part_leidenfrost(args, s, pile) -> None:
     from wetjax.io import render
 
     b = LEIDENFROST_SETTINGS[args.setting]
-    label = args.model or CHOSEN_MODEL
-    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
-    dt *= b.get("dt_factor", 1.0)
+    label, _, _, _, scene, params = model_setup(args, b, pile)
+    dt = params.dt
     t0 = time.time()
-    particles, prepared = pile
-    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
-    scene = ch.scene(channel, repulsion=law)
-    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
-                       stiffness=stiffness)
+    particles, _ = pile
     state = wj.initial_state(scene, particles, params)
     state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
     _log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")

@@ -17,7 +17,7 @@ import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
 from .analysis import _acf_decay, _sigmas, _weighted_line
-from .common import CHOSEN_MODEL, MODELS, TILT, _files, _jsonable, _log
+from .common import TILT, _files, _jsonable, _log, model_setup
 from .heterogeneity import _bridges_rows
 
 # parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
@@ -39,14 +39,10 @@ def _loop_part(args, s, pile, part: str) -> None:
     zero). The gravity loop steps down by an eighth of the value it fluidized at. Per plateau:
     V_x and the books of its last window; the brackets of the two flips."""
     spec, lp = LOOPS[part], LOOP_SETTINGS[args.setting]
-    label = args.model or CHOSEN_MODEL
-    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
-    dt *= lp.get("dt_factor", 1.0)  # the tiny pile's small disks need a shorter step
+    label, _, _, _, scene, params = model_setup(args, lp, pile, **spec["fixed"])
+    dt = params.dt
     t0 = time.time()
-    particles, prepared = pile
-    channel = wj.Channel(prepared.width, top_wall=lp["height"], bottom_wall=True, wall=wall)
-    params = wj.Params(dt=dt, rupture_separation=0.01, stiffness=stiffness,
-                       **({"tilt": TILT, "gravity": 0.1} | spec["fixed"]))
+    particles, _ = pile
     up = spec["up"]
 
     def plateau(leg, k, partial):
@@ -54,7 +50,7 @@ def _loop_part(args, s, pile, part: str) -> None:
         _log(f"{part}: {leg} plateau {k} {spec['field']} = {float(partial.values[-1]):g}: "
              f"fluid {bool(np.asarray(partial.fluid)[-1])}, V_x {float(v):.3g}")
 
-    res = ch.loop(ch.scene(channel, repulsion=law), particles, params, spec["field"], up,
+    res = ch.loop(scene, particles, params, spec["field"], up,
                   spec["down_step"], lp["dwell"], window_time=lp["window"], on_plateau=plateau,
                   down_fraction=None if spec["down_step"] else 1 / 8)
     out = dict(setting=args.setting, model=label, field=spec["field"], dwell=lp["dwell"],
@@ -97,15 +93,10 @@ def part_bridges(args, s, pile) -> None:
     candidate's steady state: part models), then N_LB sampled at every step for ``measure``:
     its distribution against Poisson, its autocorrelation in steps of dt."""
     b = BRIDGE_SETTINGS[args.setting]
-    label = args.model or CHOSEN_MODEL
-    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
-    dt *= b.get("dt_factor", 1.0)
+    label, _, _, _, scene, params = model_setup(args, b, pile)
+    dt = params.dt
     t0 = time.time()
-    particles, prepared = pile
-    channel = wj.Channel(prepared.width, top_wall=b["height"], bottom_wall=True, wall=wall)
-    scene = ch.scene(channel, repulsion=law)
-    params = wj.Params(dt=dt, gravity=0.1, tilt=TILT, rupture_separation=0.01,
-                       stiffness=stiffness)
+    particles, _ = pile
     state = wj.initial_state(scene, particles, params)
     state = wj.run(scene, state, params, int(round(b["settle"] / dt))).state
     _log(f"bridges: settled to t = {float(state.time):g}")
