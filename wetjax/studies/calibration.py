@@ -98,23 +98,8 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
     pieces and folds), and an undamped Gauss-Newton step across a jump can cycle (measured:
     S_c 0.0080 -> 0.0089 -> 0.0104 -> 0.0077 -> ... from 0.008, ``calibrate_rupture.py``).
     The result is always the best point evaluated."""
-    targets = np.asarray(targets, float)
-    if targets.ndim != 1 or not len(targets) or not np.all(np.isfinite(targets)) or np.any(
-            targets <= 0):
-        raise InvalidInputError("targets must be a non-empty list of finite thresholds > 0")
-    if not start or any(not (isinstance(v, int | float) and math.isfinite(v) and v > 0)
-                        for v in start.values()):
-        raise InvalidInputError(f"start must map parameter names to positive numbers, got "
-                                f"{start!r}")
-    if not (tolerance > 0 and max_evaluations >= 1):
-        raise InvalidInputError("tolerance must be > 0 and max_evaluations >= 1")
-    if isinstance(max_halvings, bool) or not isinstance(max_halvings, int) or max_halvings < 0:
-        raise InvalidInputError(f"max_halvings must be an integer >= 0, got {max_halvings!r}")
-    if backtrack is None:
-        backtrack = optimizer is None
-    if optimizer is None:
-        optimizer = optax.chain(gauss_newton(), optax.scale(-1.0))
-    optimizer = optax.with_extra_args_support(optimizer)
+    targets = _checked_fit_input(targets, start, tolerance, max_evaluations, max_halvings)
+    optimizer, backtrack = _chosen_optimizer(optimizer, backtrack)
     log_values = {k: math.log(float(v)) for k, v in start.items()}
     keys = sorted(log_values)
     state = optimizer.init(log_values)
@@ -123,13 +108,7 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
     step, halvings, stopped = None, 0, "max_evaluations"
     for evaluation in range(1, max_evaluations + 1):
         values = {k: math.exp(v) for k, v in log_values.items()}
-        g, derivatives = thresholds(values)
-        g = np.asarray(g, float)
-        if g.shape != targets.shape:
-            raise InvalidInputError(f"thresholds returned shape {g.shape}, targets are "
-                                    f"{targets.shape}")
-        r = (g - targets) / targets
-        loss = 0.5 * float(r @ r)
+        g, derivatives, r, loss = _evaluated(thresholds, values, targets)
         history.append(dict(values=values, thresholds=g.tolist(), loss=loss))
         if backtrack and best is not None and not loss < best[0]:
             history[-1]["rejected"] = True
@@ -146,24 +125,79 @@ def fit_thresholds(thresholds: ThresholdsFn, targets: Sequence[float], start: di
             break
         if evaluation == max_evaluations:
             break
-        # d r_k / d log p = (d g_k / d p) p / target_k
-        jac = np.stack([np.asarray(derivatives[k], float) * values[k] / targets for k in keys],
-                       axis=1)
-        if not np.all(np.isfinite(jac)):
-            raise InvalidInputError(f"non-finite threshold derivatives at {values}: {jac}")
+        jac = _log_jacobian(derivatives, values, targets, keys)
         if not np.any(jac):
             # a zero gradient would repeat the same evaluation until max_evaluations
             stopped = "no_sensitivity"
             break
-        grads = {k: float(jac[:, i] @ r) for i, k in enumerate(keys)}
-        updates, state = optimizer.update(grads, state, log_values, jacobian=jac)
-        step = {k: float(updates[k]) for k in keys}
+        step, state = _optimizer_step(optimizer, state, log_values, jac, r, keys)
         log_values = {k: log_values[k] + step[k] for k in keys}
     if not backtrack:  # the last point evaluated, as a plain optimizer loop ends
         best = (loss, log_values, values, g, r)
     loss, _, values, g, r = best
     converged = bool(np.all(np.abs(r) < tolerance))
     return Calibration(values, g, r, loss, converged, evaluation, history, stopped)
+
+
+def _checked_fit_input(targets, start: dict, tolerance, max_evaluations, max_halvings
+                       ) -> np.ndarray:
+    """The targets as a float array; raises InvalidInputError for an input
+    :func:`fit_thresholds` refuses."""
+    targets = np.asarray(targets, float)
+    if targets.ndim != 1 or not len(targets) or not np.all(np.isfinite(targets)) or np.any(
+            targets <= 0):
+        raise InvalidInputError("targets must be a non-empty list of finite thresholds > 0")
+    if not start or any(not (isinstance(v, int | float) and math.isfinite(v) and v > 0)
+                        for v in start.values()):
+        raise InvalidInputError(f"start must map parameter names to positive numbers, got "
+                                f"{start!r}")
+    if not (tolerance > 0 and max_evaluations >= 1):
+        raise InvalidInputError("tolerance must be > 0 and max_evaluations >= 1")
+    if isinstance(max_halvings, bool) or not isinstance(max_halvings, int) or max_halvings < 0:
+        raise InvalidInputError(f"max_halvings must be an integer >= 0, got {max_halvings!r}")
+    return targets
+
+
+def _chosen_optimizer(optimizer, backtrack):
+    """(the optimizer, accepting ``jacobian=``: Gauss-Newton then scale(-1) by default,
+    whether to backtrack: by default only for the default optimizer)."""
+    if backtrack is None:
+        backtrack = optimizer is None
+    if optimizer is None:
+        optimizer = optax.chain(gauss_newton(), optax.scale(-1.0))
+    return optax.with_extra_args_support(optimizer), backtrack
+
+
+def _evaluated(thresholds: ThresholdsFn, values: dict, targets: np.ndarray):
+    """(thresholds g, their derivatives, relative residuals r, loss 0.5 r.r) at ``values``;
+    raises InvalidInputError if ``thresholds`` returns the wrong shape."""
+    g, derivatives = thresholds(values)
+    g = np.asarray(g, float)
+    if g.shape != targets.shape:
+        raise InvalidInputError(f"thresholds returned shape {g.shape}, targets are "
+                                f"{targets.shape}")
+    r = (g - targets) / targets
+    loss = 0.5 * float(r @ r)
+    return g, derivatives, r, loss
+
+
+def _log_jacobian(derivatives: dict, values: dict, targets: np.ndarray, keys) -> np.ndarray:
+    """The Jacobian d r_k / d log p (residuals x parameters in the order of ``keys``); raises
+    InvalidInputError if a derivative is not finite."""
+    # d r_k / d log p = (d g_k / d p) p / target_k
+    jac = np.stack([np.asarray(derivatives[k], float) * values[k] / targets for k in keys],
+                   axis=1)
+    if not np.all(np.isfinite(jac)):
+        raise InvalidInputError(f"non-finite threshold derivatives at {values}: {jac}")
+    return jac
+
+
+def _optimizer_step(optimizer, state, log_values: dict, jac: np.ndarray, r: np.ndarray, keys):
+    """(the optimizer's step in log space {parameter: float}, its new state) from the gradient
+    J^T r."""
+    grads = {k: float(jac[:, i] @ r) for i, k in enumerate(keys)}
+    updates, state = optimizer.update(grads, state, log_values, jacobian=jac)
+    return {k: float(updates[k]) for k in keys}, state
 
 
 def pile_thresholds(scene: Scene, particles: Particles, params: Params, tilts: Sequence[float],
