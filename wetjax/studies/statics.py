@@ -161,6 +161,45 @@ def _carry_mask(old_pairs, old_active, old_bridged, new_pairs):
     return np.array([tuple(p) in key for p in new_pairs.tolist()], bool)
 
 
+def _convex_newton_step(energy, n: int):
+    """The Newton step function x -> (x - step, convex) on ``energy`` (traced; n unknowns): a
+    Cholesky solve of the Hessian, so it only exists where E is convex, its longest component
+    clipped to 0.02 diameters (step 0 where the Hessian is not positive definite)."""
+    hess = jax.hessian(energy)
+
+    def newton_step(x):
+        g = jax.grad(energy)(x).reshape(n)
+        h = hess(x).reshape(n, n)
+        chol = jnp.linalg.cholesky(h)
+        step = jax.scipy.linalg.cho_solve((chol, True), g).reshape(x.shape)
+        size = jnp.max(jnp.abs(step))
+        convex = jnp.all(jnp.isfinite(step))
+        step = jnp.where(convex, step * jnp.minimum(1.0, 0.02 / size), 0.0)
+        return x - step, convex
+
+    return newton_step
+
+
+def _energy_newton(energy, newton_step, x0, force_tolerance):
+    """Up to 60 convex Newton steps from x0 that never raise ``energy`` (traced): returns
+    (x, ok), ok where they reached a largest force below ``force_tolerance`` (f_LB)."""
+
+    def newton_cond(carry):
+        x, k, ok, f = carry
+        return ok & (k < 60) & (f >= force_tolerance)
+
+    def newton_body(carry):
+        x, k, ok, f = carry
+        x_new, convex = newton_step(x)
+        ok = ok & convex & (energy(x_new) <= energy(x) + 1e-12 * jnp.abs(energy(x)))
+        x = jnp.where(ok, x_new, x)
+        return x, k + 1, ok, jnp.max(jnp.abs(jax.grad(energy)(x)))
+
+    f0 = jnp.max(jnp.abs(jax.grad(energy)(x0)))
+    x_newton, _, ok, f = jax.lax.while_loop(newton_cond, newton_body, (x0, 0, True, f0))
+    return x_newton, ok & (f < force_tolerance)
+
+
 class _Model:
     """Compiled energy, forces, Hessian and minimiser of one pile (static shapes)."""
 
@@ -218,7 +257,8 @@ class _Model:
     @partial(jax.jit, static_argnums=(0, 10))
     def relax(self, x0, pairs, active, bridged, load_value, params, force_tolerance,
               max_iterations, runaway, dt_max):
-        """Minimise E from x0 with the bridge mask fixed.
+        """Minimise E from x0 with the bridge mask fixed (:meth:`_DriveModel.relax` overrides
+        this for the cosine drive, which has no energy).
 
         First Newton's method on the dense Hessian (positive modes only), accepted if it
         converges in a few steps without meeting a negative curvature or a long step -- the usual
@@ -228,70 +268,57 @@ class _Model:
         Returns (x, max_force, FIRE iterations, slid).
         """
         energy = lambda x: self.energy(x, pairs, active, bridged, load_value, params)  # noqa: E731
-        hess = jax.hessian(energy)
-        n = x0.size
+        newton_step = _convex_newton_step(energy, x0.size)
         tilt = params.tilt if self.load == "gravity" else load_value
+        downhill = self._downhill(x0, tilt)
+        x_newton, ok = _energy_newton(energy, newton_step, x0, force_tolerance)
+
+        def fire(x0):
+            return self._energy_fire(energy, newton_step, downhill, x0, force_tolerance,
+                                     max_iterations, runaway, dt_max)
+
+        x, k, slid = jax.lax.cond(ok, lambda x0: (x_newton, 0, False), fire, x0)
+        force = -jax.grad(energy)(x)
+        return x, jnp.max(jnp.abs(force)), k, slid
+
+    def _downhill(self, x0, tilt):
+        """The function x -> downhill displacement of the mobile centre of mass from x0's (traced;
+        diameters, positive down the slope of ``tilt``)."""
         com0 = jnp.sum(self.mass * x0[:, 0]) / jnp.sum(self.mass)
 
         def downhill(x):
             return (jnp.sum(self.mass * x[:, 0]) / jnp.sum(self.mass) - com0) * jnp.sign(
                 jnp.sin(tilt) + 1e-300)
 
-        def newton_step(x):
-            """Newton step (Cholesky of the Hessian, so it only exists where E is convex), its
-            longest component clipped to 0.02 diameters."""
-            g = jax.grad(energy)(x).reshape(n)
-            h = hess(x).reshape(n, n)
-            chol = jnp.linalg.cholesky(h)
-            step = jax.scipy.linalg.cho_solve((chol, True), g).reshape(x.shape)
-            size = jnp.max(jnp.abs(step))
-            convex = jnp.all(jnp.isfinite(step))
-            step = jnp.where(convex, step * jnp.minimum(1.0, 0.02 / size), 0.0)
-            return x - step, convex
+        return downhill
 
-        def newton_cond(carry):
-            x, k, ok, f = carry
-            return ok & (k < 60) & (f >= force_tolerance)
+    def _energy_fire(self, energy, newton_step, downhill, x0, force_tolerance, max_iterations,
+                     runaway, dt_max):
+        """FIRE on ``energy`` from x0, then 3 Newton polish steps (none once it slid): returns
+        (x, FIRE iterations, slid) with slid = downhill(x) >= ``runaway`` diameters."""
+        init, apply = minimize.fire_descent(energy, lambda r, dr: r + dr,
+                                            dt_start=dt_max / 10, dt_max=dt_max)
 
-        def newton_body(carry):
-            x, k, ok, f = carry
+        def cond(carry):
+            state, k = carry
+            f = jnp.max(jnp.abs(state.force))
+            return (f > force_tolerance) & (k < max_iterations) & (
+                downhill(state.position) < runaway)
+
+        def body(carry):
+            state, k = carry
+            return apply(state), k + 1
+
+        state, k = jax.lax.while_loop(cond, body,
+                                      (init(x0, mass=self.mass[:, None]), 0))
+        slid = downhill(state.position) >= runaway
+
+        def polish(x, _):
             x_new, convex = newton_step(x)
-            ok = ok & convex & (energy(x_new) <= energy(x) + 1e-12 * jnp.abs(energy(x)))
-            x = jnp.where(ok, x_new, x)
-            return x, k + 1, ok, jnp.max(jnp.abs(jax.grad(energy)(x)))
+            return jnp.where(slid | ~convex, x, x_new), None
 
-        f0 = jnp.max(jnp.abs(jax.grad(energy)(x0)))
-        x_newton, _, ok, f = jax.lax.while_loop(newton_cond, newton_body, (x0, 0, True, f0))
-        ok = ok & (f < force_tolerance)
-
-        def fire(x0):
-            init, apply = minimize.fire_descent(energy, lambda r, dr: r + dr,
-                                                dt_start=dt_max / 10, dt_max=dt_max)
-
-            def cond(carry):
-                state, k = carry
-                f = jnp.max(jnp.abs(state.force))
-                return (f > force_tolerance) & (k < max_iterations) & (
-                    downhill(state.position) < runaway)
-
-            def body(carry):
-                state, k = carry
-                return apply(state), k + 1
-
-            state, k = jax.lax.while_loop(cond, body,
-                                          (init(x0, mass=self.mass[:, None]), 0))
-            slid = downhill(state.position) >= runaway
-
-            def polish(x, _):
-                x_new, convex = newton_step(x)
-                return jnp.where(slid | ~convex, x, x_new), None
-
-            x, _ = jax.lax.scan(polish, state.position, None, length=3)
-            return x, k, slid
-
-        x, k, slid = jax.lax.cond(ok, lambda x0: (x_newton, 0, False), fire, x0)
-        force = -jax.grad(energy)(x)
-        return x, jnp.max(jnp.abs(force)), k, slid
+        x, _ = jax.lax.scan(polish, state.position, None, length=3)
+        return x, k, slid
 
     @partial(jax.jit, static_argnums=0)
     def response(self, x, pairs, active, bridged, load_value, params):
@@ -306,6 +333,32 @@ class _Model:
         dx = -(v @ (inv * (v.T @ b))).reshape(x.shape)
         s, ds = jax.jvp(lambda y: self.separations(y, pairs), (x,), (dx,))
         return dx, s, ds
+
+
+def _residual_newton(res, newton_step, x0, force_tolerance):
+    """Up to 40 Newton steps on the residual ``res`` from x0, stopped where the largest
+    residual rises tenfold (traced): returns (x, ok), ok where they reached a largest residual
+    below ``force_tolerance`` (f_LB)."""
+
+    def fmax(x):
+        return jnp.max(jnp.abs(res(x)))
+
+    def newton_cond(carry):
+        x, k, ok, f = carry
+        return ok & (k < 40) & (f >= force_tolerance)
+
+    def newton_body(carry):
+        x, k, ok, f = carry
+        x_new, finite = newton_step(x)
+        f_new = fmax(x_new)
+        # clipped steps may raise the residual a little far from the solution; a rise
+        # by 10x means Newton is not converging here
+        ok = ok & finite & (f_new < 10 * f)
+        return jnp.where(ok, x_new, x), k + 1, ok, jnp.where(ok, f_new, f)
+
+    x_newton, _, ok, f = jax.lax.while_loop(newton_cond, newton_body,
+                                            (x0, 0, True, fmax(x0)))
+    return x_newton, ok & (f < force_tolerance)
 
 
 class _DriveModel(_Model):
@@ -385,14 +438,29 @@ class _DriveModel(_Model):
     @partial(jax.jit, static_argnums=(0, 10))
     def relax(self, x0, pairs, active, bridged, load_value, params, force_tolerance,
               max_iterations, runaway, dt_max):
-        """An equilibrium near x0 with the bridge mask fixed: Newton on the residual (accepted
+        """An equilibrium near x0 with the bridge mask fixed (overrides :meth:`_Model.relax`:
+        the drive has no energy to minimise): Newton on the residual (accepted
         if it converges in a few clipped steps to a stable equilibrium), else FIRE on the
         residual until the largest force < force_tolerance, the conjugate displacement grows
         by ``runaway`` (the solid flows: no equilibrium) or ``max_iterations``, then a Newton
         polish. Returns (x, max_force, FIRE iterations, slid)."""
         res = lambda x: self.residual(x, pairs, active, bridged, load_value, params)  # noqa: E731
-        n = x0.size
         p0 = self._progress(x0)
+        newton_step = self._residual_newton_step(res, x0.size)
+        x_newton, ok = _residual_newton(res, newton_step, x0, force_tolerance)
+        ok = ok & (self.stable(x_newton, pairs, active, bridged, load_value, params) < 0)
+
+        def fire(x0):
+            return self._residual_fire(res, newton_step, p0, x0, force_tolerance,
+                                       max_iterations, runaway, dt_max)
+
+        x, k, slid = jax.lax.cond(ok, lambda x0: (x_newton, 0, False), fire, x0)
+        return x, jnp.max(jnp.abs(res(x))), k, slid
+
+    def _residual_newton_step(self, res, n: int):
+        """The Newton step function x -> (x + step, finite) on the residual ``res`` (traced; n
+        unknowns), centre of mass fixed, its longest component clipped to 0.02 diameters (x
+        unchanged where the solve is not finite)."""
 
         def newton_step(x):
             r = res(x).reshape(n)
@@ -402,53 +470,38 @@ class _DriveModel(_Model):
             finite = jnp.all(jnp.isfinite(step))
             return jnp.where(finite, x + step * jnp.minimum(1.0, 0.02 / size), x), finite
 
+        return newton_step
+
+    def _residual_fire(self, res, newton_step, p0, x0, force_tolerance, max_iterations, runaway,
+                       dt_max):
+        """FIRE on the residual ``res`` from x0, then up to 3 Newton polish steps that lower the
+        largest residual (none once it flowed): returns (x, FIRE iterations, slid) with slid =
+        the conjugate displacement grew from ``p0`` by ``runaway`` or more."""
+        init, apply = minimize.fire_descent(res, lambda r, dr: r + dr,
+                                            dt_start=dt_max / 10, dt_max=dt_max)
+
+        def cond(carry):
+            state, k = carry
+            return (jnp.max(jnp.abs(state.force)) > force_tolerance) & (
+                k < max_iterations) & (self._progress(state.position) - p0 < runaway)
+
+        def body(carry):
+            state, k = carry
+            return apply(state), k + 1
+
+        state, k = jax.lax.while_loop(cond, body, (init(x0, mass=self.mass[:, None]), 0))
+        slid = self._progress(state.position) - p0 >= runaway
+
         def fmax(x):
             return jnp.max(jnp.abs(res(x)))
 
-        def newton_cond(carry):
-            x, k, ok, f = carry
-            return ok & (k < 40) & (f >= force_tolerance)
-
-        def newton_body(carry):
-            x, k, ok, f = carry
+        def polish(x, _):
             x_new, finite = newton_step(x)
-            f_new = fmax(x_new)
-            # clipped steps may raise the residual a little far from the solution; a rise
-            # by 10x means Newton is not converging here
-            ok = ok & finite & (f_new < 10 * f)
-            return jnp.where(ok, x_new, x), k + 1, ok, jnp.where(ok, f_new, f)
+            better = finite & (fmax(x_new) < fmax(x)) & ~slid
+            return jnp.where(better, x_new, x), None
 
-        x_newton, _, ok, f = jax.lax.while_loop(newton_cond, newton_body,
-                                                (x0, 0, True, fmax(x0)))
-        ok = ok & (f < force_tolerance)
-        ok = ok & (self.stable(x_newton, pairs, active, bridged, load_value, params) < 0)
-
-        def fire(x0):
-            init, apply = minimize.fire_descent(res, lambda r, dr: r + dr,
-                                                dt_start=dt_max / 10, dt_max=dt_max)
-
-            def cond(carry):
-                state, k = carry
-                return (jnp.max(jnp.abs(state.force)) > force_tolerance) & (
-                    k < max_iterations) & (self._progress(state.position) - p0 < runaway)
-
-            def body(carry):
-                state, k = carry
-                return apply(state), k + 1
-
-            state, k = jax.lax.while_loop(cond, body, (init(x0, mass=self.mass[:, None]), 0))
-            slid = self._progress(state.position) - p0 >= runaway
-
-            def polish(x, _):
-                x_new, finite = newton_step(x)
-                better = finite & (fmax(x_new) < fmax(x)) & ~slid
-                return jnp.where(better, x_new, x), None
-
-            x, _ = jax.lax.scan(polish, state.position, None, length=3)
-            return x, k, slid
-
-        x, k, slid = jax.lax.cond(ok, lambda x0: (x_newton, 0, False), fire, x0)
-        return x, fmax(x), k, slid
+        x, _ = jax.lax.scan(polish, state.position, None, length=3)
+        return x, k, slid
 
     @partial(jax.jit, static_argnums=0)
     def response(self, x, pairs, active, bridged, load_value, params):
@@ -612,14 +665,8 @@ def quasistatic_threshold(
     besides the contacts (an evolved solid's bridges, stretched ones included). Raises
     InvalidInputError for bad input, before anything compiles.
     """
-    _check_scene(scene, load)
-    validate_particles(particles, scene.boundary)
-    for name, value in (("start", start), ("growth", growth), ("tolerance", tolerance),
-                        ("runaway", runaway), ("force_tolerance", force_tolerance)):
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-            raise InvalidInputError(f"{name} must be a finite number > 0, got {value!r}")
-    if growth <= 1.0:
-        raise InvalidInputError("growth must be > 1")
+    _check_threshold_input(scene, particles, load, start, growth, tolerance, runaway,
+                           force_tolerance)
     if maximum is None:
         maximum = start * growth**60
     params = params.replace(**{LOAD_FIELDS[load]: float(start)}).astype(jnp.float64)
@@ -631,12 +678,52 @@ def quasistatic_threshold(
     history.append((float(start), eq is not None))
     if eq is None:
         raise InvalidInputError(f"the pile has no equilibrium at the starting load {start:g}")
-    def probe(eq, load):
+    path = _Path(search, reference, history)
+    eq, low, high, ruptures, ended = _raise_load(path, eq, start, growth, maximum, newton_steps,
+                                                 locate_ruptures)
+    if ended is not None:
+        return ended
+    # no rupture was predicted before the load step that failed: the branch ends in a fold (or a
+    # rupture the linear prediction missed) inside (low, high)
+    return _end_of_branch(path, eq, low, high, tolerance, newton_steps, ruptures)
+
+
+def _check_threshold_input(scene: Scene, particles: Particles, load: str, start, growth,
+                           tolerance, runaway, force_tolerance) -> None:
+    """Nothing; raises InvalidInputError for an input :func:`quasistatic_threshold` refuses."""
+    _check_scene(scene, load)
+    validate_particles(particles, scene.boundary)
+    for name, value in (("start", start), ("growth", growth), ("tolerance", tolerance),
+                        ("runaway", runaway), ("force_tolerance", force_tolerance)):
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise InvalidInputError(f"{name} must be a finite number > 0, got {value!r}")
+    if growth <= 1.0:
+        raise InvalidInputError("growth must be > 1")
+
+
+@dataclass
+class _Path:
+    """The quasi-static path of one threshold search: its minimiser, the centre of mass the
+    runaway counts from and the (load, stable) history of its probes."""
+
+    search: _Search
+    reference: float
+    history: list
+
+    def probe(self, eq: Equilibrium, load):
         """Equilibrium at ``load`` from eq (None: the pile slides), recorded in history."""
-        new = search.equilibrate(eq, load, reference)
-        history.append((load, new is not None))
+        new = self.search.equilibrate(eq, load, self.reference)
+        self.history.append((load, new is not None))
         return new
 
+
+def _raise_load(path: _Path, eq: Equilibrium, start, growth, maximum, newton_steps: int,
+                locate_ruptures: bool):
+    """Loads multiplied by ``growth`` from ``start`` until one fails, each located rupture
+    broken where it happens. Returns (eq, low, high, ruptures, ended): ``ended`` is the
+    QuasiStaticThreshold where a rupture ended the branch, else None and the pile holds at
+    ``low`` (eq) and slides at ``high``."""
+    search, reference = path.search, path.reference
     low, high = start, None
     ruptures = 0
     while high is None:
@@ -651,36 +738,44 @@ def quasistatic_threshold(
             branch, k, slope = event
             after = _rupture(branch, k)
             past = branch.load * (1 + EVENT_MARGIN)
-            new = probe(after, past)
+            new = path.probe(after, past)
             ruptures += 1
             if new is None:
                 pair = (int(branch.pairs[k, 0]), int(branch.pairs[k, 1]))
-                return QuasiStaticThreshold(
+                return eq, low, past, ruptures, QuasiStaticThreshold(
                     value=branch.load, low=branch.load, high=past, mechanism="rupture",
                     critical_pair=pair, dload_dSc=1.0 / slope,
                     minimisations=search.minimisations, newton_minimisations=0,
-                    bisection_value=branch.load, history=history, ruptures=ruptures)
+                    bisection_value=branch.load, history=path.history, ruptures=ruptures)
             eq, low = new, past
             continue
-        new = probe(eq, target)
+        new = path.probe(eq, target)
         if new is None:
             high = target
         else:
             eq, low = new, target
+    return eq, low, high, ruptures, None
 
-    def bisect(eq, low, high, tolerance):
-        while (high - low) > tolerance * low:
-            mid = 0.5 * (low + high)
-            new = probe(eq, mid)
-            if new is None:
-                high = mid
-            else:
-                eq, low = new, mid
-        return eq, low, high
 
-    # no rupture was predicted before the load step that failed: the branch ends in a fold (or a
-    # rupture the linear prediction missed) inside (low, high)
-    eq, low, high = bisect(eq, low, high, tolerance)
+def _bisect(path: _Path, eq: Equilibrium, low, high, tolerance):
+    """The bracket (low, high) bisected to relative ``tolerance``: returns (equilibrium at the
+    new low, low, high)."""
+    while (high - low) > tolerance * low:
+        mid = 0.5 * (low + high)
+        new = path.probe(eq, mid)
+        if new is None:
+            high = mid
+        else:
+            eq, low = new, mid
+    return eq, low, high
+
+
+def _end_of_branch(path: _Path, eq: Equilibrium, low, high, tolerance, newton_steps: int,
+                   ruptures: int) -> QuasiStaticThreshold:
+    """The threshold inside the failed step (low, high): bisected, then classified as a
+    confirmed rupture (Newton-refined), a fold, or "unconfirmed" after 4 tightenings."""
+    search, reference = path.search, path.reference
+    eq, low, high = _bisect(path, eq, low, high, tolerance)
     bisection_minimisations = search.minimisations
     for _ in range(4):
         event = _next_rupture(search, eq, high + (high - low), reference, newton_steps,
@@ -695,14 +790,14 @@ def quasistatic_threshold(
             break
         # the first rupture on the branch was not the one that fails the pile: tighten
         tolerance = max(tolerance / 100, 1e-12)
-        eq, low, high = bisect(eq, low, high, tolerance)
+        eq, low, high = _bisect(path, eq, low, high, tolerance)
     else:
         value, mechanism, pair, derivative = 0.5 * (low + high), "unconfirmed", None, math.nan
     return QuasiStaticThreshold(
         value=value, low=low, high=high, mechanism=mechanism, critical_pair=pair,
         dload_dSc=derivative, minimisations=bisection_minimisations,
         newton_minimisations=search.minimisations - bisection_minimisations,
-        bisection_value=0.5 * (low + high), history=history, ruptures=ruptures)
+        bisection_value=0.5 * (low + high), history=path.history, ruptures=ruptures)
 
 
 # a rupture at load g* is applied at g* (1 + EVENT_MARGIN)
