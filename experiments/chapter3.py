@@ -28,13 +28,12 @@ import sys
 
 import numpy as np
 from channel import common, flows, g1, heterogeneity, loops, models
-from channel.analysis import _acf_decay, _line_fit
-from channel.common import SETTINGS, THESIS, _files, _jsonable, _label, _log, _model_verdict, _pile
-from channel.flows import _flows_summary, _flows_table, _plot_profiles
-from channel.g1 import _table
-from channel.heterogeneity import _leidenfrost_summary, _longer_summary
-from channel.loops import _loop_summary, _loops_table
-from channel.models import _models_table
+from channel.analysis import acf_decay, line_fit
+from channel.common import SETTINGS, THESIS, files, jsonable, label, log, model_verdict
+from channel.flows import flows_summary, flows_table, plot_profiles
+from channel.heterogeneity import leidenfrost_summary, longer_summary
+from channel.loops import loop_summary, loops_table
+from channel.models import models_table
 from reporting import RESULTS, add_force, exit_code, replace_readme_block
 
 # the parts, in the order --parts lists them: name -> part(args, settings, pile)
@@ -53,7 +52,7 @@ def summary(args) -> dict:
 
     parts = {}
     for part in PARTS:
-        path = _files(part)[0]
+        path = files(part)[0]
         if os.path.exists(path):
             with open(path) as f:
                 parts[part] = json.load(f)
@@ -61,7 +60,7 @@ def summary(args) -> dict:
                setting=sorted({p["setting"] for p in parts.values()}),
                command="python experiments/chapter3.py")
     if "walls" in parts:
-        out["walls"] = {_label(r): r["late"] | dict(
+        out["walls"] = {label(r): r["late"] | dict(
             steady=r["kinetic_energy_steady"], outside=r["outside"], floor=r.get("floor"))
             for r in parts["walls"]["runs"]}
     if "heights" in parts:
@@ -90,11 +89,11 @@ def summary(args) -> dict:
             steady=r["kinetic_energy_steady"], slope=r["kinetic_energy_slope"],
             slope_error=r["kinetic_energy_slope_error"]) for r in runs}
         if all(r["kinetic_energy_steady"] for r in runs) and len(runs) >= 3:
-            out["damped_V_fit"] = _line_fit(runs)
+            out["damped_V_fit"] = line_fit(runs)
     if "models" in parts:
         mp = parts["models"]
         for r in mp["runs"]:  # verdicts recomputed from the stored series
-            r["verdict"] = _model_verdict(r)
+            r["verdict"] = model_verdict(r)
         out["models"] = {r["label"]: r["verdict"] | dict(
             dt=r["dt"], repulsion=r["repulsion"], stiffness=r["stiffness"], wall=r["wall"],
             deep_contact_fraction=r["late"]["deep_contact_fraction"],
@@ -105,12 +104,12 @@ def summary(args) -> dict:
             kinetic_energy_slope_error=r["kinetic_energy_slope_error"], wall_s=r["wall_s"])
             for r in mp["runs"]}
         if args.readme:
-            replace_readme_block("chapter3-models", _models_table(mp))
+            replace_readme_block("chapter3-models", models_table(mp))
     if "flows" in parts:  # the chosen model's H-series: the chapter's numbers
         out["g1_heights_fit"] = {k: out.pop(k, None) for k in (
             "V_slope", "V_offset_H", "V_fit_points", "V_fit_reason")}
-        fl = out["flows"] = _flows_summary(parts["flows"])
-        _plot_profiles(parts["flows"])
+        fl = out["flows"] = flows_summary(parts["flows"])
+        plot_profiles(parts["flows"])
         for name, fit in (("V", fl["V_fit"]), ("P", fl["P_fit"])):
             out[f"{name}_slope"] = None if fit is None else [fit["slope"], fit["slope_error"]]
             out[f"{name}_offset_H"] = None if fit is None else [fit["offset_H"],
@@ -124,19 +123,19 @@ def summary(args) -> dict:
             float(np.mean(reached)), float(np.std(reached, ddof=1) / np.sqrt(len(reached)))
             if len(reached) > 1 else None]
         if args.readme:
-            replace_readme_block("chapter3-flows", _flows_table(fl, parts["flows"]))
+            replace_readme_block("chapter3-flows", flows_table(fl, parts["flows"]))
     mass = 0.8158455280957012  # the N = 200 seed-0 pile's mean mobile disk mass (part models)
     if "tilt_loop" in parts:
-        out["tilt_loop"] = tl = _loop_summary(parts["tilt_loop"], "tilt_deg")
+        out["tilt_loop"] = tl = loop_summary(parts["tilt_loop"], "tilt_deg")
         out["theta_F"], out["theta_S"] = tl["fluidize"], tl["solidify"]
         fit = tl["V_fit"]
         out["gamma_drag"] = None if fit is None else [
             mass * 0.1 / fit["slope"], mass * 0.1 * fit["slope_error"] / fit["slope"] ** 2]
     if "gravity_loop" in parts:
-        out["gravity_loop"] = _loop_summary(parts["gravity_loop"], "gravity")
+        out["gravity_loop"] = loop_summary(parts["gravity_loop"], "gravity")
     if "bridges" in parts:
         bp = parts["bridges"]
-        bp["decay"] = _acf_decay(bp["autocorrelation"])
+        bp["decay"] = acf_decay(bp["autocorrelation"])
         steps = bp["correlation_steps"]
         out["bridge_autocorrelation_steps"] = (
             [steps, 1] if steps is not None else
@@ -145,16 +144,16 @@ def summary(args) -> dict:
                               poisson_distance=bp["poisson_distance"], samples=bp["samples"],
                               setting=bp["setting"])
     if "longer_bridges" in parts:
-        lb = out["longer_bridges"] = _longer_summary(parts["longer_bridges"])
+        lb = out["longer_bridges"] = longer_summary(parts["longer_bridges"])
         out["delta_rho_slope"] = (None if lb["fit"] is None
                                   else [lb["fit"]["slope"], lb["fit"]["slope_error"]])
         out["delta_rho_onset"] = (None if lb["fit"] is None
                                   else [lb["fit"]["offset_H"], lb["fit"]["offset_H_error"]])
     if "leidenfrost" in parts:
-        out["leidenfrost"] = _leidenfrost_summary(parts["leidenfrost"])
+        out["leidenfrost"] = leidenfrost_summary(parts["leidenfrost"])
     if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
                          "leidenfrost"} & set(parts)):
-        replace_readme_block("chapter3-loops", _loops_table(out, parts))
+        replace_readme_block("chapter3-loops", loops_table(out, parts))
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
@@ -181,11 +180,11 @@ def summary(args) -> dict:
     out.setdefault("bridge_autocorrelation_steps", None)
     out["not_measured_because"] = {k: why for k, why in reasons.items() if out.get(k) is None}
     if args.readme and {"walls", "heights"} <= set(parts):
-        replace_readme_block("chapter3-table", _table(parts, out.get("g1_heights_fit", out)),
+        replace_readme_block("chapter3-table", g1.table(parts, out.get("g1_heights_fit", out)),
                              title="Wet disks down an inclined channel (chapter 3)")
     path = os.path.join(common.FIGURES, "channel.json")
     RESULTS.regenerate(path)  # a view of the parts' files: redrawn on every run
-    RESULTS.write_json(path, out, default=_jsonable)
+    RESULTS.write_json(path, out, default=jsonable)
     return out
 
 
@@ -221,11 +220,11 @@ def _main(argv=None) -> int:
         for part in parts:
             if part not in PARTS:
                 ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
-            RESULTS.check(_files(part))
-        _log("preparing the pile (Table 2.1)")
-        pile = _pile(args.setting)
+            RESULTS.check(files(part))
+        log("preparing the pile (Table 2.1)")
+        pile = common.pile(args.setting)
         for part in parts:
-            _log(f"part {part} ({args.setting})")
+            log(f"part {part} ({args.setting})")
             PARTS[part](args, s, pile)
     summary(args)
     return 0

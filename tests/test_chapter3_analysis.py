@@ -21,29 +21,29 @@ def c3():
     from channel import analysis, common, loops
 
     return types.SimpleNamespace(**{name: getattr(module, name) for module, names in (
-        (analysis, ("_acf_decay", "_steady_from", "_weighted_line")),
-        (common, ("_heterogeneity", "_model_verdict", "_stratification")),
-        (loops, ("_loop_summary",))) for name in names})
+        (analysis, ("acf_decay", "steady_from", "weighted_line")),
+        (common, ("_heterogeneity", "model_verdict", "stratification")),
+        (loops, ("loop_summary",))) for name in names})
 
 
 def test_weighted_line_recovers_slope_offset_and_scales_errors(c3):
     h = np.array([18.0, 24.0, 30.0, 36.0])
-    exact = c3._weighted_line(h, 0.58 * (h - 13.0), np.full(4, 0.1))
+    exact = c3.weighted_line(h, 0.58 * (h - 13.0), np.full(4, 0.1))
     assert exact["slope"] == pytest.approx(0.58) and exact["offset_H"] == pytest.approx(13.0)
     assert exact["chi2_per_dof"] == pytest.approx(0.0, abs=1e-20) and exact["points"] == 4
     # residuals 10x the stated errors: the errors grow with sqrt(chi2)
     noisy = 0.58 * (h - 13.0) + np.array([1.0, -1.0, -1.0, 1.0])
-    small = c3._weighted_line(h, noisy, np.full(4, 0.1))
+    small = c3.weighted_line(h, noisy, np.full(4, 0.1))
     assert small["chi2_per_dof"] > 100
     # the scaled error is the residual scatter's: sqrt(chi2 at unit errors = 2) x the error
     # propagated from unit errors (a tenth of that from errors of 10, which are not scaled)
-    big = c3._weighted_line(h, noisy, np.full(4, 10.0))
+    big = c3.weighted_line(h, noisy, np.full(4, 10.0))
     assert big["chi2_per_dof"] < 1
     assert small["slope_error"] == pytest.approx(big["slope_error"] / 10 * math.sqrt(2),
                                                  rel=1e-9)
 
 
-def _run(k, late_windows=16, rate=8.0):
+def run(k, late_windows=16, rate=8.0):
     t = 50.0 * (np.arange(len(k)) + 1)
     return dict(time=t, kinetic_energy_per_disk=np.asarray(k, float), late_windows=late_windows,
                 rupture_rate=np.full(len(k), rate), outside=0,
@@ -55,19 +55,19 @@ def _run(k, late_windows=16, rate=8.0):
 def test_drift_verdicts_and_the_steady_level(c3):
     rng = np.random.default_rng(1)
     rise = np.minimum(np.arange(80) / 20.0, 1.0) * 100.0  # settles at window 20
-    flat = _run(rise + rng.normal(0, 1.0, 80))
-    v = c3._model_verdict(flat)
+    flat = run(rise + rng.normal(0, 1.0, 80))
+    v = c3.model_verdict(flat)
     assert v["steady"] and v["second_half_steady"] and v["escaped"] == 0
-    reached = c3._steady_from(flat)
+    reached = c3.steady_from(flat)
     assert 900.0 <= reached["time"] <= 1100.0  # window 20 of 50 time units
     assert reached["ruptures_per_disk"] == pytest.approx(8.0 * reached["time"])
-    heating = _run(np.arange(80) * 2.0 + rng.normal(0, 1.0, 80))
-    assert not c3._model_verdict(heating)["steady"]
+    heating = run(np.arange(80) * 2.0 + rng.normal(0, 1.0, 80))
+    assert not c3.model_verdict(heating)["steady"]
     # a disk outside for half a window or more is an escape; a brief dip an excursion
     dip = dict(flat, disks_outside=np.r_[np.zeros(79), 0.3])
-    assert c3._model_verdict(dip)["escaped"] == 0 and c3._model_verdict(dip)["excursions"] == 0.3
+    assert c3.model_verdict(dip)["escaped"] == 0 and c3.model_verdict(dip)["excursions"] == 0.3
     gone = dict(flat, disks_outside=np.r_[np.zeros(79), 1.0])
-    assert c3._model_verdict(gone)["escaped"] == 1 and not c3._model_verdict(gone)["steady"]
+    assert c3.model_verdict(gone)["escaped"] == 1 and not c3.model_verdict(gone)["steady"]
 
 
 def test_loop_summary_fits_the_way_down(c3):
@@ -76,21 +76,21 @@ def test_loop_summary_fits_the_way_down(c3):
     lp = dict(down=dict(values=down, fluid=[True, True, True, True, False], V_x=v,
                         V_x_error=np.full(5, 0.01)),
               fluidize=[25.0, 30.0], solidify=[5.0, 10.0], dwell=500.0, setting="quick")
-    s = c3._loop_summary(lp, "tilt_deg")
+    s = c3.loop_summary(lp, "tilt_deg")
     assert s["fluidize"] == [27.5, 2.5] and s["solidify"] == [7.5, 2.5] and s["solidified"]
     assert s["V_fit"]["slope"] == pytest.approx(18.0) and s["V_fit"]["points"] == 4
     assert s["V_fit"]["offset_H"] == pytest.approx(-0.0002, abs=1e-9)
     g = dict(lp, down=dict(lp["down"], values=np.array([0.08, 0.06, 0.04, 0.02, 0.0]),
                            V_x=180.0 * np.array([0.08, 0.06, 0.04, 0.02, 0.0]) * 0.5),
              tilt=math.radians(30.0))
-    assert c3._loop_summary(g, "gravity")["V_fit"]["slope"] == pytest.approx(180.0)
+    assert c3.loop_summary(g, "gravity")["V_fit"]["slope"] == pytest.approx(180.0)
 
 
 def test_acf_decay_recovers_an_exponential(c3):
     lags = np.arange(41)
-    d = c3._acf_decay(np.exp(-lags / 160.0))
+    d = c3.acf_decay(np.exp(-lags / 160.0))
     assert d["steps"] == pytest.approx(160.0) and d["lags"] == 40 and d["extrapolated"]
-    assert c3._acf_decay(np.array([1.0, -0.1, -0.2])) is None
+    assert c3.acf_decay(np.array([1.0, -0.1, -0.2])) is None
 
 
 def test_heterogeneity_series_and_stratification(c3):
@@ -107,8 +107,8 @@ def test_heterogeneity_series_and_stratification(c3):
     rng = np.random.default_rng(1)
     noisy = windows + rng.normal(0, 0.05, windows.shape)
     assert c3._heterogeneity(noisy, 36.0, 5)["late_delta_rho"]["error"] > 0.005
-    assert c3._stratification(dense_top, 36.0) == pytest.approx(0.4)
-    assert c3._stratification(dense_top[::-1], 36.0) == pytest.approx(-0.4)
+    assert c3.stratification(dense_top, 36.0) == pytest.approx(0.4)
+    assert c3.stratification(dense_top[::-1], 36.0) == pytest.approx(-0.4)
 
 
 def test_results_go_to_the_repository_figures(c3):

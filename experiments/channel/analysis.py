@@ -12,12 +12,12 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
 
-def _sigmas(value: float, error: float, thesis: float) -> str:
+def sigmas(value: float, error: float, thesis: float) -> str:
     """The deviation from the thesis in units of our error."""
     return f"{value - thesis:+.3g} ({(value - thesis) / error:+.1f} sigma)" if error else "-"
 
 
-def _acf_decay(acf) -> dict | None:
+def acf_decay(acf) -> dict | None:
     """The e-folding lag of an autocorrelation from an exponential fitted to lags 1.. where it
     is positive: log(acf) = -lag / tau, least squares through the origin, with the standard
     error of tau from the residuals; None with fewer than 3 usable lags."""
@@ -37,7 +37,7 @@ def _acf_decay(acf) -> dict | None:
                 extrapolated=bool(a[-1] > math.exp(-1)))
 
 
-def _weighted_line(x, y, err) -> dict:
+def weighted_line(x, y, err) -> dict:
     """y = slope (x - offset) by weighted least squares (weights 1 / err^2): slope, offset and
     their standard errors (first-order propagation for offset = -intercept / slope), scaled by
     sqrt(chi2 per degree of freedom) where the residuals exceed the errors."""
@@ -58,7 +58,7 @@ def _weighted_line(x, y, err) -> dict:
                 chi2_per_dof=chi2)
 
 
-def _line_fit(runs: list[dict]) -> dict:
+def line_fit(runs: list[dict]) -> dict:
     """V = (2K/m)^0.5 against H, weighted by each point's error (the scatter of its late
     window means over sqrt(windows), propagated to V): slope, offset H_0 (V = slope (H - H_0))
     and their standard errors, over how many points."""
@@ -69,10 +69,10 @@ def _line_fit(runs: list[dict]) -> dict:
         late = np.asarray(r["kinetic_energy_per_disk"])[-r["late_windows"]:]
         sigma_k = np.std(late, ddof=1) / np.sqrt(len(late))
         err.append(sigma_k / (r["mean_mass"] * r["late"]["V_from_K"]))
-    return _weighted_line(h, v, err) | dict(V=v.tolist(), V_error=[float(e) for e in err])
+    return weighted_line(h, v, err) | dict(V=v.tolist(), V_error=[float(e) for e in err])
 
 
-def _profile_fits(r: dict) -> dict:
+def profile_fits(r: dict) -> dict:
     """The late drift profile v_x(y) of one height (bins above the floor, y >= 1, with disks)
     fitted by weighted least squares as a quadratic a + b y + c y^2 (the thesis's Fig. 3.2)
     and as Bagnold's a + b y^1.5: coefficients and chi^2 per degree of freedom of each; the
@@ -103,7 +103,7 @@ def _profile_fits(r: dict) -> dict:
     return out
 
 
-def _steady_from(r: dict) -> dict | None:
+def steady_from(r: dict) -> dict | None:
     """When K per disk reached its steady level: the end of the first window whose mean
     reaches the second half's mean (first passage from below: the flow starts at rest), as a
     time and as ruptures per disk (t' of eq. 3.1, summed over the windows up to it); None

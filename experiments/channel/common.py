@@ -61,22 +61,22 @@ THESIS = dict(V_slope=0.58, V_offset_H=13.0, ruptures_per_disk_to_steady=5000.0,
 TILT, GRAVITY = math.radians(30.0), 1.0
 
 
-def _log(*args) -> None:
+def log(*args) -> None:
     print(time.strftime("%H:%M:%S"), *args, flush=True)
 
 
-def _files(part: str) -> tuple[str, str]:
+def files(part: str) -> tuple[str, str]:
     return (os.path.join(FIGURES, f"channel_{part}.json"),
             os.path.join(FIGURES, f"channel_{part}.png"))
 
 
-def _pile(setting: str):
+def pile(setting: str):
     if setting == "tiny":
         return wj.protocols.sedimented_pile(40, width=9.0, seed=0, times=(2.0, 12.0, 16.0))
     return wj.protocols.sedimented_pile(200, width=18.0, seed=0)
 
 
-def _run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
+def run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,
          duration=None, ramp_time=0.0, gravity=GRAVITY, repulsion="nonlinear_spring",
          stiffness=1e3, extra=(), rupture_separation=0.01, start=None) -> dict:
     if floor_depth is not None:
@@ -170,12 +170,12 @@ def _heterogeneity(profiles, height: float, last: int) -> dict:
                 late_delta_rho=dict(mean=whole, error=error, windows=n))
 
 
-def _label(r: dict) -> str:
+def label(r: dict) -> str:
     floor = f"_floor{r['floor_depth']:g}" if r.get("floor_depth") else ""
     return f"{r['wall']}{'_damped' if r['damping'] else ''}{floor}_dt{r['dt']:g}"
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, np.generic):
@@ -186,11 +186,11 @@ def _jsonable(x):
 def _plot(runs: list[dict], title: str):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for r in runs:
-        label = r.get("label") or f"H={r['H']:g} " + _label(r)
-        axes[0].plot(r["time"], r["downhill_velocity"], label=label)
-        axes[1].semilogy(r["time"], r["kinetic_energy_per_disk"], label=label)
+        name = r.get("label") or f"H={r['H']:g} " + label(r)
+        axes[0].plot(r["time"], r["downhill_velocity"], label=name)
+        axes[1].semilogy(r["time"], r["kinetic_energy_per_disk"], label=name)
         axes[2].semilogy(r["time"], np.asarray(r["power_injected_per_disk"])
-                         / np.asarray(r["power_dissipated_per_disk"]), label=label)
+                         / np.asarray(r["power_dissipated_per_disk"]), label=name)
     axes[0].set(xlabel="t", ylabel="<v_x>")
     axes[1].set(xlabel="t", ylabel="kinetic energy per disk")
     axes[2].set(xlabel="t", ylabel="injected / dissipated power")
@@ -201,15 +201,15 @@ def _plot(runs: list[dict], title: str):
     return fig
 
 
-def _write(part: str, out: dict, runs: list[dict], title: str) -> None:
-    RESULTS.write_json(_files(part)[0], out, default=_jsonable)
+def write(part: str, out: dict, runs: list[dict], title: str) -> None:
+    RESULTS.write_json(files(part)[0], out, default=jsonable)
     fig = _plot(runs, title)
-    RESULTS.save_figure(fig, _files(part)[1], dpi=110)
+    RESULTS.save_figure(fig, files(part)[1], dpi=110)
     plt.close(fig)
-    _log("wrote", _files(part)[0])
+    log("wrote", files(part)[0])
 
 
-def _header(args, part: str, s: dict, t0: float) -> dict:
+def header(args, part: str, s: dict, t0: float) -> dict:
     return dict(setting=args.setting, command="python experiments/chapter3.py --parts " + part
                 + (" --full" if args.full else ""), duration=s["duration"], dt=s["dt"],
                 window=s["window"], theta_deg=30.0, g=GRAVITY, S_c=0.01, wall_s=time.time() - t0)
@@ -235,7 +235,7 @@ def _drift(r: dict, part: str) -> dict:
                 rise=float(v.slope * (t[-1] - t[0]) / np.mean(k)), steady=bool(v.steady))
 
 
-def _model_verdict(r: dict) -> dict:
+def model_verdict(r: dict) -> dict:
     """Is a candidate model's flow steady? K's drift over the late windows within 2 sigma of
     zero, injected = dissipated power within 2 sigma, the floor taking the downhill weight
     (share within 0.1 of 1) and no disk escaped: none outside at the end, none outside for
@@ -258,7 +258,7 @@ def _model_verdict(r: dict) -> dict:
                 T_G_thesis=60.0)
 
 
-def _stored_runs(path: str, **protocol) -> dict:
+def stored_runs(path: str, **protocol) -> dict:
     """The runs (by label) of a part's JSON at ``path`` written by the same protocol (its
     top-level ``protocol`` keys equal, e.g. setting and model); {} for none or another one."""
     import json
@@ -272,7 +272,7 @@ def _stored_runs(path: str, **protocol) -> dict:
     return {r["label"]: r for r in old["runs"]}
 
 
-def _stratification(profiles, height: float, margin: float = 2.0) -> np.ndarray:
+def stratification(profiles, height: float, margin: float = 2.0) -> np.ndarray:
     """The plug's sign: the mean area fraction of the bulk's top third minus its bottom third
     (positive: dense on top of dilute, the Leidenfrost ordering), per profile."""
     phi = np.asarray(profiles, float)

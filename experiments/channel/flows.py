@@ -17,9 +17,9 @@ from reporting import RESULTS  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
 from . import common
-from .analysis import _line_fit, _profile_fits, _sigmas, _steady_from, _weighted_line
-from .common import CHOSEN_MODEL, MODELS, _files, _log, _model_verdict, _run, _stored_runs, _write
-from .g1 import _fmt
+from .analysis import line_fit, profile_fits, sigmas, steady_from, weighted_line
+from .common import CHOSEN_MODEL, MODELS, files, log, model_verdict, run, stored_runs, write
+from .g1 import fmt
 
 # part flows: the H-series (Figs. 3.1-3.10) in one candidate model (--model LABEL), each
 # height stored as it finishes
@@ -42,24 +42,24 @@ def part_flows(args, s, pile) -> None:
     t0 = time.time()
     particles, prepared = pile
     f = FLOWS_SETTINGS[args.setting]
-    path = _files("flows")[0]
-    stored = _stored_runs(path, setting=args.setting, model=label)
+    path = files("flows")[0]
+    stored = stored_runs(path, setting=args.setting, model=label)
     runs = dict(stored)
     heights = ([float(h) for h in args.heights.split(",")] if args.heights else f["heights"])
     for height in heights:
         key = f"H{height:g}"
         if key in stored:
-            _log(f"flows: {label} {key} stored, kept")
+            log(f"flows: {label} {key} stored, kept")
             continue
-        _log(f"flows: {label} {key} (t = {f['duration']:g}, dt = {dt:g})")
-        r = _run(particles, prepared.width, height, wall, dict(s, window=f["window"]), dt=dt,
+        log(f"flows: {label} {key} (t = {f['duration']:g}, dt = {dt:g})")
+        r = run(particles, prepared.width, height, wall, dict(s, window=f["window"]), dt=dt,
                  duration=f["duration"], gravity=0.1, repulsion=law, stiffness=stiffness,
                  extra=ch.PROFILES)
-        r["label"], r["verdict"] = key, _model_verdict(r)
+        r["label"], r["verdict"] = key, model_verdict(r)
         runs[key] = r
-        _log(f"flows: {key}: {r['verdict']}")
+        log(f"flows: {key}: {r['verdict']}")
         # read-merge-write: heights another process stored meanwhile are kept
-        now = _stored_runs(path, setting=args.setting, model=label)
+        now = stored_runs(path, setting=args.setting, model=label)
         if now:
             runs = now | {key: r}
         ordered = sorted(runs.values(), key=lambda x: x["H"])
@@ -68,10 +68,10 @@ def part_flows(args, s, pile) -> None:
                    window=f["window"], command="python experiments/chapter3.py --parts flows "
                    f"--model {label}" + (" --full" if args.full else ""),
                    wall_s=time.time() - t0, runs=ordered)
-        _write("flows", out, ordered, f"chapter 3 channel, {label} at g = 0.1 ({args.setting})")
+        write("flows", out, ordered, f"chapter 3 channel, {label} at g = 0.1 ({args.setting})")
 
 
-def _flows_table(fl: dict, fp: dict) -> str:
+def flows_table(fl: dict, fp: dict) -> str:
     """The results page's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
     cmd = (f"`{fp['command']}` ({fp['setting']}, t = {fp['duration']:g} per height, "
            f"{sum(r['wall_s'] for r in fl['per_height'].values()) / 60:.0f} min in all)")
@@ -84,9 +84,9 @@ def _flows_table(fl: dict, fp: dict) -> str:
             "| claim | thesis | ours | deviation |", "|---|---|---|---|"]
     steady = "; ".join(
         f"H = {k[1:]}: {'steady' if h[k]['steady'] else 'not steady'} (dK/dt late "
-        f"{_fmt(h[k]['late_drift']['slope'])} +- {_fmt(h[k]['late_drift']['slope_error'])}, "
-        f"second half {_fmt(h[k]['second_half_drift']['slope'])} +- "
-        f"{_fmt(h[k]['second_half_drift']['slope_error'])}; {h[k]['ruptures_per_disk']:.3g} "
+        f"{fmt(h[k]['late_drift']['slope'])} +- {fmt(h[k]['late_drift']['slope_error'])}, "
+        f"second half {fmt(h[k]['second_half_drift']['slope'])} +- "
+        f"{fmt(h[k]['second_half_drift']['slope_error'])}; {h[k]['ruptures_per_disk']:.3g} "
         "ruptures per disk in all" + ("" if h[k]["steady_from"] is None else
                                       f", no drift from t = {h[k]['steady_from']['time']:.4g}, "
                                       f"{h[k]['steady_from']['ruptures_per_disk']:.3g} ruptures "
@@ -99,30 +99,30 @@ def _flows_table(fl: dict, fp: dict) -> str:
         if fit is None:
             every = fl.get(f"{name}_all")
             guide = "" if every is None else (
-                f"; over all {every['points']} heights, steady or not: {_fmt(every['slope'])} +- "
-                f"{_fmt(every['slope_error'])} (H - {_fmt(every['offset_H'])} +- "
-                f"{_fmt(every['offset_H_error'])}), chi2/dof {every['chi2_per_dof']:.2g}; per "
+                f"; over all {every['points']} heights, steady or not: {fmt(every['slope'])} +- "
+                f"{fmt(every['slope_error'])} (H - {fmt(every['offset_H'])} +- "
+                f"{fmt(every['offset_H_error'])}), chi2/dof {every['chi2_per_dof']:.2g}; per "
                 "height: " + ", ".join(
-                    f"H = {k[1:]}: " + (_fmt(h[k]["V_from_K"]) if name == "V_fit" else
-                                        f"{_fmt(h[k]['pressure']['mean'])} +- "
-                                        f"{_fmt(h[k]['pressure']['error'])}") for k in order))
+                    f"H = {k[1:]}: " + (fmt(h[k]["V_from_K"]) if name == "V_fit" else
+                                        f"{fmt(h[k]['pressure']['mean'])} +- "
+                                        f"{fmt(h[k]['pressure']['error'])}") for k in order))
             rows.append(f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | not fitted: "
                         f"{fl.get('fit_reason', '')}{guide} | - |")
             continue
         rows.append(
-            f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | {_fmt(fit['slope'])} +- "
-            f"{_fmt(fit['slope_error'])} (H - {_fmt(fit['offset_H'])} +- "
-            f"{_fmt(fit['offset_H_error'])}), {fit['points']} steady heights, chi2/dof "
+            f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | {fmt(fit['slope'])} +- "
+            f"{fmt(fit['slope_error'])} (H - {fmt(fit['offset_H'])} +- "
+            f"{fmt(fit['offset_H_error'])}), {fit['points']} steady heights, chi2/dof "
             f"{fit['chi2_per_dof']:.2g} | slope "
-            f"{_sigmas(fit['slope'], fit['slope_error'], thesis[0])}, offset "
-            f"{_sigmas(fit['offset_H'], fit['offset_H_error'], thesis[1])} |")
+            f"{sigmas(fit['slope'], fit['slope_error'], thesis[0])}, offset "
+            f"{sigmas(fit['offset_H'], fit['offset_H_error'], thesis[1])} |")
     c = fl["stress_crossover"]
     rows.append("| kinetic stress overtakes static (Fig. 3.3) | H ~ 30 | "
-                + (f"H = {_fmt(c['H'])} +- {_fmt(c['error'])}" if c["H"] is not None
+                + (f"H = {fmt(c['H'])} +- {fmt(c['error'])}" if c["H"] is not None
                    else c["reason"]) + " | - |")
-    iso = "; ".join(f"H = {k[1:]}: S_xx {_fmt(h[k]['S_xx']['mean'])} +- "
-                    f"{_fmt(h[k]['S_xx']['error'])}, S_yy {_fmt(h[k]['S_yy']['mean'])} +- "
-                    f"{_fmt(h[k]['S_yy']['error'])}" for k in order)
+    iso = "; ".join(f"H = {k[1:]}: S_xx {fmt(h[k]['S_xx']['mean'])} +- "
+                    f"{fmt(h[k]['S_xx']['error'])}, S_yy {fmt(h[k]['S_yy']['mean'])} +- "
+                    f"{fmt(h[k]['S_yy']['error'])}" for k in order)
     gaps = [(h[k]["S_yy"]["mean"] - h[k]["S_xx"]["mean"])
             / math.hypot(h[k]["S_xx"]["error"], h[k]["S_yy"]["error"]) for k in order]
     ratio = max(abs(h[k]["S_yy"]["mean"] / h[k]["S_xx"]["mean"] - 1) for k in order)
@@ -131,7 +131,7 @@ def _flows_table(fl: dict, fp: dict) -> str:
     prof = "; ".join(
         f"H = {k[1:]}: quadratic chi2/dof {h[k]['profiles']['quadratic']['chi2_per_dof']:.2g}, "
         f"Bagnold {h[k]['profiles']['bagnold']['chi2_per_dof']:.2g}, mean drift "
-        f"{_fmt(h[k]['profiles']['mean_drift'])}" for k in order)
+        f"{fmt(h[k]['profiles']['mean_drift'])}" for k in order)
     closer = ""
     if "H36" in h:  # the thesis's two drifts at H = 36, 30 deg: Fig. 3.2's ~1.9, Fig. 3.14's 9
         d = h["H36"]["profiles"]["mean_drift"]
@@ -143,9 +143,9 @@ def _flows_table(fl: dict, fp: dict) -> str:
     rows.append("| drift profile quadratic, not Bagnold y^1.5 (Fig. 3.2) | 0.2 + 0.155 y - "
                 f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | the quadratic fits better at "
                 f"{better} of {len(order)} heights{closer} |")
-    bulk = "; ".join(f"H = {k[1:]}: {_fmt(h[k]['profiles']['bulk_area_fraction'])} (spread "
+    bulk = "; ".join(f"H = {k[1:]}: {fmt(h[k]['profiles']['bulk_area_fraction'])} (spread "
                      f"{h[k]['profiles']['bulk_area_fraction_spread']:.0%}), T_G "
-                     f"{_fmt(h[k]['profiles']['bulk_T_G'])} (spread "
+                     f"{fmt(h[k]['profiles']['bulk_T_G'])} (spread "
                      f"{h[k]['profiles']['bulk_T_G_spread']:.0%})" for k in order)
     dev = "; ".join(f"H = {k[1:]}: area fraction "
                     f"{h[k]['profiles']['bulk_area_fraction'] - ref:+.3f}"
@@ -157,7 +157,7 @@ def _flows_table(fl: dict, fp: dict) -> str:
     return "\n".join(rows)
 
 
-def _plot_profiles(fp: dict) -> None:
+def plot_profiles(fp: dict) -> None:
     """figures/channel_flows_profiles.png (Figs. 3.2, 3.5, 3.6, 3.8, 3.9): the late profiles of
     every height of part flows along y -- drift, area fraction, T_G, bridges, S_xx, S_yy, S_xy
     -- a view redrawn from the JSON."""
@@ -186,13 +186,13 @@ def _plot_profiles(fp: dict) -> None:
     plt.close(fig)
 
 
-def _flows_summary(fp: dict) -> dict:
+def flows_summary(fp: dict) -> dict:
     """V(H) (eq. 3.3) and P(H) (eq. 3.5) over the steady heights of part flows, and the
     height where the kinetic pressure overtakes the static one (Fig. 3.3), linearly
     interpolated between the two heights around the sign change of P_kin - P_static."""
     runs = sorted(fp["runs"], key=lambda r: r["H"])
     for r in runs:
-        r["verdict"] = _model_verdict(r)
+        r["verdict"] = model_verdict(r)
     steady = [r for r in runs if r["verdict"]["steady"]]
     out = dict(model=fp["model"], setting=fp["setting"], heights=[r["H"] for r in runs],
                steady_heights=[r["H"] for r in steady],
@@ -200,14 +200,14 @@ def _flows_summary(fp: dict) -> dict:
                    pressure=r["pressure"]["late"], kinetic_pressure=r["kinetic_pressure"]["late"],
                    static_pressure=r["static_pressure"]["late"],
                    S_xx=r["pressure"]["xx"], S_yy=r["pressure"]["yy"],
-                   ruptures_per_disk=r["ruptures_per_disk"], profiles=_profile_fits(r),
-                   steady_from=_steady_from(r),
+                   ruptures_per_disk=r["ruptures_per_disk"], profiles=profile_fits(r),
+                   steady_from=steady_from(r),
                    kinetic_energy_slope=r["kinetic_energy_slope"],
                    kinetic_energy_slope_error=r["kinetic_energy_slope_error"],
                    wall_s=r["wall_s"]) for r in runs})
     def fits(chosen):
-        return (_line_fit(chosen),
-                _weighted_line([r["H"] for r in chosen],
+        return (line_fit(chosen),
+                weighted_line([r["H"] for r in chosen],
                                [r["pressure"]["late"]["mean"] for r in chosen],
                                [r["pressure"]["late"]["error"] for r in chosen]))
 

@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
-from .common import _header, _label, _log, _run, _write
+from .common import header, label, log, run, write
 
 
 def part_walls(args, s, pile) -> None:
@@ -24,11 +24,11 @@ def part_walls(args, s, pile) -> None:
                                      ("bounce_back", None, False, None),
                                      ("soft", None, True, None), ("soft", None, False, 0.9),
                                      ("soft", s["dt"] / 2, False, None)):
-        _log(f"walls: {wall} H={height} dt={dt or s['dt']} damping={damping} floor={depth}")
-        runs.append(_run(particles, prepared.width, height, wall, s, dt=dt, damping=damping,
+        log(f"walls: {wall} H={height} dt={dt or s['dt']} damping={damping} floor={depth}")
+        runs.append(run(particles, prepared.width, height, wall, s, dt=dt, damping=damping,
                          floor_depth=depth))
-    out = _header(args, "walls", s, t0) | dict(H=height, runs=runs)
-    _write("walls", out, runs, f"chapter 3 channel, H = {height:g}: top walls ({args.setting})")
+    out = header(args, "walls", s, t0) | dict(H=height, runs=runs)
+    write("walls", out, runs, f"chapter 3 channel, H = {height:g}: top walls ({args.setting})")
 
 
 def part_heights(args, s, pile) -> None:
@@ -36,20 +36,20 @@ def part_heights(args, s, pile) -> None:
     particles, prepared = pile
     runs = []
     for height in s["heights"]:
-        _log(f"heights: bounce_back H={height}")
-        runs.append(_run(particles, prepared.width, height, "bounce_back", s,
+        log(f"heights: bounce_back H={height}")
+        runs.append(run(particles, prepared.width, height, "bounce_back", s,
                          duration=s["heights_duration"]))
-    out = _header(args, "heights", s, t0) | dict(runs=runs, duration=s["heights_duration"])
-    _write("heights", out, runs, f"chapter 3 channel, bounce-back wall ({args.setting})")
+    out = header(args, "heights", s, t0) | dict(runs=runs, duration=s["heights_duration"])
+    write("heights", out, runs, f"chapter 3 channel, bounce-back wall ({args.setting})")
 
 
-def _fmt(x: float) -> str:
+def fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
-def _table(parts: dict, fit: dict) -> str:
+def table(parts: dict, fit: dict) -> str:
     """The results page's chapter-3 rows, from the parts' JSON; every verdict is computed."""
-    walls = {_label(r): r for r in parts["walls"]["runs"]}
+    walls = {label(r): r for r in parts["walls"]["runs"]}
     heights = parts["heights"]["runs"]
     w, hp = parts["walls"], parts["heights"]
     cmd_w = f"`{w['command']}` ({w['setting']}, t = {w['duration']:g} per run, " \
@@ -63,37 +63,37 @@ def _table(parts: dict, fit: dict) -> str:
     def kinetic(r):
         trend = "steady" if r["kinetic_energy_steady"] else (
             "rising" if r["kinetic_energy_slope"] > 0 else "falling")
-        return (f"K per disk {_fmt(r['late']['kinetic_energy_per_disk'])} ({trend}: "
-                f"{_fmt(r['kinetic_energy_slope'])} +- {_fmt(r['kinetic_energy_slope_error'])} "
+        return (f"K per disk {fmt(r['late']['kinetic_energy_per_disk'])} ({trend}: "
+                f"{fmt(r['kinetic_energy_slope'])} +- {fmt(r['kinetic_energy_slope_error'])} "
                 f"per unit time over the last {r['late_windows']} windows)")
 
     free = [r for k, r in walls.items() if not k.startswith("bounce_back")]
     first = "; ".join(
-        f"{_label(r)}: <v_x> {_fmt(r['late']['V_x'])}, d<v_x>/dt = {_fmt(accel(r))} g "
-        f"sin(theta), floor share {_fmt(r['late']['floor_share'])}" for r in free)
+        f"{label(r)}: <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = {fmt(accel(r))} g "
+        f"sin(theta), floor share {fmt(r['late']['floor_share'])}" for r in free)
     slowest = min(accel(r) for r in free)
-    verdict1 = (f"no steady state: every run still accelerates at >= {_fmt(slowest)} g "
+    verdict1 = (f"no steady state: every run still accelerates at >= {fmt(slowest)} g "
                 "sin(theta)" if slowest > 0.05 else
-                f"the slowest run accelerates at {_fmt(slowest)} g sin(theta) only")
+                f"the slowest run accelerates at {fmt(slowest)} g sin(theta) only")
     bb = [r for k, r in walls.items() if k.startswith("bounce_back")]
-    bb_text = "; ".join(f"H = {r['H']:g}: <v_x> {_fmt(r['late']['V_x'])}, d<v_x>/dt = "
-                        f"{_fmt(accel(r))} g sin(theta), {kinetic(r)}" for r in bb)
+    bb_text = "; ".join(f"H = {r['H']:g}: <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = "
+                        f"{fmt(accel(r))} g sin(theta), {kinetic(r)}" for r in bb)
     momentum = all(abs(accel(r)) < 0.05 for r in bb)
     energy = all(r["kinetic_energy_steady"] for r in bb)
     verdict2 = (f"downhill momentum {'closes' if momentum else 'does not close'} "
                 f"(|d<v_x>/dt| {'<' if momentum else '>='} 0.05 g sin(theta)); kinetic energy "
                 f"{'steady' if energy else 'not steady'}")
-    steady = "; ".join(f"H = {r['H']:g}: {kinetic(r)}, {_fmt(r['ruptures_per_disk'])} ruptures "
+    steady = "; ".join(f"H = {r['H']:g}: {kinetic(r)}, {fmt(r['ruptures_per_disk'])} ruptures "
                        "per disk" for r in heights)
     n_steady = sum(r["kinetic_energy_steady"] for r in heights)
-    vk = ", ".join(f"{_fmt(r['late']['V_from_K'])} (H = {r['H']:g}; thesis "
-                   f"{_fmt(0.58 * (r['H'] - 13))})" for r in heights)
-    v_fit = (f"fit over {fit['V_fit_points']} steady heights: V = {_fmt(fit['V_slope'])} "
-             f"(H - {_fmt(fit['V_offset_H'])})" if fit.get("V_slope") is not None else
+    vk = ", ".join(f"{fmt(r['late']['V_from_K'])} (H = {r['H']:g}; thesis "
+                   f"{fmt(0.58 * (r['H'] - 13))})" for r in heights)
+    v_fit = (f"fit over {fit['V_fit_points']} steady heights: V = {fmt(fit['V_slope'])} "
+             f"(H - {fmt(fit['V_offset_H'])})" if fit.get("V_slope") is not None else
              f"not fitted: {fit.get('V_fit_reason')}")
-    books = ", ".join(f"{_fmt(r['late']['injected_over_dissipated'])} (H = {r['H']:g}; "
-                      f"f_R/N {_fmt(r['late']['rupture_rate'])} against "
-                      f"{_fmt(r['late']['rupture_rate_for_balance'])} needed)" for r in heights)
+    books = ", ".join(f"{fmt(r['late']['injected_over_dissipated'])} (H = {r['H']:g}; "
+                      f"f_R/N {fmt(r['late']['rupture_rate'])} against "
+                      f"{fmt(r['late']['rupture_rate_for_balance'])} needed)" for r in heights)
     worst = max(r["late"]["injected_over_dissipated"] for r in heights)
     rows = [
         "| claim | thesis | ours | deviation | command (setting, wall time, one core) |",
@@ -108,7 +108,7 @@ def _table(parts: dict, fit: dict) -> str:
         f"| V = (2K/m)^0.5 = 0.58 (H - 13) (eqs. 3.2-3.3) | 0.58 (H - 13) | late V {vk} | "
         f"{v_fit} | {cmd_h} |",
         f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
-        f"up to {_fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |",
+        f"up to {fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |",
     ]
     if "tilt_ramp" in parts:
         tp = parts["tilt_ramp"]
@@ -116,25 +116,25 @@ def _table(parts: dict, fit: dict) -> str:
         cmd_t = f"`{tp['command']}` ({tp['setting']}, ramp t = {tp['ramp_time']:g} then " \
                 f"t = {tp['duration']:g}, {tp['wall_s'] / 60:.0f} min)"
         sudden = walls.get(f"soft_dt{r['dt']:g}")
-        compare = (f"; tilted at once: {_fmt(accel(sudden))} g sin(theta)" if sudden else "")
+        compare = (f"; tilted at once: {fmt(accel(sudden))} g sin(theta)" if sudden else "")
         rows.append(f"| the tilt protocol: 30 deg reached in 10 steps over t = "
                     f"{tp['ramp_time']:g} (soft wall, H = {r['H']:g}) | tilt after Table 2.1 "
-                    f"| <v_x> {_fmt(r['late']['V_x'])}, d<v_x>/dt = {_fmt(accel(r))} g "
-                    f"sin(theta), floor share {_fmt(r['late']['floor_share'])}{compare} | "
+                    f"| <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = {fmt(accel(r))} g "
+                    f"sin(theta), floor share {fmt(r['late']['floor_share'])}{compare} | "
                     f"{'runs away as well' if accel(r) > 0.05 else 'no runaway'} | {cmd_t} |")
     if "damped" in parts:
         dp = parts["damped"]
         cmd_d = f"`{dp['command']}` ({dp['setting']}, t = {dp['duration']:g} per run, " \
                 f"{dp['wall_s'] / 60:.0f} min)"
         runs = dp["runs"]
-        text = "; ".join(f"H = {r['H']:g}: <v_x> {_fmt(r['late']['V_x'])}, V = (2K/m)^0.5 "
-                         f"{_fmt(r['late']['V_from_K'])}, T_G "
-                         f"{_fmt(np.mean(r['granular_temperature'][-r['late_windows']:]))}"
+        text = "; ".join(f"H = {r['H']:g}: <v_x> {fmt(r['late']['V_x'])}, V = (2K/m)^0.5 "
+                         f"{fmt(r['late']['V_from_K'])}, T_G "
+                         f"{fmt(np.mean(r['granular_temperature'][-r['late_windows']:]))}"
                          f", {kinetic(r)}, injected/dissipated "
-                         f"{_fmt(r['late']['injected_over_dissipated'])}" for r in runs)
+                         f"{fmt(r['late']['injected_over_dissipated'])}" for r in runs)
         fitd = fit.get("damped_V_fit")
-        verdict = (f"V = {_fmt(fitd['slope'])} +- {_fmt(fitd['slope_error'])} (H - "
-                   f"{_fmt(fitd['offset_H'])} +- {_fmt(fitd['offset_H_error'])}), "
+        verdict = (f"V = {fmt(fitd['slope'])} +- {fmt(fitd['slope_error'])} (H - "
+                   f"{fmt(fitd['offset_H'])} +- {fmt(fitd['offset_H_error'])}), "
                    f"{fitd['points']} points (thesis 0.58 (H - 13))" if fitd else
                    f"{sum(r['kinetic_energy_steady'] for r in runs)} of {len(runs)} heights "
                    "steady: no fit")
@@ -151,10 +151,10 @@ def part_tilt_ramp(args, s, pile) -> None:
     particles, prepared = pile
     height = s["heights"][-1]
     ramp = 100.0 if args.setting != "tiny" else 1.0
-    _log(f"tilt_ramp: soft H={height}, ramp over t = {ramp:g}")
-    runs = [_run(particles, prepared.width, height, "soft", s, ramp_time=ramp)]
-    out = _header(args, "tilt_ramp", s, t0) | dict(runs=runs, ramp_time=ramp)
-    _write("tilt_ramp", out, runs, f"chapter 3 channel, tilt ramped over t = {ramp:g} "
+    log(f"tilt_ramp: soft H={height}, ramp over t = {ramp:g}")
+    runs = [run(particles, prepared.width, height, "soft", s, ramp_time=ramp)]
+    out = header(args, "tilt_ramp", s, t0) | dict(runs=runs, ramp_time=ramp)
+    write("tilt_ramp", out, runs, f"chapter 3 channel, tilt ramped over t = {ramp:g} "
            f"({args.setting})")
 
 
@@ -166,8 +166,8 @@ def part_damped(args, s, pile) -> None:
     runs = []
     heights = (s["heights"][0], 0.5 * (s["heights"][0] + s["heights"][-1]), s["heights"][-1])
     for height in heights:
-        _log(f"damped: bounce_back H={height}")
-        runs.append(_run(particles, prepared.width, height, "bounce_back", s, damping=True))
-    out = _header(args, "damped", s, t0) | dict(runs=runs)
-    _write("damped", out, runs, f"chapter 3 channel, bounce-back wall + eq. 4.3 damping "
+        log(f"damped: bounce_back H={height}")
+        runs.append(run(particles, prepared.width, height, "bounce_back", s, damping=True))
+    out = header(args, "damped", s, t0) | dict(runs=runs)
+    write("damped", out, runs, f"chapter 3 channel, bounce-back wall + eq. 4.3 damping "
            f"({args.setting})")

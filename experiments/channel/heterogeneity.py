@@ -16,16 +16,16 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
-from .analysis import _sigmas, _weighted_line
+from .analysis import sigmas, weighted_line
 from .common import (
-    _files,
-    _jsonable,
-    _log,
-    _model_verdict,
-    _run,
-    _stored_runs,
-    _stratification,
+    files,
+    jsonable,
+    log,
     model_setup,
+    model_verdict,
+    run,
+    stored_runs,
+    stratification,
 )
 
 # part longer_bridges (Figs. 3.11-3.12): the chosen model's H = 36 flow at g = 0.1 for longer
@@ -51,37 +51,37 @@ def part_longer_bridges(args, s, pile) -> None:
     dt = params.dt
     t0 = time.time()
     particles, prepared = pile
-    path = _files("longer_bridges")[0]
+    path = files("longer_bridges")[0]
     protocol = dict(setting=args.setting, model=label, prepare=b["prepare"])
-    runs = _stored_runs(path, **protocol)
+    runs = stored_runs(path, **protocol)
     state = None
     for sc in b["separations"]:
         key = f"S_c{sc:g}"
         if key in runs:
-            _log(f"longer_bridges: {key} stored, kept")
+            log(f"longer_bridges: {key} stored, kept")
             continue
         if state is None:  # the flowing start, with a neighbour cutoff for the longest S_c
             state = wj.initial_state(scene, particles, params,
                                      max_rupture_separation=max(b["separations"]))
             state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
-            _log(f"longer_bridges: fluidized at S_c = 0.01 to t = {float(state.time):g}")
-        _log(f"longer_bridges: {label} {key} (t = {b['duration']:g}, dt = {dt:g})")
-        r = _run(particles, prepared.width, b["height"], wall, dict(s, window=b["window"]),
+            log(f"longer_bridges: fluidized at S_c = 0.01 to t = {float(state.time):g}")
+        log(f"longer_bridges: {label} {key} (t = {b['duration']:g}, dt = {dt:g})")
+        r = run(particles, prepared.width, b["height"], wall, dict(s, window=b["window"]),
                  dt=dt, duration=b["duration"], gravity=0.1, repulsion=law,
                  stiffness=stiffness, extra=ch.PROFILES[:4], rupture_separation=sc,
                  start=state)
-        r["label"], r["verdict"] = key, _model_verdict(r)
-        _log(f"longer_bridges: {key}: Delta rho {r['late_delta_rho']['mean']:.3g} +- "
+        r["label"], r["verdict"] = key, model_verdict(r)
+        log(f"longer_bridges: {key}: Delta rho {r['late_delta_rho']['mean']:.3g} +- "
              f"{r['late_delta_rho']['error']:.2g}, {r['verdict']}")
-        runs = _stored_runs(path, **protocol) | {key: r}
+        runs = stored_runs(path, **protocol) | {key: r}
         ordered = sorted(runs.values(), key=lambda x: x["S_c"])
         out = dict(protocol, law=law, stiffness=stiffness, wall=wall, dt=dt, g=0.1,
                    theta_deg=30.0, H=b["height"], duration=b["duration"], window=b["window"],
                    command="python experiments/chapter3.py --parts longer_bridges"
                    + (" --full" if args.full else ""), wall_s=time.time() - t0, runs=ordered)
-        RESULTS.write_json(path, out, default=_jsonable)
+        RESULTS.write_json(path, out, default=jsonable)
         _plot_longer_bridges(out)
-        _log("wrote", path)
+        log("wrote", path)
 
 
 def _plot_longer_bridges(out: dict) -> None:
@@ -105,7 +105,7 @@ def _plot_longer_bridges(out: dict) -> None:
     fig.suptitle(f"Figs. 3.11-3.12: {out['model']}, H = {out['H']:g}, g = 0.1, t = "
                  f"{out['duration']:g} ({out['setting']})", fontsize=9)
     fig.tight_layout()
-    RESULTS.save_figure(fig, _files("longer_bridges")[1], dpi=110)
+    RESULTS.save_figure(fig, files("longer_bridges")[1], dpi=110)
     plt.close(fig)
 
 
@@ -137,7 +137,7 @@ def part_leidenfrost(args, s, pile) -> None:
     particles, _ = pile
     state = wj.initial_state(scene, particles, params)
     state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
-    _log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")
+    log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")
     kept = []
 
     def keep(st, _records):
@@ -150,7 +150,7 @@ def part_leidenfrost(args, s, pile) -> None:
     t = np.asarray(f.time)  # absolute: the run continues the prepared state's clock
     phi = np.asarray(f.mean["profile_area_fraction"], float)
     phi = phi[..., 0] if phi.ndim == 3 else phi
-    strat = _stratification(phi, b["height"])
+    strat = stratification(phi, b["height"])
     drho = ch.heterogeneity(phi, b["height"])
     k = f.mean["kinetic_energy"]
     tg = np.asarray(f.mean["profile_temperature"], float)
@@ -173,7 +173,7 @@ def part_leidenfrost(args, s, pile) -> None:
                rupture_rate=f.mean["rupture_rate"], delta_rho=drho, stratification=strat,
                area_fraction_profiles=np.round(phi, 5), temperature_profiles=np.round(tg, 5),
                profiles=prof, outside=f.outside, disks_outside=f.mean["disks_outside"])
-    RESULTS.write_json(_files("leidenfrost")[0], out, default=_jsonable)
+    RESULTS.write_json(files("leidenfrost")[0], out, default=jsonable)
     # Fig. 3.19: the most and least stratified windows' nearest kept states, and the K(t)
     # of Fig. 3.20 with their times marked
     times = np.array([x[0] for x in kept])
@@ -211,12 +211,12 @@ def part_leidenfrost(args, s, pile) -> None:
     fig.suptitle(f"Figs. 3.18-3.20: {label}, H = {b['height']:g}, g = {b['gravity']:g} after "
                  f"t = {b['prepare']:g} at g = 0.1 ({args.setting})", fontsize=9)
     fig.tight_layout()
-    RESULTS.save_figure(fig, _files("leidenfrost")[1], dpi=100)
+    RESULTS.save_figure(fig, files("leidenfrost")[1], dpi=100)
     plt.close(fig)
-    _log("wrote", _files("leidenfrost")[0])
+    log("wrote", files("leidenfrost")[0])
 
 
-def _longer_summary(lb: dict) -> dict:
+def longer_summary(lb: dict) -> dict:
     """Figs. 3.11-3.12 from part longer_bridges: Delta rho per S_c; the gas level is the
     smallest S_c's; the separations whose Delta rho exceeds it by three combined errors are
     the heterogeneous (bistable) ones, and Delta rho = slope (S_c - S_0) is fitted over them
@@ -227,14 +227,14 @@ def _longer_summary(lb: dict) -> dict:
     e = np.array([max(r["late_delta_rho"]["error"], 1e-6) for r in runs])
     above = (d - d[0]) > 3 * np.hypot(e, e[0])
     above[0] = False
-    fit = _weighted_line(sc[above], d[above], e[above]) if above.sum() >= 2 else None
+    fit = weighted_line(sc[above], d[above], e[above]) if above.sum() >= 2 else None
     return dict(S_c=sc.tolist(), delta_rho=d.tolist(), delta_rho_error=e.tolist(),
                 gas_level=[float(d[0]), float(e[0])], heterogeneous=above.tolist(),
                 steady=[bool(r["verdict"]["steady"]) for r in runs],
                 outside=[int(r["outside"]) for r in runs], fit=fit)
 
 
-def _leidenfrost_summary(lf: dict) -> dict:
+def leidenfrost_summary(lf: dict) -> dict:
     """Figs. 3.18-3.20 from part leidenfrost, recomputed from the stored series: whether the
     quenched channel reached a steady state (K's drift over the last fifth of the windows,
     AR(1)-widened), when K first fell below 1 % of its value at the quench (free cooling), the
@@ -269,7 +269,7 @@ def _leidenfrost_summary(lf: dict) -> dict:
                 setting=lf["setting"])
 
 
-def _bridges_rows(out: dict, parts: dict) -> list[str]:
+def bridges_rows(out: dict, parts: dict) -> list[str]:
     """README rows of the longer bridges (Figs. 3.11-3.12) and the Leidenfrost state."""
     rows = []
     if "longer_bridges" in out:
@@ -283,8 +283,8 @@ def _bridges_rows(out: dict, parts: dict) -> list[str]:
                 f"{fit['slope']:.3g} +- {fit['slope_error']:.2g} (S_c - {fit['offset_H']:.3g} "
                 f"+- {fit['offset_H_error']:.2g}), {fit['points']} points")
         dev = ("-" if fit is None else
-               f"slope {_sigmas(fit['slope'], fit['slope_error'], 0.87)}, onset "
-               f"{_sigmas(fit['offset_H'], fit['offset_H_error'], 0.085)}")
+               f"slope {sigmas(fit['slope'], fit['slope_error'], 0.87)}, onset "
+               f"{sigmas(fit['offset_H'], fit['offset_H_error'], 0.085)}")
         rows.append(f"| Delta rho (eq. 3.6) against S_c at H = 36, g = 0.1 (Figs. 3.11-3.12) | "
                     f"gas below ~0.085, then 0.87 (S_c - 0.085) | per S_c: {pts}; fit {text} | "
                     f"{dev} | {c} |")

@@ -16,9 +16,9 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
-from .analysis import _acf_decay, _sigmas, _weighted_line
-from .common import TILT, _files, _jsonable, _log, model_setup
-from .heterogeneity import _bridges_rows
+from .analysis import acf_decay, sigmas, weighted_line
+from .common import TILT, files, jsonable, log, model_setup
+from .heterogeneity import bridges_rows
 
 # parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
 LOOP_SETTINGS = {"quick": dict(dwell=500.0, window=100.0, height=36.0),
@@ -47,7 +47,7 @@ def _loop_part(args, s, pile, part: str) -> None:
 
     def plateau(leg, k, partial):
         v = np.asarray(partial.averages[-1].mean["downhill_velocity"])[-1]
-        _log(f"{part}: {leg} plateau {k} {spec['field']} = {float(partial.values[-1]):g}: "
+        log(f"{part}: {leg} plateau {k} {spec['field']} = {float(partial.values[-1]):g}: "
              f"fluid {bool(np.asarray(partial.fluid)[-1])}, V_x {float(v):.3g}")
 
     res = ch.loop(scene, particles, params, spec["field"], up,
@@ -63,7 +63,7 @@ def _loop_part(args, s, pile, part: str) -> None:
                          V_x_error=res.down_velocity_error),
                fluidize=None if res.fluidize is None else list(res.fluidize),
                solidify=None if res.solidify is None else list(res.solidify), **spec["fixed"])
-    RESULTS.write_json(_files(part)[0], out, default=_jsonable)
+    RESULTS.write_json(files(part)[0], out, default=jsonable)
     fig, ax = plt.subplots(figsize=(6.0, 3.8))
     x_up = res.up_values if spec["field"] != "tilt_deg" else np.sin(np.radians(res.up_values))
     x_dn = (res.down_values if spec["field"] != "tilt_deg"
@@ -76,9 +76,9 @@ def _loop_part(args, s, pile, part: str) -> None:
                  f"{args.setting})", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    RESULTS.save_figure(fig, _files(part)[1], dpi=110)
+    RESULTS.save_figure(fig, files(part)[1], dpi=110)
     plt.close(fig)
-    _log("wrote", _files(part)[0])
+    log("wrote", files(part)[0])
 
 
 # part bridges (Fig. 3.13): N_LB sampled every step of the chosen model's steady H = 36 flow
@@ -99,13 +99,13 @@ def part_bridges(args, s, pile) -> None:
     particles, _ = pile
     state = wj.initial_state(scene, particles, params)
     state = wj.run(scene, state, params, int(round(b["settle"] / dt))).state
-    _log(f"bridges: settled to t = {float(state.time):g}")
+    log(f"bridges: settled to t = {float(state.time):g}")
     st = ch.bridge_statistics(scene, state, params, b["measure"], max_lag=b["max_lag"])
     out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=0.1, S_c=0.01,
                settle=b["settle"], measure=b["measure"],
                command="python experiments/chapter3.py --parts bridges"
                + (" --full" if args.full else ""), wall_s=time.time() - t0, **st._asdict())
-    RESULTS.write_json(_files("bridges")[0], out, default=_jsonable)
+    RESULTS.write_json(files("bridges")[0], out, default=jsonable)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     keep = st.counts > 0
     k = st.values[keep]
@@ -120,9 +120,9 @@ def part_bridges(args, s, pile) -> None:
     fig.suptitle(f"Fig. 3.13: {label}, H = {b['height']:g}, g = 0.1, after t = {b['settle']:g}"
                  f", {st.samples} samples ({args.setting})", fontsize=9)
     fig.tight_layout()
-    RESULTS.save_figure(fig, _files("bridges")[1], dpi=110)
+    RESULTS.save_figure(fig, files("bridges")[1], dpi=110)
     plt.close(fig)
-    _log("wrote", _files("bridges")[0])
+    log("wrote", files("bridges")[0])
 
 
 def part_tilt_loop(args, s, pile) -> None:
@@ -133,7 +133,7 @@ def part_gravity_loop(args, s, pile) -> None:
     _loop_part(args, s, pile, "gravity_loop")
 
 
-def _loop_summary(lp: dict, field: str) -> dict:
+def loop_summary(lp: dict, field: str) -> dict:
     """A loop part's brackets (midpoint and half width) and, over the fluid plateaus of the way
     down, V_x against sin(theta) (tilt: eq. 3.15's V_x = a (sin(theta) - s_0)) or against
     g sin(theta) (gravity: eq. 3.19's slope 180), each a weighted line with errors."""
@@ -149,13 +149,13 @@ def _loop_summary(lp: dict, field: str) -> dict:
     x = (np.sin(np.radians(values)) if field == "tilt_deg"
          else values * math.sin(lp.get("tilt", TILT)))
     use = fluid & (e > 0)
-    fit = _weighted_line(x[use], v[use], e[use]) if use.sum() >= 2 else None
+    fit = weighted_line(x[use], v[use], e[use]) if use.sum() >= 2 else None
     return dict(fluidize=bracket(lp["fluidize"]), solidify=bracket(lp["solidify"]),
                 solidified=lp["solidify"] is not None, V_fit=fit, dwell=lp["dwell"],
                 setting=lp["setting"], x="sin(theta)" if field == "tilt_deg" else "g sin(theta)")
 
 
-def _loops_table(out: dict, parts: dict) -> str:
+def loops_table(out: dict, parts: dict) -> str:
     """The results page's rows of the tilt and gravity loops, from the summary."""
     rows = ["| claim | thesis | ours | deviation | command (setting, wall time) |",
             "|---|---|---|---|---|"]
@@ -183,13 +183,13 @@ def _loops_table(out: dict, parts: dict) -> str:
                 f"{'-' if fit['offset_H'] >= 0 else '+'} {abs(fit['offset_H']):.2g} +- "
                 f"{fit['offset_H_error']:.2g}), {fit['points']} "
                 f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
-        dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 18.0)
+        dev = "-" if fit is None else sigmas(fit["slope"], fit["slope_error"], 18.0)
         rows.append("| V_x against sin(theta) on the way down (Fig. 3.14) | 18 (sin(theta) + "
                     f"0.0002) | {text} | slope {dev} | {cmd('tilt_loop')} |")
         g = out.get("gamma_drag")
         rows.append("| gamma = m g sin(theta) / V_x (eq. 3.15) | 0.0044 (eq. 3.16) | "
                     + ("-" if g is None else f"{g[0]:.3g} +- {g[1]:.2g}") + " | "
-                    + ("-" if g is None else _sigmas(g[0], g[1], 0.0044))
+                    + ("-" if g is None else sigmas(g[0], g[1], 0.0044))
                     + f" | {cmd('tilt_loop')} |")
     if "gravity_loop" in out:
         gl = out["gravity_loop"]
@@ -197,7 +197,7 @@ def _loops_table(out: dict, parts: dict) -> str:
         text = ("fewer than two fluid plateaus on the way down" if fit is None else
                 f"slope {fit['slope']:.3g} +- {fit['slope_error']:.2g}, {fit['points']} "
                 f"plateaus, chi2/dof {fit['chi2_per_dof']:.2g}")
-        dev = "-" if fit is None else _sigmas(fit["slope"], fit["slope_error"], 180.0)
+        dev = "-" if fit is None else sigmas(fit["slope"], fit["slope_error"], 180.0)
         rows.append(f"| gravity loop at 30 deg: V_x against g sin(theta) on the way down (eq. "
                     f"3.19) | 180 g sin(theta) | {text} | {dev} | {cmd('gravity_loop')} |")
         rows.append("| gravity loop: fluidizes at / solidifies on the way down (Figs. 3.15-3.17)"
@@ -212,7 +212,7 @@ def _loops_table(out: dict, parts: dict) -> str:
         rows.append(f"| N_LB Poisson distributed (Fig. 3.13) | Poisson | mean {bp['mean']:.4g}, "
                     f"variance / mean {bp['fano']:.3g} (Poisson: 1), total-variation distance "
                     f"to Poisson {bp['poisson_distance']:.3g} | - | {c} |")
-        steps, decay = bp["correlation_steps"], _acf_decay(bp["autocorrelation"])
+        steps, decay = bp["correlation_steps"], acf_decay(bp["autocorrelation"])
         measured = (f"below 1/e after {steps} +- 1 steps of dt = {bp['dt']:g}" if steps is not None
                     else "above 1/e over all measured lags")
         if decay is not None:
@@ -221,4 +221,4 @@ def _loops_table(out: dict, parts: dict) -> str:
                          + (" (extrapolated)" if decay["extrapolated"] else ""))
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
                     f"~4 steps | {measured} | - | {c} |")
-    return "\n".join(rows + _bridges_rows(out, parts))
+    return "\n".join(rows + bridges_rows(out, parts))

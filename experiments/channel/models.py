@@ -18,16 +18,16 @@ from .common import (
     MODEL_SETTINGS,
     MODELS,
     TILT,
-    _files,
-    _header,
-    _jsonable,
-    _log,
-    _model_verdict,
-    _run,
-    _stored_runs,
-    _write,
+    files,
+    header,
+    jsonable,
+    log,
+    model_verdict,
+    run,
+    stored_runs,
+    write,
 )
-from .g1 import _fmt
+from .g1 import fmt
 
 
 def part_models(args, s, pile) -> None:
@@ -40,32 +40,32 @@ def part_models(args, s, pile) -> None:
     t0 = time.time()
     particles, prepared = pile
     m = MODEL_SETTINGS[args.setting]
-    path = _files("models")[0]
-    stored = _stored_runs(path, setting=args.setting)
+    path = files("models")[0]
+    stored = stored_runs(path, setting=args.setting)
     wanted = [c for c in MODELS if not args.models or c[0] in args.models.split(",")]
     runs = dict(stored)
     for label, law, stiffness, wall, dt in wanted:
         dt *= m.get("dt_factor", 1.0)  # the tiny pile's small disks need a shorter step
         if label in stored and not (args.force and args.models):
-            _log(f"models: {label} stored, kept (--force with --models {label} reruns it)")
+            log(f"models: {label} stored, kept (--force with --models {label} reruns it)")
             continue
-        _log(f"models: {label} ({law}, A = {stiffness:g}, {wall} wall, dt = {dt:g}, "
+        log(f"models: {label} ({law}, A = {stiffness:g}, {wall} wall, dt = {dt:g}, "
              f"t = {m['duration']:g})")
-        r = _run(particles, prepared.width, m["height"], wall, dict(s, window=m["window"]),
+        r = run(particles, prepared.width, m["height"], wall, dict(s, window=m["window"]),
                  dt=dt, duration=m["duration"], gravity=m["gravity"], repulsion=law,
                  stiffness=stiffness)
         r["label"] = label
-        r["verdict"] = _model_verdict(r)
+        r["verdict"] = model_verdict(r)
         runs[label] = r
-        _log(f"models: {label}: {r['verdict']}")
+        log(f"models: {label}: {r['verdict']}")
         # read-merge-write: candidates another process stored meanwhile are kept
-        now = _stored_runs(path, setting=args.setting)
+        now = stored_runs(path, setting=args.setting)
         if now:
             runs = now | {k: v for k, v in runs.items() if k not in stored or k == label}
-        out = _header(args, "models", s, t0) | dict(
+        out = header(args, "models", s, t0) | dict(
             duration=m["duration"], window=m["window"], g=m["gravity"], H=m["height"],
             runs=list(runs.values()))
-        _write("models", out, list(runs.values()),
+        write("models", out, list(runs.values()),
                f"chapter 3 channel, candidate models at g = {m['gravity']:g}, H = "
                f"{m['height']:g} ({args.setting})")
 
@@ -97,13 +97,13 @@ def part_books(args, s, pile) -> None:
                            stiffness=stiffness)
         c = ch.books_closure(ch.scene(channel, repulsion=law), hot, params, b["duration"])
         rows.append(dict(law=law, stiffness=stiffness, wall=wall, dt=dt, **c._asdict()))
-        _log(f"books: {law} A = {stiffness:g} {wall} dt = {dt:g}: gap {c.gap_rate:.4g} +- "
+        log(f"books: {law} A = {stiffness:g} {wall} dt = {dt:g}: gap {c.gap_rate:.4g} +- "
              f"{c.gap_error:.2g} per disk and unit time (dissipated {c.dissipated_rate:.4g})")
     out = dict(setting=args.setting, command="python experiments/chapter3.py --parts books"
                + (" --full" if args.full else ""), duration=b["duration"],
                temperature=b["temperature"], H=b["height"], g=0.1, theta_deg=30.0, S_c=0.01,
                wall_s=time.time() - t0, rows=rows)
-    RESULTS.write_json(_files("books")[0], out, default=_jsonable)
+    RESULTS.write_json(files("books")[0], out, default=jsonable)
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     for (law, stiffness, wall), marker in zip(sorted({(r["law"], r["stiffness"], r["wall"])
                                                       for r in rows}), "osD^v", strict=False):
@@ -119,12 +119,12 @@ def part_books(args, s, pile) -> None:
                  f"{b['duration']:g} ({args.setting})", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    RESULTS.save_figure(fig, _files("books")[1], dpi=110)
+    RESULTS.save_figure(fig, files("books")[1], dpi=110)
     plt.close(fig)
-    _log("wrote", _files("books")[0])
+    log("wrote", files("books")[0])
 
 
-def _models_table(mp: dict) -> str:
+def models_table(mp: dict) -> str:
     """The results page's candidate-model rows (part models), verdicts from the JSON."""
     rows = [f"Candidate models at g = {mp['g']:g}, H = {mp['H']:g}, theta = 30 deg, t = "
             f"{mp['duration']:g} each (`python experiments/chapter3.py --parts models`, "
@@ -143,14 +143,14 @@ def _models_table(mp: dict) -> str:
     order = [m[0] for m in MODELS]
     for r in sorted(mp["runs"], key=lambda r: order.index(r["label"])
                     if r["label"] in order else 99):
-        v, late = _model_verdict(r), r["late"]
+        v, late = model_verdict(r), r["late"]
         rows.append(
-            f"| {r['label']} | {r['dt']:g} | {_fmt(v['V_from_K'])} | {_fmt(v['T_G'])} | "
-            f"{_fmt(v['late_drift']['slope'])} +- {_fmt(v['late_drift']['slope_error'])} | "
-            f"{_fmt(v['second_half_drift']['slope'])} +- "
-            f"{_fmt(v['second_half_drift']['slope_error'])} ({v['second_half_drift']['rise']:+.0%}"
-            f" over it) | {_fmt(late['injected_minus_dissipated'])} +- "
-            f"{_fmt(late['injected_minus_dissipated_error'])} | {_fmt(late['floor_share'])} | "
-            f"{_fmt(late['deep_contact_fraction'])} | {v['escaped']} ({v['excursions']:.2g}) | "
+            f"| {r['label']} | {r['dt']:g} | {fmt(v['V_from_K'])} | {fmt(v['T_G'])} | "
+            f"{fmt(v['late_drift']['slope'])} +- {fmt(v['late_drift']['slope_error'])} | "
+            f"{fmt(v['second_half_drift']['slope'])} +- "
+            f"{fmt(v['second_half_drift']['slope_error'])} ({v['second_half_drift']['rise']:+.0%}"
+            f" over it) | {fmt(late['injected_minus_dissipated'])} +- "
+            f"{fmt(late['injected_minus_dissipated_error'])} | {fmt(late['floor_share'])} | "
+            f"{fmt(late['deep_contact_fraction'])} | {v['escaped']} ({v['excursions']:.2g}) | "
             f"{'yes' if v['steady'] else 'no'} | {r['wall_s'] / 60:.0f} min |")
     return "\n".join(rows)
