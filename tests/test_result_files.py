@@ -61,30 +61,25 @@ def test_experiment_refuses_before_computing(tmp_path, capsys, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["isochoric_dt.json"]  # nothing ran, nothing written
 
 
-def test_per_seed_runs_of_two_processes_share_one_file(tmp_path):
-    """chapter4's thesis_n_more: two processes running different seeds (``--more-seeds``)
-    merge their entries under a lock; neither drops the other's (finished or running)."""
-    spec = importlib.util.spec_from_file_location(
-        "chapter4_merge", os.path.join(ROOT, "experiments", "chapter4.py"))
-    mod = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(os.path.join(ROOT, "experiments"))
-    mod.FIGURES = str(tmp_path)
-    mod.RESULTS = ResultFiles(force=True)
+def test_per_seed_runs_of_two_processes_share_one_file(tmp_path, monkeypatch):
+    """chapter4's thesis_n_more (experiments/isochoric/thesis_n.py): two processes running
+    different seeds (``--more-seeds``) merge their entries under a lock; neither drops the
+    other's (finished or running)."""
+    monkeypatch.syspath_prepend(os.path.join(ROOT, "experiments"))
+    from isochoric import analysis, common, thesis_n
+
+    monkeypatch.setattr(common.RESULTS, "force", True)
     s = {"thesis_n_dwell": 1000.0, "L": 18.0}
-    args = type("Args", (), {"setting": "quick", "full": False})()
+    args = type("Args", (), {"setting": "quick", "full": False, "out": str(tmp_path)})()
     other = {"setting": "quick", "dwell": 1000.0, "L": 18.0, "seed_numbers": [3]}
-    mod._merge_seed_run(args, s, "thesis_n_more", dict(other))  # process A, still running
+    thesis_n.merge_seed_run(args, s, "thesis_n_more", dict(other))  # process A, still running
     mine = {"setting": "quick", "dwell": 1000.0, "L": 18.0, "seed_numbers": [4]}
-    mod._merge_seed_run(args, s, "thesis_n_more", dict(mine))  # process B
-    mod._merge_seed_run(args, s, "thesis_n_more", dict(other, wall_s=1.0))  # A finishes
+    thesis_n.merge_seed_run(args, s, "thesis_n_more", dict(mine))  # process B
+    thesis_n.merge_seed_run(args, s, "thesis_n_more", dict(other, wall_s=1.0))  # A finishes
     stale = {"setting": "full", "dwell": 1000.0, "L": 18.0, "seed_numbers": [5]}
     stored = json.load(open(tmp_path / "isochoric_thesis_n_more.json"))
     assert [r["seed_numbers"] for r in stored["runs"]] == [[3], [4]]
     assert stored["runs"][0]["wall_s"] == 1.0 and "wall_s" not in stored["runs"][1]
-    assert not mod._same_seed_protocol(stale, args, s)
+    assert not thesis_n.same_seed_protocol(stale, args, s)
     # an unfinished run is not pooled into the thresholds
-    assert mod._pooled_thesis_n([dict(mine, F_s={"brackets": [{"low": 1, "high": 2}]})]) == {}
+    assert analysis.pooled_thesis_n([dict(mine, F_s={"brackets": [{"low": 1, "high": 2}]})]) == {}
