@@ -481,25 +481,8 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
         d, grad = value_and_grad(jnp.asarray([x] + others))
         d, grad = float(d), np.asarray(grad)
         history.append((x, d, float(grad[0])))
-        if d < runaway and (held is None or x > held[0]):
-            held = (x, d)
-        if d >= runaway and (failed is None or x < failed[0]):
-            failed = (x, d)
-        slope = grad[0]
-        newton = x - (d - runaway) / slope if np.isfinite(slope) and slope > 0 else math.nan
-        if held is not None and failed is not None:
-            lo, hi = held[0], failed[0]
-            if not lo < newton < hi:
-                # the tangent is useless (a rough or chaotic run): regula falsi on the two
-                # evaluated sides
-                # (bisection when it would hug an end: a step-like D)
-                w = (runaway - held[1]) / max(failed[1] - held[1], 1e-300)
-                newton = lo + (w if 0.1 <= w <= 0.9 else 0.5) * (hi - lo)
-            nxt = newton
-        elif np.isfinite(newton):
-            nxt = float(np.clip(newton, 0.5 * x, 2.0 * x))
-        else:
-            nxt = 2.0 * x if d < runaway else 0.5 * x
+        held, failed = _sides(x, d, held, failed, runaway)
+        nxt = _safeguarded_newton(x, d, grad[0], held, failed, runaway)
         nxt = float(np.clip(nxt, limit_lo, limit_hi))
         done = abs(nxt - x) < tolerance * abs(x) or (
             held is not None and failed is not None
@@ -512,6 +495,37 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
     grad = np.asarray(grad)
     sens = {n: float(-grad[1 + k] / grad[0]) for k, n in enumerate(sensitivity_to)}
     return GradientThreshold(x, len(history), history, sens)
+
+
+def _sides(x: float, d: float, held, failed, runaway: float):
+    """(held, failed): the (value, displacement D) of the largest value whose D stayed below
+    ``runaway`` (diameters) and of the smallest that reached it, with (x, d) taken in."""
+    if d < runaway and (held is None or x > held[0]):
+        held = (x, d)
+    if d >= runaway and (failed is None or x < failed[0]):
+        failed = (x, d)
+    return held, failed
+
+
+def _safeguarded_newton(x: float, d: float, slope, held, failed, runaway: float):
+    """The next value after x (D = d there, dD/dx = ``slope``): the Newton step on D = runaway,
+    kept inside (held, failed) once both sides are known (else regula falsi or bisection
+    between them), limited to a factor 2 before that."""
+    newton = x - (d - runaway) / slope if np.isfinite(slope) and slope > 0 else math.nan
+    if held is not None and failed is not None:
+        lo, hi = held[0], failed[0]
+        if not lo < newton < hi:
+            # the tangent is useless (a rough or chaotic run): regula falsi on the two
+            # evaluated sides
+            # (bisection when it would hug an end: a step-like D)
+            w = (runaway - held[1]) / max(failed[1] - held[1], 1e-300)
+            newton = lo + (w if 0.1 <= w <= 0.9 else 0.5) * (hi - lo)
+        nxt = newton
+    elif np.isfinite(newton):
+        nxt = float(np.clip(newton, 0.5 * x, 2.0 * x))
+    else:
+        nxt = 2.0 * x if d < runaway else 0.5 * x
+    return nxt
 
 
 def common_channel(piles):
