@@ -478,3 +478,49 @@ def test_drift_test_widens_its_error_for_correlated_windows():
     assert false_drifts[False] > 60 and false_drifts[True] < 30
     white = rng.normal(size=(200, 40))
     assert 0.95 < float(np.median(ar1_inflation(white))) < 1.1
+
+
+class _StopAfter(wj.StageHooks):
+    """Stops the plan after ``chunks`` chunks and remembers where it stood (a user's hooks)."""
+
+    def __init__(self, chunks=None):
+        self.chunks, self.seen, self.where, self.windows = chunks, 0, None, None
+
+    def stage_started(self, index, state, done, averager):
+        self.origin = int(state.step) - done
+        if averager is not None and self.windows is not None:
+            averager.restore(self.windows)
+
+    def chunk_done(self, index, state, records, averager):
+        self.seen += 1
+        self.where = (index, int(state.step) - self.origin)
+        if averager is not None:
+            self.windows = averager.pack()
+        return self.chunks is not None and self.seen >= self.chunks
+
+
+def test_stage_plan_stopped_by_a_hook_resumes_inside_an_averaged_stage_bit_identically():
+    """run_stages: a plan (a preparation, then a measured stage with other parameters) run in
+    one go, and run stopped by a hook in the measured stage's middle, then continued from there
+    with start=(stage, done) and the open windows restored: same final state bit for bit, same
+    window averages."""
+    scene, particles, params = driven_box(F0=0.02)
+    state = wj.initial_state(scene, particles, params)
+    avg = wj.Average(("kinetic_energy", "bridges"), sample_every=SE, window=WINDOW, blocks=BLOCKS)
+    plan = [wj.Stage(300, params), wj.Stage(STEPS, params.replace(drive_amplitude=0.05), avg)]
+    whole = wj.run_stages(scene, state, plan, chunk_steps=150)
+    hooks = _StopAfter(chunks=3)  # 2 chunks of the preparation, 1 of the measurement
+    part = wj.run_stages(scene, state, plan, chunk_steps=150, hooks=hooks)
+    assert hooks.where == (1, 150) and int(part.state.step) == 450
+    rest = _StopAfter()
+    rest.windows = hooks.windows
+    end = wj.run_stages(scene, part.state, plan, chunk_steps=150, hooks=rest, start=hooks.where)
+    assert int(end.state.step) == int(whole.state.step) == 900
+    np.testing.assert_array_equal(np.asarray(end.state.derivatives),
+                                  np.asarray(whole.state.derivatives))
+    np.testing.assert_array_equal(np.asarray(end.state.bridges), np.asarray(whole.state.bridges))
+    assert end.averages.windows == whole.averages.windows == STEPS // WINDOW
+    for name in ("kinetic_energy", "bridges"):
+        np.testing.assert_array_equal(end.averages.mean[name], whole.averages.mean[name])
+    with pytest.raises(InvalidInputError, match="a stage is"):
+        wj.run_stages(scene, state, [(300, params, avg, "x")])

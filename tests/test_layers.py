@@ -3,7 +3,7 @@
 The allowed order (also in docs/design.md), lowest first; a module may import from its own
 layer and from the layers before it:
 
-    errors < model < sim < studies < io < parallel < (cli, __init__, __main__)
+    errors < model < sim < io < studies < jobs < parallel < (cli, __init__, __main__)
 
 ``parallel/cores.py`` is special only in that ``wetjax/__init__.py`` imports it first; it imports
 nothing but ``errors``, which the same rule already allows.

@@ -1,8 +1,8 @@
 """The hand-written reverse mode of the pair forces (wetjax.sim.pair_adjoint) against autodiff.
 
-Both run the same steps (``simulate(..., reverse_rules=False)`` differentiates the same code with
-JAX's own transposes), so the gradients agree to rounding. The systems are small and short but
-make contacts, form and break bridges, damp, touch walls and carry immobile disks."""
+Both run the same steps (``simulate(..., differentiation=wetjax.FORWARD)`` differentiates the
+same code with JAX's own transposes), so the gradients agree to rounding. The systems are small
+and short but make contacts, form and break bridges, damp, touch walls and carry immobile disks."""
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +22,7 @@ def _gradients(scene, state, base, names, steps, record, loss):
         params = base.replace(**dict(zip(names, values, strict=True)))
         start = state.replace(derivatives=derivatives)
         final, records = wj.simulate(scene, start, params, steps, record,
-                                     reverse_rules=reverse_rules)
+                                     differentiation=wj.REVERSE if reverse_rules else wj.FORWARD)
         return loss(final, records)
 
     x0 = jnp.asarray([getattr(base, n) for n in names])
@@ -111,7 +111,7 @@ def test_forward_mode_needs_plain_autodiff():
     def energy(stiffness, reverse_rules):
         _, rec = wj.simulate(scene, state, base.replace(stiffness=stiffness), 200,
                              wj.Record(KINETIC, every=100),
-                             reverse_rules=reverse_rules)
+                             differentiation=wj.REVERSE if reverse_rules else wj.FORWARD)
         return rec["kinetic_energy"][-1]
 
     tangent = jax.jvp(lambda k: energy(k, False), (1e3,), (1.0,))[1]
@@ -120,3 +120,15 @@ def test_forward_mode_needs_plain_autodiff():
                                            rel=1e-8)
     with pytest.raises(TypeError, match="forward-mode"):
         jax.jvp(lambda k: energy(k, True), (1e3,), (1.0,))
+
+
+def test_simulate_takes_a_differentiation_object_and_refuses_a_flag(gas):
+    """The gradient choice is one option object (wj.REVERSE, wj.FORWARD); a bare flag is
+    refused before anything compiles."""
+    particles, box = gas
+    scene = wj.Scene(box)
+    params = wj.Params(dt=1e-3)
+    state = wj.initial_state(scene, particles, params)
+    assert wj.REVERSE.pair_rule and not wj.FORWARD.pair_rule
+    with pytest.raises(wj.InvalidInputError, match="differentiation must be"):
+        wj.simulate(scene, state, params, 10, differentiation=False)

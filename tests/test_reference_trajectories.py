@@ -125,7 +125,7 @@ def gradient(out):
 
     def downhill(g, reverse_rules=True):
         _, records = wj.simulate(smooth, s0, p0.replace(gravity=g), 1000, record,
-                                 reverse_rules=reverse_rules)
+                                 differentiation=wj.REVERSE if reverse_rules else wj.FORWARD)
         return records["center_of_mass"][-1, 0]
 
     value, grad = jax.value_and_grad(downhill)(3.0)

@@ -321,7 +321,14 @@ def _version() -> str:
         return "unknown (not installed as a distribution)"
 
 
-def main(argv: list[str] | None = None) -> int:
+CORES_HELP = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
+              "runtime is faster on one core than spread over two, see "
+              "wetjax.parallel.cores), a comma-separated list, or 'all' (XLA's default "
+              "threading)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The command line's parser: one subcommand per job, each with its own description."""
     parser = argparse.ArgumentParser(
         prog="wetjax", description="wetjax: simulate wet granular matter in 2D (soft disks held "
         "together by capillary bridges). Run the built-in demo, run or sweep a scene file, "
@@ -341,11 +348,14 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--force", action="store_true",
                         help="replace demo_pile.png and .json of an earlier run in --out")
     p_demo.add_argument("--full", action="store_true", help="longer run (t = 10)")
-    cores_help = ("CPU cores to run on: 'one' (default: the first available core; XLA's CPU "
-                  "runtime is faster on one core than spread over two, see "
-                  "wetjax.parallel.cores), a comma-separated list, or 'all' (XLA's default "
-                  "threading)")
-    p_demo.add_argument("--cores", default="one", help=cores_help)
+    p_demo.add_argument("--cores", default="one", help=CORES_HELP)
+    _add_run_parsers(sub, common)
+    _add_inspection_parsers(sub, common)
+    return parser
+
+
+def _add_run_parsers(sub, common) -> None:
+    """``run`` and ``sweep``."""
     descriptions = {
         "run": "Run a scene file (or a built-in example by name) into an output folder: run.h5, "
                "snapshots.xyz, checkpoints, log.txt. --resume continues from the last "
@@ -366,12 +376,16 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--extend", action="store_true",
                        help="continue a run whose scene file now has a longer last stage")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-        p.add_argument("--cores", default="one", help=cores_help)
+        p.add_argument("--cores", default="one", help=CORES_HELP)
         if name == "sweep":
             p.add_argument("--cluster", metavar="ADDRESS",
                            help="run every sweep point as a task of a Dask cluster: a scheduler "
                            "address (tcp://host:8786) or 'local' (one worker per core); outputs "
                            "in OUT/replica-<k>/ (needs pip install -e \".[cluster]\")")
+
+
+def _add_inspection_parsers(sub, common) -> None:
+    """``validate``, ``examples`` and ``render``."""
     p_v = sub.add_parser("validate", help="check a scene file completely without running it",
                          parents=[common], description="Every check a run makes before it "
                          "starts (keys, parameters, disks, overlaps, the time-step guard), and "
@@ -393,49 +407,16 @@ def main(argv: list[str] | None = None) -> int:
     p_r.add_argument("--profiles", action="store_true", help="profiles.png of the records")
     p_r.add_argument("--velocities", action="store_true", help="draw velocity arrows")
     p_r.add_argument("--replica", type=int, default=0, help="which replica of a sweep")
-    args = parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``wetjax`` command: its exit code (0 done, 1 a failed run, 2 bad input, 3 an
+    unstable run, 130 interrupted, 141 a closed output pipe)."""
+    args = _parser().parse_args(argv)
     try:
         # with --cluster the workers are the cluster's (local ones get a core each)
         _use_cores("all" if getattr(args, "cluster", None) else getattr(args, "cores", "all"))
-        if args.command == "run":
-            return _run(args)
-        if args.command == "sweep":
-            return _run(args, _parse_sweep(args.values))
-        if args.command == "render":
-            return _render(args)
-        if args.command == "validate":
-            path = _prechecked(args.scene)
-            from .jobs import scenefile
-
-            _engine()
-            spec = scenefile.load(path)
-            from .jobs import job
-
-            for line in job.validate(spec):
-                print(line)
-            return 0
-        if args.command == "examples":
-            ex = examples()
-            if args.name is None:
-                for name, path in ex.items():
-                    with open(path, "rb") as f:
-                        meta = tomllib.load(f).get("scene", {})
-                    print(f"{name:18s} {meta.get('description', '')}")
-                return 0
-            path = _scene_path(args.name)
-            if args.write:
-                target = os.path.join(args.write, os.path.basename(path))
-                if os.path.exists(target) and not args.force:
-                    raise InvalidInputError(f"{target} exists (an edited copy?); --force "
-                                            "replaces it")
-                os.makedirs(args.write, exist_ok=True)
-                shutil.copy(path, target)
-                print(f"wrote {target}")
-            else:
-                print(open(path).read())
-            return 0
-        if args.command == "demo":
-            return _demo(args)
+        return COMMANDS[args.command](args)
     except KeyboardInterrupt:
         if getattr(args, "debug", False):
             raise
@@ -456,6 +437,39 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"wetjax: error: {_one_line(err)}", file=sys.stderr)
         return _exit_code(err)
+
+
+def _validate(args) -> int:
+    path = _prechecked(args.scene)
+    from .jobs import scenefile
+
+    _engine()
+    spec = scenefile.load(path)
+    from .jobs import job
+
+    for line in job.validate(spec):
+        print(line)
+    return 0
+
+
+def _examples(args) -> int:
+    ex = examples()
+    if args.name is None:
+        for name, path in ex.items():
+            with open(path, "rb") as f:
+                meta = tomllib.load(f).get("scene", {})
+            print(f"{name:18s} {meta.get('description', '')}")
+        return 0
+    path = _scene_path(args.name)
+    if args.write:
+        target = os.path.join(args.write, os.path.basename(path))
+        if os.path.exists(target) and not args.force:
+            raise InvalidInputError(f"{target} exists (an edited copy?); --force replaces it")
+        os.makedirs(args.write, exist_ok=True)
+        shutil.copy(path, target)
+        print(f"wrote {target}")
+    else:
+        print(open(path).read())
     return 0
 
 
@@ -514,3 +528,11 @@ def _demo(args) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# the subcommands: name -> function(args) -> exit code (looked up when called, so that a test
+# may replace one)
+COMMANDS = {"run": lambda args: _run(args),
+            "sweep": lambda args: _run(args, _parse_sweep(args.values)),
+            "render": lambda args: _render(args), "validate": lambda args: _validate(args),
+            "examples": lambda args: _examples(args), "demo": lambda args: _demo(args)}

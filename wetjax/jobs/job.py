@@ -39,9 +39,9 @@ from ..errors import (
 from ..io import checkpoint, outputs
 from ..model.boundaries import tallest
 from ..model.parameters import Params, validate_params
-from ..sim.averaging import Averager
 from ..sim.recording import concat
-from ..sim.runner import DEFAULT_SKIN, Progress, initial_state, initial_states, run, validate_input
+from ..sim.runner import DEFAULT_SKIN, Progress, initial_state, initial_states, validate_input
+from ..sim.stages import Stage, StageHooks, plan_rupture_separation, run_stages
 from .scenefile import SceneFileError, SceneSpec, dumps, loads
 
 DEFAULT_CHUNK = 10_000
@@ -326,10 +326,261 @@ def _extended(spec: SceneSpec, meta: dict, used: str, stage: int, done_in_stage:
     return stage, done_in_stage
 
 
+class _Paths(NamedTuple):
+    """The files of a job's folder."""
+
+    checkpoint: str
+    h5: str
+    xyz: list[str]
+    scene: str
+    log: str
+
+    @classmethod
+    def of(cls, out_dir: str, batch: int) -> _Paths:
+        xyz = ([os.path.join(out_dir, "snapshots.xyz")] if batch == 1 else
+               [os.path.join(out_dir, f"snapshots_{k}.xyz") for k in range(batch)])
+        return cls(os.path.join(out_dir, "checkpoint.npz"), os.path.join(out_dir, "run.h5"),
+                   xyz, os.path.join(out_dir, "scene.toml"), os.path.join(out_dir, LOG))
+
+    def files(self) -> dict:
+        return {"h5md": self.h5, "xyz": self.xyz, "checkpoint": self.checkpoint,
+                "scene": self.scene, "log": self.log}
+
+
+def _resumed(spec: SceneSpec, paths: _Paths, boundary, points, toml_text: str, extend: bool,
+             notes: list, scene):
+    """(state, writer, (stage, done in stage), checkpoint metadata, checkpoint used) of a run
+    continued from its checkpoint, its outputs cut back to the checkpoint's lengths."""
+    if not (os.path.exists(paths.checkpoint)
+            or os.path.exists(checkpoint.previous_path(paths.checkpoint))):
+        raise InvalidInputError(f"nothing to resume: {paths.checkpoint} does not exist (the run "
+                                "stopped before its first checkpoint); --force starts over")
+    removed = checkpoint.remove_temporaries(os.path.dirname(paths.checkpoint))
+    if removed:
+        notes.append(f"removed {len(removed)} temporary file(s) of an interrupted save")
+    try:
+        state, meta, used, note = checkpoint.load_latest(paths.checkpoint, scene)
+    except checkpoint.DamagedCheckpointError as err:
+        raise InvalidInputError(f"cannot resume: {err}, and there is no previous "
+                                "checkpoint to fall back to") from None
+    if note:
+        notes.append(note)
+    stage, done_in_stage = meta["stage"], meta["done_in_stage"]
+    if meta.get("scene_toml") != toml_text:
+        if not extend:
+            raise InvalidInputError(f"cannot resume: {used} was written by a different "
+                                    "scene file (--extend continues one whose last stage "
+                                    "got longer)")
+        stage, done_in_stage = _extended(spec, meta, used, stage, done_in_stage, notes)
+    _verify_outputs(paths.h5, paths.xyz, meta, used)
+    writer = outputs.H5MDWriter(paths.h5, boundary, toml_text, mode="a",
+                                replica_parameters=points)
+    if meta.get("scene_toml") != toml_text:  # extended: the run's file is now this one
+        writer.file["parameters/wetjax"].attrs["scene_toml"] = toml_text
+        with open(paths.scene, "w") as f:
+            f.write(toml_text)
+    writer.truncate(meta["h5md_counts"])
+    for path, size in zip(paths.xyz, meta["xyz_bytes"], strict=True):
+        with open(path, "r+") as f:
+            f.truncate(size)
+    return state, writer, (stage, done_in_stage), meta, used
+
+
+def _started(spec: SceneSpec, out_dir: str, paths: _Paths, checked, toml_text: str):
+    """(initial state, writer) of a new run: the state built (before any file is touched), the
+    folder's earlier job files removed (``--force``: only those), the outputs opened."""
+    points, boundary, particles, scene, params_by_stage = checked[:5]
+    created = not os.path.exists(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    reach = plan_rupture_separation(params_by_stage)
+    try:
+        if len(points) == 1:
+            state = initial_state(scene, particles, params_by_stage[0],
+                                  max_rupture_separation=reach, max_overlap=spec.max_overlap)
+        else:
+            state = initial_states(scene, particles, params_by_stage[0],
+                                   batch_size=len(points), max_rupture_separation=reach,
+                                   max_overlap=spec.max_overlap)
+    except BaseException:
+        if created and not os.listdir(out_dir):
+            os.rmdir(out_dir)  # leave no empty folder behind
+        raise
+    remove_job_files(out_dir)  # --force: the replaced job's files, nothing else
+    checkpoint.remove_temporaries(out_dir)
+    record_files(out_dir, [os.path.basename(p) for p in paths.xyz] + list(JOB_FILES))
+    write_boundary(out_dir, boundary)
+    writer = outputs.H5MDWriter(paths.h5, boundary, toml_text, mode="w",
+                                replica_parameters=points)
+    for path in paths.xyz:
+        open(path, "w").close()
+    with open(paths.scene, "w") as f:
+        f.write(toml_text)
+    return state, writer
+
+
+def _failure_cause(err: Exception) -> str:
+    """What a stopped run's error says happened, for the job's one line."""
+    if isinstance(err, EnergyGrowthError):
+        return (f"the run created energy ({err.created:.3g} beyond the books between steps "
+                f"{err.step} and {err.end_step}; try a smaller dt)")
+    if isinstance(err, FlowTooFastError):
+        return (f"the flow outgrew the time step (disks at relative speeds up to "
+                f"{err.speed:.3g}; run on with dt <= {err.safe_dt:.3g})")
+    if isinstance(err, UnstableRunError):
+        return ("the run became unstable (non-finite values or a disk jumping more than its "
+                "radius in one step; try a smaller dt)")
+    return ("a bridged pair left the neighbour list (a disk moved further than the list's "
+            "skin in one rebuild interval; try a smaller dt)")
+
+
+class _JobHooks(StageHooks):
+    """A job's work between chunks: records and frames into the outputs, checkpoints, the log,
+    and after a failure the last good state on disk."""
+
+    def __init__(self, spec: SceneSpec, paths: _Paths, writer, boundary, points, stage_steps,
+                 toml_text: str, max_chunks: int | None, stop, n_disks: int):
+        self.spec, self.paths, self.writer = spec, paths, writer
+        self.boundary, self.points, self.stage_steps = boundary, points, stage_steps
+        self.toml_text, self.max_chunks, self.stop = toml_text, max_chunks, stop
+        self.batch, self.n_disks = len(points), n_disks
+        self.record_on = bool(spec.record)
+        self.scalars = [n for n in spec.record if n in SCALAR_OBSERVABLES]
+        self.xyz_every = spec.output.get("xyz_every", 0)
+        self.ckpt_every = spec.output.get("checkpoint_every", 0)
+        self.records: list[dict] = []
+        self.stage, self.done, self.chunks, self.rows = 0, 0, 0, 0
+        self.origin = self.logged = 0
+        self.interrupted = False
+        self.resume_windows = None  # the open windows of a resumed stage (its checkpoint's)
+        self.log = None
+        self.start = self.clock = time.perf_counter()
+
+    def open_log(self, resumed_from: str | None, placement: str | None) -> None:
+        total = sum(self.stage_steps)
+        self.log = open(self.paths.log, "a" if resumed_from else "w")
+        if resumed_from:
+            self.log.write(f"# resumed at step {self.global_step()} from {resumed_from}; lines "
+                           "after that step above were written before the interruption; cores "
+                           f"{_placement(placement)}\n")
+        else:
+            self.log.write(
+                f"# {self.spec.name}: {self.batch} replica(s), {self.n_disks} disks, {total} "
+                "steps; disk-steps/s over each chunk (the first includes compilation); "
+                "observables: the last record of the chunk (maximum over replicas); cores "
+                f"{_placement(placement)}\n")
+            self.log.write("# " + " ".join(["step", "time", "stage", "wall_s",
+                                           "disk_steps_per_s", *self.scalars]) + "\n")
+        self.log.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+        if self.log is not None:
+            self.log.close()
+
+    def global_step(self) -> int:
+        return sum(self.stage_steps[:self.stage]) + self.done
+
+    def write_frame(self, state) -> None:
+        self.writer.frame(state)
+        batched = self.batch > 1
+        for k, path in enumerate(self.paths.xyz):
+            labels = ({"replica": k, "parameters": outputs.parameter_label(self.points[k])}
+                      if batched else None)
+            outputs.write_xyz(path, self.boundary, state, append=True,
+                              replica=k if batched else None, labels=labels)
+
+    def sync_outputs(self) -> None:
+        """Outputs on the disk before a checkpoint that refers to their lengths."""
+        self.writer.flush()
+        for path in [self.paths.h5, *self.paths.xyz]:
+            checkpoint.fsync_path(path)
+
+    def stage_started(self, index, state, done, averager) -> None:
+        self.stage, self.done, self.rows, self.logged = index, done, 0, done
+        # the step counter at which this stage began (a resumed stage began earlier)
+        self.origin = int(np.max(np.asarray(state.step))) - done
+        if averager is not None and self.resume_windows is not None and done:
+            averager.restore(self.resume_windows)  # the open windows at the checkpoint
+        self.resume_windows = None
+
+    def chunk_done(self, index, state, recs, averager) -> bool:
+        steps = self.stage_steps[index]
+        self.done = int(np.max(np.asarray(state.step))) - self.origin
+        if self.record_on:
+            self.writer.observables(recs)
+            self.records.append(recs)
+            self.rows += int(np.shape(recs["step"])[-1])
+        global_step = self.global_step()
+        last = index == len(self.stage_steps) - 1 and self.done == steps
+        if (self.xyz_every and global_step % self.xyz_every == 0) or last:
+            self.write_frame(state)
+        if averager is not None:
+            self.writer.averages(averager.pop_fresh(), self.spec.stages[index].source)
+        self.interrupted = self.stop is not None and bool(self.stop())
+        if (self.ckpt_every and global_step % self.ckpt_every == 0) or last or self.interrupted:
+            self.checkpoint(state, averager)
+        self.log_chunk(state, recs)
+        self.chunks += 1
+        return self.interrupted or (self.max_chunks is not None
+                                    and self.chunks >= self.max_chunks)
+
+    def checkpoint(self, state, averager) -> None:
+        self.sync_outputs()
+        stage, done = self.stage, self.done
+        if done == self.stage_steps[stage]:  # the stage is over: the next one is due
+            stage, done = stage + 1, 0
+        checkpoint.save(self.paths.checkpoint, state, {
+            "scene_toml": self.toml_text, "stage": stage, "done_in_stage": done,
+            "global_step": self.global_step(), "h5md_counts": self.writer.counts(),
+            "xyz_bytes": [os.path.getsize(p) for p in self.paths.xyz],
+            # the open windows of a stage that goes on after this checkpoint
+            "averager": (averager.pack() if averager is not None and stage == self.stage
+                         else None)}, keep_previous=True)
+
+    def log_chunk(self, state, recs) -> None:
+        now = time.perf_counter()
+        rate = (self.done - self.logged) * self.n_disks
+        values = [float(np.max(np.asarray(recs[n])[..., -1])) for n in self.scalars
+                  if n in recs]
+        self.log.write(" ".join([str(self.global_step()),
+                                 f"{float(np.max(np.asarray(state.time))):.8g}",
+                                 self.spec.stages[self.stage].name.replace(" ", "_"),
+                                 f"{now - self.start:.3f}",
+                                 f"{rate / max(now - self.clock, 1e-9):.4g}",
+                                 *(f"{v:.8g}" for v in values)]) + "\n")
+        self.log.flush()
+        self.clock, self.logged = now, self.done
+
+    def failed(self, err, out_dir: str):
+        """Write what the stopped run had (records up to the failure, the last good state as a
+        frame and a checkpoint file), then raise one line saying what happened and where."""
+        last = err.last_good_state
+        if self.record_on and err.records:
+            axis = 1 if self.batch > 1 else 0
+            rest = {k: np.take(np.asarray(v), np.arange(self.rows, np.shape(v)[axis]),
+                               axis=axis) for k, v in err.records.items()}
+            if np.size(rest["step"]):
+                self.writer.observables(rest)
+                self.records.append(rest)
+        step = int(np.max(np.asarray(last.step)))
+        t_fail = float(np.max(np.asarray(last.time)))
+        self.write_frame(last)
+        self.sync_outputs()
+        cause = _failure_cause(err)
+        path = os.path.join(out_dir, LAST_GOOD)
+        checkpoint.save(path, last, {"scene_toml": self.toml_text, "cause": cause,
+                                     "stage": self.stage, "global_step": step})
+        raise RunFailedError(
+            f"{self.spec.name}: {cause} after step {step} (t = {t_fail:.6g}) in stage "
+            f"'{self.spec.stages[self.stage].name}'; the last good state is in {path}, the "
+            f"records up to it in {self.paths.h5}", step, t_fail, path) from None
+
+
 def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool = False,
             extend: bool = False, progress: bool = True, max_chunks: int | None = None,
             notes=None, placement: str | None = None, stop=None) -> JobResult:
-    """Run ``spec`` writing into ``out_dir``.
+    """Run ``spec`` writing into ``out_dir``: its stages as a plan through
+    :func:`~wetjax.sim.stages.run_stages`, the outputs and checkpoints in its hooks.
 
     A folder that holds anything is refused unless ``resume`` (continue the run there, after
     checking that its outputs are as the checkpoint left them) or ``force`` (replace the files a
@@ -346,241 +597,52 @@ def run_job(spec: SceneSpec, out_dir: str, *, resume: bool = False, force: bool 
     ``extend`` (with ``resume``): ``spec`` may differ from the run's scene file in a longer last
     stage only, and the run continues to its new end (a finished run too)."""
     notes = [] if notes is None else notes
-    points, boundary, particles, scene, params_by_stage, chunk, stage_steps = _checked(spec)
-    max_sc = max(float(np.max(np.asarray(p.rupture_separation))) for p in params_by_stage)
+    checked = _checked(spec)
+    points, boundary, _, scene, params_by_stage, chunk, stage_steps = checked
     batch = len(points)
     check_folder(out_dir, resume, force)
-    ckpt_path = os.path.join(out_dir, "checkpoint.npz")
-    h5_path = os.path.join(out_dir, "run.h5")
-    xyz_paths = ([os.path.join(out_dir, "snapshots.xyz")] if batch == 1 else
-                 [os.path.join(out_dir, f"snapshots_{k}.xyz") for k in range(batch)])
-    files = {"h5md": h5_path, "xyz": xyz_paths, "checkpoint": ckpt_path,
-             "scene": os.path.join(out_dir, "scene.toml"), "log": os.path.join(out_dir, LOG)}
+    paths = _Paths.of(out_dir, batch)
     toml_text = dumps(spec)
-    created = not os.path.exists(out_dir)
-
+    meta, used = {}, None
     if resume:
-        if not (os.path.exists(ckpt_path) or os.path.exists(checkpoint.previous_path(ckpt_path))):
-            raise InvalidInputError(f"nothing to resume: {ckpt_path} does not exist (the run "
-                                    "stopped before its first checkpoint); --force starts over")
-        removed = checkpoint.remove_temporaries(out_dir)
-        if removed:
-            notes.append(f"removed {len(removed)} temporary file(s) of an interrupted save")
-        try:
-            state, meta, used, note = checkpoint.load_latest(ckpt_path, scene)
-        except checkpoint.DamagedCheckpointError as err:
-            raise InvalidInputError(f"cannot resume: {err}, and there is no previous "
-                                    "checkpoint to fall back to") from None
-        if note:
-            notes.append(note)
-        stage, done_in_stage = meta["stage"], meta["done_in_stage"]
-        if meta.get("scene_toml") != toml_text:
-            if not extend:
-                raise InvalidInputError(f"cannot resume: {used} was written by a different "
-                                        "scene file (--extend continues one whose last stage "
-                                        "got longer)")
-            stage, done_in_stage = _extended(spec, meta, used, stage, done_in_stage, notes)
-        _verify_outputs(h5_path, xyz_paths, meta, used)
-        writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="a",
-                                    replica_parameters=points)
-        if meta.get("scene_toml") != toml_text:  # extended: the run's file is now this one
-            writer.file["parameters/wetjax"].attrs["scene_toml"] = toml_text
-            with open(files["scene"], "w") as f:
-                f.write(toml_text)
-        writer.truncate(meta["h5md_counts"])
-        for path, size in zip(xyz_paths, meta["xyz_bytes"], strict=True):
-            with open(path, "r+") as f:
-                f.truncate(size)
+        state, writer, (stage, done), meta, used = _resumed(spec, paths, boundary, points,
+                                                            toml_text, extend, notes, scene)
     else:
-        os.makedirs(out_dir, exist_ok=True)
-        try:
-            if batch == 1:
-                state = initial_state(scene, particles, params_by_stage[0],
-                                      max_rupture_separation=max_sc,
-                                      max_overlap=spec.max_overlap)
-            else:
-                state = initial_states(scene, particles, params_by_stage[0], batch_size=batch,
-                                       max_rupture_separation=max_sc,
-                                       max_overlap=spec.max_overlap)
-        except BaseException:
-            if created and not os.listdir(out_dir):
-                os.rmdir(out_dir)  # leave no empty folder behind
-            raise
-        stage, done_in_stage = 0, 0
-        remove_job_files(out_dir)  # --force: the replaced job's files, nothing else
-        checkpoint.remove_temporaries(out_dir)
-        record_files(out_dir, [os.path.basename(p) for p in xyz_paths] + list(JOB_FILES))
-        write_boundary(out_dir, boundary)
-        writer = outputs.H5MDWriter(h5_path, boundary, toml_text, mode="w",
-                                    replica_parameters=points)
-        for path in xyz_paths:
-            open(path, "w").close()
-        with open(files["scene"], "w") as f:
-            f.write(toml_text)
-
-    average, averaged = spec.averaging()
-    averaging_state = meta.get("averager") if resume else None
+        state, writer = _started(spec, out_dir, paths, checked, toml_text)
+        stage, done = 0, 0
     n_disks = state.n * max(batch, 1)
-    total = sum(stage_steps)
-    started = time.perf_counter()
-    bar = Progress(progress, total, n_disks, done=sum(stage_steps[:stage]) + done_in_stage)
-    record = spec.recording()
-    records: list[dict] = []
-    xyz_every = spec.output.get("xyz_every", 0)
-    ckpt_every = spec.output.get("checkpoint_every", 0)
-    where = {"stage": stage, "done": done_in_stage, "chunks": 0, "rows": 0,
-             "clock": started, "start": started}
-    log = open(files["log"], "a" if resume else "w")
-    scalars = [n for n in spec.record if n in SCALAR_OBSERVABLES]
-    if resume:
-        log.write(f"# resumed at step {sum(stage_steps[:stage]) + done_in_stage} from {used}; "
-                  "lines after that step above were written before the interruption; cores "
-                  f"{_placement(placement)}\n")
-    else:
-        log.write(f"# {spec.name}: {batch} replica(s), {n_disks} disks, {total} steps; "
-                  "disk-steps/s over each chunk (the first includes compilation); observables: "
-                  "the last record of the chunk (maximum over replicas); cores "
-                  f"{_placement(placement)}\n")
-        log.write("# " + " ".join(["step", "time", "stage", "wall_s", "disk_steps_per_s",
-                                   *scalars]) + "\n")
-    log.flush()
-
-    def write_frame(state):
-        writer.frame(state)
-        for k, path in enumerate(xyz_paths):
-            labels = ({"replica": k, "parameters": outputs.parameter_label(points[k])}
-                      if batch > 1 else None)
-            outputs.write_xyz(path, boundary, state, append=True,
-                              replica=k if batch > 1 else None, labels=labels)
-
-    if not resume:
-        write_frame(state)  # the frame at t = 0
-
-    def sync_outputs():
-        """Outputs on the disk before a checkpoint that refers to their lengths."""
-        writer.flush()
-        for path in [h5_path, *xyz_paths]:
-            checkpoint.fsync_path(path)
-
-    def position(stage, done_in_stage):
-        """Where the protocol stands after ``done_in_stage`` steps of ``stage``."""
-        if done_in_stage == stage_steps[stage]:
-            return stage + 1, 0
-        return stage, done_in_stage
-
-    def after_chunk(state, recs) -> bool:
-        """Outputs and checkpoints after every chunk; True stops the job (``max_chunks``)."""
-        stage, steps = where["stage"], stage_steps[where["stage"]]
-        done_in_stage = where["done"] = int(np.max(np.asarray(state.step))) - where["origin"]
-        if spec.record:
-            writer.observables(recs)
-            records.append(recs)
-            where["rows"] += int(np.shape(recs["step"])[-1])
-        global_step = sum(stage_steps[:stage]) + done_in_stage
-        last = stage == len(stage_steps) - 1 and done_in_stage == steps
-        if (xyz_every and global_step % xyz_every == 0) or last:
-            write_frame(state)
-        averager = where.get("averager")
-        if averager is not None:
-            writer.averages(averager.pop_fresh(), spec.stages[stage].source)
-        stopping = where["interrupted"] = stop is not None and bool(stop())
-        if (ckpt_every and global_step % ckpt_every == 0) or last or stopping:
-            sync_outputs()
-            next_stage, next_done = position(stage, done_in_stage)
-            checkpoint.save(ckpt_path, state, {
-                "scene_toml": toml_text, "stage": next_stage,
-                "done_in_stage": next_done, "global_step": global_step,
-                "h5md_counts": writer.counts(),
-                "xyz_bytes": [os.path.getsize(p) for p in xyz_paths],
-                # the open windows of a stage that goes on after this checkpoint
-                "averager": (averager.pack() if averager is not None and next_stage == stage
-                             else None)}, keep_previous=True)
-        now = time.perf_counter()
-        rate = (done_in_stage - where["logged"]) * n_disks
-        values = [float(np.max(np.asarray(recs[n])[..., -1])) for n in scalars if n in recs]
-        log.write(" ".join([str(global_step), f"{float(np.max(np.asarray(state.time))):.8g}",
-                            spec.stages[stage].name.replace(" ", "_"),
-                            f"{now - where['start']:.3f}",
-                            f"{rate / max(now - where['clock'], 1e-9):.4g}",
-                            *(f"{v:.8g}" for v in values)]) + "\n")
-        log.flush()
-        where["clock"], where["logged"] = now, done_in_stage
-        where["chunks"] += 1
-        return stopping or (max_chunks is not None and where["chunks"] >= max_chunks)
-
-    def failed(err, cause: str):
-        """Write what the stopped run had (records up to the failure, the last good state as a
-        frame and a checkpoint file), then one line saying what happened and where it is."""
-        last = err.last_good_state
-        if spec.record and err.records:
-            axis = 1 if batch > 1 else 0
-            rest = {k: np.take(np.asarray(v), np.arange(where["rows"],
-                                                        np.shape(v)[axis]), axis=axis)
-                    for k, v in err.records.items()}
-            if np.size(rest["step"]):
-                writer.observables(rest)
-                records.append(rest)
-        step = int(np.max(np.asarray(last.step)))
-        t_fail = float(np.max(np.asarray(last.time)))
-        write_frame(last)
-        sync_outputs()
-        stage = where["stage"]
-        path = os.path.join(out_dir, LAST_GOOD)
-        checkpoint.save(path, last, {"scene_toml": toml_text, "cause": cause,
-                                     "stage": stage, "global_step": step})
-        raise RunFailedError(
-            f"{spec.name}: {cause} after step {step} (t = {t_fail:.6g}) in stage "
-            f"'{spec.stages[stage].name}'; the last good state is in {path}, the records up to "
-            f"it in {h5_path}", step, t_fail, path) from None
-
+    hooks = _JobHooks(spec, paths, writer, boundary, points, stage_steps, toml_text,
+                      max_chunks, stop, n_disks)
+    hooks.stage, hooks.done, hooks.resume_windows = stage, done, meta.get("averager")
+    average, averaged = spec.averaging()
+    plan = [Stage(steps, params, average if s.source in averaged else None)
+            for s, steps, params in zip(spec.stages, stage_steps, params_by_stage, strict=True)]
+    bar = Progress(progress, sum(stage_steps), n_disks, done=hooks.global_step())
     try:
-        while where["stage"] < len(stage_steps):
-            stage = where["stage"]
-            left = stage_steps[stage] - where["done"]
-            # the step counter at which this stage began (a resumed stage began earlier)
-            where["origin"] = int(np.max(np.asarray(state.step))) - where["done"]
-            where["rows"] = 0
-            where["logged"] = where["done"]
-            where["averager"] = None
-            if average is not None and spec.stages[stage].source in averaged:
-                where["averager"] = averager = Averager(
-                    scene, average, where["origin"],
-                    np.asarray(state.time) - where["done"] * np.asarray(
-                        params_by_stage[stage].dt), np.asarray(params_by_stage[stage].dt),
-                    batch if batch > 1 else None)
-                if averaging_state is not None and where["done"]:
-                    averager.restore(averaging_state)  # the open windows at the checkpoint
-                averaging_state = None
-            try:
-                state = run(scene, state, params_by_stage[stage], left, record,
-                            chunk_steps=chunk, progress=bar, on_chunk=after_chunk,
-                            average=where["averager"]).state
-            except EnergyGrowthError as err:
-                failed(err, f"the run created energy ({err.created:.3g} beyond the books between "
-                            f"steps {err.step} and {err.end_step}; try a smaller dt)")
-            except FlowTooFastError as err:
-                failed(err, f"the flow outgrew the time step (disks at relative speeds up to "
-                            f"{err.speed:.3g}; run on with dt <= {err.safe_dt:.3g})")
-            except UnstableRunError as err:
-                failed(err, "the run became unstable (non-finite values or a disk jumping more "
-                            "than its radius in one step; try a smaller dt)")
-            except LostBridgeError as err:
-                failed(err, "a bridged pair left the neighbour list (a disk moved further than "
-                            "the list's skin in one rebuild interval; try a smaller dt)")
-            finished = stage == len(stage_steps) - 1 and where["done"] >= stage_steps[stage]
-            if where.get("interrupted") and not finished:
-                raise KeyboardInterrupt  # after the checkpoint of the chunk that ended
-            if max_chunks is not None and where["chunks"] >= max_chunks:
-                return JobResult(state, concat(records, batch > 1), out_dir, files)
-            where["stage"], where["done"] = stage + 1, 0
+        hooks.open_log(used, placement)
+        if not resume:
+            hooks.write_frame(state)  # the frame at t = 0
+        try:
+            state = run_stages(scene, state, plan, spec.recording(), chunk_steps=chunk,
+                               progress=bar, hooks=hooks, start=(stage, done)).state
+        except (EnergyGrowthError, FlowTooFastError, UnstableRunError, LostBridgeError) as err:
+            hooks.failed(err, out_dir)
+        finished = hooks.global_step() >= sum(stage_steps)
+        if hooks.interrupted and not finished:
+            raise KeyboardInterrupt  # after the checkpoint of the chunk that ended
+        if not finished:  # max_chunks
+            return JobResult(state, concat(hooks.records, batch > 1), out_dir, paths.files())
     finally:
-        writer.close()
-        log.close()
-    summary = {"scene": spec.name, "replicas": batch, "steps": total,
+        hooks.close()
+    _write_summary(spec, out_dir, points, state, sum(stage_steps), paths.files())
+    return JobResult(state, concat(hooks.records, batch > 1), out_dir, paths.files())
+
+
+def _write_summary(spec: SceneSpec, out_dir: str, points, state, total: int, files) -> None:
+    summary = {"scene": spec.name, "replicas": len(points), "steps": total,
                "final_time": float(np.max(np.asarray(state.time))), "files": files}
-    if batch > 1:
+    if len(points) > 1:
         summary["replica_parameters"] = [{"replica": k, **point}
                                          for k, point in enumerate(points)]
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
-    return JobResult(state, concat(records, batch > 1), out_dir, files)

@@ -240,19 +240,52 @@ def _check_parameters(values: dict, prefix: str) -> None:
 
 
 def from_dict(data: dict) -> SceneSpec:
-    """Validate a scene-file dict (as read from TOML) and build the spec."""
+    """Validate a scene-file dict (as read from TOML) and build the spec: each table checked
+    by its own function below, every error naming the key."""
     if not isinstance(data, dict):
         raise SceneFileError("<file>", "a scene file is a TOML table")
     for key in data:
         if key not in TABLES:
             raise SceneFileError(key, f"unknown table; allowed: {list(TABLES)}")
+    meta = _checked_meta(data)
+    geometry, accepted = _checked_geometry(data)
+    force_table = _checked_forces(data)
+    bridges = force_table.get("bridges", "none")
+    parameters = _check_table(data, "parameters")
+    _check_parameters(parameters, "parameters")
+    stages = _checked_stages(data)
+    record, every, profile_axis = _checked_record(data, bridges != "none")
+    output = _check_table(data, "output")
+    _check_types(output, OUTPUT_KEYS, "output")
+    for key in ("xyz_every", "checkpoint_every"):
+        if output.get(key, 0) < 0:
+            raise SceneFileError(f"output.{key}", "must be >= 0 steps")
+    sweep = _check_table(data, "sweep")
+    for key, values in sweep.items():
+        _check_sweep(key, values, stages, geometry["builder"], accepted)
+    average = _checked_average(data, stages, every)
+    return SceneSpec(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
+                     integrator=meta.get("integrator", "gear5"),
+                     dtype=meta.get("dtype", "float64"), geometry=dict(geometry),
+                     forces=dict(force_table), parameters=dict(parameters),
+                     stages=tuple(stages), record=record, record_every=int(every),
+                     record_profile_axis=int(profile_axis),
+                     output=dict(output), sweep={k: list(v) for k, v in sweep.items()},
+                     average=dict(average))
+
+
+def _checked_meta(data: dict) -> dict:
+    """The [scene] table: name, description, a known integrator and dtype."""
     meta = _check_table(data, "scene")
     _check_types(meta, SCENE_KEYS, "scene")
-    integrator = meta.get("integrator", "gear5")
-    _speak("scene.integrator", integrators.integrator, integrator)
-    dtype = meta.get("dtype", "float64")
-    _speak("scene.dtype", check_dtype, dtype)
+    _speak("scene.integrator", integrators.integrator, meta.get("integrator", "gear5"))
+    _speak("scene.dtype", check_dtype, meta.get("dtype", "float64"))
+    return meta
 
+
+def _checked_geometry(data: dict) -> tuple[dict, dict]:
+    """The [geometry] table and its builder's parameters: a known builder, only its
+    arguments, all its required ones, a valid max_overlap."""
     if "geometry" not in data:
         raise SceneFileError("geometry", "missing: a scene file must say how to build the disks")
     geometry = _check_table(data, "geometry")
@@ -276,7 +309,11 @@ def from_dict(data: dict) -> SceneSpec:
     for key in required:
         if key not in geometry:
             raise SceneFileError(f"geometry.{key}", f"missing (required by {builder})")
+    return geometry, accepted
 
+
+def _checked_forces(data: dict) -> dict:
+    """The [forces] table: known repulsion, bridge and body-force laws."""
     force_table = _check_table(data, "forces")
     _check_types(force_table, FORCE_KEYS, "forces")
     _speak("forces.repulsion", forces.repulsion_law,
@@ -286,10 +323,11 @@ def from_dict(data: dict) -> SceneSpec:
         _speak("forces.bridges", forces.bridge_law, bridges)
     for name in force_table.get("body_forces", []):
         _speak("forces.body_forces", forces.body_force, name)
+    return force_table
 
-    parameters = _check_table(data, "parameters")
-    _check_parameters(parameters, "parameters")
 
+def _checked_stages(data: dict) -> list[Stage]:
+    """The [[stages]]: each a duration with parameter overrides, or a ramp's plateaus."""
     raw_stages = data.get("stages")
     if not raw_stages:
         raise SceneFileError("stages", "missing: give at least one [[stages]] with a duration")
@@ -311,7 +349,16 @@ def from_dict(data: dict) -> SceneSpec:
         overrides = st.get("parameters", {})
         _check_parameters(overrides, f"{where}.parameters")
         stages.append(Stage(str(st.get("name", f"stage {k}")), duration, dict(overrides)))
+    names = [st.source for st in stages if st.plateau <= 0]  # one per stage of the file
+    if len(set(names)) != len(names):
+        raise SceneFileError("stages", "stage names must be unique (the [average] table and "
+                             "the outputs refer to stages by name)")
+    return stages
 
+
+def _checked_record(data: dict, wet: bool) -> tuple[tuple, int, int]:
+    """(observables, every, profile_axis) of the [record] table, checked against the scene's
+    wetness."""
     record_table = _check_table(data, "record")
     _check_types(record_table, {"observables": list, "every": int, "profile_axis": int},
                  "record")
@@ -321,50 +368,48 @@ def from_dict(data: dict) -> SceneSpec:
                              "box) or 1 (along y, piles and channels)")
     record = tuple(record_table.get("observables", ()))
     recording = _speak("record.observables", Record, record)
-    _speak("record.observables", recording.check_wet, bridges != "none")
+    _speak("record.observables", recording.check_wet, wet)
     every = record_table.get("every", 0)
     if record and every <= 0:
         raise SceneFileError("record.every", "must be a number of steps > 0 when recording")
     if every:
         _speak("record.every", Record, record, every)
+    return record, every, profile_axis
 
-    output = _check_table(data, "output")
-    _check_types(output, OUTPUT_KEYS, "output")
-    for key in ("xyz_every", "checkpoint_every"):
-        if output.get(key, 0) < 0:
-            raise SceneFileError(f"output.{key}", "must be >= 0 steps")
 
-    sweep = _check_table(data, "sweep")
-    for key, values in sweep.items():
-        where = f"sweep.{key}"
-        if key != "seed" and key not in Params._fields and key != "tilt_deg":
-            raise SceneFileError(where, "unknown parameter; sweep Params fields or seed")
-        if key == "seed" and "seed" not in accepted:
-            raise SceneFileError(where, f"the {builder} builder takes no seed")
-        if not isinstance(values, list) or not values:
-            raise SceneFileError(where, "must be a non-empty list")
-        if key == "seed":
-            if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
-                raise SceneFileError(where, "seeds must be integers")
-        else:
-            for v in values:
-                _check_parameters({key: v}, "sweep")  # names sweep.<key>
-        if key == "dt":
-            # one batched program runs the same number of steps for every replica, so a swept
-            # dt would end its replicas at different times
-            raise SceneFileError(where, "dt cannot be swept: the replicas of one batch take the "
-                                 "same steps; run one job per dt")
-        if key != "seed" and stages and stages[0].sets(key):
-            # stage overrides accumulate: from the first stage that sets a field on, every stage
-            # runs with the set value, so this sweep would change nothing
-            raise SceneFileError(where, f"the first stage ({stages[0].name}) sets {key} "
-                                 "itself, and later stages inherit it, so the sweep would change "
-                                 "nothing; remove it from that stage or sweep another field")
+def _check_sweep(key: str, values, stages: list[Stage], builder: str, accepted) -> None:
+    """One ``[sweep]`` entry: a Params field (not dt, not one the first stage sets) or the
+    builder's seed, with a non-empty list of valid values."""
+    where = f"sweep.{key}"
+    if key != "seed" and key not in Params._fields and key != "tilt_deg":
+        raise SceneFileError(where, "unknown parameter; sweep Params fields or seed")
+    if key == "seed" and "seed" not in accepted:
+        raise SceneFileError(where, f"the {builder} builder takes no seed")
+    if not isinstance(values, list) or not values:
+        raise SceneFileError(where, "must be a non-empty list")
+    if key == "seed":
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            raise SceneFileError(where, "seeds must be integers")
+    else:
+        for v in values:
+            _check_parameters({key: v}, "sweep")  # names sweep.<key>
+    if key == "dt":
+        # one batched program runs the same number of steps for every replica, so a swept
+        # dt would end its replicas at different times
+        raise SceneFileError(where, "dt cannot be swept: the replicas of one batch take the "
+                             "same steps; run one job per dt")
+    if key != "seed" and stages and stages[0].sets(key):
+        # stage overrides accumulate: from the first stage that sets a field on, every stage
+        # runs with the set value, so this sweep would change nothing
+        raise SceneFileError(where, f"the first stage ({stages[0].name}) sets {key} "
+                             "itself, and later stages inherit it, so the sweep would change "
+                             "nothing; remove it from that stage or sweep another field")
 
-    names = [st.source for st in stages if st.plateau <= 0]  # one per stage of the file
-    if len(set(names)) != len(names):
-        raise SceneFileError("stages", "stage names must be unique (the [average] table and "
-                             "the outputs refer to stages by name)")
+
+def _checked_average(data: dict, stages: list[Stage], every: int) -> dict:
+    """The [average] table: buildable, naming existing stages, sampling every divisor of
+    record.every."""
+    names = [st.source for st in stages if st.plateau <= 0]
     average = _check_table(data, "average")
     if average:
         _speak("average", build_average, average)
@@ -372,20 +417,11 @@ def from_dict(data: dict) -> SceneSpec:
             if name not in names:
                 raise SceneFileError("average.stages", f"no stage named {name!r}; stages: "
                                      f"{sorted(set(names))}")
-        spec_record_every = int(every)
         se = average.get("sample_every", 10)
-        if spec_record_every and spec_record_every % se:
+        if int(every) and int(every) % se:
             raise SceneFileError("record.every", f"must be a multiple of average.sample_every "
                                  f"({se}) when averaging")
-
-    spec = SceneSpec(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
-                     integrator=integrator, dtype=dtype, geometry=dict(geometry),
-                     forces=dict(force_table), parameters=dict(parameters),
-                     stages=tuple(stages), record=record, record_every=int(every),
-                     record_profile_axis=int(profile_axis),
-                     output=dict(output), sweep={k: list(v) for k, v in sweep.items()},
-                     average=dict(average))
-    return spec
+    return average
 
 
 def _positive_time(value, key: str, per: str = "") -> float:

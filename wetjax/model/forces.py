@@ -251,16 +251,22 @@ REPULSION_LAWS = {
     "lennard_jones": LennardJones,
 }
 
+def _resolved(name_or_object, registry: dict, base: type, what: str, hint: str):
+    """An object of ``base`` passed through, or a new one from its name in ``registry``; else
+    an error naming the choices (``hint``: what else may be passed)."""
+    if isinstance(name_or_object, base):
+        return name_or_object
+    if isinstance(name_or_object, str) and name_or_object in registry:
+        return registry[name_or_object]()
+    raise InvalidInputError(f"unknown {what} {name_or_object!r}; choose one of "
+                            f"{sorted(registry)} {hint}")
+
+
 def repulsion_law(name_or_law) -> RepulsionLaw:
     """Resolve a repulsion law from its name (see ``REPULSION_LAWS``) or pass a law through."""
-    if isinstance(name_or_law, RepulsionLaw):
-        return name_or_law
-    if isinstance(name_or_law, str) and name_or_law in REPULSION_LAWS:
-        return REPULSION_LAWS[name_or_law]()
-    raise InvalidInputError(
-        f"unknown repulsion law {name_or_law!r}; choose one of {sorted(REPULSION_LAWS)} "
-        "or pass a RepulsionLaw (Spring, Schulz, LennardJones or a subclass of your own)"
-    )
+    return _resolved(name_or_law, REPULSION_LAWS, RepulsionLaw, "repulsion law",
+                     "or pass a RepulsionLaw (Spring, Schulz, LennardJones or a subclass of your "
+                     "own)")
 
 
 # --------------------------------------------------------------------------- capillary bridges
@@ -399,13 +405,10 @@ BRIDGE_LAWS = {
 
 def bridge_law(name_or_law) -> BridgeLaw | None:
     """Resolve a bridge law from its name, pass a law through, or None for a dry scene."""
-    if name_or_law is None or isinstance(name_or_law, BridgeLaw):
-        return name_or_law
-    if isinstance(name_or_law, str) and name_or_law in BRIDGE_LAWS:
-        return BRIDGE_LAWS[name_or_law]()
-    raise InvalidInputError(
-        f"unknown bridge law {name_or_law!r}; choose one of {sorted(BRIDGE_LAWS)} or None (dry)"
-    )
+    if name_or_law is None:
+        return None
+    return _resolved(name_or_law, BRIDGE_LAWS, BridgeLaw, "bridge law",
+                     "or None (dry), or pass a BridgeLaw")
 
 
 # --------------------------------------------------------------------------- dissipative forces
@@ -486,11 +489,5 @@ BODY_FORCES = {"gravity": TiltedGravity, "cosine_drive": CosineDrive}
 
 
 def body_force(name_or_force) -> BodyForce:
-    if isinstance(name_or_force, BodyForce):
-        return name_or_force
-    if isinstance(name_or_force, str) and name_or_force in BODY_FORCES:
-        return BODY_FORCES[name_or_force]()
-    raise InvalidInputError(
-        f"unknown body force {name_or_force!r}; choose from {sorted(BODY_FORCES)} or pass a "
-        "BodyForce"
-    )
+    """Resolve a body force from its name (see ``BODY_FORCES``) or pass one through."""
+    return _resolved(name_or_force, BODY_FORCES, BodyForce, "body force", "or pass a BodyForce")

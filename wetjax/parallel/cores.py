@@ -4,11 +4,11 @@ process per core, :mod:`wetjax.parallel.replicas`).
 Why: XLA's CPU runtime splits each small fusion of a step over its thread pool. For the step's
 few-microsecond kernels the hand-offs between cores cost more than they save: on the 2-core
 development machine a 506-disk dry step is faster confined to one core than with default
-threading (benchmarks/compare.py, rows wetjax_dry and wetjax_dry_all_threads; docs/design.md).
+threading (benchmarks/compare.py, rows wetjax_dry and wetjax_dry_all_threads; docs/performance.md).
 So a single system should run on one core, and an ensemble uses the other cores by running
 replicas in other processes, each confined to its own core (``run_replicas``), rather than
 by vmapping them into one program that all cores share (``jax.vmap`` batching is no faster per
-disk on the CPU than one replica at a time; docs/design.md).
+disk on the CPU than one replica at a time; docs/performance.md).
 
 On a GPU none of this applies: use :mod:`wetjax.sim.sharding` (every GPU a device).
 """
@@ -27,8 +27,9 @@ def apply_environment() -> None:
     """Honour ``WETJAX_CORES`` (``one``, ``all`` or a list like ``0`` / ``0,1``). Call it before
     jax starts its CPU runtime (the first JAX array): XLA sizes its thread pool from the cores
     the process may use at that moment, and one thread on one core is faster than two threads
-    confined to one core afterwards (docs/design.md). ``import wetjax`` calls it first thing
-    (jax-md starts the runtime when it is imported); without the variable it does nothing."""
+    confined to one core afterwards (docs/design.md, "Work placement"). ``import wetjax`` calls
+    it first thing (jax-md starts the runtime when it is imported); without the variable it does
+    nothing."""
     choice = os.environ.get(ENVIRONMENT, "").strip()
     if choice and choice != "all":
         use_cores(parse(choice))

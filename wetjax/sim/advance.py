@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from ..model import bridges as bridge_ops
 from ..model.scene import Scene
 from . import layouts, neighbors
+from .differentiation import Differentiation
 from .evaluate import evaluate, powers
 from .state import Books, SimState
 
@@ -90,7 +91,7 @@ def _reflected(boundary, derivatives, radius):
 
 
 def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, slots, old_mask,
-              reference, rebuilt, lost, adjoint: bool = False, count: bool = True) -> SimState:
+              reference, rebuilt, lost, pair_rule: bool = False, count: bool = True) -> SimState:
     """The state one step on: forces at the predicted positions (``columns``: the same, as
     materialised (x, y) columns) with the given list and bridge mask, then the corrector.
     ``old_mask`` and the returned state's bridges are slot-major (K, N). ``rebuilt``/``lost``
@@ -106,7 +107,7 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
     else:
         position, velocity = predicted[0], predicted[1]
     ev = evaluate(scene, params, position, velocity, state.radius, state.mass, state.mobile,
-                  slots, old_mask, columns=columns, adjoint=adjoint)
+                  slots, old_mask, columns=columns, pair_rule=pair_rule)
     if by_column:
         derivatives = tuple(integrator.correct(predicted[c], ev.force_columns[c] / state.mass, dt)
                             for c in (0, 1))
@@ -157,7 +158,7 @@ def _maybe_sample(sample, extra, view, params):
 
 
 def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
-              adjoint: bool = False):
+              pair_rule: bool = False):
     """The compiled-once step ``step(state, params) -> state`` for this scene, with its own
     rebuild decision (a ``lax.cond`` per step). The forward runner's fast path is
     :func:`make_unchecked_steps`; this step is what reverse mode and the checked re-run of a
@@ -169,7 +170,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
     disk jumping more than its radius). The runner advances blocks of unchecked steps and
     re-runs a chunk with checked steps only when one of its blocks looks bad (see
     :func:`make_advance`).
-    adjoint: the pair forces carry the reverse-mode rule of :mod:`wetjax.sim.pair_adjoint` (the
+    pair_rule: the pair forces carry the reverse-mode rule of :mod:`wetjax.sim.pair_adjoint` (the
     path reverse mode goes through; it has no forward mode).
 
     The step works on a state in the stacked, slot-major or split layout
@@ -183,7 +184,7 @@ def make_step(scene: Scene, axis_name: str | None = None, checked: bool = True,
         nbrs, slots, old_mask, reference, rebuilt, lost, columns = _maybe_rebuild(
             scene, state, predicted[0], axis_name)
         new = _advanced(scene, state, params, predicted, columns, nbrs, slots,
-                        orient(old_mask), reference, rebuilt, lost, adjoint)
+                        orient(old_mask), reference, rebuilt, lost, pair_rule)
         new = new.replace(bridges=orient(new.bridges))
         # unstable: non-finite values, or a disk jumping more than its radius in one step (the
         # blow-up of a too-large dt, caught long before it overflows to inf)
@@ -244,7 +245,7 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
     than skin/2 from the last rebuild, and an outer loop rebuilds (at those predicted positions,
     as the per-step ``cond`` would) and resumes. The next step's predicted positions are a loop
     carry (two contiguous columns), so the force evaluation gathers from buffers instead of
-    recomputing the predictor per slot (docs/design.md, "The forward fast path").
+    recomputing the predictor per slot (docs/design.md, "The step and the integrator").
 
     ``levels`` (W, M): the loop carries the slots and the mask in two levels
     (:class:`~wetjax.sim.neighbors.TwoLevelSlots`, main width W, M overflow columns; the
@@ -259,19 +260,10 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
     """
     integrator = scene.integrator
     plain = _from_two_level if levels is not None else (lambda s: s)
+    rebuilt = _rebuilder(scene, levels)
 
     def need_rebuild(state, position):
         return _needs_rebuild(scene, state, position, axis_name)
-
-    def rebuilt(state, columns):
-        position = jnp.stack(columns, -1)
-        nbrs, slots, mask, lost = _rebuilt_list(scene, plain(state), position)
-        books = state.books._replace(rebuilds=state.books.rebuilds + 1)
-        if mask is not None:
-            books = books._replace(lost_bridges=books.lost_bridges + lost)
-        new = state.replace(neighbors=nbrs, slots=slots, bridges=mask,
-                            reference_position=position, books=books)
-        return new if levels is None else _to_two_level(new, levels)
 
     def steps(state: SimState, params, n: int, extra=None):
         dt = params.dt
@@ -316,6 +308,25 @@ def make_unchecked_steps(scene: Scene, axis_name: str | None = None, sample=None
         return state if sample is None else (state, extra)
 
     return steps
+
+
+def _rebuilder(scene: Scene, levels):
+    """``rebuilt(state, columns)``: the loop-layout state with its list rebuilt at the
+    predicted positions ``columns`` (counted in the books; bridges that do not fit counted
+    lost), in the loop's slots (two levels where ``levels``)."""
+    plain = _from_two_level if levels is not None else (lambda s: s)
+
+    def rebuilt(state, columns):
+        position = jnp.stack(columns, -1)
+        nbrs, slots, mask, lost = _rebuilt_list(scene, plain(state), position)
+        books = state.books._replace(rebuilds=state.books.rebuilds + 1)
+        if mask is not None:
+            books = books._replace(lost_bridges=books.lost_bridges + lost)
+        new = state.replace(neighbors=nbrs, slots=slots, bridges=mask,
+                            reference_position=position, books=books)
+        return new if levels is None else _to_two_level(new, levels)
+
+    return rebuilt
 
 
 def _update_books(scene, books: Books, ev, v_pred, v_new, dt, params, rebuilt, lost) -> Books:
@@ -372,23 +383,24 @@ def _block_lengths(steps: int) -> jax.Array:
     return jnp.asarray([BLOCK_STEPS] * full + ([rest] if rest else []), jnp.int32)
 
 
-def make_advance(scene: Scene, axis_name: str | None = None, differentiated: bool = False,
-                 checked: bool = False, reverse_rules: bool = True, sample=None,
-                 levels: tuple[int, int] | None = None):
+def make_advance(scene: Scene, axis_name: str | None = None,
+                 differentiation: Differentiation | None = None, checked: bool = False,
+                 sample=None, levels: tuple[int, int] | None = None):
     """``advance(state, params, steps)``: ``steps`` steps as blocks of unchecked steps; a block
     that fails :func:`block_is_sane` is rejected with a select: the state stays at the block's
     start (the last good state known) and ``failed_step`` is the block's first step. The host
     runner then re-runs its chunk with ``checked=True`` (every step checked, compiled only when
     needed), which stops at the exact bad step and keeps the last good state.
 
-    ``differentiated=True`` (the path reverse mode goes through): the blocks are scans of steps
+    ``differentiation`` (a :class:`~wetjax.sim.differentiation.Differentiation`; None: the host
+    loop's forward fast path): the path a gradient goes through. The blocks are scans of steps
     with a per-step rebuild ``cond`` (reverse mode cannot go through the fast path's
-    ``while_loop``); with ``reverse_rules`` the steps carry the pair rule of
+    ``while_loop``); with its ``pair_rule`` the steps carry the rule of
     :mod:`wetjax.sim.pair_adjoint` and the Gear stack as five arrays (the split layout), without
-    them every step is rematerialised (plain autodiff, forward mode possible). A pure run locates a
+    it every step is rematerialised (plain autodiff, forward mode possible). A pure run locates a
     failure to within ``BLOCK_STEPS`` steps (``wetjax.run`` finds the exact step). No block-level
     ``lax.cond`` either way: linearising one keeps the residuals of both branches, and compiling
-    the checked re-run into every chunk costs compilation time (docs/design.md).
+    the checked re-run into every chunk costs compilation time.
 
     ``sample`` (forward only): ``(period, hook)`` as for :func:`make_unchecked_steps`;
     ``advance(state, params, steps, extra) -> (state, extra)``, and a rejected block rolls
@@ -397,71 +409,16 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
     ``levels``: the two-level slots of the forward fast path (see :func:`make_unchecked_steps`;
     ignored by the checked and the differentiated paths, which keep the dense slots)."""
     if checked:
-        safe = make_step(scene, axis_name, checked=True)
-        if sample is not None:
-            def checked_sampled(state, params, steps, extra):
-                def one(carry, _):
-                    s, e = carry
-                    s = safe(s, params)
-                    return (s, _maybe_sample(sample, e, lambda: layouts.to_stacked(s),
-                                             params)), None
-
-                state = layouts.to_loop(state, layouts.SLOT_MAJOR)
-                state, extra = jax.lax.scan(one, (state, extra), None, length=steps)[0]
-                return layouts.to_stacked(state), extra
-
-            return checked_sampled
-
-        def checked_advance(state, params, steps):
-            return _scan_steps(safe, state, params, steps, layouts.SLOT_MAJOR)
-
-        return checked_advance
-
+        return _checked_advance(scene, axis_name, sample)
     if sample is not None:
-        if differentiated:
+        if differentiation is not None:
             raise ValueError("sampled advance is forward only")
-        sampled_steps = make_unchecked_steps(scene, axis_name, sample, levels,
-                                             in_loop_layout=True)
-
-        def sampled_advance(state, params, steps, extra):
-            def one_block(carry, block):
-                s, e = carry
-                trial, e_trial = sampled_steps(s, params, block, e)
-                good = block_is_sane(s, trial, axis_name)
-                # a rejected block's samples were of steps that did not happen
-                e = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), e_trial, e)
-                return (_keep_if(good, trial, s), e), None
-
-            state, extra = jax.lax.scan(one_block, (enter_loop(state, levels), extra),
-                                        _block_lengths(steps))[0]
-            return leave_loop(state), extra
-
-        return sampled_advance
-
-    if differentiated:
-        step = make_step(scene, axis_name, checked=False, adjoint=reverse_rules)
-        if not reverse_rules:
-            # plain autodiff keeps a dozen (K, N) intermediates per step: rematerialise each
-            # step. With the pair rule a step's tape is a few (N,) arrays and the list's
-            # partner slots, smaller than the step's input state that remat would store.
-            step = jax.checkpoint(step)
-
-        def trial_steps(state, params, n):
-            return _scan_steps(step, state, params, n,
-                               layouts.SPLIT if reverse_rules else layouts.SLOT_MAJOR)
-    else:
-        fast = make_unchecked_steps(scene, axis_name, levels=levels, in_loop_layout=True)
+        return _sampled_advance(scene, axis_name, sample, levels)
+    if differentiation is not None:
+        return _differentiated_advance(scene, axis_name, differentiation)
+    fast = make_unchecked_steps(scene, axis_name, levels=levels, in_loop_layout=True)
 
     def select_advance(state, params, steps):
-        if differentiated:
-            block = _block_length(steps)
-
-            def one_block(s, _):
-                trial = trial_steps(s, params, block)
-                return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
-
-            return jax.lax.scan(one_block, state, None, length=steps // block)[0]
-
         def one_fast_block(s, block):
             trial = fast(s, params, block)
             return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
@@ -469,6 +426,74 @@ def make_advance(scene: Scene, axis_name: str | None = None, differentiated: boo
         # the fast path converts to its loop layout once for all blocks
         state = jax.lax.scan(one_fast_block, enter_loop(state, levels), _block_lengths(steps))[0]
         return leave_loop(state)
+
+    return select_advance
+
+
+def _checked_advance(scene: Scene, axis_name, sample):
+    """Every step checked (the re-run of a chunk whose block failed), sampled or not."""
+    safe = make_step(scene, axis_name, checked=True)
+    if sample is not None:
+        def checked_sampled(state, params, steps, extra):
+            def one(carry, _):
+                s, e = carry
+                s = safe(s, params)
+                return (s, _maybe_sample(sample, e, lambda: layouts.to_stacked(s),
+                                         params)), None
+
+            state = layouts.to_loop(state, layouts.SLOT_MAJOR)
+            state, extra = jax.lax.scan(one, (state, extra), None, length=steps)[0]
+            return layouts.to_stacked(state), extra
+
+        return checked_sampled
+
+    def checked_advance(state, params, steps):
+        return _scan_steps(safe, state, params, steps, layouts.SLOT_MAJOR)
+
+    return checked_advance
+
+
+def _sampled_advance(scene: Scene, axis_name, sample, levels):
+    """The fast path sampling an average inside its blocks (a rejected block's samples roll
+    back with its steps)."""
+    sampled_steps = make_unchecked_steps(scene, axis_name, sample, levels, in_loop_layout=True)
+
+    def sampled_advance(state, params, steps, extra):
+        def one_block(carry, block):
+            s, e = carry
+            trial, e_trial = sampled_steps(s, params, block, e)
+            good = block_is_sane(s, trial, axis_name)
+            # a rejected block's samples were of steps that did not happen
+            e = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), e_trial, e)
+            return (_keep_if(good, trial, s), e), None
+
+        state, extra = jax.lax.scan(one_block, (enter_loop(state, levels), extra),
+                                    _block_lengths(steps))[0]
+        return leave_loop(state), extra
+
+    return sampled_advance
+
+
+def _differentiated_advance(scene: Scene, axis_name, differentiation: Differentiation):
+    """The path a gradient goes through: blocks of scanned steps, each block kept or rejected
+    by a select."""
+    pair_rule = differentiation.pair_rule
+    step = make_step(scene, axis_name, checked=False, pair_rule=pair_rule)
+    if not pair_rule:
+        # plain autodiff keeps a dozen (K, N) intermediates per step: rematerialise each
+        # step. With the pair rule a step's tape is a few (N,) arrays and the list's
+        # partner slots, smaller than the step's input state that remat would store.
+        step = jax.checkpoint(step)
+    layout = layouts.SPLIT if pair_rule else layouts.SLOT_MAJOR
+
+    def select_advance(state, params, steps):
+        block = _block_length(steps)
+
+        def one_block(s, _):
+            trial = _scan_steps(step, s, params, block, layout)
+            return _keep_if(block_is_sane(s, trial, axis_name), trial, s), None
+
+        return jax.lax.scan(one_block, state, None, length=steps // block)[0]
 
     return select_advance
 

@@ -20,6 +20,7 @@ from ..model.parameters import Params
 from ..model.scene import Scene
 from . import advance, averaging, evaluate, neighbors, observables, sharding
 from .averaging import Average
+from .differentiation import REVERSE, Differentiation
 from .initial import BATCH_AXIS
 from .recording import NOTHING, Record, observe
 from .state import SimState
@@ -29,17 +30,20 @@ from .state import SimState
 _host = sharding.to_host
 
 
-def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_name, remat: bool,
-              checked: bool = False, reverse_rules: bool = True, levels=None):
-    advance_fn = advance.make_advance(scene, axis_name=axis_name, differentiated=remat,
-                                      checked=checked, reverse_rules=reverse_rules,
+def _chunk_fn(scene: Scene, record: Record, n_records: int, every: int, axis_name,
+              differentiation: Differentiation | None, checked: bool = False, levels=None):
+    """``chunk(state, params)``: ``n_records`` record intervals of ``every`` steps; the host
+    loop's fast path (``differentiation`` None) or the path a gradient goes through, each
+    interval rematerialised."""
+    advance_fn = advance.make_advance(scene, axis_name=axis_name,
+                                      differentiation=differentiation, checked=checked,
                                       levels=levels)
 
     def interval(state, params):
         state = advance_fn(state, params, every)
         return state, observe(scene, record, state, params)
 
-    if remat:
+    if differentiation is not None:
         interval = jax.checkpoint(interval)
 
     def chunk(state, params):
@@ -126,8 +130,8 @@ def _compiled_chunk(scene: Scene, record: Record, n_records: int, every: int, pa
     (:func:`wetjax.sim.neighbors.choose_levels`)."""
     if param_axes is None:
         return jax.jit(_with_energies(scene, _chunk_fn(scene, record, n_records, every, None,
-                                                       False, checked, levels=levels)))
-    chunk = _with_energies(scene, _chunk_fn(scene, record, n_records, every, BATCH_AXIS, False,
+                                                       None, checked, levels=levels)))
+    chunk = _with_energies(scene, _chunk_fn(scene, record, n_records, every, BATCH_AXIS, None,
                                             checked, levels=levels))
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
 
@@ -150,7 +154,7 @@ def simulate(
     record: Record | None = None,
     *,
     axis_name: str | None = None,
-    reverse_rules: bool = True,
+    differentiation: Differentiation = REVERSE,
 ):
     """Pure, differentiable run of ``steps`` steps recording ``record`` every ``record.every``
     steps (once at the end if ``record.every`` is None).
@@ -163,19 +167,21 @@ def simulate(
     record.
     Use ``axis_name`` when calling under ``jax.vmap(..., axis_name=...)`` to share rebuilds.
 
-    ``reverse_rules`` (default): reverse mode uses the hand-written rule of the pair forces
-    (:mod:`wetjax.sim.pair_adjoint`: Newton's third law turns the transposed gathers into
-    gathers, nothing per slot is stored) and carries the Gear stack as five arrays; same values,
-    faster gradients (benchmarks/gradient_cost.py). That rule has no forward mode: pass
-    ``reverse_rules=False`` for ``jax.jvp``/``jax.jacfwd`` through a run (plain autodiff
-    everywhere).
+    ``differentiation`` (:mod:`wetjax.sim.differentiation`): ``wetjax.REVERSE`` (default)
+    uses the hand-written reverse rule of the pair forces (:mod:`wetjax.sim.pair_adjoint`:
+    Newton's third law turns the transposed gathers into gathers, nothing per slot is stored)
+    and carries the Gear stack as five arrays; same values, faster gradients
+    (benchmarks/gradient_cost.py). That rule has no forward mode: pass ``wetjax.FORWARD`` for
+    ``jax.jvp``/``jax.jacfwd`` through a run (plain autodiff everywhere).
     """
     record = checked_record(scene, record)
     every = record.every or steps
     if steps % every:
         raise InvalidInputError("steps must be a multiple of record.every")
-    chunk = _chunk_fn(scene, record, steps // every, every, axis_name, True,
-                      reverse_rules=reverse_rules)
+    if not isinstance(differentiation, Differentiation):
+        raise InvalidInputError("simulate: differentiation must be wetjax.REVERSE, "
+                                f"wetjax.FORWARD or a Differentiation, got {differentiation!r}")
+    chunk = _chunk_fn(scene, record, steps // every, every, axis_name, differentiation)
     return chunk(state, params)
 
 

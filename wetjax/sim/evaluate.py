@@ -276,7 +276,7 @@ def evaluate(
     old_bridges,
     hysteresis: bool = True,
     columns: tuple[jax.Array, jax.Array] | None = None,
-    adjoint: bool = False,
+    pair_rule: bool = False,
 ) -> Evaluation:
     """Forces on all disks at (position, velocity). ``old_bridges`` is slot-major (K, N), like
     ``slots``; with :class:`~wetjax.sim.neighbors.TwoLevelSlots` (the forward fast path) it is
@@ -285,75 +285,30 @@ def evaluate(
     updated from this geometry (formation on contact, rupture beyond S_c); without, the given
     mask is used as it is.
     ``columns``: the same positions as materialised (x, y) columns, for the pair geometry.
-    ``adjoint``: the pair-force sums carry the hand-written reverse mode of
+    ``pair_rule``: the pair-force sums carry the hand-written reverse mode of
     :mod:`wetjax.sim.pair_adjoint` (same values; reverse mode only, no forward mode)."""
     two_level = isinstance(slots, neighbors.TwoLevelSlots)
-    if two_level and adjoint:
+    if two_level and pair_rule:
         raise ValueError("the two-level slots are for the forward fast path only")
     at = position if columns is None else columns
-    zero = jnp.zeros((), position.dtype)
     wide = position.dtype
     # mixed precision: the pair laws in float32 on float64 differences (the periodic wrap and
     # the state stay float64), each disk's slot sum converted to float64 once (a conversion
     # per slot cost more than it saved); the hand-written reverse mode keeps float64 throughout
     # (gradients are accuracy work)
-    single = scene.dtype == "mixed" and not adjoint
-    if two_level:
-        main_bridges, over_bridges = (None, None) if old_bridges is None else old_bridges
-        blocks = (_slot_block(scene, params, pair_geometry(scene.boundary, at, radius,
-                                                           slots.main),
-                              velocity, main_bridges, hysteresis, single),
-                  _slot_block(scene, params, pair_geometry(scene.boundary, at, radius,
-                                                           slots.overflow, slots.owner),
-                              velocity, over_bridges, hysteresis, single, slots.owner))
-    else:
-        blocks = (_slot_block(scene, params, pair_geometry(scene.boundary, at, radius, slots),
-                              velocity, old_bridges, hysteresis, single),)
+    single = scene.dtype == "mixed" and not pair_rule
+    blocks = _blocks(scene, params, at, radius, velocity, slots, old_bridges, hysteresis, single)
     block = blocks[0]
     g = block.geometry
     energy = sum(b.energy for b in blocks)
     energy_size = sum(b.energy_size for b in blocks)
-    new_bridges, formed, ruptured, rupture_loss = None, 0, 0, zero
-    ruptured_per_disk = None
-    if scene.bridges is not None:
-        new_bridges = block.bridges if not two_level else (block.bridges, blocks[1].bridges)
-        formed = sum(b.formed for b in blocks) // 2
-        ruptured = sum(b.ruptured for b in blocks) // 2
-        ruptured_per_disk = block.ruptured_per_column
-        if two_level:
-            ruptured_per_disk = ruptured_per_disk + _folded(blocks[1].ruptured_per_column,
-                                                            slots.fold)
-        each = scene.bridges.rupture_energy(params)
-        if each is not None:  # one product instead of a second pass over the slots
-            rupture_loss = each * ruptured.astype(position.dtype)
-        else:
-            rupture_loss = 0.5 * sum(b.rupture_loss for b in blocks)
-
-    j = g.partner
-    if adjoint:
-        # the same sums with the hand-written reverse mode of pair_adjoint (no scatter)
-        x, y = columns if columns is not None else (position[:, 0], position[:, 1])
-        vx, vy = (velocity[:, 0], velocity[:, 1]) if scene.damping else (None, None)
-        constants = (g.contact, g.reduced_radius,
-                     *((g.radius_i, g.radius_j) if _uses_radii(scene) else (None, None)))
-        sums = pair_adjoint.slot_force_sums(
-            functools.partial(slot_coefficients, scene), functools.partial(slot_constants, scene),
-            scene.boundary, x, y, vx, vy, j, constants, (g.active, new_bridges), radius, params)
+    new_bridges, formed, ruptured, rupture_loss, ruptured_per_disk = _bridge_changes(
+        scene, params, blocks, slots, position.dtype)
+    if pair_rule:
+        sums = _pair_rule_sums(scene, params, g, position, velocity, columns, radius,
+                               new_bridges)
     else:
-        # XLA materialises each per-slot coefficient (it holds a division) once for both sums
-        sums = pair_adjoint.coefficient_sums(block.coefficients, block.dx, block.dy)
-        if two_level:
-            # each overflow column continues its disk's main sum in slot order: the same
-            # additions as the dense (K, N) sum
-            over = blocks[1]
-            parts = [c * d for c in over.coefficients for d in (over.dx, over.dy)]  # sums' order
-            columns = slots.owner.shape[0]
-            sums = tuple(
-                jnp.where(slots.fold < columns, _folded(neighbors.continued_slot_sum(
-                    gather(s, slots.owner), p), slots.fold), s)
-                for s, p in zip(sums, parts, strict=True))
-        if single:
-            sums = tuple(a.astype(wide) for a in sums)
+        sums = _slot_sums(blocks, slots, single, wide)
     magnitude = block.pair.magnitude.astype(wide)
     # the total force is summed as x and y columns (what the fast path's corrector reads; an
     # (N, 2) stack sliced back into columns was two more passes per step)
@@ -361,24 +316,9 @@ def evaluate(
     damping_force = jnp.stack(sums[2:], -1) if scene.damping else None
     energy = 0.5 * energy
     energy_size = 0.5 * energy_size
-
-    def add(columns, extra):
-        return columns[0] + extra[:, 0], columns[1] + extra[:, 1]
-
-    body = None
-    if scene.body_forces:
-        body = sum(b.force(position, mass, params, scene.boundary) for b in scene.body_forces)
-        force_x, force_y = add((force_x, force_y), body)
-    if scene.drag:
-        force_x, force_y = add((force_x, force_y), F.background_drag(velocity, params))
-    if scene.boundary.has_walls:
-        wall_force, wall_energy = scene.boundary.wall_force(
-            position, radius, scene.repulsion, params
-        )
-        force_x, force_y = add((force_x, force_y), wall_force)
-        energy = energy + jnp.sum(jnp.where(mobile, wall_energy, 0.0))
-        energy_size = energy_size + jnp.sum(jnp.where(mobile, jnp.abs(wall_energy), 0.0))
-
+    (force_x, force_y), body, energy, energy_size = _external_forces(
+        scene, params, position, velocity, radius, mass, mobile, (force_x, force_y), energy,
+        energy_size)
     keep = mobile[:, None]
     force_columns = (jnp.where(mobile, force_x, 0.0), jnp.where(mobile, force_y, 0.0))
     force = jnp.stack(force_columns, -1)
@@ -386,21 +326,101 @@ def evaluate(
         body = jnp.where(keep, body, 0.0)
     if damping_force is not None:
         damping_force = jnp.where(keep, damping_force, 0.0)
-    return Evaluation(
-        force,
-        new_bridges,
-        jnp.asarray(formed, jnp.int32),
-        jnp.asarray(ruptured, jnp.int32),
-        rupture_loss,
-        body,
-        damping_force,
-        magnitude,
-        g,
-        energy,
-        ruptured_per_disk,
-        force_columns,
-        energy_size,
-    )
+    return Evaluation(force, new_bridges, jnp.asarray(formed, jnp.int32),
+                      jnp.asarray(ruptured, jnp.int32), rupture_loss, body, damping_force,
+                      magnitude, g, energy, ruptured_per_disk, force_columns, energy_size)
+
+
+def _blocks(scene, params, at, radius, velocity, slots, old_bridges, hysteresis, single):
+    """The pair terms of the dense slots (one block), or of the two-level slots' main and
+    overflow blocks."""
+    if isinstance(slots, neighbors.TwoLevelSlots):
+        main_bridges, over_bridges = (None, None) if old_bridges is None else old_bridges
+        return (_slot_block(scene, params, pair_geometry(scene.boundary, at, radius,
+                                                         slots.main),
+                            velocity, main_bridges, hysteresis, single),
+                _slot_block(scene, params, pair_geometry(scene.boundary, at, radius,
+                                                         slots.overflow, slots.owner),
+                            velocity, over_bridges, hysteresis, single, slots.owner))
+    return (_slot_block(scene, params, pair_geometry(scene.boundary, at, radius, slots),
+                        velocity, old_bridges, hysteresis, single),)
+
+
+def _bridge_changes(scene, params, blocks, slots, dtype):
+    """(new mask, bridges formed, ruptured, energy lost to ruptures, ruptures per disk) of a
+    step (eq. 1.11's hysteresis); a dry scene's: (None, 0, 0, 0, None)."""
+    if scene.bridges is None:
+        return None, 0, 0, jnp.zeros((), dtype), None
+    two_level = len(blocks) == 2
+    block = blocks[0]
+    new_bridges = block.bridges if not two_level else (block.bridges, blocks[1].bridges)
+    formed = sum(b.formed for b in blocks) // 2
+    ruptured = sum(b.ruptured for b in blocks) // 2
+    ruptured_per_disk = block.ruptured_per_column
+    if two_level:
+        ruptured_per_disk = ruptured_per_disk + _folded(blocks[1].ruptured_per_column,
+                                                        slots.fold)
+    each = scene.bridges.rupture_energy(params)
+    if each is not None:  # one product instead of a second pass over the slots
+        rupture_loss = each * ruptured.astype(dtype)
+    else:
+        rupture_loss = 0.5 * sum(b.rupture_loss for b in blocks)
+    return new_bridges, formed, ruptured, rupture_loss, ruptured_per_disk
+
+
+def _pair_rule_sums(scene, params, g, position, velocity, columns, radius, new_bridges):
+    """The pair-force sums with the hand-written reverse mode of pair_adjoint (no scatter)."""
+    x, y = columns if columns is not None else (position[:, 0], position[:, 1])
+    vx, vy = (velocity[:, 0], velocity[:, 1]) if scene.damping else (None, None)
+    constants = (g.contact, g.reduced_radius,
+                 *((g.radius_i, g.radius_j) if _uses_radii(scene) else (None, None)))
+    return pair_adjoint.slot_force_sums(
+        functools.partial(slot_coefficients, scene), functools.partial(slot_constants, scene),
+        scene.boundary, x, y, vx, vy, g.partner, constants, (g.active, new_bridges), radius,
+        params)
+
+
+def _slot_sums(blocks, slots, single, wide):
+    """Each disk's pair-force sums over its slots (x, y[, damping x, y])."""
+    block = blocks[0]
+    # XLA materialises each per-slot coefficient (it holds a division) once for both sums
+    sums = pair_adjoint.coefficient_sums(block.coefficients, block.dx, block.dy)
+    if len(blocks) == 2:
+        # each overflow column continues its disk's main sum in slot order: the same
+        # additions as the dense (K, N) sum
+        over = blocks[1]
+        parts = [c * d for c in over.coefficients for d in (over.dx, over.dy)]  # sums' order
+        columns = slots.owner.shape[0]
+        sums = tuple(
+            jnp.where(slots.fold < columns, _folded(neighbors.continued_slot_sum(
+                gather(s, slots.owner), p), slots.fold), s)
+            for s, p in zip(sums, parts, strict=True))
+    if single:
+        sums = tuple(a.astype(wide) for a in sums)
+    return sums
+
+
+def _external_forces(scene, params, position, velocity, radius, mass, mobile, force, energy,
+                     energy_size):
+    """The pair forces ``force`` (x, y columns) plus the body forces, the background drag and
+    the walls; ((x, y), body force or None, energy, energy size) with the walls' energies."""
+    def add(columns, extra):
+        return columns[0] + extra[:, 0], columns[1] + extra[:, 1]
+
+    body = None
+    if scene.body_forces:
+        body = sum(b.force(position, mass, params, scene.boundary) for b in scene.body_forces)
+        force = add(force, body)
+    if scene.drag:
+        force = add(force, F.background_drag(velocity, params))
+    if scene.boundary.has_walls:
+        wall_force, wall_energy = scene.boundary.wall_force(
+            position, radius, scene.repulsion, params
+        )
+        force = add(force, wall_force)
+        energy = energy + jnp.sum(jnp.where(mobile, wall_energy, 0.0))
+        energy_size = energy_size + jnp.sum(jnp.where(mobile, jnp.abs(wall_energy), 0.0))
+    return force, body, energy, energy_size
 
 
 def _folded(per_column, fold):

@@ -3,7 +3,7 @@
 Users only ever see :data:`STACKED`. The compiled loops carry the state in another layout and
 convert back when they return (:func:`to_loop`, :func:`to_stacked`); ``SimState.layout`` (a static
 field) says which one a state is in, so ``state.position`` and ``state.velocity`` work in all.
-Why the loops rearrange at all is measured in docs/design.md ("Loop layouts").
+Why the loops rearrange at all is measured in docs/performance.md ("Loop layouts").
 
 ========== ============================================== ========================
 layout     derivatives                                    bridge mask

@@ -34,7 +34,8 @@ def neighbor_fns(boundary, cutoff: float, skin: float):
     def distance(ra, rb, **unused_kwargs):
         # A metric, not a displacement: jax-md then squares it instead of summing the squared
         # components with ``jnp.sum(dR**2, -1)``, which XLA's CPU backend hands to a slow
-        # library (YNN) reduction over the size-2 axis (docs/design.md).
+        # library (YNN) reduction over the size-2 axis (docs/performance.md, "Measurements
+        # behind the step").
         if ra.shape[-1] != 2:  # jax-md probes dimensions 1..3; wetjax is 2-D
             raise TypeError("wetjax boundaries are two-dimensional")
         dx, dy = boundary.displacement_xy(ra[..., 0] - rb[..., 0], ra[..., 1] - rb[..., 1])
@@ -144,7 +145,8 @@ def moved_beyond(boundary, position, reference, distance) -> jax.Array:
 
     Written as a boolean ``any`` over x and y columns rather than ``max(sum(d^2, -1))``: XLA's
     CPU backend hands float max and sum reductions to a slow library (YNN) kernel, while the
-    boolean reduction is an ordinary loop (docs/design.md)."""
+    boolean reduction is an ordinary loop (docs/performance.md, "Measurements behind the
+    step")."""
     x, y = position if isinstance(position, tuple) else (position[:, 0], position[:, 1])
     dx, dy = boundary.displacement_xy(x - reference[:, 0], y - reference[:, 1])
     return jnp.any(dx * dx + dy * dy > distance * distance)
@@ -205,7 +207,8 @@ class Slots(NamedTuple):
     Why: computing these once per rebuild leaves two gathers per slot and step (x and y of the
     partner) where there were five; and in slot-major layout the sum over a disk's slots adds
     K contiguous rows, which XLA's CPU backend vectorises over disks, where the (N, K) layout
-    made it a strided walk over 8-10 slots (docs/design.md)."""
+    made it a strided walk over 8-10 slots (docs/performance.md, "Measurements behind the
+    step")."""
 
     partner: jax.Array
     pairable: jax.Array

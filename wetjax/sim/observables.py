@@ -97,8 +97,8 @@ def static_stress_per_disk(ev, *, unrolled: bool = False):
     ``unrolled``: the three distinct components as unrolled slot sums
     (:func:`wetjax.sim.neighbors.slot_sum`) instead of reductions over the slot axis; equal to
     round-off and, on XLA's CPU backend, much cheaper (the averaged stress profile of issue 17
-    cost 1.26x the plain run with the reductions, 1.11x with these; docs/design.md). The records
-    keep the reductions, whose round-off the reference trajectories pin bit for bit."""
+    cost 1.26x the plain run with the reductions, 1.11x with these; docs/performance.md). The
+    records keep the reductions, whose round-off the reference trajectories pin bit for bit."""
     g = ev.geometry
     f = jnp.where(g.active, ev.pair_magnitude / g.r, 0.0)  # F_ij = f d, d = r_i - r_j
     if unrolled:

@@ -24,9 +24,9 @@ list is symmetric (jax-md Dense lists are full lists), empty slots have a zero c
 the masks (pairability, bridges) are symmetric. An overflowed list is not symmetric; such a run
 is rejected anyway (``check_run``).
 
-A ``custom_vjp`` has no forward mode: ``simulate(..., reverse_rules=False)`` differentiates the
-same steps with plain autodiff (``jax.jvp``/``jax.jacfwd`` work there). What the rule and the
-small tape buy is measured in docs/design.md ("Where a gradient's time goes").
+A ``custom_vjp`` has no forward mode: ``simulate(..., differentiation=wetjax.FORWARD)``
+differentiates the same steps with plain autodiff (``jax.jvp``/``jax.jacfwd`` work there). What
+the rule and the small tape buy is measured in docs/performance.md ("Where a gradient's time goes").
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def _materialised(tree):
     every consumer: a gather recomputes its operand's producer (the adjoint of the integrator)
     per gathered element, and each row sum recomputes the whole slot chain. The branches of a
     ``cond`` are not fused across, so a ``cond`` on a predicate that is always true (but not
-    known to be) materialises them (docs/design.md)."""
+    known to be) materialises them (docs/performance.md)."""
     first = jax.tree_util.tree_leaves(tree)[0].reshape(-1)[0]
     always = jnp.isfinite(first) | (first != 0)  # NaN != 0 too
 

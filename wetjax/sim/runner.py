@@ -13,7 +13,6 @@ protocols of several parameter stages). ``simulate`` is the same dynamics as one
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
@@ -182,19 +181,9 @@ def run(
     ``slots``: the neighbour slots' layout in the loop, "auto" (two levels where they pay) or
     "dense" (``SLOTS``); the trajectory is the same bit for bit.
     """
-    validate_params(params)
-    if slots not in SLOTS:
-        raise InvalidInputError(f"run: slots must be one of {SLOTS}, got {slots!r}")
-    record = checked_record(scene, record)
-    if not isinstance(steps, int | np.integer) or steps < 0:
-        raise InvalidInputError(f"steps must be a non-negative integer, got {steps!r}")
+    record = _checked_run(scene, state, params, steps, record, slots)
     every = record.every
-    if every is not None and steps % every:
-        raise InvalidInputError("record.every must divide steps")
-    _check_cutoff(scene, state, params)
     batched = state.batched
-    if not batched and params.batch_size() is not None:
-        raise InvalidInputError("batched params need a batched state (initial_states)")
     axes = _param_axes(params) if batched else None
     cparams = _cast_params(scene, params)
     averager = averager_for(scene, state, params, steps, record, average)
@@ -204,9 +193,7 @@ def run(
         unit = math.lcm(every or averager.average.sample_every, averager.average.sample_every)
         chunk = max(unit, (chunk_steps // unit) * unit)
     records: list[dict] = []
-    headroom = LEVELS_HEADROOM
-    regrown = 0  # growths of the list for the chunk at hand
-    levels = _levels(scene, state, headroom, slots)
+    lists = _ListCapacity(scene, state, slots)
     bar = progress if isinstance(progress, Progress) else Progress(
         progress, steps, state.n * (state.derivatives.shape[0] if batched else 1))
     done = 0
@@ -214,21 +201,8 @@ def run(
     while done < steps:
         n = min(chunk, steps - done)
         n_rec, k = (1, n) if every is None else (n // every, every)
-        if averager is None:
-            def attempt(checked, n_rec=n_rec, k=k, state=state, levels=levels):
-                new, recs, energies = _compiled_chunk(scene, record, n_rec, k, axes,
-                                                      checked, levels)(state, cparams)
-                return new, recs, None, None, energies
-        else:
-            taken, first_block = averager.chunk_arguments(int(np.max(_host(state.step))))
-            n_slots = averaging.slots_in_chunk(averager.average, n // averager.average.sample_every)
-
-            def attempt(checked, n_rec=n_rec, k=k, n_slots=n_slots, taken=taken,
-                        first_block=first_block, state=state, levels=levels):
-                fn = _compiled_averaged_chunk(scene, record, averager.average, n_rec, k, n_slots,
-                                              axes, checked, levels)
-                return fn(state, cparams, averager.ring, taken, first_block)
-
+        attempt = _attempt(scene, record, averager, axes, cparams, state, lists.levels, n,
+                           n_rec, k)
         new, recs, sums, ring, energies = attempt(False)
         overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if not overflow and np.any(_host(new.failed_step) >= 0):
@@ -237,78 +211,19 @@ def run(
             new, recs, sums, ring, energies = attempt(True)
             overflow = bool(jnp.any(neighbors.overflowed(new.neighbors)))
         if overflow:
-            mesh = sharding.mesh_of(state)
-            if neighbors.only_two_level_overflowed(new.neighbors):
-                # the list had room, its overflow block did not: the same list, twice the
-                # headroom for the disks beyond the main width (the sums are the same for any
-                # levels, so a resumed run that chooses its own still matches bit for bit)
-                headroom *= 2.0
-                levels = _levels(scene, state, headroom, slots)
-                bar.note("more overflow columns for the two-level slots: recompiling")
-                continue
-            # headroom: a quarter more slots than the list had, so that a densifying or
-            # flowing run reallocates (and recompiles) rarely. A function of the state alone:
-            # a run resumed from a checkpoint grows its list exactly as the uninterrupted run
-            # does (the capacity is part of what the checkpoint restores)
-            capacity = state.neighbors.idx.shape[-1]
-            target = capacity + max(2, capacity // 4)
-            regrown += 1
-            if state.neighbors.idx.shape[-1] >= state.n or regrown > MAX_REGROWTHS:
-                # a list holding every other disk cannot overflow by capacity: the chunk
-                # itself went wrong (disks jumped through each other, out of the cells)
-                raise UnstableRunError(
-                    int(np.max(_host(state.step))), float(np.max(_host(state.time))), state,
-                    concat(records, batched), message=(
-                        f"the neighbour list kept overflowing ({regrown} times) after growing to "
-                        f"{state.neighbors.idx.shape[-1]} slots per disk for {state.n} disks in "
-                        f"the chunk from step {int(np.max(_host(state.step)))} (t = "
-                        f"{float(np.max(_host(state.time))):.6g}): the disks crowd faster than "
-                        "any list can follow, so the time step is too large for the speeds "
-                        "reached; the state at the start of that chunk is attached"))
-            if mesh is not None and not state.derivatives.is_fully_addressable:
-                state = sharding.tree_to_host(state)  # split over processes: whole batch here
-            state = grown(scene, state, target)
-            levels = _levels(scene, state, headroom, slots)
-            bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
-                     "recompiling")
-            if mesh is not None:  # keep a split batch split
-                state = sharding.shard_batch(state, mesh)
+            state = lists.repair(state, new, bar, records)
             continue  # re-run this chunk with the larger list: no step is lost
-        regrown = 0
+        lists.regrown = 0
         recs = sharding.tree_to_host(recs)
-        failed = _host(new.failed_step)
-        if np.any(failed >= 0):
-            start = int(np.max(_host(state.step)))
-            records.append(up_to(recs, start, k, batched))
-            first = int(failed[failed >= 0].min())
-            raise UnstableRunError(
-                first, float(np.max(_host(new.time))), new, concat(records, batched)
-            )
-        if bool(jnp.any(new.books.lost_bridges > 0)):
-            raise LostBridgeError(
-                f"a bridged pair left the neighbour list before it ruptured, between steps "
-                f"{int(np.max(_host(state.step)))} and {int(np.max(_host(new.step)))}: "
-                "a disk moved further than the list's skin in one step, so the time step is too "
-                "large for the speeds reached; the state at the start of that chunk is attached",
-                state, concat(records, batched))
-        if check_energy:
-            # the records are joined only if the check fails (joining every chunk's records
-            # at every chunk would grow quadratically with the run)
-            _check_energy_growth(state, new, energies, lambda: concat(records, batched))
+        _check_chunk(state, new, recs, energies, k, records, check_energy)
         if averager is not None:
-            averager.add(sums, first_block)
+            averager.add(sums, first_block_of(averager, state))
             averager.ring = ring
             if on_window is not None:
                 fresh = averager.pop_fresh()
                 if fresh is not None:
                     on_window(fresh)
-        speed = _relative_speed_bound(new)
-        dt = max_value(params.dt)
-        if speed * dt > FLOW_SKIN_FRACTION * new.skin:
-            records.append(recs)
-            raise FlowTooFastError(int(np.max(_host(new.step))),
-                                   float(np.max(_host(new.time))), new,
-                                   concat(records, batched), speed, dt, new.skin)
+        _check_flow_speed(new, params, records, recs)
         records.append(recs)
         state = new
         done += n
@@ -317,6 +232,134 @@ def run(
             break
     return RunResult(state, concat(records, batched),
                      None if averager is None else averager.finished)
+
+
+def _checked_run(scene, state, params, steps, record, slots) -> Record:
+    """``record`` checked, after everything about a run that can be checked on the host."""
+    validate_params(params)
+    if slots not in SLOTS:
+        raise InvalidInputError(f"run: slots must be one of {SLOTS}, got {slots!r}")
+    record = checked_record(scene, record)
+    if not isinstance(steps, int | np.integer) or steps < 0:
+        raise InvalidInputError(f"steps must be a non-negative integer, got {steps!r}")
+    if record.every is not None and steps % record.every:
+        raise InvalidInputError("record.every must divide steps")
+    _check_cutoff(scene, state, params)
+    if not state.batched and params.batch_size() is not None:
+        raise InvalidInputError("batched params need a batched state (initial_states)")
+    return record
+
+
+def first_block_of(averager: Averager, state: SimState) -> int:
+    """The first averaging block of the chunk that starts at ``state``."""
+    return averager.chunk_arguments(int(np.max(_host(state.step))))[1]
+
+
+def _attempt(scene, record, averager, axes, cparams, state, levels, n, n_rec, k):
+    """``attempt(checked)``: the compiled chunk of ``n`` steps from ``state`` (``checked``: every
+    step checked for instability), returning (state, records, averaging sums, ring,
+    energies)."""
+    if averager is None:
+        def attempt(checked):
+            new, recs, energies = _compiled_chunk(scene, record, n_rec, k, axes,
+                                                  checked, levels)(state, cparams)
+            return new, recs, None, None, energies
+        return attempt
+    taken, first_block = averager.chunk_arguments(int(np.max(_host(state.step))))
+    n_slots = averaging.slots_in_chunk(averager.average, n // averager.average.sample_every)
+
+    def attempt(checked):
+        fn = _compiled_averaged_chunk(scene, record, averager.average, n_rec, k, n_slots,
+                                      axes, checked, levels)
+        return fn(state, cparams, averager.ring, taken, first_block)
+    return attempt
+
+
+class _ListCapacity:
+    """The neighbour list's capacity during a run: the two-level slots in use and the repair
+    of an overflowed chunk (more overflow columns, or a longer list)."""
+
+    def __init__(self, scene: Scene, state: SimState, slots: str):
+        self.scene, self.slots = scene, slots
+        self.headroom = LEVELS_HEADROOM
+        self.regrown = 0  # growths of the list for the chunk at hand
+        self.levels = _levels(scene, state, self.headroom, slots)
+
+    def repair(self, state: SimState, new: SimState, bar: Progress, records) -> SimState:
+        """The state to re-run an overflowed chunk from (``new``: the chunk's end)."""
+        if neighbors.only_two_level_overflowed(new.neighbors):
+            # the list had room, its overflow block did not: the same list, twice the
+            # headroom for the disks beyond the main width (the sums are the same for any
+            # levels, so a resumed run that chooses its own still matches bit for bit)
+            self.headroom *= 2.0
+            self.levels = _levels(self.scene, state, self.headroom, self.slots)
+            bar.note("more overflow columns for the two-level slots: recompiling")
+            return state
+        mesh = sharding.mesh_of(state)
+        # headroom: a quarter more slots than the list had, so that a densifying or
+        # flowing run reallocates (and recompiles) rarely. A function of the state alone:
+        # a run resumed from a checkpoint grows its list exactly as the uninterrupted run
+        # does (the capacity is part of what the checkpoint restores)
+        capacity = state.neighbors.idx.shape[-1]
+        target = capacity + max(2, capacity // 4)
+        self.regrown += 1
+        if capacity >= state.n or self.regrown > MAX_REGROWTHS:
+            # a list holding every other disk cannot overflow by capacity: the chunk
+            # itself went wrong (disks jumped through each other, out of the cells)
+            step, t = int(np.max(_host(state.step))), float(np.max(_host(state.time)))
+            raise UnstableRunError(
+                step, t, state, concat(records, state.batched), message=(
+                    f"the neighbour list kept overflowing ({self.regrown} times) after growing "
+                    f"to {capacity} slots per disk for {state.n} disks in the chunk from step "
+                    f"{step} (t = {t:.6g}): the disks crowd faster than any list can follow, so "
+                    "the time step is too large for the speeds reached; the state at the start "
+                    "of that chunk is attached"))
+        if mesh is not None and not state.derivatives.is_fully_addressable:
+            state = sharding.tree_to_host(state)  # split over processes: whole batch here
+        state = grown(self.scene, state, target)
+        self.levels = _levels(self.scene, state, self.headroom, self.slots)
+        bar.note(f"neighbour list grown to {state.neighbors.idx.shape[-1]} slots per disk: "
+                 "recompiling")
+        if mesh is not None:  # keep a split batch split
+            state = sharding.shard_batch(state, mesh)
+        return state
+
+
+def _check_chunk(state, new, recs, energies, every, records, check_energy) -> None:
+    """Raise if the chunk from ``state`` to ``new`` went unstable, lost a bridge or created
+    energy (``records``: those before the chunk, for the error)."""
+    batched = state.batched
+    failed = _host(new.failed_step)
+    if np.any(failed >= 0):
+        start = int(np.max(_host(state.step)))
+        records.append(up_to(recs, start, every, batched))
+        first = int(failed[failed >= 0].min())
+        raise UnstableRunError(
+            first, float(np.max(_host(new.time))), new, concat(records, batched)
+        )
+    if bool(jnp.any(new.books.lost_bridges > 0)):
+        raise LostBridgeError(
+            f"a bridged pair left the neighbour list before it ruptured, between steps "
+            f"{int(np.max(_host(state.step)))} and {int(np.max(_host(new.step)))}: "
+            "a disk moved further than the list's skin in one step, so the time step is too "
+            "large for the speeds reached; the state at the start of that chunk is attached",
+            state, concat(records, batched))
+    if check_energy:
+        # the records are joined only if the check fails (joining every chunk's records
+        # at every chunk would grow quadratically with the run)
+        _check_energy_growth(state, new, energies, lambda: concat(records, batched))
+
+
+def _check_flow_speed(new, params, records, recs) -> None:
+    """Raise :class:`FlowTooFastError` if two disks of ``new`` could close half the skin in
+    one step."""
+    speed = _relative_speed_bound(new)
+    dt = max_value(params.dt)
+    if speed * dt > FLOW_SKIN_FRACTION * new.skin:
+        records.append(recs)
+        raise FlowTooFastError(int(np.max(_host(new.step))),
+                               float(np.max(_host(new.time))), new,
+                               concat(records, new.batched), speed, dt, new.skin)
 
 
 # the energy-growth check: a chunk whose total energy grew, beyond the work of the body forces
@@ -348,19 +391,22 @@ def _check_energy_growth(start: SimState, end: SimState, energies, records) -> N
             pick(ke1), pick(ke0), k if np.ndim(created) else None)
 
 
-def averager_for(scene, state, params, steps, record, average) -> Averager | None:
+def averager_for(scene, state, params, steps, record, average, done: int = 0
+                 ) -> Averager | None:
     """The host side of ``average`` (an :class:`Average`, or the :class:`Averager` of a run to
     continue) for a run of ``steps`` steps from ``state``, checked against the scene, the run
-    and ``record`` (a checked :class:`Record`)."""
+    and ``record`` (a checked :class:`Record`). ``done``: steps of the averaged stage already
+    behind ``state`` (a resumed stage: its windows count from the stage's first step)."""
     if average is None:
         return None
     if isinstance(average, Averager):
         averager = average
     elif isinstance(average, Average):
-        average.check(scene, steps)
+        average.check(scene, steps + done)  # the whole stage's windows
         batch = state.derivatives.shape[0] if state.batched else None
-        averager = Averager(scene, average, int(np.max(_host(state.step))),
-                            _host(state.time), _host(params.dt), batch)
+        averager = Averager(scene, average, int(np.max(_host(state.step))) - done,
+                            _host(state.time) - done * _host(params.dt), _host(params.dt),
+                            batch)
     else:
         raise InvalidInputError(f"average must be a wetjax.Average, got {type(average).__name__}")
     spec = averager.average
@@ -373,32 +419,3 @@ def averager_for(scene, state, params, steps, record, average) -> Averager | Non
     if averager.ring is None and spec.autocorrelation is not None:
         averager.ring = averaging.empty_ring(spec, state.time.dtype, averager.batch)
     return averager
-
-
-def run_stages(
-    scene: Scene,
-    state: SimState,
-    stages: Sequence[tuple[int, Params]],
-    record: Record | None = None,
-    *,
-    chunk_steps: int = 10_000,
-    progress: bool | Progress = False,
-    on_chunk=None,
-    average: Average | None = None,
-) -> RunResult:
-    """A protocol: ``stages`` = [(steps, params), ...] run one after the other with :func:`run`,
-    each from the previous stage's final state (stages of 0 steps are skipped). ``record``,
-    ``chunk_steps``, ``progress`` and ``on_chunk`` as for :func:`run`; the records of all stages
-    are joined. ``average`` is taken over the last stage (the measurement after the
-    preparation)."""
-    records: list[dict] = []
-    averages = None
-    live = [(steps, params) for steps, params in stages if steps]
-    for n, (steps, params) in enumerate(live):
-        last = n == len(live) - 1
-        res = run(scene, state, params, steps, record, chunk_steps=chunk_steps,
-                  progress=progress, on_chunk=on_chunk, average=average if last else None)
-        state = res.state
-        records.append(res.records)
-        averages = res.averages if last else averages
-    return RunResult(state, concat(records, state.batched), averages)

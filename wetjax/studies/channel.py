@@ -96,6 +96,8 @@ def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
     if start is not None and ramp_time > 0:
         raise InvalidInputError("a flow continued from a state has no tilt ramp")
     run = _runner()
+    from ..sim import stages  # loaded with the runner, when a flow runs
+
     window = steps_for(window_time, params.dt)
     sample = max(1, int(round(sample_time / params.dt)))
     window = max(sample * blocks, window - window % (sample * blocks))
@@ -104,13 +106,19 @@ def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
     steps = steps_for(duration, params.dt, window)
     state = run.initial_state(scene, particles, params) if start is None else start
     t0 = _time.perf_counter()
+    plan = []
     if ramp_time > 0:
         plateau = steps_for(ramp_time / ramp_plateaus, params.dt)
-        for k in range(1, ramp_plateaus + 1):
-            state = run.run(scene, state, params.replace(tilt=params.tilt * k / ramp_plateaus),
-                            plateau).state
-    res = run.run(scene, state, params, steps, average=average, progress=progress,
-                  on_chunk=on_chunk)
+        plan = [stages.Stage(plateau, params.replace(tilt=params.tilt * k / ramp_plateaus))
+                for k in range(1, ramp_plateaus + 1)]
+    plan.append(stages.Stage(steps, params, average))
+
+    class Measured(stages.StageHooks):  # on_chunk sees the averaged run's chunks
+        def chunk_done(self, index, state, records, averager):
+            return (index == len(plan) - 1 and on_chunk is not None
+                    and bool(on_chunk(state, records)))
+
+    res = stages.run_stages(scene, state, plan, progress=progress, hooks=Measured())
     wall_s = _time.perf_counter() - t0
     a = res.averages
     mobile = np.asarray(particles.mobile)

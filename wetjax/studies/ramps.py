@@ -128,22 +128,35 @@ def ramp(scene: Scene, state, params: Params, field: str, values, dwell_steps: i
                                 "Average's quantities")
     for p in plateaus:
         runner.check_cutoff(scene, state, p)
-    vals = np.asarray(values, float)
-    fluid, steady, avgs = [], [], []
-    quantity = steady_quantity or crit.quantity
-    for k, p in enumerate(plateaus):
-        res = runner.run(scene, state, p, dwell_steps, record, chunk_steps=chunk_steps,
-                         progress=progress, average=average)
-        state = res.state
-        a = res.averages
-        avgs.append(a)
-        fluid.append(steady_mod.phase(a, crit))
-        steady.append(steady_mod.steady(a, quantity, last=a.windows).steady
-                      if a.windows >= 3 else None)
-        partial = RampResult(field, vals[:k + 1], np.asarray(fluid), steady, avgs, state)
-        if on_plateau is not None and on_plateau(k, partial):
-            return partial
-    return RampResult(field, vals, np.asarray(fluid), steady, avgs, state)
+    from ..sim.stages import Stage, run_stages  # the step's modules, loaded when a ramp runs
+
+    hooks = _plateau_hooks(field, np.asarray(values, float), crit,
+                           steady_quantity or crit.quantity, on_plateau)
+    plan = [Stage(dwell_steps, p, average) for p in plateaus]
+    run_stages(scene, state, plan, record, chunk_steps=chunk_steps, progress=progress,
+               hooks=hooks)
+    return hooks.result
+
+
+def _plateau_hooks(field, values, crit, quantity, on_plateau):
+    """The stage hooks of a ramp: each plateau's phase and drift test from its averages, the
+    result so far in ``.result``, ``on_plateau`` asked after every plateau."""
+    from ..sim.stages import StageHooks
+
+    class PlateauHooks(StageHooks):
+        def __init__(self):
+            self.fluid, self.steady, self.averages, self.result = [], [], [], None
+
+        def stage_finished(self, index, state, averages) -> bool:
+            self.averages.append(averages)
+            self.fluid.append(steady_mod.phase(averages, crit))
+            self.steady.append(steady_mod.steady(averages, quantity, last=averages.windows)
+                               .steady if averages.windows >= 3 else None)
+            self.result = RampResult(field, values[:index + 1], np.asarray(self.fluid),
+                                     self.steady, self.averages, state)
+            return on_plateau is not None and bool(on_plateau(index, self.result))
+
+    return PlateauHooks()
 
 
 class Bracket(NamedTuple):

@@ -29,7 +29,8 @@ from ..model.particles import Particles
 from ..model.scene import Scene
 from ..sim import observables
 from ..sim.recording import Record
-from ..sim.runner import initial_state, initial_states, reallocate, run, run_stages, simulate
+from ..sim.runner import initial_state, initial_states, reallocate, run, simulate
+from ..sim.stages import run_stages
 
 
 class Loading(NamedTuple):
