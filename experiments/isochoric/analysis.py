@@ -125,6 +125,10 @@ def dry_fit(out: dict) -> None:
     out["steady"] = steady
     out["steady_criterion"] = f"|P_in - P_out| <= {STEADY_POWER} P_in over the late windows"
     dv, err = np.abs(np.asarray(out["delta_vy"])), np.asarray(out["delta_vy_error"])
+    if int(steady.sum()) < 3:  # the tiny setting's short runs: too few steady amplitudes
+        out["fit"] = None
+        out["fit_reason"] = f"{int(steady.sum())} steady points (a power law needs 3)"
+        return
     out["fit"] = box.power_law(amp[steady], dv[steady], err[steady])._asdict()
 
 

@@ -137,8 +137,9 @@ def _plot_dry(out) -> plt.Figure:
                 label="not steady (P_in != P_out), not fitted")
     f = out["fit"]
     grid = np.logspace(np.log10(amp.min()), np.log10(amp.max()), 50)
-    ax.plot(grid, f["prefactor"] * grid ** f["exponent"], "C0-",
-            label=f"fit {f['prefactor']:.2f} F0^{f['exponent']:.3f}")
+    if f is not None:
+        ax.plot(grid, f["prefactor"] * grid ** f["exponent"], "C0-",
+                label=f"fit {f['prefactor']:.2f} F0^{f['exponent']:.3f}")
     ax.plot(grid, 9.24 * grid**0.64, "k:", label="thesis 9.24 F0^0.64")
     t = out["thesis_N"]
     ax.errorbar(t["amplitude"], np.abs(t["delta_vy"]), t["delta_vy_error"], fmt="s",

@@ -249,6 +249,9 @@ def rows_dry(out: dict, parts: dict) -> list[str]:
         return rows
     f = dry["fit"]
     t = dry["thesis_N"]
+    if f is None:
+        return [f"| 3. dry viscoelastic disks never solidify (Fig. 4.8) | Delta v_y = 9.24 "
+                f"F0^0.64 | not fitted: {dry['fit_reason']} | - | {cmd('dry')} |"]
     rows.append("| 3. dry viscoelastic disks never solidify (Fig. 4.8) | Delta v_y = 9.24 "
                 f"F0^0.64 | {pm(f['prefactor'], f['prefactor_error'])} F0^"
                 f"{pm(f['exponent'], f['exponent_error'])} ({f['points']} steady points,"

@@ -84,6 +84,9 @@ def merge_dry(out: dict, parts: dict) -> None:
     dry = parts["dry"] or {}
     if dry:
         dry_fit(dry)  # the current fit rule on the stored points, in memory only
+    if dry and dry["fit"] is None:
+        out["dry_exponent"] = {"value": None, "reason": dry["fit_reason"]}
+    elif dry:
         out["dry_exponent"] = {"value": dry["fit"]["exponent"],
                                "error": dry["fit"]["exponent_error"],
                                "points": dry["fit"]["points"]}
