@@ -391,7 +391,16 @@ def main(argv=None) -> int:
                     "cost_growth.json for --sizes)")
     ap.add_argument("--force", action="store_true",
                     help="replace the JSON an earlier run wrote (else the run refuses)")
+    ap.add_argument("--readme-only", action="store_true",
+                    help="only rewrite the performance page's blocks (compare, cost-growth) "
+                         "from the stored JSON files")
     args = ap.parse_args(argv)
+    if args.readme_only:
+        for name, write in (("compare.json", write_readme), ("cost_growth.json",
+                                                             write_cost_growth)):
+            with open(os.path.join(HERE, "results", name)) as f:
+                write(json.load(f))
+        return 0
     if args.case == "wetjax":
         print(json.dumps(case_wetjax(args.n, bool(args.wet), args.dtype, args.steps,
                                      args.chunks, args.replicas, args.skin, args.cores,

@@ -35,3 +35,16 @@ def test_results_pages_and_readme_summary_are_current():
     for link in re.findall(r"\]\(((?:docs|figures)/[^)#]+)", text):
         assert (root / link).exists(), link
     assert len(text.splitlines()) <= 360  # "a README a user reads in ten minutes"
+
+
+def test_results_pages_regenerate_from_the_stored_json():
+    """Every generated block of the results pages, the performance page and the README is what
+    the stored JSON gives (experiments/regenerate.py --check runs every summary, replot and
+    --readme-only in a scratch copy of the tree and compares the documents)."""
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).parents[1]
+    done = subprocess.run([sys.executable, str(root / "experiments" / "regenerate.py"),
+                           "--check"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]

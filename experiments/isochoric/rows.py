@@ -321,7 +321,7 @@ def rows_protocols(out: dict, parts: dict) -> list[str]:
                 "F_f = (1.25 +- 0.05)e-2 (steps 2e-4, then 1e-3, dwell 1e3) | "
                 + "; ".join(show(p) for p in protos)
                 + " | the bigger the load step, the lower F_f: F_f is not a property of "
-                "the solid alone (see docs/design.md)" + dt_check_text(out)
+                "the solid alone (Findings below)" + dt_check_text(out)
                 + freeze_dwell_text(parts)
                 + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')}, "
                 f"{cmd('freeze_dwell')}"
