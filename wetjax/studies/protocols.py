@@ -118,33 +118,42 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     centre of mass of the disks every t = 0.5 (Fig. 2.13's path; stages "equilibration",
     "sedimentation", "bridges" or "sedimentation, dry" and "rest" for each extension).
     """
-    if top_wall is not None and not (isinstance(top_wall, int | float)
-                                     and 0 < top_wall < float("inf")):
-        raise InvalidInputError(f"top_wall must be a finite height > 0 or None, got {top_wall!r}")
-    if wall not in Channel.WALLS:
-        raise InvalidInputError(f"wall must be one of {Channel.WALLS}, got {wall!r}")
+    _check_pile_walls(top_wall, wall)
     radius, species = scenes.bidisperse_radii(n, ratio)
     area = float(np.sum(np.pi * radius**2)) / 0.3
     height = area / width
-    rng = np.random.default_rng(seed)
-    pos = np.zeros((n, 2))
-    for k in range(n):
-        for _ in range(100_000):
-            trial = np.array([rng.random() * width,
-                              radius[k] + rng.random() * (height - 2 * radius[k])])
-            d = trial - pos[:k]
-            d[:, 0] -= width * np.round(d[:, 0] / width)
-            if not k or np.all(np.sum(d * d, 1) >= (radius[k] + radius[:k]) ** 2):
-                pos[k] = trial
-                break
-        else:
-            raise InvalidInputError("random sequential addition failed: lower n")
+    pos = _rsa_in_channel(radius, width, height, np.random.default_rng(seed))
     settling_box = Channel(width, cell_height=height + 2.0, bottom_wall=True)
     particles = Particles(pos, radius, species, np.ones(n, bool), None)
     scene = Scene(settling_box, repulsion=repulsion, bridges="minimal" if bridges else None,
                   drag=True, body_forces="gravity")
     params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
     initial_state, run = _runner()
+    stage = _stage_runner(run, scene, dt, trace)
+    state = initial_state(scene, particles, params)
+    t1, t2, t3 = times
+    state = stage("equilibration", state, params, t1)
+    params = params.replace(gravity=gravity, drag=0.5)
+    state = stage("sedimentation", state, params, t2 - t1)
+    params = params.replace(capillary_force=1.0 if bridges else 0.0)
+    state = stage("bridges" if bridges else "sedimentation, dry", state, params, t3 - t2)
+    state = _pile_at_rest(stage, state, params, rest_speed, max_extra_time, t3)
+    return _floor_fixed(state, width, floor_tolerance, top_wall, bottom_wall, wall)
+
+
+def _check_pile_walls(top_wall, wall: str) -> None:
+    """Nothing; raises InvalidInputError for a top wall :func:`sedimented_pile` refuses."""
+    if top_wall is not None and not (isinstance(top_wall, int | float)
+                                     and 0 < top_wall < float("inf")):
+        raise InvalidInputError(f"top_wall must be a finite height > 0 or None, got {top_wall!r}")
+    if wall not in Channel.WALLS:
+        raise InvalidInputError(f"wall must be one of {Channel.WALLS}, got {wall!r}")
+
+
+def _stage_runner(run, scene: Scene, dt: float, trace: list | None):
+    """The function (name, state, params, duration) -> the state after ``duration`` (time
+    units, steps of ``dt``) of ``scene``, which appends (name, centre-of-mass records every
+    t = 0.5) to ``trace`` unless it is None."""
     record = None
     if trace is not None:
         from ..sim.recording import Record
@@ -157,13 +166,32 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
             trace.append((name, result.records))
         return result.state
 
-    state = initial_state(scene, particles, params)
-    t1, t2, t3 = times
-    state = stage("equilibration", state, params, t1)
-    params = params.replace(gravity=gravity, drag=0.5)
-    state = stage("sedimentation", state, params, t2 - t1)
-    params = params.replace(capillary_force=1.0 if bridges else 0.0)
-    state = stage("bridges" if bridges else "sedimentation, dry", state, params, t3 - t2)
+    return stage
+
+
+def _rsa_in_channel(radius, width: float, height: float, rng) -> np.ndarray:
+    """(n, 2) disk centres placed by random sequential addition, without overlap, in a
+    ``width``-periodic strip of ``height`` (diameters); raises InvalidInputError if a disk
+    finds no place in 100 000 tries."""
+    n = len(radius)
+    pos = np.zeros((n, 2))
+    for k in range(n):
+        for _ in range(100_000):
+            trial = np.array([rng.random() * width,
+                              radius[k] + rng.random() * (height - 2 * radius[k])])
+            d = trial - pos[:k]
+            d[:, 0] -= width * np.round(d[:, 0] / width)
+            if not k or np.all(np.sum(d * d, 1) >= (radius[k] + radius[:k]) ** 2):
+                pos[k] = trial
+                break
+        else:
+            raise InvalidInputError("random sequential addition failed: lower n")
+    return pos
+
+
+def _pile_at_rest(stage, state, params, rest_speed: float, max_extra_time: float, t3: float):
+    """The state after the last stage extended by t = 5 (``stage("rest", ...)``) until no disk
+    moves faster than ``rest_speed``; raises InvalidInputError after ``max_extra_time``."""
     # the pile must be at rest before its floor is fixed: a tall RSA column falls at the drag's
     # terminal speed (~g/b), so short protocols are extended (same conditions) until it is
     extra, step = 0.0, 5.0
@@ -174,6 +202,13 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                 f"after t = {t3 + extra:g}: lengthen the sedimentation times")
         state = stage("rest", state, params, step)
         extra += step
+    return state
+
+
+def _floor_fixed(state, width: float, floor_tolerance: float, top_wall, bottom_wall: bool,
+                 wall: str) -> tuple[Particles, Channel]:
+    """(particles with the disks within ``floor_tolerance`` of y = 0 immobilized, the channel
+    over them: top wall at ``top_wall``, or open 2 diameters above the pile's top)."""
     pos = np.asarray(state.position)
     r = np.asarray(state.radius)
     floor = pos[:, 1] - r < floor_tolerance
@@ -232,14 +267,8 @@ def isochoric_box(area_fraction: float, width: float, *, seed: int = 0, ratio: f
     last stage is extended until no disk moves faster than ``rest_speed``."""
     from ..model import stability
 
-    if not (0 < area_fraction <= 0.84):
-        raise InvalidInputError(f"area fraction {area_fraction!r} must lie in (0, 0.84] (random "
-                                "close packing)")
-    if not (isinstance(width, int | float) and math.isfinite(width) and width > 0):
-        raise InvalidInputError(f"width must be a finite length > 0, got {width!r}")
+    _check_box_input(area_fraction, width, times)
     t1, t2 = times
-    if not (0 < t1 < t2):
-        raise InvalidInputError(f"times must be 0 < t1 < t2, got {times!r}")
     n = disks_for(area_fraction, width, ratio)
     radius, species = scenes.bidisperse_radii(n, ratio)
     phi = float(np.sum(np.pi * radius**2)) / (width * width)
@@ -247,18 +276,7 @@ def isochoric_box(area_fraction: float, width: float, *, seed: int = 0, ratio: f
     shrink = math.sqrt(start / phi)
     rng = np.random.default_rng(seed)
     small = radius * shrink
-    pos = np.zeros((n, 2))
-    for k in range(n):
-        for _ in range(1_000_000):
-            trial = rng.random(2) * width
-            d = trial - pos[:k]
-            d -= width * np.round(d / width)
-            if not k or np.all(np.sum(d * d, 1) >= (small[k] + small[:k]) ** 2):
-                pos[k] = trial
-                break
-        else:
-            raise InvalidInputError(f"random sequential addition placed only {k} of {n} disks at "
-                                    f"area fraction {start}: lower rsa_fraction")
+    pos = _rsa_in_box(small, width, rng, start)
     box = PeriodicBox(float(width))
     scene = Scene(box, repulsion="nonlinear_spring", bridges="minimal", drag=True,
                   body_forces=("cosine_drive",), dtype=dtype)
@@ -271,15 +289,65 @@ def isochoric_box(area_fraction: float, width: float, *, seed: int = 0, ratio: f
     state = initial_state(scene, particles, prep, max_radius=float(radius.max()),
                           check_dt=False)
     steps = max(1, int(round(t1 / dt / growth_stages)))
+    state = _blown_up(run, scene, state, prep, small, radius, growth_stages, steps)
+    # every run below uses chunks of the growth stages' length: one compiled program
+    rest = int(round((t2 - t1) / dt / steps)) * steps
+    if rest:
+        state = run(scene, state, prep, rest, chunk_steps=steps).state
+    state = _box_at_rest(run, scene, state, prep, dt, steps, rest_speed, max_extra_time, t2)
+    drive = prep.replace(capillary_force=1.0, drag=0.0)
+    return PreparedBox(scene, state, drive, n, phi, _max_overlap(box, state), _max_speed(state))
+
+
+def _check_box_input(area_fraction: float, width: float, times) -> None:
+    """Nothing; raises InvalidInputError for an input :func:`isochoric_box` refuses."""
+    if not (0 < area_fraction <= 0.84):
+        raise InvalidInputError(f"area fraction {area_fraction!r} must lie in (0, 0.84] (random "
+                                "close packing)")
+    if not (isinstance(width, int | float) and math.isfinite(width) and width > 0):
+        raise InvalidInputError(f"width must be a finite length > 0, got {width!r}")
+    t1, t2 = times
+    if not (0 < t1 < t2):
+        raise InvalidInputError(f"times must be 0 < t1 < t2, got {times!r}")
+
+
+def _rsa_in_box(small, width: float, rng, start: float) -> np.ndarray:
+    """(n, 2) centres of disks of radii ``small`` placed by random sequential addition,
+    without overlap, in the periodic ``width`` x ``width`` box (diameters); raises
+    InvalidInputError if a disk finds no place in 10^6 tries (``start``: the area fraction,
+    for the message)."""
+    n = len(small)
+    pos = np.zeros((n, 2))
+    for k in range(n):
+        for _ in range(1_000_000):
+            trial = rng.random(2) * width
+            d = trial - pos[:k]
+            d -= width * np.round(d / width)
+            if not k or np.all(np.sum(d * d, 1) >= (small[k] + small[:k]) ** 2):
+                pos[k] = trial
+                break
+        else:
+            raise InvalidInputError(f"random sequential addition placed only {k} of {n} disks at "
+                                    f"area fraction {start}: lower rsa_fraction")
+    return pos
+
+
+def _blown_up(run, scene: Scene, state, prep: Params, small, radius, growth_stages: int,
+              steps: int):
+    """The state after the radii grew from ``small`` to ``radius`` in ``growth_stages``
+    steps of equal area, ``steps`` time steps after each."""
     for k in range(1, growth_stages + 1):
         f = k / growth_stages
         r = jnp.asarray(np.sqrt((1 - f) * small**2 + f * radius**2), state.radius.dtype)
         state = state.replace(radius=r, mass=jnp.pi * r * r)
         state = run(scene, state, prep, steps, chunk_steps=steps).state
-    # every run below uses chunks of the growth stages' length: one compiled program
-    rest = int(round((t2 - t1) / dt / steps)) * steps
-    if rest:
-        state = run(scene, state, prep, rest, chunk_steps=steps).state
+    return state
+
+
+def _box_at_rest(run, scene: Scene, state, prep: Params, dt: float, steps: int,
+                 rest_speed: float, max_extra_time: float, t2: float):
+    """The state run on (in chunks of ``steps`` time steps ``dt``, ~t = 10 at a time) until no
+    disk moves faster than ``rest_speed``; raises InvalidInputError after ``max_extra_time``."""
     extra, more = 0.0, max(steps, int(round(10.0 / dt / steps)) * steps)
     while _max_speed(state) > rest_speed:
         if extra >= max_extra_time:
@@ -287,8 +355,7 @@ def isochoric_box(area_fraction: float, width: float, *, seed: int = 0, ratio: f
                                     f"after t = {t2 + extra:g}: lengthen the preparation")
         state = run(scene, state, prep, more, chunk_steps=steps).state
         extra += more * dt
-    drive = prep.replace(capillary_force=1.0, drag=0.0)
-    return PreparedBox(scene, state, drive, n, phi, _max_overlap(box, state), _max_speed(state))
+    return state
 
 
 def _max_overlap(box, state) -> float:
