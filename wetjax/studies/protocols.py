@@ -112,7 +112,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     placed after the preparation, so it must clear the pile); ``bottom_wall`` keeps a flat wall at
     y = 0 under the immobilized floor, which catches disks that tunnel between floor disks;
     ``wall`` is the top wall's kind (:class:`~wetjax.model.boundaries.Channel`: "soft",
-    "specular" or "bounce_back"; docs/design.md, "The inclined channel").
+    "specular" or "bounce_back"; docs/results/chapter3.md).
 
     ``trace``: a list that receives, stage by stage, ``(stage, records)`` with the time and the
     centre of mass of the disks every t = 0.5 (Fig. 2.13's path; stages "equilibration",
