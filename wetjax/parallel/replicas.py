@@ -145,6 +145,29 @@ def run_replicas(
     are the cluster's business then (start workers with one thread each:
     ``dask worker --nthreads 1 --nworkers <cores>``).
     """
+    skin = DEFAULT_SKIN if skin is None else skin
+    jobs, batch = _jobs(scene, particles, params, skin, check_dt)
+    cores, processes = _placement(cores, processes, batch)
+    state_kw = {"skin": skin, "check_dt": check_dt}
+    run_kw = {"record": runner.checked_record(scene, record), "chunk_steps": chunk_steps}
+    checkpoint_dir = _checkpoint_folder(checkpoint_dir, jobs)
+    x64 = bool(jax.config.read("jax_enable_x64"))
+    if cluster is not None:
+        from . import cluster as engine
+
+        found = engine.map_replicas(cluster, _cluster_task,
+                                    [(scene, job, steps, state_kw, run_kw, checkpoint_dir, x64)
+                                     for job in jobs])
+        return _ensemble(scene, found, batch)
+    tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw,
+              checkpoint_dir, x64) for k in range(processes)]
+    parts = _collect(_start_workers(tasks))
+    return _ensemble(scene, [found for part in parts for found in part], batch)
+
+
+def _jobs(scene, particles, params, skin: float, check_dt: bool) -> tuple[list, int]:
+    """The replicas' (index, particles, parameters) and their number, every replica's input
+    validated (raises InvalidInputError before any process starts)."""
     seq = [particles] if isinstance(particles, Particles) else list(particles)
     if not isinstance(params, Params):
         raise InvalidInputError("params must be a wetjax.Params")
@@ -156,10 +179,15 @@ def run_replicas(
     batch = sizes.pop() if sizes else 1
     if len(seq) == 1:
         seq = seq * batch
-    skin = DEFAULT_SKIN if skin is None else skin
     jobs = [(i, seq[i], _take(params, i, batch)) for i in range(batch)]
     for _, configuration, p in jobs:  # every replica's input, before any process starts
         runner.validate_input(scene, [configuration], p, skin, check_dt)
+    return jobs, batch
+
+
+def _placement(cores, processes, batch: int) -> tuple[list[int], int]:
+    """The cores to use (default: all available) and the number of worker processes (at most
+    one per core and per replica); raises InvalidInputError for unavailable cores."""
     cores = list(available_cores() if cores is None else cores)
     if not set(cores) <= set(available_cores()) or not cores:
         raise InvalidInputError(f"cores {cores} are not among the available cores "
@@ -167,23 +195,23 @@ def run_replicas(
     processes = min(len(cores) if processes is None else int(processes), batch)
     if processes < 1:
         raise InvalidInputError(f"processes must be >= 1, got {processes}")
-    state_kw = {"skin": skin, "check_dt": check_dt}
-    run_kw = {"record": runner.checked_record(scene, record), "chunk_steps": chunk_steps}
+    return cores, processes
+
+
+def _checkpoint_folder(checkpoint_dir, jobs) -> str | None:
+    """The checkpoint folder as an absolute path, created (None without one); raises
+    InvalidInputError if it holds a checkpoint of another replica or other parameters."""
     if checkpoint_dir is not None:
         checkpoint_dir = os.path.abspath(os.fspath(checkpoint_dir))
         os.makedirs(checkpoint_dir, exist_ok=True)
         for index, _, p in jobs:  # refuse a foreign checkpoint before any process starts
             _check_identity(_replica_path(checkpoint_dir, index), index, p)
-    x64 = bool(jax.config.read("jax_enable_x64"))
-    if cluster is not None:
-        from . import cluster as engine
+    return checkpoint_dir
 
-        found = engine.map_replicas(cluster, _cluster_task,
-                                    [(scene, job, steps, state_kw, run_kw, checkpoint_dir, x64)
-                                     for job in jobs])
-        return _ensemble(scene, found, batch)
-    tasks = [(cores[k % len(cores)], scene, jobs[k::processes], steps, state_kw, run_kw,
-              checkpoint_dir, x64) for k in range(processes)]
+
+def _start_workers(tasks) -> list:
+    """One spawned worker process per task, each confined to its task's core: returns
+    [(process, the pipe its result comes back on)]."""
     # spawn, not fork: a forked child would inherit this process's already-started XLA runtime.
     # Each child gets WETJAX_CORES, which its `import wetjax` applies before jax starts.
     ctx = multiprocessing.get_context("spawn")
@@ -202,6 +230,12 @@ def run_replicas(
             os.environ.pop(ENVIRONMENT, None)
         else:
             os.environ[ENVIRONMENT] = saved
+    return workers
+
+
+def _collect(workers) -> list:
+    """Every worker's list of replica results, in worker order, each process joined; raises
+    RuntimeError naming the failure if a worker failed or died."""
     parts = []
     for proc, receive in workers:
         try:
@@ -212,7 +246,7 @@ def run_replicas(
         if not ok:
             raise RuntimeError(f"a run_replicas worker failed: {payload}")
         parts.append(payload)
-    return _ensemble(scene, [found for part in parts for found in part], batch)
+    return parts
 
 
 class Ensemble(list):
