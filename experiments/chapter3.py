@@ -45,9 +45,8 @@ PARTS = {"walls": g1.part_walls, "heights": g1.part_heights, "damped": g1.part_d
          "leidenfrost": heterogeneity.part_leidenfrost}
 
 
-def summary(args) -> dict:
-    """figures/channel.json: a view of the parts' JSON (what each measured, against the
-    thesis)."""
+def load_parts() -> dict:
+    """The parts' JSON that exist, by part name (in the registry's order)."""
     import json
 
     parts = {}
@@ -56,9 +55,11 @@ def summary(args) -> dict:
         if os.path.exists(path):
             with open(path) as f:
                 parts[part] = json.load(f)
-    out = dict(thesis=THESIS, parts=sorted(parts),
-               setting=sorted({p["setting"] for p in parts.values()}),
-               command="python experiments/chapter3.py")
+    return parts
+
+
+def g1_summary(parts: dict, out: dict) -> None:
+    """The g = 1 parts (walls, heights with V(H) over the steady heights, tilt_ramp, damped)."""
     if "walls" in parts:
         out["walls"] = {label(r): r["late"] | dict(
             steady=r["kinetic_energy_steady"], outside=r["outside"], floor=r.get("floor"))
@@ -90,40 +91,50 @@ def summary(args) -> dict:
             slope_error=r["kinetic_energy_slope_error"]) for r in runs}
         if all(r["kinetic_energy_steady"] for r in runs) and len(runs) >= 3:
             out["damped_V_fit"] = line_fit(runs)
-    if "models" in parts:
-        mp = parts["models"]
-        for r in mp["runs"]:  # verdicts recomputed from the stored series
-            r["verdict"] = model_verdict(r)
-        out["models"] = {r["label"]: r["verdict"] | dict(
-            dt=r["dt"], repulsion=r["repulsion"], stiffness=r["stiffness"], wall=r["wall"],
-            deep_contact_fraction=r["late"]["deep_contact_fraction"],
-            floor_share=r["late"]["floor_share"],
-            injected_minus_dissipated=r["late"]["injected_minus_dissipated"],
-            injected_minus_dissipated_error=r["late"]["injected_minus_dissipated_error"],
-            kinetic_energy_slope=r["kinetic_energy_slope"],
-            kinetic_energy_slope_error=r["kinetic_energy_slope_error"], wall_s=r["wall_s"])
-            for r in mp["runs"]}
-        if args.readme:
-            replace_readme_block("chapter3-models", models_table(mp))
-    if "flows" in parts:  # the chosen model's H-series: the chapter's numbers
-        out["g1_heights_fit"] = {k: out.pop(k, None) for k in (
-            "V_slope", "V_offset_H", "V_fit_points", "V_fit_reason")}
-        fl = out["flows"] = flows_summary(parts["flows"])
-        plot_profiles(parts["flows"])
-        for name, fit in (("V", fl["V_fit"]), ("P", fl["P_fit"])):
-            out[f"{name}_slope"] = None if fit is None else [fit["slope"], fit["slope_error"]]
-            out[f"{name}_offset_H"] = None if fit is None else [fit["offset_H"],
-                                                                fit["offset_H_error"]]
-        c = fl["stress_crossover"]
-        out["stress_crossover_H"] = None if c["H"] is None else [c["H"], c["error"]]
-        reached = [h["steady_from"]["ruptures_per_disk"] for h in fl["per_height"].values()
-                   if h["steady"] and h["steady_from"] is not None]
-        # the spread over heights as the error (one run per height)
-        out["ruptures_per_disk_to_steady"] = None if not reached else [
-            float(np.mean(reached)), float(np.std(reached, ddof=1) / np.sqrt(len(reached)))
-            if len(reached) > 1 else None]
-        if args.readme:
-            replace_readme_block("chapter3-flows", flows_table(fl, parts["flows"]))
+
+
+def models_summary(mp: dict, out: dict, readme: bool) -> None:
+    """Part models: each candidate's verdict, recomputed from its stored series."""
+    for r in mp["runs"]:
+        r["verdict"] = model_verdict(r)
+    out["models"] = {r["label"]: r["verdict"] | dict(
+        dt=r["dt"], repulsion=r["repulsion"], stiffness=r["stiffness"], wall=r["wall"],
+        deep_contact_fraction=r["late"]["deep_contact_fraction"],
+        floor_share=r["late"]["floor_share"],
+        injected_minus_dissipated=r["late"]["injected_minus_dissipated"],
+        injected_minus_dissipated_error=r["late"]["injected_minus_dissipated_error"],
+        kinetic_energy_slope=r["kinetic_energy_slope"],
+        kinetic_energy_slope_error=r["kinetic_energy_slope_error"], wall_s=r["wall_s"])
+        for r in mp["runs"]}
+    if readme:
+        replace_readme_block("chapter3-models", models_table(mp))
+
+
+def flows_claims(fp: dict, out: dict, readme: bool) -> None:
+    """Part flows, the chosen model's H-series: the chapter's numbers (the g = 1 heights' fit
+    moves to g1_heights_fit)."""
+    out["g1_heights_fit"] = {k: out.pop(k, None) for k in (
+        "V_slope", "V_offset_H", "V_fit_points", "V_fit_reason")}
+    fl = out["flows"] = flows_summary(fp)
+    plot_profiles(fp)
+    for name, fit in (("V", fl["V_fit"]), ("P", fl["P_fit"])):
+        out[f"{name}_slope"] = None if fit is None else [fit["slope"], fit["slope_error"]]
+        out[f"{name}_offset_H"] = None if fit is None else [fit["offset_H"],
+                                                            fit["offset_H_error"]]
+    c = fl["stress_crossover"]
+    out["stress_crossover_H"] = None if c["H"] is None else [c["H"], c["error"]]
+    reached = [h["steady_from"]["ruptures_per_disk"] for h in fl["per_height"].values()
+               if h["steady"] and h["steady_from"] is not None]
+    # the spread over heights as the error (one run per height)
+    out["ruptures_per_disk_to_steady"] = None if not reached else [
+        float(np.mean(reached)), float(np.std(reached, ddof=1) / np.sqrt(len(reached)))
+        if len(reached) > 1 else None]
+    if readme:
+        replace_readme_block("chapter3-flows", flows_table(fl, fp))
+
+
+def loops_summary(parts: dict, out: dict) -> None:
+    """Parts tilt_loop (theta_F, theta_S, the drag gamma), gravity_loop and bridges."""
     mass = 0.8158455280957012  # the N = 200 seed-0 pile's mean mobile disk mass (part models)
     if "tilt_loop" in parts:
         out["tilt_loop"] = tl = loop_summary(parts["tilt_loop"], "tilt_deg")
@@ -143,6 +154,10 @@ def summary(args) -> dict:
         out["bridges"] = dict(mean=bp["mean"], fano=bp["fano"],
                               poisson_distance=bp["poisson_distance"], samples=bp["samples"],
                               setting=bp["setting"])
+
+
+def heterogeneity_summary(parts: dict, out: dict) -> None:
+    """Parts longer_bridges (Delta rho against S_c) and leidenfrost."""
     if "longer_bridges" in parts:
         lb = out["longer_bridges"] = longer_summary(parts["longer_bridges"])
         out["delta_rho_slope"] = (None if lb["fit"] is None
@@ -151,34 +166,58 @@ def summary(args) -> dict:
                                   else [lb["fit"]["offset_H"], lb["fit"]["offset_H_error"]])
     if "leidenfrost" in parts:
         out["leidenfrost"] = leidenfrost_summary(parts["leidenfrost"])
-    if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
-                         "leidenfrost"} & set(parts)):
-        replace_readme_block("chapter3-loops", loops_table(out, parts))
+
+
+# why a number of the chapter is missing (null), each in words
+NOT_MEASURED_BECAUSE = {
+    "V_slope": "fewer than three heights of part flows steady (or part flows not run)",
+    "V_offset_H": "fewer than three heights of part flows steady (or part flows not run)",
+    "P_slope": "fewer than three heights of part flows steady (or part flows not run)",
+    "P_offset_H": "fewer than three heights of part flows steady (or part flows not run)",
+    "stress_crossover_H": "kinetic minus static pressure does not change sign over the "
+                          "heights of part flows (or part flows not run)",
+    "theta_F": "the tilt loop did not fluidize (or part tilt_loop not run)",
+    "theta_S": "the tilt loop did not solidify on the way down (or part tilt_loop not run)",
+    "gamma_drag": "fewer than two fluid plateaus on the tilt loop's way down (or part "
+                  "tilt_loop not run)",
+    "bridge_autocorrelation_steps": "part bridges not run, or its autocorrelation stayed "
+                                    "above 1/e over the measured lags",
+    "delta_rho_slope": "fewer than two rupture separations of part longer_bridges beyond "
+                       "the gas level (or part longer_bridges not run)",
+    "ruptures_per_disk_to_steady": "no height of part flows steady (or part flows not "
+                                   "run)",
+}
+
+
+def missing_numbers(out: dict) -> None:
+    """Every number of the chapter present (null where not measured) and why each null is."""
     for key in ("P_slope", "P_offset_H", "stress_crossover_H", "theta_F", "theta_S",
                 "gamma_drag", "ruptures_per_disk_to_steady"):
         out.setdefault(key, None)
-    # why a number of the chapter is missing (null), each in words
-    reasons = {
-        "V_slope": "fewer than three heights of part flows steady (or part flows not run)",
-        "V_offset_H": "fewer than three heights of part flows steady (or part flows not run)",
-        "P_slope": "fewer than three heights of part flows steady (or part flows not run)",
-        "P_offset_H": "fewer than three heights of part flows steady (or part flows not run)",
-        "stress_crossover_H": "kinetic minus static pressure does not change sign over the "
-                              "heights of part flows (or part flows not run)",
-        "theta_F": "the tilt loop did not fluidize (or part tilt_loop not run)",
-        "theta_S": "the tilt loop did not solidify on the way down (or part tilt_loop not run)",
-        "gamma_drag": "fewer than two fluid plateaus on the tilt loop's way down (or part "
-                      "tilt_loop not run)",
-        "bridge_autocorrelation_steps": "part bridges not run, or its autocorrelation stayed "
-                                        "above 1/e over the measured lags",
-        "delta_rho_slope": "fewer than two rupture separations of part longer_bridges beyond "
-                           "the gas level (or part longer_bridges not run)",
-        "ruptures_per_disk_to_steady": "no height of part flows steady (or part flows not "
-                                       "run)",
-    }
     out.setdefault("delta_rho_slope", None)
     out.setdefault("bridge_autocorrelation_steps", None)
-    out["not_measured_because"] = {k: why for k, why in reasons.items() if out.get(k) is None}
+    out["not_measured_because"] = {k: why for k, why in NOT_MEASURED_BECAUSE.items()
+                                   if out.get(k) is None}
+
+
+def summary(args) -> dict:
+    """figures/channel.json: a view of the parts' JSON (what each measured, against the
+    thesis)."""
+    parts = load_parts()
+    out = dict(thesis=THESIS, parts=sorted(parts),
+               setting=sorted({p["setting"] for p in parts.values()}),
+               command="python experiments/chapter3.py")
+    g1_summary(parts, out)
+    if "models" in parts:
+        models_summary(parts["models"], out, args.readme)
+    if "flows" in parts:
+        flows_claims(parts["flows"], out, args.readme)
+    loops_summary(parts, out)
+    heterogeneity_summary(parts, out)
+    if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
+                         "leidenfrost"} & set(parts)):
+        replace_readme_block("chapter3-loops", loops_table(out, parts))
+    missing_numbers(out)
     if args.readme and {"walls", "heights"} <= set(parts):
         replace_readme_block("chapter3-table", g1.table(parts, out.get("g1_heights_fit", out)),
                              title="Wet disks down an inclined channel (chapter 3)")

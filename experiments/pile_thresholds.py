@@ -49,6 +49,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # the initial bracket as multiples of the theory's g_c: wide, and chosen so that no bisection
 # grid (3 points an iteration, a factor 4 per iteration) contains the theory value itself
 BRACKET = (0.62, 1.41)
+MASS = math.pi * 0.25  # a disk of radius 0.5
 
 
 # (figure, label, builder arguments, gap, S_c, theory line 1/l_eff)
@@ -75,7 +76,7 @@ CASES = [
 ]
 
 
-def _main(argv=None) -> int:
+def parse(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
     reporting.add_force(ap)
@@ -92,24 +93,20 @@ def _main(argv=None) -> int:
                     help="suffix for the output files; a tagged run leaves the README alone")
     ap.add_argument("--replot", action="store_true",
                     help="redraw the figure and README table from the existing JSON")
-    args = ap.parse_args(argv)
-    reporting.RESULTS.force = args.force
-    if args.replot:
-        out = json.load(open(os.path.join(ROOT, "figures", "pile_thresholds.json")))
-        reporting.RESULTS.regenerate(os.path.join(ROOT, "figures", "pile_thresholds.png"))
-        plot(out)
-        write_readme(out)
-        return 0
-    reporting.RESULTS.check([os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.{ext}")
-                             for ext in ("png", "json")])
-    wanted = set(args.figures.split(","))
-    started = time.perf_counter()
-    tol = 0.001 if args.full else 0.002
-    t_end = 20.0 if args.full else 8.0
-    mass = math.pi * 0.25
-    loading = (yielding.Loading(settle_time=10.0, ramp_time=2.0, ramp_stages=10)
-               if args.loading == "ramp" else yielding.SUDDEN)
-    out = {
+    return ap.parse_args(argv)
+
+
+def replot() -> None:
+    """The figure and the README table redrawn from figures/pile_thresholds.json."""
+    out = json.load(open(os.path.join(ROOT, "figures", "pile_thresholds.json")))
+    reporting.RESULTS.regenerate(os.path.join(ROOT, "figures", "pile_thresholds.png"))
+    plot(out)
+    write_readme(out)
+
+
+def header(args, tol: float, t_end: float, loading) -> dict:
+    """The JSON's protocol (setting, bracket, loading, command), its points still empty."""
+    return {
         "setting": "full" if args.full else "quick",
         "t_end": t_end,
         "tolerance": tol,
@@ -124,76 +121,111 @@ def _main(argv=None) -> int:
         + (f" --figures {args.figures}" if args.tag else "")
         + (f" --tag {args.tag}" if args.tag else ""),
     }
-    for fig_id, label, build, gap, sc, l_eff in CASES:
-        if fig_id not in wanted:
-            continue
-        theta_c = theory.critical_angle(0.5, gap)
-        if args.full:
-            tilts = np.arange(math.degrees(theta_c) + 10, 91, 5)
-        else:
-            # Fig. 2.12 at the Fig. 2.7 tilts, so every S_c = 0.1 point has its S_c = 0.01 pair
-            tilts = (np.array([50.0, 70.0, 90.0]) if fig_id in ("2.7", "2.12")
-                     else np.array([60.0, 90.0]))
-        particles, channel = scenes.regular_pile(gap=gap, **build)
-        scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
-        tilt = np.radians(tilts.astype(float))
-        g_theory = np.array([theory.critical_gravity(l_eff, t, theta_c, mass) for t in tilt])
-        params = wj.Params(
-            dt=1e-3, drag=args.tilt_drag, tilt=tilt, rupture_separation=sc, gravity=2.0 * g_theory
+
+
+def case_tilts(fig_id: str, theta_c: float, full: bool) -> np.ndarray:
+    """The tilts (deg) a pile is measured at."""
+    if full:
+        return np.arange(math.degrees(theta_c) + 10, 91, 5)
+    # Fig. 2.12 at the Fig. 2.7 tilts, so every S_c = 0.1 point has its S_c = 0.01 pair
+    return (np.array([50.0, 70.0, 90.0]) if fig_id in ("2.7", "2.12")
+            else np.array([60.0, 90.0]))
+
+
+def point(case, theta_c: float, tilt_deg: float, tilt: float, g_theory: float, th,
+          dt: float) -> dict:
+    """One threshold of a pile against eq. 2.7's line, with its bracket as the error bar."""
+    fig_id, label, _, gap, sc, l_eff = case
+    measured = theory.normalized_threshold(th.value, tilt, theta_c, MASS)
+    # eq. 2.7 is linear in g: the bracket's ends give the deviation's error bar
+    dev_low, dev_high = (
+        theory.normalized_threshold(g, tilt, theta_c, MASS) * l_eff - 1.0
+        for g in (th.low, th.high))
+    return {
+        "figure": fig_id,
+        "case": label,
+        "layers_line": l_eff,
+        "gap": gap,
+        "rupture_separation": sc,
+        "theta_c_deg": math.degrees(theta_c),
+        "tilt_deg": tilt_deg,
+        "g_c": th.value,
+        "g_low": th.low,
+        "g_high": th.high,
+        "g_c_theory": g_theory,
+        "normalized": measured,
+        "normalized_theory": 1.0 / l_eff,
+        "deviation": measured * l_eff - 1.0,
+        "deviation_low": dev_low,
+        "deviation_high": dev_high,
+        # the theory value strictly inside the final bracket: no deviation resolved
+        "theory_in_bracket": bool(dev_low < 0.0 < dev_high),
+        "runs": th.runs,
+        "dt": dt,
+        # a threshold at the edge of the initial bracket is not a measurement
+        "bracket_edge": bool(th.low <= BRACKET[0] * g_theory * (1 + 1e-12)
+                             or th.high >= BRACKET[1] * g_theory * (1 - 1e-12)),
+    }
+
+
+def measure_case(args, case, tol: float, t_end: float, loading) -> list[dict]:
+    """All tilts of one pile as one batched bisection on g (tilts x bracket points per
+    program), each threshold a point."""
+    fig_id, label, build, gap, sc, l_eff = case
+    theta_c = theory.critical_angle(0.5, gap)
+    tilts = case_tilts(fig_id, theta_c, args.full)
+    particles, channel = scenes.regular_pile(gap=gap, **build)
+    scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
+    tilt = np.radians(tilts.astype(float))
+    g_theory = np.array([theory.critical_gravity(l_eff, t, theta_c, MASS) for t in tilt])
+    params = wj.Params(
+        dt=1e-3, drag=args.tilt_drag, tilt=tilt, rupture_separation=sc, gravity=2.0 * g_theory
+    )
+    dt = min(1e-3, 0.5 * wj.stability.max_stable_time_step(scene, particles, params))
+    params = params.replace(dt=dt)
+    found = yielding.bisect_thresholds(
+        scene,
+        particles,
+        params,
+        "gravity",
+        BRACKET[0] * g_theory,
+        BRACKET[1] * g_theory,
+        t_end=t_end,
+        tolerance=tol,
+        points=3,
+        loading=loading,
+    )
+    rows = []
+    for k, th in enumerate(found):
+        row = point(case, theta_c, float(tilts[k]), float(tilt[k]), float(g_theory[k]), th, dt)
+        rows.append(row)
+        print(
+            f"Fig {fig_id} {label}, theta={tilts[k]:.0f}: g_c = {th.value:.4f} (line "
+            f"1/{l_eff}: {g_theory[k]:.4f}), normalized {row['normalized']:.4f} vs "
+            f"{1 / l_eff:.4f}, {th.runs} runs",
+            flush=True,
         )
-        dt = min(1e-3, 0.5 * wj.stability.max_stable_time_step(scene, particles, params))
-        params = params.replace(dt=dt)
-        # all tilts of this pile as one batched search (tilts x bracket points per program)
-        found = yielding.bisect_thresholds(
-            scene,
-            particles,
-            params,
-            "gravity",
-            BRACKET[0] * g_theory,
-            BRACKET[1] * g_theory,
-            t_end=t_end,
-            tolerance=tol,
-            points=3,
-            loading=loading,
-        )
-        for k, th in enumerate(found):
-            measured = theory.normalized_threshold(th.value, float(tilt[k]), theta_c, mass)
-            # eq. 2.7 is linear in g: the bracket's ends give the deviation's error bar
-            dev_low, dev_high = (
-                theory.normalized_threshold(g, float(tilt[k]), theta_c, mass) * l_eff - 1.0
-                for g in (th.low, th.high))
-            row = {
-                "figure": fig_id,
-                "case": label,
-                "layers_line": l_eff,
-                "gap": gap,
-                "rupture_separation": sc,
-                "theta_c_deg": math.degrees(theta_c),
-                "tilt_deg": float(tilts[k]),
-                "g_c": th.value,
-                "g_low": th.low,
-                "g_high": th.high,
-                "g_c_theory": float(g_theory[k]),
-                "normalized": measured,
-                "normalized_theory": 1.0 / l_eff,
-                "deviation": measured * l_eff - 1.0,
-                "deviation_low": dev_low,
-                "deviation_high": dev_high,
-                # the theory value strictly inside the final bracket: no deviation resolved
-                "theory_in_bracket": bool(dev_low < 0.0 < dev_high),
-                "runs": th.runs,
-                "dt": dt,
-                # a threshold at the edge of the initial bracket is not a measurement
-                "bracket_edge": bool(th.low <= BRACKET[0] * g_theory[k] * (1 + 1e-12)
-                                     or th.high >= BRACKET[1] * g_theory[k] * (1 - 1e-12)),
-            }
-            out["points"].append(row)
-            print(
-                f"Fig {fig_id} {label}, theta={tilts[k]:.0f}: g_c = {th.value:.4f} (line "
-                f"1/{l_eff}: {g_theory[k]:.4f}), normalized {measured:.4f} vs "
-                f"{1 / l_eff:.4f}, {th.runs} runs",
-                flush=True,
-            )
+    return rows
+
+
+def _main(argv=None) -> int:
+    args = parse(argv)
+    reporting.RESULTS.force = args.force
+    if args.replot:
+        replot()
+        return 0
+    reporting.RESULTS.check([os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.{ext}")
+                             for ext in ("png", "json")])
+    wanted = set(args.figures.split(","))
+    started = time.perf_counter()
+    tol = 0.001 if args.full else 0.002
+    t_end = 20.0 if args.full else 8.0
+    loading = (yielding.Loading(settle_time=10.0, ramp_time=2.0, ramp_stages=10)
+               if args.loading == "ramp" else yielding.SUDDEN)
+    out = header(args, tol, t_end, loading)
+    for case in CASES:
+        if case[0] in wanted:
+            out["points"] += measure_case(args, case, tol, t_end, loading)
     out["wall_seconds"] = time.perf_counter() - started
     plot(out, args.tag)
     reporting.RESULTS.write_json(os.path.join(ROOT, "figures", f"pile_thresholds{args.tag}.json"),

@@ -77,23 +77,22 @@ def _bootstrap_median(values, resamples: int = 4000) -> tuple[float, float]:
     return float(np.percentile(medians, 2.5)), float(np.percentile(medians, 97.5))
 
 
-def rows() -> list[str]:
+def _demo_row(demo) -> str:
+    dry = demo["cases"]["dry"]["mean_displacement_per_layer"]
+    wet = demo["cases"]["wet"]
+    b0, b1 = wet["bridges_between_layers_at_start"], wet["bridges_between_layers_at_end"]
+    return (
+        "| Figs. 2.1-2.2: a dry pile moves as a whole; a wet pile fails at its floor bridges |"
+        " qualitative | dry: downhill displacement per layer "
+        + " / ".join(f"{v:.2f}" for v in dry.values())
+        + f" at t = {demo['t_end']:g}; wet: bridges floor-1 {b0['0-1']} -> {b1['0-1']}, "
+        f"1-2 {b0['1-2']} -> {b1['1-2']}, 2-3 {b0['2-3']} -> {b1['2-3']} | as claimed | "
+        f"`wetjax demo --out figures` ({demo['setting']}) |")
+
+
+def _critical_angle_rows() -> list[str]:
+    """Fig. 2.14 per ensemble size, from the main run and the tagged N = 300 run."""
     out = []
-    demo = _load("demo_pile.json")
-    if demo:
-        dry = demo["cases"]["dry"]["mean_displacement_per_layer"]
-        wet = demo["cases"]["wet"]
-        b0, b1 = wet["bridges_between_layers_at_start"], wet["bridges_between_layers_at_end"]
-        out.append(
-            "| Figs. 2.1-2.2: a dry pile moves as a whole; a wet pile fails at its floor bridges |"
-            " qualitative | dry: downhill displacement per layer "
-            + " / ".join(f"{v:.2f}" for v in dry.values())
-            + f" at t = {demo['t_end']:g}; wet: bridges floor-1 {b0['0-1']} -> {b1['0-1']}, "
-            f"1-2 {b0['1-2']} -> {b1['1-2']}, 2-3 {b0['2-3']} -> {b1['2-3']} | as claimed | "
-            f"`wetjax demo --out figures` ({demo['setting']}) |")
-    piles = _load("pile_thresholds.json")
-    if piles:
-        out += _pile_rows(piles)
     seen = set()
     for name in ("critical_angles.json", "critical_angles_n300.json"):
         crit = _load(name)
@@ -112,95 +111,133 @@ def rows() -> list[str]:
                 f"{lo:.2f}-{hi:.2f}; {a.size} seeds, {100 * inside:.0f}% inside 4.2-8.6) | "
                 f"median {np.median(a) - 5.8:+.2f} deg ({lo - 5.8:+.2f} .. {hi - 5.8:+.2f}) |"
                 f" {_cmd(crit)} |")
+    return out
+
+
+def _com_path_row(path) -> str:
+    parts = [f"{r['tilt_deg']:g} deg: moved {r['downhill_displacement']:.3g} downhill, "
+             + ("ran away" if r["ran_away"] else
+                f"then jiggled within {max(r['late_range']):.1e} over the hold's second "
+                "half") for r in path["tilted"]]
+    held = [r for r in path["tilted"] if r["tilt_deg"] == 4.0]
+    dev = (f"creep {held[0]['downhill_displacement']:.3g} vs the thesis's ~3"
+           if held and not held[0]["ran_away"] else "see figure")
+    return (
+        f"| Fig. 2.13: the centre of mass of a dry N = 200 pile (g = 0.15) creeps and then "
+        f"jiggles in place below theta_c (4 deg) | from (9, 5) after sedimentation to "
+        f"(6.07, 9.8), then jiggles | {'; '.join(parts)} (held for t = "
+        f"{path['hold_time']:g}) | {dev} | {_cmd(path)} |")
+
+
+def _observation_rows(seen_at) -> list[str]:
+    out = []
+    for n, ens in seen_at["ensembles"].items():
+        by = ens["by_time"]
+        medians = ", ".join(f"t = {t}: {row['median_deg']:g}" for t, row in by.items())
+        first, last = list(by.values())[0], list(by.values())[-1]
+        lower = sum(a is not None and b is not None and b < a for a, b in
+                    zip(first["critical_angles_deg"], last["critical_angles_deg"],
+                        strict=True))
+        step = seen_at["grid_deg"][1] - seen_at["grid_deg"][0]
+        shifts = np.array([b - a for a, b in zip(first["critical_angles_deg"],
+                                                 last["critical_angles_deg"], strict=True)
+                           if a is not None and b is not None], float)
+        sem = shifts.std(ddof=1) / np.sqrt(shifts.size) if shifts.size > 1 else np.nan
+        out.append(
+            f"| Fig. 2.14's observation time: the same N = {n} piles watched longer | "
+            f"thesis watches t > 1000 | median theta_c (grid step {step:g} deg) {medians}; "
+            f"{lower} of {len(first['critical_angles_deg'])} piles yield at a lower tilt "
+            f"by t = {list(by)[-1]} than by t = {list(by)[0]} | median shift "
+            f"{last['median_deg'] - first['median_deg']:+.2f} deg; per-pile shift "
+            f"{shifts.mean():+.2f} +- {sem:.2f} deg (mean, standard error over "
+            f"{shifts.size} piles) | {_cmd(seen_at)} |")
+    return out
+
+
+def _wet_rows(wet) -> list[str]:
+    worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
+             for sc in ("0.01", "0.1")}
+    k01, k1 = wet.get("exponent_range_0.01"), wet.get("exponent_range_0.1")
+    mean = {}
+    for sc in ("0.01", "0.1"):
+        k = np.array([f[f"exponent_{sc}"] for f in wet["fits"]])
+        mean[sc] = (k.mean(), k.std(ddof=1) / np.sqrt(k.size) if k.size > 1 else np.nan)
+    tilts = len(wet.get("offsets_deg", [])) or len(wet["points"]) // (2 * wet["seeds"])
+    return [
+        f"| Fig. 2.15: wet bidisperse g_c ~ 1/sin(theta - theta_c) | exponent 1 (eq. 2.8) | "
+        f"fitted exponents {k01[0]:.2f}-{k01[1]:.2f} (S_c = 0.01), {k1[0]:.2f}-{k1[1]:.2f} "
+        f"(S_c = 0.1), each a fit to {tilts} tilts of one pile; mean over the "
+        f"{wet['seeds']} piles {mean['0.01'][0]:.2f} +- {mean['0.01'][1]:.2f} and "
+        f"{mean['0.1'][0]:.2f} +- {mean['0.1'][1]:.2f} (standard errors)"
+        + (f", without each pile's tilt closest to theta_c "
+           f"{wet['exponent_mean_0.01_without_closest'][0]:.2f} +- "
+           f"{wet['exponent_mean_0.01_without_closest'][1]:.2f} and "
+           f"{wet['exponent_mean_0.1_without_closest'][0]:.2f} +- "
+           f"{wet['exponent_mean_0.1_without_closest'][1]:.2f}"
+           if "exponent_mean_0.1_without_closest" in wet else "") + "; points within "
+        f"{100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}% of C/sin per configuration"
+        f" (scatter largest near theta_c, as in the thesis) | mean exponent "
+        f"{mean['0.01'][0] - 1:+.2f} +- {mean['0.01'][1]:.2f} / {mean['0.1'][0] - 1:+.2f} "
+        f"+- {mean['0.1'][1]:.2f} | {_cmd(wet)} |",
+        f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
+        f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "
+        f"(median) over seeds | as claimed if > 1 | {_cmd(wet)} |"]
+
+
+def _calibration_rows(fit) -> list[str]:
+    out = []
+    for pile in fit["piles"]:
+        runs = "; ".join(f"from {f['start']:g}: {f['found']:.5g} ({f['stopped']}, "
+                         f"{f['evaluations']} evaluations)" for f in pile["fits"])
+        good = [f for f in pile["fits"] if f["converged"]]
+        worst = max((abs(f["relative_error"]) for f in good), default=float("nan"))
+        out.append(
+            f"| calibration: S_c of a wet bidisperse pile (N = {pile['n']}, seed "
+            f"{pile['seed']}) from its quasi-static g_c(theta) at "
+            f"{len(fit['tilts_deg'])} tilts | (not in the thesis) | true S_c "
+            f"{fit['truth']:g}; {runs} | {len(good)} of {len(pile['fits'])} starts "
+            f"recovered it" + (f", within {100 * worst:.2g}%" if good else "")
+            + f" | {_cmd(fit)} |")
+    return out
+
+
+def _gradient_rows(grad) -> list[str]:
+    out = []
+    for case in grad["cases"]:
+        if case.get("method") == "quasi-static":
+            out.extend(_quasistatic_rows(case, grad))
+        elif case.get("method") == "quasi-static regular":
+            out.append(_quasistatic_regular_row(case, grad))
+        else:
+            out.append(_dynamic_gradient_row(case, grad))
+    return out
+
+
+def rows() -> list[str]:
+    """The chapter-2 claim rows, from each experiment's JSON that exists."""
+    out = []
+    demo = _load("demo_pile.json")
+    if demo:
+        out.append(_demo_row(demo))
+    piles = _load("pile_thresholds.json")
+    if piles:
+        out += _pile_rows(piles)
+    out += _critical_angle_rows()
     path = _load("critical_angles_com_path.json")
     if path:
-        parts = [f"{r['tilt_deg']:g} deg: moved {r['downhill_displacement']:.3g} downhill, "
-                 + ("ran away" if r["ran_away"] else
-                    f"then jiggled within {max(r['late_range']):.1e} over the hold's second "
-                    "half") for r in path["tilted"]]
-        held = [r for r in path["tilted"] if r["tilt_deg"] == 4.0]
-        dev = (f"creep {held[0]['downhill_displacement']:.3g} vs the thesis's ~3"
-               if held and not held[0]["ran_away"] else "see figure")
-        out.append(
-            f"| Fig. 2.13: the centre of mass of a dry N = 200 pile (g = 0.15) creeps and then "
-            f"jiggles in place below theta_c (4 deg) | from (9, 5) after sedimentation to "
-            f"(6.07, 9.8), then jiggles | {'; '.join(parts)} (held for t = "
-            f"{path['hold_time']:g}) | {dev} | {_cmd(path)} |")
+        out.append(_com_path_row(path))
     seen_at = _load("critical_angles_observation.json")
     if seen_at:
-        for n, ens in seen_at["ensembles"].items():
-            by = ens["by_time"]
-            medians = ", ".join(f"t = {t}: {row['median_deg']:g}" for t, row in by.items())
-            first, last = list(by.values())[0], list(by.values())[-1]
-            lower = sum(a is not None and b is not None and b < a for a, b in
-                        zip(first["critical_angles_deg"], last["critical_angles_deg"],
-                            strict=True))
-            step = seen_at["grid_deg"][1] - seen_at["grid_deg"][0]
-            shifts = np.array([b - a for a, b in zip(first["critical_angles_deg"],
-                                                     last["critical_angles_deg"], strict=True)
-                               if a is not None and b is not None], float)
-            sem = shifts.std(ddof=1) / np.sqrt(shifts.size) if shifts.size > 1 else np.nan
-            out.append(
-                f"| Fig. 2.14's observation time: the same N = {n} piles watched longer | "
-                f"thesis watches t > 1000 | median theta_c (grid step {step:g} deg) {medians}; "
-                f"{lower} of {len(first['critical_angles_deg'])} piles yield at a lower tilt "
-                f"by t = {list(by)[-1]} than by t = {list(by)[0]} | median shift "
-                f"{last['median_deg'] - first['median_deg']:+.2f} deg; per-pile shift "
-                f"{shifts.mean():+.2f} +- {sem:.2f} deg (mean, standard error over "
-                f"{shifts.size} piles) | {_cmd(seen_at)} |")
+        out += _observation_rows(seen_at)
     wet = _load("wet_bidisperse.json")
     if wet:
-        worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
-                 for sc in ("0.01", "0.1")}
-        k01, k1 = wet.get("exponent_range_0.01"), wet.get("exponent_range_0.1")
-        mean = {}
-        for sc in ("0.01", "0.1"):
-            k = np.array([f[f"exponent_{sc}"] for f in wet["fits"]])
-            mean[sc] = (k.mean(), k.std(ddof=1) / np.sqrt(k.size) if k.size > 1 else np.nan)
-        tilts = len(wet.get("offsets_deg", [])) or len(wet["points"]) // (2 * wet["seeds"])
-        out.append(
-            f"| Fig. 2.15: wet bidisperse g_c ~ 1/sin(theta - theta_c) | exponent 1 (eq. 2.8) | "
-            f"fitted exponents {k01[0]:.2f}-{k01[1]:.2f} (S_c = 0.01), {k1[0]:.2f}-{k1[1]:.2f} "
-            f"(S_c = 0.1), each a fit to {tilts} tilts of one pile; mean over the "
-            f"{wet['seeds']} piles {mean['0.01'][0]:.2f} +- {mean['0.01'][1]:.2f} and "
-            f"{mean['0.1'][0]:.2f} +- {mean['0.1'][1]:.2f} (standard errors)"
-            + (f", without each pile's tilt closest to theta_c "
-               f"{wet['exponent_mean_0.01_without_closest'][0]:.2f} +- "
-               f"{wet['exponent_mean_0.01_without_closest'][1]:.2f} and "
-               f"{wet['exponent_mean_0.1_without_closest'][0]:.2f} +- "
-               f"{wet['exponent_mean_0.1_without_closest'][1]:.2f}"
-               if "exponent_mean_0.1_without_closest" in wet else "") + "; points within "
-            f"{100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}% of C/sin per configuration"
-            f" (scatter largest near theta_c, as in the thesis) | mean exponent "
-            f"{mean['0.01'][0] - 1:+.2f} +- {mean['0.01'][1]:.2f} / {mean['0.1'][0] - 1:+.2f} "
-            f"+- {mean['0.1'][1]:.2f} | {_cmd(wet)} |")
-        out.append(
-            f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
-            f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "
-            f"(median) over seeds | as claimed if > 1 | {_cmd(wet)} |")
+        out += _wet_rows(wet)
     fit = _load("calibrate_rupture.json")
     if fit:
-        for pile in fit["piles"]:
-            runs = "; ".join(f"from {f['start']:g}: {f['found']:.5g} ({f['stopped']}, "
-                             f"{f['evaluations']} evaluations)" for f in pile["fits"])
-            good = [f for f in pile["fits"] if f["converged"]]
-            worst = max((abs(f["relative_error"]) for f in good), default=float("nan"))
-            out.append(
-                f"| calibration: S_c of a wet bidisperse pile (N = {pile['n']}, seed "
-                f"{pile['seed']}) from its quasi-static g_c(theta) at "
-                f"{len(fit['tilts_deg'])} tilts | (not in the thesis) | true S_c "
-                f"{fit['truth']:g}; {runs} | {len(good)} of {len(pile['fits'])} starts "
-                f"recovered it" + (f", within {100 * worst:.2g}%" if good else "")
-                + f" | {_cmd(fit)} |")
+        out += _calibration_rows(fit)
     grad = _load("threshold_gradients.json")
     if grad:
-        for case in grad["cases"]:
-            if case.get("method") == "quasi-static":
-                out.extend(_quasistatic_rows(case, grad))
-            elif case.get("method") == "quasi-static regular":
-                out.append(_quasistatic_regular_row(case, grad))
-            else:
-                out.append(_dynamic_gradient_row(case, grad))
+        out += _gradient_rows(grad)
     return out
 
 

@@ -45,7 +45,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUPTURE_SEPARATIONS = (0.01, 0.1)
 
 
-def _main(argv=None) -> int:
+def parse(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
     reporting.add_force(ap)
@@ -55,19 +55,22 @@ def _main(argv=None) -> int:
                     help="piles (quick 4, full 9 as in the thesis)")
     ap.add_argument("--offsets", default="",
                     help="comma-separated tilts above theta_c in degrees (quick 4,12,36)")
-    args = ap.parse_args(argv)
-    reporting.RESULTS.force = args.force
-    files = [os.path.join(ROOT, "figures", f"wet_bidisperse.{ext}") for ext in ("png", "json")]
-    if args.replot:
-        # the figure is a view of the JSON; the JSON's fits are replaced only when told to
-        reporting.RESULTS.regenerate(files[0])
-        reporting.RESULTS.check(files[1])
-        out = json.load(open(files[1]))
-        summarize(out)
-        plot(out)
-        reporting.RESULTS.write_json(files[1], out)
-        return 0
-    reporting.RESULTS.check(files)
+    return ap.parse_args(argv)
+
+
+def replot(files) -> None:
+    """The fits recomputed and the figure redrawn from the JSON."""
+    # the figure is a view of the JSON; the JSON's fits are replaced only when told to
+    reporting.RESULTS.regenerate(files[0])
+    reporting.RESULTS.check(files[1])
+    out = json.load(open(files[1]))
+    summarize(out)
+    plot(out)
+    reporting.RESULTS.write_json(files[1], out)
+
+
+def protocol(args) -> dict:
+    """The setting's sizes, times and tolerances, with --seeds and --offsets applied."""
     if args.full:
         n, seeds, times, offsets_deg = 200, 9, (67.0, 133.0, 200.0), (2, 4, 8, 16, 32, 60)
         t_tilt, t_end, tol_angle, tol_g = 300.0, 100.0, 0.03, 0.02
@@ -80,50 +83,62 @@ def _main(argv=None) -> int:
         seeds = args.seeds
     if args.offsets:
         offsets_deg = tuple(float(v) for v in args.offsets.split(","))
-    out = {"setting": "full" if args.full else "quick", "n": n, "seeds": seeds,
-           "offsets_deg": list(offsets_deg),
-           "preparation_times": times, "t_end_tilt": t_tilt, "t_end": t_end,
-           "tolerance_angle": tol_angle, "tolerance_gravity": tol_g,
-           "command": "python experiments/wet_bidisperse.py" + (" --full" if args.full else "")
-           + (f" --seeds {args.seeds}" if args.seeds is not None else "")
-           + (f" --offsets {args.offsets}" if args.offsets else ""),
-           "configurations": [], "points": []}
+    return {"setting": "full" if args.full else "quick", "n": n, "seeds": seeds,
+            "offsets_deg": list(offsets_deg),
+            "preparation_times": times, "t_end_tilt": t_tilt, "t_end": t_end,
+            "tolerance_angle": tol_angle, "tolerance_gravity": tol_g,
+            "command": "python experiments/wet_bidisperse.py" + (" --full" if args.full else "")
+            + (f" --seeds {args.seeds}" if args.seeds is not None else "")
+            + (f" --offsets {args.offsets}" if args.offsets else ""),
+            "configurations": [], "points": []}
+
+
+def prepare(out) -> tuple[list, list]:
+    """Each seed's pile (Table 2.1) and its dry critical angle theta_c, into the JSON's
+    configurations."""
     t0 = time.perf_counter()
-    piles = [protocols.sedimented_pile(n, seed=k, bridges=True, times=times)
-             for k in range(seeds)]
+    piles = [protocols.sedimented_pile(out["n"], seed=k, bridges=True,
+                                       times=out["preparation_times"])
+             for k in range(out["seeds"])]
     out["preparation_seconds"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    angles = yielding.critical_angles(piles, t_end=t_tilt, tolerance=tol_angle)
+    angles = yielding.critical_angles(piles, t_end=out["t_end_tilt"],
+                                      tolerance=out["tolerance_angle"])
     out["critical_angle_seconds"] = time.perf_counter() - t0
-    mass = float(np.mean(np.pi * piles[0][0].radius ** 2))
-    out["mean_mass"] = mass
+    out["mean_mass"] = float(np.mean(np.pi * piles[0][0].radius ** 2))
     for k, ((p, _), th) in enumerate(zip(piles, angles, strict=True)):
         out["configurations"].append({"seed": k, "theta_c_deg": math.degrees(th.value),
                                       "theta_c_bracket_deg": [math.degrees(th.low),
                                                               math.degrees(th.high)],
                                       "floor_disks": int(np.sum(~p.mobile))})
         print(f"seed {k}: theta_c = {math.degrees(th.value):.2f} deg", flush=True)
+    return piles, angles
 
+
+def search(out, piles, angles) -> None:
+    """g_c at every seed x offset for each S_c, one batched geometric bisection per S_c, into
+    the JSON's points."""
     scene = wj.Scene(yielding.common_channel(piles), bridges="minimal", drag=True,
                      body_forces="gravity")
-    offsets = np.radians(np.asarray(offsets_deg, float))
+    offsets = np.radians(np.asarray(out["offsets_deg"], float))
     theta_c = np.array([th.value for th in angles])
     tilt = (theta_c[:, None] + offsets[None, :]).reshape(-1)
     configs = [p for p, _ in piles for _ in offsets]
-    sin_off = np.sin(np.tile(offsets, seeds))
+    sin_off = np.sin(np.tile(offsets, out["seeds"]))
     for sc in RUPTURE_SEPARATIONS:
         params = wj.Params(dt=5e-4, drag=0.0, tilt=tilt, rupture_separation=sc,
                            gravity=np.zeros(tilt.size))
         low, high = 0.01 / sin_off, 0.4 / sin_off  # C ~ 0.02-0.1 in a first probe
         t0 = time.perf_counter()
         found = yielding.bisect_thresholds(scene, configs, params, "gravity", low, high,
-                                           t_end=t_end, tolerance=tol_g, points=3,
-                                           spacing="geometric")
+                                           t_end=out["t_end"], tolerance=out["tolerance_gravity"],
+                                           points=3, spacing="geometric")
         seconds = time.perf_counter() - t0
         for j, th in enumerate(found):
             k, o = divmod(j, offsets.size)
             tc = float(theta_c[k])
-            normalized = theory.normalized_threshold(th.value, float(tilt[j]), tc, mass)
+            normalized = theory.normalized_threshold(th.value, float(tilt[j]), tc,
+                                                     out["mean_mass"])
             out["points"].append({
                 "seed": k, "rupture_separation": sc, "theta_c_deg": math.degrees(tc),
                 "tilt_deg": math.degrees(float(tilt[j])), "sin_reduced": float(sin_off[j]),
@@ -136,6 +151,19 @@ def _main(argv=None) -> int:
               f"{np.round([f.value * s for f, s in zip(found, sin_off, strict=True)], 4)}"
               f" ({seconds:.0f} s)", flush=True)
         out[f"search_seconds_{sc:g}"] = seconds
+
+
+def _main(argv=None) -> int:
+    args = parse(argv)
+    reporting.RESULTS.force = args.force
+    files = [os.path.join(ROOT, "figures", f"wet_bidisperse.{ext}") for ext in ("png", "json")]
+    if args.replot:
+        replot(files)
+        return 0
+    reporting.RESULTS.check(files)
+    out = protocol(args)
+    piles, angles = prepare(out)
+    search(out, piles, angles)
     summarize(out)
     plot(out)
     reporting.RESULTS.write_json(files[1], out)

@@ -71,17 +71,7 @@ def part_flows(args, s, pile) -> None:
         write("flows", out, ordered, f"chapter 3 channel, {label} at g = 0.1 ({args.setting})")
 
 
-def flows_table(fl: dict, fp: dict) -> str:
-    """The results page's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
-    cmd = (f"`{fp['command']}` ({fp['setting']}, t = {fp['duration']:g} per height, "
-           f"{sum(r['wall_s'] for r in fl['per_height'].values()) / 60:.0f} min in all)")
-    h = fl["per_height"]
-    order = sorted(h, key=lambda k: float(k[1:]))
-    rows = [f"Model {fl['model']} (law {fp['law']}, A = {fp['stiffness']:g}, {fp['wall']} top "
-            f"wall, dt = {fp['dt']:g}) at g = {fp['g']:g}, theta = 30 deg, S_c = 0.01, every "
-            f"row from {cmd}; late = the last fifth of the windows; errors: the scatter of "
-            "window means over sqrt(windows).", "",
-            "| claim | thesis | ours | deviation |", "|---|---|---|---|"]
+def _steady_row(fl: dict, h: dict, order: list) -> str:
     steady = "; ".join(
         f"H = {k[1:]}: {'steady' if h[k]['steady'] else 'not steady'} (dK/dt late "
         f"{fmt(h[k]['late_drift']['slope'])} +- {fmt(h[k]['late_drift']['slope_error'])}, "
@@ -91,8 +81,14 @@ def flows_table(fl: dict, fp: dict) -> str:
                                       f", no drift from t = {h[k]['steady_from']['time']:.4g}, "
                                       f"{h[k]['steady_from']['ruptures_per_disk']:.3g} ruptures "
                                       "per disk") + ")" for k in order)
-    rows.append(f"| steady state (Fig. 3.1) | after ~5000 ruptures per disk | {steady} | "
-                f"{len(fl['steady_heights'])} of {len(order)} heights steady |")
+    return (f"| steady state (Fig. 3.1) | after ~5000 ruptures per disk | {steady} | "
+            f"{len(fl['steady_heights'])} of {len(order)} heights steady |")
+
+
+def _fit_rows(fl: dict, h: dict, order: list) -> list[str]:
+    """V(H) and P(H) over the steady heights, or why not fitted (with the fit over every
+    height as a guide)."""
+    rows = []
     for name, thesis, text in (("V_fit", (0.58, 13.0), "V = (2K/m)^0.5 = 0.58 (H - 13) (eq. 3.3)"),
                                ("P_fit", (1.36, 12.0), "P = 1.36 (H - 12) (eq. 3.5)")):
         fit = fl.get(name)
@@ -116,18 +112,27 @@ def flows_table(fl: dict, fp: dict) -> str:
             f"{fit['chi2_per_dof']:.2g} | slope "
             f"{sigmas(fit['slope'], fit['slope_error'], thesis[0])}, offset "
             f"{sigmas(fit['offset_H'], fit['offset_H_error'], thesis[1])} |")
+    return rows
+
+
+def _stress_rows(fl: dict, h: dict, order: list) -> list[str]:
+    """The kinetic-static crossover and the pressure's isotropy."""
     c = fl["stress_crossover"]
-    rows.append("| kinetic stress overtakes static (Fig. 3.3) | H ~ 30 | "
-                + (f"H = {fmt(c['H'])} +- {fmt(c['error'])}" if c["H"] is not None
-                   else c["reason"]) + " | - |")
+    crossover = ("| kinetic stress overtakes static (Fig. 3.3) | H ~ 30 | "
+                 + (f"H = {fmt(c['H'])} +- {fmt(c['error'])}" if c["H"] is not None
+                    else c["reason"]) + " | - |")
     iso = "; ".join(f"H = {k[1:]}: S_xx {fmt(h[k]['S_xx']['mean'])} +- "
                     f"{fmt(h[k]['S_xx']['error'])}, S_yy {fmt(h[k]['S_yy']['mean'])} +- "
                     f"{fmt(h[k]['S_yy']['error'])}" for k in order)
     gaps = [(h[k]["S_yy"]["mean"] - h[k]["S_xx"]["mean"])
             / math.hypot(h[k]["S_xx"]["error"], h[k]["S_yy"]["error"]) for k in order]
     ratio = max(abs(h[k]["S_yy"]["mean"] / h[k]["S_xx"]["mean"] - 1) for k in order)
-    rows.append(f"| isotropic pressure (Figs. 3.9-3.10) | S_xx = S_yy | {iso} | S_yy - S_xx: "
-                + ", ".join(f"{g:+.1f}" for g in gaps) + f" sigma; at most {ratio:.1%} |")
+    return [crossover,
+            f"| isotropic pressure (Figs. 3.9-3.10) | S_xx = S_yy | {iso} | S_yy - S_xx: "
+            + ", ".join(f"{g:+.1f}" for g in gaps) + f" sigma; at most {ratio:.1%} |"]
+
+
+def _drift_profile_row(h: dict, order: list) -> str:
     prof = "; ".join(
         f"H = {k[1:]}: quadratic chi2/dof {h[k]['profiles']['quadratic']['chi2_per_dof']:.2g}, "
         f"Bagnold {h[k]['profiles']['bagnold']['chi2_per_dof']:.2g}, mean drift "
@@ -140,9 +145,12 @@ def flows_table(fl: dict, fp: dict) -> str:
                      else "Fig. 3.14's V_x = 9, not Fig. 3.2's ~1.9"))
     better = sum(h[k]["profiles"]["quadratic"]["chi2_per_dof"]
                  < h[k]["profiles"]["bagnold"]["chi2_per_dof"] for k in order)
-    rows.append("| drift profile quadratic, not Bagnold y^1.5 (Fig. 3.2) | 0.2 + 0.155 y - "
-                f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | the quadratic fits better at "
-                f"{better} of {len(order)} heights{closer} |")
+    return ("| drift profile quadratic, not Bagnold y^1.5 (Fig. 3.2) | 0.2 + 0.155 y - "
+            f"0.00255 y^2 (mean ~1.9 over 36) | {prof} | the quadratic fits better at "
+            f"{better} of {len(order)} heights{closer} |")
+
+
+def _bulk_row(h: dict, order: list) -> str:
     bulk = "; ".join(f"H = {k[1:]}: {fmt(h[k]['profiles']['bulk_area_fraction'])} (spread "
                      f"{h[k]['profiles']['bulk_area_fraction_spread']:.0%}), T_G "
                      f"{fmt(h[k]['profiles']['bulk_T_G'])} (spread "
@@ -152,8 +160,23 @@ def flows_table(fl: dict, fp: dict) -> str:
                     for k, ref in (("H18", 0.5), ("H36", 0.25)) if k in h)
     if "H36" in h:
         dev += f"; T_G at H = 36 x{h['H36']['profiles']['bulk_T_G'] / 60.0:.2g}"
-    rows.append("| bulk area fraction ~0.5 (H = 18), ~0.25 (H = 36), flat; T_G flat, ~60 at "
-                f"H = 36 (Figs. 3.5-3.6) | 0.5, 0.25; T_G ~60 | {bulk} | {dev or '-'} |")
+    return ("| bulk area fraction ~0.5 (H = 18), ~0.25 (H = 36), flat; T_G flat, ~60 at "
+            f"H = 36 (Figs. 3.5-3.6) | 0.5, 0.25; T_G ~60 | {bulk} | {dev or '-'} |")
+
+
+def flows_table(fl: dict, fp: dict) -> str:
+    """The results page's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
+    cmd = (f"`{fp['command']}` ({fp['setting']}, t = {fp['duration']:g} per height, "
+           f"{sum(r['wall_s'] for r in fl['per_height'].values()) / 60:.0f} min in all)")
+    h = fl["per_height"]
+    order = sorted(h, key=lambda k: float(k[1:]))
+    rows = [f"Model {fl['model']} (law {fp['law']}, A = {fp['stiffness']:g}, {fp['wall']} top "
+            f"wall, dt = {fp['dt']:g}) at g = {fp['g']:g}, theta = 30 deg, S_c = 0.01, every "
+            f"row from {cmd}; late = the last fifth of the windows; errors: the scatter of "
+            "window means over sqrt(windows).", "",
+            "| claim | thesis | ours | deviation |", "|---|---|---|---|",
+            _steady_row(fl, h, order), *_fit_rows(fl, h, order), *_stress_rows(fl, h, order),
+            _drift_profile_row(h, order), _bulk_row(h, order)]
     return "\n".join(rows)
 
 

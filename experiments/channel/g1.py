@@ -47,43 +47,52 @@ def fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
-def table(parts: dict, fit: dict) -> str:
-    """The results page's chapter-3 rows, from the parts' JSON; every verdict is computed."""
-    walls = {label(r): r for r in parts["walls"]["runs"]}
-    heights = parts["heights"]["runs"]
-    w, hp = parts["walls"], parts["heights"]
-    cmd_w = f"`{w['command']}` ({w['setting']}, t = {w['duration']:g} per run, " \
-            f"{w['wall_s'] / 60:.0f} min)"
-    cmd_h = f"`{hp['command']}` ({hp['setting']}, t = {hp['duration']:g} per run, " \
-            f"{hp['wall_s'] / 60:.0f} min)"
+def _accel(r) -> float:
+    return r["late"]["acceleration_over_g_sin"]
 
-    def accel(r):
-        return r["late"]["acceleration_over_g_sin"]
 
-    def kinetic(r):
-        trend = "steady" if r["kinetic_energy_steady"] else (
-            "rising" if r["kinetic_energy_slope"] > 0 else "falling")
-        return (f"K per disk {fmt(r['late']['kinetic_energy_per_disk'])} ({trend}: "
-                f"{fmt(r['kinetic_energy_slope'])} +- {fmt(r['kinetic_energy_slope_error'])} "
-                f"per unit time over the last {r['late_windows']} windows)")
+def _kinetic(r) -> str:
+    trend = "steady" if r["kinetic_energy_steady"] else (
+        "rising" if r["kinetic_energy_slope"] > 0 else "falling")
+    return (f"K per disk {fmt(r['late']['kinetic_energy_per_disk'])} ({trend}: "
+            f"{fmt(r['kinetic_energy_slope'])} +- {fmt(r['kinetic_energy_slope_error'])} "
+            f"per unit time over the last {r['late_windows']} windows)")
 
+
+def _command(p: dict) -> str:
+    return (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} per run, "
+            f"{p['wall_s'] / 60:.0f} min)")
+
+
+def _walls_rows(walls: dict, cmd_w: str) -> list[str]:
+    """Part walls: the free top walls (and controls), then the bounce-back wall."""
     free = [r for k, r in walls.items() if not k.startswith("bounce_back")]
     first = "; ".join(
-        f"{label(r)}: <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = {fmt(accel(r))} g "
+        f"{label(r)}: <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = {fmt(_accel(r))} g "
         f"sin(theta), floor share {fmt(r['late']['floor_share'])}" for r in free)
-    slowest = min(accel(r) for r in free)
+    slowest = min(_accel(r) for r in free)
     verdict1 = (f"no steady state: every run still accelerates at >= {fmt(slowest)} g "
                 "sin(theta)" if slowest > 0.05 else
                 f"the slowest run accelerates at {fmt(slowest)} g sin(theta) only")
     bb = [r for k, r in walls.items() if k.startswith("bounce_back")]
     bb_text = "; ".join(f"H = {r['H']:g}: <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = "
-                        f"{fmt(accel(r))} g sin(theta), {kinetic(r)}" for r in bb)
-    momentum = all(abs(accel(r)) < 0.05 for r in bb)
+                        f"{fmt(_accel(r))} g sin(theta), {_kinetic(r)}" for r in bb)
+    momentum = all(abs(_accel(r)) < 0.05 for r in bb)
     energy = all(r["kinetic_energy_steady"] for r in bb)
     verdict2 = (f"downhill momentum {'closes' if momentum else 'does not close'} "
                 f"(|d<v_x>/dt| {'<' if momentum else '>='} 0.05 g sin(theta)); kinetic energy "
                 f"{'steady' if energy else 'not steady'}")
-    steady = "; ".join(f"H = {r['H']:g}: {kinetic(r)}, {fmt(r['ruptures_per_disk'])} ruptures "
+    return [
+        f"| tilted at 30 deg, N = 200 flows to a steady state (soft or specular top wall, "
+        f"controls) | steady after ~5000 ruptures per disk (Fig. 3.1) | {first} | {verdict1} | "
+        f"{cmd_w} |",
+        f"| the same with a bounce-back top wall (v -> -v) | (\"reflective\") | {bb_text} | "
+        f"{verdict2} | {cmd_w} |"]
+
+
+def _heights_rows(heights: list, fit: dict, cmd_h: str) -> list[str]:
+    """Part heights: steadiness, V(H) and the power books at each height."""
+    steady = "; ".join(f"H = {r['H']:g}: {_kinetic(r)}, {fmt(r['ruptures_per_disk'])} ruptures "
                        "per disk" for r in heights)
     n_steady = sum(r["kinetic_energy_steady"] for r in heights)
     vk = ", ".join(f"{fmt(r['late']['V_from_K'])} (H = {r['H']:g}; thesis "
@@ -95,51 +104,61 @@ def table(parts: dict, fit: dict) -> str:
                       f"f_R/N {fmt(r['late']['rupture_rate'])} against "
                       f"{fmt(r['late']['rupture_rate_for_balance'])} needed)" for r in heights)
     worst = max(r["late"]["injected_over_dissipated"] for r in heights)
-    rows = [
-        "| claim | thesis | ours | deviation | command (setting, wall time, one core) |",
-        "|---|---|---|---|---|",
-        f"| tilted at 30 deg, N = 200 flows to a steady state (soft or specular top wall, "
-        f"controls) | steady after ~5000 ruptures per disk (Fig. 3.1) | {first} | {verdict1} | "
-        f"{cmd_w} |",
-        f"| the same with a bounce-back top wall (v -> -v) | (\"reflective\") | {bb_text} | "
-        f"{verdict2} | {cmd_w} |",
+    return [
         f"| steady kinetic energy, bounce-back wall | steady after ~5000 ruptures per disk "
         f"(Fig. 3.1) | {steady} | {n_steady} of {len(heights)} heights steady | {cmd_h} |",
         f"| V = (2K/m)^0.5 = 0.58 (H - 13) (eqs. 3.2-3.3) | 0.58 (H - 13) | late V {vk} | "
         f"{v_fit} | {cmd_h} |",
         f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
-        f"up to {fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |",
+        f"up to {fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |"]
+
+
+def _tilt_ramp_row(tp: dict, walls: dict) -> str:
+    """Part tilt_ramp against the walls part's soft wall tilted at once."""
+    r = tp["runs"][0]
+    cmd_t = f"`{tp['command']}` ({tp['setting']}, ramp t = {tp['ramp_time']:g} then " \
+            f"t = {tp['duration']:g}, {tp['wall_s'] / 60:.0f} min)"
+    sudden = walls.get(f"soft_dt{r['dt']:g}")
+    compare = (f"; tilted at once: {fmt(_accel(sudden))} g sin(theta)" if sudden else "")
+    return (f"| the tilt protocol: 30 deg reached in 10 steps over t = "
+            f"{tp['ramp_time']:g} (soft wall, H = {r['H']:g}) | tilt after Table 2.1 "
+            f"| <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = {fmt(_accel(r))} g "
+            f"sin(theta), floor share {fmt(r['late']['floor_share'])}{compare} | "
+            f"{'runs away as well' if _accel(r) > 0.05 else 'no runaway'} | {cmd_t} |")
+
+
+def _damped_row(dp: dict, fit: dict) -> str:
+    """Part damped: V(H) and T_G with eq. 4.3's damping (fitted where every height is
+    steady)."""
+    runs = dp["runs"]
+    text = "; ".join(f"H = {r['H']:g}: <v_x> {fmt(r['late']['V_x'])}, V = (2K/m)^0.5 "
+                     f"{fmt(r['late']['V_from_K'])}, T_G "
+                     f"{fmt(np.mean(r['granular_temperature'][-r['late_windows']:]))}"
+                     f", {_kinetic(r)}, injected/dissipated "
+                     f"{fmt(r['late']['injected_over_dissipated'])}" for r in runs)
+    fitd = fit.get("damped_V_fit")
+    verdict = (f"V = {fmt(fitd['slope'])} +- {fmt(fitd['slope_error'])} (H - "
+               f"{fmt(fitd['offset_H'])} +- {fmt(fitd['offset_H_error'])}), "
+               f"{fitd['points']} points (thesis 0.58 (H - 13))" if fitd else
+               f"{sum(r['kinetic_energy_steady'] for r in runs)} of {len(runs)} heights "
+               "steady: no fit")
+    return (f"| control off the thesis's model: bounce-back wall + eq. 4.3 damping | "
+            f"V = 0.58 (H - 13), T_G ~ 60 at H = 36 | {text} | {verdict} | {_command(dp)} |")
+
+
+def table(parts: dict, fit: dict) -> str:
+    """The results page's chapter-3 rows, from the parts' JSON; every verdict is computed."""
+    walls = {label(r): r for r in parts["walls"]["runs"]}
+    rows = [
+        "| claim | thesis | ours | deviation | command (setting, wall time, one core) |",
+        "|---|---|---|---|---|",
+        *_walls_rows(walls, _command(parts["walls"])),
+        *_heights_rows(parts["heights"]["runs"], fit, _command(parts["heights"])),
     ]
     if "tilt_ramp" in parts:
-        tp = parts["tilt_ramp"]
-        r = tp["runs"][0]
-        cmd_t = f"`{tp['command']}` ({tp['setting']}, ramp t = {tp['ramp_time']:g} then " \
-                f"t = {tp['duration']:g}, {tp['wall_s'] / 60:.0f} min)"
-        sudden = walls.get(f"soft_dt{r['dt']:g}")
-        compare = (f"; tilted at once: {fmt(accel(sudden))} g sin(theta)" if sudden else "")
-        rows.append(f"| the tilt protocol: 30 deg reached in 10 steps over t = "
-                    f"{tp['ramp_time']:g} (soft wall, H = {r['H']:g}) | tilt after Table 2.1 "
-                    f"| <v_x> {fmt(r['late']['V_x'])}, d<v_x>/dt = {fmt(accel(r))} g "
-                    f"sin(theta), floor share {fmt(r['late']['floor_share'])}{compare} | "
-                    f"{'runs away as well' if accel(r) > 0.05 else 'no runaway'} | {cmd_t} |")
+        rows.append(_tilt_ramp_row(parts["tilt_ramp"], walls))
     if "damped" in parts:
-        dp = parts["damped"]
-        cmd_d = f"`{dp['command']}` ({dp['setting']}, t = {dp['duration']:g} per run, " \
-                f"{dp['wall_s'] / 60:.0f} min)"
-        runs = dp["runs"]
-        text = "; ".join(f"H = {r['H']:g}: <v_x> {fmt(r['late']['V_x'])}, V = (2K/m)^0.5 "
-                         f"{fmt(r['late']['V_from_K'])}, T_G "
-                         f"{fmt(np.mean(r['granular_temperature'][-r['late_windows']:]))}"
-                         f", {kinetic(r)}, injected/dissipated "
-                         f"{fmt(r['late']['injected_over_dissipated'])}" for r in runs)
-        fitd = fit.get("damped_V_fit")
-        verdict = (f"V = {fmt(fitd['slope'])} +- {fmt(fitd['slope_error'])} (H - "
-                   f"{fmt(fitd['offset_H'])} +- {fmt(fitd['offset_H_error'])}), "
-                   f"{fitd['points']} points (thesis 0.58 (H - 13))" if fitd else
-                   f"{sum(r['kinetic_energy_steady'] for r in runs)} of {len(runs)} heights "
-                   "steady: no fit")
-        rows.append(f"| control off the thesis's model: bounce-back wall + eq. 4.3 damping | "
-                    f"V = 0.58 (H - 13), T_G ~ 60 at H = 36 | {text} | {verdict} | {cmd_d} |")
+        rows.append(_damped_row(parts["damped"], fit))
     return "\n".join(rows)
 
 

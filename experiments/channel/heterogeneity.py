@@ -128,25 +128,12 @@ def part_leidenfrost(args, s, pile) -> None:
     for random switching, near 0 for an oscillation); profiles with and without the plug;
     snapshots (Fig. 3.19's colours: bridged, unbridged, immobile) at the most and least
     stratified windows."""
-    from wetjax.io import render
-
     b = LEIDENFROST_SETTINGS[args.setting]
     label, _, _, _, scene, params = model_setup(args, b, pile)
     dt = params.dt
     t0 = time.time()
     particles, _ = pile
-    state = wj.initial_state(scene, particles, params)
-    state = wj.run(scene, state, params, int(round(b["prepare"] / dt))).state
-    log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")
-    kept = []
-
-    def keep(st, _records):
-        if not kept or float(st.time) >= kept[-1][0] + b["snapshot_every"] - 1e-9:
-            kept.append((float(st.time), st))
-        return False
-
-    f = ch.flow(scene, particles, params.replace(gravity=b["gravity"]), b["duration"],
-                window_time=b["window"], extra=ch.PROFILES[:4], start=state, on_chunk=keep)
+    f, kept = _quenched_flow(scene, particles, params, b)
     t = np.asarray(f.time)  # absolute: the run continues the prepared state's clock
     phi = np.asarray(f.mean["profile_area_fraction"], float)
     phi = phi[..., 0] if phi.ndim == 3 else phi
@@ -154,15 +141,7 @@ def part_leidenfrost(args, s, pile) -> None:
     drho = ch.heterogeneity(phi, b["height"])
     k = f.mean["kinetic_energy"]
     tg = np.asarray(f.mean["profile_temperature"], float)
-    # the windows by their ordering (the summary judges steadiness and switching)
-    groups = {"dense_on_top": strat > 0.1, "dense_at_floor": strat < -0.1,
-              "no_ordering": np.abs(strat) <= 0.1}
-    with warnings.catch_warnings():  # bins no disk reached stay NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        prof = {name: dict(windows=int(sel.sum()),
-                           area_fraction=np.nanmean(phi[sel], 0).tolist() if sel.any() else None,
-                           T_G=np.nanmean(tg[sel], 0).tolist() if sel.any() else None)
-                for name, sel in groups.items()}
+    prof = _ordering_profiles(phi, tg, strat)
     out = dict(setting=args.setting, model=label, dt=dt, H=b["height"], g=b["gravity"],
                g_prepare=0.1, prepare=b["prepare"], theta_deg=30.0, S_c=0.01,
                duration=b["duration"], window=b["window"],
@@ -174,8 +153,49 @@ def part_leidenfrost(args, s, pile) -> None:
                area_fraction_profiles=np.round(phi, 5), temperature_profiles=np.round(tg, 5),
                profiles=prof, outside=f.outside, disks_outside=f.mean["disks_outside"])
     RESULTS.write_json(files("leidenfrost")[0], out, default=jsonable)
-    # Fig. 3.19: the most and least stratified windows' nearest kept states, and the K(t)
-    # of Fig. 3.20 with their times marked
+    _plot_leidenfrost(scene, kept, out, prof, b,
+                      f"{label}, H = {b['height']:g}, g = {b['gravity']:g} after "
+                      f"t = {b['prepare']:g} at g = 0.1 ({args.setting})")
+    log("wrote", files("leidenfrost")[0])
+
+
+def _quenched_flow(scene, particles, params, b: dict):
+    """The flow from rest at g = 0.1 for ``prepare``, then ``duration`` at the part's gravity,
+    keeping a state every ``snapshot_every``: (the flow's windows, [(time, state)])."""
+    state = wj.initial_state(scene, particles, params)
+    state = wj.run(scene, state, params, int(round(b["prepare"] / params.dt))).state
+    log(f"leidenfrost: prepared at g = 0.1 to t = {float(state.time):g}")
+    kept = []
+
+    def keep(st, _records):
+        if not kept or float(st.time) >= kept[-1][0] + b["snapshot_every"] - 1e-9:
+            kept.append((float(st.time), st))
+        return False
+
+    f = ch.flow(scene, particles, params.replace(gravity=b["gravity"]), b["duration"],
+                window_time=b["window"], extra=ch.PROFILES[:4], start=state, on_chunk=keep)
+    return f, kept
+
+
+def _ordering_profiles(phi, tg, strat) -> dict:
+    """The area-fraction and T_G profiles averaged over the windows of each ordering (the
+    summary judges steadiness and switching)."""
+    groups = {"dense_on_top": strat > 0.1, "dense_at_floor": strat < -0.1,
+              "no_ordering": np.abs(strat) <= 0.1}
+    with warnings.catch_warnings():  # bins no disk reached stay NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return {name: dict(windows=int(sel.sum()),
+                           area_fraction=np.nanmean(phi[sel], 0).tolist() if sel.any() else None,
+                           T_G=np.nanmean(tg[sel], 0).tolist() if sel.any() else None)
+                for name, sel in groups.items()}
+
+
+def _plot_leidenfrost(scene, kept, out: dict, prof: dict, b: dict, title: str) -> None:
+    """Fig. 3.19: the most and least stratified windows' nearest kept states, the ordering's
+    profiles, and the K(t) of Fig. 3.20 with the states' times marked."""
+    from wetjax.io import render
+
+    t, k, strat = out["time"], out["kinetic_energy_per_disk"], out["stratification"]
     times = np.array([x[0] for x in kept])
     # the most stratified window each way, and the least ordered one after the first fifth
     later = t >= t[0] + 0.2 * (t[-1] - t[0])
@@ -190,7 +210,7 @@ def part_leidenfrost(args, s, pile) -> None:
         ax = fig.add_subplot(grid[0, col])
         render.draw(ax, scene, kept[j][1],
                     title=f"t = {times[j]:.0f}, stratification {strat[w]:+.2f}")
-    y = np.arange(phi.shape[1]) + 0.5
+    y = np.arange(out["area_fraction_profiles"].shape[1]) + 0.5  # the profiles' bins
     for row, (key, xlabel) in enumerate((("area_fraction", "area fraction"),
                                          ("T_G", "T_G [f_LB d]"))):
         ax = fig.add_subplot(grid[row, 3])
@@ -208,12 +228,10 @@ def part_leidenfrost(args, s, pile) -> None:
     ax2 = ax.twinx()
     ax2.plot(t, strat, color="0.5", lw=0.6)
     ax2.set_ylabel("stratification: top third - bottom third (grey)")
-    fig.suptitle(f"Figs. 3.18-3.20: {label}, H = {b['height']:g}, g = {b['gravity']:g} after "
-                 f"t = {b['prepare']:g} at g = 0.1 ({args.setting})", fontsize=9)
+    fig.suptitle(f"Figs. 3.18-3.20: {title}", fontsize=9)
     fig.tight_layout()
     RESULTS.save_figure(fig, files("leidenfrost")[1], dpi=100)
     plt.close(fig)
-    log("wrote", files("leidenfrost")[0])
 
 
 def longer_summary(lb: dict) -> dict:
