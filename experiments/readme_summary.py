@@ -23,7 +23,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAGES = (("chapter2.md", "Stability of wet piles (chapter 2)"),
          ("chapter3.md", "Wet disks down an inclined channel (chapter 3)"),
          ("chapter4.md", "The driven wet box (chapter 4)"))
-OURS_CHARS = 150  # the first clause of "ours", cut at a clause boundary
+OURS_CHARS = 150  # the first clause of "ours" and "deviation", cut at a clause boundary
 
 
 def _cells(line: str) -> list[str]:
@@ -55,7 +55,7 @@ def claims(page_text: str) -> list[list[str]]:
             if in_table and line.startswith("|"):
                 c = _cells(line)
                 if len(c) >= 4:
-                    rows.append([c[0], c[1], _short(c[2]), c[3]])
+                    rows.append([c[0], c[1], _short(c[2]), _short(c[3])])
                 continue
             in_table = False
     return rows

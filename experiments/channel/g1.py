@@ -80,7 +80,7 @@ def _walls_rows(walls: dict, cmd_w: str) -> list[str]:
     momentum = all(abs(_accel(r)) < 0.05 for r in bb)
     energy = all(r["kinetic_energy_steady"] for r in bb)
     verdict2 = (f"downhill momentum {'closes' if momentum else 'does not close'} "
-                f"(|d<v_x>/dt| {'<' if momentum else '>='} 0.05 g sin(theta)); kinetic energy "
+                f"(abs(d<v_x>/dt) {'<' if momentum else '>='} 0.05 g sin(theta)); kinetic energy "
                 f"{'steady' if energy else 'not steady'}")
     return [
         f"| tilted at 30 deg, N = 200 flows to a steady state (soft or specular top wall, "
