@@ -30,6 +30,16 @@ def test_bad_input_is_refused_before_compiling():
     scene = wj.Scene(channel, repulsion="hertz", bridges="minimal")
     with pytest.raises(wj.InvalidInputError, match="start"):
         statics.quasistatic_threshold(scene, particles, params, start=-1.0)
+    # the minimiser's numerics travel as one checked object
+    for bad, words in [({"force_tolerance": 0.0}, "force_tolerance"),
+                       ({"skin": float("inf")}, "skin"),
+                       ({"max_iterations": 10.5}, "max_iterations"),
+                       ({"newton_steps": True}, "newton_steps")]:
+        with pytest.raises(wj.InvalidInputError, match=words):
+            statics.Minimiser(**bad)
+    with pytest.raises(wj.InvalidInputError, match="statics.Minimiser"):
+        statics.quasistatic_threshold(scene, particles, params, start=1.0,
+                                      minimiser={"force_tolerance": 1e-9})
 
 
 def test_regular_pile_threshold_is_a_fold_on_the_force_balance_line():

@@ -54,6 +54,33 @@ LOAD_FIELDS = {"gravity": "gravity", "tilt": "tilt", "cosine_drive": "drive_ampl
 
 
 @dataclass(frozen=True)
+class Minimiser:
+    """How each equilibrium of a quasi-static search is found (the numerics, not the protocol).
+
+    ``force_tolerance``: the largest force on a mobile disk (units of f_LB) at which a
+    configuration counts as an equilibrium; ``max_iterations``: FIRE steps before a minimisation
+    that is neither at rest nor sliding counts as no equilibrium; ``skin``: the surface gap
+    (diameters) below which a pair enters the minimiser's pair list; ``newton_steps``: Newton
+    iterations on s_k(x*(load)) = S_c that locate a rupture along the branch."""
+
+    force_tolerance: float = 1e-9
+    max_iterations: int = 200_000
+    skin: float = 0.3
+    newton_steps: int = 8
+
+    def __post_init__(self):
+        for name in ("force_tolerance", "skin"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise InvalidInputError(f"Minimiser.{name} must be a finite number > 0, "
+                                        f"got {value!r}")
+        for name in ("max_iterations", "newton_steps"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
+                raise InvalidInputError(f"Minimiser.{name} must be an integer > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
 class Equilibrium:
     """A static configuration: mobile positions, the pair list it was found with and the bridge
     mask on it. ``max_force`` is the largest residual force on a mobile disk (units f_LB)."""
@@ -640,10 +667,7 @@ def quasistatic_threshold(
     maximum: float | None = None,
     tolerance: float = 1e-4,
     runaway: float = 0.5,
-    force_tolerance: float = 1e-9,
-    max_iterations: int = 200_000,
-    skin: float = 0.3,
-    newton_steps: int = 8,
+    minimiser: Minimiser = Minimiser(),
     locate_ruptures: bool = True,
     bridged_pairs=None,
 ) -> QuasiStaticThreshold:
@@ -659,20 +683,23 @@ def quasistatic_threshold(
     ``tolerance`` and the end of the branch inside the bracket is classified: a bridge reaching
     S_c there (Newton-refined and confirmed by probes just below and above) or a fold
     (derivative 0). ``runaway``: downhill centre-of-mass displacement (diameters) that counts as
-    sliding. ``locate_ruptures=False`` turns the rupture prediction off (ruptures then happen at
-    the load steps, and the threshold comes from bisection alone: the reference that counts what
-    the Newton location saves). ``bridged_pairs`` ((k, 2) disk indices) are bridged at the start
-    besides the contacts (an evolved solid's bridges, stretched ones included). Raises
-    InvalidInputError for bad input, before anything compiles.
+    sliding. ``minimiser``: how each equilibrium is found (:class:`Minimiser`: force tolerance,
+    iteration budget, pair-list skin, Newton steps). ``locate_ruptures=False`` turns the rupture
+    prediction off (ruptures then happen at the load steps, and the threshold comes from
+    bisection alone: the reference that counts what the Newton location saves).
+    ``bridged_pairs`` ((k, 2) disk indices) are bridged at the start besides the contacts (an
+    evolved solid's bridges, stretched ones included). Raises InvalidInputError for bad input,
+    before anything compiles.
     """
     _check_threshold_input(scene, particles, load, start, growth, tolerance, runaway,
-                           force_tolerance)
+                           minimiser)
     if maximum is None:
         maximum = start * growth**60
     params = params.replace(**{LOAD_FIELDS[load]: float(start)}).astype(jnp.float64)
     model = _model(scene, particles, load)
-    search = _Search(model, params, force_tolerance, max_iterations, runaway, skin,
-                     fire_time_step(scene, particles, params))
+    newton_steps = minimiser.newton_steps
+    search = _Search(model, params, minimiser.force_tolerance, minimiser.max_iterations, runaway,
+                     minimiser.skin, fire_time_step(scene, particles, params))
     history = []
     eq, reference = _initial_equilibrium(model, particles, search, start, bridged_pairs)
     history.append((float(start), eq is not None))
@@ -689,12 +716,14 @@ def quasistatic_threshold(
 
 
 def _check_threshold_input(scene: Scene, particles: Particles, load: str, start, growth,
-                           tolerance, runaway, force_tolerance) -> None:
+                           tolerance, runaway, minimiser) -> None:
     """Nothing; raises InvalidInputError for an input :func:`quasistatic_threshold` refuses."""
     _check_scene(scene, load)
     validate_particles(particles, scene.boundary)
+    if not isinstance(minimiser, Minimiser):
+        raise InvalidInputError(f"minimiser must be a statics.Minimiser, got {minimiser!r}")
     for name, value in (("start", start), ("growth", growth), ("tolerance", tolerance),
-                        ("runaway", runaway), ("force_tolerance", force_tolerance)):
+                        ("runaway", runaway)):
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
             raise InvalidInputError(f"{name} must be a finite number > 0, got {value!r}")
     if growth <= 1.0:
