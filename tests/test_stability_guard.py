@@ -54,6 +54,20 @@ def test_guard_follows_stiffness_and_impact_speed():
     assert fast_dt < slow_dt and stiff_dt < slow_dt
 
 
+@pytest.mark.parametrize("law", ["schulz", "lennard_jones"])
+def test_laws_acting_beyond_contact_get_a_usable_time_step(law):
+    # the impact-duration bound once took the closing distance of an impact that stops short
+    # of contact as zero: a warm Schulz or Lennard-Jones gas got dt ~ 1e-13
+    particles, box = wj.configurations.random_box(40, 0.3, bidisperse=True, seed=5)
+    particles = wj.configurations.thermal_velocities(particles, 0.1, seed=6)
+    scene = wj.Scene(box, repulsion=law)
+    safe = stability.max_stable_time_step(scene, particles, wj.Params())
+    assert safe > 1e-3
+    # stable and accurate there (Schulz's force step at xi0 keeps its energy error first order
+    # in dt, Fig. 1.7's gamma ~ 0.8: 1.2e-3 measured here)
+    assert drift(scene, particles, safe) < 5e-3
+
+
 def test_dense_packing_protocol_reaches_target():
     particles, box = wj.protocols.dense_packing(40, 0.8, seed=2, stages=8)
     phi = float(np.sum(np.pi * particles.radius**2)) / box.area

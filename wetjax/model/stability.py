@@ -83,8 +83,12 @@ def contact_frequency(scene, particles, params: Params) -> tuple[float, str]:
         # an impact must last several steps: the disks close the impact's overlap (at most a
         # radius: beyond it a soft law's barrier is crossed) at their relative speed. For the
         # alpha < 1 spring a deeper overlap is softer, so without this a strong body force
-        # (g = 300) would loosen the guard while the disks jump through each other per step
-        depth = max(min(impact, r_small), 1e-12)
+        # (g = 300) would loosen the guard while the disks jump through each other per step.
+        # A law that acts beyond contact (Schulz from xi0, Lennard-Jones from its cutoff)
+        # decelerates over that range too: without it an impact that stops short of contact
+        # would count as closing no distance at all (dt ~ 1e-13)
+        reach = (law.range_factor - 1.0) * 4.0 * reduced  # Ri + Rj, monodisperse estimate
+        depth = max(min(impact, r_small) + reach, 1e-12)
         rate = 2.0 * velocity / depth
         if rate > omega:
             omega = rate
