@@ -130,7 +130,10 @@ def flows_claims(fp: dict, out: dict, readme: bool) -> None:
         float(np.mean(reached)), float(np.std(reached, ddof=1) / np.sqrt(len(reached)))
         if len(reached) > 1 else None]
     if readme:
-        replace_readme_block("chapter3-flows", flows_table(fl, fp))
+        # the quick and the full setting each have their block; the README's summary shows
+        # the full one's rows where both measured a claim
+        block = "chapter3-flows" + ("-full" if fp["setting"] == "full" else "")
+        replace_readme_block(block, flows_table(fl, fp))
 
 
 def loops_summary(parts: dict, out: dict) -> None:
@@ -207,18 +210,21 @@ def summary(args) -> dict:
     out = dict(thesis=THESIS, parts=sorted(parts),
                setting=sorted({p["setting"] for p in parts.values()}),
                command="python experiments/chapter3.py")
+    # the results page's other blocks are the quick setting's; a full summary writes only
+    # its flows block
+    readme = args.readme and args.setting != "full"
     g1_summary(parts, out)
     if "models" in parts:
-        models_summary(parts["models"], out, args.readme)
+        models_summary(parts["models"], out, readme)
     if "flows" in parts:
         flows_claims(parts["flows"], out, args.readme)
     loops_summary(parts, out)
     heterogeneity_summary(parts, out)
-    if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
-                         "leidenfrost"} & set(parts)):
+    if readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
+                    "leidenfrost"} & set(parts)):
         replace_readme_block("chapter3-loops", loops_table(out, parts))
     missing_numbers(out)
-    if args.readme and {"walls", "heights"} <= set(parts):
+    if readme and {"walls", "heights"} <= set(parts):
         replace_readme_block("chapter3-table", g1.table(parts, out.get("g1_heights_fit", out)),
                              title="Wet disks down an inclined channel (chapter 3)")
     path = os.path.join(common.FIGURES, "channel.json")

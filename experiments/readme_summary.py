@@ -58,7 +58,10 @@ def claims(page_text: str) -> list[list[str]]:
                     rows.append([c[0], c[1], _short(c[2]), _short(c[3])])
                 continue
             in_table = False
-    return rows
+    # a claim measured in two settings (chapter 3's flows: the quick block, then the full
+    # one) keeps the later block's row, in the earlier one's place
+    last = {r[0]: r for r in rows}
+    return [last[c] for c in dict.fromkeys(r[0] for r in rows)]
 
 
 def summary(root: str = ROOT) -> str:

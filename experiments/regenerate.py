@@ -32,7 +32,7 @@ STEPS = (
     ("chapter 2: the claims table", ["experiments/results_table.py"]),
     ("chapter 3: the tables", ["experiments/chapter3.py", "--summary", "--readme"]),
     ("chapter 3: the full setting's summary",
-     ["experiments/chapter3.py", "--full", "--summary", "--out", "figures/full"]),
+     ["experiments/chapter3.py", "--full", "--summary", "--readme", "--out", "figures/full"]),
     ("chapter 4: the table", ["experiments/chapter4.py", "--summary", "--readme"]),
     ("performance: speed against peers, cost growth", ["benchmarks/compare.py", "--readme-only"]),
     ("performance: wetjax and LAMMPS on one core", ["benchmarks/peer_ratio.py", "--readme-only"]),

@@ -92,25 +92,31 @@ def _fit_rows(fl: dict, h: dict, order: list) -> list[str]:
     for name, thesis, text in (("V_fit", (0.58, 13.0), "V = (2K/m)^0.5 = 0.58 (H - 13) (eq. 3.3)"),
                                ("P_fit", (1.36, 12.0), "P = 1.36 (H - 12) (eq. 3.5)")):
         fit = fl.get(name)
+        every = fl.get(f"{name}_all")
+        guide = "" if every is None else (
+            f"; over all {every['points']} heights, steady or not: {fmt(every['slope'])} +- "
+            f"{fmt(every['slope_error'])} (H - {fmt(every['offset_H'])} +- "
+            f"{fmt(every['offset_H_error'])}), chi2/dof {every['chi2_per_dof']:.2g}; per "
+            "height: " + ", ".join(
+                f"H = {k[1:]}: " + (fmt(h[k]["V_from_K"]) if name == "V_fit" else
+                                    f"{fmt(h[k]['pressure']['mean'])} +- "
+                                    f"{fmt(h[k]['pressure']['error'])}") for k in order))
         if fit is None:
-            every = fl.get(f"{name}_all")
-            guide = "" if every is None else (
-                f"; over all {every['points']} heights, steady or not: {fmt(every['slope'])} +- "
-                f"{fmt(every['slope_error'])} (H - {fmt(every['offset_H'])} +- "
-                f"{fmt(every['offset_H_error'])}), chi2/dof {every['chi2_per_dof']:.2g}; per "
-                "height: " + ", ".join(
-                    f"H = {k[1:]}: " + (fmt(h[k]["V_from_K"]) if name == "V_fit" else
-                                        f"{fmt(h[k]['pressure']['mean'])} +- "
-                                        f"{fmt(h[k]['pressure']['error'])}") for k in order))
             rows.append(f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | not fitted: "
                         f"{fl.get('fit_reason', '')}{guide} | - |")
             continue
+        # a chi2/dof far above 1 says the window errors understate the scatter about the
+        # line: the deviation also in units of the error scaled by sqrt(chi2/dof)
+        scale = math.sqrt(max(fit["chi2_per_dof"], 1.0))
+        scaled = ("" if scale == 1.0 else
+                  f" ({(fit['slope'] - thesis[0]) / (fit['slope_error'] * scale):+.1f} sigma with "
+                  "the error scaled by sqrt(chi2/dof))")
         rows.append(
             f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | {fmt(fit['slope'])} +- "
             f"{fmt(fit['slope_error'])} (H - {fmt(fit['offset_H'])} +- "
             f"{fmt(fit['offset_H_error'])}), {fit['points']} steady heights, chi2/dof "
-            f"{fit['chi2_per_dof']:.2g} | slope "
-            f"{sigmas(fit['slope'], fit['slope_error'], thesis[0])}, offset "
+            f"{fit['chi2_per_dof']:.2g}{guide} | slope "
+            f"{sigmas(fit['slope'], fit['slope_error'], thesis[0])}{scaled}, offset "
             f"{sigmas(fit['offset_H'], fit['offset_H_error'], thesis[1])} |")
     return rows
 
@@ -119,8 +125,11 @@ def _stress_rows(fl: dict, h: dict, order: list) -> list[str]:
     """The kinetic-static crossover and the pressure's isotropy."""
     c = fl["stress_crossover"]
     crossover = ("| kinetic stress overtakes static (Fig. 3.3) | H ~ 30 | "
-                 + (f"H = {fmt(c['H'])} +- {fmt(c['error'])}" if c["H"] is not None
-                    else c["reason"]) + " | - |")
+                 + (f"H = {fmt(c['H'])} +- {fmt(c['error'])} (interpolated between H = "
+                    f"{c['between'][0]:g} and {c['between'][1]:g})" if c["H"] is not None
+                    else c["reason"]) + " | "
+                 + ("-" if c["H"] is None else f"{c['H'] - 30:+.2g} (the thesis reads ~30 off "
+                    "Fig. 3.3)") + " |")
     iso = "; ".join(f"H = {k[1:]}: S_xx {fmt(h[k]['S_xx']['mean'])} +- "
                     f"{fmt(h[k]['S_xx']['error'])}, S_yy {fmt(h[k]['S_yy']['mean'])} +- "
                     f"{fmt(h[k]['S_yy']['error'])}" for k in order)
