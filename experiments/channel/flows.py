@@ -105,18 +105,14 @@ def _fit_rows(fl: dict, h: dict, order: list) -> list[str]:
             rows.append(f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | not fitted: "
                         f"{fl.get('fit_reason', '')}{guide} | - |")
             continue
-        # a chi2/dof far above 1 says the window errors understate the scatter about the
-        # line: the deviation also in units of the error scaled by sqrt(chi2/dof)
-        scale = math.sqrt(max(fit["chi2_per_dof"], 1.0))
-        scaled = ("" if scale == 1.0 else
-                  f" ({(fit['slope'] - thesis[0]) / (fit['slope_error'] * scale):+.1f} sigma with "
-                  "the error scaled by sqrt(chi2/dof))")
+        # weighted_line's errors are already scaled by sqrt(chi2/dof) where it exceeds 1
+        scaled = " (errors scaled by sqrt(chi2/dof))" if fit["chi2_per_dof"] > 1 else ""
         rows.append(
             f"| {text} | {thesis[0]} (H - {thesis[1]:g}) | {fmt(fit['slope'])} +- "
             f"{fmt(fit['slope_error'])} (H - {fmt(fit['offset_H'])} +- "
             f"{fmt(fit['offset_H_error'])}), {fit['points']} steady heights, chi2/dof "
-            f"{fit['chi2_per_dof']:.2g}{guide} | slope "
-            f"{sigmas(fit['slope'], fit['slope_error'], thesis[0])}{scaled}, offset "
+            f"{fit['chi2_per_dof']:.2g}{scaled}{guide} | slope "
+            f"{sigmas(fit['slope'], fit['slope_error'], thesis[0])}, offset "
             f"{sigmas(fit['offset_H'], fit['offset_H_error'], thesis[1])} |")
     return rows
 
