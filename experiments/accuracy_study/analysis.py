@@ -15,13 +15,18 @@ def dt_for_error(rows, target: float) -> tuple[float, str]:
     """dt at which the measured relative energy error reaches ``target``: log-log interpolation
     between measured points; "extrapolated" below the finest dt (slope of the two finest points);
     ">=" when even the largest measured dt (the guard's) is more accurate than the target."""
-    pts = sorted(
-        (r["dt"], r["relative_energy_error"])
-        for r in rows
-        if np.isfinite(r["relative_energy_error"]) and r["relative_energy_error"] > 0
-    )
-    if len(pts) < 2:
+    measured = {}
+    for r in rows:
+        e = r["relative_energy_error"]
+        if np.isfinite(e) and e > 0:
+            # a dt measured twice (fractions of the guard rounded to the same step) counts once,
+            # with the larger error
+            measured[r["dt"]] = max(e, measured.get(r["dt"], 0.0))
+    pts = sorted(measured.items())
+    if not pts:
         return math.nan, "no contact in the run (error 0)"
+    if len(pts) < 2:
+        return math.nan, "one time step measured"
     if pts[-1][1] <= target:
         return pts[-1][0], ">="
     for (d0, e0), (d1, e1) in zip(pts, pts[1:], strict=False):
