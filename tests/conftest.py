@@ -72,6 +72,17 @@ def pytest_configure(config):
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs():
+    """Each module's compiled programs are dropped after it. XLA maps ~12 memory regions per
+    live program and Linux allows 65,530 per process: a worker that kept every program of half
+    the suite ran out and segfaulted while compiling (wetjax/sim/compile_budget.py)."""
+    yield
+    from wetjax.sim import compile_budget
+
+    compile_budget.release()
+
+
 def users_build(test):
     """Run ``test`` compiled as users' programs are (LLVM -O3): in this process where the suite
     already does (``WETJAX_TEST_XLA_OPT=default``), else as a pytest subprocess of that one test

@@ -18,7 +18,7 @@ from ..errors import (
 )
 from ..model.parameters import Params
 from ..model.scene import Scene
-from . import advance, averaging, evaluate, neighbors, observables, sharding
+from . import advance, averaging, compile_budget, evaluate, neighbors, observables, sharding
 from .averaging import Average
 from .differentiation import REVERSE, Differentiation
 from .initial import BATCH_AXIS
@@ -134,6 +134,10 @@ def _compiled_chunk(scene: Scene, record: Record, n_records: int, every: int, pa
     chunk = _with_energies(scene, _chunk_fn(scene, record, n_records, every, BATCH_AXIS, None,
                                             checked, levels=levels))
     return jax.jit(jax.vmap(chunk, in_axes=(0, param_axes), axis_name=BATCH_AXIS))
+
+
+compile_budget.register_cache(_compiled_averaged_chunk.cache_clear)
+compile_budget.register_cache(_compiled_chunk.cache_clear)
 
 
 def checked_record(scene: Scene, record) -> Record:

@@ -20,7 +20,7 @@ from ..model.forces import SMOOTH_CUTOFF_WIDTHS
 from ..model.parameters import Params, max_value, validate_params
 from ..model.particles import MAX_START_OVERLAP, Particles, validate_particles, worst_overlap
 from ..model.scene import Scene
-from . import advance, evaluate, layouts, neighbors, sharding
+from . import advance, compile_budget, evaluate, layouts, neighbors, sharding
 from .state import Books, SimState
 
 # host values of state arrays: a plain np.asarray, or a gather when the batch is split over
@@ -202,6 +202,9 @@ def check_overlaps(scene: Scene, particles_seq, limit: float | None) -> None:
 def _compiled_assemble(scene: Scene, cutoff: float, skin: float, param_axes):
     assemble = functools.partial(_assemble, scene, cutoff, skin)
     return jax.jit(jax.vmap(assemble, in_axes=(0, 0, 0, 0, 0, 0, param_axes)))
+
+
+compile_budget.register_cache(_compiled_assemble.cache_clear)
 
 
 def _param_axes(params: Params):

@@ -29,7 +29,7 @@ from ..errors import (
 )
 from ..model.parameters import Params, max_value, validate_params
 from ..model.scene import Scene
-from . import averaging, neighbors, observables, sharding
+from . import averaging, compile_budget, neighbors, observables, sharding
 from .averaging import Average, Averager, Averages
 from .chunks import (  # noqa: F401  (re-exported: the runner is the simulation's entry point)
     _compiled_averaged_chunk,
@@ -182,16 +182,13 @@ def run(
     "dense" (``SLOTS``); the trajectory is the same bit for bit.
     """
     record = _checked_run(scene, state, params, steps, record, slots)
+    compile_budget.release_if_near_limit()  # a long-lived process: compile, do not segfault
     every = record.every
     batched = state.batched
     axes = _param_axes(params) if batched else None
     cparams = _cast_params(scene, params)
     averager = averager_for(scene, state, params, steps, record, average)
-    if averager is None:
-        chunk = chunk_length(steps, record, chunk_steps)
-    else:
-        unit = math.lcm(every or averager.average.sample_every, averager.average.sample_every)
-        chunk = max(unit, (chunk_steps // unit) * unit)
+    chunk = _chunk(steps, record, averager, chunk_steps)
     records: list[dict] = []
     lists = _ListCapacity(scene, state, slots)
     bar = progress if isinstance(progress, Progress) else Progress(
@@ -217,12 +214,7 @@ def run(
         recs = sharding.tree_to_host(recs)
         _check_chunk(state, new, recs, energies, k, records, check_energy)
         if averager is not None:
-            averager.add(sums, first_block_of(averager, state))
-            averager.ring = ring
-            if on_window is not None:
-                fresh = averager.pop_fresh()
-                if fresh is not None:
-                    on_window(fresh)
+            _add_chunk(averager, sums, ring, state, on_window)
         _check_flow_speed(new, params, records, recs)
         records.append(recs)
         state = new
@@ -232,6 +224,27 @@ def run(
             break
     return RunResult(state, concat(records, batched),
                      None if averager is None else averager.finished)
+
+
+def _chunk(steps: int, record: Record, averager: Averager | None, chunk_steps: int) -> int:
+    """Steps per chunk: ``chunk_steps`` cut to whole record intervals and, with an average,
+    whole sampling intervals of both."""
+    if averager is None:
+        return chunk_length(steps, record, chunk_steps)
+    sample = averager.average.sample_every
+    unit = math.lcm(record.every or sample, sample)
+    return max(unit, (chunk_steps // unit) * unit)
+
+
+def _add_chunk(averager: Averager, sums, ring, state: SimState, on_window) -> None:
+    """A chunk's block sums and autocorrelation ring into ``averager`` (its blocks counted
+    from ``state``, the chunk's input), and the windows it closed to ``on_window``."""
+    averager.add(sums, first_block_of(averager, state))
+    averager.ring = ring
+    if on_window is not None:
+        fresh = averager.pop_fresh()
+        if fresh is not None:
+            on_window(fresh)
 
 
 def _checked_run(scene, state, params, steps, record, slots) -> Record:

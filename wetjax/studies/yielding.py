@@ -27,7 +27,7 @@ from ..model.boundaries import tallest
 from ..model.parameters import Params
 from ..model.particles import Particles
 from ..model.scene import Scene
-from ..sim import observables
+from ..sim import compile_budget, observables
 from ..sim.recording import Record
 from ..sim.runner import initial_state, initial_states, reallocate, run, simulate
 from ..sim.stages import run_stages
@@ -437,6 +437,9 @@ def _displacement_and_gradient(scene: Scene, names: tuple[str, ...], loading: Lo
     return jax.jit(jax.value_and_grad(displacement))
 
 
+compile_budget.register_cache(_displacement_and_gradient.cache_clear)
+
+
 def gradient_threshold(scene: Scene, particles: Particles, params: Params, name: str,
                        guess: float, *, t_end: float, runaway: float = 0.5,
                        tolerance: float = 0.01, max_iterations: int = 12,
@@ -466,6 +469,7 @@ def gradient_threshold(scene: Scene, particles: Particles, params: Params, name:
     state = initial_state(scene, particles, probe,
                           max_rupture_separation=float(params.rupture_separation) * 2.0)
     names = (name,) + tuple(sensitivity_to)
+    compile_budget.release_if_near_limit()
     compiled = _displacement_and_gradient(scene, names, loading, dt, float(t_end),
                                           int(record_every))
 
