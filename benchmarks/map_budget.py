@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     for name in args.variants.split(","):
         out["variants"][name] = r = _variant(args.programs, name == "with")
         print(name, r, flush=True)
-    results.write_json(path, out)
+        results.write_json(path, out)  # after each variant: a long run keeps what it measured
     return 0
 
 
