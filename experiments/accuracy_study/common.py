@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 
+import matplotlib.pyplot as plt
 import numpy as np
 import reporting
 
@@ -95,5 +96,7 @@ def reference_cases(cfg):
 
 
 def save_figure(fig, name: str) -> None:
-    """figures/<name> at 120 dpi, through the command's result files."""
+    """figures/<name> at 120 dpi, through the command's result files; the figure is closed."""
+    fig.tight_layout()
     reporting.RESULTS.save_figure(fig, os.path.join(FIG, name), dpi=120)
+    plt.close(fig)

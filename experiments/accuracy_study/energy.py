@@ -69,9 +69,7 @@ def plot_fig_1_7(out: dict, cfg) -> None:
     ax.set_ylabel("std of total energy per disk")
     ax.set_title(f"Fig. 1.7: N = {cfg['n']} gas, Gear-5 ({cfg['setting']})")
     ax.legend(fontsize=7)
-    fig.tight_layout()
     save_figure(fig, "accuracy_fig1_7.png")
-    plt.close(fig)
 
 
 def part_fig(cfg, result: dict) -> None:

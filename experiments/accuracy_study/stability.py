@@ -26,6 +26,12 @@ def largest_stable(cfg, scene, particles, params, t_end) -> tuple[float, float |
     return safe, best, rows
 
 
+def _limit_row(law: str, safe: float, best, rows: list, **case) -> dict:
+    """One case of the stability study: the law, what the case varies, the guard's dt, the
+    largest stable dt and the measured rows (the JSON's key order)."""
+    return {"law": law, **case, "guard_dt": safe, "largest_stable_dt": best, "rows": rows}
+
+
 def stiffness_limits(cfg) -> list[dict]:
     """A bidisperse gas at each stiffness A, per spring law."""
     out = []
@@ -35,15 +41,7 @@ def stiffness_limits(cfg) -> list[dict]:
             scene = wj.Scene(box, repulsion=law)
             params = wj.Params(stiffness=stiffness, dt=1e-4)
             safe, best, rows = largest_stable(cfg, scene, particles, params, cfg["t_stability"])
-            out.append(
-                {
-                    "law": law,
-                    "stiffness": stiffness,
-                    "guard_dt": safe,
-                    "largest_stable_dt": best,
-                    "rows": rows,
-                }
-            )
+            out.append(_limit_row(law, safe, best, rows, stiffness=stiffness))
             print(
                 f"stability {law} A={stiffness:g}: guard {safe:.3g}, largest stable {best}",
                 flush=True,
@@ -60,15 +58,7 @@ def impact_limits(cfg) -> list[dict]:
             scene = wj.Scene(wj.PeriodicBox(8.0), repulsion=law)
             params = wj.Params(dt=1e-4)
             safe, best, rows = largest_stable(cfg, scene, particles, params, 3.0 / speed)
-            out.append(
-                {
-                    "law": law,
-                    "relative_speed": speed,
-                    "guard_dt": safe,
-                    "largest_stable_dt": best,
-                    "rows": rows,
-                }
-            )
+            out.append(_limit_row(law, safe, best, rows, relative_speed=speed))
             print(f"impact {law} v={speed:g}: guard {safe:.3g}, largest stable {best}", flush=True)
     return out
 
@@ -82,15 +72,7 @@ def dense_limits(cfg) -> list[dict]:
         scene = wj.Scene(dbox, repulsion=law)
         params = wj.Params(dt=1e-4)
         safe, best, rows = largest_stable(cfg, scene, dense, params, cfg["t_stability"])
-        out.append(
-            {
-                "law": law,
-                "area_fraction": 0.84,
-                "guard_dt": safe,
-                "largest_stable_dt": best,
-                "rows": rows,
-            }
-        )
+        out.append(_limit_row(law, safe, best, rows, area_fraction=0.84))
         print(f"dense 0.84 {law}: guard {safe:.3g}, largest stable {best}", flush=True)
     return out
 
@@ -148,9 +130,7 @@ def plot_stability(out: dict) -> None:
     axes[1].set_title("two-disk impact: largest stable dt")
     for ax in axes:
         ax.legend(fontsize=7)
-    fig.tight_layout()
     save_figure(fig, "accuracy_stability.png")
-    plt.close(fig)
 
 
 def part_stability(cfg, result: dict) -> None:

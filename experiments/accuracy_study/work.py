@@ -95,9 +95,7 @@ def plot_work_precision(out: dict, cfg) -> None:
     axes[1].set_ylabel("max relative energy error")
     axes[0].legend(fontsize=6)
     fig.suptitle(f"Work-precision, N = {cfg['n']} bidisperse gas ({cfg['setting']})")
-    fig.tight_layout()
     save_figure(fig, "accuracy_work_precision.png")
-    plt.close(fig)
 
 
 def float32_study(cfg) -> dict:
