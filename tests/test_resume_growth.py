@@ -142,3 +142,34 @@ def test_a_list_with_spare_capacity_grows_beyond_it():
     # one chunk: it starts on the loose lattice (two neighbours each) and ends packed
     end = wj.run(scene, s0, params, STEPS, chunk_steps=STEPS).state
     assert _slots(end) > _slots(s0)
+
+
+def test_a_list_of_every_other_disk_is_not_grown_for_ever(monkeypatch):
+    """jax-md caps a list at N - 1 slots; a chunk that overflows (here the cell list: two disks
+    thrown together at 16x the guard's dt) asked for a longer list again and again, compiling a
+    new program per try until the process ran out of memory mappings and segfaulted (the
+    accuracy study's two-disk impacts). The growth stops at the cap and the run ends as unstable,
+    with the step where it did."""
+    import pytest
+
+    from wetjax.sim import initial
+
+    calls = []
+    real = initial.reallocate
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        assert len(calls) < 50, "the list is reallocated without end"
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(initial, "reallocate", counted)
+    particles = wj.make_particles([[3.0, 4.0], [4.2, 4.0]], 0.5,
+                                  velocity=[[5.0, 0.0], [-5.0, 0.0]])
+    scene = wj.Scene(wj.PeriodicBox(8.0), repulsion="nonlinear_spring")
+    params = wj.Params(dt=1e-4)
+    params = params.replace(dt=16 * wj.stability.max_stable_time_step(scene, particles, params))
+    s0 = wj.initial_state(scene, particles, params, check_dt=False)
+    assert _slots(s0) == 1  # every other disk already
+    with pytest.raises(wj.UnstableRunError, match="step 1,"):
+        wj.run(scene, s0, params, 400, chunk_steps=100, check_energy=False)
+    assert 0 < len(calls) < 50

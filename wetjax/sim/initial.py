@@ -317,8 +317,13 @@ def grown(scene: Scene, state: SimState, capacity: int) -> SimState:
     disk (the extra capacity over the occupancy there is what it takes: a chunk that
     overflowed from a sparse start needs more than that start's occupancy)."""
     new, extra = reallocate(scene, state, 0)
-    while new.neighbors.idx.shape[-1] < capacity:
-        new, extra = reallocate(scene, state, extra + capacity - new.neighbors.idx.shape[-1])
+    while (width := new.neighbors.idx.shape[-1]) < capacity:
+        new, extra = reallocate(scene, state, extra + capacity - width)
+        if new.neighbors.idx.shape[-1] <= width:
+            # jax-md caps a list at its candidates (the disks of the neighbouring cells): there
+            # is no longer list to build, and asking again compiled a new program per try, for
+            # ever (two disks in a box: a segfault after ~5,000 programs, compile_budget.py)
+            break
     return new
 
 
