@@ -16,6 +16,18 @@ import wetjax as wj
 TEST_BUILD_FLAG = "--xla_backend_optimization_level=0"
 
 
+def _cache_folder() -> str:
+    import tempfile
+
+    import jax
+
+    # one folder per JAX version, so that no entry of another version is ever read
+    return os.path.join(tempfile.gettempdir(), f"wetjax-test-jax-cache-{jax.__version__}")
+
+
+TEST_JAX_CACHE = _cache_folder()
+
+
 def _use_test_build() -> None:
     if os.environ.get("WETJAX_TEST_XLA_OPT", "0") != "default":
         flags = os.environ.get("XLA_FLAGS", "")
@@ -48,27 +60,25 @@ def pytest_configure(config):
     # under pytest-xdist (the README's `-n 2`) each worker runs on its own core: XLA's CPU
     # runtime is faster on one core than spread over two (wetjax.cores), and the two workers
     # then do not compete for both
-    import os
-    import tempfile
-
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")
     if worker.startswith("gw"):
         cores = wj.cores.available_cores()
         wj.cores.use_cores({cores[int(worker[2:]) % len(cores)]})
-    # WETJAX_TEST_JAX_CACHE=1: identical programs built from fresh closures (a new neighbour
-    # cutoff, a new scene) hit a persistent compilation cache (one folder per JAX version,
-    # shared by the xdist workers) instead of recompiling. Off by default: with it, 3 of 4 runs
-    # of the whole suite on 2026-12-20 crashed inside JAX's cache (a segfault or abort in
-    # compilation_cache.get/put_executable_and_time, at runner.run's compile, in test_piles and
-    # test_two_level; those files alone pass). It halves the suite's time when warm (518 s
-    # against 1252 s cold), so a fix of the crash is worth it.
-    choice = os.environ.get("WETJAX_TEST_JAX_CACHE", "0")
-    if choice == "1":
+    # A persistent compilation cache (one folder per JAX version, shared by the xdist workers
+    # and, through the environment, by every subprocess a test starts: CLI runs, notebook
+    # kernel, cluster workers): identical programs built from fresh closures (a new neighbour
+    # cutoff, a new scene, a module's programs dropped after it) are read back instead of
+    # recompiled. One worker on one core: 2257 s without it, 1836 s with it starting empty
+    # (2026-12-24). WETJAX_TEST_JAX_CACHE=0 turns it off. It crashed 3 of 4 suites on
+    # 2026-12-20, inside its get/put at runner.run's compile, before each module's programs
+    # were dropped (_drop_compiled_programs): most likely the exhaustion of memory mappings
+    # found behind the compile crash (compile_budget.py); no crash in it since.
+    if os.environ.get("WETJAX_TEST_JAX_CACHE", "1") != "0":
         import jax
 
-        # one folder per JAX version, so that no entry of another version is ever read
-        folder = os.path.join(tempfile.gettempdir(), f"wetjax-test-jax-cache-{jax.__version__}")
-        jax.config.update("jax_compilation_cache_dir", folder)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = TEST_JAX_CACHE
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+        jax.config.update("jax_compilation_cache_dir", TEST_JAX_CACHE)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 

@@ -44,9 +44,6 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     script = textwrap.dedent(f"""
         import sys
         sys.path.insert(0, {os.path.dirname(__file__)!r})
-        import jax
-        jax.config.update("jax_compilation_cache_dir", "/tmp/wetjax-test-jax-cache")
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
         import wetjax as wj
         wj.enable_float64()
         from wetjax import checkpoint
@@ -75,6 +72,9 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     assert_states_equal(restored, reference)
     # and it continues
     wj.run(scene, restored, params, 100)
+    # a kill that lands inside a save leaves that save's temporary (at most one), never a
+    # torn checkpoint; remove_temporaries clears it
+    assert len(checkpoint.remove_temporaries(str(tmp_path))) <= 1
     assert not any(name.startswith(".ckpt-") for name in os.listdir(tmp_path))
 
 

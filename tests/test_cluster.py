@@ -47,7 +47,7 @@ def test_two_processes_one_spmd_program_match_one_process(tmp_path):
     bit, in both processes (each sees the whole batch's records)."""
     script = tmp_path / "spmd.py"
     script.write_text(SPMD_SCRIPT)
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR="/tmp/wetjax-test-jax-cache")
+    env = dict(os.environ)  # conftest's compilation cache, inherited
     # conftest's compile settings, without any host device count (one device a process)
     env["XLA_FLAGS"] = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
                                 if "device_count" not in f)
@@ -98,14 +98,12 @@ def _replica_scene():
     return scene, particles, wj.Params(dt=5e-4, drag=np.array([0.0, 0.3]))
 
 
-def test_cluster_sweep_survives_a_killed_worker(tmp_path, monkeypatch):
+def test_cluster_sweep_survives_a_killed_worker(tmp_path):
     """Two replicas as tasks of a local Dask cluster of two worker processes; once a replica has
     checkpointed, its worker is killed (SIGKILL). Dask reruns the task elsewhere, it resumes
     from the replica's checkpoint, and both replicas end bit-identical to runs of their own."""
     from distributed import Client, LocalCluster
 
-    # spawned workers inherit the environment: reuse the compiled programs of earlier runs
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/tmp/wetjax-test-jax-cache")
     scene, particles, params = _replica_scene()
     # 30 chunks: enough for a kill between the first checkpoint and half-way, few steps each
     steps, chunk = 240_000, 8_000
@@ -160,7 +158,7 @@ def test_cluster_sweep_survives_a_killed_worker(tmp_path, monkeypatch):
         assert len(res["kinetic_energy"]) == steps // record.every
 
 
-def test_scene_file_sweep_on_a_local_cluster_matches_single_runs(tmp_path, monkeypatch):
+def test_scene_file_sweep_on_a_local_cluster_matches_single_runs(tmp_path):
     """`wetjax sweep --cluster`: every point is the job `wetjax run` runs for that point alone,
     in OUT/replica-<k>/, whichever worker ran it; a resumed sweep keeps finished points as they
     are; a second sweep into the folder is refused."""
@@ -169,7 +167,6 @@ def test_scene_file_sweep_on_a_local_cluster_matches_single_runs(tmp_path, monke
     from wetjax.jobs import job, scenefile
     from wetjax.parallel import cluster
 
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/tmp/wetjax-test-jax-cache")
     spec = scenefile.load(examples()["tilt_sweep"])
     data = spec.to_dict()
     data["sweep"] = {"tilt_deg": [50.0, 90.0], "gravity": [3.0]}
