@@ -33,7 +33,7 @@ sys.path.insert(0, HERE)
 
 FULL = dict(sizes=(506, 5060, 50600, 202400), dtypes=("float64", "mixed", "float32"),
             replicas=(32, 256, 1024, 4096), steps=1000, chunks=3, gradient_steps=2000)
-TINY = dict(sizes=(48,), dtypes=("float64", "float32"), replicas=(2, 4), steps=50, chunks=2,
+TINY = dict(sizes=(48,), dtypes=("float64", "float32"), replicas=(2,), steps=50, chunks=2,
             gradient_steps=100)
 
 

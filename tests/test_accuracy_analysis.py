@@ -32,6 +32,18 @@ def test_dt_for_error_extrapolates_below_the_finest_dt(analysis):
     assert how == "extrapolated" and dt == pytest.approx(1e-4, rel=1e-9)
 
 
+def test_dt_for_error_extrapolates_at_most_sixteen_times_below_the_finest_dt(analysis):
+    # two noisy finest points with a slope of 0.37 once gave dt = 3.3e-10 for a 1e-6 error,
+    # 5e5 times below the finest dt measured (the spring at A = 1e3)
+    noisy = [{"dt": 1.67e-4, "relative_energy_error": 8.5e-5},
+             {"dt": 3.34e-4, "relative_energy_error": 1.1e-4},
+             {"dt": 6.68e-4, "relative_energy_error": 2.2e-4}]
+    dt, how = analysis.dt_for_error(noisy, 1e-6)
+    assert math.isnan(dt) and how == "not within 16x below the finest dt (0.00017, error 8.5e-05)"
+    dt, how = analysis.dt_for_error(rows([1e-3, 2e-3]), 1e-3 ** 2 / 15.9 ** 2)
+    assert how == "extrapolated" and dt == pytest.approx(1e-3 / 15.9, rel=1e-9)
+
+
 def test_dt_for_error_when_the_guard_is_already_accurate(analysis):
     dt, how = analysis.dt_for_error(rows([1e-3, 2e-3, 4e-3]), 1.0)
     assert (dt, how) == (4e-3, ">=")
@@ -64,3 +76,22 @@ def test_wall_to_reach(analysis):
     assert analysis.wall_to_reach(pts, "err", 1e-3) == pytest.approx(10**0.5)
     assert analysis.wall_to_reach(pts, "err", 1e-1) == 1.0
     assert math.isnan(analysis.wall_to_reach(pts, "err", 1e-6))
+
+
+def test_power_law_slope_and_its_error(analysis):
+    slope, error, n = analysis.power_law_slope([1e-3, 2e-3, 4e-3, 8e-3], [1e-6, 4e-6, 16e-6, 64e-6])
+    assert (n, slope) == (4, pytest.approx(2.0, rel=1e-12)) and error < 1e-10
+    # scatter about the line gives the textbook standard error of a least-squares slope
+    x = [1.0, 2.0, 4.0, 8.0]
+    y = [1.0, 2.0 * 1.1, 4.0 / 1.1, 8.0]
+    slope, error, n = analysis.power_law_slope(x, y)
+    lx, ly = [math.log(v) for v in x], [math.log(v) for v in y]
+    mx = sum(lx) / 4
+    sxx = sum((v - mx) ** 2 for v in lx)
+    b = sum((u - mx) * v for u, v in zip(lx, ly, strict=True)) / sxx
+    a = sum(ly) / 4 - b * mx
+    s2 = sum((v - a - b * u) ** 2 for u, v in zip(lx, ly, strict=True)) / 2
+    assert slope == pytest.approx(b, rel=1e-12) and error == pytest.approx(math.sqrt(s2 / sxx))
+    # non-finite (unstable) points are left out and counted out
+    assert analysis.power_law_slope([1.0, 2.0, 4.0], [1.0, float("nan"), 16.0])[2] == 2
+

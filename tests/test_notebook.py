@@ -3,13 +3,18 @@
 import os
 
 import nbformat
+from conftest import TEST_BUILD_FLAG
 from nbclient import NotebookClient
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_explore_notebook_executes(tmp_path):
+def test_explore_notebook_executes(tmp_path, monkeypatch):
     nb = nbformat.read(os.path.join(ROOT, "experiments", "explore.ipynb"), as_version=4)
+    # the kernel compiles as users do (LLVM -O3): the notebook runs more than it compiles
+    # (45 replicas of 30 disks for 40,000 steps), where the suite's -O0 build runs ~3x slower
+    monkeypatch.setenv("XLA_FLAGS", " ".join(
+        f for f in os.environ.get("XLA_FLAGS", "").split() if f != TEST_BUILD_FLAG))
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]

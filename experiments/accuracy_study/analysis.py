@@ -10,10 +10,13 @@ import numpy as np
 
 from .common import TARGETS
 
+EXTRAPOLATION_LIMIT = 16  # how far below its finest measured dt a row may extrapolate
+
 
 def dt_for_error(rows, target: float) -> tuple[float, str]:
     """dt at which the measured relative energy error reaches ``target``: log-log interpolation
-    between measured points; "extrapolated" below the finest dt (slope of the two finest points);
+    between measured points; "extrapolated" below the finest dt (slope of the two finest points,
+    at most ``EXTRAPOLATION_LIMIT`` times below it);
     ">=" when even the largest measured dt (the guard's) is more accurate than the target."""
     measured = {}
     for r in rows:
@@ -37,7 +40,12 @@ def dt_for_error(rows, target: float) -> tuple[float, str]:
     slope = (math.log(e1) - math.log(e0)) / (math.log(d1) - math.log(d0))
     if slope <= 0.2:
         return math.nan, "error does not fall with dt"
-    return math.exp(math.log(d0) + (math.log(target) - math.log(e0)) / slope), "extrapolated"
+    dt = math.exp(math.log(d0) + (math.log(target) - math.log(e0)) / slope)
+    if dt < d0 / EXTRAPOLATION_LIMIT:
+        # a shallow slope between two noisy points carried over decades says nothing
+        return math.nan, (f"not within {EXTRAPOLATION_LIMIT}x below the finest dt "
+                          f"({d0:.2g}, error {e0:.2g})")
+    return dt, "extrapolated"
 
 
 def add_time_steps(row: dict, runs) -> None:
@@ -66,3 +74,21 @@ def wall_to_reach(rows, key: str, target: float) -> float:
     if pts and pts[0][1] <= target:
         return pts[0][0]
     return math.nan
+
+
+def power_law_slope(x, y) -> tuple[float, float, int]:
+    """(exponent, its standard error, points) of the least-squares line through log y against
+    log x over the finite positive points (the error from the residuals; nan below 3 points)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    keep = (x > 0) & (y > 0) & np.isfinite(y)
+    n = int(keep.sum())
+    if n < 2:
+        return math.nan, math.nan, n
+    lx, ly = np.log(x[keep]), np.log(y[keep])
+    slope, intercept = np.polyfit(lx, ly, 1)
+    if n < 3:
+        return float(slope), math.nan, n
+    residual = ly - (slope * lx + intercept)
+    error = math.sqrt(float(residual @ residual) / (n - 2) / float(np.sum((lx - lx.mean()) ** 2)))
+    return float(slope), error, n
+

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import reporting
 
-from .analysis import add_time_steps, wall_to_reach
+from .analysis import add_time_steps, power_law_slope, wall_to_reach
 from .common import LAWS
 from .time_steps import dt_table
 
@@ -57,14 +57,21 @@ def refresh_time_steps(result) -> None:
 
 def fig_1_7_lines(fig) -> list[str]:
     lines = [
-        "Fig. 1.7 (std of total energy ~ dt^gamma, N = 100 gas, Gear-5):",
+        "Fig. 1.7 (std of total energy ~ dt^gamma, N = 100 gas, Gear-5; gamma +- the standard "
+        "error of the log-log fit, over its number of time steps):",
         "",
         "| law | gamma monodisperse | gamma bidisperse |",
         "|---|---|---|",
     ]
+
+    def gamma(series) -> str:
+        rows = series["rows"]
+        slope, error, n = power_law_slope([r["dt"] for r in rows],
+                                          [r["std_energy_per_disk"] for r in rows])
+        return f"{slope:.2f} +- {error:.2f} ({n} dt)"
+
     for law, name in LAWS.items():
-        m, b = fig[f"{law}_M"], fig[f"{law}_B"]
-        lines.append(f"| {name} | {m['gamma']:.2f} | {b['gamma']:.2f} |")
+        lines.append(f"| {name} | {gamma(fig[f'{law}_M'])} | {gamma(fig[f'{law}_B'])} |")
     lines.append("")
     return lines
 
