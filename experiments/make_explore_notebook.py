@@ -26,7 +26,8 @@ from wetjax import render, theory, yielding
 
 wj.enable_float64()  # float64 scenes (the default) need JAX's 64-bit mode
 
-LAYERS, PER_LAYER, T_HOLD = 1, 6, 3.0"""),
+LAYERS, PER_LAYER, T_HOLD = 1, 6, 3.0
+SEEDS, TILT_STEP = 3, 2.0  # section 2b: dry piles, and the tilt grid's step in degrees"""),
 md("## 1. A wet isostatic pile (chapter 2)\nOne layer of disks in the valleys of an immobilized floor, gap 0.125, minimal capillary bridges."),
 code("""particles, channel = scenes.regular_pile(LAYERS, per_layer=PER_LAYER)
 scene = wj.Scene(channel, bridges="minimal", drag=True, body_forces="gravity")
@@ -45,10 +46,10 @@ for t, y, d in zip(tilts, result.yielded, result.displacement, strict=True):
     g_c = theory.critical_gravity(LAYERS, t, theta_c, mass)
     print(f"tilt {math.degrees(t):4.0f} deg: yielded={bool(y)!s:5}  displacement {d:7.3f}"
           f"   theory g_c = {g_c:.3f}")"""),
-md("## 2b. Critical angles over seeds, one vmapped program\nSmall dry bidisperse piles of three seeds (Table 2.1's protocol, shortened; 30 disks, about five layers, hold steeper than the thesis's 200-disk piles), each tilted to every angle of a grid under g = 0.15 with b = 0: seeds x tilts replicas run as one compiled program, and each pile's critical angle lies between its last holding and first yielding tilt (Fig. 2.14 does this with 20 piles of 200 disks, `experiments/critical_angles.py`)."),
+md("## 2b. Critical angles over seeds, one vmapped program\nSmall dry bidisperse piles of `SEEDS` = 3 seeds (Table 2.1's protocol, shortened; 30 disks, about five layers, hold steeper than the thesis's 200-disk piles), each tilted to every angle of a grid under g = 0.15 with b = 0: seeds x tilts replicas run as one compiled program, and each pile's critical angle lies between its last holding and first yielding tilt (Fig. 2.14 does this with 20 piles of 200 disks, `experiments/critical_angles.py`)."),
 code("""piles = [wj.protocols.sedimented_pile(30, width=6.0, seed=k, bridges=False,
-                                     times=(5.0, 15.0, 20.0)) for k in range(3)]
-grid = np.arange(2.0, 30.1, 2.0)  # degrees
+                                     times=(5.0, 15.0, 20.0)) for k in range(SEEDS)]
+grid = np.arange(2.0, 30.1, TILT_STEP)  # degrees
 channel_all = yielding.common_channel(piles)  # one channel that fits every pile
 dry = wj.Scene(channel_all, drag=True, body_forces="gravity")
 sweep = wj.Params(dt=5e-4, gravity=0.15, drag=0.0, tilt=np.tile(np.radians(grid), len(piles)))

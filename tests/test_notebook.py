@@ -15,6 +15,10 @@ def test_explore_notebook_executes(tmp_path, monkeypatch):
     # (45 replicas of 30 disks for 40,000 steps), where the suite's -O0 build runs ~3x slower
     monkeypatch.setenv("XLA_FLAGS", " ".join(
         f for f in os.environ.get("XLA_FLAGS", "").split() if f != TEST_BUILD_FLAG))
+    # the critical-angle sweep of section 2b smaller than stored (2 seeds x 8 tilts instead of
+    # 3 x 15): the same code, a third of its time; both piles still bracket their angle
+    first = next(k for k, c in enumerate(nb.cells) if c.cell_type == "code")
+    nb.cells.insert(first + 1, nbformat.v4.new_code_cell("SEEDS, TILT_STEP = 2, 4.0"))
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
