@@ -42,7 +42,9 @@ MODELS = (("spring_A1e3_specular", "nonlinear_spring", 1e3, "specular", 2e-4),
           ("hertz_A1e4_specular", "hertz", 1e4, "specular", 2e-4),
           ("hertz_A1e5_specular", "hertz", 1e5, "specular", 2e-4),
           ("schulz_specular", "schulz", 1e3, "specular", 2e-4),
-          ("spring_A1e5_specular", "nonlinear_spring", 1e5, "specular", 1e-5))
+          ("spring_A1e5_specular", "nonlinear_spring", 1e5, "specular", 1e-5),
+          # the chosen model at half its dt: does the step move the chapter's numbers?
+          ("spring_A1e4_specular_dt5e-5", "nonlinear_spring", 1e4, "specular", 5e-5))
 
 
 CHOSEN_MODEL = "spring_A1e4_specular"  # the candidate that passed every test (README)
