@@ -369,3 +369,75 @@ def test_flow_continues_from_a_given_state(walled_pile):
     with pytest.raises(InvalidInputError, match="no tilt ramp"):
         ch.flow(scene, particles, params, 2.0, start=wj.initial_state(scene, particles, params),
                 ramp_time=1.0)
+
+
+def _thrown_disk():
+    """The fast disk of test_top_wall_kinds over its floor (6 floor disks, 2 mobile)."""
+    floor = np.stack([np.arange(6) + 0.5, np.full(6, 0.5)], -1)
+    pos = np.concatenate([floor, [[3.0, 5.0], [1.0, 3.0]]])
+    radius = np.array([0.5] * 6 + [0.4, 0.4])
+    speed = math.sqrt(2 * 200.0 / (math.pi * 0.4**2))
+    velocity = np.zeros((8, 2))
+    velocity[6] = [0.6 * speed, 0.8 * speed]
+    return wj.Particles(pos, radius, np.zeros(8, int), np.arange(8) >= 6, velocity)
+
+
+@pytest.mark.parametrize("wall", ["soft", "specular"])
+def test_a_traced_wall_height_is_the_static_one_bit_for_bit(wall):
+    """Params.top_wall_shift moves the top wall inside the compiled program: a channel built at
+    H = 8 and shifted by -1 runs as the channel built at H = 7 (same cell list), bit for bit,
+    and a vmapped batch of shifts (-1, 0) is the two static channels, so channel heights run
+    as one batch."""
+    import jax
+
+    def static(height):
+        return wj.Scene(wj.Channel(6.0, top_wall=height, cell_height=8.0, wall=wall),
+                        repulsion="nonlinear_spring")
+
+    traced = static(8.0)
+    particles = _thrown_disk()
+    params = wj.Params(dt=5e-5)
+    record = wj.Record(("kinetic_energy", "center_of_mass"), every=100)
+    steps = 3000  # the disk reaches the wall at t ~ 0.07 and is thrown back
+
+    def run(scene, p):
+        return wj.run(scene, wj.initial_state(scene, particles, p), p, steps, record)
+
+    def same(a, b):
+        paths = jax.tree_util.tree_flatten_with_path(a)[0]
+        for (path, x), y in zip(paths, jax.tree_util.tree_leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y),
+                                          err_msg=jax.tree_util.keystr(path))
+
+    low, high = run(static(7.0), params), run(static(8.0), params)
+    shifted = run(traced, params.replace(top_wall_shift=-1.0))
+    same(shifted.state, low.state)
+    np.testing.assert_array_equal(shifted["center_of_mass"], low["center_of_mass"])
+    # the wall mattered: the two heights part
+    assert not np.array_equal(low["center_of_mass"], high["center_of_mass"])
+    batch = params.replace(top_wall_shift=np.array([-1.0, 0.0]))
+    both = wj.run(traced, wj.initial_states(traced, particles, batch), batch, steps, record)
+    for k, alone in enumerate((low, high)):
+        # the trajectory and its energy books bit for bit; the list's bookkeeping (where it was
+        # last rebuilt, how often) follows the batch, which rebuilds every replica's list when
+        # one needs it
+        one = jax.tree_util.tree_map(lambda x, k=k: x[k], both.state)
+        same((one.position, one.velocity, one.derivatives, one.time,
+              one.books._replace(rebuilds=0)),
+             (alone.state.position, alone.state.velocity, alone.state.derivatives,
+              alone.state.time, alone.state.books._replace(rebuilds=0)))
+        np.testing.assert_array_equal(both["kinetic_energy"][k], alone["kinetic_energy"])
+        np.testing.assert_array_equal(both["center_of_mass"][k], alone["center_of_mass"])
+
+
+def test_a_wall_shift_that_cannot_work_is_refused():
+    channel = wj.Channel(6.0, top_wall=8.0)
+    scene = wj.Scene(channel, repulsion="nonlinear_spring")
+    particles = _thrown_disk()
+    with pytest.raises(InvalidInputError, match="must be <= 0"):
+        wj.initial_state(scene, particles, wj.Params(dt=5e-5, top_wall_shift=0.5))
+    with pytest.raises(InvalidInputError, match="below the top of the disks"):
+        wj.initial_state(scene, particles, wj.Params(dt=5e-5, top_wall_shift=-2.7))
+    gas, box = wj.configurations.random_box(10, 0.3, seed=1)
+    with pytest.raises(InvalidInputError, match="has none"):
+        wj.initial_state(wj.Scene(box), gas, wj.Params(top_wall_shift=-1.0))

@@ -76,7 +76,15 @@ class Boundary(abc.ABC):
         ``has_walls``."""
         raise NotImplementedError(f"{type(self).__name__} has walls but no wall_force")
 
-    def reflect(self, x_parts, y_parts, radius):
+    def wall_height(self, params=None):
+        """The top wall's height (None without one): ``top_wall``, moved by the traced
+        ``params.top_wall_shift`` when ``params`` are given (x + 0.0 is x: a zero shift is the
+        static wall bit for bit)."""
+        if params is None or self.top_wall is None:
+            return self.top_wall
+        return self.top_wall + params.top_wall_shift
+
+    def reflect(self, x_parts, y_parts, radius, params=None):
         """A kinematic wall applied to a corrected step (called when ``reflects``): the
         x and y columns' derivatives, returned changed."""
         return x_parts, y_parts
@@ -168,7 +176,7 @@ class Channel(Boundary):
         """Whether the top wall is kinematic (a reflection after each step, no force)."""
         return self.top_wall is not None and self.wall != "soft"
 
-    def reflect(self, x_parts, y_parts, radius):
+    def reflect(self, x_parts, y_parts, radius, params=None):
         """The kinematic top wall applied to a corrected step: each disk whose rim is beyond the
         wall (y + R > H) and that moves up is turned back, ``v_y -> -v_y`` (specular) or
         ``v -> -v`` (bounce-back), where it is (it overshoots the wall by less than v dt). It is
@@ -179,8 +187,9 @@ class Channel(Boundary):
         derivatives along the reversed components restart cold (b = c = 0; the acceleration is
         kept). ``x_parts``, ``y_parts``: the Gear (or Verlet) derivatives of the x and y
         columns, (k, N) stacks or tuples of k (N,) arrays. Kinetic and potential energy are
-        unchanged by either rule."""
-        limit = self.top_wall - radius
+        unchanged by either rule. The wall stands at :meth:`wall_height` (``params``: the
+        traced shift)."""
+        limit = self.wall_height(params) - radius
         hit = (y_parts[0] > limit) & (y_parts[1] > 0)
 
         def turned(parts):
@@ -224,7 +233,8 @@ class Channel(Boundary):
         fy = jnp.zeros_like(position[:, 1])
         energy = jnp.zeros_like(fy)
         if self.top_wall is not None and self.wall == "soft":
-            magnitude, e = law.pair(self.top_wall - position[:, 1], radius, radius, params)
+            magnitude, e = law.pair(self.wall_height(params) - position[:, 1], radius, radius,
+                                    params)
             fy, energy = fy - magnitude, energy + e
         if self.bottom_wall:
             magnitude, e = law.pair(position[:, 1], radius, radius, params)

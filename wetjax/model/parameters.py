@@ -33,6 +33,10 @@ class Params(NamedTuple):
       drive_amplitude: ``F0`` of the cosine drive of eq. 4.1.
       surface_tension, soulie_a, soulie_b, soulie_c: the Soulie bridge of eq. 1.1,
         ``F = pi gamma sqrt(R1 R2) (exp(a s + b) + c)``.
+      top_wall_shift: a channel's top wall stands at ``Channel.top_wall + top_wall_shift``
+        (length units; only read where the boundary has a top wall): a traced height, so the
+        channel heights of chapter 3 run as one vmapped batch (give the channel the tallest
+        wall, ``cell_height`` included, and negative shifts). 0 is the static wall, bit for bit.
     """
 
     dt: float = 1e-4
@@ -50,6 +54,7 @@ class Params(NamedTuple):
     soulie_a: float = -20.0
     soulie_b: float = 0.0
     soulie_c: float = 0.0
+    top_wall_shift: float = 0.0
 
     def replace(self, **changes) -> Params:
         """A copy with some fields changed (``params.replace(gravity=0.3)``)."""

@@ -79,14 +79,14 @@ def _maybe_rebuild(scene: Scene, state: SimState, position, axis_name):
     return jax.lax.cond(need, rebuild, keep, None)
 
 
-def _reflected(boundary, derivatives, radius):
+def _reflected(boundary, derivatives, radius, params):
     """The kinematic top wall on a corrected stack ((k, N, 2) or, in the split layout, a tuple
     of k (N, 2) arrays)."""
     if isinstance(derivatives, tuple):
         x, y = boundary.reflect(jnp.stack([d[:, 0] for d in derivatives]),
-                                jnp.stack([d[:, 1] for d in derivatives]), radius)
+                                jnp.stack([d[:, 1] for d in derivatives]), radius, params)
         return tuple(jnp.stack([x[k], y[k]], -1) for k in range(len(derivatives)))
-    x, y = boundary.reflect(derivatives[..., 0], derivatives[..., 1], radius)
+    x, y = boundary.reflect(derivatives[..., 0], derivatives[..., 1], radius, params)
     return jnp.stack([x, y], -1)
 
 
@@ -112,14 +112,14 @@ def _advanced(scene: Scene, state: SimState, params, predicted, columns, nbrs, s
         derivatives = tuple(integrator.correct(predicted[c], ev.force_columns[c] / state.mass, dt)
                             for c in (0, 1))
         if scene.boundary.reflects:
-            derivatives = scene.boundary.reflect(*derivatives, state.radius)
+            derivatives = scene.boundary.reflect(*derivatives, state.radius, params)
         new_velocity = jnp.stack([derivatives[0][1], derivatives[1][1]], -1)
     else:
         # the same expression per column as the fast path (bit-identical steps)
         acceleration = jnp.stack([f / state.mass for f in ev.force_columns], -1)
         derivatives = integrator.correct(predicted, acceleration, dt)
         if scene.boundary.reflects:
-            derivatives = _reflected(scene.boundary, derivatives, state.radius)
+            derivatives = _reflected(scene.boundary, derivatives, state.radius, params)
         new_velocity = derivatives[1]
     books = _update_books(scene, state.books, ev, velocity, new_velocity, dt, params, rebuilt,
                           lost)

@@ -91,6 +91,28 @@ def validate_input(scene, particles_seq, params, skin, check_dt,
     if scene.bridges is not None and scene.bridges.smooth:
         if np.any(np.asarray(params.rupture_width) <= 0):
             raise InvalidInputError("a smooth bridge law needs Params.rupture_width > 0")
+    _check_wall_shift(scene.boundary, particles_seq, params)
+
+
+def _check_wall_shift(boundary, particles_seq, params) -> None:
+    """A shifted top wall (``Params.top_wall_shift``) may only come down, and not onto a disk:
+    the time-step guard and the cell list are sized for the static wall."""
+    shift = np.asarray(params.top_wall_shift, dtype=float)
+    if not np.any(shift != 0):
+        return
+    if boundary.top_wall is None:
+        raise InvalidInputError("Params.top_wall_shift moves a top wall, and this boundary has "
+                                "none")
+    if np.any(shift > 0):
+        raise InvalidInputError(
+            f"Params.top_wall_shift must be <= 0 (got {shift.max():g}): give the channel the "
+            "tallest wall of the batch and shift the others down")
+    top = max(float(np.max(np.asarray(p.position)[:, 1] + np.asarray(p.radius)))
+              for p in particles_seq)
+    if float(boundary.top_wall + shift.min()) < top:
+        raise InvalidInputError(
+            f"Params.top_wall_shift = {shift.min():g} puts the top wall at "
+            f"{boundary.top_wall + shift.min():g}, below the top of the disks ({top:.4g})")
 
 
 def _cold_near_onset(g: evaluate.PairGeometry, derivatives, velocity, dt):

@@ -134,7 +134,7 @@ def flow(scene: Scene, particles: Particles, params: Params, duration: float, *,
     dt_window = window * params.dt
     acceleration = np.diff(v) / dt_window / (params.gravity * math.sin(params.tilt))
     y = np.asarray(res.state.position)[mobile, 1]
-    outside = int(np.sum(y < 0) + np.sum(y > scene.boundary.top_wall))
+    outside = int(np.sum(y < 0) + np.sum(y > float(scene.boundary.wall_height(params))))
     return Flow(np.asarray(a.time_end), mean, error, floor_share, acceleration,
                 float(res.state.books.bridges_ruptured) / n, outside, wall_s)
 

@@ -376,8 +376,8 @@ def _wall_pressure(s):
     wall's share of the momentum balance: in a steady channel it equals S_yy at the top)."""
     st = s.state
     box = s.scene.boundary
-    magnitude, _ = s.scene.repulsion.pair(box.top_wall - st.position[:, 1], st.radius,
-                                          st.radius, s.params)
+    magnitude, _ = s.scene.repulsion.pair(box.wall_height(s.params) - st.position[:, 1],
+                                          st.radius, st.radius, s.params)
     return jnp.sum(s.mobile * magnitude) / box.width
 
 
@@ -451,9 +451,8 @@ def _disks_outside(s):
     y = s.state.position[:, 1]
     box = s.scene.boundary
     out = y < 0.0
-    top = box.top_wall
-    if top is not None:
-        out = out | (y > top)
+    if box.top_wall is not None:
+        out = out | (y > box.wall_height(s.params))
     return jnp.sum(s.mobile * out.astype(s.dtype))
 
 
