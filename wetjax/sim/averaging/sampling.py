@@ -451,8 +451,9 @@ def _disks_outside(s):
     y = s.state.position[:, 1]
     box = s.scene.boundary
     out = y < 0.0
-    if box.top_wall is not None:
-        out = out | (y > box.wall_height(s.params))
+    top = box.wall_height(s.params)  # None without a top wall
+    if top is not None:
+        out = out | (y > top)
     return jnp.sum(s.mobile * out.astype(s.dtype))
 
 
