@@ -33,8 +33,10 @@ sys.path.insert(0, HERE)
 
 FULL = dict(sizes=(506, 5060, 50600, 202400), dtypes=("float64", "mixed", "float32"),
             replicas=(32, 256, 1024, 4096), steps=1000, chunks=3, gradient_steps=2000)
-TINY = dict(sizes=(48,), dtypes=("float64", "float32"), replicas=(2,), steps=50, chunks=2,
-            gradient_steps=100)
+# --tiny covers each code path once (each scene, each precision, each kind of row), not
+# their cross product: five compiles instead of seven, with "mixed" covered too
+TINY = dict(sizes=(48,), dtypes=("float64", "float32", "mixed"), replicas=(2,), steps=50,
+            chunks=2, gradient_steps=100, cover=True)
 
 
 def check_setup(cpu: bool) -> dict:
@@ -142,6 +144,11 @@ def gradient(cfg: dict, tiny: bool) -> dict:
 
 def plan(cfg: dict) -> list[tuple]:
     """Every row in the order run: the cheap ones first, so a short lease still fills most."""
+    if cfg.get("cover"):  # dry float64, wet float32, dry mixed; a wet ensemble; the gradient
+        n = cfg["sizes"][0]
+        rows = [("single", n, k % 2 == 1, dtype, 1) for k, dtype in enumerate(cfg["dtypes"])]
+        return rows + [("ensemble", n, True, "float64", r) for r in cfg["replicas"]] + [
+            ("gradient",)]
     rows = [("single", n, wet, dtype, 1) for n in cfg["sizes"] for wet in (False, True)
             for dtype in cfg["dtypes"]]
     rows += [("ensemble", cfg["sizes"][0], wet, "float64", r) for r in cfg["replicas"]

@@ -97,6 +97,18 @@ def users_build(test):
     """Run ``test`` compiled as users' programs are (LLVM -O3): in this process where the suite
     already does (``WETJAX_TEST_XLA_OPT=default``), else as a pytest subprocess of that one test
     with that setting. For tests of bit-identity with states stored by a default build."""
+    return _default_build(test)
+
+
+def run_bound(test):
+    """Run ``test`` at LLVM -O3 (as :func:`users_build` does) because it spends its time
+    running, not compiling: the -O0 build runs ~3x slower, which costs more than the ~5 s of a
+    subprocess start (the disordered-pile calibration: 44 s in the suite's build, 18 s at -O3
+    on one core). Measured per test; most tests compile more than they run."""
+    return _default_build(test)
+
+
+def _default_build(test):
     import functools
     import subprocess
     import sys

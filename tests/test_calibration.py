@@ -5,6 +5,7 @@ import math
 import numpy as np
 import optax
 import pytest
+from conftest import run_bound
 
 import wetjax as wj
 from wetjax.errors import InvalidInputError
@@ -100,6 +101,7 @@ def test_calibration_recovers_the_bridge_force_of_a_pile_from_its_thresholds():
         cal.pile_thresholds(scene, particles, params, tilts, ("dt",), **kw)
 
 
+@run_bound
 def test_quasistatic_calibration_recovers_the_rupture_separation_of_a_disordered_pile():
     """Synthetic target: the quasi-static threshold of the stored 60-disk wet pile at 20 deg with
     S_c = 0.03 (a rupture-triggered piece of g_c(S_c), see tests/test_statics.py); the fit starts

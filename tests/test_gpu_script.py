@@ -22,6 +22,7 @@ def test_gpu_script_runs_on_the_cpu_in_its_tiny_setting(tmp_path):
     assert not [r for r in rows if "error" in r], rows
     kinds = {(r["kind"], r.get("scene"), r.get("dtype")) for r in rows}
     assert {("single", "dry", "float64"), ("single", "wet", "float32"),
-            ("ensemble", "wet", "float64"), ("gradient", None, None)} <= kinds
+            ("single", "dry", "mixed"), ("ensemble", "wet", "float64"),
+            ("gradient", None, None)} <= kinds
     assert all(r["disk_steps_per_s"] > 0 for r in rows if r["kind"] != "gradient")
     assert [r for r in rows if r["kind"] == "gradient"][0]["time_ratio"] > 0

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+from conftest import run_bound
 
 import wetjax as wj
 from wetjax import configurations as scenes
@@ -74,6 +75,7 @@ def stored_pile():
     return particles, wj.Channel(float(data["width"]), cell_height=float(data["cell_height"]))
 
 
+@run_bound
 def test_implicit_derivative_of_a_wet_bidisperse_threshold_matches_finite_differences():
     particles, channel = stored_pile()
     scene = wj.Scene(channel, repulsion="nonlinear_spring_smooth", bridges="minimal",
@@ -161,6 +163,7 @@ def test_cosine_drive_equilibria_and_their_linear_response(frozen_box):
     np.testing.assert_allclose(np.asarray(dx), fd, atol=1e-3 * scale)
 
 
+@run_bound
 def test_cosine_drive_yield_of_a_frozen_box_is_bracketed(frozen_box):
     """The quasi-static yield of the frozen box: a threshold between a load that holds and one
     that flows, with its mechanism and a finite implicit log-slope (0 for a fold)."""

@@ -426,18 +426,46 @@ def _displacement_and_gradient(scene: Scene, names: tuple[str, ...], loading: Lo
         def interval(steps):
             return Record(("center_of_mass",), every=math.gcd(steps, record_every) or 1)
 
-        for steps, settle in stages[:loading.settle_count()]:
-            s, _ = simulate(scene, s, settle, steps, interval(steps))
-        stages = stages[loading.settle_count():]
+        s, _ = _simulate_plan(scene, s, stages[:loading.settle_count()], interval)
         com0 = observables.center_of_mass(scene, s, p)[0]
-        for steps, stage in stages:
-            s, records = simulate(scene, s, stage, steps, interval(steps))
+        s, records = _simulate_plan(scene, s, stages[loading.settle_count():], interval)
         return records["center_of_mass"][-1, 0] - com0
 
     return jax.jit(jax.value_and_grad(displacement))
 
 
 compile_budget.register_cache(_displacement_and_gradient.cache_clear)
+
+
+def _simulate_plan(scene: Scene, state, plan, interval):
+    """Run the (steps, params) stages of ``plan`` in order through :func:`simulate`; return the
+    final state and the last stage's records (None for an empty plan). Consecutive stages of
+    equal length run as one ``lax.scan`` over their stacked parameters, so a ramp of n stages
+    is traced and compiled once, not n times (the notebook's 16-stage loading: 33 s of trace
+    and compile at -O0 unrolled)."""
+    records = None
+    k = 0
+    while k < len(plan):
+        steps = plan[k][0]
+        end = k + 1
+        while end < len(plan) and plan[end][0] == steps:
+            end += 1
+        group = [params for _, params in plan[k:end]]
+        k = end
+        if steps <= 0:
+            continue
+        if len(group) == 1:
+            state, records = simulate(scene, state, group[0], steps, interval(steps))
+            continue
+        stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]),
+                                         *group)
+
+        def stage(s, params, steps=steps):
+            return simulate(scene, s, params, steps, interval(steps))
+
+        state, stacked_records = jax.lax.scan(stage, state, stacked)
+        records = jax.tree_util.tree_map(lambda r: r[-1], stacked_records)
+    return state, records
 
 
 def gradient_threshold(scene: Scene, particles: Particles, params: Params, name: str,
