@@ -3,18 +3,15 @@
 import os
 
 import nbformat
-from conftest import TEST_BUILD_FLAG
 from nbclient import NotebookClient
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_explore_notebook_executes(tmp_path, monkeypatch):
+def test_explore_notebook_executes(tmp_path):
     nb = nbformat.read(os.path.join(ROOT, "experiments", "explore.ipynb"), as_version=4)
-    # the kernel compiles as users do (LLVM -O3): the notebook runs more than it compiles
-    # (45 replicas of 30 disks for 40,000 steps), where the suite's -O0 build runs ~3x slower
-    monkeypatch.setenv("XLA_FLAGS", " ".join(
-        f for f in os.environ.get("XLA_FLAGS", "").split() if f != TEST_BUILD_FLAG))
+    # the kernel inherits the suite's -O0 build: it compiles more than it runs (one core, at
+    # the sizes below: 115 s against 150 s at users' -O3)
     # the critical-angle sweep of section 2b smaller than stored (2 seeds x 8 tilts instead of
     # 3 x 15): the same code, a third of its time; both piles still bracket their angle
     first = next(k for k, c in enumerate(nb.cells) if c.cell_type == "code")
