@@ -12,6 +12,7 @@ import time
 import jax
 import numpy as np
 import pytest
+from conftest import run_bound
 
 import wetjax as wj
 from wetjax.parallel import distributed
@@ -98,6 +99,7 @@ def _replica_scene():
     return scene, particles, wj.Params(dt=5e-4, drag=np.array([0.0, 0.3]))
 
 
+@run_bound  # 4 x 240,000 steps: 105 s at -O0, 83 s at -O3 (one core, no cache)
 def test_cluster_sweep_survives_a_killed_worker(tmp_path):
     """Two replicas as tasks of a local Dask cluster of two worker processes; once a replica has
     checkpointed, its worker is killed (SIGKILL). Dask reruns the task elsewhere, it resumes
