@@ -120,3 +120,27 @@ def test_the_rule_catches_a_violation(graph, tmp_path):
 def test_at_most_twelve_files_directly_in_the_package():
     direct = [f for f in os.listdir(PACKAGE) if f.endswith(".py")]
     assert len(direct) <= 12, direct
+
+
+def test_jax_md_loads_only_the_submodules_wetjax_uses():
+    """wetjax/_jax_md.py: a run imports jax-md's partition, not its energy (nn, e3nn, scipy)
+    or rigid_body (jitted code at import), and jax-md's other modules still load when named."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "import wetjax as wj\n"
+        "wj.enable_float64()\n"
+        "particles, box = wj.configurations.random_box(20, 0.4, seed=1)\n"
+        "scene, params = wj.Scene(box, bridges='minimal'), wj.Params(dt=5e-4)\n"
+        "wj.run(scene, wj.initial_state(scene, particles, params), params, 20)\n"
+        "assert 'jax_md.partition' in sys.modules\n"
+        "assert not {'jax_md.energy', 'jax_md.rigid_body', 'jax_md.nn'} & set(sys.modules)\n"
+        "import jax_md\n"
+        "assert callable(jax_md.energy.soft_sphere_pair)\n"
+        "assert not hasattr(jax_md, 'no_such_module')\n"
+        "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]

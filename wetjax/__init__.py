@@ -25,9 +25,11 @@ from __future__ import annotations
 
 from importlib import import_module
 
+from . import _jax_md
 from .parallel import cores  # first: honour WETJAX_CORES before jax-md starts XLA
 
 cores.apply_environment()
+_jax_md.install()  # jax-md's submodules load on first use (wetjax/_jax_md.py)
 
 # public name -> (module, attribute; None: the module itself)
 _PUBLIC = {
