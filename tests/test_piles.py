@@ -178,6 +178,49 @@ def test_gradient_threshold_lands_on_the_bisection_threshold():
     assert np.isfinite(grad.sensitivities["rupture_separation"])
 
 
+def test_a_ramp_scanned_over_its_stages_equals_the_stages_run_one_by_one():
+    """The gradient threshold's loading runs equal-length stages as one lax.scan over their
+    stacked parameters (yielding._simulate_plan): the same final state and records as
+    simulating the stages one after the other, in their order, and a gradient through the scan
+    that central differences confirm."""
+    particles, channel = scenes.regular_pile(1, per_layer=4)
+    scene = wj.Scene(channel, repulsion="hertz", bridges="minimal_smooth", drag=True,
+                     body_forces="gravity")
+    params = wj.Params(dt=5e-4, drag=0.5, tilt=math.radians(60.0), rupture_separation=0.01,
+                       rupture_width=1e-3, gravity=1.5)
+    state = wj.initial_state(scene, particles, params)
+    load = yielding.Loading(settle_time=0.05, ramp_time=0.15, ramp_stages=3)
+
+    def interval(steps):
+        return wj.Record(("center_of_mass",), every=steps)
+
+    def scanned(g):
+        stages = load.stages(params.replace(gravity=g), 5e-4, 0.05)
+        s, rec = yielding._simulate_plan(scene, state, stages, interval)
+        return rec["center_of_mass"][-1, 0], s
+
+    def one_by_one(g):
+        s = state
+        for steps, p in load.stages(params.replace(gravity=g), 5e-4, 0.05):
+            s, rec = wj.simulate(scene, s, p, steps, interval(steps))
+        return rec["center_of_mass"][-1, 0], s
+
+    (x_scan, s_scan), (x_one, s_one) = scanned(1.5), one_by_one(1.5)
+    assert int(s_scan.step) == int(s_one.step) == 500  # 3 x 100 (one scan), 200
+    np.testing.assert_allclose(np.asarray(s_scan.position), np.asarray(s_one.position),
+                               rtol=0, atol=1e-13)
+    assert float(x_scan) == pytest.approx(float(x_one), abs=1e-13)
+    # reverse mode through the scan: jax.grad against central differences (one compiled
+    # forward program at g +- h; the displacement is smooth with Hertz and the smooth bridge)
+    import jax
+
+    forward = jax.jit(lambda g: scanned(g)[0])
+    h = 1e-4
+    fd = (float(forward(1.5 + h)) - float(forward(1.5 - h))) / (2 * h)
+    grad = float(jax.grad(lambda g: scanned(g)[0])(1.5))
+    assert fd != 0.0 and grad == pytest.approx(fd, rel=1e-5)
+
+
 def test_loading_stages_settle_ramp_and_hold():
     load = yielding.Loading(settle_time=1.0, ramp_time=0.4, ramp_stages=4, settle_drag=0.7)
     params = wj.Params(dt=1e-2, drag=0.0, tilt=np.array([0.4, 0.8]))
