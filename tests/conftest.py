@@ -103,8 +103,8 @@ def users_build(test):
 def run_bound(test):
     """Run ``test`` at LLVM -O3 (as :func:`users_build` does) because it spends its time
     running, not compiling: the -O0 build runs ~3x slower, which costs more than the ~5 s of a
-    subprocess start (the disordered-pile calibration: 44 s in the suite's build, 18 s at -O3
-    on one core). Measured per test; most tests compile more than they run."""
+    subprocess start (the disordered-pile calibration: 65 s in the suite's build, 33 s at -O3,
+    one core, no cache). Measured per test; most tests compile more than they run."""
     return _default_build(test)
 
 

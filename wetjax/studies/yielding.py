@@ -15,6 +15,7 @@ settle under untilted gravity with drag, then raise the tilt in small steps, the
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from typing import NamedTuple
 
@@ -444,14 +445,8 @@ def _simulate_plan(scene: Scene, state, plan, interval):
     is traced and compiled once, not n times (the notebook's 16-stage loading: 33 s of trace
     and compile at -O0 unrolled)."""
     records = None
-    k = 0
-    while k < len(plan):
-        steps = plan[k][0]
-        end = k + 1
-        while end < len(plan) and plan[end][0] == steps:
-            end += 1
-        group = [params for _, params in plan[k:end]]
-        k = end
+    for steps, stages in itertools.groupby(plan, key=lambda stage: stage[0]):
+        group = [params for _, params in stages]
         if steps <= 0:
             continue
         if len(group) == 1:
