@@ -5,15 +5,18 @@ import pytest
 
 import wetjax as wj
 
-# Tests are small and short: most of their time is XLA compiling, not running. LLVM at -O0
-# compiles the engine's programs ~1.6x faster (tests/test_engine.py + test_bridges.py on one
-# idle core: 249 s -> 156 s) and runs them ~3x slower, a net win at test sizes. Set in
-# pytest_configure, before collection and before JAX creates its backend (importing wetjax
-# does not create it), so the xdist workers and every subprocess a test starts inherit it,
-# while a script that imports this module is unchanged; WETJAX_TEST_XLA_OPT=default compiles
-# as users do (LLVM -O3). The build changes round-off (-O0 contracts no multiply-add), so the
-# tests of bit-identity with stored states run under users' settings: :func:`users_build`.
-TEST_BUILD_FLAG = "--xla_backend_optimization_level=0"
+# Tests are small and short: most of their time is XLA compiling, not running. Two settings
+# compile the engine's programs faster and run them slower, a net win at test sizes: LLVM at
+# -O0 (~1.6x faster compiles, ~3x slower runs) and XLA's older CPU fusion emitters instead of
+# the MLIR ones (a 40-disk wet chunk: 2.5 s -> 0.7-1.1 s to compile at -O0; 1000 steps of 400
+# disks run 0.42 s instead of 0.36 s; tests/test_engine.py + test_bridges.py on one core: see
+# docs/performance.md). Set in pytest_configure, before collection and before JAX creates its
+# backend (importing wetjax does not create it), so the xdist workers and every subprocess a
+# test starts inherit them, while a script that imports this module is unchanged;
+# WETJAX_TEST_XLA_OPT=default compiles as users do. The build changes round-off (-O0 contracts
+# no multiply-add), so the tests of bit-identity with stored states run under users' settings:
+# :func:`users_build`.
+TEST_BUILD_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
 
 def _cache_folder() -> str:
@@ -30,9 +33,11 @@ TEST_JAX_CACHE = _cache_folder()
 
 def _use_test_build() -> None:
     if os.environ.get("WETJAX_TEST_XLA_OPT", "0") != "default":
-        flags = os.environ.get("XLA_FLAGS", "")
-        if "xla_backend_optimization_level" not in flags:
-            os.environ["XLA_FLAGS"] = (flags + " " + TEST_BUILD_FLAG).strip()
+        flags = os.environ.get("XLA_FLAGS", "").split()
+        for flag in TEST_BUILD_FLAGS:
+            if flag.split("=")[0] not in " ".join(flags):  # a flag the caller set stays theirs
+                flags.append(flag)
+        os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
 # the tests run float64 scenes (the default); float32 ones run in single precision regardless
@@ -97,7 +102,7 @@ def users_build(test):
     """Run ``test`` compiled as users' programs are (LLVM -O3): in this process where the suite
     already does (``WETJAX_TEST_XLA_OPT=default``), else as a pytest subprocess of that one test
     with that setting. For tests of bit-identity with states stored by a default build."""
-    return _default_build(test)
+    return _rebuilt(test, ())
 
 
 def run_bound(test):
@@ -105,22 +110,36 @@ def run_bound(test):
     running, not compiling: the -O0 build runs ~3x slower, which costs more than the ~5 s of a
     subprocess start (the disordered-pile calibration: 65 s in the suite's build, 33 s at -O3,
     one core, no cache). Measured per test; most tests compile more than they run."""
-    return _default_build(test)
+    return _rebuilt(test, ())
 
 
-def _default_build(test):
+def fusion_emitters(test):
+    """Run ``test`` with XLA's default (MLIR) CPU fusion emitters, at -O0, as a subprocess: for
+    tests that compare two differently built programs bit for bit (the fast loops against the
+    plain step, two-level slots against dense ones, one device against two). Users' programs
+    keep those equalities; the older emitters of the suite's build round some fusions
+    differently (1e-15 to 1e-10 relative), so there they hold only to round-off."""
+    return _rebuilt(test, (TEST_BUILD_FLAGS[0],))
+
+
+def _rebuilt(test, flags):
+    """``test`` run in a pytest subprocess whose XLA flags are the caller's but the suite's
+    build flags, plus ``flags`` (in this process if the suite already runs users' build)."""
     import functools
     import subprocess
     import sys
 
     @functools.wraps(test)
     def run(*args, **kwargs):
-        if TEST_BUILD_FLAG not in os.environ.get("XLA_FLAGS", "").split():
+        if os.environ.get("WETJAX_TEST_XLA_OPT", "0") == "default":  # users' build already
             return test(*args, **kwargs)
         env = dict(os.environ, WETJAX_TEST_XLA_OPT="default")
-        env["XLA_FLAGS"] = " ".join(f for f in env["XLA_FLAGS"].split() if f != TEST_BUILD_FLAG)
+        env["XLA_FLAGS"] = " ".join([f for f in env["XLA_FLAGS"].split()
+                                     if f not in TEST_BUILD_FLAGS] + list(flags))
         env.pop("PYTEST_XDIST_WORKER", None)
-        node = f"{sys.modules[test.__module__].__file__}::{test.__name__}"
+        # this test's node id, with its parameters: "tests/test_x.py::test_y[a] (call)"
+        node = os.environ.get("PYTEST_CURRENT_TEST", "").rsplit(" ", 1)[0] or (
+            f"{sys.modules[test.__module__].__file__}::{test.__name__}")
         out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                               node], env=env, capture_output=True, text=True, timeout=1200)
         assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]

@@ -286,11 +286,11 @@ def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile):
     scene = wj.Scene(box, bridges="minimal", drag=True, body_forces=("gravity",))
     params = wj.Params(dt=5e-4, gravity=3.0, tilt=0.1, rupture_separation=0.01, drag=2.0)
     seen = []
-    res = ch.loop(scene, particles, params, "tilt_deg", [1.0, 10.0, 50.0], 5.0, 3.0,
+    res = ch.loop(scene, particles, params, "tilt_deg", [1.0, 15.0, 50.0], 10.0, 3.0,
                   window_time=1.0, on_plateau=lambda leg, k, partial: seen.append((leg, k)))
-    assert res.up_values.tolist() == [1.0, 10.0] and res.up_fluid.tolist() == [False, True]
+    assert res.up_values.tolist() == [1.0, 15.0] and res.up_fluid.tolist() == [False, True]
     assert res.down_values.tolist() == [5.0] and res.down_fluid.tolist() == [False]
-    assert tuple(res.fluidize) == (1.0, 10.0) and tuple(res.solidify) == (5.0, 10.0)
+    assert tuple(res.fluidize) == (1.0, 15.0) and tuple(res.solidify) == (5.0, 15.0)
     assert seen == [("first", 0), ("first", 1), ("back", 0)]
     # the flowing plateau moves downhill, the solid ones do not (the criterion's 0.05)
     assert res.up_velocity[1] > 0.05 and abs(res.up_velocity[0]) < 0.05

@@ -12,7 +12,7 @@ import time
 import jax
 import numpy as np
 import pytest
-from conftest import run_bound
+from conftest import fusion_emitters, run_bound
 
 import wetjax as wj
 from wetjax.parallel import distributed
@@ -42,6 +42,7 @@ SPMD_SCRIPT = textwrap.dedent(r"""
 """)
 
 
+@fusion_emitters
 def test_two_processes_one_spmd_program_match_one_process(tmp_path):
     """Four replicas split over two jax.distributed processes (one CPU device each, gloo
     collectives, coordinator on the loopback address) give what one process gives, bit for

@@ -3,6 +3,7 @@ import math
 import jax
 import numpy as np
 import pytest
+from conftest import fusion_emitters
 
 import wetjax as wj
 from wetjax.sim import advance as engine
@@ -143,6 +144,7 @@ def test_slot_constants_follow_the_list_radii_and_mobility(gas, tmp_path):
     _assert_slots_match(wj.checkpoint.load(str(tmp_path / "c.npz"), scene))
 
 
+@fusion_emitters
 def test_fast_loops_equal_the_per_step_rebuild_decision(gas):
     """The runner's fast path (rebuilds between while-loop segments, slot-major bridges carried)
     against a scan of the plain step with its per-step rebuild ``cond``: the same steps."""

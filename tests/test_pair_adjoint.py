@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import fusion_emitters
 
 import wetjax as wj
 from wetjax import configurations as scenes
@@ -43,6 +44,7 @@ def _assert_same(out):
     np.testing.assert_allclose(s1, s0, rtol=1e-7, atol=1e-10 * np.max(np.abs(s0)))
 
 
+@fusion_emitters
 def test_periodic_soulie_bridges_damping_and_drag():
     particles, box = scenes.random_box(24, 0.45, seed=3)
     particles = scenes.thermal_velocities(particles, 2.0, seed=1)

@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+from conftest import TEST_BUILD_FLAGS
+
 SCRIPT = r"""
 import numpy as np, jax
 import wetjax as wj
@@ -34,7 +36,10 @@ print("OK")
 
 
 def test_two_host_devices_match_one():
-    flags = os.environ.get("XLA_FLAGS", "")  # conftest's compile settings, plus two devices
+    # conftest's compile settings without its older fusion emitters (the sharded program rounds
+    # as the one-device one only with the default ones: conftest.fusion_emitters), two devices
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                     if f != TEST_BUILD_FLAGS[1])
     env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=2")
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
                          text=True, timeout=600)

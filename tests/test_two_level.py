@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import fusion_emitters
 
 import wetjax as wj
 from wetjax.sim import advance, neighbors, runner
@@ -44,6 +45,7 @@ def test_masks_split_and_join_back(wet_gas):
 
 
 @pytest.mark.parametrize("dtype", ["float64", "mixed"])
+@fusion_emitters
 def test_two_level_steps_equal_the_dense_steps(wet_gas, dtype):
     """Forces continue each disk's main sum over its overflow column in slot order: positions,
     bridge masks and books equal the dense slots' bit for bit, through rebuilds."""
@@ -68,6 +70,7 @@ def test_two_level_steps_equal_the_dense_steps(wet_gas, dtype):
     assert isinstance(two.slots, neighbors.Slots)  # the stacked state carries the dense slots
 
 
+@fusion_emitters
 def test_overflow_block_overflow_is_repaired(wet_gas, monkeypatch):
     """A run whose overflow block is too small is re-run with more overflow columns (the list
     keeps its capacity) and ends where the dense run ends."""
@@ -106,6 +109,7 @@ def test_choose_levels():
     assert neighbors.choose_levels(idx[:500, :], min_disks=2000) is None
 
 
+@fusion_emitters
 def test_averages_with_two_levels_equal_the_dense_ones(wet_gas, monkeypatch):
     """The sampler sees the stacked state (dense slots, (N, K) mask) inside the two-level loop."""
     particles, box = wet_gas

@@ -66,24 +66,82 @@ _CELL_LIST_FNS: dict = {}
 
 
 def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int = 0):
-    """Allocate a list on the host for one configuration.
+    """Allocate a list on the host for one configuration: jax-md's allocation, same capacities,
+    same list, from two compiled programs (:func:`_compiled_allocation`).
 
-    jax-md builds new cell-list closures at every allocation, and they are part of the list's
-    static pytree data, so every new state would recompile every compiled chunk (seconds per
-    replica of a sweep). They only depend on the box, the cell size and the capacity
-    multiplier, all fixed by (boundary, cutoff, skin): the first allocation's are reused."""
-    fns = neighbor_fns(boundary, cutoff, skin)
+    jax-md's own ``allocate`` runs its cell list op by op, and each op compiles once per array
+    shape: 1.5-2.7 s for every new number of disks (40-300 disks at -O0, 2026-12-24), against
+    0.7 s here. Boxes under three cells wide (no cell list) still use it."""
+    allocation = _compiled_allocation(boundary, cutoff, skin)
     cells = boundary.cell_positions(jnp.asarray(position))
-    nbrs = fns.allocate(cells, extra_capacity=extra_capacity)
+    nbrs = (_jax_md_allocate if allocation is None else allocation)(
+        boundary, cutoff, skin, cells, extra_capacity)
     if nbrs.idx.shape[1] == 0:
         # a dilute gas with no pair inside the cutoff: one slot, so that the step has a shape
         # to work on (and a later approach overflows it and is repaired like any other)
-        nbrs = fns.allocate(cells, extra_capacity=extra_capacity + 1)
+        nbrs = (_jax_md_allocate if allocation is None else allocation)(
+            boundary, cutoff, skin, cells, extra_capacity + 1)
+    return nbrs
+
+
+def _jax_md_allocate(boundary, cutoff: float, skin: float, cells, extra_capacity: int):
+    """jax-md's ``allocate``, with the first allocation's cell-list functions reused: jax-md
+    builds new cell-list closures at every allocation, and they are part of the list's static
+    pytree data, so every new state would recompile every compiled chunk (seconds per replica of
+    a sweep). They only depend on the box, the cell size and the capacity multiplier, all fixed
+    by (boundary, cutoff, skin)."""
+    nbrs = neighbor_fns(boundary, cutoff, skin).allocate(cells, extra_capacity=extra_capacity)
     if nbrs.cell_list_fn is None:
         return nbrs
     cell_fn, cell_size = _CELL_LIST_FNS.setdefault(
         (boundary, float(cutoff), float(skin)), (nbrs.cell_list_fn, nbrs.cell_size))
     return dataclasses.replace(nbrs, cell_list_fn=cell_fn, cell_size=cell_size)
+
+
+@functools.cache
+def _compiled_allocation(boundary, cutoff: float, skin: float):
+    """``allocation(boundary, cutoff, skin, cells, extra_capacity)``: jax-md's Dense cell-list
+    allocation as (1) the largest cell filling, compiled, from which the host takes jax-md's cell
+    capacity, (2) jax-md's own rebuild at that cell capacity and the widest list (every other
+    disk), compiled, from which the host takes jax-md's list capacity and cuts the list to it.
+    The kept slots are the rebuilt list's first ones: the rebuild packs each disk's neighbours to
+    the front in the order jax-md's allocation does (tests/test_neighbors.py compares every leaf
+    and the static data). None where jax-md would use no cell list (a box under three cells)."""
+    fns = neighbor_fns(boundary, cutoff, skin)
+    box = jnp.asarray(boundary.cell_box, dtype=jnp.float64).astype(jnp.float32)  # as jax-md's
+    cell_size = np.float64(cutoff + skin)  # jax-md's cutoff: r_cutoff + dr_threshold (0)
+    if not np.all(cell_size < np.asarray(box) / 3.0):  # jax-md's test for a cell list
+        return None
+    cell_fns, cell_size = _CELL_LIST_FNS.setdefault(
+        (boundary, float(cutoff), float(skin)),
+        (partition.cell_list(box, cell_size, CAPACITY_MULTIPLIER), cell_size))
+    # the box and cell size as jax-md's cell_list hands them to its capacity estimate
+    filling_box = np.reshape(np.array(box), (1, -1)) if np.ndim(box) == 1 else np.array(box)
+
+    @jax.jit
+    def largest_filling(cells):
+        return jnp.max(partition.count_cell_filling(cells, filling_box, np.array(cell_size)))
+
+    @jax.jit
+    def widest(cells, template):
+        nbrs = fns.update(cells, template)
+        return nbrs, jnp.max(jnp.sum(nbrs.idx < cells.shape[0], axis=1))
+
+    def allocation(boundary, cutoff, skin, cells, extra_capacity):
+        n = cells.shape[0]
+        # jax-md's _estimate_cell_capacity, then its neighbour capacity from the occupancy
+        cell_capacity = int(int(largest_filling(cells)) * CAPACITY_MULTIPLIER) + extra_capacity
+        template = partition.NeighborList(
+            jnp.zeros((n, 0), jnp.int32), cells,
+            partition.PartitionError(jnp.zeros((), jnp.uint8)), cell_capacity, max(n - 1, 0),
+            partition.NeighborListFormat.Dense, cell_size, cell_fns, fns.update)
+        nbrs, occupancy = widest(cells, template)
+        capacity = int(int(occupancy) * CAPACITY_MULTIPLIER + extra_capacity)
+        capacity = min(capacity, 3 ** 2 * cell_capacity, n - 1)  # jax-md's two caps
+        return dataclasses.replace(nbrs, idx=jnp.asarray(np.asarray(nbrs.idx)[:, :capacity]),
+                                   max_occupancy=capacity)
+
+    return allocation
 
 
 def rebuild(boundary, cutoff: float, skin: float, position, neighbors):
