@@ -11,7 +11,7 @@ import textwrap
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 INNER = textwrap.dedent("""
-    import os, signal
+    import os, signal, time
 
     def _crash_once(marker):
         if not os.path.exists(marker):
@@ -22,6 +22,15 @@ INNER = textwrap.dedent("""
         _crash_once({once!r})
 
     def test_crashes_always():
+        # after the other crash, not with it: when both workers crash at one moment,
+        # pytest-rerunfailures under xdist has reported the second crash failed without its
+        # rerun (a fresh-clone CI, 2026-12-24) -- a crash of two tests at once is not the case
+        # this configuration is for, one test crashing while the other worker goes on is
+        for _ in range(100):
+            if os.path.exists({once!r}):
+                break
+            time.sleep(0.1)
+        time.sleep(1.0)
         os.kill(os.getpid(), signal.SIGSEGV)
 
     def test_fails():
@@ -42,7 +51,8 @@ def test_a_crashed_worker_reruns_its_test_once(tmp_path):
     out = done.stdout + done.stderr
     assert done.returncode == 1, out
     last = [line for line in done.stdout.splitlines() if line.strip()][-1]
-    assert "2 failed, 2 passed" in last and "rerun" in last, out
+    assert "2 failed, 2 passed, 2 rerun" in last, out
+    assert "RERUN test_inner.py::test_crashes_always" in out, out
     assert "RERUN test_inner.py::test_crashes_once" in out, out
     assert "PASSED test_inner.py::test_crashes_once" in out, out
     assert "FAILED" in out and "test_crashes_always" in out and "test_fails" in out, out
