@@ -35,9 +35,13 @@ def _use_test_build() -> None:
     if os.environ.get("WETJAX_TEST_XLA_OPT", "0") != "default":
         flags = os.environ.get("XLA_FLAGS", "").split()
         for flag in TEST_BUILD_FLAGS:
-            if flag.split("=")[0] not in " ".join(flags):  # a flag the caller set stays theirs
+            if _name(flag) not in {_name(f) for f in flags}:  # the caller's setting stays
                 flags.append(flag)
         os.environ["XLA_FLAGS"] = " ".join(flags)
+
+
+def _name(flag: str) -> str:
+    return flag.split("=")[0]
 
 
 # the tests run float64 scenes (the default); float32 ones run in single precision regardless
@@ -134,14 +138,18 @@ def _rebuilt(test, flags):
         if os.environ.get("WETJAX_TEST_XLA_OPT", "0") == "default":  # users' build already
             return test(*args, **kwargs)
         env = dict(os.environ, WETJAX_TEST_XLA_OPT="default")
-        env["XLA_FLAGS"] = " ".join([f for f in env["XLA_FLAGS"].split()
-                                     if f not in TEST_BUILD_FLAGS] + list(flags))
+        kept = [f for f in env.get("XLA_FLAGS", "").split() if f not in TEST_BUILD_FLAGS]
+        env["XLA_FLAGS"] = " ".join(kept + [f for f in flags
+                                            if _name(f) not in {_name(k) for k in kept}])
         env.pop("PYTEST_XDIST_WORKER", None)
         # this test's node id, with its parameters: "tests/test_x.py::test_y[a] (call)"
         node = os.environ.get("PYTEST_CURRENT_TEST", "").rsplit(" ", 1)[0] or (
             f"{sys.modules[test.__module__].__file__}::{test.__name__}")
+        # from the repository root, to which pytest's node ids are relative
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                              node], env=env, capture_output=True, text=True, timeout=1200)
+                              node], env=env, capture_output=True, text=True, timeout=1200,
+                             cwd=root)
         assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
         assert "1 passed" in out.stdout, out.stdout[-2000:]
 

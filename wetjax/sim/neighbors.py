@@ -71,7 +71,8 @@ def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int
 
     jax-md's own ``allocate`` runs its cell list op by op, and each op compiles once per array
     shape: 1.5-2.7 s for every new number of disks (40-300 disks at -O0, 2026-12-24), against
-    0.7 s here. Boxes under three cells wide (no cell list) still use it."""
+    0.7 s here (the rebuild compiles again for each new cell capacity). Boxes under three cells
+    wide (no cell list) still use jax-md's."""
     allocation = _compiled_allocation(boundary, cutoff, skin)
     cells = boundary.cell_positions(jnp.asarray(position))
     nbrs = (_jax_md_allocate if allocation is None else allocation)(
@@ -110,17 +111,20 @@ def _compiled_allocation(boundary, cutoff: float, skin: float):
     fns = neighbor_fns(boundary, cutoff, skin)
     box = jnp.asarray(boundary.cell_box, dtype=jnp.float64).astype(jnp.float32)  # as jax-md's
     cell_size = np.float64(cutoff + skin)  # jax-md's cutoff: r_cutoff + dr_threshold (0)
-    if not np.all(cell_size < np.asarray(box) / 3.0):  # jax-md's test for a cell list
+    if not bool(jnp.all(cell_size < box / 3.0)):  # jax-md's test for a cell list, its dtypes
         return None
     cell_fns, cell_size = _CELL_LIST_FNS.setdefault(
         (boundary, float(cutoff), float(skin)),
         (partition.cell_list(box, cell_size, CAPACITY_MULTIPLIER), cell_size))
-    # the box and cell size as jax-md's cell_list hands them to its capacity estimate
+    # the box and cell size as jax-md's cell_list hands them to its capacity estimate: the box
+    # as a (1, 2) numpy array, and not the minimum cell size but the size of the cells that fill
+    # the box, which the estimate floors again (often one cell fewer per side than are filled)
     filling_box = np.reshape(np.array(box), (1, -1)) if np.ndim(box) == 1 else np.array(box)
+    filled_cell_size = partition._cell_dimensions(2, filling_box, np.array(cell_size))[1]
 
     @jax.jit
     def largest_filling(cells):
-        return jnp.max(partition.count_cell_filling(cells, filling_box, np.array(cell_size)))
+        return jnp.max(partition.count_cell_filling(cells, filling_box, filled_cell_size))
 
     @jax.jit
     def widest(cells, template):
@@ -136,6 +140,7 @@ def _compiled_allocation(boundary, cutoff: float, skin: float):
             partition.PartitionError(jnp.zeros((), jnp.uint8)), cell_capacity, max(n - 1, 0),
             partition.NeighborListFormat.Dense, cell_size, cell_fns, fns.update)
         nbrs, occupancy = widest(cells, template)
+        # jax-md counts its prune's kept candidates; the rebuilt list holds exactly those
         capacity = int(int(occupancy) * CAPACITY_MULTIPLIER + extra_capacity)
         capacity = min(capacity, 3 ** 2 * cell_capacity, n - 1)  # jax-md's two caps
         return dataclasses.replace(nbrs, idx=jnp.asarray(np.asarray(nbrs.idx)[:, :capacity]),
