@@ -73,15 +73,14 @@ def allocate(boundary, cutoff: float, skin: float, position, extra_capacity: int
     shape: 1.5-2.7 s for every new number of disks (40-300 disks at -O0, 2026-12-24), against
     0.7 s here (the rebuild compiles again for each new cell capacity). Boxes under three cells
     wide (no cell list) still use jax-md's."""
-    allocation = _compiled_allocation(boundary, cutoff, skin)
+    allocation = (_compiled_allocation(boundary, cutoff, skin)
+                  or functools.partial(_jax_md_allocate, boundary, cutoff, skin))
     cells = boundary.cell_positions(jnp.asarray(position))
-    nbrs = (_jax_md_allocate if allocation is None else allocation)(
-        boundary, cutoff, skin, cells, extra_capacity)
+    nbrs = allocation(cells, extra_capacity)
     if nbrs.idx.shape[1] == 0:
         # a dilute gas with no pair inside the cutoff: one slot, so that the step has a shape
         # to work on (and a later approach overflows it and is repaired like any other)
-        nbrs = (_jax_md_allocate if allocation is None else allocation)(
-            boundary, cutoff, skin, cells, extra_capacity + 1)
+        nbrs = allocation(cells, extra_capacity + 1)
     return nbrs
 
 
@@ -101,7 +100,7 @@ def _jax_md_allocate(boundary, cutoff: float, skin: float, cells, extra_capacity
 
 @functools.cache
 def _compiled_allocation(boundary, cutoff: float, skin: float):
-    """``allocation(boundary, cutoff, skin, cells, extra_capacity)``: jax-md's Dense cell-list
+    """``allocation(cells, extra_capacity)``: jax-md's Dense cell-list
     allocation as (1) the largest cell filling, compiled, from which the host takes jax-md's cell
     capacity, (2) jax-md's own rebuild at that cell capacity and the widest list (every other
     disk), compiled, from which the host takes jax-md's list capacity and cuts the list to it.
@@ -119,7 +118,7 @@ def _compiled_allocation(boundary, cutoff: float, skin: float):
     # the box and cell size as jax-md's cell_list hands them to its capacity estimate: the box
     # as a (1, 2) numpy array, and not the minimum cell size but the size of the cells that fill
     # the box, which the estimate floors again (often one cell fewer per side than are filled)
-    filling_box = np.reshape(np.array(box), (1, -1)) if np.ndim(box) == 1 else np.array(box)
+    filling_box = np.reshape(np.array(box), (1, -1))
     filled_cell_size = partition._cell_dimensions(2, filling_box, np.array(cell_size))[1]
 
     @jax.jit
@@ -131,7 +130,7 @@ def _compiled_allocation(boundary, cutoff: float, skin: float):
         nbrs = fns.update(cells, template)
         return nbrs, jnp.max(jnp.sum(nbrs.idx < cells.shape[0], axis=1))
 
-    def allocation(boundary, cutoff, skin, cells, extra_capacity):
+    def allocation(cells, extra_capacity):
         n = cells.shape[0]
         # jax-md's _estimate_cell_capacity, then its neighbour capacity from the occupancy
         cell_capacity = int(int(largest_filling(cells)) * CAPACITY_MULTIPLIER) + extra_capacity
