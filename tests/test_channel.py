@@ -3,6 +3,7 @@ floor's momentum books, and a tilt ramp that flips a wet pile from solid to flui
 
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -273,7 +274,7 @@ def test_books_closure_of_a_hot_channel(walled_pile):
         ch.books_closure(ch.scene(box), hot, params, 0.5, records=2)
 
 
-def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile):
+def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile, tmp_path):
     """studies.channel.loop (Fig. 3.14's protocol): the tilt steps up from rest until the
     channel flows, then down from there until it is solid; the brackets name the plateaus
     around each flip, V_x is read per plateau. A drag (b = 2) stands in for the long dwell a
@@ -297,6 +298,35 @@ def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile):
     assert abs(res.down_velocity[0]) < 0.05 and res.up_velocity_error[1] > 0
     with pytest.raises(InvalidInputError, match="down_step must be > 0"):
         ch.loop(scene, particles, params, "tilt_deg", [1.0], 0.0, 3.0)
+
+    # the same loop with a checkpoint, killed after its first plateau, then run again: it
+    # resumes from the stored state and ends bit for bit where the uninterrupted loop did
+    class Killed(Exception):
+        pass
+
+    def kill_after_first(leg, k, partial):
+        if (leg, k) == ("first", 0):
+            raise Killed
+
+    path = str(tmp_path / "loop.npz")
+    args = (scene, particles, params, "tilt_deg", [1.0, 15.0, 50.0], 10.0, 3.0)
+    with pytest.raises(Killed):
+        ch.loop(*args, window_time=1.0, on_plateau=kill_after_first, checkpoint=path)
+    assert (tmp_path / "loop.first.npz").exists() and not (tmp_path / "loop.back.npz").exists()
+    again = []
+    resumed = ch.loop(*args, window_time=1.0, checkpoint=path,
+                      on_plateau=lambda leg, k, partial: again.append((leg, k)))
+    assert again == seen  # the stored plateau is shown again, then the rest runs
+    for name in ("up_values", "up_fluid", "up_velocity", "up_velocity_error", "down_values",
+                 "down_fluid", "down_velocity", "down_velocity_error"):
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(res, name))
+    for a, b in zip(jax.tree_util.tree_leaves(resumed.loop.back.state),
+                    jax.tree_util.tree_leaves(res.loop.back.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a finished loop run again only reads its checkpoints; another loop's are refused
+    assert ch.loop(*args, window_time=1.0, checkpoint=path).solidify == res.solidify
+    with pytest.raises(InvalidInputError, match="holds another ramp .*dwell_steps"):
+        ch.loop(*args[:-1], 4.0, window_time=1.0, checkpoint=path)
 
 
 def test_bridge_statistics_of_a_hot_channel(walled_pile):

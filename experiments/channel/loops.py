@@ -3,7 +3,9 @@ chosen model at H = 36; their summaries and results rows."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import time
 
 import matplotlib
@@ -45,18 +47,39 @@ def _loop_part(args, s, pile, part: str) -> None:
     particles, _ = pile
     up = spec["up"]
 
+    # the wall time of a resumed loop adds the earlier runs' (kept beside the checkpoints)
+    checkpoint = os.path.join(os.path.dirname(files(part)[0]), "checkpoints", f"channel_{part}.npz")
+    clock = checkpoint.replace(".npz", ".wall_s.json")
+    earlier = 0.0
+    if os.path.exists(clock) and not RESULTS.force:
+        with open(clock) as f:
+            earlier = float(json.load(f)["wall_s"])
+
     def plateau(leg, k, partial):
+        os.makedirs(os.path.dirname(clock), exist_ok=True)
+        with open(clock, "w") as f:
+            json.dump({"wall_s": earlier + time.time() - t0}, f)
         v = np.asarray(partial.averages[-1].mean["downhill_velocity"])[-1]
         log(f"{part}: {leg} plateau {k} {spec['field']} = {float(partial.values[-1]):g}: "
              f"fluid {bool(np.asarray(partial.fluid)[-1])}, V_x {float(v):.3g}")
 
+    # a checkpoint per leg after every plateau (the full loops run for hours): run again, the
+    # part resumes where it stopped; --force starts it over
+    stored = [p for p in (checkpoint.replace(".npz", f".{leg}.npz") for leg in ("first", "back"))
+              if os.path.exists(p)]
+    if stored and RESULTS.force:
+        for p in stored:
+            os.remove(p)
+        log(f"{part}: --force: started over (removed {', '.join(stored)})")
+    elif stored:
+        log(f"{part}: resuming from {', '.join(stored)}")
     res = ch.loop(scene, particles, params, spec["field"], up,
                   spec["down_step"], lp["dwell"], window_time=lp["window"], on_plateau=plateau,
-                  down_fraction=None if spec["down_step"] else 1 / 8)
+                  down_fraction=None if spec["down_step"] else 1 / 8, checkpoint=checkpoint)
     out = dict(setting=args.setting, model=label, field=spec["field"], dwell=lp["dwell"],
                window=lp["window"], H=lp["height"], dt=dt, S_c=0.01,
                command=f"python experiments/chapter3.py --parts {part}"
-               + (" --full" if args.full else ""), wall_s=time.time() - t0,
+               + (" --full" if args.full else ""), wall_s=earlier + time.time() - t0,
                up=dict(values=res.up_values, fluid=res.up_fluid, V_x=res.up_velocity,
                        V_x_error=res.up_velocity_error),
                down=dict(values=res.down_values, fluid=res.down_fluid, V_x=res.down_velocity,

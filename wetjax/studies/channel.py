@@ -314,7 +314,8 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
          down_step: float | None, dwell_time: float, *, down_fraction: float | None = None,
          window_time: float | None = None,
          sample_time: float = 5e-3, blocks: int = 5, down_to: float = 0.0,
-         progress: bool = False, on_plateau=None) -> ChannelLoop:
+         progress: bool = False, on_plateau=None,
+         checkpoint: str | None = None) -> ChannelLoop:
     """The tilt loop of Fig. 3.14 (``field="tilt_deg"``) or the gravity loop of Figs.
     3.15-3.17 (``field="gravity"``): from the resting pile, ``field`` steps through
     ``up_values``, ``dwell_time`` per plateau, until the channel flows (the ``channel``
@@ -322,7 +323,8 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
     of ``window_time``, default the whole dwell); then from that state down by ``down_step``
     (> 0; or, with ``down_step=None``, by ``down_fraction`` of the value it flowed at) to
     ``down_to`` until it is solid again. V_x per plateau is the last window's mean
-    downhill velocity (Fig. 3.14's V_x against sin(theta) on the way down)."""
+    downhill velocity (Fig. 3.14's V_x against sin(theta) on the way down). ``checkpoint``: a
+    file the loop keeps after every plateau and resumes from (:func:`wetjax.studies.ramps.loop`)."""
     from . import ramps
 
     if (down_step is None) == (down_fraction is None):
@@ -354,7 +356,7 @@ def loop(scene: Scene, particles: Particles, params: Params, field: str, up_valu
 
     res = ramps.loop(scene, state, params, field, np.asarray(up_values, float), down, dwell,
                      average, "channel", first_to_fluid=True, progress=progress,
-                     on_plateau=on_plateau)
+                     on_plateau=on_plateau, checkpoint=checkpoint)
 
     def legs(r):
         if r is None:

@@ -11,6 +11,7 @@ array, one column per replica) as one vmapped program.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -104,7 +105,8 @@ class RampResult(NamedTuple):
 def ramp(scene: Scene, state, params: Params, field: str, values, dwell_steps: int,
          average: Average, criterion: str | steady_mod.Criterion, *, record=None,
          steady_quantity: str | None = None, chunk_steps: int = 10_000,
-         progress: bool = False, on_plateau: Callable | None = None) -> RampResult:
+         progress: bool = False, on_plateau: Callable | None = None,
+         checkpoint: str | None = None) -> RampResult:
     """Step ``field`` through ``values``, ``dwell_steps`` steps per plateau, each from the last
     state of the one before (so a ramp down and a ramp up trace a hysteresis loop).
 
@@ -113,7 +115,15 @@ def ramp(scene: Scene, state, params: Params, field: str, values, dwell_steps: i
     :class:`~wetjax.studies.steady.Criterion`) on its last window; ``steady_quantity`` (default:
     the criterion's quantity) is tested for drift over the plateau's windows.
     ``on_plateau(k, result_so_far)`` is called after every plateau (return True to stop).
-    Every plateau's parameters are checked before anything runs."""
+    Every plateau's parameters are checked before anything runs.
+
+    ``checkpoint``: a file (``.npz``) the ramp writes after every plateau (the state and the
+    plateaus' averages, atomically: :mod:`wetjax.io.checkpoint`). Where it exists, the ramp
+    resumes after its last plateau instead of from ``state``, and continues bit for bit as the
+    uninterrupted ramp would; ``on_plateau`` first sees the stored plateaus again, in order
+    (their ``state`` is None but for the last). A checkpoint of another ramp (scene, base
+    parameters, field, values, dwell or average) is refused. Records (``record``) are not
+    kept in it: a resumed ramp returns those of the plateaus it ran."""
     runner = _runner()
     plateaus = ramp_parameters(params, field, values)
     if not isinstance(average, Average):
@@ -130,12 +140,29 @@ def ramp(scene: Scene, state, params: Params, field: str, values, dwell_steps: i
         runner.check_cutoff(scene, state, p)
     from ..sim.stages import Stage, run_stages  # the step's modules, loaded when a ramp runs
 
-    hooks = _plateau_hooks(field, np.asarray(values, float), crit,
-                           steady_quantity or crit.quantity, on_plateau)
+    values = np.asarray(values, float)
+    hooks = _plateau_hooks(field, values, crit, steady_quantity or crit.quantity, on_plateau)
+    done = 0
+    if checkpoint is not None:
+        identity = _ramp_identity(scene, params, field, values, dwell_steps, average, crit)
+        hooks.checkpoint = (checkpoint, identity, average.context(scene), state.batched)
+        if os.path.exists(checkpoint):
+            state, done = hooks.resume(checkpoint, scene, average)
+            if hooks.replay(state):
+                return hooks.result
     plan = [Stage(dwell_steps, p, average) for p in plateaus]
-    run_stages(scene, state, plan, record, chunk_steps=chunk_steps, progress=progress,
-               hooks=hooks)
+    if done < len(plan):
+        run_stages(scene, state, plan, record, chunk_steps=chunk_steps, progress=progress,
+                   hooks=hooks, start=(done, 0))
     return hooks.result
+
+
+def _ramp_identity(scene, params, field, values, dwell_steps, average, crit) -> dict:
+    """What a ramp's checkpoint must match to be resumed (JSON-able)."""
+    return dict(scene=repr(scene), params=repr(params), field=field,
+                values=np.asarray(values, float).tolist(), dwell_steps=int(dwell_steps),
+                average=[average.window, average.blocks, average.sample_every,
+                         list(average.quantities)], criterion=list(crit))
 
 
 def _plateau_hooks(field, values, crit, quantity, on_plateau):
@@ -146,15 +173,69 @@ def _plateau_hooks(field, values, crit, quantity, on_plateau):
     class PlateauHooks(StageHooks):
         def __init__(self):
             self.fluid, self.steady, self.averages, self.result = [], [], [], None
+            self.checkpoint = None  # (path, identity, averages' context, batched)
+
+        def _partial(self, index, state) -> RampResult:
+            return RampResult(field, values[:index + 1], np.asarray(self.fluid[:index + 1]),
+                              self.steady[:index + 1], self.averages[:index + 1], state)
 
         def stage_finished(self, index, state, averages) -> bool:
             self.averages.append(averages)
             self.fluid.append(steady_mod.phase(averages, crit))
             self.steady.append(steady_mod.steady(averages, quantity, last=averages.windows)
                                .steady if averages.windows >= 3 else None)
-            self.result = RampResult(field, values[:index + 1], np.asarray(self.fluid),
-                                     self.steady, self.averages, state)
+            self.result = self._partial(index, state)
+            if self.checkpoint is not None:
+                self.save(state)
             return on_plateau is not None and bool(on_plateau(index, self.result))
+
+        def save(self, state) -> None:
+            from ..io import checkpoint as ckpt
+
+            path, identity, _, _ = self.checkpoint
+            extra = {f"plateau{k}/{name}": v for k, a in enumerate(self.averages)
+                     for name, v in a.arrays().items()}
+            ckpt.save(path, state, metadata=dict(ramp=identity, plateaus=len(self.averages)),
+                      extra=extra, keep_previous=True)
+
+        def resume(self, path, scene, average):
+            """The stored state and the number of plateaus it holds (their results loaded)."""
+            import json
+
+            from ..io import checkpoint as ckpt
+            from ..sim.averaging import Averages
+
+            _, identity, context, batched = self.checkpoint
+            state, meta, source, _ = ckpt.load_latest(path, scene)
+            stored = meta.get("ramp", {})
+            if json.dumps(stored, sort_keys=True) != json.dumps(identity, sort_keys=True):
+                differ = sorted(k for k in identity if stored.get(k) != identity[k])
+                raise InvalidInputError(f"{path} holds another ramp (its {', '.join(differ)} "
+                                        "differ): remove it or give another checkpoint path")
+            extra = ckpt.load_extra(source)
+            for k in range(int(meta["plateaus"])):
+                prefix = f"plateau{k}/"
+                arrays = {n[len(prefix):]: v for n, v in extra.items() if n.startswith(prefix)}
+                averages = Averages.from_arrays(average, context, batched, arrays)
+                self.averages.append(averages)
+                self.fluid.append(steady_mod.phase(averages, crit))
+                self.steady.append(steady_mod.steady(averages, quantity, last=averages.windows)
+                                   .steady if averages.windows >= 3 else None)
+            return state, len(self.averages)
+
+        def replay(self, state) -> bool:
+            """``on_plateau`` for every stored plateau, as the uninterrupted ramp called it;
+            True where it asked to stop (the ramp ends there)."""
+            done = len(self.averages)
+            for k in range(done):
+                self.result = self._partial(k, state if k == done - 1 else None)
+                if on_plateau is not None and bool(on_plateau(k, self.result)):
+                    if k < done - 1:
+                        raise InvalidInputError(
+                            f"the ramp's checkpoint holds {done} plateaus, but on_plateau "
+                            f"stops it after {k + 1}: its stop rule is not the one it ran with")
+                    return True
+            return False
 
     return PlateauHooks()
 
@@ -178,10 +259,11 @@ class Bracket(NamedTuple):
 def ramp_until(scene: Scene, state, params: Params, field: str, values, dwell_steps: int,
                average: Average, criterion: str | steady_mod.Criterion, *, fluid: bool,
                chunk_steps: int = 20_000, progress: bool = False,
-               on_plateau: Callable | None = None) -> RampResult:
+               on_plateau: Callable | None = None,
+               checkpoint: str | None = None) -> RampResult:
     """A :func:`ramp` of ``field`` through ``values`` that stops once every replica has
     reached the phase ``fluid`` (True: fluid, False: solid) on some plateau;
-    ``on_plateau(k, partial)`` sees every plateau first."""
+    ``on_plateau(k, partial)`` sees every plateau first; ``checkpoint`` as for :func:`ramp`."""
     def stop(k, partial):
         if on_plateau is not None:
             on_plateau(k, partial)
@@ -189,7 +271,8 @@ def ramp_until(scene: Scene, state, params: Params, field: str, values, dwell_st
         return bool(np.all(np.any(phases == fluid, axis=0)))
 
     return ramp(scene, state, params, field, np.asarray(values, float), dwell_steps, average,
-                criterion, chunk_steps=chunk_steps, progress=progress, on_plateau=stop)
+                criterion, chunk_steps=chunk_steps, progress=progress, on_plateau=stop,
+                checkpoint=checkpoint)
 
 
 def first_flips(result: RampResult, to_fluid: bool, before=None) -> list:
@@ -230,19 +313,28 @@ class Loop(NamedTuple):
 def loop(scene: Scene, state, params: Params, field: str, first_values, back_values,
          dwell_steps: int, average: Average, criterion: str | steady_mod.Criterion, *,
          first_to_fluid: bool, chunk_steps: int = 20_000, progress: bool = False,
-         on_plateau: Callable | None = None) -> Loop:
+         on_plateau: Callable | None = None, checkpoint: str | None = None) -> Loop:
     """A hysteresis loop in ``field``: step through ``first_values`` until every replica is in
     the phase ``first_to_fluid`` (a tilt or gravity raised until a channel flows, Figs. 3.14-3.16;
     a drive lowered until a box freezes, Figs. 4.24-4.25), then from that state through
     ``back_values(last)`` (a function of the first leg's last value, per replica) until every
     replica is back in the other phase. ``on_plateau(leg, k, partial)`` sees every plateau
-    (``leg``: "first" or "back")."""
+    (``leg``: "first" or "back"). ``checkpoint`` (``loop.npz``): each leg keeps one, as
+    :func:`ramp` does (``loop.first.npz``, ``loop.back.npz``), and a loop run again resumes
+    where it stopped."""
     def leg(name):
         return None if on_plateau is None else (lambda k, partial: on_plateau(name, k, partial))
 
+    def leg_checkpoint(name):
+        if checkpoint is None:
+            return None
+        root, ext = os.path.splitext(checkpoint)
+        return f"{root}.{name}{ext or '.npz'}"
+
     first = ramp_until(scene, state, params, field, first_values, dwell_steps, average,
                        criterion, fluid=first_to_fluid, chunk_steps=chunk_steps,
-                       progress=progress, on_plateau=leg("first"))
+                       progress=progress, on_plateau=leg("first"),
+                       checkpoint=leg_checkpoint("first"))
     first_flip = first_flips(first, to_fluid=first_to_fluid)
     phases = np.asarray(first.fluid)[-1]
     if np.any(phases != first_to_fluid):
@@ -250,6 +342,7 @@ def loop(scene: Scene, state, params: Params, field: str, first_values, back_val
     last = np.asarray(first.values[-1], float)
     back = ramp_until(scene, first.state, params, field, back_values(last), dwell_steps,
                       average, criterion, fluid=not first_to_fluid, chunk_steps=chunk_steps,
-                      progress=progress, on_plateau=leg("back"))
+                      progress=progress, on_plateau=leg("back"),
+                      checkpoint=leg_checkpoint("back"))
     return Loop(first, back, first_to_fluid, first_flip,
                 first_flips(back, to_fluid=not first_to_fluid, before=last))

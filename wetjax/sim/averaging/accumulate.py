@@ -151,6 +151,30 @@ class Averages:
         width = np.diff(edges)
         return counts / np.where(total > 0, total, 1.0) / width, edges
 
+    _STORES = ("mean", "error", "std", "block_values", "edges")
+    _WINDOW_FIELDS = ("time_start", "time_end", "step_start", "step_end")
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every stored array by a flat name (what a checkpoint keeps of a finished plateau);
+        :meth:`from_arrays` reads them back exactly."""
+        out = {f: np.asarray(getattr(self, f)) for f in self._WINDOW_FIELDS}
+        for store in self._STORES:
+            out.update({f"{store}/{k}": np.asarray(v) for k, v in getattr(self, store).items()})
+        return out
+
+    @classmethod
+    def from_arrays(cls, average: Average, context: dict, batched: bool,
+                    arrays: dict[str, np.ndarray]) -> Averages:
+        """The :class:`Averages` that :meth:`arrays` flattened (for this ``average``)."""
+        out = cls(average, context, batched)
+        for f in cls._WINDOW_FIELDS:
+            setattr(out, f, np.asarray(arrays[f]))
+        for name, value in arrays.items():
+            store, _, key = name.partition("/")
+            if key:
+                getattr(out, store)[key] = np.asarray(value)
+        return out
+
     def to_dict(self) -> dict:
         """JSON-ready lists (NaN becomes None)."""
         def clean(a):  # NaN (an empty bin) becomes null below
