@@ -66,6 +66,8 @@ def pair_set(state):
 
 def pytest_configure(config):
     _use_test_build()
+    config.addinivalue_line("markers", "long: one of the suite's longest tests (> ~20 s), "
+                            "started first (pytest_collection_modifyitems)")
     # under pytest-xdist (the README's `-n 2`) each worker runs on its own core: XLA's CPU
     # runtime is faster on one core than spread over two (wetjax.cores), and the two workers
     # then do not compete for both
@@ -89,6 +91,14 @@ def pytest_configure(config):
         os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
         jax.config.update("jax_compilation_cache_dir", TEST_JAX_CACHE)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests marked ``long`` first, in their order, then the rest. Under ``--dist
+    worksteal`` a worker that runs dry steals from the end of the other's queue, so the long
+    tests run while short ones remain to balance the end, instead of one long test (the
+    notebook: ~85 s) ending the suite on one core while the other idles."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -153,4 +163,4 @@ def _rebuilt(test, flags):
         assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
         assert "1 passed" in out.stdout, out.stdout[-2000:]
 
-    return run
+    return pytest.mark.long(run)  # a process start and a full compile: among the longest

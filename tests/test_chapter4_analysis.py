@@ -335,7 +335,9 @@ def test_settings_files_have_every_key_of_its_kind(c4):
         assert set(s) == keys
         assert isinstance(s["dt"], float) and isinstance(s["seeds"], int)
         assert isinstance(s["jump_dt_amplitudes"], list)  # compared with a list from JSON
-    assert common.load_setting("full")["dry_amplitudes"] == list(np.logspace(-5, 0, 16))
+    # numpy releases differ in logspace's last bit (1e-05 against 9.999999999999999e-06)
+    assert common.load_setting("full")["dry_amplitudes"] == pytest.approx(
+        list(np.logspace(-5, 0, 16)), rel=1e-14)
     assert common.load_setting("quick")["sizes_dwell_checks"][4] == [30.0, 1000.0, 1.3, 1]
     assert common.setting_values(None) == {} and common.setting_values("other") == {}
     with pytest.raises(common.SettingsError, match="no setting 'other'"):

@@ -3,11 +3,13 @@
 import os
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+@pytest.mark.long
 def test_explore_notebook_executes(tmp_path):
     nb = nbformat.read(os.path.join(ROOT, "experiments", "explore.ipynb"), as_version=4)
     # the kernel inherits the suite's -O0 build: it compiles more than it runs (one core, at

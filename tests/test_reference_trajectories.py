@@ -147,34 +147,28 @@ def _compare(out, reference, prefix):
         assert out[k].dtype == reference[k].dtype, k
 
 
-@users_build
-def test_benchmark_system_is_bit_identical(reference):
-    out = {}
-    benchmark_system(out, reference)
-    _compare(out, reference, "bench_")
+# each part with the prefixes of the keys it writes
+PARTS = (("benchmark system", lambda out, ref: benchmark_system(out, ref), ("bench_",)),
+         ("demo piles", lambda out, ref: demo_piles(out), ("demo_",)),
+         ("stored pile", lambda out, ref: stored_pile(out), ("pile_",)),
+         ("driven gas", lambda out, ref: driven_gas(out), ("gas_",)),
+         ("gradient and tangent", lambda out, ref: gradient(out), ("gradient/",)))
 
 
 @users_build
-def test_demo_piles_are_bit_identical(reference):
-    out = {}
-    demo_piles(out)
-    _compare(out, reference, "demo_")
-
-
-@users_build
-def test_stored_pile_and_driven_gas_are_bit_identical(reference):
-    out = {}
-    stored_pile(out)
-    driven_gas(out)
-    for prefix in ("pile_", "gas_"):
-        _compare(out, reference, prefix)
-
-
-@users_build
-def test_gradient_and_tangent_are_bit_identical(reference):
-    out = {}
-    gradient(out)
-    _compare(out, reference, "gradient/")
+def test_trajectories_records_and_gradients_are_bit_identical(reference):
+    """Every part in one process at users' build (a process of its own per part cost ~6 s
+    each to start), each compared in full; the failure names every part that differs."""
+    failures = []
+    for name, make, prefixes in PARTS:
+        out = {}
+        make(out, reference)
+        for prefix in prefixes:
+            try:
+                _compare(out, reference, prefix)
+            except AssertionError as err:
+                failures.append(f"{name}: {str(err).strip()[:600]}")
+    assert not failures, "\n".join(failures)
 
 
 if __name__ == "__main__":  # write a new reference file (for a deliberate behaviour change)
