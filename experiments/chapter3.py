@@ -210,8 +210,9 @@ def summary(args) -> dict:
     out = dict(thesis=THESIS, parts=sorted(parts),
                setting=sorted({p["setting"] for p in parts.values()}),
                command="python experiments/chapter3.py")
-    # the results page's other blocks are the quick setting's; a full summary writes only
-    # its flows block
+    # the results page's other blocks are the quick setting's; a full summary writes its
+    # flows and loops blocks (after the quick ones: the README's summary keeps a claim's
+    # later row)
     readme = args.readme and args.setting != "full"
     g1_summary(parts, out)
     if "models" in parts:
@@ -220,9 +221,10 @@ def summary(args) -> dict:
         flows_claims(parts["flows"], out, args.readme)
     loops_summary(parts, out)
     heterogeneity_summary(parts, out)
-    if readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
-                    "leidenfrost"} & set(parts)):
-        replace_readme_block("chapter3-loops", loops_table(out, parts))
+    if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
+                         "leidenfrost"} & set(parts)):
+        replace_readme_block("chapter3-loops" + ("-full" if args.setting == "full" else ""),
+                             loops_table(out, parts))
     missing_numbers(out)
     if readme and {"walls", "heights"} <= set(parts):
         replace_readme_block("chapter3-table", g1.table(parts, out.get("g1_heights_fit", out)),

@@ -22,7 +22,7 @@ def c3():
 
     return types.SimpleNamespace(**{name: getattr(module, name) for module, names in (
         (analysis, ("acf_decay", "steady_from", "weighted_line")),
-        (common, ("_heterogeneity", "model_verdict", "stratification")),
+        (common, ("_heterogeneity", "model_verdict", "shown_command", "stratification")),
         (loops, ("loop_summary",))) for name in names})
 
 
@@ -117,3 +117,14 @@ def test_results_go_to_the_repository_figures(c3):
     from channel import common
 
     assert os.path.samefile(common.FIGURES, os.path.join(ROOT, "figures"))
+
+
+def test_a_full_setting_row_names_the_command_that_writes_under_figures_full(c3):
+    shown = c3.shown_command
+    quick = dict(command="python experiments/chapter3.py --parts leidenfrost", setting="quick")
+    assert shown(quick) == quick["command"]
+    # a full run's file written before the command carried the flags, and one with --full only
+    for command in ("python experiments/chapter3.py --parts leidenfrost",
+                    "python experiments/chapter3.py --parts leidenfrost --full"):
+        assert shown(dict(command=command, setting="full")) == (
+            "python experiments/chapter3.py --parts leidenfrost --full --out figures/full")

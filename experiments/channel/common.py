@@ -211,6 +211,13 @@ def write(part: str, out: dict, runs: list[dict], title: str) -> None:
     log("wrote", files(part)[0])
 
 
+def shown_command(p: dict) -> str:
+    """The command that regenerates a part's file ``p``: the full setting's files live under
+    figures/full (files written before the commands said so lack the flags)."""
+    base = p["command"].replace(" --full", "").replace(" --out figures/full", "")
+    return base + (" --full --out figures/full" if p["setting"] == "full" else "")
+
+
 def header(args, part: str, s: dict, t0: float) -> dict:
     return dict(setting=args.setting, command="python experiments/chapter3.py --parts " + part
                 + (" --full" if args.full else ""), duration=s["duration"], dt=s["dt"],

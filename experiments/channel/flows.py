@@ -18,7 +18,17 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 from . import common
 from .analysis import line_fit, profile_fits, sigmas, steady_from, weighted_line
-from .common import CHOSEN_MODEL, MODELS, files, log, model_verdict, run, stored_runs, write
+from .common import (
+    CHOSEN_MODEL,
+    MODELS,
+    files,
+    log,
+    model_verdict,
+    run,
+    shown_command,
+    stored_runs,
+    write,
+)
 from .g1 import fmt
 
 # part flows: the H-series (Figs. 3.1-3.10) in one candidate model (--model LABEL), each
@@ -171,7 +181,7 @@ def _bulk_row(h: dict, order: list) -> str:
 
 def flows_table(fl: dict, fp: dict) -> str:
     """The results page's chapter-3 claim rows in the chosen model (part flows), from the JSON."""
-    cmd = (f"`{fp['command']}` ({fp['setting']}, t = {fp['duration']:g} per height, "
+    cmd = (f"`{shown_command(fp)}` ({fp['setting']}, t = {fp['duration']:g} per height, "
            f"{sum(r['wall_s'] for r in fl['per_height'].values()) / 60:.0f} min in all)")
     h = fl["per_height"]
     order = sorted(h, key=lambda k: float(k[1:]))

@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
-from .common import header, label, log, run, write
+from .common import header, label, log, run, shown_command, write
 
 
 def part_walls(args, s, pile) -> None:
@@ -60,7 +60,7 @@ def _kinetic(r) -> str:
 
 
 def _command(p: dict) -> str:
-    return (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} per run, "
+    return (f"`{shown_command(p)}` ({p['setting']}, t = {p['duration']:g} per run, "
             f"{p['wall_s'] / 60:.0f} min)")
 
 
@@ -116,7 +116,7 @@ def _heights_rows(heights: list, fit: dict, cmd_h: str) -> list[str]:
 def _tilt_ramp_row(tp: dict, walls: dict) -> str:
     """Part tilt_ramp against the walls part's soft wall tilted at once."""
     r = tp["runs"][0]
-    cmd_t = f"`{tp['command']}` ({tp['setting']}, ramp t = {tp['ramp_time']:g} then " \
+    cmd_t = f"`{shown_command(tp)}` ({tp['setting']}, ramp t = {tp['ramp_time']:g} then " \
             f"t = {tp['duration']:g}, {tp['wall_s'] / 60:.0f} min)"
     sudden = walls.get(f"soft_dt{r['dt']:g}")
     compare = (f"; tilted at once: {fmt(_accel(sudden))} g sin(theta)" if sudden else "")

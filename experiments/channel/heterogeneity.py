@@ -24,6 +24,7 @@ from .common import (
     model_setup,
     model_verdict,
     run,
+    shown_command,
     stored_runs,
     stratification,
 )
@@ -292,7 +293,7 @@ def bridges_rows(out: dict, parts: dict) -> list[str]:
     rows = []
     if "longer_bridges" in out:
         lb, p = out["longer_bridges"], parts["longer_bridges"]
-        c = (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} per S_c, "
+        c = (f"`{shown_command(p)}` ({p['setting']}, t = {p['duration']:g} per S_c, "
              f"{p['wall_s'] / 60:.0f} min)")
         pts = ", ".join(f"{x:g}: {v:.3f} +- {err:.3f}" for x, v, err in
                         zip(lb["S_c"], lb["delta_rho"], lb["delta_rho_error"], strict=True))
@@ -308,7 +309,7 @@ def bridges_rows(out: dict, parts: dict) -> list[str]:
                     f"{dev} | {c} |")
     if "leidenfrost" in out:
         lf, p = out["leidenfrost"], parts["leidenfrost"]
-        c = (f"`{p['command']}` ({p['setting']}, t = {p['duration']:g} at g = {p['g']:g} after "
+        c = (f"`{shown_command(p)}` ({p['setting']}, t = {p['duration']:g} at g = {p['g']:g} after "
              f"{p['prepare']:g} at g = 0.1, {p['wall_s'] / 60:.0f} min)")
         cooled = ("" if lf["cooled_below_1_percent_at"] is None else
                   f", below 1 % of it from t = {lf['cooled_below_1_percent_at']:.0f}")

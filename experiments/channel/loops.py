@@ -19,7 +19,7 @@ import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
 from .analysis import acf_decay, sigmas, weighted_line
-from .common import TILT, files, jsonable, log, model_setup
+from .common import TILT, files, jsonable, log, model_setup, shown_command
 from .heterogeneity import bridges_rows
 
 # parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
@@ -185,7 +185,7 @@ def loops_table(out: dict, parts: dict) -> str:
 
     def cmd(part):
         p = parts[part]
-        return (f"`{p['command']}` ({p['setting']}, dwell {p['dwell']:g} per plateau, "
+        return (f"`{shown_command(p)}` ({p['setting']}, dwell {p['dwell']:g} per plateau, "
                 f"{p['wall_s'] / 60:.0f} min)")
 
     def br(b, unit=""):
@@ -230,7 +230,7 @@ def loops_table(out: dict, parts: dict) -> str:
                        else "fluid down to g = 0") + f" | - | {cmd('gravity_loop')} |")
     if "bridges" in parts:
         bp = parts["bridges"]
-        c = (f"`{bp['command']}` ({bp['setting']}, settle t = {bp['settle']:g}, then "
+        c = (f"`{shown_command(bp)}` ({bp['setting']}, settle t = {bp['settle']:g}, then "
              f"{bp['samples']} steps, {bp['wall_s'] / 60:.0f} min)")
         rows.append(f"| N_LB Poisson distributed (Fig. 3.13) | Poisson | mean {bp['mean']:.4g}, "
                     f"variance / mean {bp['fano']:.3g} (Poisson: 1), total-variation distance "
