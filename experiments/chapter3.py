@@ -221,9 +221,12 @@ def summary(args) -> dict:
         flows_claims(parts["flows"], out, args.readme)
     loops_summary(parts, out)
     heterogeneity_summary(parts, out)
-    if args.readme and ({"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
-                         "leidenfrost"} & set(parts)):
-        replace_readme_block("chapter3-loops" + ("-full" if args.setting == "full" else ""),
+    loop_parts = {"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
+                  "leidenfrost"} & set(parts)
+    if args.readme and loop_parts:
+        # the block of the setting the parts' files were made in (not the command's flag)
+        full = {parts[p]["setting"] for p in loop_parts} == {"full"}
+        replace_readme_block("chapter3-loops" + ("-full" if full else ""),
                              loops_table(out, parts))
     missing_numbers(out)
     if readme and {"walls", "heights"} <= set(parts):

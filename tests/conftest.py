@@ -66,8 +66,8 @@ def pair_set(state):
 
 def pytest_configure(config):
     _use_test_build()
-    config.addinivalue_line("markers", "long: one of the suite's longest tests (> ~20 s), "
-                            "started first (pytest_collection_modifyitems)")
+    config.addinivalue_line("markers", "long: one of the suite's longest tests (most take "
+                            "> 10 s), started first (pytest_collection_modifyitems)")
     # under pytest-xdist (the README's `-n 2`) each worker runs on its own core: XLA's CPU
     # runtime is faster on one core than spread over two (wetjax.cores), and the two workers
     # then do not compete for both

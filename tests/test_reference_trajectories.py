@@ -157,8 +157,8 @@ PARTS = (("benchmark system", lambda out, ref: benchmark_system(out, ref), ("ben
 
 @users_build
 def test_trajectories_records_and_gradients_are_bit_identical(reference):
-    """Every part in one process at users' build (a process of its own per part cost ~6 s
-    each to start), each compared in full; the failure names every part that differs."""
+    """Every part in one process at users' build (four processes took 26 s more in all than
+    one, in the suite), each compared in full; the failure names every part that differs."""
     failures = []
     for name, make, prefixes in PARTS:
         out = {}
@@ -175,9 +175,8 @@ if __name__ == "__main__":  # write a new reference file (for a deliberate behav
     wj.enable_float64()
     ref = dict(np.load(REFERENCE))
     result = {k: v for k, v in ref.items() if k.startswith("bench/")}
-    for fn in (lambda o: benchmark_system(o, ref), demo_piles, stored_pile, driven_gas,
-               gradient):
-        fn(result)
+    for _, make, _ in PARTS:
+        make(result, ref)
     import subprocess
 
     result["commit"] = np.asarray(subprocess.check_output(["git", "rev-parse", "HEAD"],
