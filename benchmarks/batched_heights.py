@@ -45,9 +45,10 @@ def measure(args) -> dict:
         return ch.scene(wj.Channel(open_channel.width, top_wall=height, bottom_wall=True,
                                    wall="specular"), repulsion="nonlinear_spring")
 
-    cases = {f"H={h:g}": (channel(h), params, wj.initial_state(channel(h), gas, params))
+    scenes = {h: channel(h) for h in heights}
+    cases = {f"H={h:g}": (scenes[h], params, wj.initial_state(scenes[h], gas, params))
              for h in heights}
-    tallest = channel(heights[-1])
+    tallest = scenes[heights[-1]]
     shifted = params.replace(top_wall_shift=np.array([h - heights[-1] for h in heights]))
     batch = ("batch", tallest, shifted, wj.initial_states(tallest, gas, shifted))
     compile_s = {}
