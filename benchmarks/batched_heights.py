@@ -101,10 +101,7 @@ def main(argv=None) -> int:
     results, out = compare.one_core_start(args, __doc__, "batched_heights.py", argv,
                                           repeats=args.repeats, steps=args.steps,
                                           date=time.strftime("%Y-%m-%d"))
-    entry = measure(args)
-    out["systems"].append(entry)
-    print(entry, flush=True)
-    print("wrote", results.write_json(args.out, out))
+    compare.store(results, args, out, [measure(args)])
     return 0
 
 

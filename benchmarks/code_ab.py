@@ -134,11 +134,8 @@ def main(argv=None) -> int:
     base = import_base(rev)
     base.enable_float64()
     packages = {"base": base, "tree": wetjax}
-    for case in args.cases.split(","):
-        entry = measure(packages, case, args)
-        out["systems"].append(entry)
-        print(entry, flush=True)
-    print("wrote", results.write_json(args.out, out))
+    compare.store(results, args, out,
+                  (measure(packages, case, args) for case in args.cases.split(",")))
     return 0
 
 

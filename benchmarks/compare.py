@@ -105,6 +105,17 @@ def one_core_start(args, doc: str, script: str, argv, **fields):
     return results, out
 
 
+def store(results, args, out: dict, entries) -> str:
+    """Append each entry (an iterable: measured as it is drawn) to ``out["systems"]``, printed
+    as it comes, then write ``out`` to ``args.out``; the path written."""
+    for entry in entries:
+        out["systems"].append(entry)
+        print(entry, flush=True)
+    path = results.write_json(args.out, out)
+    print("wrote", path)
+    return path
+
+
 def one_core_main(argv, doc: str, script: str, default_out: str, default_n: list[int],
                   default_steps: int, measure) -> int:
     """The main of a one-core A/B script: --n, --repeats (8), --steps, --core, --out, --force;
@@ -117,11 +128,7 @@ def one_core_main(argv, doc: str, script: str, default_out: str, default_n: list
     args = ap.parse_args(argv)
     results, out = one_core_start(args, doc, script, argv, repeats=args.repeats,
                                   steps=args.steps, date=time.strftime("%Y-%m-%d"))
-    for n in args.n:
-        for entry in measure(n, args):
-            out["systems"].append(entry)
-            print(entry, flush=True)
-    print("wrote", results.write_json(args.out, out))
+    store(results, args, out, (e for n in args.n for e in measure(n, args)))
     return 0
 
 

@@ -164,12 +164,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     results, out = compare.one_core_start(args, __doc__, "slot_layout_probe.py", argv,
                                           repeats=args.repeats, evaluations=args.evaluations)
-    for n in args.n:
-        entry = measure(n, args)
-        out["systems"].append(entry)
-        print(entry, flush=True)
-    path = results.write_json(args.out, out)
-    print("wrote", path)
+    compare.store(results, args, out, (measure(n, args) for n in args.n))
     return 0
 
 
