@@ -296,6 +296,15 @@ def test_tilt_loop_protocol_on_a_tiny_channel(walled_pile, tmp_path):
     # the flowing plateau moves downhill, the solid ones do not (the criterion's 0.05)
     assert res.up_velocity[1] > 0.05 and abs(res.up_velocity[0]) < 0.05
     assert abs(res.down_velocity[0]) < 0.05 and res.up_velocity_error[1] > 0
+    # the books behind each V_x: the last window's means of every channel quantity
+    mean, error = res.plateau_means("up")
+    np.testing.assert_array_equal(mean["downhill_velocity"], res.up_velocity)
+    np.testing.assert_array_equal(error["downhill_velocity"], res.up_velocity_error)
+    assert mean["granular_temperature"].shape == (2,) and mean["floor_force"].shape == (2, 2)
+    assert mean["granular_temperature"][1] > mean["granular_temperature"][0] >= 0
+    assert res.plateau_means("down")[0]["rupture_rate"].shape == (1,)
+    with pytest.raises(InvalidInputError, match="leg must be"):
+        res.plateau_means("back")
     with pytest.raises(InvalidInputError, match="down_step must be > 0"):
         ch.loop(scene, particles, params, "tilt_deg", [1.0], 0.0, 3.0)
 

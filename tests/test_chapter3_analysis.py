@@ -21,9 +21,9 @@ def c3():
     from channel import analysis, common, loops
 
     return types.SimpleNamespace(**{name: getattr(module, name) for module, names in (
-        (analysis, ("acf_decay", "steady_from", "weighted_line")),
+        (analysis, ("acf_decay", "power_law", "steady_from", "weighted_line")),
         (common, ("_heterogeneity", "model_verdict", "shown_command", "stratification")),
-        (loops, ("loop_summary",))) for name in names})
+        (loops, ("loop_summary", "scaling_rows"))) for name in names})
 
 
 def test_weighted_line_recovers_slope_offset_and_scales_errors(c3):
@@ -84,6 +84,30 @@ def test_loop_summary_fits_the_way_down(c3):
                            V_x=180.0 * np.array([0.08, 0.06, 0.04, 0.02, 0.0]) * 0.5),
              tilt=math.radians(30.0))
     assert c3.loop_summary(g, "gravity")["V_fit"]["slope"] == pytest.approx(180.0)
+
+
+def test_power_laws_of_the_way_down_and_their_row(c3):
+    """V_x and T_G against the drive: exponents recovered from exact power laws, and the
+    results row compares V_x's with eq. 3.19's 1 and T_G's with the fixed-energy sink's 2."""
+    g = np.array([0.035, 0.03, 0.025, 0.02, 0.015, 0.0])
+    fluid = [True] * 5 + [False]
+    down = dict(values=g, fluid=fluid, V_x=2.0 * (g / 0.02) ** 0.1, V_x_error=np.full(6, 0.02),
+                T_G=8000.0 * g**2, T_G_error=0.05 * 8000.0 * g**2 + 1e-9)
+    lp = dict(down=down, fluidize=[0.02, 0.04], solidify=None, dwell=5000.0, setting="full",
+              tilt=math.radians(30.0))
+    s = c3.loop_summary(lp, "gravity")
+    assert s["scaling"]["V_x"]["exponent"] == pytest.approx(0.1)
+    assert s["scaling"]["T_G"]["exponent"] == pytest.approx(2.0)
+    assert s["scaling"]["T_G"]["points"] == 5  # the solid plateau at g = 0 is left out
+    row = c3.scaling_rows(s, "gravity loop", "g sin(theta)", "3.19", "cmd")[0]
+    assert "V_x ~ (g sin(theta))^(0.10 +- " in row and "T_G ~ (g sin(theta))^(2.00 +- 0.07)" in row
+    assert "5 plateaus" in row and "-0.9 (" in row
+    # a loop stored before the books were kept has no such row
+    assert c3.scaling_rows(c3.loop_summary(dict(lp, down=dict(
+        values=g, fluid=fluid, V_x=down["V_x"], V_x_error=down["V_x_error"])), "gravity"),
+        "gravity loop", "g", "3.19", "cmd") == []
+    assert c3.power_law([1.0, 2.0, 4.0], [3.0, 12.0, 48.0], [0.1, 0.4, 1.6])["exponent"] == (
+        pytest.approx(2.0))
 
 
 def test_acf_decay_recovers_an_exponential(c3):

@@ -58,6 +58,16 @@ def weighted_line(x, y, err) -> dict:
                 chi2_per_dof=chi2)
 
 
+def power_law(x, y, err) -> dict:
+    """y = c x^k by a weighted line through (log x, log y) (errors err / y): the exponent k
+    with its standard error (scaled by sqrt(chi2 per dof) where the residuals exceed the
+    errors), over how many points, and chi2 per degree of freedom."""
+    x, y, err = (np.asarray(a, float) for a in (x, y, err))
+    fit = weighted_line(np.log(x), np.log(y), err / y)
+    return dict(exponent=fit["slope"], exponent_error=fit["slope_error"], points=fit["points"],
+                chi2_per_dof=fit["chi2_per_dof"])
+
+
 def line_fit(runs: list[dict]) -> dict:
     """V = (2K/m)^0.5 against H, weighted by each point's error (the scatter of its late
     window means over sqrt(windows), propagated to V): slope, offset H_0 (V = slope (H - H_0))

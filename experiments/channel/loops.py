@@ -18,7 +18,7 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
-from .analysis import acf_decay, sigmas, weighted_line
+from .analysis import acf_decay, power_law, sigmas, weighted_line
 from .common import TILT, files, jsonable, log, model_setup, shown_command
 from .heterogeneity import bridges_rows
 
@@ -76,14 +76,36 @@ def _loop_part(args, s, pile, part: str) -> None:
     res = ch.loop(scene, particles, params, spec["field"], up,
                   spec["down_step"], lp["dwell"], window_time=lp["window"], on_plateau=plateau,
                   down_fraction=None if spec["down_step"] else 1 / 8, checkpoint=checkpoint)
+    mobile = np.asarray(particles.mobile)
+    mass = float(np.sum(np.pi * np.asarray(particles.radius)[mobile] ** 2))
+
+    def books(leg, values):
+        """The last window's books per plateau: T_G, K and the rupture rate per disk, bridges
+        per disk, the floor's share of the downhill weight (None where there is none)."""
+        mean, error = res.plateau_means(leg)
+        if not mean:
+            return {}
+        values = np.asarray(values, float)
+        tilt = (np.radians(values) if spec["field"] == "tilt_deg"
+                else np.full(len(values), spec["fixed"]["tilt"]))
+        gravity = values if spec["field"] == "gravity" else np.full(len(values), 0.1)
+        downhill = mass * gravity * np.sin(tilt)
+        floor = -mean["floor_force"][:, 0] * pile[1].width
+        return dict(T_G=mean["granular_temperature"], T_G_error=error["granular_temperature"],
+                    kinetic_energy_per_disk=mean["kinetic_energy"] / mobile.sum(),
+                    rupture_rate=mean["rupture_rate"], bridges_per_disk=mean["bridges_per_disk"],
+                    floor_share=[None if w <= 0 else float(f / w)
+                                 for f, w in zip(floor, downhill, strict=True)])
+
     out = dict(setting=args.setting, model=label, field=spec["field"], dwell=lp["dwell"],
                window=lp["window"], H=lp["height"], dt=dt, S_c=0.01,
                command=f"python experiments/chapter3.py --parts {part}"
                + (" --full" if args.full else ""), wall_s=earlier + time.time() - t0,
                up=dict(values=res.up_values, fluid=res.up_fluid, V_x=res.up_velocity,
-                       V_x_error=res.up_velocity_error),
+                       V_x_error=res.up_velocity_error, **books("up", res.up_values)),
                down=dict(values=res.down_values, fluid=res.down_fluid, V_x=res.down_velocity,
-                         V_x_error=res.down_velocity_error),
+                         V_x_error=res.down_velocity_error,
+                         **books("down", res.down_values)),
                fluidize=None if res.fluidize is None else list(res.fluidize),
                solidify=None if res.solidify is None else list(res.solidify), **spec["fixed"])
     RESULTS.write_json(files(part)[0], out, default=jsonable)
@@ -173,8 +195,16 @@ def loop_summary(lp: dict, field: str) -> dict:
          else values * math.sin(lp.get("tilt", TILT)))
     use = fluid & (e > 0)
     fit = weighted_line(x[use], v[use], e[use]) if use.sum() >= 2 else None
+    # how V_x and T_G scale with the drive on the way down (loops that stored their books)
+    scaling = {}
+    for name, err in (("V_x", "V_x_error"), ("T_G", "T_G_error")):
+        if name in down:
+            y, ye = np.asarray(down[name], float), np.asarray(down[err], float)
+            ok = use & (x > 0) & (y > 0) & (ye > 0)
+            scaling[name] = power_law(x[ok], y[ok], ye[ok]) if ok.sum() >= 3 else None
     return dict(fluidize=bracket(lp["fluidize"]), solidify=bracket(lp["solidify"]),
-                solidified=lp["solidify"] is not None, V_fit=fit, dwell=lp["dwell"],
+                solidified=lp["solidify"] is not None, V_fit=fit, scaling=scaling,
+                dwell=lp["dwell"],
                 setting=lp["setting"], x="sin(theta)" if field == "tilt_deg" else "g sin(theta)")
 
 
@@ -209,6 +239,8 @@ def loops_table(out: dict, parts: dict) -> str:
         dev = "-" if fit is None else sigmas(fit["slope"], fit["slope_error"], 18.0)
         rows.append("| V_x against sin(theta) on the way down (Fig. 3.14) | 18 (sin(theta) + "
                     f"0.0002) | {text} | slope {dev} | {cmd('tilt_loop')} |")
+        rows += scaling_rows(tl, "tilt loop at g = 0.1", "sin(theta)", "3.15",
+                             cmd("tilt_loop"))
         g = out.get("gamma_drag")
         rows.append("| gamma = m g sin(theta) / V_x (eq. 3.15) | 0.0044 (eq. 3.16) | "
                     + ("-" if g is None else f"{g[0]:.3g} +- {g[1]:.2g}") + " | "
@@ -223,6 +255,8 @@ def loops_table(out: dict, parts: dict) -> str:
         dev = "-" if fit is None else sigmas(fit["slope"], fit["slope_error"], 180.0)
         rows.append(f"| gravity loop at 30 deg: V_x against g sin(theta) on the way down (eq. "
                     f"3.19) | 180 g sin(theta) | {text} | {dev} | {cmd('gravity_loop')} |")
+        rows += scaling_rows(gl, "gravity loop at 30 deg", "g sin(theta)", "3.19",
+                             cmd("gravity_loop"))
         rows.append("| gravity loop: fluidizes at / solidifies on the way down (Figs. 3.15-3.17)"
                     f" | no solidification, free cooling toward g = 0 | fluid from "
                     f"{br(gl['fluidize'])}; "
@@ -245,3 +279,21 @@ def loops_table(out: dict, parts: dict) -> str:
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
                     f"~4 steps | {measured} | - | {c} |")
     return "\n".join(rows + bridges_rows(out, parts))
+
+
+def scaling_rows(summary: dict, loop: str, x: str, equation: str, command: str) -> list[str]:
+    """The row of V_x's and T_G's power laws in the drive on a loop's way down. A linear drag
+    (eq. 3.14) makes V_x proportional to the drive; a sink of a fixed energy per collision
+    (f_LB S_c per rupture, a rupture per collision in a hot gas) makes the shear rate, so V_x,
+    independent of it and T_G grow as its square (docs/results/chapter3.md)."""
+    sc = summary.get("scaling") or {}
+    v, t = sc.get("V_x"), sc.get("T_G")
+    if v is None or t is None:
+        return []
+    return [f"| {loop}: V_x and T_G against {x} on the way down (the cause of eq. {equation}'s "
+            f"deviation) | V_x ~ ({x})^1 (eq. {equation}) | V_x ~ ({x})^({v['exponent']:.2f} "
+            f"+- {v['exponent_error']:.2f}), T_G ~ ({x})^({t['exponent']:.2f} +- "
+            f"{t['exponent_error']:.2f}), {v['points']} plateaus | V_x's exponent "
+            f"{sigmas(v['exponent'], v['exponent_error'], 1.0)}; T_G's against the "
+            f"fixed-energy-sink scaling 2: {sigmas(t['exponent'], t['exponent_error'], 2.0)}"
+            f" | {command} |"]

@@ -309,6 +309,21 @@ class ChannelLoop(NamedTuple):
     solidify: object
     loop: object
 
+    def plateau_means(self, leg: str) -> tuple[dict, dict]:
+        """(means, errors) per plateau of ``leg`` ("up" or "down"): the last window's mean of
+        each of :data:`QUANTITIES` and its standard error, channel totals as the average gives
+        them (``kinetic_energy`` summed over the mobile disks, ``floor_force`` per unit length,
+        (plateaus, 2)). The books behind each V_x, e.g. T_G against g on the way down."""
+        if leg not in ("up", "down"):
+            raise InvalidInputError(f"leg must be 'up' or 'down', got {leg!r}")
+        r = self.loop.first if leg == "up" else self.loop.back
+        if r is None or not r.averages:
+            return {}, {}
+        names = r.averages[0].mean
+        return ({q: np.array([np.asarray(a.mean[q])[-1] for a in r.averages]) for q in names},
+                {q: np.array([np.asarray(a.error[q])[-1] for a in r.averages])
+                 for q in r.averages[0].error})
+
 
 def loop(scene: Scene, particles: Particles, params: Params, field: str, up_values,
          down_step: float | None, dwell_time: float, *, down_fraction: float | None = None,
