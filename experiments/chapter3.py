@@ -27,7 +27,7 @@ import os
 import sys
 
 import numpy as np
-from channel import common, flows, g1, heterogeneity, loops, models
+from channel import causes, common, flows, g1, heterogeneity, loops, models
 from channel.analysis import acf_decay, line_fit
 from channel.common import SETTINGS, THESIS, files, jsonable, label, log, model_verdict
 from channel.flows import flows_summary, flows_table, plot_profiles
@@ -42,7 +42,8 @@ PARTS = {"walls": g1.part_walls, "heights": g1.part_heights, "damped": g1.part_d
          "books": models.part_books, "flows": flows.part_flows,
          "tilt_loop": loops.part_tilt_loop, "gravity_loop": loops.part_gravity_loop,
          "bridges": loops.part_bridges, "longer_bridges": heterogeneity.part_longer_bridges,
-         "leidenfrost": heterogeneity.part_leidenfrost}
+         "leidenfrost": heterogeneity.part_leidenfrost,
+         "loop_causes": causes.part_loop_causes}
 
 
 def load_parts() -> dict:
@@ -147,6 +148,8 @@ def loops_summary(parts: dict, out: dict) -> None:
             mass * 0.1 / fit["slope"], mass * 0.1 * fit["slope_error"] / fit["slope"] ** 2]
     if "gravity_loop" in parts:
         out["gravity_loop"] = loop_summary(parts["gravity_loop"], "gravity")
+    if "loop_causes" in parts:
+        out["loop_causes"] = causes.causes_summary(parts["loop_causes"])
     if "bridges" in parts:
         bp = parts["bridges"]
         bp["decay"] = acf_decay(bp["autocorrelation"])
@@ -222,7 +225,7 @@ def summary(args) -> dict:
     loops_summary(parts, out)
     heterogeneity_summary(parts, out)
     loop_parts = {"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
-                  "leidenfrost"} & set(parts)
+                  "leidenfrost", "loop_causes"} & set(parts)
     if args.readme and loop_parts:
         # the block of the setting the parts' files were made in (not the command's flag)
         full = {parts[p]["setting"] for p in loop_parts} == {"full"}

@@ -360,6 +360,33 @@ def test_bridge_statistics_of_a_hot_channel(walled_pile):
         ch.bridge_statistics(scene, state, params, 0.05, max_count=2)
 
 
+def test_bridge_census_counts_pairs_once_and_those_to_the_floor(walled_pile):
+    """studies.channel.bridge_census: the pile at rest, counted from the pair mask by hand (a
+    pair once, a bridge to the floor where one end is immobile); a dry state is refused."""
+    from wetjax.studies import channel as ch
+
+    particles, channel = walled_pile
+    box = wj.Channel(channel.width, top_wall=channel.top_wall, bottom_wall=True,
+                     wall="specular")
+    params = wj.Params(dt=5e-4, gravity=0.3, tilt=math.radians(30.0))
+    state = wj.initial_state(ch.scene(box), particles, params)
+    census = ch.bridge_census(state)
+    mobile = np.asarray(particles.mobile)
+    pos, rad = np.asarray(particles.position), np.asarray(particles.radius)
+    pairs = floor = 0
+    for i in range(len(pos)):  # bridges form at contact: the resting pile's touching pairs
+        for j in range(i + 1, len(pos)):
+            d = pos[i] - pos[j]
+            d[0] -= channel.width * np.round(d[0] / channel.width)
+            if np.hypot(*d) < rad[i] + rad[j] and (mobile[i] or mobile[j]):
+                pairs += 1
+                floor += mobile[i] != mobile[j]
+    assert census.total == pairs and census.to_floor == floor and 0 < floor < pairs
+    dry = wj.initial_state(wj.Scene(box, body_forces="gravity"), particles, params)
+    with pytest.raises(InvalidInputError, match="needs a wet state"):
+        ch.bridge_census(dry)
+
+
 def test_heterogeneity_and_switching_on_synthetic_series():
     """Eq. 3.6's Delta rho counts only the bulk (not the layering at a wall); the plug's
     switching: a square wave switches at its edges with equal stays (coefficient of variation

@@ -18,12 +18,13 @@ def c3():
     import types
 
     sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    from channel import analysis, common, loops
+    from channel import analysis, causes, common, loops
 
     return types.SimpleNamespace(**{name: getattr(module, name) for module, names in (
         (analysis, ("acf_decay", "power_law", "steady_from", "weighted_line")),
         (common, ("_heterogeneity", "model_verdict", "shown_command", "stratification")),
-        (loops, ("loop_summary", "scaling_rows"))) for name in names})
+        (loops, ("loop_summary", "scaling_rows")),
+        (causes, ("causes_summary", "causes_rows"))) for name in names})
 
 
 def test_weighted_line_recovers_slope_offset_and_scales_errors(c3):
@@ -108,6 +109,43 @@ def test_power_laws_of_the_way_down_and_their_row(c3):
         "gravity loop", "g", "3.19", "cmd") == []
     assert c3.power_law([1.0, 2.0, 4.0], [3.0, 12.0, 48.0], [0.1, 0.4, 1.6])["exponent"] == (
         pytest.approx(2.0))
+
+
+def test_loop_causes_summary_and_rows(c3):
+    """Part loop_causes' verdicts: the direct thresholds bracket g_F, the A = 1e3 control
+    names the stiffness when it holds where A = 1e4 flows, the stepped tilt names the steps
+    when it holds where the straight tilt flows, the drag row compares V_x with 180 g
+    sin(theta) and m g sin(theta) / b."""
+    def leg(gravity, flows, v, tilt=30.0, drag=0.0, floor=20):
+        return dict(tilt_deg=tilt, gravity=gravity, drag=drag, duration=300.0, flows=flows,
+                    V_x=v, T_G=1.0, bridges_to_floor=floor)
+
+    runs = [dict(label="direct_g0.02", legs=[leg(0.02, False, 0.001)]),
+            dict(label="direct_g0.04", legs=[leg(0.04, True, 4.0, floor=0)]),
+            dict(label="direct_g0.1", legs=[leg(0.1, True, 6.0, floor=0)]),
+            dict(label="direct_g0.04_A1e3", legs=[leg(0.04, False, 0.0005)]),
+            dict(label="direct_g0.04_half_dt", legs=[leg(0.04, True, 3.9, floor=0)]),
+            dict(label="stepped_to_30deg", legs=[leg(0.1, False, 0.0, tilt=25.0),
+                                                 leg(0.1, False, 0.001)]),
+            dict(label="drag_control", mean_mass=0.8, legs=[
+                leg(0.1, True, 6.0), leg(0.1, True, 4.0, drag=0.0044),
+                leg(0.02, True, 1.0, drag=0.0044)])]
+    part = dict(setting="quick", wall_s=600.0, runs=runs)
+    s = c3.causes_summary(part)
+    assert [x["gravity"] for x in s["drag_control"]] == [0.1, 0.02]  # the legs with a drag
+    assert s["drag_control"][0]["eq_3_19"] == pytest.approx(9.0)
+    assert s["drag_control"][0]["drag_limit"] == pytest.approx(0.8 * 0.05 / 0.0044)
+    rows = c3.causes_rows(s, part)
+    assert len(rows) == 4 and all(r.count(" | ") == 4 for r in rows)
+    assert "g = 0.02: holds" in rows[0] and "g = 0.04: flows" in rows[0]
+    assert "the stiffness A = 1e4 lowers g_F; dt / 2 changes nothing" in rows[1]
+    assert "A = 1e3: g = 0.04: holds" in rows[1]
+    assert "the steps strengthen it" in rows[2]
+    assert "V_x falls with g under a drag" in rows[3] and "--parts loop_causes`" in rows[3]
+    flows_too = [dict(r, legs=r["legs"][:-1] + [leg(0.04, True, 4.0)])
+                 if r["label"] == "direct_g0.04_A1e3" else r for r in runs]
+    assert "not the stiffness" in c3.causes_rows(c3.causes_summary(
+        dict(part, runs=flows_too)), part)[1]
 
 
 def test_acf_decay_recovers_an_exponential(c3):

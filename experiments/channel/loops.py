@@ -19,6 +19,7 @@ import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
 from .analysis import acf_decay, power_law, sigmas, weighted_line
+from .causes import causes_rows
 from .common import TILT, files, jsonable, log, model_setup, shown_command
 from .heterogeneity import bridges_rows
 
@@ -278,6 +279,8 @@ def loops_table(out: dict, parts: dict) -> str:
                          + (" (extrapolated)" if decay["extrapolated"] else ""))
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
                     f"~4 steps | {measured} | - | {c} |")
+    if "loop_causes" in out:
+        rows += causes_rows(out["loop_causes"], parts["loop_causes"])
     return "\n".join(rows + bridges_rows(out, parts))
 
 

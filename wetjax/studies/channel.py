@@ -46,13 +46,15 @@ def _runner():
 
 
 def scene(channel: Channel, *, repulsion: str = "nonlinear_spring", damping: bool = False,
-          dtype: str = "float64") -> Scene:
+          drag: bool = False, dtype: str = "float64") -> Scene:
     """The chapter-3 scene: wet (minimal bridges), tilted gravity, no drag (b = 0 in the flow,
-    Table 2.1); ``damping`` adds eq. 4.3's viscous normal force (a control, not the thesis)."""
+    Table 2.1); ``damping`` adds eq. 4.3's viscous normal force, ``drag`` a uniform linear drag
+    -b v on every disk (``Params.drag``: eq. 3.14's friction made explicit); both are controls,
+    not the thesis's model."""
     if not isinstance(channel, Boundary) or channel.periodic_y or channel.top_wall is None:
         raise InvalidInputError("the chapter-3 channel needs a wetjax.Channel (a boundary open "
                                 "in y) with a top wall")
-    return Scene(channel, repulsion=repulsion, bridges="minimal", damping=damping,
+    return Scene(channel, repulsion=repulsion, bridges="minimal", damping=damping, drag=drag,
                  body_forces=("gravity",), dtype=dtype)
 
 
@@ -224,6 +226,30 @@ def floor(particles: Particles, width: float) -> Floor:
     dy = np.diff(np.append(y, y[0]))
     gaps = np.hypot(dx, dy) - r - np.roll(r, -1)
     return Floor(len(pos), float(np.max(gaps)), float(np.mean(y + r)))
+
+
+class BridgeCensus(NamedTuple):
+    """The capillary bridges of one state, each pair counted once: ``total`` and ``to_floor``
+    (between a mobile disk and an immobilized floor disk: the bridges that hold a resting wet
+    pile to its floor; a wet pile yields in its deepest layer, section 2.2)."""
+
+    total: int
+    to_floor: int
+
+
+def bridge_census(state) -> BridgeCensus:
+    """The :class:`BridgeCensus` of a wet scene's ``state``."""
+    if state.bridges is None:
+        raise InvalidInputError("bridge_census needs a wet state (the scene has no bridges)")
+    bridges = np.asarray(state.bridges)
+    idx = np.asarray(state.neighbors.idx)
+    mobile = np.asarray(state.mobile, bool)
+    n = len(mobile)
+    real = bridges & (idx < n)  # Dense padding slots point at n
+    partner_mobile = mobile[np.minimum(idx, n - 1)]
+    # the Dense list holds each pair at both ends
+    return BridgeCensus(int(real.sum()) // 2,
+                        int((real & mobile[:, None] & ~partner_mobile).sum()))
 
 
 def thicker_floor(particles: Particles, depth: float) -> Particles:

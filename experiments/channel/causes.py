@@ -1,0 +1,230 @@
+"""Part loop_causes: the measurements behind the loops' deviations from the thesis (Figs.
+3.14-3.17). Why the gravity loop flows from g = 0.02-0.04 at 30 deg (the thesis: g_F = 0.1)
+while the tilt loop at g = 0.1 holds to 35 deg (the thesis: theta_F = 30), and why V_x does not
+follow eq. 3.19's 180 g sin(theta): each run starts from the sedimented pile and steps through
+its legs (tilt, gravity, drag, duration), recording the pile's V_x, K, T_G and bridges."""
+
+from __future__ import annotations
+
+import math
+import time
+from types import SimpleNamespace
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from reporting import RESULTS  # noqa: E402
+
+import wetjax as wj  # noqa: E402
+from wetjax.studies import channel as ch  # noqa: E402
+
+from .common import MODELS, files, jsonable, log, stored_runs
+
+GAMMA_THESIS = 0.0044  # eq. 3.16: the thesis's friction coefficient per disk
+
+
+def _direct(gravity, hold, model=None, dt_factor=1.0):
+    """From the sediment straight to 30 deg at ``gravity``, held for ``hold``."""
+    return dict(model=model, dt_factor=dt_factor, legs=[(30.0, gravity, 0.0, hold)])
+
+
+def _runs(hold: float, step: float, drag_leg: float) -> dict:
+    """The runs of a setting, by label: ``hold`` for a pile held at 30 deg, ``step`` per
+    5-deg step of the stepped tilt, ``drag_leg`` per gravity of the drag control."""
+    return {
+        # the gravity loop's threshold without its low-g plateaus: the pile straight at 30 deg
+        "direct_g0.02": _direct(0.02, 2 * hold),
+        "direct_g0.04": _direct(0.04, hold),
+        "direct_g0.1": _direct(0.1, hold),
+        # what lowers it: the stiffness (chapter 2's A = 1e3) or the time step
+        "direct_g0.04_A1e3": _direct(0.04, hold, model="spring_A1e3_specular"),
+        "direct_g0.07_A1e3": _direct(0.07, hold, model="spring_A1e3_specular"),
+        "direct_g0.1_A1e3": _direct(0.1, hold, model="spring_A1e3_specular"),
+        "direct_g0.04_half_dt": _direct(0.04, hold, dt_factor=0.5),
+        # the tilt loop's protocol at g = 0.1, stepped 0-25 deg by 5, then held at 30 deg
+        "stepped_to_30deg": dict(model=None, dt_factor=1.0, legs=[
+            (float(a), 0.1, 0.0, step) for a in range(0, 30, 5)] + [(30.0, 0.1, 0.0, hold)]),
+        # eq. 3.14's friction made explicit: a drag b = 0.0044 per disk on the flowing channel
+        "drag_control": dict(model=None, dt_factor=1.0, drag=True, legs=[
+            (30.0, 0.1, 0.0, hold)] + [(30.0, g, GAMMA_THESIS, drag_leg)
+                                       for g in (0.1, 0.05, 0.02)]),
+    }
+
+
+CAUSES_SETTINGS = {"quick": dict(runs=_runs(300.0, 50.0, 800.0), record=50.0, height=36.0),
+                   "full": dict(runs=_runs(5000.0, 500.0, 2500.0), record=100.0, height=36.0),
+                   "tiny": dict(runs=_runs(2.0, 0.5, 2.0), record=0.5, height=12.0,
+                                dt_factor=0.5)}
+
+
+def pile_record(state) -> dict:
+    """V_x (mean downhill velocity), K and T_G (kinetic energy about the mean flow) per
+    mobile disk, and the bridges (all, to the floor) of one state."""
+    mobile = np.asarray(state.mobile, bool)
+    v = np.asarray(state.velocity)[mobile]
+    m = np.asarray(state.mass)[mobile]
+    census = ch.bridge_census(state)
+    thermal = v - np.sum(m[:, None] * v, 0) / m.sum()
+    return dict(t=float(state.time), V_x=float(np.mean(v[:, 0])),
+                K=float(np.mean(0.5 * m * np.sum(v**2, 1))),
+                T_G=float(np.mean(0.5 * m * np.sum(thermal**2, 1))),
+                bridges=census.total, bridges_to_floor=census.to_floor)
+
+
+def run_legs(args, spec: dict, settings: dict, pile) -> dict:
+    """One run of ``spec``: the sedimented pile in the channel of height ``settings["height"]``
+    under the model ``spec["model"]`` (default the chosen one), through its legs (tilt in deg,
+    g, drag b, duration), a record every ``settings["record"]``; per leg whether the pile
+    flows at its end (V_x > 0.05, the loops' criterion without its error)."""
+    label = spec["model"] or args.model or "spring_A1e4_specular"
+    _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
+    dt *= spec["dt_factor"] * settings.get("dt_factor", 1.0)
+    particles, prepared = pile
+    channel = wj.Channel(prepared.width, top_wall=settings["height"], bottom_wall=True,
+                         wall=wall)
+    scene = ch.scene(channel, repulsion=law, drag=spec.get("drag", False))
+    # guarded at g = 0.1, 30 deg, as the loops are (their low-g plateaus are not re-guarded)
+    params = wj.Params(dt=dt, stiffness=stiffness, gravity=0.1, tilt=math.radians(30.0),
+                       rupture_separation=0.01, drag=0.0)
+    state = wj.initial_state(scene, particles, params)
+    records, legs = [dict(pile_record(state), tilt_deg=None, gravity=None, drag=None)], []
+    chunk = int(round(settings["record"] / dt))
+    for tilt_deg, gravity, drag, duration in spec["legs"]:
+        params = params.replace(tilt=math.radians(tilt_deg), gravity=gravity, drag=drag)
+        left = int(round(duration / dt))
+        while left > 0:
+            n = min(chunk, left)
+            left -= n
+            state = wj.run(scene, state, params, n).state
+            records.append(dict(pile_record(state), tilt_deg=tilt_deg, gravity=gravity,
+                                drag=drag))
+        last = records[-3:]
+        legs.append(dict(tilt_deg=tilt_deg, gravity=gravity, drag=drag, duration=duration,
+                         flows=bool(records[-1]["V_x"] > 0.05),
+                         V_x=float(np.mean([r["V_x"] for r in last])),
+                         T_G=float(np.mean([r["T_G"] for r in last])),
+                         bridges_to_floor=records[-1]["bridges_to_floor"]))
+    mobile = np.asarray(particles.mobile)
+    mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
+    return dict(model=label, law=law, stiffness=stiffness, wall=wall, dt=dt,
+                mean_mass=mass, legs=legs, records=records)
+
+
+def part_loop_causes(args, s, pile) -> None:
+    """The runs of :data:`CAUSES_SETTINGS`, each stored as it finishes (a run again keeps the
+    stored ones)."""
+    c = CAUSES_SETTINGS[args.setting]
+    path = files("loop_causes")[0]
+    protocol = dict(setting=args.setting)
+    t0 = time.time()
+    for key, spec in c["runs"].items():
+        runs = stored_runs(path, **protocol)
+        if key in runs:
+            log(f"loop_causes: {key} stored, kept")
+            continue
+        t1 = time.time()
+        r = run_legs(SimpleNamespace(model=None), spec, c, pile)
+        r.update(label=key, wall_s=time.time() - t1)
+        log(f"loop_causes: {key}: " + ", ".join(
+            f"{leg['tilt_deg']:g} deg g {leg['gravity']:g} b {leg['drag']:g}: "
+            f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.3g})"
+            for leg in r["legs"]))
+        runs = stored_runs(path, **protocol) | {key: r}
+        out = dict(protocol, H=c["height"], record=c["record"],
+                   command="python experiments/chapter3.py --parts loop_causes"
+                   + (" --full" if args.full else ""),
+                   wall_s=sum(x["wall_s"] for x in runs.values()),
+                   runs=[runs[k] for k in c["runs"] if k in runs])
+        RESULTS.write_json(path, out, default=jsonable)
+        _plot(out)
+        log("wrote", path, f"({time.time() - t0:.0f} s)")
+
+
+def _plot(out: dict) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for r in out["runs"]:
+        t = [x["t"] for x in r["records"]]
+        ax = axes[1] if r["label"] == "drag_control" else axes[0]
+        ax.plot(t, [x["V_x"] for x in r["records"]], label=r["label"])
+    axes[0].set(xlabel="t [t0]", ylabel="V_x", yscale="symlog", title="the pile at 30 deg")
+    axes[1].set(xlabel="t [t0]", ylabel="V_x", title=f"drag b = {GAMMA_THESIS} from t = "
+                f"{out['runs'][-1]['legs'][0]['duration'] if out['runs'] else 0:g}")
+    for ax in axes:
+        ax.legend(fontsize=7)
+    fig.suptitle(f"loop causes, H = {out['H']:g} ({out['setting']})", fontsize=9)
+    fig.tight_layout()
+    RESULTS.save_figure(fig, files("loop_causes")[1], dpi=110)
+    plt.close(fig)
+
+
+def causes_summary(p: dict) -> dict:
+    """The verdicts behind the loops' rows: the direct thresholds, the stiffness and step
+    controls, the stepped tilt, and V_x under the drag against m g sin(theta) / b and eq.
+    3.19's 180 g sin(theta)."""
+    runs = {r["label"]: r for r in p["runs"]}
+    out = {k: [dict(tilt_deg=leg["tilt_deg"], gravity=leg["gravity"], flows=leg["flows"],
+                    V_x=leg["V_x"], bridges_to_floor=leg["bridges_to_floor"])
+               for leg in r["legs"]] for k, r in runs.items() if k != "drag_control"}
+    if "drag_control" in runs:
+        r = runs["drag_control"]
+        out["drag_control"] = [dict(
+            gravity=leg["gravity"], V_x=leg["V_x"], T_G=leg["T_G"],
+            drag_limit=r["mean_mass"] * leg["gravity"] * 0.5 / leg["drag"],
+            eq_3_19=180.0 * leg["gravity"] * 0.5) for leg in r["legs"] if leg["drag"] > 0]
+    return out
+
+
+def causes_rows(summary: dict, p: dict) -> list[str]:
+    """The results page's rows of part loop_causes."""
+    cmd = (f"`python experiments/chapter3.py --parts loop_causes"
+           f"{' --full --out figures/full' if p['setting'] == 'full' else ''}` "
+           f"({p['setting']}, {p['wall_s'] / 60:.0f} min)")
+
+    def verdict(key):
+        legs = summary.get(key)
+        if not legs:
+            return None
+        leg = legs[-1]
+        return (f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.2g}, "
+                f"{leg['bridges_to_floor']} bridges to the floor)")
+
+    rows = []
+    direct = [(k, verdict(k)) for k in ("direct_g0.02", "direct_g0.04", "direct_g0.1")]
+    if all(v for _, v in direct):
+        rows.append("| the pile straight from rest at 30 deg (no low-g plateaus) | yields at g_F "
+                    "= 0.1 (section 3.5) | " + "; ".join(
+                        f"g = {k.split('_g')[1]}: {v}" for k, v in direct)
+                    + f" | the gravity loop's bracket again: its history is not the cause | "
+                    f"{cmd} |")
+    soft = [(k.split("_g")[1].split("_")[0], verdict(k)) for k in
+            ("direct_g0.04_A1e3", "direct_g0.07_A1e3", "direct_g0.1_A1e3") if verdict(k)]
+    if soft and verdict("direct_g0.04_half_dt"):
+        stiffness = ("the stiffness A = 1e4 lowers g_F" if
+                     not summary["direct_g0.04_A1e3"][-1]["flows"] else "not the stiffness")
+        step = ("dt / 2 changes nothing" if summary["direct_g0.04_half_dt"][-1]["flows"]
+                else "and so does the time step")
+        rows.append("| the same pile with chapter 2's A = 1e3 spring, and with A = 1e4 at half "
+                    "the time step | g_F = 0.1 | A = 1e3: " + "; ".join(
+                        f"g = {g}: {v}" for g, v in soft) + "; A = 1e4, dt / 2, g = 0.04: "
+                    + verdict("direct_g0.04_half_dt") + f" | {stiffness}; {step} | {cmd} |")
+    if verdict("stepped_to_30deg"):
+        rows.append("| the tilt loop's steps at g = 0.1 (0-25 deg by 5), then 30 deg | "
+                    "theta_F = 30 | " + verdict("stepped_to_30deg") + "; straight to 30 deg: "
+                    + (verdict("direct_g0.1") or "-") + " | the stepped pile "
+                    + ("holds where the unstepped one flows: the steps strengthen it" if
+                       not summary["stepped_to_30deg"][-1]["flows"]
+                       and summary.get("direct_g0.1", [{}])[-1].get("flows")
+                       else "behaves as the unstepped one") + f" | {cmd} |")
+    if "drag_control" in summary:
+        d = summary["drag_control"]
+        rows.append(f"| a uniform drag b = {GAMMA_THESIS} (eq. 3.14's gamma) on the flowing "
+                    "channel: V_x at g = " + ", ".join(f"{x['gravity']:g}" for x in d)
+                    + " | 180 g sin(theta) = " + ", ".join(f"{x['eq_3_19']:.3g}" for x in d)
+                    + " | " + ", ".join(f"{x['V_x']:.3g}" for x in d)
+                    + " (m g sin(theta) / b: " + ", ".join(f"{x['drag_limit']:.3g}" for x in d)
+                    + ") | " + ("V_x falls with g under a drag; the floor takes the rest of the "
+                                "weight" if d[-1]["V_x"] < d[0]["V_x"] else "V_x does not fall "
+                                "with g even under a drag") + f" | {cmd} |")
+    return rows
