@@ -42,7 +42,9 @@ def _short(text: str) -> str:
 
 
 def claims(page_text: str) -> list[list[str]]:
-    """(claim, thesis, ours, deviation) of every claims-table row inside a generated block."""
+    """(claim, thesis, ours, deviation) of every claims-table row inside a generated block,
+    but the rows that measure why a claim deviates (claim cell starting "why"): they stay on
+    the results page beside the claim they explain."""
     rows = []
     for block in re.findall(r"<!-- ([\w-]+):start -->(.*?)<!-- \1:end -->", page_text, re.S):
         in_table = False
@@ -54,7 +56,7 @@ def claims(page_text: str) -> list[list[str]]:
                 continue
             if in_table and line.startswith("|"):
                 c = _cells(line)
-                if len(c) >= 4:
+                if len(c) >= 4 and not c[0].lower().startswith("why"):
                     rows.append([c[0], c[1], _short(c[2]), _short(c[3])])
                 continue
             in_table = False

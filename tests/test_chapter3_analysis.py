@@ -103,6 +103,7 @@ def test_power_laws_of_the_way_down_and_their_row(c3):
     row = c3.scaling_rows(s, "gravity loop", "g sin(theta)", "3.19", "cmd")[0]
     assert "V_x ~ (g sin(theta))^(0.10 +- " in row and "T_G ~ (g sin(theta))^(2.00 +- 0.07)" in row
     assert "5 plateaus" in row and "-0.9 (" in row
+    assert row.startswith("| why V_x does not follow eq. 3.19:")  # stays on the results page
     # a loop stored before the books were kept has no such row
     assert c3.scaling_rows(c3.loop_summary(dict(lp, down=dict(
         values=g, fluid=fluid, V_x=down["V_x"], V_x_error=down["V_x_error"])), "gravity"),
@@ -137,6 +138,7 @@ def test_loop_causes_summary_and_rows(c3):
     assert s["drag_control"][0]["drag_limit"] == pytest.approx(0.8 * 0.05 / 0.0044)
     rows = c3.causes_rows(s, part)
     assert len(rows) == 4 and all(r.count(" | ") == 4 for r in rows)
+    assert all(r.startswith("| why ") for r in rows)  # the results page's, not the README's
     assert "g = 0.02: holds" in rows[0] and "g = 0.04: flows" in rows[0]
     assert "the stiffness A = 1e4 lowers g_F; dt / 2 changes nothing" in rows[1]
     assert "A = 1e3: g = 0.04: holds" in rows[1]

@@ -37,6 +37,21 @@ def test_results_pages_and_readme_summary_are_current():
     assert len(text.splitlines()) <= 360  # "a README a user reads in ten minutes"
 
 
+def test_readme_summary_keeps_claims_and_leaves_the_why_rows_on_the_page():
+    """A claims table's rows reach the README summary, but those measuring why a claim
+    deviates ("why ..."); a claim measured in two blocks keeps the later block's row."""
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "experiments"))
+    import readme_summary
+
+    head = "| claim | thesis | ours | deviation | command |\n|---|---|---|---|---|\n"
+    page = (f"<!-- a:start -->\n{head}| theta_F | 30 | 37 | +7 | c |\n"
+            "| why theta_F is high: the steps | - | holds | steps | c |\n<!-- a:end -->\n"
+            f"<!-- b:start -->\n{head}| theta_F | 30 | 32 | +2 | c |\n<!-- b:end -->\n")
+    assert readme_summary.claims(page) == [["theta_F", "30", "32", "+2"]]
+
+
 def test_results_pages_regenerate_from_the_stored_json():
     """Every generated block of the results pages, the performance page and the README is what
     the stored JSON gives (experiments/regenerate.py --check runs every summary, replot and

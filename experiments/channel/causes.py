@@ -193,7 +193,8 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
     rows = []
     direct = [(k, verdict(k)) for k in ("direct_g0.02", "direct_g0.04", "direct_g0.1")]
     if all(v for _, v in direct):
-        rows.append("| the pile straight from rest at 30 deg (no low-g plateaus) | yields at g_F "
+        rows.append("| why g_F is low: the pile straight from rest at 30 deg (no low-g plateaus) | "
+                    "yields at g_F "
                     "= 0.1 (section 3.5) | " + "; ".join(
                         f"g = {k.split('_g')[1]}: {v}" for k, v in direct)
                     + f" | the gravity loop's bracket again: its history is not the cause | "
@@ -205,12 +206,13 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                      not summary["direct_g0.04_A1e3"][-1]["flows"] else "not the stiffness")
         step = ("dt / 2 changes nothing" if summary["direct_g0.04_half_dt"][-1]["flows"]
                 else "and so does the time step")
-        rows.append("| the same pile with chapter 2's A = 1e3 spring, and with A = 1e4 at half "
-                    "the time step | g_F = 0.1 | A = 1e3: " + "; ".join(
+        rows.append("| why g_F is low: the same pile with chapter 2's A = 1e3 spring, and with "
+                    "A = 1e4 at half the time step | g_F = 0.1 | A = 1e3: " + "; ".join(
                         f"g = {g}: {v}" for g, v in soft) + "; A = 1e4, dt / 2, g = 0.04: "
                     + verdict("direct_g0.04_half_dt") + f" | {stiffness}; {step} | {cmd} |")
     if verdict("stepped_to_30deg"):
-        rows.append("| the tilt loop's steps at g = 0.1 (0-25 deg by 5), then 30 deg | "
+        rows.append("| why theta_F is high: the tilt loop's steps at g = 0.1 (0-25 deg by 5, "
+                    "without their dwell), then 30 deg | "
                     "theta_F = 30 | " + verdict("stepped_to_30deg") + "; straight to 30 deg: "
                     + (verdict("direct_g0.1") or "-") + " | the stepped pile "
                     + ("holds where the unstepped one flows: the steps strengthen it" if
@@ -219,8 +221,9 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                        else "behaves as the unstepped one") + f" | {cmd} |")
     if "drag_control" in summary:
         d = summary["drag_control"]
-        rows.append(f"| a uniform drag b = {GAMMA_THESIS} (eq. 3.14's gamma) on the flowing "
-                    "channel: V_x at g = " + ", ".join(f"{x['gravity']:g}" for x in d)
+        rows.append(f"| why V_x does not follow eq. 3.19: a uniform drag b = {GAMMA_THESIS} "
+                    "(eq. 3.14's gamma) on the flowing channel, V_x at g = "
+                    + ", ".join(f"{x['gravity']:g}" for x in d)
                     + " | 180 g sin(theta) = " + ", ".join(f"{x['eq_3_19']:.3g}" for x in d)
                     + " | " + ", ".join(f"{x['V_x']:.3g}" for x in d)
                     + " (m g sin(theta) / b: " + ", ".join(f"{x['drag_limit']:.3g}" for x in d)

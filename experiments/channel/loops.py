@@ -240,7 +240,7 @@ def loops_table(out: dict, parts: dict) -> str:
         dev = "-" if fit is None else sigmas(fit["slope"], fit["slope_error"], 18.0)
         rows.append("| V_x against sin(theta) on the way down (Fig. 3.14) | 18 (sin(theta) + "
                     f"0.0002) | {text} | slope {dev} | {cmd('tilt_loop')} |")
-        rows += scaling_rows(tl, "tilt loop at g = 0.1", "sin(theta)", "3.15",
+        rows += scaling_rows(tl, "tilt loop", "sin(theta)", "3.15",
                              cmd("tilt_loop"))
         g = out.get("gamma_drag")
         rows.append("| gamma = m g sin(theta) / V_x (eq. 3.15) | 0.0044 (eq. 3.16) | "
@@ -256,13 +256,17 @@ def loops_table(out: dict, parts: dict) -> str:
         dev = "-" if fit is None else sigmas(fit["slope"], fit["slope_error"], 180.0)
         rows.append(f"| gravity loop at 30 deg: V_x against g sin(theta) on the way down (eq. "
                     f"3.19) | 180 g sin(theta) | {text} | {dev} | {cmd('gravity_loop')} |")
-        rows += scaling_rows(gl, "gravity loop at 30 deg", "g sin(theta)", "3.19",
+        rows += scaling_rows(gl, "gravity loop", "g sin(theta)", "3.19",
                              cmd("gravity_loop"))
+        b = gl["fluidize"]
+        dev = "-" if b is None else (
+            f"g_F {b[0] - 0.1:+.3g}, beyond the bracket" if abs(b[0] - 0.1) > b[1]
+            else "g_F within the bracket")
         rows.append("| gravity loop: fluidizes at / solidifies on the way down (Figs. 3.15-3.17)"
-                    f" | no solidification, free cooling toward g = 0 | fluid from "
-                    f"{br(gl['fluidize'])}; "
+                    f" | g_F = 0.1 (section 3.5); no solidification, free cooling toward g = 0 | "
+                    f"fluid from {br(gl['fluidize'])}; "
                     + ("solid again at " + br(gl["solidify"]) if gl["solidified"]
-                       else "fluid down to g = 0") + f" | - | {cmd('gravity_loop')} |")
+                       else "fluid down to g = 0") + f" | {dev} | {cmd('gravity_loop')} |")
     if "bridges" in parts:
         bp = parts["bridges"]
         c = (f"`{shown_command(bp)}` ({bp['setting']}, settle t = {bp['settle']:g}, then "
@@ -293,8 +297,8 @@ def scaling_rows(summary: dict, loop: str, x: str, equation: str, command: str) 
     v, t = sc.get("V_x"), sc.get("T_G")
     if v is None or t is None:
         return []
-    return [f"| {loop}: V_x and T_G against {x} on the way down (the cause of eq. {equation}'s "
-            f"deviation) | V_x ~ ({x})^1 (eq. {equation}) | V_x ~ ({x})^({v['exponent']:.2f} "
+    return [f"| why V_x does not follow eq. {equation}: V_x and T_G against {x} on the {loop}'s "
+            f"way down | V_x ~ ({x})^1 (eq. {equation}) | V_x ~ ({x})^({v['exponent']:.2f} "
             f"+- {v['exponent_error']:.2f}), T_G ~ ({x})^({t['exponent']:.2f} +- "
             f"{t['exponent_error']:.2f}), {v['points']} plateaus | V_x's exponent "
             f"{sigmas(v['exponent'], v['exponent_error'], 1.0)}; T_G's against the "
