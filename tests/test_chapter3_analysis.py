@@ -128,22 +128,33 @@ def test_loop_causes_summary_and_rows(c3):
             dict(label="direct_g0.04_half_dt", legs=[leg(0.04, True, 3.9, floor=0)]),
             dict(label="stepped_to_30deg", legs=[leg(0.1, False, 0.0, tilt=25.0),
                                                  leg(0.1, False, 0.001)]),
+            dict(label="model_pile_g0.04", legs=[leg(0.04, False, 0.0)],
+                 residual_kinetic_energy=2e-7),
+            dict(label="model_pile_g0.07", legs=[leg(0.07, True, 3.0, floor=0)]),
+            dict(label="model_pile_tilt_steps", legs=[leg(0.1, False, 0.0, tilt=a)
+                                                      for a in (0.0, 5.0, 10.0)]
+                 + [leg(0.1, True, 1.0, tilt=15.0)]),
             dict(label="drag_control", mean_mass=0.8, legs=[
                 leg(0.1, True, 6.0), leg(0.1, True, 4.0, drag=0.0044),
                 leg(0.02, True, 1.0, drag=0.0044)])]
-    part = dict(setting="quick", wall_s=600.0, runs=runs)
+    runs[0]["residual_kinetic_energy"] = 7e-4
+    part = dict(setting="quick", wall_s=600.0, record=50.0, runs=runs)
     s = c3.causes_summary(part)
     assert [x["gravity"] for x in s["drag_control"]] == [0.1, 0.02]  # the legs with a drag
     assert s["drag_control"][0]["eq_3_19"] == pytest.approx(9.0)
     assert s["drag_control"][0]["drag_limit"] == pytest.approx(0.8 * 0.05 / 0.0044)
     rows = c3.causes_rows(s, part)
-    assert len(rows) == 4 and all(r.count(" | ") == 4 for r in rows)
+    assert len(rows) == 6 and all(r.count(" | ") == 4 for r in rows)
     assert all(r.startswith("| why ") for r in rows)  # the results page's, not the README's
     assert "g = 0.02: holds" in rows[0] and "g = 0.04: flows" in rows[0]
     assert "the stiffness A = 1e4 lowers g_F; dt / 2 changes nothing" in rows[1]
     assert "A = 1e3: g = 0.04: holds" in rows[1]
     assert "the steps strengthen it" in rows[2]
-    assert "V_x falls with g under a drag" in rows[3] and "--parts loop_causes`" in rows[3]
+    assert "holds at g = 0.04, where the switched pile flows" in rows[3]
+    assert "2e-07 (the A = 1e3 pile run at A = 1e4: 0.0007)" in rows[3]
+    assert "holds to 10 deg, flows at 15 deg" in rows[4]
+    assert "theta_F = 12.5 +- 2.5 deg: -17.5 deg from 30, beyond the bracket" in rows[4]
+    assert "V_x falls with g under a drag" in rows[5] and "--parts loop_causes`" in rows[5]
     flows_too = [dict(r, legs=r["legs"][:-1] + [leg(0.04, True, 4.0)])
                  if r["label"] == "direct_g0.04_A1e3" else r for r in runs]
     assert "not the stiffness" in c3.causes_rows(c3.causes_summary(

@@ -21,8 +21,14 @@ import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
 from .common import MODELS, files, jsonable, log, stored_runs
+from .common import pile as common_pile
 
 GAMMA_THESIS = 0.0044  # eq. 3.16: the thesis's friction coefficient per disk
+
+# the two piles: the stored runs' (sedimented at A = 1e3, run under the model's law) and one
+# sedimented under the chosen model's own law
+PILES = {"switched": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
+         "model": "Table 2.1 at A = 1e4 (dt 5e-5), the chosen model's law"}
 
 
 def _direct(gravity, hold, model=None, dt_factor=1.0):
@@ -46,6 +52,12 @@ def _runs(hold: float, step: float, drag_leg: float) -> dict:
         # the tilt loop's protocol at g = 0.1, stepped 0-25 deg by 5, then held at 30 deg
         "stepped_to_30deg": dict(model=None, dt_factor=1.0, legs=[
             (float(a), 0.1, 0.0, step) for a in range(0, 30, 5)] + [(30.0, 0.1, 0.0, hold)]),
+        # the pile sedimented under the flow's own law (A = 1e4): no switch of the law at t = 0
+        "model_pile_g0.04": dict(_direct(0.04, hold), pile="model"),
+        "model_pile_g0.07": dict(_direct(0.07, hold), pile="model"),
+        "model_pile_tilt_steps": dict(model=None, dt_factor=1.0, pile="model", stop_flowing=True,
+                                      legs=[(float(a), 0.1, 0.0, 2 * step)
+                                            for a in range(0, 65, 5)]),
         # eq. 3.14's friction made explicit: a drag b = 0.0044 per disk on the flowing channel
         "drag_control": dict(model=None, dt_factor=1.0, drag=True, legs=[
             (30.0, 0.1, 0.0, hold)] + [(30.0, g, GAMMA_THESIS, drag_leg)
@@ -77,7 +89,8 @@ def run_legs(args, spec: dict, settings: dict, pile) -> dict:
     """One run of ``spec``: the sedimented pile in the channel of height ``settings["height"]``
     under the model ``spec["model"]`` (default the chosen one), through its legs (tilt in deg,
     g, drag b, duration), a record every ``settings["record"]``; per leg whether the pile
-    flows at its end (V_x > 0.05, the loops' criterion without its error)."""
+    flows at its end (V_x > 0.05, the loops' criterion without its error). With
+    ``stop_flowing`` the run ends after the first leg that flows (an up leg of a loop)."""
     label = spec["model"] or args.model or "spring_A1e4_specular"
     _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
     dt *= spec["dt_factor"] * settings.get("dt_factor", 1.0)
@@ -106,10 +119,15 @@ def run_legs(args, spec: dict, settings: dict, pile) -> dict:
                          V_x=float(np.mean([r["V_x"] for r in last])),
                          T_G=float(np.mean([r["T_G"] for r in last])),
                          bridges_to_floor=records[-1]["bridges_to_floor"]))
+        if spec.get("stop_flowing") and legs[-1]["flows"]:
+            break
     mobile = np.asarray(particles.mobile)
     mass = float(np.mean(np.pi * np.asarray(particles.radius)[mobile] ** 2))
+    # the resting pile's kinetic energy one record after t = 0: what a switch of the contact
+    # law leaves in it (the pile was at rest under its sedimentation law)
     return dict(model=label, law=law, stiffness=stiffness, wall=wall, dt=dt,
-                mean_mass=mass, legs=legs, records=records)
+                mean_mass=mass, legs=legs, records=records,
+                residual_kinetic_energy=records[1]["K"])
 
 
 def part_loop_causes(args, s, pile) -> None:
@@ -119,14 +137,20 @@ def part_loop_causes(args, s, pile) -> None:
     path = files("loop_causes")[0]
     protocol = dict(setting=args.setting)
     t0 = time.time()
+    piles = {"switched": pile}
     for key, spec in c["runs"].items():
         runs = stored_runs(path, **protocol)
         if key in runs:
             log(f"loop_causes: {key} stored, kept")
             continue
         t1 = time.time()
-        r = run_legs(SimpleNamespace(model=None), spec, c, pile)
-        r.update(label=key, wall_s=time.time() - t1)
+        which = spec.get("pile", "switched")
+        if which not in piles:  # sedimented under the chosen model's law, at its guard's dt
+            log("loop_causes: preparing the pile under A = 1e4 (Table 2.1, dt = 5e-5)")
+            piles[which] = common_pile(args.setting, stiffness=1e4,
+                                       dt=5e-5 * c.get("dt_factor", 1.0))
+        r = run_legs(SimpleNamespace(model=None), spec, c, piles[which])
+        r.update(label=key, wall_s=time.time() - t1, pile=PILES[which])
         log(f"loop_causes: {key}: " + ", ".join(
             f"{leg['tilt_deg']:g} deg g {leg['gravity']:g} b {leg['drag']:g}: "
             f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.3g})"
@@ -167,6 +191,8 @@ def causes_summary(p: dict) -> dict:
     out = {k: [dict(tilt_deg=leg["tilt_deg"], gravity=leg["gravity"], flows=leg["flows"],
                     V_x=leg["V_x"], bridges_to_floor=leg["bridges_to_floor"])
                for leg in r["legs"]] for k, r in runs.items() if k != "drag_control"}
+    out["residual_kinetic_energy"] = {k: r.get("residual_kinetic_energy")
+                                      for k, r in runs.items()}
     if "drag_control" in runs:
         r = runs["drag_control"]
         out["drag_control"] = [dict(
@@ -219,6 +245,36 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                        not summary["stepped_to_30deg"][-1]["flows"]
                        and summary.get("direct_g0.1", [{}])[-1].get("flows")
                        else "behaves as the unstepped one") + f" | {cmd} |")
+    model = [(k.split("_g")[1], verdict(k)) for k in ("model_pile_g0.04", "model_pile_g0.07")
+             if verdict(k)]
+    if model:
+        k_res = summary["residual_kinetic_energy"]
+        held = [g for (g, _), k in zip(model, ("model_pile_g0.04", "model_pile_g0.07"),
+                                       strict=False) if not summary[k][-1]["flows"]]
+        rows.append("| why g_F is low: the pile sedimented under the flow's own law (A = 1e4), "
+                    "straight to 30 deg | g_F = 0.1 | " + "; ".join(
+                        f"g = {g}: {v}" for g, v in model)
+                    + f"; K per disk after t = {p['record']:g}: "
+                    f"{k_res.get('model_pile_g0.04', float('nan')):.2g} (the A = 1e3 pile run "
+                    f"at A = 1e4: {k_res.get('direct_g0.02', float('nan')):.2g}) | "
+                    + (f"holds at g = {', '.join(held)}, where the switched pile flows: the "
+                       "switch of the law at t = 0 leaves the pile vibrating and lowers g_F"
+                       if held else "flows as the switched pile does") + f" | {cmd} |")
+    steps = summary.get("model_pile_tilt_steps")
+    if steps:
+        flowed = [leg["tilt_deg"] for leg in steps if leg["flows"]]
+        text = (f"holds to {steps[-2]['tilt_deg']:g} deg, flows at {flowed[0]:g} deg"
+                if flowed and len(steps) > 1 else "flows at once" if flowed
+                else f"holds to {steps[-1]['tilt_deg']:g} deg")
+        bracket = (None if not flowed or len(steps) < 2
+                   else (steps[-2]["tilt_deg"] + flowed[0]) / 2)
+        rows.append("| why theta_F is high: the pile sedimented under A = 1e4, tilted at g = 0.1 "
+                    "by 5 deg | theta_F = 30 | " + text + " | "
+                    + ("-" if bracket is None else
+                       f"theta_F = {bracket:.4g} +- 2.5 deg: "
+                       + ("within the bracket of 30" if abs(bracket - 30) <= 2.5
+                          else f"{bracket - 30:+.3g} deg from 30, beyond the bracket"))
+                    + f" | {cmd} |")
     if "drag_control" in summary:
         d = summary["drag_control"]
         rows.append(f"| why V_x does not follow eq. 3.19: a uniform drag b = {GAMMA_THESIS} "

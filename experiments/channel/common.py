@@ -72,10 +72,15 @@ def files(part: str) -> tuple[str, str]:
             os.path.join(FIGURES, f"channel_{part}.png"))
 
 
-def pile(setting: str):
+def pile(setting: str, stiffness: float = 1e3, dt: float = 5e-4):
+    """The seed-0 pile of Table 2.1 (tiny: 40 disks, short stages), sedimented under the
+    alpha = 0.5 spring at ``stiffness`` A with step ``dt``. The stored chapter-3 runs use the
+    default A = 1e3 and run it under their model's law (A = 1e4 for the chosen one): part
+    loop_causes measures what that switch does to a resting pile."""
     if setting == "tiny":
-        return wj.protocols.sedimented_pile(40, width=9.0, seed=0, times=(2.0, 12.0, 16.0))
-    return wj.protocols.sedimented_pile(200, width=18.0, seed=0)
+        return wj.protocols.sedimented_pile(40, width=9.0, seed=0, times=(2.0, 12.0, 16.0),
+                                            stiffness=stiffness, dt=dt)
+    return wj.protocols.sedimented_pile(200, width=18.0, seed=0, stiffness=stiffness, dt=dt)
 
 
 def run(particles, width, height, wall, s, dt=None, damping=False, floor_depth=None,

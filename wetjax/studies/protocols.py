@@ -90,7 +90,8 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
                     gravity: float = 0.3, bridges: bool = True, dt: float = 5e-4,
                     times: tuple[float, float, float] = (67.0, 133.0, 200.0),
                     floor_tolerance: float = 0.02,
-                    repulsion: str = "nonlinear_spring", rest_speed: float = 1e-3,
+                    repulsion: str = "nonlinear_spring", stiffness: float = 1e3,
+                    rest_speed: float = 1e-3,
                     max_extra_time: float = 400.0, top_wall: float | None = None,
                     bottom_wall: bool = False, wall: str = "soft",
                     trace: list | None = None) -> tuple[Particles, object]:
@@ -101,7 +102,9 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     0 < t < t1 equilibration (g = 0, b = 0), t1 < t < t2 sedimentation (g, b = 0.5),
     t2 < t < t3 sedimentation with bridges (f_LB = 1) if ``bridges``; finally the disks touching
     the bottom wall are immobilized and the wall removed. Returns (particles at rest, channel).
-    ``repulsion`` names the contact law (A = 1e3) of the scenes the pile is meant for.
+    ``repulsion`` and ``stiffness`` (A, default 1e3) name the contact law of the scenes the
+    pile is meant for: a pile run under a stiffer law than it settled in starts with its
+    contacts pushed apart (chapter 3's loops: docs/results/chapter3.md).
     The last stage is extended in steps of t = 5 until no disk moves faster than
     ``rest_speed`` (at most ``max_extra_time``, then InvalidInputError): immobilizing the floor
     of a pile that is still falling leaves it settling during the tilt (measured: shortened
@@ -127,7 +130,7 @@ def sedimented_pile(n: int, *, width: float = 18.0, seed: int = 0, ratio: float 
     particles = Particles(pos, radius, species, np.ones(n, bool), None)
     scene = Scene(settling_box, repulsion=repulsion, bridges="minimal" if bridges else None,
                   drag=True, body_forces="gravity")
-    params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0)
+    params = Params(dt=dt, gravity=0.0, drag=0.0, capillary_force=0.0, stiffness=stiffness)
     initial_state, run = _runner()
     stage = _stage_runner(run, scene, dt, trace)
     state = initial_state(scene, particles, params)
