@@ -45,6 +45,11 @@ PARTS = {"walls": g1.part_walls, "heights": g1.part_heights, "damped": g1.part_d
          "leidenfrost": heterogeneity.part_leidenfrost,
          "loop_causes": causes.part_loop_causes}
 
+# the parts that keep their stored runs and add the missing ones: a file of the same protocol
+# is extended (every stored run written back), not replaced
+EXTENDS = {"longer_bridges": heterogeneity.longer_protocol,
+           "loop_causes": causes.causes_protocol}
+
 
 def load_parts() -> dict:
     """The parts' JSON that exist, by part name (in the registry's order)."""
@@ -273,6 +278,8 @@ def _main(argv=None) -> int:
         for part in parts:
             if part not in PARTS:
                 ap.error(f"unknown part {part!r}; choose from {', '.join(PARTS)}")
+            if part in EXTENDS:
+                common.stored_runs(files(part)[0], **EXTENDS[part](args))
             RESULTS.check(files(part))
         log("preparing the pile (Table 2.1)")
         pile = common.pile(args.setting)

@@ -161,6 +161,29 @@ def test_loop_causes_summary_and_rows(c3):
         dict(part, runs=flows_too)), part)[1]
 
 
+def test_a_part_extends_its_own_stored_runs_and_refuses_another_protocols(tmp_path):
+    """common.stored_runs: a file of the same protocol is read and may be written back (with
+    every run kept) without --force; one of another protocol gives no runs and stays
+    protected."""
+    import json
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    from channel import common
+
+    from wetjax.io.results import OutputExistsError
+
+    same, other = tmp_path / "same.json", tmp_path / "other.json"
+    for path, setting in ((same, "quick"), (other, "full")):
+        path.write_text(json.dumps(dict(setting=setting, runs=[dict(label="a", x=1)])))
+    runs = common.stored_runs(str(same), setting="quick")
+    assert runs == {"a": dict(label="a", x=1)}
+    common.RESULTS.write_json(str(same), dict(setting="quick", runs=list(runs.values())))
+    assert common.stored_runs(str(other), setting="quick") == {}
+    with pytest.raises(OutputExistsError):
+        common.RESULTS.write_json(str(other), dict(setting="quick", runs=[]))
+
+
 def test_acf_decay_recovers_an_exponential(c3):
     lags = np.arange(41)
     d = c3.acf_decay(np.exp(-lags / 160.0))

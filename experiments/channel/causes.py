@@ -130,12 +130,17 @@ def run_legs(args, spec: dict, settings: dict, pile) -> dict:
                 residual_kinetic_energy=records[1]["K"])
 
 
+def causes_protocol(args) -> dict:
+    """What part loop_causes' stored runs must share to be kept and extended."""
+    return dict(setting=args.setting)
+
+
 def part_loop_causes(args, s, pile) -> None:
     """The runs of :data:`CAUSES_SETTINGS`, each stored as it finishes (a run again keeps the
     stored ones)."""
     c = CAUSES_SETTINGS[args.setting]
     path = files("loop_causes")[0]
-    protocol = dict(setting=args.setting)
+    protocol = causes_protocol(args)
     t0 = time.time()
     piles = {"switched": pile}
     for key, spec in c["runs"].items():

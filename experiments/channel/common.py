@@ -274,7 +274,9 @@ def model_verdict(r: dict) -> dict:
 
 def stored_runs(path: str, **protocol) -> dict:
     """The runs (by label) of a part's JSON at ``path`` written by the same protocol (its
-    top-level ``protocol`` keys equal, e.g. setting and model); {} for none or another one."""
+    top-level ``protocol`` keys equal, e.g. setting and model); {} for none or another one.
+    A file of the same protocol may then be rewritten without --force: the part writes it
+    back with every stored run kept (another protocol's file is still refused)."""
     import json
 
     if not os.path.exists(path):
@@ -283,6 +285,7 @@ def stored_runs(path: str, **protocol) -> dict:
         old = json.load(f)
     if any(old.get(k) != v for k, v in protocol.items()):
         return {}
+    RESULTS.regenerate(path, path[:-len(".json")] + ".png")
     return {r["label"]: r for r in old["runs"]}
 
 

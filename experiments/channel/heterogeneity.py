@@ -18,6 +18,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 from .analysis import sigmas, weighted_line
 from .common import (
+    CHOSEN_MODEL,
     files,
     jsonable,
     log,
@@ -39,6 +40,12 @@ LONGER_SETTINGS = {"quick": dict(separations=(0.01, 0.05, 0.09, 0.12, 0.15), pre
                                 height=12.0, dt_factor=0.5)}
 
 
+def longer_protocol(args) -> dict:
+    """What part longer_bridges' stored runs must share to be kept and extended."""
+    return dict(setting=args.setting, model=args.model or CHOSEN_MODEL,
+                prepare=LONGER_SETTINGS[args.setting]["prepare"])
+
+
 def part_longer_bridges(args, s, pile) -> None:
     """Figs. 3.11-3.12: the H = 36 channel of the chosen model at g = 0.1, theta = 30 deg, first
     fluidized at S_c = 0.01 for ``prepare`` (a pile at rest with S_c >= 0.05 does not yield at
@@ -53,7 +60,7 @@ def part_longer_bridges(args, s, pile) -> None:
     t0 = time.time()
     particles, prepared = pile
     path = files("longer_bridges")[0]
-    protocol = dict(setting=args.setting, model=label, prepare=b["prepare"])
+    protocol = longer_protocol(args)
     runs = stored_runs(path, **protocol)
     state = None
     for sc in b["separations"]:
