@@ -149,12 +149,17 @@ def test_loop_causes_summary_and_rows(c3):
     assert "g = 0.02: holds" in rows[0] and "g = 0.04: flows" in rows[0]
     assert "the stiffness A = 1e4 lowers g_F; dt / 2 changes nothing" in rows[1]
     assert "A = 1e3: g = 0.04: holds" in rows[1]
-    assert "the steps strengthen it" in rows[2]
+    assert "the steps strengthen the pile" in rows[2] and "every t = 300" in rows[2]
     assert "holds at g = 0.04, where the switched pile flows" in rows[3]
     assert "2e-07 (the A = 1e3 pile run at A = 1e4: 0.0007)" in rows[3]
     assert "holds to 10 deg, flows at 15 deg" in rows[4]
-    assert "theta_F = 12.5 +- 2.5 deg: -17.5 deg from 30, beyond the bracket" in rows[4]
+    assert "| theta_F = 12.5 +- 2.5 deg: -17.5 deg, beyond the bracket of 30 |" in rows[4]
     assert "V_x falls with g under a drag" in rows[5] and "--parts loop_causes`" in rows[5]
+    fast = [dict(r, legs=[leg(0.1, False, 0.0, tilt=25.0), leg(0.1, True, 2.0)])
+            if r["label"] == "stepped_to_30deg" else r for r in runs]
+    assert ("the steps alone do not strengthen the pile; theta_F = 27.5 +- 2.5 deg: within "
+            "the bracket of 30") in c3.causes_rows(c3.causes_summary(dict(part, runs=fast)),
+                                                    part)[2]
     flows_too = [dict(r, legs=r["legs"][:-1] + [leg(0.04, True, 4.0)])
                  if r["label"] == "direct_g0.04_A1e3" else r for r in runs]
     assert "not the stiffness" in c3.causes_rows(c3.causes_summary(

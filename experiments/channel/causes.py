@@ -194,10 +194,13 @@ def causes_summary(p: dict) -> dict:
     3.19's 180 g sin(theta)."""
     runs = {r["label"]: r for r in p["runs"]}
     out = {k: [dict(tilt_deg=leg["tilt_deg"], gravity=leg["gravity"], flows=leg["flows"],
-                    V_x=leg["V_x"], bridges_to_floor=leg["bridges_to_floor"])
+                    V_x=leg["V_x"], bridges_to_floor=leg["bridges_to_floor"],
+                    duration=leg["duration"])
                for leg in r["legs"]] for k, r in runs.items() if k != "drag_control"}
-    out["residual_kinetic_energy"] = {k: r.get("residual_kinetic_energy")
-                                      for k, r in runs.items()}
+    # K one record after t = 0 (runs stored before the field existed carry it in records)
+    out["residual_kinetic_energy"] = {
+        k: r.get("residual_kinetic_energy", r["records"][1]["K"] if "records" in r else None)
+        for k, r in runs.items()}
     if "drag_control" in runs:
         r = runs["drag_control"]
         out["drag_control"] = [dict(
@@ -218,8 +221,8 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
         if not legs:
             return None
         leg = legs[-1]
-        return (f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.2g}, "
-                f"{leg['bridges_to_floor']} bridges to the floor)")
+        return (f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.2g}, bridges to the "
+                f"floor: {leg['bridges_to_floor']})")
 
     rows = []
     direct = [(k, verdict(k)) for k in ("direct_g0.02", "direct_g0.04", "direct_g0.1")]
@@ -241,15 +244,18 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                     "A = 1e4 at half the time step | g_F = 0.1 | A = 1e3: " + "; ".join(
                         f"g = {g}: {v}" for g, v in soft) + "; A = 1e4, dt / 2, g = 0.04: "
                     + verdict("direct_g0.04_half_dt") + f" | {stiffness}; {step} | {cmd} |")
-    if verdict("stepped_to_30deg"):
-        rows.append("| why theta_F is high: the tilt loop's steps at g = 0.1 (0-25 deg by 5, "
-                    "without their dwell), then 30 deg | "
-                    "theta_F = 30 | " + verdict("stepped_to_30deg") + "; straight to 30 deg: "
-                    + (verdict("direct_g0.1") or "-") + " | the stepped pile "
-                    + ("holds where the unstepped one flows: the steps strengthen it" if
-                       not summary["stepped_to_30deg"][-1]["flows"]
-                       and summary.get("direct_g0.1", [{}])[-1].get("flows")
-                       else "behaves as the unstepped one") + f" | {cmd} |")
+    stepped = summary.get("stepped_to_30deg")
+    if stepped:
+        text, bracket = _steps(stepped)
+        strengthened = (not stepped[-1]["flows"]
+                        and summary.get("direct_g0.1", [{}])[-1].get("flows"))
+        rows.append("| why theta_F is high: the stored pile's tilt at g = 0.1 stepped by 5 deg "
+                    f"every t = {stepped[0].get('duration', 0):g} (the loop's steps without "
+                    "their dwell) | theta_F = 30 | " + text + "; straight to 30 deg: "
+                    + (verdict("direct_g0.1") or "-") + " | "
+                    + ("the steps strengthen the pile" if strengthened else
+                       "the steps alone do not strengthen the pile" + _bracket_text(bracket))
+                    + f" | {cmd} |")
     model = [(k.split("_g")[1], verdict(k)) for k in ("model_pile_g0.04", "model_pile_g0.07")
              if verdict(k)]
     if model:
@@ -267,18 +273,11 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                        if held else "flows as the switched pile does") + f" | {cmd} |")
     steps = summary.get("model_pile_tilt_steps")
     if steps:
-        flowed = [leg["tilt_deg"] for leg in steps if leg["flows"]]
-        text = (f"holds to {steps[-2]['tilt_deg']:g} deg, flows at {flowed[0]:g} deg"
-                if flowed and len(steps) > 1 else "flows at once" if flowed
-                else f"holds to {steps[-1]['tilt_deg']:g} deg")
-        bracket = (None if not flowed or len(steps) < 2
-                   else (steps[-2]["tilt_deg"] + flowed[0]) / 2)
-        rows.append("| why theta_F is high: the pile sedimented under A = 1e4, tilted at g = 0.1 "
-                    "by 5 deg | theta_F = 30 | " + text + " | "
-                    + ("-" if bracket is None else
-                       f"theta_F = {bracket:.4g} +- 2.5 deg: "
-                       + ("within the bracket of 30" if abs(bracket - 30) <= 2.5
-                          else f"{bracket - 30:+.3g} deg from 30, beyond the bracket"))
+        text, bracket = _steps(steps)
+        rows.append("| why theta_F is high: the pile sedimented under A = 1e4, its tilt at "
+                    f"g = 0.1 stepped by 5 deg every t = {steps[0].get('duration', 0):g} | "
+                    "theta_F = 30 | " + text + " | " + ("-" if bracket is None else
+                                                        _bracket_text(bracket)[2:])
                     + f" | {cmd} |")
     if "drag_control" in summary:
         d = summary["drag_control"]
@@ -292,3 +291,24 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                                 "weight" if d[-1]["V_x"] < d[0]["V_x"] else "V_x does not fall "
                                 "with g even under a drag") + f" | {cmd} |")
     return rows
+
+
+def _steps(legs: list[dict]) -> tuple[str, float | None]:
+    """A stepped tilt's text (holds to, flows at) and the midpoint of its flip (None if it
+    never flips after holding)."""
+    flowed = [i for i, leg in enumerate(legs) if leg["flows"]]
+    if not flowed:
+        return f"holds to {legs[-1]['tilt_deg']:g} deg", None
+    k = flowed[0]
+    if k == 0:
+        return f"flows at once ({legs[0]['tilt_deg']:g} deg)", None
+    return (f"holds to {legs[k - 1]['tilt_deg']:g} deg, flows at {legs[k]['tilt_deg']:g} deg",
+            0.5 * (legs[k - 1]["tilt_deg"] + legs[k]["tilt_deg"]))
+
+
+def _bracket_text(midpoint: float | None, thesis: float = 30.0, half: float = 2.5) -> str:
+    if midpoint is None:
+        return ""
+    where = ("within the bracket" if abs(midpoint - thesis) <= half
+             else f"{midpoint - thesis:+.3g} deg, beyond the bracket")
+    return f"; theta_F = {midpoint:.4g} +- {half:g} deg: {where} of {thesis:g}"
