@@ -43,7 +43,9 @@ PARTS = {"walls": g1.part_walls, "heights": g1.part_heights, "damped": g1.part_d
          "tilt_loop": loops.part_tilt_loop, "gravity_loop": loops.part_gravity_loop,
          "bridges": loops.part_bridges, "longer_bridges": heterogeneity.part_longer_bridges,
          "leidenfrost": heterogeneity.part_leidenfrost,
-         "loop_causes": causes.part_loop_causes}
+         "loop_causes": causes.part_loop_causes,
+         "tilt_loop_model_pile": loops.part_tilt_loop_model_pile,
+         "gravity_loop_model_pile": loops.part_gravity_loop_model_pile}
 
 # the parts that keep their stored runs and add the missing ones: a file of the same protocol
 # is extended (every stored run written back), not replaced
@@ -155,6 +157,10 @@ def loops_summary(parts: dict, out: dict) -> None:
         out["gravity_loop"] = loop_summary(parts["gravity_loop"], "gravity")
     if "loop_causes" in parts:
         out["loop_causes"] = causes.causes_summary(parts["loop_causes"])
+    for name, field in (("tilt_loop_model_pile", "tilt_deg"),
+                        ("gravity_loop_model_pile", "gravity")):
+        if name in parts:
+            out[name] = loop_summary(parts[name], field)
     if "bridges" in parts:
         bp = parts["bridges"]
         bp["decay"] = acf_decay(bp["autocorrelation"])
@@ -230,7 +236,8 @@ def summary(args) -> dict:
     loops_summary(parts, out)
     heterogeneity_summary(parts, out)
     loop_parts = {"tilt_loop", "gravity_loop", "bridges", "longer_bridges",
-                  "leidenfrost", "loop_causes"} & set(parts)
+                  "leidenfrost", "loop_causes", "tilt_loop_model_pile",
+                  "gravity_loop_model_pile"} & set(parts)
     if args.readme and loop_parts:
         # the block of the setting the parts' files were made in (not the command's flag)
         full = {parts[p]["setting"] for p in loop_parts} == {"full"}

@@ -87,6 +87,35 @@ def test_loop_summary_fits_the_way_down(c3):
     assert c3.loop_summary(g, "gravity")["V_fit"]["slope"] == pytest.approx(180.0)
 
 
+def test_model_pile_loops_are_why_rows_against_the_thesis_thresholds(c3):
+    """The loops in a pile sedimented under the model's law: theta_F, theta_S and g_F against
+    the thesis's 30 deg, 5 deg and 0.1, as rows that stay on the results page."""
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    from channel import loops
+
+    down = np.array([25.0, 20.0, 15.0, 10.0, 5.0])
+    tilt = dict(down=dict(values=down, fluid=[True] * 4 + [False],
+                          V_x=18.0 * np.sin(np.radians(down)), V_x_error=np.full(5, 0.01)),
+                fluidize=[25.0, 30.0], solidify=[5.0, 10.0], dwell=500.0, setting="quick",
+                wall_s=1500.0, command="python experiments/chapter3.py --parts "
+                "tilt_loop_model_pile")
+    gravity = dict(tilt, down=dict(values=np.array([0.03, 0.0]), fluid=[True, True],
+                                   V_x=np.array([2.0, 1.0]), V_x_error=np.full(2, 0.1)),
+                   fluidize=[0.02, 0.04], solidify=None, tilt=math.radians(30.0),
+                   command="python experiments/chapter3.py --parts gravity_loop_model_pile")
+    parts = {"tilt_loop_model_pile": tilt, "gravity_loop_model_pile": gravity}
+    out = {"tilt_loop_model_pile": c3.loop_summary(tilt, "tilt_deg"),
+           "gravity_loop_model_pile": c3.loop_summary(gravity, "gravity")}
+    rows = loops.loops_table(out, parts).splitlines()[2:]
+    assert len(rows) == 2 and all(r.startswith("| why ") for r in rows)
+    assert "theta_F within the bracket; theta_S within the bracket" in rows[0]
+    assert "slope 18 +- " in rows[0] and "--parts tilt_loop_model_pile` (quick" in rows[0]
+    assert "fluid from 0.03 +- 0.01 (bracket); fluid down to g = 0" in rows[1]
+    assert "g_F -0.07, beyond the bracket" in rows[1]
+
+
 def test_power_laws_of_the_way_down_and_their_row(c3):
     """V_x and T_G against the drive: exponents recovered from exact power laws, and the
     results row compares V_x's with eq. 3.19's 1 and T_G's with the fixed-energy sink's 2."""

@@ -21,6 +21,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 from .analysis import acf_decay, power_law, sigmas, weighted_line
 from .causes import causes_rows
 from .common import TILT, files, jsonable, log, model_setup, shown_command
+from .common import pile as common_pile
 from .heterogeneity import bridges_rows
 
 # parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
@@ -34,6 +35,11 @@ LOOPS = {"tilt_loop": dict(field="tilt_deg", up=tuple(float(a) for a in range(0,
          "gravity_loop": dict(field="gravity", up=(0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16,
                                                    0.32, 0.64),
                               down_step=None, fixed=dict(tilt=TILT))}
+# the same loops in a pile sedimented under the model's own law (the stored pile settled at
+# A = 1e3 and runs at the model's A, a switch that leaves it vibrating: part loop_causes)
+LOOPS |= {f"{name}_model_pile": dict(spec, pile="model") for name, spec in list(LOOPS.items())}
+PILE_TEXT = {"stored": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
+             "model": "Table 2.1 under the model's own law (dt half the model's)"}
 
 
 def _loop_part(args, s, pile, part: str) -> None:
@@ -42,8 +48,11 @@ def _loop_part(args, s, pile, part: str) -> None:
     zero). The gravity loop steps down by an eighth of the value it fluidized at. Per plateau:
     V_x and the books of its last window; the brackets of the two flips."""
     spec, lp = LOOPS[part], LOOP_SETTINGS[args.setting]
-    label, _, _, _, scene, params = model_setup(args, lp, pile, **spec["fixed"])
+    label, _, stiffness, _, scene, params = model_setup(args, lp, pile, **spec["fixed"])
     dt = params.dt
+    if spec.get("pile") == "model":  # at half the model's step: the guard's for A = 1e4
+        log(f"{part}: preparing the pile under A = {stiffness:g} (Table 2.1, dt = {dt / 2:g})")
+        pile = common_pile(args.setting, stiffness=stiffness, dt=dt / 2)
     t0 = time.time()
     particles, _ = pile
     up = spec["up"]
@@ -98,7 +107,8 @@ def _loop_part(args, s, pile, part: str) -> None:
                     floor_share=[None if w <= 0 else float(f / w)
                                  for f, w in zip(floor, downhill, strict=True)])
 
-    out = dict(setting=args.setting, model=label, field=spec["field"], dwell=lp["dwell"],
+    out = dict(setting=args.setting, model=label, pile=PILE_TEXT[spec.get("pile", "stored")],
+               field=spec["field"], dwell=lp["dwell"],
                window=lp["window"], H=lp["height"], dt=dt, S_c=0.01,
                command=f"python experiments/chapter3.py --parts {part}"
                + (" --full" if args.full else ""), wall_s=earlier + time.time() - t0,
@@ -177,6 +187,14 @@ def part_tilt_loop(args, s, pile) -> None:
 
 def part_gravity_loop(args, s, pile) -> None:
     _loop_part(args, s, pile, "gravity_loop")
+
+
+def part_tilt_loop_model_pile(args, s, pile) -> None:
+    _loop_part(args, s, pile, "tilt_loop_model_pile")
+
+
+def part_gravity_loop_model_pile(args, s, pile) -> None:
+    _loop_part(args, s, pile, "gravity_loop_model_pile")
 
 
 def loop_summary(lp: dict, field: str) -> dict:
@@ -285,6 +303,7 @@ def loops_table(out: dict, parts: dict) -> str:
                     f"~4 steps | {measured} | - | {c} |")
     if "loop_causes" in out:
         rows += causes_rows(out["loop_causes"], parts["loop_causes"])
+    rows += model_pile_rows(out, parts, cmd, br)
     return "\n".join(rows + bridges_rows(out, parts))
 
 
@@ -304,3 +323,35 @@ def scaling_rows(summary: dict, loop: str, x: str, equation: str, command: str) 
             f"{sigmas(v['exponent'], v['exponent_error'], 1.0)}; T_G's against the "
             f"fixed-energy-sink scaling 2: {sigmas(t['exponent'], t['exponent_error'], 2.0)}"
             f" | {command} |"]
+
+
+def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
+    """The rows of the loops run in a pile sedimented under the model's own law: the why-rows
+    of theta_F, theta_S and g_F (the stored pile's loops are the claims' rows)."""
+    def dev(b, thesis, name, unit=""):
+        if b is None:
+            return f"{name} not reached"
+        if abs(b[0] - thesis) > b[1]:
+            return f"{name} {b[0] - thesis:+.3g}{unit}, beyond the bracket"
+        return f"{name} within the bracket"
+
+    rows = []
+    if "tilt_loop_model_pile" in out:
+        tl = out["tilt_loop_model_pile"]
+        fit = tl["V_fit"]
+        slope = ("" if fit is None else f"; V_x against sin(theta) on the way down: slope "
+                 f"{fit['slope']:.3g} +- {fit['slope_error']:.2g} ({fit['points']} plateaus)")
+        rows.append("| why theta_F is high: the tilt loop (g = 0.1, H = 36) in a pile sedimented "
+                    "under the model's law | theta_F = 30, theta_S = 5 deg | fluid from "
+                    f"{br(tl['fluidize'], ' deg')}; solid again at {br(tl['solidify'], ' deg')}"
+                    f"{slope} | {dev(tl['fluidize'], 30.0, 'theta_F', ' deg')}; "
+                    f"{dev(tl['solidify'], 5.0, 'theta_S', ' deg')} | "
+                    f"{cmd('tilt_loop_model_pile')} |")
+    if "gravity_loop_model_pile" in out:
+        gl = out["gravity_loop_model_pile"]
+        rows.append("| why g_F is low: the gravity loop (30 deg, H = 36) in a pile sedimented "
+                    f"under the model's law | g_F = 0.1 | fluid from {br(gl['fluidize'])}; "
+                    + ("solid again at " + br(gl["solidify"]) if gl["solidified"]
+                       else "fluid down to g = 0")
+                    + f" | {dev(gl['fluidize'], 0.1, 'g_F')} | {cmd('gravity_loop_model_pile')} |")
+    return rows
