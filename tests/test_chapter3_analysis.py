@@ -179,7 +179,7 @@ def test_loop_causes_summary_and_rows(c3):
     assert "the stiffness A = 1e4 lowers g_F; dt / 2 changes nothing" in rows[1]
     assert "A = 1e3: g = 0.04: holds" in rows[1]
     assert "the steps strengthen the pile" in rows[2] and "every t = 300" in rows[2]
-    assert "holds at g = 0.04, where the switched pile flows" in rows[3]
+    assert "holds at g = 0.04, where the stored pile flows" in rows[3]
     assert "2e-07 (the A = 1e3 pile run at A = 1e4: 0.0007)" in rows[3]
     assert "holds to 10 deg, flows at 15 deg" in rows[4]
     assert "| theta_F = 12.5 +- 2.5 deg: -17.5 deg, beyond the bracket of 30 |" in rows[4]

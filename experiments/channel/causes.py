@@ -27,7 +27,7 @@ GAMMA_THESIS = 0.0044  # eq. 3.16: the thesis's friction coefficient per disk
 
 # the two piles: the stored runs' (sedimented at A = 1e3, run under the model's law) and one
 # sedimented under the chosen model's own law
-PILES = {"switched": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
+PILES = {"stored": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
          "model": "Table 2.1 at A = 1e4 (dt 5e-5), the chosen model's law"}
 
 
@@ -142,14 +142,14 @@ def part_loop_causes(args, s, pile) -> None:
     path = files("loop_causes")[0]
     protocol = causes_protocol(args)
     t0 = time.time()
-    piles = {"switched": pile}
+    piles = {"stored": pile}
     for key, spec in c["runs"].items():
         runs = stored_runs(path, **protocol)
         if key in runs:
             log(f"loop_causes: {key} stored, kept")
             continue
         t1 = time.time()
-        which = spec.get("pile", "switched")
+        which = spec.get("pile", "stored")
         if which not in piles:  # sedimented under the chosen model's law, at its guard's dt
             log("loop_causes: preparing the pile under A = 1e4 (Table 2.1, dt = 5e-5)")
             piles[which] = common_pile(args.setting, stiffness=1e4,
@@ -268,9 +268,9 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                     + f"; K per disk after t = {p['record']:g}: "
                     f"{k_res.get('model_pile_g0.04', float('nan')):.2g} (the A = 1e3 pile run "
                     f"at A = 1e4: {k_res.get('direct_g0.02', float('nan')):.2g}) | "
-                    + (f"holds at g = {', '.join(held)}, where the switched pile flows: the "
+                    + (f"holds at g = {', '.join(held)}, where the stored pile flows: the "
                        "switch of the law at t = 0 leaves the pile vibrating and lowers g_F"
-                       if held else "flows as the switched pile does") + f" | {cmd} |")
+                       if held else "flows as the stored pile does") + f" | {cmd} |")
     steps = summary.get("model_pile_tilt_steps")
     if steps:
         text, bracket = _steps(steps)
