@@ -216,6 +216,16 @@ def test_a_part_extends_its_own_stored_runs_and_refuses_another_protocols(tmp_pa
     assert common.stored_runs(str(other), setting="quick") == {}
     with pytest.raises(OutputExistsError):
         common.RESULTS.write_json(str(other), dict(setting="quick", runs=[]))
+    # --force: an earlier run's file is ignored (the part starts over), this run's is read
+    fresh = tmp_path / "fresh.json"
+    fresh.write_text(json.dumps(dict(setting="quick", runs=[dict(label="old")])))
+    common.RESULTS.force = True
+    try:
+        assert common.stored_runs(str(fresh), setting="quick") == {}
+        common.RESULTS.write_json(str(fresh), dict(setting="quick", runs=[dict(label="new")]))
+        assert list(common.stored_runs(str(fresh), setting="quick")) == ["new"]
+    finally:
+        common.RESULTS.force = False
 
 
 def test_acf_decay_recovers_an_exponential(c3):

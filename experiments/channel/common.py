@@ -276,10 +276,13 @@ def stored_runs(path: str, **protocol) -> dict:
     """The runs (by label) of a part's JSON at ``path`` written by the same protocol (its
     top-level ``protocol`` keys equal, e.g. setting and model); {} for none or another one.
     A file of the same protocol may then be rewritten without --force: the part writes it
-    back with every stored run kept (another protocol's file is still refused)."""
+    back with every stored run kept (another protocol's file is still refused). With --force
+    an earlier run's file is ignored (the part starts over); this run's own file is read."""
     import json
 
     if not os.path.exists(path):
+        return {}
+    if RESULTS.force and os.path.abspath(path) not in RESULTS.written:
         return {}
     with open(path) as f:
         old = json.load(f)
