@@ -343,8 +343,10 @@ def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
                  f"{fit['slope']:.3g} +- {fit['slope_error']:.2g} ({fit['points']} plateaus)")
         rows.append("| why theta_F is high: the tilt loop (g = 0.1, H = 36) in a pile sedimented "
                     "under the model's law | theta_F = 30, theta_S = 5 deg | fluid from "
-                    f"{br(tl['fluidize'], ' deg')}; solid again at {br(tl['solidify'], ' deg')}"
-                    f"{slope} | {dev(tl['fluidize'], 30.0, 'theta_F', ' deg')}; "
+                    f"{br(tl['fluidize'], ' deg')}; "
+                    + (f"solid again at {br(tl['solidify'], ' deg')}" if tl["solidify"]
+                       else "fluid down to 0 deg at this dwell (a longer one freezes sooner)")
+                    + f"{slope} | {dev(tl['fluidize'], 30.0, 'theta_F', ' deg')}; "
                     f"{dev(tl['solidify'], 5.0, 'theta_S', ' deg')} | "
                     f"{cmd('tilt_loop_model_pile')} |")
     if "gravity_loop_model_pile" in out:
