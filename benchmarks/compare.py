@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterable
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -105,7 +106,7 @@ def one_core_start(args, doc: str, script: str, argv, **fields):
     return results, out
 
 
-def store(results, args, out: dict, entries) -> str:
+def store(results, args: argparse.Namespace, out: dict, entries: Iterable[dict]) -> str:
     """Append each entry (an iterable: measured as it is drawn) to ``out["systems"]``, printed
     as it comes, then write ``out`` to ``args.out``; the path written."""
     for entry in entries:

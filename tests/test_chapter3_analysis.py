@@ -167,7 +167,8 @@ def test_loop_causes_summary_and_rows(c3):
                 leg(0.1, True, 6.0), leg(0.1, True, 4.0, drag=0.0044),
                 leg(0.02, True, 1.0, drag=0.0044)])]
     runs[0]["residual_kinetic_energy"] = 7e-4
-    part = dict(setting="quick", wall_s=600.0, record=50.0, runs=runs)
+    part = dict(setting="quick", wall_s=600.0, record=50.0, runs=runs,
+                command="python experiments/chapter3.py --parts loop_causes")
     s = c3.causes_summary(part)
     assert [x["gravity"] for x in s["drag_control"]] == [0.1, 0.02]  # the legs with a drag
     assert s["drag_control"][0]["eq_3_19"] == pytest.approx(9.0)
@@ -180,10 +181,12 @@ def test_loop_causes_summary_and_rows(c3):
     assert "A = 1e3: g = 0.04: holds" in rows[1]
     assert "the steps strengthen the pile" in rows[2] and "every t = 300" in rows[2]
     assert "holds at g = 0.04, where the stored pile flows" in rows[3]
-    assert "2e-07 (the A = 1e3 pile run at A = 1e4: 0.0007)" in rows[3]
+    assert "holds: 2e-07 (g = 0.04; the stored pile at g = 0.02: 0.0007)" in rows[3]
+    assert "its low-g plateaus are not the cause" in rows[0]
     assert "holds to 10 deg, flows at 15 deg" in rows[4]
     assert "| theta_F = 12.5 +- 2.5 deg: -17.5 deg, beyond the bracket of 30 |" in rows[4]
-    assert "V_x falls with g under a drag" in rows[5] and "--parts loop_causes`" in rows[5]
+    assert "V_x falls with g under a drag; below m g sin(theta) / b at every g" in rows[5]
+    assert "--parts loop_causes` (quick, 10 min)" in rows[5]
     fast = [dict(r, legs=[leg(0.1, False, 0.0, tilt=25.0), leg(0.1, True, 2.0)])
             if r["label"] == "stepped_to_30deg" else r for r in runs]
     assert ("the steps alone do not strengthen the pile; theta_F = 27.5 +- 2.5 deg: within "
@@ -226,6 +229,26 @@ def test_a_part_extends_its_own_stored_runs_and_refuses_another_protocols(tmp_pa
         assert list(common.stored_runs(str(fresh), setting="quick")) == ["new"]
     finally:
         common.RESULTS.force = False
+
+
+def test_loop_causes_leg_means_use_each_legs_own_records():
+    """A leg's V_x is the mean of its own last three records, never of an earlier leg's; runs
+    stored without a leg index are split where the leg parameters change."""
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    from channel import causes
+
+    def rec(v, tilt, leg=None):
+        r = dict(V_x=v, T_G=2 * v, tilt_deg=tilt, gravity=0.1, drag=0.0)
+        return r if leg is None else dict(r, leg=leg)
+
+    legs = [dict(tilt_deg=25.0, V_x=9.0, T_G=9.0), dict(tilt_deg=30.0, V_x=9.0, T_G=9.0)]
+    for indexed in (True, False):
+        records = [rec(0.0, None)] + [rec(1.0, 25.0, 0 if indexed else None)] + [
+            rec(v, 30.0, 1 if indexed else None) for v in (2.0, 4.0, 6.0, 8.0)]
+        means = causes._leg_means(dict(legs=legs, records=records))
+        assert [m["V_x"] for m in means] == [1.0, 6.0] and means[1]["T_G"] == 12.0
 
 
 def test_acf_decay_recovers_an_exponential(c3):

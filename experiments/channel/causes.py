@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import time
-from types import SimpleNamespace
 
 import matplotlib
 
@@ -20,15 +19,20 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
-from .common import MODELS, files, jsonable, log, stored_runs
-from .common import pile as common_pile
+from .common import (
+    CHOSEN_MODEL,
+    MODELS,
+    PILE_TEXT,
+    files,
+    jsonable,
+    log,
+    model_pile,
+    shown_command,
+    stored_runs,
+)
 
 GAMMA_THESIS = 0.0044  # eq. 3.16: the thesis's friction coefficient per disk
 
-# the two piles: the stored runs' (sedimented at A = 1e3, run under the model's law) and one
-# sedimented under the chosen model's own law
-PILES = {"stored": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
-         "model": "Table 2.1 at A = 1e4 (dt 5e-5), the chosen model's law"}
 
 
 def _direct(gravity, hold, model=None, dt_factor=1.0):
@@ -71,7 +75,7 @@ CAUSES_SETTINGS = {"quick": dict(runs=_runs(300.0, 50.0, 800.0), record=50.0, he
                                 dt_factor=0.5)}
 
 
-def pile_record(state) -> dict:
+def pile_record(state: wj.SimState) -> dict:
     """V_x (mean downhill velocity), K and T_G (kinetic energy about the mean flow) per
     mobile disk, and the bridges (all, to the floor) of one state."""
     mobile = np.asarray(state.mobile, bool)
@@ -85,13 +89,14 @@ def pile_record(state) -> dict:
                 bridges=census.total, bridges_to_floor=census.to_floor)
 
 
-def run_legs(args, spec: dict, settings: dict, pile) -> dict:
+def run_legs(model: str | None, spec: dict, settings: dict, pile) -> dict:
     """One run of ``spec``: the sedimented pile in the channel of height ``settings["height"]``
     under the model ``spec["model"]`` (default the chosen one), through its legs (tilt in deg,
     g, drag b, duration), a record every ``settings["record"]``; per leg whether the pile
-    flows at its end (V_x > 0.05, the loops' criterion without its error). With
-    ``stop_flowing`` the run ends after the first leg that flows (an up leg of a loop)."""
-    label = spec["model"] or args.model or "spring_A1e4_specular"
+    flows at its end (V_x > 0.05 in its last record, the loops' criterion without its error),
+    and its V_x and T_G as the mean of its last (up to) three records. With ``stop_flowing``
+    the run ends after the first leg that flows (an up leg of a loop)."""
+    label = spec["model"] or model or CHOSEN_MODEL
     _, law, stiffness, wall, dt = {m[0]: m for m in MODELS}[label]
     dt *= spec["dt_factor"] * settings.get("dt_factor", 1.0)
     particles, prepared = pile
@@ -104,16 +109,17 @@ def run_legs(args, spec: dict, settings: dict, pile) -> dict:
     state = wj.initial_state(scene, particles, params)
     records, legs = [dict(pile_record(state), tilt_deg=None, gravity=None, drag=None)], []
     chunk = int(round(settings["record"] / dt))
-    for tilt_deg, gravity, drag, duration in spec["legs"]:
+    for k, (tilt_deg, gravity, drag, duration) in enumerate(spec["legs"]):
         params = params.replace(tilt=math.radians(tilt_deg), gravity=gravity, drag=drag)
+        start = len(records)
         left = int(round(duration / dt))
         while left > 0:
             n = min(chunk, left)
             left -= n
             state = wj.run(scene, state, params, n).state
             records.append(dict(pile_record(state), tilt_deg=tilt_deg, gravity=gravity,
-                                drag=drag))
-        last = records[-3:]
+                                drag=drag, leg=k))
+        last = records[max(start, len(records) - 3):]  # this leg's records only
         legs.append(dict(tilt_deg=tilt_deg, gravity=gravity, drag=drag, duration=duration,
                          flows=bool(records[-1]["V_x"] > 0.05),
                          V_x=float(np.mean([r["V_x"] for r in last])),
@@ -150,12 +156,10 @@ def part_loop_causes(args, s, pile) -> None:
             continue
         t1 = time.time()
         which = spec.get("pile", "stored")
-        if which not in piles:  # sedimented under the chosen model's law, at its guard's dt
-            log("loop_causes: preparing the pile under A = 1e4 (Table 2.1, dt = 5e-5)")
-            piles[which] = common_pile(args.setting, stiffness=1e4,
-                                       dt=5e-5 * c.get("dt_factor", 1.0))
-        r = run_legs(SimpleNamespace(model=None), spec, c, piles[which])
-        r.update(label=key, wall_s=time.time() - t1, pile=PILES[which])
+        if which not in piles:  # sedimented under the model's own law
+            piles[which] = model_pile(args.setting, args.model)
+        r = run_legs(args.model, spec, c, piles[which])
+        r.update(label=key, wall_s=time.time() - t1, pile=PILE_TEXT[which])
         log(f"loop_causes: {key}: " + ", ".join(
             f"{leg['tilt_deg']:g} deg g {leg['gravity']:g} b {leg['drag']:g}: "
             f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.3g})"
@@ -178,14 +182,39 @@ def _plot(out: dict) -> None:
         ax = axes[1] if r["label"] == "drag_control" else axes[0]
         ax.plot(t, [x["V_x"] for x in r["records"]], label=r["label"])
     axes[0].set(xlabel="t [t0]", ylabel="V_x", yscale="symlog", title="the pile at 30 deg")
+    drag = [r for r in out["runs"] if r["label"] == "drag_control"]
     axes[1].set(xlabel="t [t0]", ylabel="V_x", title=f"drag b = {GAMMA_THESIS} from t = "
-                f"{out['runs'][-1]['legs'][0]['duration'] if out['runs'] else 0:g}")
+                f"{drag[0]['legs'][0]['duration'] if drag else 0:g}")
     for ax in axes:
         ax.legend(fontsize=7)
     fig.suptitle(f"loop causes, H = {out['H']:g} ({out['setting']})", fontsize=9)
     fig.tight_layout()
     RESULTS.save_figure(fig, files("loop_causes")[1], dpi=110)
     plt.close(fig)
+
+
+def _leg_means(run: dict) -> list[dict]:
+    """Each leg's V_x and T_G as the mean of its own last (up to) three records. The records
+    carry their leg index; a run stored without it is split where the leg parameters change
+    (consecutive legs of the runs here always differ in tilt, g or drag)."""
+    if "records" not in run:
+        return run["legs"]
+    records = run["records"][1:]
+    if records and "leg" in records[0]:
+        index = [r["leg"] for r in records]
+    else:
+        index, k, previous = [], -1, None
+        for r in records:
+            key = (r["tilt_deg"], r["gravity"], r["drag"])
+            k += key != previous
+            previous = key
+            index.append(k)
+    out = []
+    for k, leg in enumerate(run["legs"]):
+        own = [r for r, i in zip(records, index, strict=True) if i == k][-3:]
+        out.append(dict(leg, V_x=float(np.mean([r["V_x"] for r in own])),
+                        T_G=float(np.mean([r["T_G"] for r in own]))))
+    return out
 
 
 def causes_summary(p: dict) -> dict:
@@ -196,7 +225,7 @@ def causes_summary(p: dict) -> dict:
     out = {k: [dict(tilt_deg=leg["tilt_deg"], gravity=leg["gravity"], flows=leg["flows"],
                     V_x=leg["V_x"], bridges_to_floor=leg["bridges_to_floor"],
                     duration=leg["duration"])
-               for leg in r["legs"]] for k, r in runs.items() if k != "drag_control"}
+               for leg in _leg_means(r)] for k, r in runs.items() if k != "drag_control"}
     # K one record after t = 0 (runs stored before the field existed carry it in records)
     out["residual_kinetic_energy"] = {
         k: r.get("residual_kinetic_energy", r["records"][1]["K"] if "records" in r else None)
@@ -205,16 +234,21 @@ def causes_summary(p: dict) -> dict:
         r = runs["drag_control"]
         out["drag_control"] = [dict(
             gravity=leg["gravity"], V_x=leg["V_x"], T_G=leg["T_G"],
-            drag_limit=r["mean_mass"] * leg["gravity"] * 0.5 / leg["drag"],
-            eq_3_19=180.0 * leg["gravity"] * 0.5) for leg in r["legs"] if leg["drag"] > 0]
+            drag_limit=r["mean_mass"] * leg["gravity"] * math.sin(math.radians(leg["tilt_deg"]))
+            / leg["drag"],
+            eq_3_19=180.0 * leg["gravity"] * math.sin(math.radians(leg["tilt_deg"])))
+            for leg in _leg_means(r) if leg["drag"] > 0]
     return out
 
 
 def causes_rows(summary: dict, p: dict) -> list[str]:
-    """The results page's rows of part loop_causes."""
-    cmd = (f"`python experiments/chapter3.py --parts loop_causes"
-           f"{' --full --out figures/full' if p['setting'] == 'full' else ''}` "
-           f"({p['setting']}, {p['wall_s'] / 60:.0f} min)")
+    """The results page's rows of part loop_causes; a row whose runs are missing is left out,
+    and each verdict is read off the runs it names."""
+    cmd = f"`{shown_command(p)}` ({p['setting']}, {p['wall_s'] / 60:.0f} min)"
+
+    def flows(key):
+        legs = summary.get(key)
+        return None if not legs else legs[-1]["flows"]
 
     def verdict(key):
         legs = summary.get(key)
@@ -224,31 +258,37 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
         return (f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.2g}, bridges to the "
                 f"floor: {leg['bridges_to_floor']})")
 
+    def k_res(key):
+        value = summary.get("residual_kinetic_energy", {}).get(key)
+        return "-" if value is None else f"{value:.2g}"
+
     rows = []
     direct = [(k, verdict(k)) for k in ("direct_g0.02", "direct_g0.04", "direct_g0.1")]
     if all(v for _, v in direct):
+        same = flows("direct_g0.02") is False and flows("direct_g0.04") and flows("direct_g0.1")
         rows.append("| why g_F is low: the pile straight from rest at 30 deg (no low-g plateaus) | "
-                    "yields at g_F "
-                    "= 0.1 (section 3.5) | " + "; ".join(
-                        f"g = {k.split('_g')[1]}: {v}" for k, v in direct)
-                    + f" | the gravity loop's bracket again: its history is not the cause | "
-                    f"{cmd} |")
+                    "yields at g_F = 0.1 (section 3.5) | " + "; ".join(
+                        f"g = {k.split('_g')[1]}: {v}" for k, v in direct) + " | "
+                    + ("g_F in 0.02-0.04, the gravity loop's bracket: its low-g plateaus are not "
+                       "the cause" if same else "another bracket than the gravity loop's")
+                    + f" | {cmd} |")
     soft = [(k.split("_g")[1].split("_")[0], verdict(k)) for k in
             ("direct_g0.04_A1e3", "direct_g0.07_A1e3", "direct_g0.1_A1e3") if verdict(k)]
-    if soft and verdict("direct_g0.04_half_dt"):
-        stiffness = ("the stiffness A = 1e4 lowers g_F" if
-                     not summary["direct_g0.04_A1e3"][-1]["flows"] else "not the stiffness")
-        step = ("dt / 2 changes nothing" if summary["direct_g0.04_half_dt"][-1]["flows"]
+    baseline = flows("direct_g0.04")
+    if soft and verdict("direct_g0.04_half_dt") and verdict("direct_g0.04_A1e3") and baseline:
+        stiffness = ("the stiffness A = 1e4 lowers g_F" if flows("direct_g0.04_A1e3") is False
+                     else "not the stiffness")
+        step = ("dt / 2 changes nothing" if flows("direct_g0.04_half_dt")
                 else "and so does the time step")
         rows.append("| why g_F is low: the same pile with chapter 2's A = 1e3 spring, and with "
-                    "A = 1e4 at half the time step | g_F = 0.1 | A = 1e3: " + "; ".join(
-                        f"g = {g}: {v}" for g, v in soft) + "; A = 1e4, dt / 2, g = 0.04: "
-                    + verdict("direct_g0.04_half_dt") + f" | {stiffness}; {step} | {cmd} |")
+                    "A = 1e4 at half the time step (A = 1e4 at its dt flows at g = 0.04) | g_F = "
+                    "0.1 | A = 1e3: " + "; ".join(f"g = {g}: {v}" for g, v in soft)
+                    + "; A = 1e4, dt / 2, g = 0.04: " + verdict("direct_g0.04_half_dt")
+                    + f" | {stiffness}; {step} | {cmd} |")
     stepped = summary.get("stepped_to_30deg")
     if stepped:
         text, bracket = _steps(stepped)
-        strengthened = (not stepped[-1]["flows"]
-                        and summary.get("direct_g0.1", [{}])[-1].get("flows"))
+        strengthened = not stepped[-1]["flows"] and flows("direct_g0.1")
         rows.append("| why theta_F is high: the stored pile's tilt at g = 0.1 stepped by 5 deg "
                     f"every t = {stepped[0].get('duration', 0):g} (the loop's steps without "
                     "their dwell) | theta_F = 30 | " + text + "; straight to 30 deg: "
@@ -256,21 +296,20 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                     + ("the steps strengthen the pile" if strengthened else
                        "the steps alone do not strengthen the pile" + _bracket_text(bracket))
                     + f" | {cmd} |")
-    model = [(k.split("_g")[1], verdict(k)) for k in ("model_pile_g0.04", "model_pile_g0.07")
+    model = [(k, k.split("_g")[1], verdict(k)) for k in ("model_pile_g0.04", "model_pile_g0.07")
              if verdict(k)]
     if model:
-        k_res = summary["residual_kinetic_energy"]
-        held = [g for (g, _), k in zip(model, ("model_pile_g0.04", "model_pile_g0.07"),
-                                       strict=False) if not summary[k][-1]["flows"]]
+        # like for like: the model pile at g = 0.04 against the stored pile at g = 0.04
+        contrast = flows("model_pile_g0.04") is False and flows("direct_g0.04")
         rows.append("| why g_F is low: the pile sedimented under the flow's own law (A = 1e4), "
                     "straight to 30 deg | g_F = 0.1 | " + "; ".join(
-                        f"g = {g}: {v}" for g, v in model)
-                    + f"; K per disk after t = {p['record']:g}: "
-                    f"{k_res.get('model_pile_g0.04', float('nan')):.2g} (the A = 1e3 pile run "
-                    f"at A = 1e4: {k_res.get('direct_g0.02', float('nan')):.2g}) | "
-                    + (f"holds at g = {', '.join(held)}, where the stored pile flows: the "
-                       "switch of the law at t = 0 leaves the pile vibrating and lowers g_F"
-                       if held else "flows as the stored pile does") + f" | {cmd} |")
+                        f"g = {g}: {v}" for _, g, v in model)
+                    + f"; K per disk at t = {p.get('record', 0):g} of a pile that holds: "
+                    f"{k_res('model_pile_g0.04')} (g = 0.04; the stored pile at g = 0.02: "
+                    f"{k_res('direct_g0.02')}) | "
+                    + ("holds at g = 0.04, where the stored pile flows: the switch of the law at "
+                       "t = 0 leaves the pile vibrating and lowers g_F" if contrast
+                       else "no contrast with the stored pile at g = 0.04") + f" | {cmd} |")
     steps = summary.get("model_pile_tilt_steps")
     if steps:
         text, bracket = _steps(steps)
@@ -279,17 +318,20 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                     "theta_F = 30 | " + text + " | " + ("-" if bracket is None else
                                                         _bracket_text(bracket)[2:])
                     + f" | {cmd} |")
-    if "drag_control" in summary:
+    if summary.get("drag_control"):
         d = summary["drag_control"]
+        falls = all(a["V_x"] > b["V_x"] for a, b in zip(d, d[1:], strict=False))
+        below = all(x["V_x"] < x["drag_limit"] for x in d)
         rows.append(f"| why V_x does not follow eq. 3.19: a uniform drag b = {GAMMA_THESIS} "
                     "(eq. 3.14's gamma) on the flowing channel, V_x at g = "
                     + ", ".join(f"{x['gravity']:g}" for x in d)
                     + " | 180 g sin(theta) = " + ", ".join(f"{x['eq_3_19']:.3g}" for x in d)
                     + " | " + ", ".join(f"{x['V_x']:.3g}" for x in d)
                     + " (m g sin(theta) / b: " + ", ".join(f"{x['drag_limit']:.3g}" for x in d)
-                    + ") | " + ("V_x falls with g under a drag; the floor takes the rest of the "
-                                "weight" if d[-1]["V_x"] < d[0]["V_x"] else "V_x does not fall "
-                                "with g even under a drag") + f" | {cmd} |")
+                    + ") | " + ("V_x falls with g under a drag" if falls
+                                else "V_x does not fall with g even under a drag")
+                    + ("; below m g sin(theta) / b at every g: the drag carries only part of the "
+                       "weight" if below else "") + f" | {cmd} |")
     return rows
 
 

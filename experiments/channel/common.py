@@ -72,6 +72,20 @@ def files(part: str) -> tuple[str, str]:
             os.path.join(FIGURES, f"channel_{part}.png"))
 
 
+# the loops' and part loop_causes' two piles
+PILE_TEXT = {"stored": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
+             "model": "Table 2.1 under the model's own law (dt half the model's)"}
+
+
+def model_pile(setting: str, label: str | None = None):
+    """The seed-0 pile sedimented under model ``label``'s own law (default the chosen one) at
+    half its time step (the guard's for the A = 1e4 spring at rest)."""
+    _, _, stiffness, _, dt = {m[0]: m for m in MODELS}[label or CHOSEN_MODEL]
+    factor = 0.5 if setting == "tiny" else 1.0  # the tiny pile's small disks, as model_setup
+    log(f"preparing the pile under A = {stiffness:g} (Table 2.1, dt = {dt * factor / 2:g})")
+    return pile(setting, stiffness=stiffness, dt=dt * factor / 2)
+
+
 def pile(setting: str, stiffness: float = 1e3, dt: float = 5e-4):
     """The seed-0 pile of Table 2.1 (tiny: 40 disks, short stages), sedimented under the
     alpha = 0.5 spring at ``stiffness`` A with step ``dt``. The stored chapter-3 runs use the

@@ -20,8 +20,7 @@ from wetjax.studies import channel as ch  # noqa: E402
 
 from .analysis import acf_decay, power_law, sigmas, weighted_line
 from .causes import causes_rows
-from .common import TILT, files, jsonable, log, model_setup, shown_command
-from .common import pile as common_pile
+from .common import PILE_TEXT, TILT, files, jsonable, log, model_pile, model_setup, shown_command
 from .heterogeneity import bridges_rows
 
 # parts tilt_loop (Fig. 3.14) and gravity_loop (Figs. 3.15-3.17) in the chosen model at H = 36
@@ -38,8 +37,6 @@ LOOPS = {"tilt_loop": dict(field="tilt_deg", up=tuple(float(a) for a in range(0,
 # the same loops in a pile sedimented under the model's own law (the stored pile settled at
 # A = 1e3 and runs at the model's A, a switch that leaves it vibrating: part loop_causes)
 LOOPS |= {f"{name}_model_pile": dict(spec, pile="model") for name, spec in list(LOOPS.items())}
-PILE_TEXT = {"stored": "Table 2.1 at A = 1e3 (dt 5e-4), run under the model's law",
-             "model": "Table 2.1 under the model's own law (dt half the model's)"}
 
 
 def _loop_part(args, s, pile, part: str) -> None:
@@ -48,11 +45,10 @@ def _loop_part(args, s, pile, part: str) -> None:
     zero). The gravity loop steps down by an eighth of the value it fluidized at. Per plateau:
     V_x and the books of its last window; the brackets of the two flips."""
     spec, lp = LOOPS[part], LOOP_SETTINGS[args.setting]
-    label, _, stiffness, _, scene, params = model_setup(args, lp, pile, **spec["fixed"])
+    label, _, _, _, scene, params = model_setup(args, lp, pile, **spec["fixed"])
     dt = params.dt
-    if spec.get("pile") == "model":  # at half the model's step: the guard's for A = 1e4
-        log(f"{part}: preparing the pile under A = {stiffness:g} (Table 2.1, dt = {dt / 2:g})")
-        pile = common_pile(args.setting, stiffness=stiffness, dt=dt / 2)
+    if spec.get("pile") == "model":
+        pile = model_pile(args.setting, label)
     t0 = time.time()
     particles, _ = pile
     up = spec["up"]
@@ -97,8 +93,8 @@ def _loop_part(args, s, pile, part: str) -> None:
             return {}
         values = np.asarray(values, float)
         tilt = (np.radians(values) if spec["field"] == "tilt_deg"
-                else np.full(len(values), spec["fixed"]["tilt"]))
-        gravity = values if spec["field"] == "gravity" else np.full(len(values), 0.1)
+                else np.full(len(values), params.tilt))
+        gravity = values if spec["field"] == "gravity" else np.full(len(values), params.gravity)
         downhill = mass * gravity * np.sin(tilt)
         floor = -mean["floor_force"][:, 0] * pile[1].width
         return dict(T_G=mean["granular_temperature"], T_G_error=error["granular_temperature"],
@@ -189,11 +185,11 @@ def part_gravity_loop(args, s, pile) -> None:
     _loop_part(args, s, pile, "gravity_loop")
 
 
-def part_tilt_loop_model_pile(args, s, pile) -> None:
+def part_tilt_loop_model_pile(args, s: dict, pile) -> None:
     _loop_part(args, s, pile, "tilt_loop_model_pile")
 
 
-def part_gravity_loop_model_pile(args, s, pile) -> None:
+def part_gravity_loop_model_pile(args, s: dict, pile) -> None:
     _loop_part(args, s, pile, "gravity_loop_model_pile")
 
 
@@ -345,7 +341,7 @@ def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
                     "under the model's law | theta_F = 30, theta_S = 5 deg | fluid from "
                     f"{br(tl['fluidize'], ' deg')}; "
                     + (f"solid again at {br(tl['solidify'], ' deg')}" if tl["solidify"]
-                       else "fluid down to 0 deg at this dwell (a longer one freezes sooner)")
+                       else "fluid down to 0 deg at this dwell (a short dwell delays freezing)")
                     + f"{slope} | {dev(tl['fluidize'], 30.0, 'theta_F', ' deg')}; "
                     f"{dev(tl['solidify'], 5.0, 'theta_S', ' deg')} | "
                     f"{cmd('tilt_loop_model_pile')} |")

@@ -14,7 +14,7 @@ Every function returns host arrays; nothing here prints or writes.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from ..model.particles import Particles
 from ..model.scene import Scene
 from ..sim.averaging import Average
 from .driven_box import steps_for
+
+if TYPE_CHECKING:  # the engine loads with the first run, not with this module
+    from ..sim.state import SimState
 
 QUANTITIES = ("downhill_velocity", "kinetic_energy", "granular_temperature", "power_injected",
               "power_dissipated", "rupture_rate", "bridges_per_disk", "floor_force",
@@ -237,7 +240,7 @@ class BridgeCensus(NamedTuple):
     to_floor: int
 
 
-def bridge_census(state) -> BridgeCensus:
+def bridge_census(state: SimState) -> BridgeCensus:
     """The :class:`BridgeCensus` of a wet scene's ``state``."""
     if state.bridges is None:
         raise InvalidInputError("bridge_census needs a wet state (the scene has no bridges)")
