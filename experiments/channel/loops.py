@@ -240,9 +240,7 @@ def loops_table(out: dict, parts: dict) -> str:
         tl = out["tilt_loop"]
         for name, thesis, b in (("fluidizes (theta_F)", 30.0, tl["fluidize"]),
                                 ("solidifies (theta_S)", 5.0, tl["solidify"])):
-            dev = "-" if b is None else (
-                f"{b[0] - thesis:+.3g} deg, beyond the bracket" if abs(b[0] - thesis) > b[1]
-                else "within the bracket")
+            dev = "-" if b is None else bracket_deviation(b, thesis, unit=" deg")
             rows.append(f"| tilt loop at g = 0.1, H = 36: {name} (Fig. 3.14) | {thesis:g} deg | "
                         f"{br(b, ' deg')} | {dev} | {cmd('tilt_loop')} |")
         fit = tl["V_fit"]
@@ -273,9 +271,7 @@ def loops_table(out: dict, parts: dict) -> str:
         rows += scaling_rows(gl, "gravity loop", "g sin(theta)", "3.19",
                              cmd("gravity_loop"))
         b = gl["fluidize"]
-        dev = "-" if b is None else (
-            f"g_F {b[0] - 0.1:+.3g}, beyond the bracket" if abs(b[0] - 0.1) > b[1]
-            else "g_F within the bracket")
+        dev = "-" if b is None else bracket_deviation(b, 0.1, "g_F")
         rows.append("| gravity loop: fluidizes at / solidifies on the way down (Figs. 3.15-3.17)"
                     f" | g_F = 0.1 (section 3.5); no solidification, free cooling toward g = 0 | "
                     f"fluid from {br(gl['fluidize'])}; "
@@ -325,11 +321,7 @@ def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
     """The rows of the loops run in a pile sedimented under the model's own law: the why-rows
     of theta_F, theta_S and g_F (the stored pile's loops are the claims' rows)."""
     def dev(b, thesis, name, unit=""):
-        if b is None:
-            return f"{name} not reached"
-        if abs(b[0] - thesis) > b[1]:
-            return f"{name} {b[0] - thesis:+.3g}{unit}, beyond the bracket"
-        return f"{name} within the bracket"
+        return f"{name} not reached" if b is None else bracket_deviation(b, thesis, name, unit)
 
     rows = []
     if "tilt_loop_model_pile" in out:
@@ -353,3 +345,12 @@ def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
                        else "fluid down to g = 0")
                     + f" | {dev(gl['fluidize'], 0.1, 'g_F')} | {cmd('gravity_loop_model_pile')} |")
     return rows
+
+
+def bracket_deviation(b, thesis: float, name: str = "", unit: str = "") -> str:
+    """A bracket's (midpoint, half width) against the thesis's value: the deviation where it
+    lies outside the bracket, else "within the bracket" (prefixed with ``name``)."""
+    prefix = f"{name} " if name else ""
+    if abs(b[0] - thesis) > b[1]:
+        return f"{prefix}{b[0] - thesis:+.3g}{unit}, beyond the bracket"
+    return f"{prefix}within the bracket"
