@@ -1,6 +1,6 @@
 """Fits and statistics of the chapter-3 numbers (pure functions of the stored JSON, unit-tested
-in tests/test_chapter3_analysis.py): weighted lines, deviations in sigmas, the autocorrelation's
-decay, when a flow reached its steady level, the drift profile's fits."""
+in tests/test_chapter3_analysis.py): weighted lines, deviations in sigmas and from brackets, the
+autocorrelation's decay, when a flow reached its steady level, the drift profile's fits."""
 
 from __future__ import annotations
 
@@ -15,6 +15,15 @@ import numpy as np  # noqa: E402
 def sigmas(value: float, error: float, thesis: float) -> str:
     """The deviation from the thesis in units of our error."""
     return f"{value - thesis:+.3g} ({(value - thesis) / error:+.1f} sigma)" if error else "-"
+
+
+def bracket_deviation(b, thesis: float, name: str = "", unit: str = "") -> str:
+    """A bracket's (midpoint, half width) against the thesis's value: the deviation where it
+    lies outside the bracket, else "within the bracket" (prefixed with ``name``)."""
+    prefix = f"{name} " if name else ""
+    if abs(b[0] - thesis) > b[1]:
+        return f"{prefix}{b[0] - thesis:+.3g}{unit}, beyond the bracket"
+    return f"{prefix}within the bracket"
 
 
 def acf_decay(acf) -> dict | None:

@@ -19,6 +19,7 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
+from .analysis import bracket_deviation
 from .common import (
     CHOSEN_MODEL,
     MODELS,
@@ -294,7 +295,8 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
                     "their dwell) | theta_F = 30 | " + text + "; straight to 30 deg: "
                     + (verdict("direct_g0.1") or "-") + " | "
                     + ("the steps strengthen the pile" if strengthened else
-                       "the steps alone do not strengthen the pile" + _bracket_text(bracket))
+                       "the steps alone do not strengthen the pile"
+                       + ("" if bracket is None else "; " + _flip_text(bracket)))
                     + f" | {cmd} |")
     model = [(k, k.split("_g")[1], verdict(k)) for k in ("model_pile_g0.04", "model_pile_g0.07")
              if verdict(k)]
@@ -315,8 +317,7 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
         text, bracket = _steps(steps)
         rows.append("| why theta_F is high: the pile sedimented under A = 1e4, its tilt at "
                     f"g = 0.1 stepped by 5 deg every t = {steps[0].get('duration', 0):g} | "
-                    "theta_F = 30 | " + text + " | " + ("-" if bracket is None else
-                                                        _bracket_text(bracket)[2:])
+                    "theta_F = 30 | " + text + " | " + (_flip_text(bracket) or "-")
                     + f" | {cmd} |")
     if summary.get("drag_control"):
         d = summary["drag_control"]
@@ -335,6 +336,15 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
     return rows
 
 
+def _flip_text(midpoint: float | None, thesis: float = 30.0, half: float = 2.5) -> str:
+    """theta_F from a stepped tilt's flip (its midpoint, the steps' half width) against the
+    thesis's value; "" when it never flipped."""
+    if midpoint is None:
+        return ""
+    return (f"theta_F = {midpoint:.4g} +- {half:g} deg: "
+            + bracket_deviation((midpoint, half), thesis, unit=" deg") + f" of {thesis:g}")
+
+
 def _steps(legs: list[dict]) -> tuple[str, float | None]:
     """A stepped tilt's text (holds to, flows at) and the midpoint of its flip (None if it
     never flips after holding)."""
@@ -346,11 +356,3 @@ def _steps(legs: list[dict]) -> tuple[str, float | None]:
         return f"flows at once ({legs[0]['tilt_deg']:g} deg)", None
     return (f"holds to {legs[k - 1]['tilt_deg']:g} deg, flows at {legs[k]['tilt_deg']:g} deg",
             0.5 * (legs[k - 1]["tilt_deg"] + legs[k]["tilt_deg"]))
-
-
-def _bracket_text(midpoint: float | None, thesis: float = 30.0, half: float = 2.5) -> str:
-    if midpoint is None:
-        return ""
-    where = ("within the bracket" if abs(midpoint - thesis) <= half
-             else f"{midpoint - thesis:+.3g} deg, beyond the bracket")
-    return f"; theta_F = {midpoint:.4g} +- {half:g} deg: {where} of {thesis:g}"

@@ -18,7 +18,7 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
-from .analysis import acf_decay, power_law, sigmas, weighted_line
+from .analysis import acf_decay, bracket_deviation, power_law, sigmas, weighted_line
 from .causes import causes_rows
 from .common import PILE_TEXT, TILT, files, jsonable, log, model_pile, model_setup, shown_command
 from .heterogeneity import bridges_rows
@@ -345,12 +345,3 @@ def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
                        else "fluid down to g = 0")
                     + f" | {dev(gl['fluidize'], 0.1, 'g_F')} | {cmd('gravity_loop_model_pile')} |")
     return rows
-
-
-def bracket_deviation(b, thesis: float, name: str = "", unit: str = "") -> str:
-    """A bracket's (midpoint, half width) against the thesis's value: the deviation where it
-    lies outside the bracket, else "within the bracket" (prefixed with ``name``)."""
-    prefix = f"{name} " if name else ""
-    if abs(b[0] - thesis) > b[1]:
-        return f"{prefix}{b[0] - thesis:+.3g}{unit}, beyond the bracket"
-    return f"{prefix}within the bracket"
