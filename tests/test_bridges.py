@@ -103,6 +103,24 @@ def test_remap_keeps_bridges_through_reordering():
     )
 
 
+def test_bridges_to_immobile_count_each_floor_bridge_once_per_replica():
+    """Disks 0 and 1 immobile (a floor), 2 and 3 mobile; bridges 0-2, 1-2, 2-3 and 0-1 (floor to
+    floor), each stored at both ends, padding slots (idx = N) stay False: two floor bridges."""
+    idx = jnp.asarray([[1, 2, 4], [0, 2, 4], [0, 1, 3], [2, 4, 4]])
+    mask = jnp.asarray([[True, True, False], [True, True, False], [True, True, True],
+                        [True, False, False]])
+    mobile = jnp.asarray([False, False, True, True])
+    assert int(bridge_ops.to_immobile(mask, idx, mobile)) == 2
+    assert int(bridge_ops.count(mask)) == 4
+    # a batch of two: the same, and with disk 1 mobile (then only 0-1 and 0-2 reach the floor)
+    batched = bridge_ops.to_immobile(jnp.stack([mask, mask]), jnp.stack([idx, idx]),
+                                     jnp.stack([mobile, mobile.at[1].set(True)]))
+    assert np.array_equal(np.asarray(batched), [2, 2])
+    mobile_23 = jnp.asarray([False, True, True, True])
+    assert int(bridge_ops.to_immobile(mask.at[0, 0].set(False).at[1, 0].set(False), idx,
+                                      mobile_23)) == 1
+
+
 def test_bridge_set_matches_dense_reference_through_rebuilds():
     particles, box = wj.configurations.random_box(40, 0.5, seed=3)
     particles = wj.configurations.thermal_velocities(particles, 1.0, seed=4)

@@ -34,6 +34,17 @@ def count(mask):
     return jnp.sum(mask) // 2
 
 
+def to_immobile(mask, idx, mobile):
+    """Bridges between a mobile and an immobilized disk (a floor's bridges), each counted once;
+    ``mask`` and ``idx`` (..., N, K), ``mobile`` (..., N): a batch gives one count per replica.
+    Padding slots (``idx == N``) count as immobile partners and carry no bridge."""
+    n = mobile.shape[-1]
+    padded = jnp.concatenate([mobile, jnp.zeros(mobile.shape[:-1] + (1,), bool)], axis=-1)
+    flat = idx.reshape(idx.shape[:-2] + (-1,))
+    partner_mobile = jnp.take_along_axis(padded, flat, axis=-1).reshape(idx.shape)
+    return jnp.sum(mask & (idx < n) & mobile[..., None] & ~partner_mobile, axis=(-2, -1))
+
+
 def per_disk(mask):
     """Bridges per disk."""
     return jnp.sum(mask, axis=1)

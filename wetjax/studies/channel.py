@@ -16,9 +16,11 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..model import bridges as bridge_ops
 from ..model.boundaries import Boundary, Channel
 from ..model.parameters import Params
 from ..model.particles import Particles
@@ -244,15 +246,9 @@ def bridge_census(state: SimState) -> BridgeCensus:
     """The :class:`BridgeCensus` of a wet scene's ``state``."""
     if state.bridges is None:
         raise InvalidInputError("bridge_census needs a wet state (the scene has no bridges)")
-    bridges = np.asarray(state.bridges)
-    idx = np.asarray(state.neighbors.idx)
-    mobile = np.asarray(state.mobile, bool)
-    n = len(mobile)
-    real = bridges & (idx < n)  # Dense padding slots point at n
-    partner_mobile = mobile[np.minimum(idx, n - 1)]
-    # the Dense list holds each pair at both ends
-    return BridgeCensus(int(real.sum()) // 2,
-                        int((real & mobile[:, None] & ~partner_mobile).sum()))
+    mask = jnp.asarray(state.bridges) & (state.neighbors.idx < len(state.mobile))
+    return BridgeCensus(int(bridge_ops.count(mask)),
+                        int(bridge_ops.to_immobile(mask, state.neighbors.idx, state.mobile)))
 
 
 def thicker_floor(particles: Particles, depth: float) -> Particles:

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..model import bridges as bridge_ops
 from ..model.boundaries import tallest
 from ..model.parameters import Params
 from ..model.particles import Particles
@@ -106,17 +107,7 @@ class YieldResult(NamedTuple):
 
 def floor_bridge_count(state) -> np.ndarray:
     """Bridges between immobilized and mobile disks, per replica (batched state)."""
-    mobile = np.asarray(state.mobile)
-    idx = np.asarray(state.neighbors.idx)
-    mask = np.asarray(state.bridges)
-    out = []
-    for b in range(mask.shape[0]):
-        n = mobile.shape[1]
-        j = np.where(idx[b] < n, idx[b], 0)
-        floor_i = ~mobile[b][:, None]
-        mobile_j = mobile[b][j]
-        out.append(int(np.sum(mask[b] & floor_i & mobile_j)))
-    return np.asarray(out)
+    return np.asarray(bridge_ops.to_immobile(state.bridges, state.neighbors.idx, state.mobile))
 
 
 def yields(scene: Scene, particles, params: Params, t_end: float, *,
