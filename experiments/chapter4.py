@@ -102,7 +102,11 @@ def summary(args) -> dict:
 
         head = ("| claim | thesis | ours | deviation | command (setting, wall time on this "
                 "machine, one core) |\n|---|---|---|---|---|")
-        replace_readme_block("chapter4-table", head + "\n" + "\n".join(rows),
+        # the quick and the full setting each have their block (the full one: only the parts
+        # run in it); the README's summary shows a claim's full row where it has one
+        body = (head + "\n" + "\n".join(rows) if rows else
+                f"No part has been run in the {args.setting} setting yet.")
+        replace_readme_block("chapter4-table" + ("-full" if args.full else ""), body,
                              title="The driven wet box (chapter 4)")
     path = os.path.join(args.out, "isochoric.json")
     os.makedirs(args.out, exist_ok=True)

@@ -34,6 +34,8 @@ STEPS = (
     ("chapter 3: the full setting's summary",
      ["experiments/chapter3.py", "--full", "--summary", "--readme", "--out", "figures/full"]),
     ("chapter 4: the table", ["experiments/chapter4.py", "--summary", "--readme"]),
+    ("chapter 4: the full setting's table",
+     ["experiments/chapter4.py", "--full", "--summary", "--readme", "--out", "figures/full"]),
     ("performance: speed against peers, cost growth", ["benchmarks/compare.py", "--readme-only"]),
     ("performance: wetjax and LAMMPS on one core", ["benchmarks/peer_ratio.py", "--readme-only"]),
     ("performance: the gradient's cost", ["benchmarks/gradient_cost.py", "--readme-only"]),
