@@ -71,9 +71,9 @@ def predict(rows: list[dict], rate: dict) -> None:
     only), and ``scaled_s``, the quick run's measured wall time scaled by the replica-time and
     by the batch's measured cost per replica (rate(R_full) / rate(R_quick)), which carries
     whatever the rate misses of the quick run (its late states, its compiles, the other job on
-    the machine) but also the engine of the quick run's date: the stored quick runs of chapter 4
-    are from 2026-12-18, whose engine took 4.4x today's time (the quick ensemble rerun
-    on 2026-12-25: 337 s against 1491 s, the same Delta v_y bit for bit)."""
+    the machine) but also the code and load of the quick run's day: the stored quick runs of
+    chapter 4 are from 2026-12-18, and the quick ensemble rerun on 2026-12-25 took 337 s
+    against its 1491 s, with the same Delta v_y bit for bit."""
     for r in rows:
         if r["replicas"] not in rate:
             continue
