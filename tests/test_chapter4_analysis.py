@@ -248,6 +248,19 @@ def test_rigid_body_and_relaxation_times(c4):
     assert times == [2.0, None, 0.0]  # last above 0.05 at t = 102; never above
 
 
+def test_relaxation_compared_at_the_thesis_amplitudes(c4):
+    ens = {"amplitude": [4.5e-3, 4.5e-3, 8e-3, 8e-3, 1e-2],
+           "relaxation_time": [60.0, 70.0, 150.0, 200.0, None]}
+    by = c4.analysis.relaxation_by_amplitude(ens)
+    assert [r["F0"] for r in by] == [4.5e-3, 8e-3]  # 8.5e-3 was not run, 1e-2 is fluid
+    assert by[0] == {"F0": 4.5e-3, "thesis": 33.0, "median": 65.0, "low": 60.0,
+                     "high": 70.0, "replicas": 2}
+    text = c4.rows.relaxation_verdict(ens, [0.9, 1.0, 1.03])
+    assert "vs 33, x2" in text and "vs 180, thesis inside" in text
+    assert text.endswith("the solids move as one body")
+    assert "books to 1.200" in c4.rows.relaxation_verdict(ens, [1.2])
+
+
 def test_cubic_branch_recovers_the_inverse_fit(c4):
     dv = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 9.0])
     f = 0.01 - 0.02 * dv + 0.04 * dv**2 + 0.0 * dv**3

@@ -17,7 +17,9 @@ THESIS = {"F_c": 8.75e-3, "F_s": 8.1e-3, "F_s_error": 0.1e-3, "F_f": 1.25e-2,
           "F_f_error": 0.05e-2, "F_f_over_F_s": 1.54, "dry_prefactor": 9.24,
           "dry_exponent": 0.64, "xi": 0.74, "xi_error": 0.03, "FsL_070": 0.148,
           "FsL_082": 0.46, "energy_balance": 5.4e-4,
-          "stretched_fluid": 0.38, "stretched_solid": 0.24, "bridges_solid": 4.0}
+          "stretched_fluid": 0.38, "stretched_solid": 0.24, "bridges_solid": 4.0,
+          # Fig. 4.6: the solid is reached after Delta t_relax ~ {33, 180, 180} at these F0
+          "relaxation_time": {4.5e-3: 33.0, 8e-3: 180.0, 8.5e-3: 180.0}}
 
 STEADY_POWER = 0.1  # a dry point is steady where |P_in - P_out| <= STEADY_POWER P_in
 
@@ -96,6 +98,20 @@ def relaxation_times(t, dvy, fluid, t2) -> list:
             continue
         above = np.nonzero(np.abs(dvy[k]) > box.CRITERION.threshold)[0]
         out.append(float(t[above[-1]] - t2) if above.size else 0.0)
+    return out
+
+
+def relaxation_by_amplitude(ens) -> list[dict]:
+    """The relaxation times of the solid replicas at each of the thesis's Fig. 4.6
+    amplitudes the ensemble ran: median, range and count over seeds, beside the thesis's."""
+    amp = np.asarray(ens["amplitude"])
+    rel = ens["relaxation_time"]
+    out = []
+    for f0, thesis in THESIS["relaxation_time"].items():
+        v = [rel[i] for i in np.nonzero(np.isclose(amp, f0))[0] if rel[i] is not None]
+        if v:
+            out.append({"F0": f0, "thesis": thesis, "median": float(np.median(v)),
+                        "low": float(min(v)), "high": float(max(v)), "replicas": len(v)})
     return out
 
 

@@ -17,6 +17,7 @@ from .analysis import (
     part_wall_s,
     phase_verdict,
     pm,
+    relaxation_by_amplitude,
     rigid_body,
     sigma_verdict,
     single_seed_verdict,
@@ -177,6 +178,24 @@ def command_cell(parts: dict, part: str) -> str:
            f"({p.get('setting', 'not run')}, {part_wall_s(p) / 60:.0f} min)"
 
 
+def relaxation_verdict(ens: dict, momentum_ratios: list) -> str:
+    """Row 1's deviation: the relaxation time at the thesis's Fig. 4.6 amplitudes (our median
+    over seeds and its range against the thesis's single run), and whether the solid moves as
+    one body (the median momentum ratio within 5% of 1)."""
+    parts = []
+    for r in relaxation_by_amplitude(ens):
+        inside = r["low"] <= r["thesis"] <= r["high"]
+        parts.append(f"F0 = {r['F0']:.2g}: {r['median']:.0f} ({r['low']:.0f}-{r['high']:.0f}, "
+                     f"{r['replicas']} seed{'s' * (r['replicas'] > 1)}) vs {r['thesis']:.0f}, "
+                     + ("thesis inside the seeds' range" if inside else
+                        f"x{r['median'] / r['thesis']:.2g}"))
+    # one replica's ratio is noisy where its net drive is small; the median tests the books
+    median = float(np.median(momentum_ratios)) if momentum_ratios else None
+    return ("; ".join(parts) or "no solid replica at the thesis's F0") + (
+        "" if median is None else "; the solids move as one body" if abs(median - 1) <= 0.05
+        else f"; the solids' momentum books to {median:.3f} (median), not 1")
+
+
 def rows_ensemble(out: dict, parts: dict) -> list[str]:
     """Rows 1 (the transient), 2 (F_c) and 10 (the energy balance), from part ensemble (and
     dt, energy)."""
@@ -198,8 +217,9 @@ def rows_ensemble(out: dict, parts: dict) -> list[str]:
                    f"{max(com):.2g} at the end while its first and central bins differ "
                    f"by <= {max(diff):.2g} on "
                    f"average over the late windows; momentum books: d v_cm/dt over the net "
-                   f"drive force per mass = {np.median(mom):.3f} (median)" if rb else "")
-                + f" | as claimed | {cmd('ensemble')} |")
+                   f"drive force per mass = {np.median(mom):.3f} (median; {min(mom):.2g}-"
+                   f"{max(mom):.2g} over replicas)" if rb else "")
+                + f" | {relaxation_verdict(ens, mom)} | {cmd('ensemble')} |")
     fc = as_bracket(ens.get("F_c"))
     half = as_bracket((parts.get("dt") or {}).get("F_c"))
     rows.append("| 2. F_c from seeds x F0 switched on (Figs. 4.6-4.7) | 8.75e-3 (solid <= "
