@@ -86,8 +86,24 @@ def _demo_row(demo) -> str:
         " qualitative | dry: downhill displacement per layer "
         + " / ".join(f"{v:.2f}" for v in dry.values())
         + f" at t = {demo['t_end']:g}; wet: bridges floor-1 {b0['0-1']} -> {b1['0-1']}, "
-        f"1-2 {b0['1-2']} -> {b1['1-2']}, 2-3 {b0['2-3']} -> {b1['2-3']} | as claimed | "
-        f"`wetjax demo --out figures` ({demo['setting']}) |")
+        f"1-2 {b0['1-2']} -> {b1['1-2']}, 2-3 {b0['2-3']} -> {b1['2-3']} | "
+        f"{_demo_verdict(dry, b0, b1)} | `wetjax demo --out figures` ({demo['setting']}) |")
+
+
+def _demo_verdict(dry: dict, start: dict, end: dict) -> str:
+    """Figs. 2.1-2.2 measured: the dry layers' downhill displacements spread (max - min over
+    their mean; 'as a whole' within 10%), and which layer interface of the wet pile lost the
+    largest share of its bridges (the claim: the floor's, 0-1)."""
+    d = np.array(list(dry.values()), dtype=float)
+    spread = (d.max() - d.min()) / d.mean()
+    lost = {k: 1 - end[k] / start[k] for k in start if start[k]}
+    worst = max(lost, key=lost.get)
+    whole = spread <= 0.1
+    floor = worst == "0-1" and all(lost["0-1"] > v for k, v in lost.items() if k != "0-1")
+    return ("as claimed" if whole and floor else "not as claimed") + (
+        f": dry layers within {100 * spread:.0f}% of their mean displacement; the wet pile "
+        f"lost {100 * lost[worst]:.0f}% of its {worst} bridges, "
+        + ", ".join(f"{100 * v:.0f}% at {k}" for k, v in lost.items() if k != worst))
 
 
 def _critical_angle_rows() -> list[str]:
@@ -181,7 +197,10 @@ def _wet_rows(wet) -> list[str]:
         f"+- {mean['0.1'][1]:.2f} | {_cmd(wet)} |",
         f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
         f"{wet['stability_ratio_min']:.2f} (min) / {wet['stability_ratio_median']:.2f} "
-        f"(median) over seeds | as claimed if > 1 | {_cmd(wet)} |"]
+        f"(median) over seeds | "
+        + ("as claimed: > 1 for every seed" if wet["stability_ratio_min"] > 1 else
+           "not as claimed: <= 1 for some seed")
+        + f" | {_cmd(wet)} |"]
 
 
 def _calibration_rows(fit) -> list[str]:

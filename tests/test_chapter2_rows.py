@@ -1,0 +1,33 @@
+"""The chapter-2 claims table (experiments/results_table.py): its verdicts follow the numbers
+they are computed from (hand-made inputs, no simulation)."""
+
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def results_table():
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    try:
+        import results_table
+    finally:
+        sys.path.remove(os.path.join(ROOT, "experiments"))
+    return results_table
+
+
+def test_demo_verdict_is_measured(results_table):
+    """The Figs. 2.1-2.2 row's verdict (experiments/results_table.py) follows the numbers."""
+    start = {"0-1": 32, "1-2": 32, "2-3": 32}
+    ok = results_table._demo_verdict({"1": 7.0, "2": 6.9, "3": 7.0}, start,
+                                     {"0-1": 0, "1-2": 19, "2-3": 32})
+    assert ok.startswith("as claimed") and "lost 100% of its 0-1 bridges" in ok
+    sheared = results_table._demo_verdict({"1": 2.0, "2": 5.0, "3": 7.0}, start,
+                                          {"0-1": 0, "1-2": 19, "2-3": 32})
+    assert sheared.startswith("not as claimed")  # the dry layers slide over each other
+    above = results_table._demo_verdict({"1": 7.0, "2": 7.0, "3": 7.0}, start,
+                                        {"0-1": 30, "1-2": 0, "2-3": 32})
+    assert above.startswith("not as claimed") and "its 1-2 bridges" in above
