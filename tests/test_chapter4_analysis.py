@@ -381,3 +381,11 @@ def test_claim_order(c4):
     assert sorted(rows, key=c4.rows.claim_order) == [
         "| 4. a |", "| 4b. b |", "| 4c. x |", "| 9. c |", "| 9b. d |", "| 10. e |"]
     assert c4.rows.readme_rows({}, {}) == []  # no part run: no row
+
+
+def test_stretched_fraction_ordering_verdict(c4):
+    v = c4.rows.stretched_verdict
+    assert v([0.69, 0.77], [0.001, 0.001], [False, True]).startswith("fluid > solid as claimed")
+    assert v([0.69, 0.70], [0.01, 0.01], [False, True]).startswith("fluid > solid not resolved")
+    assert v([0.77, 0.69], [0.001, 0.001], [False, True]).startswith("fluid < solid")
+    assert v([0.7], [0.01], [True]) == "needs a fluid and a solid state"

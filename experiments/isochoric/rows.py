@@ -448,10 +448,25 @@ def rows_profiles(out: dict, parts: dict) -> list[str]:
                 + ", ".join(f"{'fluid' if fl else 'solid'} {v:.2f}" for v, fl in
                             zip(stretched_beyond(prof)["0.001"], prof["fluid"],
                                 strict=True))
-                + " | fluid > solid as claimed; the magnitudes depend on the contact "
-                "tolerance (0 in ours)"
-                f" | {cmd('profiles')} |")
+                + " | " + stretched_verdict(sf, prof["stretched_bridge_fraction_error"],
+                                            prof["fluid"])
+                + f" | {cmd('profiles')} |")
     return rows
+
+
+def stretched_verdict(fraction, error, fluid) -> str:
+    """Row 6's deviation: is every fluid state's stretched-bridge fraction above every solid
+    one's by more than twice their combined error (the thesis's ordering)?"""
+    fl = [(v, e) for v, e, f in zip(fraction, error, fluid, strict=True) if f]
+    so = [(v, e) for v, e, f in zip(fraction, error, fluid, strict=True) if not f]
+    if not fl or not so:
+        return "needs a fluid and a solid state"
+    gaps = [(a - b) / np.hypot(ea, eb) if ea or eb else np.inf
+            for a, ea in fl for b, eb in so]
+    order = ("fluid > solid as claimed" if min(gaps) > 2 else
+             "fluid > solid not resolved (within 2 sigma)" if min(gaps) > -2 else
+             "fluid < solid, against the claim")
+    return order + "; the magnitudes depend on the contact tolerance (0 in ours)"
 
 
 def rows_viscosity(out: dict, parts: dict) -> list[str]:
