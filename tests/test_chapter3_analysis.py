@@ -18,10 +18,12 @@ def c3():
     import types
 
     sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    from channel import analysis, causes, common, loops
+    from channel import analysis, causes, common, heterogeneity, loops
 
     return types.SimpleNamespace(**{name: getattr(module, name) for module, names in (
-        (analysis, ("acf_decay", "power_law", "steady_from", "weighted_line")),
+        (analysis, ("acf_decay", "power_law", "poisson_verdict", "steady_from",
+                    "weighted_line")),
+        (heterogeneity, ("switching_verdict",)),
         (common, ("_heterogeneity", "model_verdict", "shown_command", "stratification")),
         (loops, ("loop_summary", "scaling_rows")),
         (causes, ("causes_summary", "causes_rows"))) for name in names})
@@ -293,3 +295,31 @@ def test_a_full_setting_row_names_the_command_that_writes_under_figures_full(c3)
                     "python experiments/chapter3.py --parts leidenfrost --full"):
         assert shown(dict(command=command, setting="full")) == (
             "python experiments/chapter3.py --parts leidenfrost --full --out figures/full")
+
+
+def test_poisson_and_switching_verdicts(c3):
+    poisson_verdict, switching_verdict = c3.poisson_verdict, c3.switching_verdict
+    # 1e6 samples correlated over 125 steps: 4000 independent, ratio's error 0.81 x 0.022
+    text = poisson_verdict(0.81, 1_000_000, 125)
+    assert "0.81 +- 0.018" in text and "narrower than Poisson" in text
+    assert "Poisson within 2 sigma" in poisson_verdict(1.01, 1_000_000, 125)
+    assert "wider than Poisson" in poisson_verdict(1.2, 1_000_000, 125)
+    assert "not known" in poisson_verdict(0.8, 1000, None)
+    assert switching_verdict(None, None).startswith("switching not measured")
+    assert switching_verdict(0, None).startswith("the plug never switched")
+    assert "too few" in switching_verdict(3, 0.19)
+    assert switching_verdict(12, 0.9).startswith("switching irregular")
+    assert "against the claim" in switching_verdict(12, 0.1)
+
+
+def test_power_balance_over_the_late_windows(c3):
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    from channel.g1 import _balance
+
+    run = {"late_windows": 4, "power_injected_per_disk": [9.0, 9.0, 2.0, 2.0, 2.0, 2.0],
+           "power_dissipated_per_disk": [1.0, 1.0, 1.0, 1.0, 2.0, 2.0]}
+    ratio, error = _balance(run)  # the first two windows are not late
+    assert ratio == pytest.approx(8.0 / 6.0)
+    assert error == pytest.approx(np.std([2, 2, 1, 1], ddof=1) / 2)

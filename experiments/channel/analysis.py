@@ -17,6 +17,21 @@ def sigmas(value: float, error: float, thesis: float) -> str:
     return f"{value - thesis:+.3g} ({(value - thesis) / error:+.1f} sigma)" if error else "-"
 
 
+def poisson_verdict(fano: float, samples: int, correlation_steps: int | None) -> str:
+    """N_LB against a Poisson count (variance / mean = 1): the variance-to-mean ratio's error
+    from the effective number of independent samples, samples / (2 x the 1/e correlation
+    steps) (a Gaussian count's sample variance has relative error sqrt(2 / n))."""
+    if not correlation_steps:
+        return "correlation time not measured, so the ratio's error is not known"
+    independent = samples / (2.0 * correlation_steps)
+    error = fano * math.sqrt(2.0 / independent)
+    z = (fano - 1.0) / error
+    return (f"variance / mean {fano:.3g} +- {error:.2g} ({independent:.0f} independent samples):"
+            f" {z:+.1f} sigma from Poisson, "
+            + ("Poisson within 2 sigma" if abs(z) <= 2 else
+               "narrower than Poisson" if z < 0 else "wider than Poisson"))
+
+
 def bracket_deviation(b, thesis: float, name: str = "", unit: str = "") -> str:
     """A bracket's (midpoint, half width) against the thesis's value: the deviation where it
     lies outside the bracket, else "within the bracket" (prefixed with ``name``)."""

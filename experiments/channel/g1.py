@@ -103,14 +103,27 @@ def _heights_rows(heights: list, fit: dict, cmd_h: str) -> list[str]:
     books = ", ".join(f"{fmt(r['late']['injected_over_dissipated'])} (H = {r['H']:g}; "
                       f"f_R/N {fmt(r['late']['rupture_rate'])} against "
                       f"{fmt(r['late']['rupture_rate_for_balance'])} needed)" for r in heights)
-    worst = max(r["late"]["injected_over_dissipated"] for r in heights)
+    balance = [_balance(r) for r in heights]
+    beyond = [f"{'more' if q > 1 else 'less'} injected than dissipated at H = {r['H']:g} "
+              f"({(q - 1) / e:+.1f} sigma)" for r, (q, e) in zip(heights, balance, strict=True)
+              if e and abs(q - 1) > 2 * e]
     return [
         f"| steady kinetic energy, bounce-back wall | steady after ~5000 ruptures per disk "
         f"(Fig. 3.1) | {steady} | {n_steady} of {len(heights)} heights steady | {cmd_h} |",
         f"| V = (2K/m)^0.5 = 0.58 (H - 13) (eqs. 3.2-3.3) | 0.58 (H - 13) | late V {vk} | "
         f"{v_fit} | {cmd_h} |",
         f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
-        f"up to {fmt(worst)}x more injected than ruptures dissipate | {cmd_h} |"]
+        + ("; ".join(beyond) if beyond else "balanced within 2 sigma at every height")
+        + " (error: the late windows' scatter of the ratio)" + f" | {cmd_h} |"]
+
+
+def _balance(run: dict) -> tuple[float, float]:
+    """Injected over dissipated power over the late windows, and its standard error from the
+    windows' scatter of the ratio (the windows treated as independent)."""
+    n = run["late_windows"]
+    inj = np.asarray(run["power_injected_per_disk"][-n:])
+    dis = np.asarray(run["power_dissipated_per_disk"][-n:])
+    return float(inj.mean() / dis.mean()), float((inj / dis).std(ddof=1) / np.sqrt(n))
 
 
 def _tilt_ramp_row(tp: dict, walls: dict) -> str:

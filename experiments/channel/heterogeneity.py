@@ -295,6 +295,24 @@ def leidenfrost_summary(lf: dict) -> dict:
                 setting=lf["setting"])
 
 
+SWITCHES_FOR_STATISTICS = 10  # fewer dwells than this do not tell random from periodic
+
+
+def switching_verdict(switches: int | None, dwell_cv: float | None) -> str:
+    """The thesis's 'coming and going irregularly': the plug's dwell times between switches of
+    the ordering have a coefficient of variation ~1 if random (exponential dwells), ~0 if
+    periodic. Ten dwells give the CV to roughly +-0.3, so fewer leave it open."""
+    if switches is None:
+        return "switching not measured (it is counted over steady late windows only)"
+    if not switches:
+        return "the plug never switched in this run: irregular switching not observed"
+    if switches < SWITCHES_FOR_STATISTICS or dwell_cv is None:
+        return (f"{switches} switches: too few to tell irregular from periodic "
+                f"(needs >= {SWITCHES_FOR_STATISTICS})")
+    return (f"switching irregular (dwell CV {dwell_cv:.2g})" if dwell_cv > 0.5 else
+            f"switching close to periodic (dwell CV {dwell_cv:.2g}), against the claim")
+
+
 def bridges_rows(out: dict, parts: dict) -> list[str]:
     """README rows of the longer bridges (Figs. 3.11-3.12) and the Leidenfrost state."""
     rows = []
@@ -334,7 +352,8 @@ def bridges_rows(out: dict, parts: dict) -> list[str]:
         ordered = lf["late_ordering"].endswith("(Leidenfrost)")
         verdict = ("a Leidenfrost state" if ordered and lf["steady"] else
                    "the Leidenfrost ordering, K not yet steady" if ordered else
-                   "no Leidenfrost state in this run")
+                   "no Leidenfrost state in this run") + "; " + switching_verdict(
+                       lf["switches"], lf["dwell_cv"])
         rows.append(f"| Leidenfrost state at g = {lf['g']:g} (Figs. 3.18-3.20): a dense plug over "
                     "a hot gas, coming and going irregularly | plug on top, switching not "
                     f"periodic | {state} | {verdict} | {c} |")

@@ -18,7 +18,14 @@ from reporting import RESULTS  # noqa: E402
 import wetjax as wj  # noqa: E402
 from wetjax.studies import channel as ch  # noqa: E402
 
-from .analysis import acf_decay, bracket_deviation, power_law, sigmas, weighted_line
+from .analysis import (
+    acf_decay,
+    bracket_deviation,
+    poisson_verdict,
+    power_law,
+    sigmas,
+    weighted_line,
+)
 from .causes import causes_rows
 from .common import PILE_TEXT, TILT, files, jsonable, log, model_pile, model_setup, shown_command
 from .heterogeneity import bridges_rows
@@ -283,7 +290,9 @@ def loops_table(out: dict, parts: dict) -> str:
              f"{bp['samples']} steps, {bp['wall_s'] / 60:.0f} min)")
         rows.append(f"| N_LB Poisson distributed (Fig. 3.13) | Poisson | mean {bp['mean']:.4g}, "
                     f"variance / mean {bp['fano']:.3g} (Poisson: 1), total-variation distance "
-                    f"to Poisson {bp['poisson_distance']:.3g} | - | {c} |")
+                    f"to Poisson {bp['poisson_distance']:.3g} | "
+                    f"{poisson_verdict(bp['fano'], bp['samples'], bp['correlation_steps'])} "
+                    f"| {c} |")
         steps, decay = bp["correlation_steps"], acf_decay(bp["autocorrelation"])
         measured = (f"below 1/e after {steps} +- 1 steps of dt = {bp['dt']:g}" if steps is not None
                     else "above 1/e over all measured lags")
@@ -291,8 +300,12 @@ def loops_table(out: dict, parts: dict) -> str:
             measured += (f"; exponential fit over lags 1-{decay['lags']}: e-folding "
                          f"{decay['steps']:.3g} +- {decay['error']:.2g} steps"
                          + (" (extrapolated)" if decay["extrapolated"] else ""))
+        ratio = (f"x{steps / 4:.2g} the thesis's ~4 steps" if steps is not None
+                 else "beyond the measured lags, far above ~4 steps")
+        if decay is not None:
+            ratio += f" (e-folding x{decay['steps'] / 4:.2g})"
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
-                    f"~4 steps | {measured} | - | {c} |")
+                    f"~4 steps | {measured} | {ratio} | {c} |")
     if "loop_causes" in out:
         rows += causes_rows(out["loop_causes"], parts["loop_causes"])
     rows += model_pile_rows(out, parts, cmd, br)
@@ -333,7 +346,8 @@ def model_pile_rows(out: dict, parts: dict, cmd, br) -> list[str]:
                     "under the model's law | theta_F = 30, theta_S = 5 deg | fluid from "
                     f"{br(tl['fluidize'], ' deg')}; "
                     + (f"solid again at {br(tl['solidify'], ' deg')}" if tl["solidify"]
-                       else "fluid down to 0 deg at this dwell (a short dwell delays freezing)")
+                       else "fluid down to 0 deg with a dwell of "
+                       f"{parts['tilt_loop_model_pile']['dwell']:g} per plateau")
                     + f"{slope} | {dev(tl['fluidize'], 30.0, 'theta_F', ' deg')}; "
                     f"{dev(tl['solidify'], 5.0, 'theta_S', ' deg')} | "
                     f"{cmd('tilt_loop_model_pile')} |")
