@@ -252,5 +252,5 @@ def down_ramp(args, s, prepared, start, factor, dwell, extra_params=None, platea
 
     res = box.ramp_until(scene, state, params, values, dwell_steps, average, fluid=False,
                          progress=args.progress, on_plateau=log)
-    return res, box.first_flips(res, to_fluid=False)
+    return res, box.first_flips(res, to_fluid=False, before=1.5 * start)
 

@@ -8,11 +8,14 @@ import functools
 
 import numpy as np
 
+from wetjax import driven_box as box
+
 from .analysis import (
     LOCALITY_QUANTITIES,
     THESIS,
     THESIS_DWELL,
     as_bracket,
+    combine,
     dry_checks_verdict,
     part_wall_s,
     phase_verdict,
@@ -361,14 +364,16 @@ def rows_thesis_n(out: dict, parts: dict) -> list[str]:
     fd = parts.get("freeze_dwell") or {}
     trd = (parts.get("thesis_ramp_dwell") or {}).get("F_f")
     unit, between = "", ""
-    if fd.get("solidify") and fd["solidify"][0]:
-        b = as_bracket(fd["solidify"][0])
+    frozen = [box.Bracket(b["low"], b["high"]) for b in map(as_bracket, fd.get("solidify") or [])
+              if b is not None]
+    if frozen:
+        b = combine(frozen)  # every seed of the part, not only the first
         low, high = sorted((b["value"], tn["F_s"]["value"]))
         if low < THESIS["F_s"] < high:  # the two readings of the thesis's N bracket it
             between = (f" (unit disks {b['value'] / THESIS['F_s'] - 1:+.0%}: the thesis's "
                        "F_s lies between the two readings of its N)")
-        unit = (f"; unit disks (N = {fd.get('N')}), same protocol: F_s = "
-                f"{pm(b['value'], b['error'])}"
+        unit = (f"; unit disks (N = {fd.get('N')}), same protocol, dwell {fd['dwell']:g}, "
+                f"{b['seeds']} seed(s): F_s = {pm(b['value'], b['error'])}"
                 + (f", F_f = {pm(trd['value'], trd['error'])}" if trd else ""))
     fs, ff = tn["F_s"], tn.get("F_f")
     rows.append(

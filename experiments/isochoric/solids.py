@@ -54,7 +54,9 @@ def freeze(args, s, seeds, out: dict, part: str, width: float | None = None,
         return None
     last = down.averages[-1]
     out["solid_at"] = float(down.values[-1])
-    out["solidify"] = brackets_json(box.first_flips(down, to_fluid=False))
+    # a seed solid on the first plateau froze between the fluidizing load and that plateau
+    out["solidify"] = brackets_json(box.first_flips(down, to_fluid=False,
+                                                    before=scale * s["loop_fluidize"]))
     out["solid"] = {k: np.asarray(last.mean[k])[..., -1] for k in
                     ("bridges_per_disk", "kinetic_energy", "granular_temperature",
                      "rupture_rate", "delta_vy", "stretched_bridge_fraction")}

@@ -139,7 +139,8 @@ def run_thesis_n(args, s, seeds, name: str, per_seed_file: bool = False) -> dict
         out["error"] = "the down ramp did not freeze every seed"
         return finish(name, out, t0, _plot_thesis_n)
     solid_at = float(down.values[-1])
-    fs = [b for b in box.first_flips(down, to_fluid=False) if b is not None]
+    fs = [b for b in box.first_flips(down, to_fluid=False, before=s["loop_fluidize"])
+          if b is not None]
     out["solid_at"] = solid_at
     out["F_s"] = combine(fs)
     up = box.ramp_until(scene, down.state, params.replace(drive_amplitude=solid_at),
