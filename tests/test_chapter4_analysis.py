@@ -323,10 +323,10 @@ def test_fluidization_protocols_and_wall_times(c4):
                                         "values": [[0.009, 0.011], [0.010, 0.014]],
                                         "fluid": [[True, False], [True, False]]}}
     rows = c4.analysis.fluidization_protocols({}, flu, [{}])
-    assert rows[0] == {"protocol": "ramp, steps 0.001, dwell 250",
-                       "F_f": bracket(0.008, 0.009)}  # fluid on the first plateau
-    assert rows[1] == {"protocol": "ramp, steps 0.003, dwell 250", "F_f": None,
-                       "solid_up_to": 0.014}
+    assert rows[0] == {"protocol": "ramp, steps 0.001, dwell 250", "load_step": 0.001,
+                       "dwell": 250.0, "F_f": bracket(0.008, 0.009)}  # fluid on the first
+    assert rows[1] == {"protocol": "ramp, steps 0.003, dwell 250", "load_step": 0.003,
+                       "dwell": 250.0, "F_f": None, "solid_up_to": 0.014}
     assert math.isnan(c4.analysis.part_wall_s({}))
     assert c4.analysis.part_wall_s({"wall_s": 5.0, "points": [{"wall_s": 4.0},
                                                               {"wall_s": 3.0}]}) == 7.0
@@ -389,3 +389,22 @@ def test_stretched_fraction_ordering_verdict(c4):
     assert v([0.69, 0.70], [0.01, 0.01], [False, True]).startswith("fluid > solid not resolved")
     assert v([0.77, 0.69], [0.001, 0.001], [False, True]).startswith("fluid < solid")
     assert v([0.7], [0.01], [True]) == "needs a fluid and a solid state"
+
+
+def test_load_step_ordering_counts_pairs_at_one_dwell(c4):
+    protos = [
+        {"protocol": "loop", "F_f": None, "solid_up_to": 0.028, "load_step": 5e-4, "dwell": 250},
+        {"protocol": "ramp", "F_f": None, "solid_up_to": 0.020, "load_step": 1e-3, "dwell": 250},
+        {"protocol": "ramp", "F_f": bracket(0.017, 0.020), "load_step": 3e-3, "dwell": 250},
+        {"protocol": "jump", "F_f": {"value": 0.01875, "error": 0.00125}, "jump": True,
+         "dwell": 250},
+        {"protocol": "thesis", "F_f": bracket(0.023, 0.024), "dwell": 1000}]  # no load step
+    counts = c4.analysis.load_step_ordering(protos)
+    # held-held and the two overlapping melts are open; the other four melt lower
+    assert counts == {"lower": 4, "higher": 0, "open": 2}
+    assert "F_f depends on the protocol" in c4.rows.load_step_verdict(counts)
+    rising = c4.analysis.load_step_ordering([
+        {"F_f": bracket(0.010, 0.011), "load_step": 1e-3, "dwell": 250},
+        {"F_f": bracket(0.015, 0.016), "load_step": 3e-3, "dwell": 250}])
+    assert rising == {"lower": 0, "higher": 1, "open": 0}
+    assert "depends" not in c4.rows.load_step_verdict(rising)

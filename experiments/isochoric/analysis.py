@@ -446,12 +446,13 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
         ff = loop.get("F_f")
         rows.append({"protocol": f"loop up leg, steps {loop['up_step']:g}, dwell "
                                  f"{loop['dwell']:g}", "F_f": ff,
-                     "solid_up_to": None if ff else float(np.max(loop["up"]["values"]))})
+                     "solid_up_to": None if ff else float(np.max(loop["up"]["values"])),
+                     "load_step": float(loop["up_step"]), "dwell": float(loop["dwell"])})
     if flu.get("jumps"):
         j = flu["jumps"]
         rows.append({"protocol": f"jump from the solid at {flu['solid_at']:g}, dwell "
                                  f"{j['dwell']:g}", "F_f": flu.get("F_f_jump"),
-                     "brackets": j["brackets"]})
+                     "brackets": j["brackets"], "jump": True, "dwell": float(j["dwell"])})
     ramps = flu.get("ramps") or {}
     if "values" in ramps:
         v = np.asarray(ramps["values"], float)
@@ -459,7 +460,8 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
         steps = list(ramps["step_sizes"]) * int(ramps.get("seeds", 1))
         for r, step in enumerate(steps):
             hit = np.nonzero(f[:, r])[0]
-            row = {"protocol": f"ramp, steps {step:g}, dwell {ramps['dwell']:g}"}
+            row = {"protocol": f"ramp, steps {step:g}, dwell {ramps['dwell']:g}",
+                   "load_step": float(step), "dwell": float(ramps["dwell"])}
             if hit.size:
                 low = v[hit[0] - 1, r] if hit[0] else flu["solid_at"]
                 row["F_f"] = jsonable(box.Bracket(float(low), float(v[hit[0], r])))
@@ -467,6 +469,39 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
                 row["F_f"], row["solid_up_to"] = None, float(v[-1, r])
             rows.append(row)
     return rows
+
+
+def _edges(f: dict | None) -> dict | None:
+    """A bracket's edges, or a seed mean's value +- error (:func:`combine`'s dicts)."""
+    if f is None:
+        return None
+    if "low" in f:
+        return f
+    return {"low": f["value"] - f["error"], "high": f["value"] + f["error"]}
+
+
+def load_step_ordering(protocols: list) -> dict:
+    """Does a bigger load step melt the solid at a lower F0? Over every pair of protocols at
+    one dwell with different load steps (a jump counts as the largest step): 'lower' where
+    the bigger step's F_f lies below the smaller step's (its bracket's top below the other's
+    bracket bottom or below the load the smaller step held to), 'higher' where it lies above,
+    'open' where the brackets overlap or both held."""
+    counts = {"lower": 0, "higher": 0, "open": 0}
+    steps = [(math.inf if p.get("jump") else p["load_step"], p) for p in protocols
+             if p.get("jump") or p.get("load_step") is not None]
+    for step_a, a in steps:
+        for step_b, b in steps:
+            if not (a["dwell"] == b["dwell"] and step_a < step_b):
+                continue
+            fa, fb = _edges(a.get("F_f")), _edges(b.get("F_f"))
+            low_a = fa["low"] if fa else a.get("solid_up_to")  # a held at least to here
+            if fb and low_a is not None and fb["high"] <= low_a:
+                counts["lower"] += 1
+            elif fa and (fb["low"] if fb else b.get("solid_up_to")) >= fa["high"]:
+                counts["higher"] += 1
+            else:
+                counts["open"] += 1
+    return counts
 
 
 def part_wall_s(part: dict) -> float:

@@ -17,6 +17,7 @@ from .analysis import (
     as_bracket,
     combine,
     dry_checks_verdict,
+    load_step_ordering,
     part_wall_s,
     phase_verdict,
     pm,
@@ -324,9 +325,22 @@ def rows_loop(out: dict, parts: dict) -> list[str]:
                 + (", F_f " + sigma_verdict(ff["value"], ff["error"], THESIS["F_f"],
                                             THESIS["F_f_error"]) if ff else
                    f", F_f > {np.max(loop['up']['values']) / THESIS['F_f']:.1f} x the "
-                   "thesis's with this slow ramp (row 4b: F_f depends on the load step)")
+                   "thesis's with this slow ramp (row 4b: F_f by protocol)")
                 + f" | {cmd('loop')} |")
     return rows
+
+
+def load_step_verdict(counts: dict) -> str:
+    """Row 4b's deviation from :func:`load_step_ordering`'s pairs."""
+    n = sum(counts.values())
+    if not n:
+        return "no two protocols at one dwell with different load steps"
+    text = (f"over {n} pairs of load steps at one dwell: the bigger step melts the solid lower "
+            f"in {counts['lower']}, higher in {counts['higher']}, not resolved in "
+            f"{counts['open']}")
+    if counts["lower"] and not counts["higher"]:
+        return text + ": F_f depends on the protocol, not on the solid alone (Findings below)"
+    return text
 
 
 def rows_protocols(out: dict, parts: dict) -> list[str]:
@@ -343,8 +357,7 @@ def rows_protocols(out: dict, parts: dict) -> list[str]:
     rows.append("| 4b. F_f by protocol (is the solid's strength the protocol's?) | "
                 "F_f = (1.25 +- 0.05)e-2 (steps 2e-4, then 1e-3, dwell 1e3) | "
                 + "; ".join(show(p) for p in protos)
-                + " | the bigger the load step, the lower F_f: F_f is not a property of "
-                "the solid alone (Findings below)" + dt_check_text(out)
+                + " | " + load_step_verdict(load_step_ordering(protos)) + dt_check_text(out)
                 + freeze_dwell_text(parts)
                 + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')}, "
                 f"{cmd('freeze_dwell')}"
