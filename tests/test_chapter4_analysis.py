@@ -408,3 +408,15 @@ def test_load_step_ordering_counts_pairs_at_one_dwell(c4):
         {"F_f": bracket(0.015, 0.016), "load_step": 3e-3, "dwell": 250}])
     assert rising == {"lower": 0, "higher": 1, "open": 0}
     assert "depends" not in c4.rows.load_step_verdict(rising)
+
+
+def test_energy_mismatch_decay_and_resolution(c4):
+    span = np.array([50.0, 100.0, 200.0, 400.0])
+    rel = np.stack([0.1 / span, 0.01 * np.ones(4), span]).T  # T^-1, T^0, a solid replica
+    energy = {"span": span, "relative_difference_by_span": rel, "fluid": [True, True, False]}
+    assert c4.analysis.mismatch_decay(energy) == pytest.approx([-1.0, 0.0], abs=1e-12)
+    ens = {"fluid": [True, True, False], "power_mismatch": [0.01, 0.5, 1.0],
+           "power_mismatch_error": [0.02, 0.1, 0.1]}
+    assert c4.analysis.mismatch_resolution(ens) == {"replicas": 2, "within_2_sigma": 1,
+                                                    "median_error": pytest.approx(0.06)}
+    assert c4.analysis.mismatch_resolution({"fluid": [False]}) is None

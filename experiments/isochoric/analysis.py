@@ -471,6 +471,30 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
     return rows
 
 
+def mismatch_decay(energy: dict, from_span: float = 100.0) -> list[float]:
+    """Per fluid replica of the long runs (part energy), the log-log slope of
+    |W_in - W_out| / W_in against the integration time T over T >= ``from_span``: -1 where
+    the mismatch is a bounded change of stored energy over a growing W_in."""
+    span = np.asarray(energy["span"], float)
+    rel = np.abs(np.asarray(energy["relative_difference_by_span"], float)).reshape(span.size, -1)
+    late = span >= from_span
+    return [float(np.polyfit(np.log(span[late]), np.log(rel[late, r]), 1)[0])
+            for r in np.nonzero(np.asarray(energy["fluid"], bool))[0]]
+
+
+def mismatch_resolution(ens: dict) -> dict | None:
+    """The ensemble's late-window power mismatch of its fluid replicas against its own window
+    error: how many lie within 2 sigma of a balance, and the median error (what the windows
+    can resolve)."""
+    fl = np.asarray(ens.get("fluid", []), bool)
+    if "power_mismatch_error" not in ens or not fl.any():
+        return None
+    value = np.asarray(ens["power_mismatch"], float)[fl]
+    error = np.asarray(ens["power_mismatch_error"], float)[fl]
+    return {"replicas": int(fl.sum()), "within_2_sigma": int(np.sum(np.abs(value) <= 2 * error)),
+            "median_error": float(np.median(error))}
+
+
 def _edges(f: dict | None) -> dict | None:
     """A bracket's edges, or a seed mean's value +- error (:func:`combine`'s dicts)."""
     if f is None:

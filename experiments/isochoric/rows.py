@@ -18,6 +18,7 @@ from .analysis import (
     combine,
     dry_checks_verdict,
     load_step_ordering,
+    mismatch_resolution,
     part_wall_s,
     phase_verdict,
     pm,
@@ -245,15 +246,26 @@ def rows_ensemble(out: dict, parts: dict) -> list[str]:
             f"{lr['relative_difference_fluid_max']:.2g}, equal to the change of stored "
             f"energy over W_in within the books residual <= "
             f"{lr['books_residual_fluid_max']:.2g}")
+        res = mismatch_resolution(parts.get("ensemble") or {})
+        resolved = ("" if res is None else
+                    f"; the late windows' mismatch is within 2 sigma of a balance in "
+                    f"{res['within_2_sigma']} of {res['replicas']} fluid replicas, their median"
+                    f" error {res['median_error']:.2g} = "
+                    f"{res['median_error'] / THESIS['energy_balance']:.0f}x the thesis's figure"
+                    " (the windows cannot resolve it)")
+        decay = (lr or {}).get("decay_exponents")
         verdict = ("books residual (integration error) "
                    f"{lr['books_residual_fluid_max'] / THESIS['energy_balance']:.2f}x the "
-                   "thesis's figure over long runs; the integrated mismatch is the change "
-                   "of stored energy (bounded, so it falls as 1 / T: eq. B.1's value needs "
-                   "longer runs or includes it)" if lr else
+                   "thesis's figure over long runs; the integrated mismatch "
+                   f"{lr['relative_difference_fluid_median'] / THESIS['energy_balance']:.1f}x"
+                   " it (median)"
+                   + ("" if not decay else
+                      ", falling with T as T^(" + ", ".join(f"{x:+.2f}" for x in decay)
+                      + ") per replica over T >= 100 (a bounded change of stored energy: -1)")
+                   if lr else
                    "books residual "
                    f"{eb['books_residual_fluid_max'] / THESIS['energy_balance']:.1f}x "
-                   "the thesis's figure; the power mismatch is not a steady-state quantity "
-                   "over windows this short")
+                   "the thesis's figure") + resolved
         rows.append("| 10. energy balance of fluid states (App. B) | 5.4e-4 | power "
                     f"injected vs dissipated: median {eb['power_mismatch_fluid_median']:.2g}"
                     f", max {eb['power_mismatch_fluid_max']:.2g} over {eb['replicas']} "
