@@ -64,7 +64,17 @@ def _pile_rows(data) -> list[str]:
                 ours += (f"; g_c(0.1)/g_c(0.01) = {min(ratios):.4f} .. {max(ratios):.4f} over "
                          f"{len(ratios)} pairs")
         worst = float(np.max(np.abs(dev)))
-        rows.append(f"| Fig. {fig}: {claim} | deviation 0 | {ours} | max {100 * worst:.1f}% | "
+        verdict = f"max {100 * worst:.1f}% from the line"
+        if fig == "2.11":
+            # 1/4 lies 25 % below the 1/3 line: nearer 1/3 while the deviation is above -12.5 %
+            below = int(np.sum(dev < 0))
+            nearer = int(np.sum(dev > -0.125))
+            verdict += (f"; below 1/3 at {below} of {len(pts)}, nearer 1/3 than 1/4 at "
+                        f"{nearer} of {len(pts)}")
+        if fig == "2.12" and ratios:
+            same = max(abs(r - 1) for r in ratios)
+            verdict += f"; S_c = 0.1 and 0.01 thresholds within {100 * same:.2g}% of each other"
+        rows.append(f"| Fig. {fig}: {claim} | deviation 0 | {ours} | {verdict} | "
                     f"{_cmd(data)} |")
     return rows
 
@@ -170,6 +180,24 @@ def _observation_rows(seen_at) -> list[str]:
     return out
 
 
+def _scatter_near_critical_text(wet) -> str:
+    """In how many of the per-pile fits the point farthest from C / sin(theta - theta_c) is
+    the tilt closest to theta_c (the thesis: the scatter is largest there)."""
+    hits = total = 0
+    for fit in wet["fits"]:
+        for sc in ("0.01", "0.1"):
+            pts = [p for p in wet["points"] if p["seed"] == fit["seed"]
+                   and f"{p['rupture_separation']:g}" == sc]
+            if len(pts) < 2:
+                continue
+            dev = [abs(p["g_c"] * p["sin_reduced"] / fit[f"C_{sc}"] - 1) for p in pts]
+            closest = min(range(len(pts)), key=lambda k: pts[k]["sin_reduced"])
+            hits += int(np.argmax(dev) == closest)
+            total += 1
+    return (f" (largest at the tilt closest to theta_c in {hits} of {total} fits)" if total
+            else "")
+
+
 def _wet_rows(wet) -> list[str]:
     worst = {sc: max(f[f"max_deviation_from_line_{sc}"] for f in wet["fits"])
              for sc in ("0.01", "0.1")}
@@ -192,7 +220,7 @@ def _wet_rows(wet) -> list[str]:
            f"{wet['exponent_mean_0.1_without_closest'][1]:.2f}"
            if "exponent_mean_0.1_without_closest" in wet else "") + "; points within "
         f"{100 * worst['0.01']:.0f}% / {100 * worst['0.1']:.0f}% of C/sin per configuration"
-        f" (scatter largest near theta_c, as in the thesis) | mean exponent "
+        + _scatter_near_critical_text(wet) + " | mean exponent "
         f"{mean['0.01'][0] - 1:+.2f} +- {mean['0.01'][1]:.2f} / {mean['0.1'][0] - 1:+.2f} "
         f"+- {mean['0.1'][1]:.2f} | {_cmd(wet)} |",
         f"| Fig. 2.15: larger S_c, more stable | C(0.1)/C(0.01) > 1 | ratio "
@@ -203,19 +231,26 @@ def _wet_rows(wet) -> list[str]:
         + f" | {_cmd(wet)} |"]
 
 
+# a start recovers S_c when its converged fit lies this close (relative): the thresholds'
+# bisection (1e-3 relative in g_c) over d ln g_c / d ln S_c ~ 0.4 leaves ~0.25 %
+CALIBRATION_RECOVERY = 0.01
+
+
 def _calibration_rows(fit) -> list[str]:
     out = []
     for pile in fit["piles"]:
         runs = "; ".join(f"from {f['start']:g}: {f['found']:.5g} ({f['stopped']}, "
                          f"{f['evaluations']} evaluations)" for f in pile["fits"])
-        good = [f for f in pile["fits"] if f["converged"]]
+        good = [f for f in pile["fits"]
+                if f["converged"] and abs(f["relative_error"]) <= CALIBRATION_RECOVERY]
         worst = max((abs(f["relative_error"]) for f in good), default=float("nan"))
         out.append(
             f"| calibration: S_c of a wet bidisperse pile (N = {pile['n']}, seed "
             f"{pile['seed']}) from its quasi-static g_c(theta) at "
             f"{len(fit['tilts_deg'])} tilts | (not in the thesis) | true S_c "
             f"{fit['truth']:g}; {runs} | {len(good)} of {len(pile['fits'])} starts "
-            f"recovered it" + (f", within {100 * worst:.2g}%" if good else "")
+            f"recovered it to {100 * CALIBRATION_RECOVERY:g}%"
+            + (f" (worst {100 * worst:.2g}%)" if good else "")
             + f" | {_cmd(fit)} |")
     return out
 
@@ -266,7 +301,7 @@ def _dynamic_gradient_row(case, grad) -> str:
                       for d in case.get("central_differences", []))
     how = case.get("finite_difference_method", "central difference")
     verdict = ("gradient and FD " + ("agree" if case["agree"] else "DISAGREE")
-               + f"; FD {abs(fd) / err:.0f} error bars from 0" if err > 0 else "")
+               + (f"; FD {abs(fd) / err:.0f} error bars from 0" if err > 0 else ""))
     return (f"| dg_c/dS_c, {case['case']} (dynamic creep criterion: Hertz, smoothed bridge) | "
             f"~0 (Fig. 2.12) | gradient {case['gradient']['dg_dSc']:.3f} (Newton g_c = "
             f"{case['gradient']['g_c']:.4f}, {case['gradient']['runs']} gradient runs); finite "
@@ -289,6 +324,9 @@ def _quasistatic_regular_row(case, grad) -> str:
             f"{fd['uncertainty']:.1g} | "
             + ("0 as claimed" if abs(fd["dg_dSc"]) <= 2 * fd["uncertainty"] else "NOT 0")
             + f" | {_cmd(grad)} |")
+
+
+FD_AGREEMENT = 0.01  # a central difference inside one smooth piece agrees to well below 1 %
 
 
 def _quasistatic_rows(case, grad) -> list[str]:
@@ -314,8 +352,10 @@ def _quasistatic_rows(case, grad) -> list[str]:
             f"derivative > 0), {kinds.count('fold')} folds (local derivative 0); implicit vs "
             f"central differences: {check_text} | "
             + ("positive as claimed" if pile["least_squares_slope"] > 0 else "NOT positive")
-            + f"; implicit = FD within {100 * worst:.2g}% where the piece is wider than h | "
-            f"{_cmd(grad)} |")
+            + (f"; implicit = FD within {100 * worst:.2g}%" if worst <= FD_AGREEMENT else
+               f"; implicit and FD differ by {100 * worst:.2g}%" if worst == worst else
+               "; no FD check inside one smooth piece")
+            + " where the piece is wider than h | " + f"{_cmd(grad)} |")
     avg = case.get("seed_average")
     if avg and avg["seeds"] > 1:
         rows.append(

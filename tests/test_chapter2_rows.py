@@ -31,3 +31,13 @@ def test_demo_verdict_is_measured(results_table):
     above = results_table._demo_verdict({"1": 7.0, "2": 7.0, "3": 7.0}, start,
                                         {"0-1": 30, "1-2": 0, "2-3": 32})
     assert above.startswith("not as claimed") and "its 1-2 bridges" in above
+
+
+def test_scatter_near_critical_counts_the_fits(results_table):
+    def point(sc, sin, g):
+        return {"seed": 0, "rupture_separation": sc, "sin_reduced": sin, "g_c": g}
+    wet = {"fits": [{"seed": 0, "C_0.01": 1.0, "C_0.1": 1.0}], "points": [
+        point(0.01, 0.1, 13.0), point(0.01, 0.5, 2.0),    # largest off the line nearest theta_c
+        point(0.1, 0.1, 10.0), point(0.1, 0.5, 2.5)]}      # largest off it farther away
+    assert "in 1 of 2 fits" in results_table._scatter_near_critical_text(wet)
+    assert results_table._scatter_near_critical_text({"fits": [], "points": []}) == ""
