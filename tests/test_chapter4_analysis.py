@@ -83,11 +83,15 @@ def test_phase_verdict(c4):
     text = c4.analysis.phase_verdict(ph)
     # F_s L = 0.148 +- 0.001 at phi 0.705 (within 0.01 of 0.70): the thesis's; the row at 0.80
     # (0.2 +- 0.1) is not compared
-    bits = text.split("; ", 2)
+    bits = text.split("; ", 3)
     assert bits[0] in ("F_s L at phi 0.705 +0% (within 2 sigma)",
                        "F_s L at phi 0.705 -0% (within 2 sigma)")
     assert bits[1].endswith("not everywhere above the S_c = 0.01 fluidization line")  # 0.5 < 0.6
-    assert bits[2] == "F_f / F_s = 2.4-3.0 (thesis 1.54 at 0.70; row 4b)"  # 0.35/0.148, 0.6/0.2
+    # F_s 0.148 -> 0.2 +- 0.1 is flat within 2 sigma; F_f 0.35 +- 0.05 -> 0.6 rises; the
+    # S_c = 0.05 line 0.55 +- 0.05 -> 0.5 is flat; its fluidization line has no point
+    assert bits[2] == ("rises toward RCP beyond 2 sigma between neighbouring phi: F_s at 0 of 1,"
+                       " F_f at 1 of 1, F_s(S_c = 0.05) at 0 of 1")
+    assert bits[3] == "F_f / F_s = 2.4-3.0 (thesis 1.54 at 0.70; row 4b)"  # 0.35/0.148, 0.6/0.2
     above = {"L": 1.0, "rows": ph["rows"][:1]}
     assert "lies above the S_c = 0.01" in c4.analysis.phase_verdict(above)
     assert c4.analysis.phase_verdict({"L": 1.0, "rows": []}) == "-"

@@ -563,6 +563,21 @@ def phase_verdict(ph: dict) -> str:
         bits.append("the S_c = 0.05 solidification line lies "
                     + ("above" if above else "not everywhere above")
                     + " the S_c = 0.01 fluidization line")
+    rising = []
+    for key, k, name in (("solidify", 0, "F_s"), ("fluidize", 0, "F_f"),
+                         ("solidify", 1, "F_s(S_c = 0.05)"), ("fluidize", 1, "F_f(S_c = 0.05)")):
+        line = [r[key][k] for r in sorted(ph["rows"], key=lambda r: r["phi"])
+                if len(r[key]) > k and r[key][k]]
+        steps = [np.sign(b["value"] - a["value"]) if abs(b["value"] - a["value"]) >
+                 2 * math.hypot(a["error"], b["error"]) else 0
+                 for a, b in zip(line[:-1], line[1:], strict=True)]
+        if steps:
+            rising.append(f"{name} at {sum(x > 0 for x in steps)} of {len(steps)}"
+                          + (f" (falls at {sum(x < 0 for x in steps)})"
+                             if any(x < 0 for x in steps) else ""))
+    if rising:
+        bits.append("rises toward RCP beyond 2 sigma between neighbouring phi: "
+                    + ", ".join(rising))
     ratios = [r["fluidize"][0]["value"] / r["solidify"][0]["value"] for r in ph["rows"]
               if r["fluidize"][0] and r["solidify"][0]]
     if ratios:
