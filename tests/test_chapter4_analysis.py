@@ -424,3 +424,14 @@ def test_energy_mismatch_decay_and_resolution(c4):
     assert c4.analysis.mismatch_resolution(ens) == {"replicas": 2, "within_2_sigma": 1,
                                                     "median_error": pytest.approx(0.06)}
     assert c4.analysis.mismatch_resolution({"fluid": [False]}) is None
+    assert c4.rows.thesis_ratio_text([0.48, 0.76], [0.12, 0.38], [False, True]) == (
+        "; over the thesis's: solid x2, fluid x2 (separation > 0), solid x0.5, fluid x1 (> 1e-3)")
+
+
+def test_viscosity_within_run_text(c4):
+    text = c4.rows._within_run_text
+    assert "shallower" in text({"exponent_by_run": [-0.7, -0.8], "exponent_error_from_runs":
+                                0.02}, -1.0)
+    assert "agree" in text({"exponent_by_run": [-0.98, -1.0], "exponent_error_from_runs": 0.02},
+                           -1.0)
+    assert text({"exponent_by_run": [-0.9], "exponent_error_from_runs": None}, -1.0) == ""

@@ -134,8 +134,12 @@ def row_sizes(out: dict, fsl: list[dict], command: str) -> str:
         verdict.append("slope a " + sigma_verdict(fit["slope"], fit["slope_error"],
                                               THESIS["FsL_070"]))
         if fit.get("intercept") is not None:
-            sig = abs(fit["intercept"]) / fit["intercept_error"]
-            verdict.append(f"intercept {sig:.0f} sigma from 0: F_s L falls with L")
+            # F_s = a / L + b, so F_s L = a + b L: the intercept's sign is F_s L's trend in L
+            sig = fit["intercept"] / fit["intercept_error"]
+            verdict.append(f"intercept {abs(sig):.0f} sigma from 0: "
+                           + ("F_s L falls with L" if sig < -2 else
+                              "F_s L rises with L" if sig > 2 else
+                              "no trend of F_s L with L resolved"))
     largest = max(thesis_dwell or fsl, key=lambda c: c["L"])
     verdict.append(f"at L = {largest['L']:g}: "
                    + sigma_verdict(largest["FsL"], largest["error"], THESIS["FsL_070"]))
@@ -480,6 +484,7 @@ def rows_profiles(out: dict, parts: dict) -> list[str]:
                                 strict=True))
                 + " | " + stretched_verdict(sf, prof["stretched_bridge_fraction_error"],
                                             prof["fluid"])
+                + thesis_ratio_text(sf, stretched_beyond(prof)["0.001"], prof["fluid"])
                 + f" | {cmd('profiles')} |")
     return rows
 
@@ -496,7 +501,18 @@ def stretched_verdict(fraction, error, fluid) -> str:
     order = ("fluid > solid as claimed" if min(gaps) > 2 else
              "fluid > solid not resolved (within 2 sigma)" if min(gaps) > -2 else
              "fluid < solid, against the claim")
-    return order + "; the magnitudes depend on the contact tolerance (0 in ours)"
+    return order
+
+
+def thesis_ratio_text(fraction, beyond_1e3, fluid) -> str:
+    """Row 6's magnitudes over the thesis's (~0.38 fluid, ~0.24 solid), counted at contact
+    (separation > 0, ours) and beyond S_c / 10 (a tolerance the thesis may have used)."""
+    def ratios(values):
+        return ", ".join(f"{'fluid' if f else 'solid'} x"
+                         f"{v / THESIS['stretched_fluid' if f else 'stretched_solid']:.2g}"
+                         for v, f in zip(values, fluid, strict=True))
+    return (f"; over the thesis's: {ratios(fraction)} (separation > 0), {ratios(beyond_1e3)}"
+            " (> 1e-3)")
 
 
 def rows_viscosity(out: dict, parts: dict) -> list[str]:
@@ -518,15 +534,36 @@ def rows_viscosity(out: dict, parts: dict) -> list[str]:
         f"{f['exponent']:.2f} +- {err:.2f} over {vc['points']} bins (runs alone: "
         + ", ".join(f"{e:.2f}" for e in vc["exponent_by_run"])
         + f"; mean {np.mean(vc['exponent_by_run']):.2f} +- "
-        f"{vc['exponent_error_from_runs'] or 0.0:.2f}: within one run the slope is "
-        "shallower, the runs' offsets steepen the pooled one"
+        f"{vc['exponent_error_from_runs'] or 0.0:.2f}" + _within_run_text(vc, f["exponent"])
         + f"); with T_G as a second variable eta ~ (rho_c - rho)^({wt['exponent_rho']:.2f}"
         f" +- {wt['exponent_rho_error']:.2f}) T_G^({wt['exponent_temperature']:.2f} +- "
         f"{wt['exponent_temperature_error']:.2f}), log scatter {wt['log_scatter']:.2f} "
         f"against {vc['log_scatter_rho_only']:.2f} with the density alone; Delta v_y "
         f"changed by <= {vc['steadiness']:.0%} between the last two windows | "
-        + sigma_verdict(f["exponent"], err, -1.0) + f" | {cmd('viscosity')} |")
+        + sigma_verdict(f["exponent"], err, -1.0) + "; "
+        + ("the density dominates" if wt["log_scatter"] >= DENSITY_DOMINATES
+           * vc["log_scatter_rho_only"] else "T_G matters beside the density")
+        + f" (T_G takes the log scatter from {vc['log_scatter_rho_only']:.2f} to "
+        f"{wt['log_scatter']:.2f})" + f" | {cmd('viscosity')} |")
     return rows
+
+
+# the density dominates when adding T_G as a second variable removes less than a quarter of
+# the log scatter the density alone leaves
+DENSITY_DOMINATES = 0.75
+
+
+def _within_run_text(vc: dict, pooled: float) -> str:
+    """Whether the runs' own slopes are shallower than the pooled one beyond 2 sigma (then the
+    runs' offsets steepen the pooled fit)."""
+    runs, error = np.mean(vc["exponent_by_run"]), vc.get("exponent_error_from_runs")
+    if not error:
+        return ""
+    if abs(runs - pooled) <= 2 * error:
+        return ": the runs' slopes agree with the pooled one"
+    return (": within one run the slope is shallower, the runs' offsets steepen the pooled one"
+            if abs(runs) < abs(pooled) else
+            ": within one run the slope is steeper than the pooled one")
 
 
 def rows_phase(out: dict, parts: dict) -> list[str]:
