@@ -100,9 +100,14 @@ def test_phase_verdict(c4):
 def test_statics_and_dry_checks_verdicts(c4):
     a = c4.analysis
     assert a.statics_verdict(None) == "" and a.statics_verdict({"xi_gradient": None}) == ""
-    folds = {"xi_gradient": {"mechanisms": ["fold", "fold"]}}
-    assert "every quasi-static threshold at S_c = 0.01 is a fold" in a.statics_verdict(folds)
-    mixed = {"xi_gradient": {"mechanisms": ["fold", "rupture"]}}
+    folds = {"xi_gradient": {"mechanisms": ["fold", "fold"], "at_rupture_separation": 0.02},
+             "xi_secant": 0.09}
+    assert "every quasi-static threshold at S_c = 0.02 is a fold" in a.statics_verdict(folds)
+    sweep = {"exponent": 0.84, "exponent_error": 0.035}
+    assert "is not a static strength" in a.statics_verdict(folds, sweep)
+    close = {**folds, "xi_secant": 0.8}
+    assert "within 2 sigma of the sweep's" in a.statics_verdict(close, sweep)
+    mixed = {"xi_gradient": {"mechanisms": ["fold", "rupture"], "at_rupture_separation": 0.01}}
     assert a.statics_verdict(mixed) == "; gradients: mechanisms fold, rupture"
     assert a.dry_checks_verdict({"prefactor_seed_error": None}) == ""
     text = a.dry_checks_verdict({"prefactor_seed_mean": 4.62, "prefactor_seed_error": 0.1,

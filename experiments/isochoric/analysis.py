@@ -25,6 +25,9 @@ STEADY_POWER = 0.1  # a dry point is steady where |P_in - P_out| <= STEADY_POWER
 
 THESIS_DWELL = 1000.0  # the thesis's dwell per ramp plateau (section 4.4)
 
+# the thesis's up leg (section 4.4, Figs. 4.24-4.25): fine steps up to 9e-3, then 1e-3
+THESIS_UP = {"fine_step": 2e-4, "fine_until": 9e-3, "coarse_step": 1e-3, "coarse_from": 1e-2}
+
 TOLERANCES = (0.0, 5e-4, 1e-3, 2e-3)  # separations beyond which a bridge counts as stretched
 
 # the profiles the locality part compares by class of local stress, and their names
@@ -435,7 +438,9 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
         v = np.asarray(tr["values"], float)
         row = {"protocol": f"thesis's up leg from the solid at {tr['solid_at']:.3g}"
                            + (f" ({tr['solids']})" if tr.get("solids") else "")
-                           + f" (steps 2e-4 to 9e-3, then 1e-3; dwell {tr['dwell']:g}), "
+                           + f" (steps {THESIS_UP['fine_step']:g} to "
+                           f"{THESIS_UP['fine_until']:g}, then {THESIS_UP['coarse_step']:g}; "
+                           f"dwell {tr['dwell']:g}), "
                            f"{tr['seeds']} seed(s)"
                            + ("" if "brackets" in tr else f", stopped after {v.size} plateaus"),
                "F_f": tr.get("F_f")}
@@ -586,15 +591,26 @@ def phase_verdict(ph: dict) -> str:
     return "; ".join(bits) or "-"
 
 
-def statics_verdict(stat: dict | None) -> str:
-    """What the gradient route says, from its mechanisms: folds do not depend on S_c at all."""
+def statics_verdict(stat: dict | None, sweep: dict | None = None) -> str:
+    """What the gradient route says, from its mechanisms (folds do not depend on S_c at all)
+    and, against the sweep's xi (``sweep``: exponent, exponent_error), whether the frozen
+    solid's static secant exponent lies below it beyond 2 sigma."""
     if not stat or not stat.get("xi_gradient"):
         return ""
-    mechanisms = stat["xi_gradient"]["mechanisms"]
-    if all(m == "fold" for m in mechanisms):
-        return ("; gradients: every quasi-static threshold at S_c = 0.01 is a fold (no S_c "
-                "dependence), so the sweep's xi is not a static strength of the frozen solid")
-    return f"; gradients: mechanisms {', '.join(mechanisms)}"
+    g = stat["xi_gradient"]
+    mechanisms = g["mechanisms"]
+    text = ("; gradients: every quasi-static threshold at S_c = "
+            f"{g['at_rupture_separation']:g} is a fold (no S_c dependence)"
+            if all(m == "fold" for m in mechanisms) else
+            f"; gradients: mechanisms {', '.join(mechanisms)}")
+    secant = stat.get("xi_secant")
+    if sweep and secant is not None:
+        below = secant < sweep["exponent"] - 2 * sweep["exponent_error"]
+        text += (f"; the static secant xi {secant:.2f} lies "
+                 + ("below the sweep's beyond 2 sigma, so the sweep's xi is not a static "
+                    "strength of the frozen solid" if below else
+                    "within 2 sigma of the sweep's or above it"))
+    return text
 
 
 def dry_checks_verdict(checks: dict | None) -> str:

@@ -16,7 +16,7 @@ import wetjax as wj
 from wetjax import driven_box as box
 from wetjax.io.results import OutputExistsError
 
-from .analysis import THESIS, brackets_json, combine
+from .analysis import THESIS, THESIS_UP, brackets_json, combine
 from .common import (
     base_fields,
     box_scene,
@@ -195,10 +195,13 @@ def _plot_fluidization(out) -> plt.Figure:
 def thesis_up_values(solid_at: float, top: float) -> np.ndarray:
     """The thesis's up leg (section 4.4, Figs. 4.24-4.25): steps of 2e-4 from the solid up to
     9e-3, then steps of 1e-3 (its 1.0e-2, 1.1e-2, ...) up to ``top``."""
-    fine = wj.ramp_values(solid_at + 2e-4, 9e-3, 2e-4) if solid_at + 2e-4 <= 9e-3 + 1e-12 \
-        else np.zeros(0)
-    first = max(1e-2, (math.floor(solid_at / 1e-3 + 1e-9) + 1) * 1e-3)
-    coarse = wj.ramp_values(first, top, 1e-3)
+    fine_step, until = THESIS_UP["fine_step"], THESIS_UP["fine_until"]
+    coarse_step = THESIS_UP["coarse_step"]
+    fine = wj.ramp_values(solid_at + fine_step, until, fine_step) \
+        if solid_at + fine_step <= until + 1e-12 else np.zeros(0)
+    first = max(THESIS_UP["coarse_from"],
+                (math.floor(solid_at / coarse_step + 1e-9) + 1) * coarse_step)
+    coarse = wj.ramp_values(first, top, coarse_step)
     return np.concatenate([fine, coarse])
 
 

@@ -408,7 +408,8 @@ def rows_thesis_n(out: dict, parts: dict) -> list[str]:
     rows.append(
         "| 4c. the thesis's N (disk size) | N = 506 in L = 18: F_s = (8.1 +- 0.1)e-3, F_f = "
         f"(1.25 +- 0.05)e-2 | N = {tn['N']} in L = {tn['L']:g} (mean diameter "
-        f"{tn['mean_diameter']:.2f}; A, S_c, f_LB unscaled), down ramp by 2e-4 and the "
+        f"{tn['mean_diameter']:.2f}; A, S_c, f_LB unscaled), down ramp by "
+        f"{tn.get('down_step') or float('nan'):g} and the "
         f"thesis's up leg, dwell {tn['dwell']:g}, {tn['seeds']} seed(s): F_s = "
         f"{pm(fs['value'], fs['error'])}, "
         + (f"F_f = {pm(ff['value'], ff['error'])} (ratio {tn['F_f_over_F_s']:.2f}"
@@ -620,7 +621,7 @@ def rows_rupture(out: dict, parts: dict) -> list[str]:
                 + dwell_text + statics_text(parts.get("statics"))
                 + " | " + (sigma_verdict(xi["exponent"], xi["exponent_error"], 0.74, 0.03)
                            if xi else "-") + dwell_verdict
-                + statics_verdict(parts.get("statics"))
+                + statics_verdict(parts.get("statics"), xi)
                 + f" | {cmd('rupture')}"
                 + (f", {cmd('rupture_dwell')}" if parts.get("rupture_dwell") else "")
                 + (f", {cmd('rupture_dwell_thesis')}" if parts.get("rupture_dwell_thesis")

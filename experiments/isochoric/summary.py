@@ -62,7 +62,7 @@ def merge_thresholds(out: dict, parts: dict) -> None:
     if tn.get("F_s"):
         out["thesis_N"] = {k: tn.get(k) for k in ("N", "L", "mean_diameter", "dwell", "seeds",
                                                   "F_s", "F_f", "F_f_over_F_s", "solid_up_to",
-                                                  "F_f_seed_spread")}
+                                                  "F_f_seed_spread", "down_step")}
     jd = parts["jump_dt"] or {}
     if jd.get("runs"):
         # the time-step check of F_f: per dt, how many solids each jump melted
