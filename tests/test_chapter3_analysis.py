@@ -175,7 +175,7 @@ def test_loop_causes_summary_and_rows(c3):
     assert [x["gravity"] for x in s["drag_control"]] == [0.1, 0.02]  # the legs with a drag
     assert s["drag_control"][0]["eq_3_19"] == pytest.approx(9.0)
     assert s["drag_control"][0]["drag_limit"] == pytest.approx(0.8 * 0.05 / 0.0044)
-    rows = c3.causes_rows(s, part)
+    rows = c3.causes_rows(s, part, (0.03, 0.01))
     assert len(rows) == 6 and all(r.count(" | ") == 4 for r in rows)
     assert all(r.startswith("| why ") for r in rows)  # the results page's, not the README's
     assert "g = 0.02: holds" in rows[0] and "g = 0.04: flows" in rows[0]
@@ -184,7 +184,10 @@ def test_loop_causes_summary_and_rows(c3):
     assert "the steps strengthen the pile" in rows[2] and "every t = 300" in rows[2]
     assert "holds at g = 0.04, where the stored pile flows" in rows[3]
     assert "holds: 2e-07 (g = 0.04; the stored pile at g = 0.02: 0.0007)" in rows[3]
-    assert "its low-g plateaus are not the cause" in rows[0]
+    assert "g_F in 0.02-0.04, overlapping the gravity loop's 0.02-0.04: its low-g plateaus " \
+        "are not the cause" in rows[0]
+    assert "apart from the gravity loop's 0.06-0.1" in c3.causes_rows(s, part, (0.08, 0.02))[0]
+    assert "leaves the pile vibrating (residual K x3.5e+03)" in rows[3]
     assert "holds to 10 deg, flows at 15 deg" in rows[4]
     assert "| theta_F = 12.5 +- 2.5 deg: -17.5 deg, beyond the bracket of 30 |" in rows[4]
     assert "V_x falls with g under a drag; below m g sin(theta) / b at every g" in rows[5]

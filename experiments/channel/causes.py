@@ -242,9 +242,10 @@ def causes_summary(p: dict) -> dict:
     return out
 
 
-def causes_rows(summary: dict, p: dict) -> list[str]:
+def causes_rows(summary: dict, p: dict, gravity_fluidize=None) -> list[str]:
     """The results page's rows of part loop_causes; a row whose runs are missing is left out,
-    and each verdict is read off the runs it names."""
+    and each verdict is read off the runs it names. ``gravity_fluidize``: the gravity loop's
+    g_F bracket (midpoint, half width), which the pile straight from rest is compared with."""
     cmd = f"`{shown_command(p)}` ({p['setting']}, {p['wall_s'] / 60:.0f} min)"
 
     def flows(key):
@@ -259,20 +260,34 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
         return (f"{'flows' if leg['flows'] else 'holds'} (V_x {leg['V_x']:.2g}, bridges to the "
                 f"floor: {leg['bridges_to_floor']})")
 
+    def k_res_value(key):
+        return summary.get("residual_kinetic_energy", {}).get(key)
+
     def k_res(key):
-        value = summary.get("residual_kinetic_energy", {}).get(key)
+        value = k_res_value(key)
         return "-" if value is None else f"{value:.2g}"
 
     rows = []
     direct = [(k, verdict(k)) for k in ("direct_g0.02", "direct_g0.04", "direct_g0.1")]
     if all(v for _, v in direct):
-        same = flows("direct_g0.02") is False and flows("direct_g0.04") and flows("direct_g0.1")
+        g = {k: float(k.split("_g")[1]) for k, _ in direct}
+        held = [g[k] for k in g if flows(k) is False]
+        flowed = [g[k] for k in g if flows(k)]
+        low, high = max(held, default=0.0), min(flowed, default=math.inf)
+        if not flowed or (held and low > high):
+            found = "no single threshold over these g"
+        else:
+            found = f"g_F in {low:g}-{high:g}"
+            if gravity_fluidize is not None:
+                mid, half = gravity_fluidize
+                overlap = low <= mid + half and mid - half <= high
+                found += (f", overlapping the gravity loop's {mid - half:g}-{mid + half:g}: "
+                          "its low-g plateaus are not the cause" if overlap else
+                          f", apart from the gravity loop's {mid - half:g}-{mid + half:g}")
         rows.append("| why g_F is low: the pile straight from rest at 30 deg (no low-g plateaus) | "
                     "yields at g_F = 0.1 (section 3.5) | " + "; ".join(
                         f"g = {k.split('_g')[1]}: {v}" for k, v in direct) + " | "
-                    + ("g_F in 0.02-0.04, the gravity loop's bracket: its low-g plateaus are not "
-                       "the cause" if same else "another bracket than the gravity loop's")
-                    + f" | {cmd} |")
+                    + found + f" | {cmd} |")
     soft = [(k.split("_g")[1].split("_")[0], verdict(k)) for k in
             ("direct_g0.04_A1e3", "direct_g0.07_A1e3", "direct_g0.1_A1e3") if verdict(k)]
     baseline = flows("direct_g0.04")
@@ -303,15 +318,21 @@ def causes_rows(summary: dict, p: dict) -> list[str]:
     if model:
         # like for like: the model pile at g = 0.04 against the stored pile at g = 0.04
         contrast = flows("model_pile_g0.04") is False and flows("direct_g0.04")
+        quiet, shaken = k_res_value("model_pile_g0.04"), k_res_value("direct_g0.02")
+        # 'left vibrating': the stored pile's residual motion 10x the model pile's
+        vibrating = quiet is not None and shaken is not None and shaken > 10 * quiet
         rows.append("| why g_F is low: the pile sedimented under the flow's own law (A = 1e4), "
                     "straight to 30 deg | g_F = 0.1 | " + "; ".join(
                         f"g = {g}: {v}" for _, g, v in model)
                     + f"; K per disk at t = {p.get('record', 0):g} of a pile that holds: "
                     f"{k_res('model_pile_g0.04')} (g = 0.04; the stored pile at g = 0.02: "
                     f"{k_res('direct_g0.02')}) | "
-                    + ("holds at g = 0.04, where the stored pile flows: the switch of the law at "
-                       "t = 0 leaves the pile vibrating and lowers g_F" if contrast
-                       else "no contrast with the stored pile at g = 0.04") + f" | {cmd} |")
+                    + ("holds at g = 0.04, where the stored pile flows"
+                       + (": the switch of the law at t = 0 leaves the pile vibrating (residual"
+                          f" K x{shaken / quiet:.2g}) and lowers g_F" if vibrating else
+                          "; the residual motion does not tell the piles apart")
+                       if contrast else "no contrast with the stored pile at g = 0.04")
+                    + f" | {cmd} |")
     steps = summary.get("model_pile_tilt_steps")
     if steps:
         text, bracket = _steps(steps)

@@ -307,7 +307,8 @@ def loops_table(out: dict, parts: dict) -> str:
         rows.append("| autocorrelation of N_LB gone within ~4 steps of dt = 1e-4 (Fig. 3.13) | "
                     f"~4 steps | {measured} | {ratio} | {c} |")
     if "loop_causes" in out:
-        rows += causes_rows(out["loop_causes"], parts["loop_causes"])
+        rows += causes_rows(out["loop_causes"], parts["loop_causes"],
+                            (out.get("gravity_loop") or {}).get("fluidize"))
     rows += model_pile_rows(out, parts, cmd, br)
     return "\n".join(rows + bridges_rows(out, parts))
 
