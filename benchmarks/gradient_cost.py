@@ -148,8 +148,24 @@ def write_readme(result: dict) -> None:
         f"{g['peak_mib']:.0f} |",
         f"| forward runner (`wetjax.run`, same run) | {r['seconds']:.1f} | - | "
         f"{r['peak_mib']:.0f} |", "",
-        f"Gradient / forward time: {ratio:.2f} (against `wetjax.run`: {ratio_run:.2f})."]),
+        f"Gradient / forward time: {ratio:.2f} (against `wetjax.run`: {ratio_run:.2f}; one "
+        "timing of each, after compilation)." + _gradient_note(g)]),
         title="Gradient cost")
+
+
+def _gradient_note(g: dict) -> str:
+    """What the timed gradient is worth: over a long run of a chaotic gas the adjoint grows
+    exponentially (the largest Lyapunov exponent), so the number is a cost, not an answer."""
+    grad = [abs(x) for x in g.get("gradient") or [] if x is not None]
+    if not grad:
+        return ""
+    largest = max(grad)
+    if largest > 1e6:
+        return (f" The gradient itself reaches {largest:.1e}: over this many steps the chaotic "
+                "gas's adjoint grows without bound, so the row prices the reverse pass; usable "
+                "gradients of dynamics come from short windows or the quasi-static routes "
+                "(README, gradient rows).")
+    return f" Largest gradient component {largest:.3g}."
 
 
 if __name__ == "__main__":

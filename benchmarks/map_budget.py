@@ -11,11 +11,12 @@ shape, as jit caches do) and reports /proc/self/maps every 200 programs, until i
 
     python benchmarks/map_budget.py                  # both variants, 5000 programs (~40 min)
     python benchmarks/map_budget.py --programs 2000  # the growth rate only (no crash)
+    python benchmarks/map_budget.py --variants with --out benchmarks/results/map_budget_with.json
 
-Writes benchmarks/results/map_budget.json (refusing to replace it without --force): per variant
-the programs compiled, the mappings at the end, mappings per program (a fit over the reports),
-the exit status (negative: the signal), and the releases; the machine's vm.max_map_count and
-the JAX version.
+Writes benchmarks/results/map_budget.json (or ``--out``; refusing to replace it without
+--force): per variant the programs compiled, the mappings at the end, mappings per program
+(a fit over the reports), the exit status (negative: the signal), and the releases; the
+machine's vm.max_map_count and the JAX version.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ def main(argv=None) -> int:
     ap.add_argument("--programs", type=int, default=5000)
     ap.add_argument("--variants", default="without,with",
                     help="comma-separated: without (no budget), with (release_if_near_limit)")
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "map_budget.json"),
+                    help="the JSON to write (a single variant's run beside the stored pair)")
     ap.add_argument("--force", action="store_true")
     args = ap.parse_args(argv)
     if args.worker:
@@ -84,7 +87,7 @@ def main(argv=None) -> int:
     from wetjax.sim import compile_budget
 
     results = ResultFiles(args.force)
-    path = os.path.join(HERE, "results", "map_budget.json")
+    path = args.out
     results.check(path)
     out = dict(command="python benchmarks/map_budget.py " + " ".join(argv or sys.argv[1:]),
                date=time.strftime("%Y-%m-%d %H:%M"), machine=f"{platform.machine()}, "

@@ -1,9 +1,10 @@
 """A process's budget of compiled programs: the kernel's limit on memory mappings.
 
-XLA's CPU backend maps every compiled program's code and data sections separately: about 12
-mappings per small program (measured: 800 live jitted functions raised /proc/self/maps from 640
-to 10,191 lines). Linux refuses a process more than ``vm.max_map_count`` mappings (65,530 by
-default), so a long-lived process that keeps ~5,000 programs alive -- a test worker after a
+XLA's CPU backend maps every compiled program's code and data sections separately: about 23
+mappings per small program (``python benchmarks/map_budget.py``: a worker without this budget
+died between 2,601 and 2,800 live programs). Linux refuses a process more than
+``vm.max_map_count`` mappings (65,530 by default), so a long-lived process that keeps ~2,700
+programs alive -- a test worker after a
 hundred tests, an experiment sweeping many time steps -- has its next compilation fail inside
 LLVM ("LLVM compilation error: Cannot allocate memory") and XLA then segfaults in
 ``backend_compile_and_load``. :func:`release_if_near_limit`, called before every run, drops
