@@ -377,6 +377,7 @@ def test_bad_input_is_refused_before_compiling():
         (lambda: wj.Bins(axis=2), "axis"),
         (lambda: wj.ramp_values(0.0, 1.0, 0.0), "step != 0"),
         (lambda: wj.ramp_values(0.0, 1.0, -0.1), "sign"),
+        (lambda: wj.ramp_values(0.009, 0.0089, 2e-4), "sign"),
         (lambda: wj.ramp(scene, state, params, "viscosity", [1.0], 200,
                          wj.Average(("delta_vy",), window=200, bins=BINS), "driven_box"),
          "not a Params field"),

@@ -346,6 +346,8 @@ def test_thesis_up_values(c4):
     assert values == pytest.approx([8.4e-3, 8.6e-3, 8.8e-3, 9.0e-3, 1e-2, 1.1e-2, 1.2e-2])
     # from above 9e-3 only the coarse steps, from the next whole 1e-3
     assert c4.loop.thesis_up_values(1.23e-2, 1.5e-2) == pytest.approx([1.3e-2, 1.4e-2, 1.5e-2])
+    # a solid at 8.8e-3: one fine step lands on 9e-3 up to round-off (0.0088 + 0.0002 > 0.009)
+    assert c4.loop.thesis_up_values(8.8e-3, 1.1e-2) == pytest.approx([9e-3, 1e-2, 1.1e-2])
 
 
 # --- settings and the table -----------------------------------------------------------------

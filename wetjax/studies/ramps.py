@@ -38,7 +38,9 @@ def ramp_values(start: float, stop: float, step: float) -> np.ndarray:
             raise InvalidInputError(f"ramp {name} must be a finite number, got {v!r}")
     if step == 0:
         raise InvalidInputError("a ramp needs a step != 0")
-    if (stop - start) * step < 0:
+    # a stop within 1e-9 step of the start on the wrong side is the start (round-off of a
+    # start computed as solid + step, say): one plateau, as the inclusive rule gives
+    if (stop - start) * step < 0 and abs(stop - start) > 1e-9 * abs(step):
         raise InvalidInputError(f"a ramp from {start:g} to {stop:g} needs a step of the sign of "
                                 f"{stop - start:g}, got {step:g}")
     n = int(math.floor((stop - start) / step + 1e-9)) + 1
