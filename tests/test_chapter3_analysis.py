@@ -325,4 +325,7 @@ def test_power_balance_over_the_late_windows(c3):
            "power_dissipated_per_disk": [1.0, 1.0, 1.0, 1.0, 2.0, 2.0]}
     ratio, error = _balance(run)  # the first two windows are not late
     assert ratio == pytest.approx(8.0 / 6.0)
-    assert error == pytest.approx(np.std([2, 2, 1, 1], ddof=1) / 2)
+    # ratios 2, 2, 1, 1: lag-1 autocorrelation 0.25 widens the error by sqrt(1.25 / 0.75)
+    assert error == pytest.approx(np.std([2, 2, 1, 1], ddof=1) / 2 * math.sqrt(1.25 / 0.75))
+    one = dict(run, late_windows=1)
+    assert math.isnan(_balance(one)[1])

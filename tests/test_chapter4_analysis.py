@@ -105,6 +105,8 @@ def test_statics_and_dry_checks_verdicts(c4):
     assert "every quasi-static threshold at S_c = 0.02 is a fold" in a.statics_verdict(folds)
     sweep = {"exponent": 0.84, "exponent_error": 0.035}
     assert "is not a static strength" in a.statics_verdict(folds, sweep)
+    noisy = {**folds, "xi_secant": 0.7, "xi_secant_error": 0.1}  # 0.84 - 2 x 0.106 < 0.7
+    assert "0.70 +- 0.10 lies within 2 sigma" in a.statics_verdict(noisy, sweep)
     close = {**folds, "xi_secant": 0.8}
     assert "within 2 sigma of the sweep's" in a.statics_verdict(close, sweep)
     mixed = {"xi_gradient": {"mechanisms": ["fold", "rupture"], "at_rupture_separation": 0.01}}
@@ -264,10 +266,12 @@ def test_relaxation_compared_at_the_thesis_amplitudes(c4):
     assert [r["F0"] for r in by] == [4.5e-3, 8e-3]  # 8.5e-3 was not run, 1e-2 is fluid
     assert by[0] == {"F0": 4.5e-3, "thesis": 33.0, "median": 65.0, "low": 60.0,
                      "high": 70.0, "replicas": 2}
-    text = c4.rows.relaxation_verdict(ens, [0.9, 1.0, 1.03])
-    assert "vs 33, x2" in text and "vs 180, thesis inside" in text
-    assert text.endswith("the solids move as one body")
-    assert "books to 1.200" in c4.rows.relaxation_verdict(ens, [1.2])
+    text = c4.rows.relaxation_verdict(ens, [0.001, 0.02])
+    assert "(60-70, 2 of 2 seeds solid) vs 33, x1.97" in text and "vs 180, thesis inside" in text
+    assert text.endswith("the solids move as one body (bins' drift difference <= 0.02 < 0.05)")
+    assert "drift apart" in c4.rows.relaxation_verdict(ens, [0.2])
+    assert c4.rows.relaxation_verdict({"amplitude": [1e-2], "relaxation_time": [None]},
+                                      []) == "no solid replica at the thesis's F0"
 
 
 def test_cubic_branch_recovers_the_inverse_fit(c4):
@@ -333,9 +337,9 @@ def test_fluidization_protocols_and_wall_times(c4):
                                         "fluid": [[True, False], [True, False]]}}
     rows = c4.analysis.fluidization_protocols({}, flu, [{}])
     assert rows[0] == {"protocol": "ramp, steps 0.001, dwell 250", "load_step": 0.001,
-                       "dwell": 250.0, "F_f": bracket(0.008, 0.009)}  # fluid on the first
+                       "dwell": 250.0, "seed": 0, "F_f": bracket(0.008, 0.009)}  # fluid at once
     assert rows[1] == {"protocol": "ramp, steps 0.003, dwell 250", "load_step": 0.003,
-                       "dwell": 250.0, "F_f": None, "solid_up_to": 0.014}
+                       "dwell": 250.0, "seed": 0, "F_f": None, "solid_up_to": 0.014}
     assert math.isnan(c4.analysis.part_wall_s({}))
     assert c4.analysis.part_wall_s({"wall_s": 5.0, "points": [{"wall_s": 4.0},
                                                               {"wall_s": 3.0}]}) == 7.0
@@ -348,6 +352,7 @@ def test_thesis_up_values(c4):
     assert c4.loop.thesis_up_values(1.23e-2, 1.5e-2) == pytest.approx([1.3e-2, 1.4e-2, 1.5e-2])
     # a solid at 8.8e-3: one fine step lands on 9e-3 up to round-off (0.0088 + 0.0002 > 0.009)
     assert c4.loop.thesis_up_values(8.8e-3, 1.1e-2) == pytest.approx([9e-3, 1e-2, 1.1e-2])
+    assert c4.loop.thesis_up_values(0.04, 0.03).size == 0  # the solid above the top
 
 
 # --- settings and the table -----------------------------------------------------------------
@@ -400,6 +405,7 @@ def test_stretched_fraction_ordering_verdict(c4):
     assert v([0.69, 0.70], [0.01, 0.01], [False, True]).startswith("fluid > solid not resolved")
     assert v([0.77, 0.69], [0.001, 0.001], [False, True]).startswith("fluid < solid")
     assert v([0.7], [0.01], [True]) == "needs a fluid and a solid state"
+    assert v([0.77, 0.69], [0.0, 0.0], [False, True]).startswith("fluid < solid")  # no errors
 
 
 def test_load_step_ordering_counts_pairs_at_one_dwell(c4):
@@ -419,20 +425,34 @@ def test_load_step_ordering_counts_pairs_at_one_dwell(c4):
         {"F_f": bracket(0.015, 0.016), "load_step": 3e-3, "dwell": 250}])
     assert rising == {"lower": 0, "higher": 1, "open": 0}
     assert "depends" not in c4.rows.load_step_verdict(rising)
+    # ramps of different seeds are not paired; a jump that melted nothing held to its top
+    seeds = c4.analysis.load_step_ordering([
+        {"F_f": bracket(0.010, 0.011), "load_step": 1e-3, "dwell": 250, "seed": 0},
+        {"F_f": bracket(0.015, 0.016), "load_step": 3e-3, "dwell": 250, "seed": 1},
+        {"F_f": None, "solid_up_to": 0.02, "jump": True, "dwell": 250}])
+    assert seeds == {"lower": 0, "higher": 2, "open": 0}
 
 
-def test_energy_mismatch_decay_and_resolution(c4):
-    span = np.array([50.0, 100.0, 200.0, 400.0])
-    rel = np.stack([0.1 / span, 0.01 * np.ones(4), span]).T  # T^-1, T^0, a solid replica
-    energy = {"span": span, "relative_difference_by_span": rel, "fluid": [True, True, False]}
-    assert c4.analysis.mismatch_decay(energy) == pytest.approx([-1.0, 0.0], abs=1e-12)
+def test_energy_mismatch_wandering_and_resolution(c4):
+    span = np.arange(1.0, 301.0)
+    falling = 1.0 / span                                   # bounded stored energy: 1 / T
+    wandering = 0.01 * np.sin(span / 10.0)                 # crosses zero every ~31 units
+    solid = np.ones_like(span)
+    energy = {"span": span, "relative_difference_by_span": np.stack([falling, wandering,
+                                                                     solid]).T,
+              "fluid": [True, True, False]}
+    w = c4.analysis.mismatch_wandering(energy)
+    assert w["sign_changes"][0] == 0 and w["sign_changes"][1] == 6  # over T >= 100
+    assert c4.analysis.mismatch_wandering(dict(energy, span=span / 10)) is None  # T < 30
     ens = {"fluid": [True, True, False], "power_mismatch": [0.01, 0.5, 1.0],
            "power_mismatch_error": [0.02, 0.1, 0.1]}
-    assert c4.analysis.mismatch_resolution(ens) == {"replicas": 2, "within_2_sigma": 1,
-                                                    "median_error": pytest.approx(0.06)}
+    res = c4.analysis.mismatch_resolution(ens)
+    assert res["replicas"] == 2 and res["within_2_sigma"] == 1 and res["positive"] == 2
+    assert res["median_error"] == pytest.approx(0.06)
+    w1, w2 = 1 / 0.02 ** 2, 1 / 0.1 ** 2
+    assert res["pooled_mean"] == pytest.approx((w1 * 0.01 + w2 * 0.5) / (w1 + w2))
+    assert res["pooled_error"] == pytest.approx((w1 + w2) ** -0.5)
     assert c4.analysis.mismatch_resolution({"fluid": [False]}) is None
-    assert c4.rows.thesis_ratio_text([0.48, 0.76], [0.12, 0.38], [False, True]) == (
-        "; over the thesis's: solid x2, fluid x2 (separation > 0), solid x0.5, fluid x1 (> 1e-3)")
 
 
 def test_viscosity_within_run_text(c4):

@@ -274,7 +274,9 @@ def causes_rows(summary: dict, p: dict, gravity_fluidize=None) -> list[str]:
         held = [g[k] for k in g if flows(k) is False]
         flowed = [g[k] for k in g if flows(k)]
         low, high = max(held, default=0.0), min(flowed, default=math.inf)
-        if not flowed or (held and low > high):
+        if not flowed:
+            found = f"g_F > {low:g}: holds at every g run"
+        elif held and low > high:
             found = "no single threshold over these g"
         else:
             found = f"g_F in {low:g}-{high:g}"
@@ -320,7 +322,8 @@ def causes_rows(summary: dict, p: dict, gravity_fluidize=None) -> list[str]:
         contrast = flows("model_pile_g0.04") is False and flows("direct_g0.04")
         quiet, shaken = k_res_value("model_pile_g0.04"), k_res_value("direct_g0.02")
         # 'left vibrating': the stored pile's residual motion 10x the model pile's
-        vibrating = quiet is not None and shaken is not None and shaken > 10 * quiet
+        vibrating = (quiet is not None and shaken is not None and quiet > 0
+                     and shaken > 10 * quiet)
         rows.append("| why g_F is low: the pile sedimented under the flow's own law (A = 1e4), "
                     "straight to 30 deg | g_F = 0.1 | " + "; ".join(
                         f"g = {g}: {v}" for _, g, v in model)

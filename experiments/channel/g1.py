@@ -10,6 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
+import wetjax as wj  # noqa: E402
+
 from .common import header, label, log, run, shown_command, write
 
 
@@ -106,7 +108,7 @@ def _heights_rows(heights: list, fit: dict, cmd_h: str) -> list[str]:
     balance = [_balance(r) for r in heights]
     beyond = [f"{'more' if q > 1 else 'less'} injected than dissipated at H = {r['H']:g} "
               f"({(q - 1) / e:+.1f} sigma)" for r, (q, e) in zip(heights, balance, strict=True)
-              if e and abs(q - 1) > 2 * e]
+              if np.isfinite(e) and e > 0 and abs(q - 1) > 2 * e]
     return [
         f"| steady kinetic energy, bounce-back wall | steady after ~5000 ruptures per disk "
         f"(Fig. 3.1) | {steady} | {n_steady} of {len(heights)} heights steady | {cmd_h} |",
@@ -114,16 +116,21 @@ def _heights_rows(heights: list, fit: dict, cmd_h: str) -> list[str]:
         f"{v_fit} | {cmd_h} |",
         f"| injected = dissipated power (App. B) | balance | injected/dissipated {books} | "
         + ("; ".join(beyond) if beyond else "balanced within 2 sigma at every height")
-        + " (error: the late windows' scatter of the ratio)" + f" | {cmd_h} |"]
+        + " (error: the late windows' scatter of the ratio, AR(1)-widened)" + f" | {cmd_h} |"]
 
 
 def _balance(run: dict) -> tuple[float, float]:
     """Injected over dissipated power over the late windows, and its standard error from the
-    windows' scatter of the ratio (the windows treated as independent)."""
+    windows' scatter of the ratio, widened by their lag-1 autocorrelation (NaN from one
+    window)."""
     n = run["late_windows"]
     inj = np.asarray(run["power_injected_per_disk"][-n:])
     dis = np.asarray(run["power_dissipated_per_disk"][-n:])
-    return float(inj.mean() / dis.mean()), float((inj / dis).std(ddof=1) / np.sqrt(n))
+    ratio = inj / dis
+    # neighbouring windows are correlated: widen by the AR(1) factor, as the models rows do
+    inflation = float(wj.steady_states.ar1_inflation(ratio))
+    return (float(inj.mean() / dis.mean()),
+            float(ratio.std(ddof=1) / np.sqrt(n) * inflation) if n > 1 else float("nan"))
 
 
 def _tilt_ramp_row(tp: dict, walls: dict) -> str:

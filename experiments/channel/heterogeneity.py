@@ -295,13 +295,14 @@ def leidenfrost_summary(lf: dict) -> dict:
                 setting=lf["setting"])
 
 
-SWITCHES_FOR_STATISTICS = 10  # fewer dwells than this do not tell random from periodic
+SWITCHES_FOR_STATISTICS = 10  # fewer switches (dwells + 1) do not tell random from periodic
 
 
 def switching_verdict(switches: int | None, dwell_cv: float | None) -> str:
     """The thesis's 'coming and going irregularly': the plug's dwell times between switches of
     the ordering have a coefficient of variation ~1 if random (exponential dwells), ~0 if
-    periodic. Ten dwells give the CV to roughly +-0.3, so fewer leave it open."""
+    periodic. Ten switches (nine dwells) give the CV to roughly +-0.3, so fewer leave it
+    open."""
     if switches is None:
         return "switching not measured (it is counted over steady late windows only)"
     if not switches:

@@ -240,6 +240,11 @@ def statics_summary(out: dict) -> None:
                                and p["rupture_separation"] == sc)) for sc in scs] for r in full]
         out["xi_secant"] = float(np.polyfit(np.log(scs), np.mean(logf, axis=0), 1)[0])
         out["xi_secant_seeds"] = len(full)
+        # its error: the standard error of the seeds' own secant slopes
+        per_seed = [float(np.polyfit(np.log(scs), f, 1)[0]) for f in logf]
+        out["xi_secant_by_seed"] = per_seed
+        out["xi_secant_error"] = (float(np.std(per_seed, ddof=1) / math.sqrt(len(per_seed)))
+                                  if len(per_seed) > 1 else None)
 
 
 def viscosity_points(out: dict):
@@ -455,8 +460,10 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
                      "load_step": float(loop["up_step"]), "dwell": float(loop["dwell"])})
     if flu.get("jumps"):
         j = flu["jumps"]
+        ff = flu.get("F_f_jump")
         rows.append({"protocol": f"jump from the solid at {flu['solid_at']:g}, dwell "
-                                 f"{j['dwell']:g}", "F_f": flu.get("F_f_jump"),
+                                 f"{j['dwell']:g}", "F_f": ff,
+                     "solid_up_to": None if ff else float(np.max(j["amplitudes"])),
                      "brackets": j["brackets"], "jump": True, "dwell": float(j["dwell"])})
     ramps = flu.get("ramps") or {}
     if "values" in ramps:
@@ -466,7 +473,8 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
         for r, step in enumerate(steps):
             hit = np.nonzero(f[:, r])[0]
             row = {"protocol": f"ramp, steps {step:g}, dwell {ramps['dwell']:g}",
-                   "load_step": float(step), "dwell": float(ramps["dwell"])}
+                   "load_step": float(step), "dwell": float(ramps["dwell"]),
+                   "seed": r // len(ramps["step_sizes"])}
             if hit.size:
                 low = v[hit[0] - 1, r] if hit[0] else flu["solid_at"]
                 row["F_f"] = jsonable(box.Bracket(float(low), float(v[hit[0], r])))
@@ -476,28 +484,46 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
     return rows
 
 
-def mismatch_decay(energy: dict, from_span: float = 100.0) -> list[float]:
-    """Per fluid replica of the long runs (part energy), the log-log slope of
-    |W_in - W_out| / W_in against the integration time T over T >= ``from_span``: -1 where
-    the mismatch is a bounded change of stored energy over a growing W_in."""
+def mismatch_wandering(energy: dict, from_span: float = 100.0) -> dict | None:
+    """The long runs' integrated (W_in - W_out) / W_in of the fluid replicas over T >=
+    ``from_span``: how often it changes sign per replica (it equals the change of stored energy
+    over W_in within the books residual, so a sign change is the stored energy crossing its
+    starting value) and its median |value| over the first and the last tenth of those T. A
+    bounded stored energy makes the ratio fall as 1 / T; one that wanders keeps it at the
+    size of its excursions. None with fewer than 10 such spans."""
     span = np.asarray(energy["span"], float)
-    rel = np.abs(np.asarray(energy["relative_difference_by_span"], float)).reshape(span.size, -1)
+    rel = np.asarray(energy["relative_difference_by_span"], float).reshape(span.size, -1)
     late = span >= from_span
-    return [float(np.polyfit(np.log(span[late]), np.log(rel[late, r]), 1)[0])
-            for r in np.nonzero(np.asarray(energy["fluid"], bool))[0]]
+    if late.sum() < 10:
+        return None
+    fluid = np.nonzero(np.asarray(energy["fluid"], bool))[0]
+    x = rel[late][:, fluid]
+    tenth = max(1, x.shape[0] // 10)
+    return {"from_span": from_span, "sign_changes": [int(np.sum(np.diff(np.sign(x[:, r])) != 0))
+                                                     for r in range(x.shape[1])],
+            "first_tenth_median": float(np.median(np.abs(x[:tenth]))),
+            "last_tenth_median": float(np.median(np.abs(x[-tenth:])))}
 
 
 def mismatch_resolution(ens: dict) -> dict | None:
     """The ensemble's late-window power mismatch of its fluid replicas against its own window
-    error: how many lie within 2 sigma of a balance, and the median error (what the windows
-    can resolve)."""
+    error: how many lie within 2 sigma of a balance, the median error (what one replica can
+    resolve), and their inverse-variance pooled mean with its error and chi2 per replica about
+    it (the window errors add P_in's and P_out's in quadrature, as if independent: chi2 < 1
+    says they are conservative)."""
     fl = np.asarray(ens.get("fluid", []), bool)
     if "power_mismatch_error" not in ens or not fl.any():
         return None
     value = np.asarray(ens["power_mismatch"], float)[fl]
     error = np.asarray(ens["power_mismatch_error"], float)[fl]
+    # the pooled (inverse-variance) mean tests a common offset the single replicas cannot
+    w = 1.0 / error ** 2
+    mean = float(np.sum(w * value) / np.sum(w))
     return {"replicas": int(fl.sum()), "within_2_sigma": int(np.sum(np.abs(value) <= 2 * error)),
-            "median_error": float(np.median(error))}
+            "median_error": float(np.median(error)), "pooled_mean": mean,
+            "pooled_error": float(1.0 / np.sqrt(np.sum(w))),
+            "chi2_per_replica": float(np.mean(((value - mean) / error) ** 2)),
+            "positive": int(np.sum(value > 0))}
 
 
 def _edges(f: dict | None) -> dict | None:
@@ -511,7 +537,8 @@ def _edges(f: dict | None) -> dict | None:
 
 def load_step_ordering(protocols: list) -> dict:
     """Does a bigger load step melt the solid at a lower F0? Over every pair of protocols at
-    one dwell with different load steps (a jump counts as the largest step): 'lower' where
+    one dwell with different load steps (a jump counts as the largest step; two single-seed
+    ramps only within one seed): 'lower' where
     the bigger step's F_f lies below the smaller step's (its bracket's top below the other's
     bracket bottom or below the load the smaller step held to), 'higher' where it lies above,
     'open' where the brackets overlap or both held."""
@@ -522,11 +549,14 @@ def load_step_ordering(protocols: list) -> dict:
         for step_b, b in steps:
             if not (a["dwell"] == b["dwell"] and step_a < step_b):
                 continue
+            if "seed" in a and "seed" in b and a["seed"] != b["seed"]:
+                continue  # two single-seed ramps compare within one seed, not across seeds
             fa, fb = _edges(a.get("F_f")), _edges(b.get("F_f"))
             low_a = fa["low"] if fa else a.get("solid_up_to")  # a held at least to here
+            low_b = fb["low"] if fb else b.get("solid_up_to")
             if fb and low_a is not None and fb["high"] <= low_a:
                 counts["lower"] += 1
-            elif fa and (fb["low"] if fb else b.get("solid_up_to")) >= fa["high"]:
+            elif fa and low_b is not None and low_b >= fa["high"]:
                 counts["higher"] += 1
             else:
                 counts["open"] += 1
@@ -605,8 +635,11 @@ def statics_verdict(stat: dict | None, sweep: dict | None = None) -> str:
             f"; gradients: mechanisms {', '.join(mechanisms)}")
     secant = stat.get("xi_secant")
     if sweep and secant is not None:
-        below = secant < sweep["exponent"] - 2 * sweep["exponent_error"]
-        text += (f"; the static secant xi {secant:.2f} lies "
+        error = math.hypot(sweep["exponent_error"], stat.get("xi_secant_error") or 0.0)
+        below = secant < sweep["exponent"] - 2 * error
+        text += (f"; the static secant xi {secant:.2f}"
+                 + (f" +- {stat['xi_secant_error']:.2f}" if stat.get("xi_secant_error") else "")
+                 + " lies "
                  + ("below the sweep's beyond 2 sigma, so the sweep's xi is not a static "
                     "strength of the frozen solid" if below else
                     "within 2 sigma of the sweep's or above it"))

@@ -194,14 +194,17 @@ def _plot_fluidization(out) -> plt.Figure:
 
 def thesis_up_values(solid_at: float, top: float) -> np.ndarray:
     """The thesis's up leg (section 4.4, Figs. 4.24-4.25): steps of 2e-4 from the solid up to
-    9e-3, then steps of 1e-3 (its 1.0e-2, 1.1e-2, ...) up to ``top``."""
+    9e-3, then steps of 1e-3 (its 1.0e-2, 1.1e-2, ...) up to ``top``; empty where the solid
+    lies at or above ``top``."""
     fine_step, until = THESIS_UP["fine_step"], THESIS_UP["fine_until"]
     coarse_step = THESIS_UP["coarse_step"]
+    # the same tolerance as ramp_values: a start within 1e-9 step beyond ``until`` is on it
     fine = wj.ramp_values(solid_at + fine_step, until, fine_step) \
-        if solid_at + fine_step <= until + 1e-12 else np.zeros(0)
+        if solid_at + fine_step <= until + 1e-9 * fine_step else np.zeros(0)
     first = max(THESIS_UP["coarse_from"],
                 (math.floor(solid_at / coarse_step + 1e-9) + 1) * coarse_step)
-    coarse = wj.ramp_values(first, top, coarse_step)
+    coarse = (wj.ramp_values(first, top, coarse_step)
+              if first <= top + 1e-9 * coarse_step else np.zeros(0))
     return np.concatenate([fine, coarse])
 
 
@@ -240,6 +243,10 @@ def part_thesis_ramp(args, s, name: str = "thesis_ramp", tag: str = "") -> dict:
     values = thesis_up_values(solid_at, s["thesis_ramp_top"])
     out.update({"L": s["L"], "solid_at": solid_at, "dwell": dwell, "planned": values,
                 "seeds": s["thesis_ramp_seeds"]})
+    if not values.size:
+        out["error"] = (f"the solid at {solid_at:g} lies above the ramp's top "
+                        f"{s['thesis_ramp_top']:g}: nothing to ramp")
+        return finish_part(args.out, name, out, t0, _plot_thesis_ramp)
 
     def log(k, partial):
         out.update(plateaus_so_far(k, partial))

@@ -187,22 +187,27 @@ def command_cell(parts: dict, part: str) -> str:
            f"({p.get('setting', 'not run')}, {part_wall_s(p) / 60:.0f} min)"
 
 
-def relaxation_verdict(ens: dict, momentum_ratios: list) -> str:
+def relaxation_verdict(ens: dict, bin_differences: list) -> str:
     """Row 1's deviation: the relaxation time at the thesis's Fig. 4.6 amplitudes (our median
-    over seeds and its range against the thesis's single run), and whether the solid moves as
-    one body (the median momentum ratio within 5% of 1)."""
+    over the solid seeds and its range against the thesis's single run), and whether the solids
+    move as one body: every solid replica's late mean drift difference between its first and
+    central bins (eq. 4.2's Delta v_y) below the phase criterion's threshold."""
+    amp = np.asarray(ens["amplitude"])
     parts = []
     for r in relaxation_by_amplitude(ens):
         inside = r["low"] <= r["thesis"] <= r["high"]
+        ran = int(np.sum(np.isclose(amp, r["F0"])))
         parts.append(f"F0 = {r['F0']:.2g}: {r['median']:.0f} ({r['low']:.0f}-{r['high']:.0f}, "
-                     f"{r['replicas']} seed{'s' * (r['replicas'] > 1)}) vs {r['thesis']:.0f}, "
+                     f"{r['replicas']} of {ran} seeds solid) vs {r['thesis']:.0f}, "
                      + ("thesis inside the seeds' range" if inside else
-                        f"x{r['median'] / r['thesis']:.2g}"))
-    # one replica's ratio is noisy where its net drive is small; the median tests the books
-    median = float(np.median(momentum_ratios)) if momentum_ratios else None
-    return ("; ".join(parts) or "no solid replica at the thesis's F0") + (
-        "" if median is None else "; the solids move as one body" if abs(median - 1) <= 0.05
-        else f"; the solids' momentum books to {median:.3f} (median), not 1")
+                        f"x{r['median'] / r['thesis']:.3g}"))
+    rigid = ("" if not bin_differences else
+             "; the solids move as one body (bins' drift difference <= "
+             f"{max(bin_differences):.2g} < {box.CRITERION.threshold:g})"
+             if max(bin_differences) < box.CRITERION.threshold else
+             "; a solid's bins drift apart by more than the criterion's "
+             f"{box.CRITERION.threshold:g}")
+    return ("; ".join(parts) or "no solid replica at the thesis's F0") + rigid
 
 
 def rows_ensemble(out: dict, parts: dict) -> list[str]:
@@ -228,7 +233,7 @@ def rows_ensemble(out: dict, parts: dict) -> list[str]:
                    f"average over the late windows; momentum books: d v_cm/dt over the net "
                    f"drive force per mass = {np.median(mom):.3f} (median; {min(mom):.2g}-"
                    f"{max(mom):.2g} over replicas)" if rb else "")
-                + f" | {relaxation_verdict(ens, mom)} | {cmd('ensemble')} |")
+                + f" | {relaxation_verdict(ens, diff)} | {cmd('ensemble')} |")
     fc = as_bracket(ens.get("F_c"))
     half = as_bracket((parts.get("dt") or {}).get("F_c"))
     rows.append("| 2. F_c from seeds x F0 switched on (Figs. 4.6-4.7) | 8.75e-3 (solid <= "
@@ -251,21 +256,31 @@ def rows_ensemble(out: dict, parts: dict) -> list[str]:
             f"energy over W_in within the books residual <= "
             f"{lr['books_residual_fluid_max']:.2g}")
         res = mismatch_resolution(parts.get("ensemble") or {})
-        resolved = ("" if res is None else
-                    f"; the late windows' mismatch is within 2 sigma of a balance in "
-                    f"{res['within_2_sigma']} of {res['replicas']} fluid replicas, their median"
-                    f" error {res['median_error']:.2g} = "
-                    f"{res['median_error'] / THESIS['energy_balance']:.0f}x the thesis's figure"
-                    " (the windows cannot resolve it)")
-        decay = (lr or {}).get("decay_exponents")
+        resolved = ""
+        if res is not None:
+            z = res["pooled_mean"] / res["pooled_error"]
+            resolved = (f"; the late windows' mismatch is within 2 sigma of a balance in "
+                        f"{res['within_2_sigma']} of {res['replicas']} fluid replicas (median "
+                        f"error {res['median_error']:.2g}, "
+                        f"{res['median_error'] / THESIS['energy_balance']:.0f}x the thesis's "
+                        "figure" + (": one replica cannot resolve it" if res["median_error"]
+                                    > THESIS["energy_balance"] else "")
+                        + f"); pooled {res['pooled_mean']:+.2g} +- {res['pooled_error']:.2g} "
+                        f"({z:+.1f} sigma, {res['positive']} of {res['replicas']} positive, "
+                        f"chi2 per replica {res['chi2_per_replica']:.2f})")
+        wander = (lr or {}).get("wandering")
         verdict = ("books residual (integration error) "
                    f"{lr['books_residual_fluid_max'] / THESIS['energy_balance']:.2f}x the "
                    "thesis's figure over long runs; the integrated mismatch "
                    f"{lr['relative_difference_fluid_median'] / THESIS['energy_balance']:.1f}x"
                    " it (median)"
-                   + ("" if not decay else
-                      ", falling with T as T^(" + ", ".join(f"{x:+.2f}" for x in decay)
-                      + ") per replica over T >= 100 (a bounded change of stored energy: -1)")
+                   + ("" if not wander else
+                      f"; over T >= {wander['from_span']:g} it changes sign "
+                      + ", ".join(str(k) for k in wander["sign_changes"])
+                      + " times per replica and its median size goes "
+                      f"{wander['first_tenth_median']:.2g} -> {wander['last_tenth_median']:.2g}"
+                      " from the first to the last tenth (the stored energy wanders about its"
+                      " start; bounded, it would fall as 1 / T)")
                    if lr else
                    "books residual "
                    f"{eb['books_residual_fluid_max'] / THESIS['energy_balance']:.1f}x "
@@ -497,7 +512,7 @@ def stretched_verdict(fraction, error, fluid) -> str:
     so = [(v, e) for v, e, f in zip(fraction, error, fluid, strict=True) if not f]
     if not fl or not so:
         return "needs a fluid and a solid state"
-    gaps = [(a - b) / np.hypot(ea, eb) if ea or eb else np.inf
+    gaps = [(a - b) / np.hypot(ea, eb) if ea or eb else np.sign(a - b) * np.inf
             for a, ea in fl for b, eb in so]
     order = ("fluid > solid as claimed" if min(gaps) > 2 else
              "fluid > solid not resolved (within 2 sigma)" if min(gaps) > -2 else

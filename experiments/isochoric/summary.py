@@ -14,7 +14,7 @@ from .analysis import (
     dry_fit,
     fluidization_protocols,
     fsl_fit,
-    mismatch_decay,
+    mismatch_wandering,
     pooled_thesis_n,
     profile_checks,
     statics_summary,
@@ -164,7 +164,7 @@ def merge_energy(out: dict, ens: dict, parts: dict) -> None:
                                  "relative_difference", "stored_change_over_injected")}}
         out["energy_balance"]["long_runs"]["integration_time"] = (
             long["t_drive_on"] + long["duration"] - long["t_from"])
-        out["energy_balance"]["long_runs"]["decay_exponents"] = mismatch_decay(long)
+        out["energy_balance"]["long_runs"]["wandering"] = mismatch_wandering(long)
 
 
 def merge_profiles(out: dict, parts: dict) -> None:
