@@ -2,11 +2,12 @@
 
 jax-md's package ``__init__`` imports every submodule: ``energy`` (which pulls in ``nn``, e3nn and
 scipy) and ``rigid_body``, which runs jitted code at import. That costs every process that
-simulates 5-8 s before its first step (a spawned replica worker: ~12 s of its ~20 s, one core,
--O0), while wetjax needs only ``partition``, ``space``, ``dataclasses`` and ``util`` (and
-``minimize`` in the statics). :func:`install` puts the package in ``sys.modules`` without running
-its ``__init__`` and loads each submodule when it is first named (PEP 562's module
-``__getattr__``), so ``from jax_md import partition`` loads ``partition`` and what it imports.
+simulates ~11 s before its first step (13.7 s to import jax-md against 2.3 s for jax and the
+submodules below: ``python benchmarks/import_time.py``, one core), while wetjax needs only
+``partition``, ``space``, ``dataclasses`` and ``util`` (and ``minimize`` in the statics).
+:func:`install` puts the package in ``sys.modules`` without running its ``__init__`` and
+loads each submodule when it is first named (PEP 562's module ``__getattr__``), so
+``from jax_md import partition`` loads ``partition`` and what it imports.
 ``import jax_md; jax_md.energy`` still works, loading ``energy`` then. Nothing is done when
 jax-md was imported already, or cannot be found.
 """
