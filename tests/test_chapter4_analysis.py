@@ -340,6 +340,10 @@ def test_fluidization_protocols_and_wall_times(c4):
                        "dwell": 250.0, "seed": 0, "F_f": bracket(0.008, 0.009)}  # fluid at once
     assert rows[1] == {"protocol": "ramp, steps 0.003, dwell 250", "load_step": 0.003,
                        "dwell": 250.0, "seed": 0, "F_f": None, "solid_up_to": 0.014}
+    tr = {"values": [9e-3, 1e-2, 1.1e-2], "solid_at": 8.8e-3, "dwell": 1000.0, "seeds": 5,
+          "brackets": [bracket(9e-3, 1e-2), None], "F_f": {"value": 9.5e-3, "error": 5e-4}}
+    up = c4.analysis.fluidization_protocols({}, {}, [tr])[0]
+    assert "2 seed(s), 1 of them solid up to 0.011" in up["protocol"]  # brackets, not "seeds"
     assert math.isnan(c4.analysis.part_wall_s({}))
     assert c4.analysis.part_wall_s({"wall_s": 5.0, "points": [{"wall_s": 4.0},
                                                               {"wall_s": 3.0}]}) == 7.0

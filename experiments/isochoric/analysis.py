@@ -441,13 +441,17 @@ def fluidization_protocols(loop: dict, flu: dict, thesis_ramps: list) -> list:
         if "values" not in tr:
             continue
         v = np.asarray(tr["values"], float)
+        # the seeds the ramp ran: its brackets' count (a run may store fewer solids than asked)
+        seeds = len(tr["brackets"]) if "brackets" in tr else tr["seeds"]
+        held = [b is None for b in tr.get("brackets", [])]
         row = {"protocol": f"thesis's up leg from the solid at {tr['solid_at']:.3g}"
                            + (f" ({tr['solids']})" if tr.get("solids") else "")
                            + f" (steps {THESIS_UP['fine_step']:g} to "
                            f"{THESIS_UP['fine_until']:g}, then {THESIS_UP['coarse_step']:g}; "
-                           f"dwell {tr['dwell']:g}), "
-                           f"{tr['seeds']} seed(s)"
-                           + ("" if "brackets" in tr else f", stopped after {v.size} plateaus"),
+                           f"dwell {tr['dwell']:g}), {seeds} seed(s)"
+                           + ("" if "brackets" in tr else f", stopped after {v.size} plateaus")
+                           + (f", {sum(held)} of them solid up to {v.max():.4g}"
+                              if any(held) and tr.get("F_f") else ""),
                "F_f": tr.get("F_f")}
         if row["F_f"] is None:
             row["solid_up_to"] = float(v.max())

@@ -241,8 +241,9 @@ def part_thesis_ramp(args, s, name: str = "thesis_ramp", tag: str = "") -> dict:
     dwell = s["thesis_ramp_dwell"]
     average = box.box_average(s["dt"], dwell / 2)
     values = thesis_up_values(solid_at, s["thesis_ramp_top"])
+    solids = solids[:s["thesis_ramp_seeds"]]  # the stored solids may be fewer than asked
     out.update({"L": s["L"], "solid_at": solid_at, "dwell": dwell, "planned": values,
-                "seeds": s["thesis_ramp_seeds"]})
+                "seeds": len(solids)})
     if not values.size:
         out["error"] = (f"the solid at {solid_at:g} lies above the ramp's top "
                         f"{s['thesis_ramp_top']:g}: nothing to ramp")
@@ -253,7 +254,7 @@ def part_thesis_ramp(args, s, name: str = "thesis_ramp", tag: str = "") -> dict:
         log_line(f"thesis ramp F0 = {values[k]:.4g}: fluid {out['fluid'][-1]}")
         write_part(args.out, name, out)
 
-    up = box.ramp_until(scene, wj.replicate(scene, solids[:s["thesis_ramp_seeds"]]), params,
+    up = box.ramp_until(scene, wj.replicate(scene, solids), params,
                         values, box.steps_for(dwell, s["dt"], average.window), average,
                         fluid=True, progress=args.progress, on_plateau=log)
     brackets = box.first_flips(up, to_fluid=True, before=solid_at)

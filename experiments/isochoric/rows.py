@@ -50,11 +50,12 @@ def freeze_dwell_text(parts: dict) -> str:
     solid = fd.get("solid", {})
     temp = np.mean(solid.get("granular_temperature", [np.nan]))
     stretched = np.mean(solid.get("stretched_bridge_fraction", [np.nan]))
-    flu = (parts.get("fluidization") or {}).get("solid", {})
-    before = np.mean(flu.get("granular_temperature", [np.nan]))
+    flu = parts.get("fluidization") or {}
+    before = ("" if not flu.get("solid") else
+              f" (dwell {flu.get('dwell', 0):g}: "
+              f"{np.mean(flu['solid'].get('granular_temperature', [np.nan])):.2g})")
     return (f"; solids frozen with dwell {fd['dwell']:g} (at {fd['solid_at']:g}): temperature "
-            f"{temp:.2g} (dwell {(parts.get('fluidization') or {}).get('dwell', 0):g}: "
-            f"{before:.2g}), stretched fraction {stretched:.2f}; jumped for {j['dwell']:g}: "
+            f"{temp:.2g}{before}, stretched fraction {stretched:.2f}; jumped for {j['dwell']:g}: "
             + ", ".join(f"{m}/{len(j['fluid'])} melted at {a:g}"
                         for a, m in zip(j["amplitudes"], melted, strict=True)))
 
@@ -390,9 +391,9 @@ def rows_protocols(out: dict, parts: dict) -> list[str]:
                 + "; ".join(show(p) for p in protos)
                 + " | " + load_step_verdict(load_step_ordering(protos)) + dt_check_text(out)
                 + freeze_dwell_text(parts)
-                + f" | {cmd('fluidization')}, {cmd('thesis_ramp')}, {cmd('jump_dt')}, "
-                f"{cmd('freeze_dwell')}"
-                + (f", {cmd('thesis_ramp_dwell')}" if parts.get("thesis_ramp_dwell") else "")
+                + " | " + ", ".join(cmd(p) for p in ("fluidization", "thesis_ramp", "jump_dt",
+                                                       "freeze_dwell", "thesis_ramp_dwell")
+                                    if parts.get(p))
                 + " |")
     return rows
 
