@@ -48,6 +48,25 @@ def _name(flag: str) -> str:
 wj.enable_float64()
 
 
+@pytest.fixture(scope="session")
+def experiment_import():
+    """``experiment_import("isochoric.rows")``: a module of experiments/ (not a package on
+    the path), imported with the folder on sys.path for the import only."""
+    import importlib
+    import sys
+
+    folder = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          "experiments")
+
+    def load(name: str):
+        sys.path.insert(0, folder)
+        try:
+            return importlib.import_module(name)
+        finally:
+            sys.path.remove(folder)
+    return load
+
+
 @pytest.fixture
 def gas():
     """40 bidisperse disks at area fraction 0.4 with thermal velocities (small, fast)."""

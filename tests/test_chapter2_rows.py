@@ -1,22 +1,12 @@
 """The chapter-2 claims table (experiments/results_table.py): its verdicts follow the numbers
 they are computed from (hand-made inputs, no simulation)."""
 
-import os
-import sys
-
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
-def results_table():
-    sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    try:
-        import results_table
-    finally:
-        sys.path.remove(os.path.join(ROOT, "experiments"))
-    return results_table
+def results_table(experiment_import):
+    return experiment_import("results_table")
 
 
 def test_demo_verdict_is_measured(results_table):

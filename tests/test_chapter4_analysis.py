@@ -5,7 +5,6 @@ the 2-sigma verdicts at their edges, the settings files and the table's claim or
 
 import math
 import os
-import sys
 import types
 
 import numpy as np
@@ -15,14 +14,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
-def c4():
+def c4(experiment_import):
     """The chapter-4 experiment's rooms (experiments/isochoric/)."""
-    sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    try:
-        from isochoric import analysis, common, loop, rows
-    finally:
-        sys.path.remove(os.path.join(ROOT, "experiments"))
-    return types.SimpleNamespace(analysis=analysis, common=common, loop=loop, rows=rows)
+    return types.SimpleNamespace(**{name: experiment_import(f"isochoric.{name}")
+                                    for name in ("analysis", "common", "loop", "rows")})
 
 
 def bracket(low, high):
