@@ -315,11 +315,8 @@ def test_poisson_and_switching_verdicts(c3):
     assert "against the claim" in switching_verdict(12, 0.1)
 
 
-def test_power_balance_over_the_late_windows(c3):
-    import sys
-
-    sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    from channel.g1 import _balance
+def test_power_balance_over_the_late_windows(experiment_import):
+    _balance = experiment_import("channel.g1")._balance
 
     run = {"late_windows": 4, "power_injected_per_disk": [9.0, 9.0, 2.0, 2.0, 2.0, 2.0],
            "power_dissipated_per_disk": [1.0, 1.0, 1.0, 1.0, 2.0, 2.0]}
